@@ -1,0 +1,82 @@
+# wmrslip: `make` runs the main job, `make test` runs the tests. Both set up
+# everything they need on a fresh machine first.
+SHELL := /bin/bash
+.DEFAULT_GOAL := all
+
+PYTHON ?= python3
+VENV   := .venv
+PY     := $(VENV)/bin/python
+CLI    := $(VENV)/bin/wmrslip
+STAMP  := $(VENV)/.setup-stamp
+OUT    ?= out
+# Debian packages the checks need: clang (second compiler, libFuzzer),
+# cppcheck, valgrind (callgrind counts), gcc-arm-none-eabi (`make size`).
+APT_PACKAGES := clang libclang-rt-14-dev valgrind gcc-arm-none-eabi
+SCENARIOS := paper_line paper_circle paper_s_curve
+
+.PHONY: all setup system-packages verify generate check-generated build test lint \
+        size fuzz bench crosscheck simulate report clean
+
+all: setup verify generate build crosscheck simulate report
+	@echo "report: $(OUT)/report/report.md"
+
+setup: system-packages $(STAMP)
+
+system-packages:
+	@missing=""; \
+	command -v clang >/dev/null || missing="$$missing clang libclang-rt-14-dev"; \
+	command -v valgrind >/dev/null || missing="$$missing valgrind"; \
+	command -v arm-none-eabi-gcc >/dev/null || missing="$$missing gcc-arm-none-eabi"; \
+	if [ -n "$$missing" ]; then \
+	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+	    echo "setup: apt-get install$$missing"; \
+	    apt-get update -qq >/dev/null && \
+	    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing >/dev/null; \
+	  else \
+	    echo "setup: missing$$missing (install them with apt-get as root); continuing"; \
+	  fi; \
+	fi
+
+$(STAMP): pyproject.toml constraints.txt
+	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	@$(PY) -m pip install -q --disable-pip-version-check -c constraints.txt -e '.[dev]'
+	@touch $@
+
+verify: setup
+	$(CLI) verify
+
+generate: setup
+	$(CLI) generate --out generated
+
+check-generated: setup
+	$(CLI) generate --check generated
+
+build: setup
+	$(MAKE) -s -C generated
+
+test: setup
+	$(PY) -m pytest -q
+
+lint: setup
+	$(VENV)/bin/ruff check design codegen harness tests
+
+size: setup
+	$(PY) -m codegen.size
+
+fuzz: setup
+	$(PY) -m codegen.fuzz
+
+bench: setup
+	$(PY) -m harness.bench
+
+crosscheck: setup
+	$(CLI) crosscheck
+
+simulate: setup
+	@for s in $(SCENARIOS); do $(CLI) simulate scenarios/$$s.toml --out $(OUT)/$$s || exit 1; done
+
+report: setup
+	$(CLI) report --out $(OUT)/report
+
+clean:
+	rm -rf $(OUT) build .pytest_cache
