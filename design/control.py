@@ -1,0 +1,241 @@
+"""The control design as data, and the derivation of its update laws.
+
+A `Design` holds the pieces a user may change: the velocity law (10), the
+Lyapunov candidate (17), the basis in which V-dot is expected to be a
+negative sum of squares, and (for the composite law) the gain on the gyro
+prediction-error term. `derive(design)` does the rest: V-dot along the
+closed loop (18)-(19), the update laws that cancel every estimation-error
+term, the certificate V-dot = -sum c_i m_i^2 and its sign conditions.
+"""
+
+from dataclasses import dataclass, field
+from functools import lru_cache
+
+import sympy as sp
+
+from .algebra import canonical
+from .model import actual_body_velocity, closed_loop_error_dynamics
+from .symbols import (
+    a_L, a_R, a_til_L, a_til_R, da_L, da_R, e1, e2, e3, gamma, k1, k2, k3, pred_err,
+    rho_L, rho_R, v, v_r, w, w_r,
+)
+
+ESTIMATION_ERRORS = (a_til_L, a_til_R)
+ERROR_STATES = (e1, e2, e3)
+
+
+@dataclass(frozen=True)
+class Design:
+    """One adaptive tracking design. Every field is an expression a user may edit."""
+
+    name: str
+    velocity_law: tuple[sp.Expr, sp.Expr]
+    lyapunov: sp.Expr
+    # (label, m_i): V-dot is sought as -sum c_i m_i^2 over these terms.
+    certificate_basis: tuple[tuple[str, sp.Expr], ...]
+    # (label, b_j): V is sought as sum p_j b_j, each b_j >= 0 and p_j > 0.
+    lyapunov_basis: tuple[tuple[str, sp.Expr], ...]
+    # Weight of the squared gyro prediction error in V-dot; None: plain law.
+    prediction_error_weight: sp.Expr | None = None
+    gains: tuple[sp.Symbol, ...] = field(default=(k1, k2, k3, rho_L, rho_R))
+
+
+def velocity_law_10(with_k3: bool = True):
+    """(10): backstepping velocity law."""
+    v_c = v_r * sp.cos(e3) + k1 * e1
+    w_c = w_r + k2 * v_r * e2 + (k3 * sp.sin(e3) if with_k3 else 0)
+    return (v_c, w_c)
+
+
+def lyapunov_17():
+    """(17): Lyapunov candidate with parameter-error terms weighted by 1/(rho_k a_k)."""
+    return ((e1**2 + e2**2) / 2 + (1 - sp.cos(e3)) / k2
+            + a_til_L**2 / (2 * rho_L * a_L) + a_til_R**2 / (2 * rho_R * a_R))
+
+
+LYAPUNOV_BASIS = (("e1^2", e1**2), ("e2^2", e2**2), ("1-cos(e3)", 1 - sp.cos(e3)),
+                  ("atilde_L^2", a_til_L**2), ("atilde_R^2", a_til_R**2))
+
+
+@lru_cache(maxsize=None)
+def prediction_error() -> sp.Expr:
+    """Yaw-rate prediction error: true omega (4) minus commanded omega, derived.
+
+    Linear in atilde_k; it is what a gyro minus the commanded omega measures."""
+    return sp.expand(actual_body_velocity()[1] - w)
+
+
+def paper_design(with_k3: bool = True) -> Design:
+    """The paper's design: (10), (15), (17); update laws derived, not (20)."""
+    return Design(
+        name="paper",
+        velocity_law=velocity_law_10(with_k3),
+        lyapunov=lyapunov_17(),
+        certificate_basis=(("e1", e1), ("sin(e3)", sp.sin(e3))),
+        lyapunov_basis=LYAPUNOV_BASIS,
+    )
+
+
+def composite_design() -> Design:
+    """Issue 5: the paper's design plus a gradient term in the gyro prediction
+    error, weighted so that V-dot gains -gamma * epsilon^2."""
+    d = paper_design()
+    return Design(
+        name="composite",
+        velocity_law=d.velocity_law,
+        lyapunov=d.lyapunov,
+        certificate_basis=d.certificate_basis + (("epsilon_omega", prediction_error()),),
+        lyapunov_basis=d.lyapunov_basis,
+        prediction_error_weight=gamma,
+        gains=d.gains + (gamma,),
+    )
+
+
+# -- derivation --------------------------------------------------------------
+
+def vdot_along_closed_loop(design: Design, rates=(da_L, da_R)) -> sp.Expr:
+    """(18): V-dot along (16), with the update rates as given (symbols by default).
+
+    d(atilde_k)/dt = d(ahat_k)/dt because a_k is constant between switches."""
+    edot = closed_loop_error_dynamics()
+    V = design.lyapunov
+    vdot = sum(V.diff(x) * dx for x, dx in zip(ERROR_STATES, edot, strict=True))
+    vdot += V.diff(a_til_L) * rates[0] + V.diff(a_til_R) * rates[1]
+    return sp.expand(vdot)
+
+
+def substitute_velocity_law(expr: sp.Expr, design: Design) -> sp.Expr:
+    return expr.subs({v: design.velocity_law[0], w: design.velocity_law[1]}, simultaneous=True)
+
+
+def split_by_estimation_error(expr: sp.Expr) -> dict[int, sp.Expr]:
+    """Parts of `expr` by total degree in (atilde_L, atilde_R)."""
+    poly = sp.Poly(sp.expand(expr), *ESTIMATION_ERRORS)
+    parts: dict[int, sp.Expr] = {}
+    for (pL, pR), coeff in poly.terms():
+        parts[pL + pR] = parts.get(pL + pR, 0) + coeff * a_til_L**pL * a_til_R**pR
+    return parts
+
+
+def vdot_nominal_form(vdot: sp.Expr, design: Design) -> sp.Expr:
+    """V-dot with the velocity law substituted where it was designed to act:
+    in the estimation-error-free part. This is how (19) and (21) are written:
+    (v, omega) in the atilde terms stay the commanded values."""
+    parts = split_by_estimation_error(vdot)
+    nominal = substitute_velocity_law(parts.pop(0, sp.S.Zero), design)
+    return sp.expand(nominal + sum(parts.values()))
+
+
+@dataclass(frozen=True)
+class Certificate:
+    """V-dot = -sum c_i m_i^2; `found` is False if V-dot is not of that form."""
+
+    found: bool
+    terms: tuple[tuple[str, sp.Expr, sp.Expr], ...]  # (label, c_i, m_i)
+    remainder: sp.Expr  # V-dot + sum c_i m_i^2, canonical (0 when found)
+
+    def form(self) -> sp.Expr:
+        return -sum(c * m**2 for _, c, m in self.terms)
+
+
+def _solve_sum_of_terms(expr, basis, sign):
+    """Find constants p_j (free of the state) with expr = sign * sum p_j * b_j."""
+    coeffs = sp.symbols(f"p0:{len(basis)}")
+    target = sign * sum(p * bj for p, (_, bj) in zip(coeffs, basis, strict=True))
+    diff = canonical(expr - target)
+    num, _ = sp.fraction(sp.together(diff))
+    state = sp.Dummy("S"), sp.Dummy("C")
+    num = sp.expand(num).xreplace({sp.sin(e3): state[0], sp.cos(e3): state[1]})
+    gens = [e1, e2, *state, a_til_L, a_til_R, v, w, v_r, w_r]
+    eqs = sp.Poly(num, *gens).coeffs() if num != 0 else []
+    sol = sp.solve(eqs, coeffs, dict=True) if eqs else [{}]
+    if not sol:
+        return None
+    values = [sp.factor(sol[0].get(p, p)) for p in coeffs]
+    if any(val.free_symbols & set(coeffs) for val in values):
+        return None
+    return values
+
+
+@dataclass(frozen=True)
+class Derivation:
+    design: Design
+    vdot_unknown_rates: sp.Expr  # (18)/(19) with the rates still unknown
+    base_laws: tuple[sp.Expr, sp.Expr]  # rates cancelling every atilde term
+    prediction_weights: tuple[sp.Expr, sp.Expr]  # multipliers of epsilon (0: plain)
+    laws: tuple[sp.Expr, sp.Expr]  # implementable laws, epsilon measured
+    vdot: sp.Expr  # V-dot under the laws, nominal form
+    certificate: Certificate
+    lyapunov_weights: tuple[sp.Expr, ...] | None
+
+    def conditions(self) -> list[tuple[str, sp.Expr]]:
+        """Sign conditions: each expression must be > 0 (V p.d., V-dot <= 0).
+
+        A certificate coefficient that is identically zero is no condition; it
+        only makes {V-dot = 0} larger (see invariant.py)."""
+        out = []
+        if self.lyapunov_weights is not None:
+            for (label, _), p in zip(self.design.lyapunov_basis, self.lyapunov_weights, strict=True):
+                out.append((f"V weight of {label}", p))
+        for label, c, _ in self.certificate.terms:
+            if c != 0:
+                out.append((f"-V-dot weight of ({label})^2", c))
+        return out
+
+
+def _laws_closing(vdot_with_rates):
+    """Solve the atilde-linear part of V-dot = 0 for the two update rates."""
+    linear = split_by_estimation_error(vdot_with_rates).get(1, sp.S.Zero)
+    poly = sp.Poly(linear, *ESTIMATION_ERRORS)
+    eqs = [poly.coeff_monomial(a_til_L), poly.coeff_monomial(a_til_R)]
+    (sol,) = sp.solve(eqs, [da_L, da_R], dict=True)
+    return sp.expand(sol[da_L]), sp.expand(sol[da_R])
+
+
+@lru_cache(maxsize=None)
+def derive(design: Design) -> Derivation:
+    vdot0 = vdot_along_closed_loop(design)
+    base = _laws_closing(vdot0)
+    weights = (sp.S.Zero, sp.S.Zero)
+    if design.prediction_error_weight is not None:
+        # Add W_k * epsilon to each law and choose W_k so the quadratic part of
+        # V-dot is exactly -gamma * epsilon^2 (epsilon linear in atilde).
+        WL, WR = sp.symbols("W_L W_R")
+        eps = prediction_error()
+        vdot_w = vdot_along_closed_loop(design, (base[0] + WL * eps, base[1] + WR * eps))
+        quad = split_by_estimation_error(vdot_w).get(2, sp.S.Zero)
+        target = quad + design.prediction_error_weight * eps**2
+        eqs = sp.Poly(sp.expand(target), *ESTIMATION_ERRORS).coeffs()
+        (sol,) = sp.solve(eqs, [WL, WR], dict=True)
+        weights = (sp.factor(sol[WL]), sp.factor(sol[WR]))
+    eps_true = prediction_error()
+    rates_true = tuple(bk + wk * eps_true for bk, wk in zip(base, weights, strict=True))
+    vdot = vdot_nominal_form(vdot_along_closed_loop(design, rates_true), design)
+    squares = tuple((lab, m**2) for lab, m in design.certificate_basis)
+    values = _solve_sum_of_terms(vdot, squares, -1)
+    if values is None:
+        cert = Certificate(False, (), canonical(vdot))
+    else:
+        terms = tuple((lab, c, m) for (lab, m), c in zip(design.certificate_basis, values,
+                                                         strict=True))
+        cert = Certificate(True, terms, canonical(vdot - (-sum(c * m**2 for _, c, m in terms))))
+    lyap = _solve_sum_of_terms(design.lyapunov, design.lyapunov_basis, 1)
+    laws = tuple(sp.expand(bk + wk * pred_err) for bk, wk in zip(base, weights, strict=True))
+    return Derivation(design, vdot0, base, weights, laws, vdot, cert,
+                      tuple(lyap) if lyap is not None else None)
+
+
+def vdot_under_laws(design: Design, laws) -> sp.Expr:
+    """V-dot (nominal form) under arbitrary update laws in (e, v, omega, epsilon)."""
+    rates = tuple(sp.sympify(law).subs(pred_err, prediction_error()) for law in laws)
+    return vdot_nominal_form(vdot_along_closed_loop(design, rates), design)
+
+
+def closed_loop_vector_field(design: Design, laws) -> dict[sp.Symbol, sp.Expr]:
+    """d/dt of (e1, e2, e3, atilde_L, atilde_R) with (10) in force everywhere."""
+    edot = closed_loop_error_dynamics()
+    eps = prediction_error()
+    field_ = dict(zip(ERROR_STATES, edot, strict=True))
+    field_[a_til_L] = sp.sympify(laws[0]).subs(pred_err, eps)
+    field_[a_til_R] = sp.sympify(laws[1]).subs(pred_err, eps)
+    return {x: sp.expand(substitute_velocity_law(f, design)) for x, f in field_.items()}

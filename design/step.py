@@ -1,0 +1,197 @@
+"""The discrete sample step: what the generated C computes, as expressions.
+
+This is the single description that the code generator prints and that the
+harness evaluates in Python. Inputs, state, parameters and outputs are
+explicit ordered lists (the C structs follow this order; a new symbol never
+reorders anything silently).
+
+One step at sample k (Euler, wheel speeds held over [k Ts, (k+1) Ts)):
+  1. (23), (22): zhat = (alpha + L X, beta + L Y); its norm must exceed
+     epsilon (guard), then (cos, sin) of the heading estimate = zhat/|zhat|.
+     This is (30) without atan2: the control law needs only sin e3, cos e3.
+  2. (8): tracking errors with the estimated heading; sin e3, cos e3 from
+     the reference heading given as a unit vector.
+  3. (10): velocity law; (15): wheel speeds with the current estimates.
+  4. Optional wheel-speed limit: both wheels scaled by one factor, so the
+     commanded curvature is kept; v, omega below are the applied ones.
+  5. Update laws (law selects fixed / derived / composite / paper (20) as
+     printed), Euler step, projection onto [a_min, a_max].
+  6. (23): Euler step of alpha, beta with v applied and omega applied or gyro.
+"""
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import sympy as sp
+
+from . import model, observer, paper
+from .control import composite_design, derive, paper_design
+from .symbols import L, b, e1, e2, e3, k1, k2, k3, r, rho_L, rho_R, v, v_r, w, w_r
+from .symbols import X as X_t
+from .symbols import X_r as X_r_t
+from .symbols import Y as Y_t
+from .symbols import Y_r as Y_r_t
+from .symbols import gamma as gamma_s
+from .symbols import theta as theta_t
+from .symbols import theta_r as theta_r_t
+
+# Run-time selectors (integers in the C parameter struct).
+LAWS = {"fixed": 0, "derived": 1, "composite": 2, "paper_printed": 3}
+OMEGA_SOURCES = {"commanded": 0, "gyro": 1}
+
+
+def _reals(names):
+    return tuple(sp.Symbol(n, real=True) for n in names.split())
+
+
+INPUTS = _reals("X Y x_ref y_ref cos_theta_ref sin_theta_ref v_ref omega_ref omega_gyro")
+STATE = _reals("a_hat_L a_hat_R alpha beta v_prev omega_prev")
+REAL_PARAMS = _reals("b r k1 k2 k3 rho_L rho_R gamma L a_min a_max wheel_limit Ts epsilon")
+INT_PARAMS = tuple(sp.Symbol(n, integer=True) for n in ("law", "omega_source"))
+PARAMS = REAL_PARAMS + INT_PARAMS
+OUTPUT_NAMES = ("omega_L", "omega_R", "v", "omega", "e1", "e2", "sin_e3", "cos_e3",
+                "cos_theta_hat", "sin_theta_hat", "a_hat_L", "a_hat_R", "prediction_error",
+                "limit_active", "projection_active")
+# Outputs that are 0/1 flags; the C step turns them into status bits.
+FLAG_OUTPUTS = ("limit_active", "projection_active")
+
+_sym = {s.name: s for s in INPUTS + STATE + PARAMS}
+
+# The design's symbols, renamed to the step's C-facing names.
+_DESIGN_TO_STEP = {b: _sym["b"], r: _sym["r"], k1: _sym["k1"], k2: _sym["k2"], k3: _sym["k3"],
+                   rho_L: _sym["rho_L"], rho_R: _sym["rho_R"], gamma_s: _sym["gamma"],
+                   L: _sym["L"]}
+
+
+@dataclass(frozen=True)
+class Step:
+    """The step as straight-line code: `assignments` in order, each a fresh
+    symbol bound to an expression of inputs, state, parameters and earlier
+    symbols. The first `guard_count` assignments compute `guard`, which the
+    caller checks (observer norm squared >= epsilon^2) before the rest.
+    `outputs` and `next_state` name expressions in OUTPUT_NAMES / STATE order."""
+
+    assignments: tuple[tuple[sp.Symbol, sp.Expr], ...]
+    guard_count: int
+    guard: sp.Symbol
+    outputs: tuple[tuple[str, sp.Expr], ...]
+    next_state: tuple[tuple[str, sp.Expr], ...]
+
+    def inlined(self) -> dict[str, sp.Expr]:
+        """Every output and next state as one expression of the declared symbols."""
+        env: dict[sp.Symbol, sp.Expr] = {}
+        for sym, expr in self.assignments:
+            env[sym] = expr.xreplace(env)
+        out = {n: sp.sympify(e).xreplace(env) for n, e in self.outputs}
+        out.update({f"next_{n}": sp.sympify(e).xreplace(env) for n, e in self.next_state})
+        out[self.guard.name] = env[self.guard]
+        return out
+
+
+def _to_step(expr):
+    return sp.sympify(expr).xreplace(_DESIGN_TO_STEP)
+
+
+class _Program:
+    def __init__(self):
+        self.assignments: list[tuple[sp.Symbol, sp.Expr]] = []
+
+    def let(self, name: str, expr) -> sp.Symbol:
+        sym = sp.Symbol(name, real=True)
+        self.assignments.append((sym, sp.sympify(expr)))
+        return sym
+
+
+@lru_cache(maxsize=None)
+def build_step() -> Step:
+    S = _sym
+    P = _Program()
+    # 1. Observer estimate (23) and its normalisation (30) without atan2.
+    z3h, z4h = (P.let(n, _to_step(z)) for n, z in zip(
+        ("z3_hat", "z4_hat"), observer.observer_estimates(S["alpha"], S["beta"], S["X"], S["Y"]),
+        strict=True))
+    norm_sq = P.let("observer_norm_sq", z3h**2 + z4h**2)
+    guard_count = len(P.assignments)
+    inv_norm = P.let("inv_norm", 1 / sp.sqrt(norm_sq))
+    c_hat = P.let("cos_theta_hat", z3h * inv_norm)
+    s_hat = P.let("sin_theta_hat", z4h * inv_norm)
+
+    # 2. (8) with the estimated heading; theta_r given as a unit vector.
+    trig = {sp.cos(theta_t): c_hat, sp.sin(theta_t): s_hat,
+            sp.cos(theta_r_t): S["cos_theta_ref"], sp.sin(theta_r_t): S["sin_theta_ref"],
+            X_t: S["X"], Y_t: S["Y"], X_r_t: S["x_ref"], Y_r_t: S["y_ref"]}
+    err = model.tracking_error_definition()
+    e1_k = P.let("e1", err[0].xreplace(trig))
+    e2_k = P.let("e2", err[1].xreplace(trig))
+    sin_e3 = P.let("sin_e3", sp.expand_trig(sp.sin(theta_r_t - theta_t)).xreplace(trig))
+    cos_e3 = P.let("cos_e3", sp.expand_trig(sp.cos(theta_r_t - theta_t)).xreplace(trig))
+    errs = {sp.sin(e3): sin_e3, sp.cos(e3): cos_e3, e1: e1_k, e2: e2_k,
+            v_r: S["v_ref"], w_r: S["omega_ref"]}
+
+    # 3. (10) and (15).
+    plain = derive(paper_design())
+    comp = derive(composite_design())
+    v_cmd, w_cmd = (P.let(n, _to_step(x.xreplace(errs)))
+                    for n, x in zip(("v_cmd", "omega_cmd"), plain.design.velocity_law, strict=True))
+    wheels = [P.let(n, _to_step(x)) for n, x in zip(
+        ("omega_L_cmd", "omega_R_cmd"),
+        model.wheel_speeds(v_cmd, w_cmd, S["a_hat_L"], S["a_hat_R"]), strict=True)]
+
+    # 4. Wheel-speed limit: one factor for both wheels keeps the curvature.
+    peak = P.let("wheel_peak", sp.Max(sp.Abs(wheels[0]), sp.Abs(wheels[1])))
+    limited = sp.And(S["wheel_limit"] > 0, peak > S["wheel_limit"])
+    limit_flag = P.let("limit_active", sp.Piecewise((1, limited), (0, True)))
+    scale = P.let("wheel_scale", sp.Piecewise((S["wheel_limit"] / peak, limited), (1, True)))
+    v_app = P.let("v_applied", scale * v_cmd)
+    w_app = P.let("omega_applied", scale * w_cmd)
+
+    # 5. Update laws in the applied (v, omega). The composite term pairs the
+    # gyro error measured now with the command that produced it, which was
+    # held over the previous period (v_prev, omega_prev).
+    applied = {sp.sin(e3): sin_e3, e1: e1_k, e2: e2_k, v: v_app, w: w_app}
+    eps = P.let("prediction_error", S["omega_gyro"] - S["omega_prev"])
+    prev = {v: S["v_prev"], w: S["omega_prev"]}
+    law = S["law"]
+    adaptive = sp.Ne(law, LAWS["fixed"])
+    next_a, proj_flags = [], []
+    for k, side in enumerate("LR"):
+        a_hat = S[f"a_hat_{side}"]
+        base = _to_step(plain.laws[k].xreplace(applied))
+        gradient = _to_step(comp.prediction_weights[k].xreplace(prev)) * eps
+        printed = _to_step(paper.update_law_20()[k].xreplace(applied))
+        rate = P.let(f"rate_{side}", sp.Piecewise(
+            (base, sp.Eq(law, LAWS["derived"])),
+            (base + gradient, sp.Eq(law, LAWS["composite"])),
+            (printed, sp.Eq(law, LAWS["paper_printed"])),
+            (0, True)))
+        euler = P.let(f"a_hat_{side}_euler", a_hat + S["Ts"] * rate)
+        next_a.append(P.let(f"a_hat_{side}_next", sp.Piecewise(
+            (sp.Min(sp.Max(euler, S["a_min"]), S["a_max"]), adaptive), (a_hat, True))))
+        proj_flags.append(sp.And(adaptive, sp.Or(euler < S["a_min"], euler > S["a_max"])))
+    proj_flag = P.let("projection_active", sp.Piecewise((1, sp.Or(*proj_flags)), (0, True)))
+
+    # 6. Observer (23), Euler, fed v applied and omega applied or the gyro's.
+    w_obs = P.let("omega_observer", sp.Piecewise(
+        (S["omega_gyro"], sp.Eq(S["omega_source"], OMEGA_SOURCES["gyro"])), (w_app, True)))
+    d_alpha, d_beta = (_to_step(x) for x in observer.observer_rates(z3h, z4h, v_app, w_obs))
+    alpha_next = P.let("alpha_next", S["alpha"] + S["Ts"] * d_alpha)
+    beta_next = P.let("beta_next", S["beta"] + S["Ts"] * d_beta)
+
+    outputs = {
+        "omega_L": scale * wheels[0], "omega_R": scale * wheels[1], "v": v_app, "omega": w_app,
+        "e1": e1_k, "e2": e2_k, "sin_e3": sin_e3, "cos_e3": cos_e3,
+        "cos_theta_hat": c_hat, "sin_theta_hat": s_hat,
+        "a_hat_L": S["a_hat_L"], "a_hat_R": S["a_hat_R"], "prediction_error": eps,
+        "limit_active": limit_flag, "projection_active": proj_flag,
+    }
+    next_state = {"a_hat_L": next_a[0], "a_hat_R": next_a[1], "alpha": alpha_next,
+                  "beta": beta_next, "v_prev": v_app, "omega_prev": w_app}
+    assert tuple(outputs) == OUTPUT_NAMES and tuple(next_state) == tuple(x.name for x in STATE)
+    declared = set(INPUTS + STATE + PARAMS)
+    for sym, expr in P.assignments:
+        unknown = expr.free_symbols - declared
+        if unknown:
+            raise AssertionError(f"{sym} depends on undeclared {sorted(map(str, unknown))}")
+        declared.add(sym)
+    return Step(tuple(P.assignments), guard_count, norm_sq,
+                tuple(outputs.items()), tuple(next_state.items()))

@@ -1,0 +1,1 @@
+"""Harness: builds and loads the generated C, simulates, cross-checks, reports."""
