@@ -67,7 +67,8 @@ fuzz: setup
 	$(PY) -m codegen.fuzz
 
 bench: setup
-	$(PY) -m harness.bench
+	$(PY) -m codegen.bench
+	$(PY) -m harness.bench_sim
 
 crosscheck: setup
 	$(CLI) crosscheck

@@ -9,15 +9,33 @@ term, the certificate V-dot = -sum c_i m_i^2 and its sign conditions.
 """
 
 from dataclasses import dataclass, field
-from functools import lru_cache
+from functools import cache
 
 import sympy as sp
 
 from .algebra import canonical
 from .model import actual_body_velocity, closed_loop_error_dynamics
 from .symbols import (
-    a_L, a_R, a_til_L, a_til_R, da_L, da_R, e1, e2, e3, gamma, k1, k2, k3, pred_err,
-    rho_L, rho_R, v, v_r, w, w_r,
+    a_L,
+    a_R,
+    a_til_L,
+    a_til_R,
+    da_L,
+    da_R,
+    e1,
+    e2,
+    e3,
+    gamma,
+    k1,
+    k2,
+    k3,
+    pred_err,
+    rho_L,
+    rho_R,
+    v,
+    v_r,
+    w,
+    w_r,
 )
 
 ESTIMATION_ERRORS = (a_til_L, a_til_R)
@@ -57,7 +75,7 @@ LYAPUNOV_BASIS = (("e1^2", e1**2), ("e2^2", e2**2), ("1-cos(e3)", 1 - sp.cos(e3)
                   ("atilde_L^2", a_til_L**2), ("atilde_R^2", a_til_R**2))
 
 
-@lru_cache(maxsize=None)
+@cache
 def prediction_error() -> sp.Expr:
     """Yaw-rate prediction error: true omega (4) minus commanded omega, derived.
 
@@ -192,7 +210,7 @@ def _laws_closing(vdot_with_rates):
     return sp.expand(sol[da_L]), sp.expand(sol[da_R])
 
 
-@lru_cache(maxsize=None)
+@cache
 def derive(design: Design) -> Derivation:
     vdot0 = vdot_along_closed_loop(design)
     base = _laws_closing(vdot0)

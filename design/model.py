@@ -4,14 +4,38 @@ Everything is derived from the definitions (1)-(3), (5), (8), (14); the
 paper's printed forms are encoded separately in `paper.py` and compared.
 """
 
-from functools import lru_cache
+from functools import cache
 
 import sympy as sp
 
 from .algebra import canonical
 from .symbols import (
-    X, Y, X_r, Y_r, a_L, a_R, a_hat_L, a_hat_R, a_til_L, a_til_R, b, e1, e2, e3,
-    i_L, i_R, omega_L, omega_R, r, t, theta, theta_r, v, v_r, w, w_r,
+    X,
+    X_r,
+    Y,
+    Y_r,
+    a_hat_L,
+    a_hat_R,
+    a_L,
+    a_R,
+    a_til_L,
+    a_til_R,
+    b,
+    e1,
+    e2,
+    e3,
+    i_L,
+    i_R,
+    omega_L,
+    omega_R,
+    r,
+    t,
+    theta,
+    theta_r,
+    v,
+    v_r,
+    w,
+    w_r,
 )
 
 _vs = sp.Symbol("v_s", real=True)
@@ -43,19 +67,19 @@ def body_velocity_a(wheel_L, wheel_R, aL=a_L, aR=a_R):
     return body_velocity(wheel_L, wheel_R, slip_ratio_of(aL), slip_ratio_of(aR))
 
 
-@lru_cache(maxsize=None)
+@cache
 def T_matrix() -> sp.Matrix:
     """(11): T = d(v, omega)/d(omega_L, omega_R), derived from (4)."""
     return body_velocity(omega_L, omega_R).jacobian([omega_L, omega_R]).applyfunc(sp.factor)
 
 
-@lru_cache(maxsize=None)
+@cache
 def T_inverse() -> sp.Matrix:
     """(12): T^-1, computed symbolically."""
     return T_matrix().inv().applyfunc(sp.factor)
 
 
-@lru_cache(maxsize=None)
+@cache
 def wheel_map_matrix(aL=a_L, aR=a_R) -> sp.Matrix:
     """(15): T^-1 written in a_k = 1/(1 - i_k); with estimates it is the
     slip-compensating wheel map."""
@@ -84,7 +108,7 @@ def tracking_error_definition() -> sp.Matrix:
     return rot * sp.Matrix([X_r - X, Y_r - Y, theta_r - theta])
 
 
-@lru_cache(maxsize=None)
+@cache
 def error_dynamics(v_body=v, w_body=w) -> sp.Matrix:
     """(9) derived: d/dt of (8) along the unicycle (3) driven by the body
     velocities (v_body, w_body) and the reference (5), rewritten in e.
@@ -110,7 +134,7 @@ def error_dynamics(v_body=v, w_body=w) -> sp.Matrix:
     return de.applyfunc(lambda x: sp.expand(canonical(x)))
 
 
-@lru_cache(maxsize=None)
+@cache
 def closed_loop_error_dynamics() -> sp.Matrix:
     """(16) derived: (9) with the true body velocities produced by the wheel
     map (15) using estimates ahat_k = a_k + atilde_k; (v, omega) commanded."""

@@ -5,7 +5,7 @@ the robot's true velocities; on a slipping robot they are the commanded ones
 (or a gyro's omega), and the difference enters V_o-dot, derived here too.
 """
 
-from functools import lru_cache
+from functools import cache
 
 import sympy as sp
 
@@ -23,7 +23,7 @@ def observer_estimates(alpha_, beta_, x_meas, y_meas):
     return (alpha_ + L * x_meas, beta_ + L * y_meas)
 
 
-@lru_cache(maxsize=None)
+@cache
 def error_dynamics(v_true=v, w_true=w, v_fed=v_obs, w_fed=w_obs) -> tuple[sp.Expr, sp.Expr]:
     """(25) derived: d/dt (z - zhat) along (3)/(24) with true (v, omega) and
     the observer fed (v_fed, w_fed); written in ztilde and the true heading."""

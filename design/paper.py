@@ -8,8 +8,33 @@ spelt out: `ahat` where the paper prints a hat, `dahat` for a dotted hat.
 import sympy as sp
 
 from .symbols import (
-    L, a_L, a_R, a_hat_L, a_hat_R, a_til_L, a_til_R, b, da_L, da_R, e1, e2, e3, i_L, i_R,
-    k1, k2, k3, r, rho_L, rho_R, v, v_r, w, w_r, z3_til, z4_til,
+    L,
+    a_hat_L,
+    a_hat_R,
+    a_L,
+    a_R,
+    a_til_L,
+    a_til_R,
+    b,
+    da_L,
+    da_R,
+    e1,
+    e2,
+    e3,
+    i_L,
+    i_R,
+    k1,
+    k2,
+    k3,
+    r,
+    rho_L,
+    rho_R,
+    v,
+    v_r,
+    w,
+    w_r,
+    z3_til,
+    z4_til,
 )
 
 

@@ -20,7 +20,7 @@ One step at sample k (Euler, wheel speeds held over [k Ts, (k+1) Ts)):
 """
 
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cache
 
 import sympy as sp
 
@@ -71,9 +71,13 @@ class Step:
     caller checks (observer norm squared >= epsilon^2) before the rest.
     `outputs` and `next_state` name expressions in OUTPUT_NAMES / STATE order."""
 
+    name: str
+    inputs: tuple[sp.Symbol, ...]
+    state: tuple[sp.Symbol, ...]
+    params: tuple[sp.Symbol, ...]
     assignments: tuple[tuple[sp.Symbol, sp.Expr], ...]
     guard_count: int
-    guard: sp.Symbol
+    guard: sp.Symbol | None
     outputs: tuple[tuple[str, sp.Expr], ...]
     next_state: tuple[tuple[str, sp.Expr], ...]
 
@@ -84,7 +88,8 @@ class Step:
             env[sym] = expr.xreplace(env)
         out = {n: sp.sympify(e).xreplace(env) for n, e in self.outputs}
         out.update({f"next_{n}": sp.sympify(e).xreplace(env) for n, e in self.next_state})
-        out[self.guard.name] = env[self.guard]
+        if self.guard is not None:
+            out[self.guard.name] = env[self.guard]
         return out
 
 
@@ -92,7 +97,9 @@ def _to_step(expr):
     return sp.sympify(expr).xreplace(_DESIGN_TO_STEP)
 
 
-class _Program:
+class Program:
+    """Builder of straight-line code: `let` binds a fresh symbol."""
+
     def __init__(self):
         self.assignments: list[tuple[sp.Symbol, sp.Expr]] = []
 
@@ -101,11 +108,19 @@ class _Program:
         self.assignments.append((sym, sp.sympify(expr)))
         return sym
 
+    def check_declared(self, declared) -> None:
+        declared = set(declared)
+        for sym, expr in self.assignments:
+            unknown = expr.free_symbols - declared
+            if unknown:
+                raise AssertionError(f"{sym} depends on undeclared {sorted(map(str, unknown))}")
+            declared.add(sym)
 
-@lru_cache(maxsize=None)
+
+@cache
 def build_step() -> Step:
     S = _sym
-    P = _Program()
+    P = Program()
     # 1. Observer estimate (23) and its normalisation (30) without atan2.
     z3h, z4h = (P.let(n, _to_step(z)) for n, z in zip(
         ("z3_hat", "z4_hat"), observer.observer_estimates(S["alpha"], S["beta"], S["X"], S["Y"]),
@@ -187,11 +202,42 @@ def build_step() -> Step:
     next_state = {"a_hat_L": next_a[0], "a_hat_R": next_a[1], "alpha": alpha_next,
                   "beta": beta_next, "v_prev": v_app, "omega_prev": w_app}
     assert tuple(outputs) == OUTPUT_NAMES and tuple(next_state) == tuple(x.name for x in STATE)
-    declared = set(INPUTS + STATE + PARAMS)
-    for sym, expr in P.assignments:
-        unknown = expr.free_symbols - declared
-        if unknown:
-            raise AssertionError(f"{sym} depends on undeclared {sorted(map(str, unknown))}")
-        declared.add(sym)
-    return Step(tuple(P.assignments), guard_count, norm_sq,
+    P.check_declared(INPUTS + STATE + PARAMS)
+    return Step("step", INPUTS, STATE, PARAMS, tuple(P.assignments), guard_count, norm_sq,
                 tuple(outputs.items()), tuple(next_state.items()))
+
+
+# -- the step's contract beyond its expressions -------------------------------
+# Status of one step: >= 0 success (bit flags), < 0 error (state untouched).
+STATUS = {
+    "OK": 0,
+    "FLAG_LIMITED": 1,       # the wheel-speed limit scaled the command
+    "FLAG_PROJECTED": 2,     # an estimate was projected onto [a_min, a_max]
+    "ERR_PARAMS": -1,        # wmr_params_check failed
+    "ERR_INPUT": -2,         # a non-finite input
+    "ERR_STATE": -3,         # a non-finite state
+    "ERR_OBSERVER": -4,      # |zhat| < epsilon: heading estimate undefined
+    "ERR_OUTPUT": -5,        # a non-finite result (overflow)
+}
+
+
+def param_conditions():
+    """Validity of each parameter, in PARAMS order: (symbol, condition).
+
+    The gain conditions are those the verifier derives (k1 > 0, k3/k2 > 0,
+    k2 > 0, rho_k > 0 for V and V-dot; gamma >= 0 for the composite law;
+    L > 0 for (27)); the rest are physical. wmr_params_check returns the
+    1-based index of the first parameter whose condition fails, 0 if none."""
+    S = _sym
+    return (
+        (S["b"], S["b"] > 0), (S["r"], S["r"] > 0),
+        (S["k1"], S["k1"] > 0), (S["k2"], S["k2"] > 0), (S["k3"], S["k3"] > 0),
+        (S["rho_L"], S["rho_L"] > 0), (S["rho_R"], S["rho_R"] > 0),
+        (S["gamma"], S["gamma"] >= 0), (S["L"], S["L"] > 0),
+        (S["a_min"], S["a_min"] > 0), (S["a_max"], S["a_max"] >= S["a_min"]),
+        (S["wheel_limit"], S["wheel_limit"] >= 0), (S["Ts"], S["Ts"] > 0),
+        (S["epsilon"], S["epsilon"] > 0),
+        (S["law"], sp.And(S["law"] >= 0, S["law"] <= max(LAWS.values()))),
+        (S["omega_source"], sp.And(S["omega_source"] >= 0,
+                                   S["omega_source"] <= max(OMEGA_SOURCES.values()))),
+    )
