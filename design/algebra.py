@@ -27,7 +27,7 @@ def _trig_reduce(expr: sp.Expr) -> sp.Expr:
         rep[sp.sin(x)] = s
         rep[sp.cos(x)] = c
     poly = sp.expand(expr.xreplace(rep))
-    for x, (s, c) in subs.items():
+    for s, c in subs.values():
         # Reduce every power of c above one with c^2 = 1 - s^2.
         poly = sp.expand(sp.rem(sp.Poly(poly, c), sp.Poly(c**2 + s**2 - 1, c)).as_expr())
     back = {s: sp.sin(x) for x, (s, c) in subs.items()}
@@ -42,7 +42,7 @@ def canonical(expr: sp.Expr) -> sp.Expr:
     num = _trig_reduce(num)
     if num == 0:
         return sp.S.Zero
-    return sp.factor(num) / sp.factor(den)
+    return num / den
 
 
 def is_zero(expr: sp.Expr) -> bool:
@@ -50,5 +50,7 @@ def is_zero(expr: sp.Expr) -> bool:
 
 
 def residual(lhs: sp.Expr, rhs: sp.Expr) -> sp.Expr:
-    """lhs - rhs in canonical form (0 where the identity holds)."""
-    return canonical(sp.sympify(lhs) - sp.sympify(rhs))
+    """lhs - rhs in canonical form (0 where the identity holds), factored for
+    reading."""
+    res = canonical(sp.sympify(lhs) - sp.sympify(rhs))
+    return res if res == 0 else sp.factor(res)

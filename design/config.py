@@ -171,4 +171,4 @@ def read_toml(path: str | Path) -> dict[str, Any]:
 def load_gains(path: str | Path | None = None) -> Gains:
     """Load and validate a gains file; the paper's gains by default."""
     path = Path(path) if path is not None else PAPER_GAINS
-    return validate_gains(read_toml(path), path.name)
+    return validate_gains(read_toml(path), str(path))

@@ -193,7 +193,8 @@ class Derivation:
         only makes {V-dot = 0} larger (see invariant.py)."""
         out = []
         if self.lyapunov_weights is not None:
-            for (label, _), p in zip(self.design.lyapunov_basis, self.lyapunov_weights, strict=True):
+            basis = self.design.lyapunov_basis
+            for (label, _), p in zip(basis, self.lyapunov_weights, strict=True):
                 out.append((f"V weight of {label}", p))
         for label, c, _ in self.certificate.terms:
             if c != 0:

@@ -45,6 +45,9 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"wmrslip {args.command}: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # e.g. `wmrslip verify --json | head`
+        sys.stderr.close()
+        return 0
 
 
 if __name__ == "__main__":

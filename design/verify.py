@@ -1,0 +1,386 @@
+"""Turn every claim of the design, and every printed equation it uses, into
+an exact check.
+
+A claim compares a derived expression with a stated one; its residual is the
+canonical difference (`algebra.canonical`), "0" where it holds. Claims of
+origin "paper" check an equation as printed; a failing one is an erratum and
+does not fail the run. Claims of origin "design" are the toolkit's own
+design; any failure makes `ok` false.
+"""
+
+from dataclasses import dataclass
+from functools import cache
+from itertools import product
+
+import sympy as sp
+
+from . import invariant, model, observer, paper
+from .algebra import residual
+from .config import GAINS_SCHEMA, Gains
+from .control import (
+    Derivation,
+    composite_design,
+    derive,
+    paper_design,
+    prediction_error,
+    substitute_velocity_law,
+    vdot_under_laws,
+)
+from .symbols import (
+    L,
+    a_L,
+    a_R,
+    a_til_L,
+    a_til_R,
+    b,
+    e1,
+    e2,
+    e3,
+    gamma,
+    k1,
+    k2,
+    k3,
+    r,
+    rho_L,
+    rho_R,
+    t,
+    v,
+    v_obs,
+    v_r,
+    w,
+    w_obs,
+    z3_til,
+    z4_til,
+)
+
+
+@dataclass(frozen=True)
+class Claim:
+    id: str
+    paper_eq: str | None
+    origin: str  # "design" or "paper"
+    holds: bool
+    statement: str
+    residual: str
+
+    def as_dict(self):
+        return {"id": self.id, "paper_eq": self.paper_eq, "origin": self.origin,
+                "holds": self.holds, "statement": self.statement, "residual": self.residual}
+
+
+def _flat(x) -> list:
+    return list(x) if isinstance(x, sp.MatrixBase | tuple | list) else [x]
+
+
+def _identity(cid, eq, origin, statement, lhs, rhs) -> Claim:
+    res = [residual(a, c) for a, c in zip(_flat(lhs), _flat(rhs), strict=True)]
+    holds = all(x == 0 for x in res)
+    text = "0" if holds else (str(res[0]) if len(res) == 1 else
+                              "; ".join(f"[{i}] {x}" for i, x in enumerate(res) if x != 0))
+    return Claim(cid, eq, origin, holds, statement, text)
+
+
+def _fact(cid, eq, origin, statement, holds, residual_text) -> Claim:
+    return Claim(cid, eq, origin, bool(holds), statement, "0" if holds else residual_text)
+
+
+# -- the paper's printed equations, checked as printed -------------------------
+
+def paper_claims(plain: Derivation) -> list[Claim]:
+    out = []
+    # (6) from (5): omega_r = (x' y'' - x'' y') / (x'^2 + y'^2).
+    vr_t, th_t = sp.Function("v_r", real=True)(t), sp.Function("theta_r", real=True)(t)
+    xd, yd = vr_t * sp.cos(th_t), vr_t * sp.sin(th_t)
+    wr6 = (xd * yd.diff(t) - xd.diff(t) * yd) / (xd**2 + yd**2)
+    out.append(_identity("reference.omega_r", "(6)", "paper",
+                         "omega_r of (6) equals d(theta_r)/dt along (5)", wr6, th_t.diff(t)))
+    out.append(_identity("error_dynamics", "(9)", "paper",
+                         "(9) is d/dt of (8) along (3) and (5)",
+                         paper.eq9(), model.error_dynamics()))
+    out.append(_identity("T", "(11)", "paper", "T of (11) is the Jacobian of (4)",
+                         paper.eq11_T(), model.T_matrix()))
+    out.append(_identity("T_inverse", "(12)", "paper", "(12) is the inverse of T",
+                         paper.eq12_T_inverse(), model.T_inverse()))
+    out.append(_identity("wheel_map", "(15)", "paper",
+                         "(15) is T^-1 in a_k = 1/(1 - i_k)",
+                         paper.eq15_wheel_map(a_L, a_R), model.wheel_map_matrix()))
+    cl = model.closed_loop_error_dynamics()
+    hat_is = {sp.Symbol("ahat_R", positive=True): a_R + a_til_R}
+    out.append(_identity("closed_loop", "(16)", "paper",
+                         "(16) is (9) with the true velocities of (4) under the wheel map (15)",
+                         paper.eq16().subs(hat_is), cl))
+    out.append(_identity("vdot_chain_rule", "(18)", "paper",
+                         "(18) is the time derivative of (17) along (16)",
+                         paper.eq18(cl), plain.vdot_unknown_rates))
+    nominal = _nominal(plain.vdot_unknown_rates, plain)
+    out.append(_identity("vdot_substituted", "(19)", "paper",
+                         "(19) is (18) with (10) and (16) substituted",
+                         paper.eq19(), nominal))
+    printed = paper.update_law_20()
+    out.append(_identity("update_laws", "(20)", "paper",
+                         "(20) equals the laws that cancel every atilde term of (19)",
+                         sp.Matrix(printed), sp.Matrix(plain.laws)))
+    out.append(_identity("vdot_under_printed_laws", "(21)", "paper",
+                         "substituting (20) into (19) gives (21)",
+                         vdot_under_laws(plain.design, printed), paper.eq21()))
+    de = sp.symbols("de1 de3")
+    dV21 = sp.Function("e1")(t), sp.Function("e3")(t)
+    v21 = paper.eq21().subs({e1: dV21[0], e3: dV21[1]}).diff(t)
+    v21 = v21.subs({dV21[0].diff(t): de[0], dV21[1].diff(t): de[1]}).subs(
+        {dV21[0]: e1, dV21[1]: e3})
+    out.append(_identity("vddot", "(32)", "paper", "(32) is the time derivative of (21)",
+                         paper.eq32(*de), v21))
+    e3dot = substitute_velocity_law(cl[2], plain.design)
+    out.append(_identity("e3_dot", "(33)", "paper",
+                         "(33) is e3-dot of the closed loop (9), (10) under slip (16)",
+                         paper.eq33(), e3dot))
+    # (34): d/dt of (33) with v_r(t) as Assumption 2 allows.
+    e2f, e3f = sp.Function("e2")(t), sp.Function("e3")(t)
+    d33 = paper.eq33().subs({v_r: vr_t, e2: e2f, e3: e3f}).diff(t)
+    d34 = paper.eq34(e2f.diff(t), e3f.diff(t)).subs({v_r: vr_t, e3: e3f})
+    out.append(_identity("e3_ddot", "(34)", "paper",
+                         "(34) is the time derivative of (33) (v_r may vary, Assumption 2)",
+                         d34, d33))
+    d3, d4 = observer.error_dynamics(v, w, v, w)
+    out.append(_identity("observer_error", "(25)", "paper",
+                         "(25) is d/dt of z - zhat along (24) and (23)",
+                         sp.Matrix(paper.eq25()), sp.Matrix([d3, d4])))
+    out.append(_identity("observer_vdot", "(27)", "paper",
+                         "(27) is d/dt of (26) along (25)", paper.eq27(), observer.vdot_observer()))
+    th_hat, th_r = sp.symbols("thetahat theta_r", real=True)
+    out.append(_identity("e3_from_estimate", "(30)", "paper",
+                         "'e3 = thetahat - theta_r' (after (30)) agrees with (8)",
+                         paper.e3_after_30(th_hat, th_r), th_r - th_hat))
+    # Remark 3: the observer is fed the commanded (v, omega), not the true ones.
+    out.append(_identity("separation", "Remark 3", "paper",
+                         "(27) still holds when the observer is fed the commanded (v, omega) "
+                         "while slip makes the true ones differ",
+                         observer.vdot_observer(v_obs, w_obs), observer.vdot_observer()))
+    # Section VI-A: trajectory equations against the stated velocities.
+    for name, traj in (("line", paper.STRAIGHT_LINE), ("circle", paper.CIRCLE)):
+        x, y = traj["x"](t), traj["y"](t)
+        vr6 = sp.sqrt(x.diff(t) ** 2 + y.diff(t) ** 2)
+        wr = (x.diff(t) * y.diff(t, 2) - x.diff(t, 2) * y.diff(t)) / vr6**2
+        got = sp.Matrix([sp.simplify(vr6), sp.simplify(wr)])
+        out.append(_identity(f"reference_{name}", "Sec. VI-A", "paper",
+                             f"the {name} x = {x}, y = {y} has the stated v_r = {traj['v_r']}, "
+                             f"omega_r = {traj['omega_r']} (by (6))",
+                             sp.Matrix([traj["v_r"], traj["omega_r"]]), got))
+    return out
+
+
+def _nominal(vdot, derivation):
+    from .control import vdot_nominal_form
+    return vdot_nominal_form(vdot, derivation.design)
+
+
+# -- the toolkit's own design ---------------------------------------------------
+
+def _law_text(derivation: Derivation) -> str:
+    return "; ".join(f"d(ahat_{s})/dt = {sp.factor(law)}"
+                     for s, law in zip("LR", derivation.laws, strict=True))
+
+
+def design_claims(der: Derivation, label: str) -> list[Claim]:
+    out = []
+    lin = sp.Poly(sp.expand(vdot_under_laws(der.design, der.laws)), a_til_L, a_til_R)
+    linear = [lin.coeff_monomial(a_til_L), lin.coeff_monomial(a_til_R)]
+    out.append(_identity(f"{label}.laws_cancel", None, "design",
+                         f"[{label}] the derived laws cancel every atilde-linear term of V-dot: "
+                         + _law_text(der), sp.Matrix(linear), sp.Matrix([0, 0])))
+    cert = der.certificate
+    form = " ".join(f"- ({sp.factor(c)}) ({m})^2" for _, c, m in cert.terms if c != 0) or "0"
+    out.append(_fact(f"{label}.certificate", "(21)", "design",
+                     f"[{label}] V-dot = {form} exactly under the derived laws",
+                     cert.found and cert.remainder == 0,
+                     str(cert.remainder)))
+    conds = der.conditions()
+    symbolic = all(sp.sympify(c).is_positive for _, c in conds)
+    out.append(_fact(f"{label}.sign_conditions", None, "design",
+                     f"[{label}] V > 0 and V-dot <= 0 when " +
+                     ", ".join(f"{sp.factor(c)} > 0" for _, c in conds)
+                     + " (true under the assumptions gains > 0, a_k > 0)",
+                     symbolic, "not implied by the symbol assumptions"))
+    out += projection_claims(der, label)
+    for ref in invariant.REFERENCES:
+        inv = invariant.largest_invariant_set(der, ref)
+        out.append(_fact(f"{label}.invariant_set.{ref}", "Theorem 2", "design",
+                         f"[{label}] largest invariant set in {{V-dot = 0}}, {ref} reference: "
+                         f"{inv.describe()}", inv.equilibria,
+                         "family found is not made of equilibria; LaSalle not resolved"))
+    if der.design.prediction_error_weight is not None:
+        det = invariant.degeneracy_conditions(der)
+        out.append(_fact(f"{label}.regressor_conditions", None, "design",
+                         f"[{label}] the trivial invariant set is isolated unless {det} = 0, "
+                         "i.e. v_r = 0 or b omega_r = +-2 v_r (a wheel's reference speed is 0)",
+                         det is not None, "no full-rank minor"))
+    return out
+
+
+def projection_claims(der: Derivation, label: str) -> list[Claim]:
+    """Step 7: with ahat_k projected onto [a_min, a_max] (a_min <= a_k <= a_max),
+    every active-set case keeps V-dot <= 0.
+
+    Active at the lower bound: atilde_k <= 0 and the law pushes down (u_k <= 0),
+    the rate is set to 0; at the upper bound the signs flip. The exact identity
+    V-dot = certificate - sum_active atilde_k u_k / (rho_k a_k) is checked,
+    then the sign of each extra term under its case's sign assumptions."""
+    out = []
+    cert = der.certificate.form()
+    eps = prediction_error()
+    true_laws = [sp.sympify(u).subs(sp.Symbol("epsilon_omega", real=True), eps)
+                 for u in der.laws]
+    rhos, aks, atil = (rho_L, rho_R), (a_L, a_R), (a_til_L, a_til_R)
+    vdot_cache = {}
+    for cases in product(("interior", "lower", "upper"), repeat=2):
+        active = tuple(c != "interior" for c in cases)
+        if active not in vdot_cache:
+            rates = [0 if act else u for act, u in zip(active, der.laws, strict=True)]
+            vdot_cache[active] = vdot_under_laws(der.design, rates)
+        extra = sum(-atil[k] * true_laws[k] / (rhos[k] * aks[k]) for k in range(2) if active[k])
+        ident = residual(vdot_cache[active], cert + extra)
+        signs_ok = True
+        for k, case in enumerate(cases):
+            if case == "interior":
+                continue
+            d, g = sp.Symbol("d", nonnegative=True), sp.Symbol("g", nonnegative=True)
+            sgn = -1 if case == "lower" else 1
+            term = -(sgn * d) * (sgn * g) / (rhos[k] * aks[k])
+            signs_ok &= bool(term.is_nonpositive)
+        desc = ", ".join(f"{s}: {c}" for s, c in zip("LR", cases, strict=True))
+        out.append(_fact(f"{label}.projection.{cases[0]}_{cases[1]}", None, "design",
+                         f"[{label}] projection ({desc}) keeps V-dot <= 0: V-dot = certificate"
+                         + "".join(f" - atilde_{s} u_{s}/(rho_{s} a_{s})"
+                                   for s, act in zip("LR", active, strict=True) if act),
+                         ident == 0 and signs_ok,
+                         str(ident) if ident != 0 else "sign of the extra term not definite"))
+    return out
+
+
+def observer_claims() -> list[Claim]:
+    out = []
+    dv, dw = sp.symbols("delta_v delta_omega", real=True)
+    fed = observer.vdot_observer(v + dv, w + dw)
+    z3h, z4h = sp.symbols("zhat_3 zhat_4", real=True)
+    th = sp.Symbol("theta", real=True)
+    extra = dw * (z3_til * z4h - z4_til * z3h) + L * dv * (z3_til * z3h + z4_til * z4h)
+    rhs = -L * v * (z3_til**2 + z4_til**2) + extra
+    back = {z3h: sp.cos(th) - z3_til, z4h: sp.sin(th) - z4_til}
+    lhs = fed.subs(sp.Function("theta", real=True)(t), th)
+    out.append(_identity("observer.mismatch", "(27)", "design",
+                         "fed v + delta_v, omega + delta_omega, V_o-dot = -L v |ztilde|^2 "
+                         "+ delta_omega (ztilde_3 zhat_4 - ztilde_4 zhat_3) "
+                         "+ L delta_v (ztilde_3 zhat_3 + ztilde_4 zhat_4): sign-indefinite, so "
+                         "the separation of Remark 3 needs the slip estimates to converge",
+                         lhs, rhs.subs(back)))
+    Ts, _, n, bound = observer.euler_contraction_bound()
+    out.append(_identity("observer.euler_bound", None, "design",
+                         f"the Euler map of (25) scales |ztilde|^2 by {n}; it contracts iff "
+                         f"0 < T_s < {bound}", n.subs(Ts, bound), 1))
+    return out
+
+
+# -- numbers: gains against the derived conditions --------------------------------
+
+_KEY = {name: f"[{sec}] {name}" for sec, keys in GAINS_SCHEMA.items() for name in keys}
+_GAIN_SYMBOLS = {"b": b, "r": r, "k1": k1, "k2": k2, "k3": k3, "rho_L": rho_L,
+                 "rho_R": rho_R, "gamma": gamma, "L": L}
+
+
+def selected_derivation(gains: Gains) -> Derivation:
+    return derive(composite_design() if gains.law == "composite" else paper_design())
+
+
+def check_gains(gains: Gains) -> list[str]:
+    """Each derived sign condition evaluated at the gains; returns one message
+    per violated condition, naming the key(s). a_k stay symbolic (positive)."""
+    errors = []
+    conds = list(selected_derivation(gains).conditions())
+    conds.append(("observer: L v_min > 0 for (27)-(29)", L * sp.Symbol("v_min", positive=True)))
+    values = {s: sp.nsimplify(getattr(gains, n)) for n, s in _GAIN_SYMBOLS.items()}
+    for label, cond in conds:
+        free = sorted(str(s) for s in sp.sympify(cond).free_symbols if str(s) in _GAIN_SYMBOLS)
+        val = sp.sympify(cond).subs(values)
+        if val.is_positive is not True:
+            keys = ", ".join(f"{_KEY[k]} = {getattr(gains, k)}" for k in free)
+            errors.append(f"{keys}: violates {sp.factor(cond)} > 0 ({label})")
+    return errors
+
+
+def gains_claims(gains: Gains, source: str) -> list[Claim]:
+    out = []
+    errs = check_gains(gains)
+    out.append(_fact("gains.sign_conditions", None, "design",
+                     f"the gains of {source} ({gains.law} law) satisfy the derived sign "
+                     "conditions", not errs, "; ".join(errs)))
+    Ts_sym, _, _, bound = observer.euler_contraction_bound()
+    vals = {L: gains.L, w: gains.omega_max}
+    worst = min(float(bound.subs({**vals, v: gains.v_min})),
+                float(bound.subs({**vals, v: gains.v_max})))
+    out.append(_fact("gains.sample_period", None, "design",
+                     f"T_s = {gains.Ts} s is below the Euler contraction bound of the "
+                     f"observer over v in [{gains.v_min}, {gains.v_max}], |omega| <= "
+                     f"{gains.omega_max}: {worst:.6g} s", gains.Ts < worst,
+                     f"T_s = {gains.Ts} >= {worst:.6g} ([sampling] Ts)"))
+    return out
+
+
+def theorem2_claim(plain: Derivation) -> Claim:
+    sets = {ref: invariant.largest_invariant_set(plain, ref) for ref in invariant.REFERENCES}
+    bad = [f"{ref}: {s.describe()}" for ref, s in sets.items() if not s.trivial]
+    return _fact("theorem2", "Theorem 2", "paper",
+                 "with (10), (15) and the update laws, e -> 0 (LaSalle: the largest invariant "
+                 "set in {V-dot = 0} is e = 0 with exact estimates)",
+                 not bad, "non-trivial invariant sets (e2 and estimates settle off zero): "
+                 + "; ".join(bad))
+
+
+@cache
+def _symbolic_claims():
+    plain = derive(paper_design())
+    comp = derive(composite_design())
+    claims = paper_claims(plain) + [theorem2_claim(plain)]
+    claims += design_claims(plain, "derived") + design_claims(comp, "composite")
+    claims += observer_claims()
+    return tuple(claims)
+
+
+def run_verification(gains: Gains, source: str = "gains") -> dict:
+    claims = list(_symbolic_claims()) + gains_claims(gains, source)
+    ok = all(c.holds for c in claims if c.origin == "design")
+    return {"ok": ok, "claims": [c.as_dict() for c in claims]}
+
+
+def update_law_text() -> dict[str, list[str]]:
+    out = {}
+    for label, design in (("derived", paper_design()), ("composite", composite_design())):
+        der = derive(design)
+        out[label] = [f"d(ahat_{s})/dt = {sp.factor(law)}"
+                      for s, law in zip("LR", der.laws, strict=True)]
+    return out
+
+
+def format_report(result: dict) -> str:
+    lines = []
+    for c in result["claims"]:
+        eq = c["paper_eq"] or "-"
+        mark = "holds" if c["holds"] else ("FAILS" if c["origin"] == "design" else "ERRATUM")
+        lines.append(f"{mark:8} {eq:10} {c['origin']:6} {c['id']}: {c['statement']}")
+        if not c["holds"]:
+            lines.append(f"{'':8}   residual: {c['residual']}")
+    lines.append("")
+    lines.append("Derived update laws (v, omega: commanded; epsilon_omega: gyro minus commanded "
+                 "omega):")
+    for label, laws in update_law_text().items():
+        for law in laws:
+            lines.append(f"  [{label}] {law}")
+    design = [c for c in result["claims"] if c["origin"] == "design"]
+    errata = [c for c in result["claims"] if c["origin"] == "paper" and not c["holds"]]
+    lines.append("")
+    lines.append(f"summary: {sum(c['holds'] for c in design)}/{len(design)} design claims hold; "
+                 f"{len(errata)} of {len(result['claims']) - len(design)} printed equations "
+                 f"disagree with the derivation (errata: "
+                 f"{', '.join(c['paper_eq'] for c in errata)}); "
+                 f"{'OK' if result['ok'] else 'DESIGN FAILS'}")
+    return "\n".join(lines)
+
