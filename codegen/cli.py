@@ -1,0 +1,35 @@
+"""`wmrslip generate`: write the embedded C into a folder, or check a folder
+is exactly what the design and gains generate."""
+
+import sys
+from pathlib import Path
+
+from design.config import load_gains
+
+from .render import differences, render_all, write
+
+
+def add_arguments(parser) -> None:
+    group = parser.add_mutually_exclusive_group(required=True)
+    group.add_argument("--out", type=Path, help="write the generated files into this folder")
+    group.add_argument("--check", type=Path, metavar="DIR",
+                       help="exit 1 if DIR differs from what would be generated")
+    parser.add_argument("--gains", type=Path, default=None,
+                        help="gains TOML for wmr_params_default (default: the paper's)")
+
+
+def run(args) -> int:
+    files = render_all(load_gains(args.gains))
+    if args.check is not None:
+        problems = differences(files, args.check)
+        for line in problems:
+            print(line, file=sys.stderr)
+        if problems:
+            print(f"{args.check}: {len(problems)} generated file(s) out of date; "
+                  "run `make generate`", file=sys.stderr)
+            return 1
+        print(f"{args.check}: {len(files)} files up to date")
+        return 0
+    write(files, args.out)
+    print(f"wrote {len(files)} files to {args.out}")
+    return 0

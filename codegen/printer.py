@@ -1,0 +1,87 @@
+"""C99 printer for the step expressions, in double or float.
+
+The float variant uses SymPy's type aliases (real -> float32), so literals get
+an `F` suffix and calls become `sqrtf`, `fabsf`, ... and the output compiles
+clean with -Wdouble-promotion. Beyond SymPy's printer:
+- symbols print through a name map (`p->k1`, `in->X`, `s->alpha`), so no
+  local can shadow a libm name such as `gamma`;
+- small integer powers are products, x**-1/2 is 1/sqrt(x) (no `pow` call);
+- Min/Max are ternaries with Python's `min`/`max` argument semantics (the
+  reference evaluation lambdifies to them), so C and Python agree bit for
+  bit even on NaN, and no libm call is made;
+- Piecewise is a one-line ternary chain: only the selected branch runs.
+"""
+
+import sympy as sp
+from sympy.codegen.ast import float32, real
+from sympy.printing.c import C99CodePrinter
+
+REALS = {"double": "double", "float": "float"}
+
+
+class StepPrinter(C99CodePrinter):
+    def __init__(self, real_type: str = "double", names: dict[str, str] | None = None):
+        settings = {"type_aliases": {real: float32}} if real_type == "float" else {}
+        super().__init__(settings)
+        self.real_type = real_type
+        self.names = dict(names or {})
+
+    def _print_Symbol(self, expr):
+        return self.names.get(expr.name, expr.name)
+
+    def _print_Pow(self, expr):
+        base, exp = expr.base, expr.exp
+        one = self._print(sp.Float(1.0))
+        if exp == sp.Rational(1, 2):
+            return f"{self._print_Function_name('sqrt')}({self._print(base)})"
+        if exp == -sp.Rational(1, 2):
+            return f"{one}/{self._print_Function_name('sqrt')}({self._print(base)})"
+        if exp.is_Integer and 0 < abs(int(exp)) <= 4:
+            b = self.parenthesize(base, sp.printing.precedence.PRECEDENCE["Mul"] + 1)
+            prod = "*".join([b] * abs(int(exp)))
+            return prod if exp > 0 else f"{one}/({prod})"
+        return super()._print_Pow(expr)
+
+    def _print_Function_name(self, name):
+        return name + ("f" if self.real_type == "float" else "")
+
+    def _minmax(self, args, op):
+        # Python's min(a, b) keeps a unless b < a; max keeps a unless b > a.
+        acc = self._print(args[0])
+        for arg in args[1:]:
+            b = self._print(arg)
+            acc = f"(({b}) {op} ({acc}) ? ({b}) : ({acc}))"
+        return acc
+
+    def _print_Min(self, expr):
+        return self._minmax(expr.args, "<")
+
+    def _print_Max(self, expr):
+        return self._minmax(expr.args, ">")
+
+    def _logic(self, args, op):
+        # Every operand parenthesised: no precedence puzzles, no -Wparentheses.
+        return f" {op} ".join(f"({self._print(a)})" for a in sorted(args, key=str))
+
+    def _print_And(self, expr):
+        return self._logic(expr.args, "&&")
+
+    def _print_Or(self, expr):
+        return self._logic(expr.args, "||")
+
+    def _print_Not(self, expr):
+        return f"!({self._print(expr.args[0])})"
+
+    def _print_Piecewise(self, expr):
+        if expr.args[-1].cond != sp.true:
+            raise ValueError("Piecewise without a default branch cannot be printed")
+        out = self._print(expr.args[-1].expr)
+        for e, c in reversed(expr.args[:-1]):
+            out = f"(({self._print(c)}) ? ({self._print(e)}) : ({out}))"
+        return out
+
+
+def printer(real_type: str, names: dict[str, str] | None = None) -> StepPrinter:
+    if real_type not in REALS:
+        raise ValueError(f"real type must be one of {sorted(REALS)}, got {real_type!r}")
+    return StepPrinter(real_type, names)

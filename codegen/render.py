@@ -1,0 +1,90 @@
+"""Render the templates into the files of `generated/` (in memory), write
+them, or compare them with a committed copy."""
+
+import difflib
+from pathlib import Path
+
+import jinja2
+
+from design.config import Gains
+
+from .build import STRICT_WARNINGS
+from .context import canonical_json, render_context, sha256_text
+
+TEMPLATES = Path(__file__).resolve().parent / "templates"
+
+# (template, output path, variant of the step or None)
+FILES = (
+    ("wmr.h.j2", "double/wmr.h", "double"),
+    ("wmr.c.j2", "double/wmr.c", "double"),
+    ("wmr.h.j2", "float/wmr.h", "float"),
+    ("wmr.c.j2", "float/wmr.c", "float"),
+    ("wmr_plant.h.j2", "wmr_plant.h", None),
+    ("wmr_plant.c.j2", "wmr_plant.c", None),
+    ("main.c.j2", "main.c", None),
+    ("Makefile.j2", "Makefile", None),
+    ("CMakeLists.txt.j2", "CMakeLists.txt", None),
+    ("gitignore.j2", ".gitignore", None),
+)
+
+# The paper's straight-line case (Section VI) for the example main.c.
+EXAMPLE = {"v_r": "0.5", "X0": "-2.0", "Y0": "-2.0", "heading_guess": "0.0",
+           "a_L": "1.5", "a_R": "2.0", "duration": "20.0", "print_every": "100"}
+
+
+def environment() -> jinja2.Environment:
+    return jinja2.Environment(loader=jinja2.FileSystemLoader(str(TEMPLATES)),
+                              undefined=jinja2.StrictUndefined, trim_blocks=True,
+                              lstrip_blocks=True, keep_trailing_newline=True,
+                              autoescape=False)
+
+
+def render_all(gains: Gains) -> dict[str, str]:
+    """{relative path: text} of every generated file, manifest.json included."""
+    ctx = render_context(gains)
+    ctx["example"] = EXAMPLE
+    ctx["warning_flags"] = " ".join(STRICT_WARNINGS)
+    env = environment()
+    files = {}
+    for template, path, variant in FILES:
+        data = dict(ctx, template=template)
+        if variant is not None:
+            data.update(ctx["variants"][variant])
+        files[path] = env.get_template(template).render(data)
+    manifest = {
+        "context": ctx,
+        "context_hash": sha256_text(canonical_json(ctx)),
+        "design_hash": ctx["design_hash"],
+        "gains_hash": ctx["gains_hash"],
+        "files": {p: sha256_text(t) for p, t in sorted(files.items())},
+        "templates": {t.name: sha256_text(t.read_text()) for t in sorted(TEMPLATES.glob("*.j2"))},
+    }
+    files["manifest.json"] = canonical_json(manifest)
+    return files
+
+
+def write(files: dict[str, str], out: Path) -> None:
+    for rel, text in sorted(files.items()):
+        path = out / rel
+        path.parent.mkdir(parents=True, exist_ok=True)
+        if not path.exists() or path.read_text() != text:
+            path.write_text(text)
+
+
+def differences(files: dict[str, str], out: Path) -> list[str]:
+    """One line per generated file that is missing or differs under `out`."""
+    problems = []
+    for rel, text in sorted(files.items()):
+        path = out / rel
+        if not path.is_file():
+            problems.append(f"missing: {rel}")
+            continue
+        old = path.read_text()
+        if old != text:
+            diff = list(difflib.unified_diff(old.splitlines(), text.splitlines(), lineterm="",
+                                             n=0))
+            changed = sum(1 for d in diff if d[:1] in "+-" and d[:3] not in ("+++", "---"))
+            first = next((d for d in diff if d.startswith(("-", "+"))
+                          and not d.startswith(("---", "+++"))), "")
+            problems.append(f"differs: {rel} ({changed} lines changed; first: {first[:80]})")
+    return problems
