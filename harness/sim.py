@@ -1,0 +1,155 @@
+"""The sampled closed loop: controller step, held wheel speeds, plant step.
+
+One sample k (t_k = k Ts), identically in the C loop (csrc/sim_loop.c) and
+in `run_python` (the design's Python evaluation):
+  1. the gyro reads the true omega of the previous period (0 before t = 0:
+     the robot starts at rest), plus noise;
+  2. the true slip a_L, a_R for [t_k, t_k + Ts): from the time arrays, or
+     from the sand patches at the robot's travelled distance at t_k;
+  3. the step gets X, Y (+ noise) and the reference at t_k, returns the
+     wheel speeds (15), held over the period (ZOH);
+  4. the plant moves by one RK4 step of (4) (`design.plant`).
+The run stops early, and says where, if the step returns an error status or
+the robot leaves `divergence_bound` metres around the reference: a diverging
+run is a result, not an exception.
+"""
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import sympy as sp
+
+from design.observer import observer_estimates
+from design.step import LAWS, OMEGA_SOURCES
+from design.symbols import L
+
+from .scenario import Scenario, noise_arrays, reference_arrays, sand_slip, slip_arrays
+
+# Columns the loop writes for each sample k (row k: the state at t_k, what the
+# step computed from it, and the true slip/velocities over [t_k, t_k + Ts)).
+# csrc/sim_loop.c writes the same columns in the same order (checked on load).
+TRACE_COLUMNS = (
+    "X", "Y", "theta", "distance", "X_meas", "Y_meas", "omega_gyro", "a_L", "a_R",
+    "omega_L", "omega_R", "v_cmd", "omega_cmd", "e1_hat", "e2_hat", "sin_e3_hat", "cos_e3_hat",
+    "cos_theta_hat", "sin_theta_hat", "a_hat_L", "a_hat_R", "prediction_error",
+    "v_true", "omega_true", "status",
+)
+COL = {n: i for i, n in enumerate(TRACE_COLUMNS)}
+# Step outputs copied into the trace: (trace column, step output).
+STEP_TO_TRACE = (("omega_L", "omega_L"), ("omega_R", "omega_R"), ("v_cmd", "v"),
+                 ("omega_cmd", "omega"), ("e1_hat", "e1"), ("e2_hat", "e2"),
+                 ("sin_e3_hat", "sin_e3"), ("cos_e3_hat", "cos_e3"),
+                 ("cos_theta_hat", "cos_theta_hat"), ("sin_theta_hat", "sin_theta_hat"),
+                 ("a_hat_L", "a_hat_L"), ("a_hat_R", "a_hat_R"),
+                 ("prediction_error", "prediction_error"))
+STOP_REASONS = {0: "completed", 1: "step error", 2: "left the divergence bound"}
+
+
+@dataclass
+class SimResult:
+    scenario: Scenario
+    ref: dict[str, np.ndarray]  # reference arrays on the full grid
+    trace: np.ndarray            # (n_valid, len(TRACE_COLUMNS))
+    stop_reason: int             # key of STOP_REASONS
+    stop_index: int              # first sample not completed (== samples if completed)
+    last_status: int             # the step's status at stop_index (or at the end)
+    wall_time: float = 0.0
+
+    @property
+    def completed(self) -> bool:
+        return self.stop_reason == 0
+
+    def col(self, name: str) -> np.ndarray:
+        if name in COL:
+            return self.trace[:, COL[name]]
+        return self.ref[name][: len(self.trace)]
+
+    @property
+    def t(self) -> np.ndarray:
+        return self.ref["t"][: len(self.trace)]
+
+
+def step_params(sc: Scenario) -> dict:
+    """The C step's parameter struct from the scenario's gains."""
+    g = sc.gains
+    p = {k: float(getattr(g, k)) for k in ("b", "r", "k1", "k2", "k3", "rho_L", "rho_R", "gamma",
+                                           "L", "a_min", "a_max", "wheel_limit", "Ts", "epsilon")}
+    p["law"] = LAWS[g.law]
+    p["omega_source"] = OMEGA_SOURCES[g.omega_source]
+    return p
+
+
+def initial_state(sc: Scenario) -> dict:
+    """Observer state from the heading guess: (23) solved for alpha, beta so
+    that zhat = (cos, sin) of the guess at the measured initial position."""
+    g = sc.heading_guess
+    X0, Y0 = sc.initial["X"], sc.initial["Y"]
+    zx, zy = (float(sp.sympify(z).subs(L, sc.gains.L)) for z in observer_estimates(0, 0, X0, Y0))
+    return {"a_hat_L": sc.initial["a_hat_L"], "a_hat_R": sc.initial["a_hat_R"],
+            "alpha": math.cos(g) - zx, "beta": math.sin(g) - zy,
+            "v_prev": 0.0, "omega_prev": 0.0}
+
+
+def loop_arrays(sc: Scenario) -> dict:
+    """Everything the loop reads, precomputed: reference, slip, noise."""
+    ref = reference_arrays(sc)
+    n = len(ref["t"])
+    slip = slip_arrays(sc, ref["t"])
+    return {"ref": ref, "slip": slip, "noise": noise_arrays(sc, n), "n": n}
+
+
+def _off_bound(sc, x, y, ref, k) -> bool:
+    d = math.hypot(x - ref["x_ref"][k], y - ref["y_ref"][k])
+    return not (d <= sc.run["divergence_bound"])  # also catches NaN
+
+
+def run_python(sc: Scenario, arrays: dict | None = None) -> SimResult:
+    """The loop with `design.evaluate` (slow; the crosscheck's reference)."""
+    from design.evaluate import compiled_plant, compiled_step
+
+    step, plant = compiled_step(), compiled_plant()
+    arrays = arrays or loop_arrays(sc)
+    n = arrays["n"]
+    # Plain Python floats: numpy scalars make every lambdified call slower.
+    ref = {k: v.tolist() for k, v in arrays["ref"].items()}
+    noise = {k: v.tolist() for k, v in arrays["noise"].items()}
+    slip = None if arrays["slip"] is None else [a.tolist() for a in arrays["slip"]]
+    params = step_params(sc)
+    pparams = {"b": sc.gains.b, "r": sc.gains.r, "h": sc.gains.Ts}
+    state = initial_state(sc)
+    x = {"X": sc.initial["X"], "Y": sc.initial["Y"], "theta": sc.initial["theta"],
+         "distance": 0.0}
+    trace = np.zeros((n, len(TRACE_COLUMNS)))
+    omega_true_prev = 0.0
+    reason, status, k = 0, 0, 0
+    for k in range(n):
+        if _off_bound(sc, x["X"], x["Y"], ref, k):
+            reason = 2
+            break
+        gyro = omega_true_prev + noise["gyro"][k]
+        aL, aR = (slip[0][k], slip[1][k]) if slip is not None else sand_slip(sc, x["distance"])
+        inputs = {"X": x["X"] + noise["X"][k], "Y": x["Y"] + noise["Y"][k],
+                  "x_ref": ref["x_ref"][k], "y_ref": ref["y_ref"][k],
+                  "cos_theta_ref": ref["cos_theta_ref"][k],
+                  "sin_theta_ref": ref["sin_theta_ref"][k],
+                  "v_ref": ref["v_ref"][k], "omega_ref": ref["omega_ref"][k], "omega_gyro": gyro}
+        status, out, state = step(inputs, state, params)
+        row = trace[k]
+        for c in ("X", "Y", "theta", "distance"):
+            row[COL[c]] = x[c]
+        row[COL["X_meas"]], row[COL["Y_meas"]] = inputs["X"], inputs["Y"]
+        row[COL["omega_gyro"]], row[COL["a_L"]], row[COL["a_R"]] = gyro, aL, aR
+        for c, o in STEP_TO_TRACE:
+            row[COL[c]] = out[o]
+        row[COL["status"]] = status
+        if status < 0:
+            reason = 1
+            break
+        _, y, x = plant({"omega_L": out["omega_L"], "omega_R": out["omega_R"],
+                         "a_L": aL, "a_R": aR}, x, pparams)
+        row[COL["v_true"]], row[COL["omega_true"]] = y["v"], y["omega"]
+        omega_true_prev = y["omega"]
+    else:
+        k = n
+    return SimResult(sc, arrays["ref"], trace[:k], reason, k, int(status))
