@@ -126,7 +126,7 @@ def compute(res, spec: SettleSpec = SettleSpec()) -> dict:
             "a_R": float(res.col("a_hat_R")[-1] - a_R[-1])},
     })
     switches = []
-    bounds = [*sw, n]
+    bounds = [0, *sw, n]  # segment 0: from the start to the first switch
     est = np.vstack([res.col("a_hat_L"), res.col("a_hat_R")])
     true = np.vstack([a_L, a_R])
     for i, j in zip(bounds[:-1], bounds[1:], strict=True):

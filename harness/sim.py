@@ -14,6 +14,7 @@ the robot leaves `divergence_bound` metres around the reference: a diverging
 run is a result, not an exception.
 """
 
+import ctypes
 import math
 from dataclasses import dataclass
 
@@ -43,6 +44,8 @@ STEP_TO_TRACE = (("omega_L", "omega_L"), ("omega_R", "omega_R"), ("v_cmd", "v"),
                  ("cos_theta_hat", "cos_theta_hat"), ("sin_theta_hat", "sin_theta_hat"),
                  ("a_hat_L", "a_hat_L"), ("a_hat_R", "a_hat_R"),
                  ("prediction_error", "prediction_error"))
+# Reference columns passed to the C loop, in sim_loop.c's R_* order.
+REF_COLUMNS = ("x_ref", "y_ref", "cos_theta_ref", "sin_theta_ref", "v_ref", "omega_ref")
 STOP_REASONS = {0: "completed", 1: "step error", 2: "left the divergence bound"}
 
 
@@ -153,3 +156,35 @@ def run_python(sc: Scenario, arrays: dict | None = None) -> SimResult:
     else:
         k = n
     return SimResult(sc, arrays["ref"], trace[:k], reason, k, int(status))
+
+
+def run_c(sc: Scenario, real: str = "double", arrays: dict | None = None) -> SimResult:
+    """The loop in C (csrc/sim_loop.c) with the generated step: the fast path."""
+    from . import clib
+
+    lib = clib.load(real)
+    if lib.wmr_sim_columns() != len(TRACE_COLUMNS):
+        raise RuntimeError("csrc/sim_loop.c and TRACE_COLUMNS disagree")
+    arrays = arrays or loop_arrays(sc)
+    ref, slip, noise, n = arrays["ref"], arrays["slip"], arrays["noise"], arrays["n"]
+    P = clib.params_struct(real)(**step_params(sc))
+    st = initial_state(sc)
+    setup = clib.SimSetup(X0=sc.initial["X"], Y0=sc.initial["Y"], theta0=sc.initial["theta"],
+                          a_hat_L0=st["a_hat_L"], a_hat_R0=st["a_hat_R"], alpha0=st["alpha"],
+                          beta0=st["beta"], divergence_bound=sc.run["divergence_bound"],
+                          slip_by_position=int(slip is None))
+    if slip is None:
+        s = sc.slip
+        setup.sand_spacing, setup.sand_length, setup.sand_offset = (
+            s["spacing"], s["length"], s["offset"])
+        setup.sand_a_L, setup.sand_a_R = s["a_L"], s["a_R"]
+        slip = (np.ones(n), np.ones(n))
+    R = np.ascontiguousarray(np.column_stack([ref[c] for c in REF_COLUMNS]))
+    N = np.ascontiguousarray(np.column_stack([noise["X"], noise["Y"], noise["gyro"]]))
+    trace = np.zeros((n, len(TRACE_COLUMNS)))
+    stop, status = ctypes.c_int64(0), ctypes.c_int32(0)
+    reason = lib.wmr_sim_run(ctypes.byref(P), ctypes.byref(setup), n, R,
+                             np.ascontiguousarray(slip[0], dtype=float),
+                             np.ascontiguousarray(slip[1], dtype=float), N, trace,
+                             ctypes.byref(stop), ctypes.byref(status))
+    return SimResult(sc, ref, trace[: stop.value], int(reason), int(stop.value), int(status.value))

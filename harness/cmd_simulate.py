@@ -1,0 +1,149 @@
+"""`wmrslip simulate SCENARIO`: one closed-loop run with the C step in the
+loop, its metrics, plots, trace, and the comparison table of laws x omega
+sources (a diverging combination is a row saying so, not an exception)."""
+
+import argparse
+import csv
+import json
+import time
+from pathlib import Path
+
+from design.step import LAWS, OMEGA_SOURCES
+
+from . import metrics
+from .scenario import load_scenario
+from .sim import STOP_REASONS, run_c
+
+# Comparison rows: (label, law); each with both omega sources.
+COMPARISON_LAWS = (("derived adaptive law", "derived"),
+                   ("paper's (20) as printed", "paper_printed"),
+                   ("non-adaptive (10), estimates fixed", "fixed"),
+                   ("composite (issue 5)", "composite"))
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scenario", help="scenario TOML file")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--out", type=Path, help="write the PNG figures into this folder")
+    p.add_argument("--trace", type=Path, help="write the time series to this CSV file")
+    p.add_argument("--law", choices=tuple(LAWS), help="override the scenario's law")
+    p.add_argument("--omega-source", choices=tuple(OMEGA_SOURCES),
+                   help="override the observer's omega source")
+    p.add_argument("--real", choices=("double", "float"), default="double")
+    p.add_argument("--no-compare", action="store_true", help="skip the comparison table")
+
+
+def run_summary(res) -> dict:
+    sc = res.scenario
+    return {"completed": res.completed, "stop_reason": STOP_REASONS[res.stop_reason],
+            "stop_time": None if res.completed else res.stop_index * sc.gains.Ts,
+            "last_status": res.last_status, "wall_time_s": res.wall_time}
+
+
+def timed_run(sc, real="double"):
+    t0 = time.perf_counter()
+    res = run_c(sc, real)
+    res.wall_time = time.perf_counter() - t0
+    return res
+
+
+def comparison(sc, real="double") -> list[dict]:
+    rows = []
+    for label, law in COMPARISON_LAWS:
+        for src in OMEGA_SOURCES:
+            res = timed_run(sc.with_run(law=law, omega_source=src), real)
+            m = metrics.compute(res)
+            fe = m.get("final_errors", {})
+            fa = m.get("final_estimate_errors", {})
+            rows.append({"label": label, "law": law, "omega_source": src,
+                         "verdict": metrics.verdict(res, m), "completed": res.completed,
+                         "rms_over_run": m.get("rms_over_run"),
+                         "settling_time": m.get("settling_time"),
+                         "error_norm_final": m.get("error_norm_final"),
+                         "final_e2": fe.get("e2"), "final_estimate_error_L": fa.get("a_L"),
+                         "final_estimate_error_R": fa.get("a_R")})
+    return rows
+
+
+def _fmt(x, spec=".4g"):
+    return "-" if x is None else format(x, spec)
+
+
+def comparison_markdown(rows) -> str:
+    lines = ["| law | observer omega | result | RMS ||e|| | t_s (s) | final ||e|| | final e2 (m) "
+             "| final ahat_L - a_L | final ahat_R - a_R |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['label']} | {r['omega_source']} | {r['verdict']} | "
+                     f"{_fmt(r['rms_over_run'])} | {_fmt(r['settling_time'])} | "
+                     f"{_fmt(r['error_norm_final'])} | {_fmt(r['final_e2'])} | "
+                     f"{_fmt(r['final_estimate_error_L'])} | {_fmt(r['final_estimate_error_R'])} |")
+    return "\n".join(lines)
+
+
+TRACE_CSV_COLUMNS = ("t", "X", "Y", "theta", "x_ref", "y_ref", "theta_ref", "cos_theta_hat",
+                     "sin_theta_hat", "a_hat_L", "a_hat_R", "a_L", "a_R", "omega_L", "omega_R",
+                     "e1", "e2", "e3", "e1_hat", "e2_hat", "sin_e3_hat", "status")
+
+
+def write_trace(res, path: Path) -> None:
+    """The time series with a header row; e1..e3 are (8) with the true pose."""
+    e = metrics.tracking_errors(res.col("x_ref"), res.col("y_ref"), res.col("theta_ref"),
+                                res.col("X"), res.col("Y"), res.col("theta"))
+    cols = {"t": res.t, "e1": e[0], "e2": e[1], "e3": e[2]}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(TRACE_CSV_COLUMNS)
+        data = [cols[c] if c in cols else res.col(c) for c in TRACE_CSV_COLUMNS]
+        for row in zip(*data, strict=True):
+            w.writerow([f"{x:.10g}" for x in row])
+
+
+def simulate(path, law=None, omega_source=None, real="double", out=None, compare=True) -> dict:
+    sc = load_scenario(path)
+    changes = {k: v for k, v in (("law", law), ("omega_source", omega_source)) if v}
+    if changes:
+        sc = sc.with_run(**changes)
+    res = timed_run(sc, real)
+    m = metrics.compute(res)
+    doc = {"scenario": sc.name, "source": sc.source, "law": sc.gains.law,
+           "omega_source": sc.gains.omega_source, "real": real, "Ts": sc.gains.Ts,
+           "duration": sc.run["duration"], "wheel_limit": sc.gains.wheel_limit,
+           "heading_guess": sc.heading_guess, "run": run_summary(res),
+           "verdict": metrics.verdict(res, m), "metrics": m,
+           "comparison": comparison(sc, real) if compare else [], "plots": []}
+    if out is not None:
+        from .plots import run_figure
+        p = run_figure(res, Path(out) / f"{sc.name}.png",
+                       f"{sc.name}: law {sc.gains.law}, observer omega {sc.gains.omega_source}")
+        doc["plots"].append(str(p))
+    return doc | {"_result": res}
+
+
+def run(args) -> int:
+    doc = simulate(args.scenario, args.law, args.omega_source, args.real, args.out,
+                   not args.no_compare)
+    res = doc.pop("_result")
+    if args.trace:
+        write_trace(res, args.trace)
+    if args.json:
+        print(json.dumps(doc, indent=2))
+        return 0
+    m = doc["metrics"]
+    print(f"{doc['scenario']}: law {doc['law']}, observer omega {doc['omega_source']}, "
+          f"{doc['verdict']} ({doc['run']['wall_time_s']:.3f} s wall)")
+    print(f"  RMS ||e|| over run {_fmt(m.get('rms_over_run'))}, t_s {_fmt(m.get('settling_time'))}"
+          f" s, final ||e|| {_fmt(m.get('error_norm_final'))}")
+    if "wheel" in m:
+        print(f"  peak wheel speed {m['wheel']['peak']:.3f} rad/s, at limit "
+              f"{m['wheel']['time_at_limit']:.3f} s; heading error final "
+              f"{m['heading_error']['final']:.2e} rad")
+    for s in m.get("switches", [])[1:]:
+        print(f"  switch t={s['time']:.3f} s: peak ||e|| {s['peak_error_norm']:.4f}, estimates "
+              f"within 2 % after {_fmt(s['estimate_reentry_delay'])} s")
+    if doc["comparison"]:
+        print(comparison_markdown(doc["comparison"]))
+    for p in doc["plots"]:
+        print(f"  figure: {p}")
+    return 0

@@ -1,0 +1,87 @@
+"""Figures (matplotlib, Agg, PNG): the panels of the paper's Fig. 4 and 5."""
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from . import metrics  # noqa: E402
+
+
+def run_figure(res, path: Path, title: str = "") -> Path:
+    """(a) path vs reference, (b) e1..e3, (c), (d) estimates vs true a_L, a_R,
+    (e) wheel speeds, (f) heading-estimate error."""
+    t = res.t
+    e1, e2, e3 = metrics.tracking_errors(res.col("x_ref"), res.col("y_ref"), res.col("theta_ref"),
+                                         res.col("X"), res.col("Y"), res.col("theta"))
+    fig, ax = plt.subplots(3, 2, figsize=(11, 10))
+    a = ax[0, 0]
+    a.plot(res.ref["x_ref"], res.ref["y_ref"], "k--", lw=1, label="reference")
+    a.plot(res.col("X"), res.col("Y"), "b", lw=1, label="robot")
+    a.set(xlabel="X (m)", ylabel="Y (m)", title="(a) path", aspect="equal")
+    a.legend(fontsize=8)
+    a = ax[0, 1]
+    for y, lab in ((e1, "e1 (m)"), (e2, "e2 (m)"), (e3, "e3 (rad)")):
+        a.plot(t, y, lw=1, label=lab)
+    a.set(xlabel="t (s)", title="(b) tracking errors (true pose)")
+    a.legend(fontsize=8)
+    for a, side in ((ax[1, 0], "L"), (ax[1, 1], "R")):
+        a.plot(t, res.col(f"a_{side}"), "k--", lw=1, label=f"a_{side} true")
+        a.plot(t, res.col(f"a_hat_{side}"), "r", lw=1, label=f"a_{side} estimate")
+        a.set(xlabel="t (s)", title=f"({'c' if side == 'L' else 'd'}) slip parameter a_{side}")
+        a.legend(fontsize=8)
+    a = ax[2, 0]
+    a.plot(t, res.col("omega_L"), lw=1, label="omega_L")
+    a.plot(t, res.col("omega_R"), lw=1, label="omega_R")
+    lim = res.scenario.gains.wheel_limit
+    if lim > 0:
+        a.axhline(lim, color="k", ls=":", lw=1)
+        a.axhline(-lim, color="k", ls=":", lw=1)
+    a.set(xlabel="t (s)", ylabel="rad/s", title="(e) wheel speeds")
+    a.legend(fontsize=8)
+    a = ax[2, 1]
+    he = metrics.wrap(np.arctan2(res.col("sin_theta_hat"), res.col("cos_theta_hat"))
+                      - res.col("theta"))
+    a.plot(t, he, lw=1)
+    a.set(xlabel="t (s)", ylabel="rad", title="(f) heading-estimate error")
+    for a in ax.flat:
+        a.grid(alpha=0.3)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+def compare_figure(runs: dict, path: Path, title: str = "") -> Path:
+    """e2 and slip-estimate errors of several runs (label -> SimResult), log scale."""
+    fig, ax = plt.subplots(1, 2, figsize=(11, 4))
+    for label, res in runs.items():
+        t = res.t
+        _, e2, _ = metrics.tracking_errors(res.col("x_ref"), res.col("y_ref"),
+                                           res.col("theta_ref"), res.col("X"), res.col("Y"),
+                                           res.col("theta"))
+        est = np.maximum(np.abs(res.col("a_hat_L") - res.col("a_L")),
+                         np.abs(res.col("a_hat_R") - res.col("a_R")))
+        ax[0].semilogy(t, np.abs(e2) + 1e-12, lw=1, label=label)
+        ax[1].semilogy(t, est + 1e-12, lw=1, label=label)
+    ax[0].set(xlabel="t (s)", title="|e2| (m)")
+    ax[1].set(xlabel="t (s)", title="max_k |ahat_k - a_k|")
+    for a in ax:
+        a.axhline(1e-3, color="k", ls=":", lw=1)
+        a.grid(alpha=0.3)
+        a.legend(fontsize=8)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
