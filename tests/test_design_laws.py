@@ -1,0 +1,100 @@
+"""The update-law derivation reacts to the design: wrong laws are caught, a
+changed control law changes the certificate, the composite law adds -gamma eps^2."""
+
+import sympy as sp
+
+from design import invariant
+from design.algebra import canonical, is_zero
+from design.control import (
+    composite_design,
+    derive,
+    paper_design,
+    prediction_error,
+    vdot_under_laws,
+)
+from design.paper import eq21, update_law_20
+from design.symbols import a_L, a_R, a_til_L, a_til_R, b, e1, e3, gamma, k1, k2, k3, v, w
+
+
+def test_derived_laws_give_exact_certificate():
+    der = derive(paper_design())
+    vdot = vdot_under_laws(der.design, der.laws)
+    assert is_zero(vdot - eq21())
+    # Hand derivation: dahat_L = rho_L (v/2 - b w/4) (e1 - 2 sin e3/(b k2)), etc.
+    rho_L, rho_R = der.design.gains[3], der.design.gains[4]
+    by_hand_L = rho_L * (v / 2 - b * w / 4) * (e1 - 2 * sp.sin(e3) / (b * k2))
+    by_hand_R = rho_R * (v / 2 + b * w / 4) * (e1 + 2 * sp.sin(e3) / (b * k2))
+    assert is_zero(der.laws[0] - by_hand_L) and is_zero(der.laws[1] - by_hand_R)
+
+
+def test_sign_flipped_law_is_detected():
+    der = derive(paper_design())
+    flipped = (-der.laws[0], der.laws[1])
+    res = canonical(vdot_under_laws(der.design, flipped) - eq21())
+    assert res != 0
+    assert res.has(a_til_L) and not res.has(a_til_R)
+
+
+def test_printed_law_20_fails_with_nonzero_residual():
+    der = derive(paper_design())
+    res = canonical(vdot_under_laws(der.design, update_law_20()) - eq21())
+    assert res != 0 and res.has(sp.Symbol("e2", real=True))
+
+
+def test_dropping_k3_changes_the_certificate():
+    full = derive(paper_design())
+    no_k3 = derive(paper_design(with_k3=False))
+    coeffs = {label: c for label, c, _ in no_k3.certificate.terms}
+    assert no_k3.certificate.found
+    assert coeffs["e1"] == k1
+    assert coeffs["sin(e3)"] == 0
+    assert {label: c for label, c, _ in full.certificate.terms}["sin(e3)"] == k3 / k2
+    assert is_zero(vdot_under_laws(no_k3.design, no_k3.laws) + k1 * e1**2)
+    # The laws themselves do not depend on k3: it only enters the nominal part.
+    assert all(is_zero(a - c) for a, c in zip(full.laws, no_k3.laws, strict=True))
+
+
+def test_composite_certificate_adds_minus_gamma_eps_squared():
+    der = derive(composite_design())
+    eps = prediction_error()
+    target = eq21() - gamma * eps**2
+    assert is_zero(vdot_under_laws(der.design, der.laws) - target)
+    # eps is linear in the estimation errors and vanishes with them.
+    assert is_zero(eps.subs({a_til_L: 0, a_til_R: 0}))
+    assert sp.Poly(eps, a_til_L, a_til_R).total_degree() == 1
+
+
+def test_composite_invariant_set_trivial_where_paper_law_is_not():
+    plain, comp = derive(paper_design()), derive(composite_design())
+    for ref in ("straight", "circle"):
+        assert not invariant.largest_invariant_set(plain, ref).trivial
+        assert invariant.largest_invariant_set(plain, ref).equilibria
+        assert invariant.largest_invariant_set(comp, ref).trivial
+
+
+def test_paper_law_equilibrium_family_is_an_equilibrium_numerically():
+    """Independent check of the LaSalle family: at e1 = e3 = 0, e2 = 0.1 and the
+    family's estimates, the closed-loop vector field vanishes numerically."""
+    from design.control import closed_loop_vector_field
+    from design.symbols import v_r, w_r
+    plain = derive(paper_design())
+    inv = invariant.largest_invariant_set(plain, "circle")
+    (sol,) = inv.solutions
+    vals = {b: 0.5, k1: 2.0, k2: 6.0, k3: 3.0, a_L: 1.5, a_R: 2.0,
+            sp.Symbol("v_r", positive=True): 0.5, w_r: 0.25, sp.Symbol("e2", real=True): 0.1}
+    point = {k: float(sp.sympify(x).subs(vals)) for k, x in sol.items()}
+    field = closed_loop_vector_field(plain.design, plain.laws)
+    for f in field.values():
+        num = f.subs(v_r, sp.Symbol("v_r", positive=True)).subs(point).subs(vals)
+        num = num.subs(plain.design.gains[3], 20.0).subs(plain.design.gains[4], 20.0)
+        assert abs(float(num)) < 1e-12
+
+
+def test_regressor_conditions_for_composite():
+    det = invariant.degeneracy_conditions(derive(composite_design()))
+    v_r = sp.Symbol("v_r", positive=True)
+    w_r = sp.Symbol("omega_r", real=True)
+    assert det.subs(v_r, 0) == 0 or det.subs(sp.Symbol("v_r", real=True), 0) == 0
+    assert sp.simplify(det.subs(w_r, 2 * v_r / b)) == 0
+    assert sp.simplify(det.subs(w_r, -2 * v_r / b)) == 0
+    assert sp.simplify(det.subs({w_r: 0.25, v_r: 0.5, b: 0.5})) != 0
