@@ -77,7 +77,7 @@ def _convert(e, conv, symbols):
         out = conv(e.args[-1].expr) if e.args[-1].cond == sp.true else ca.SX(float("nan"))
         pieces = e.args[:-1] if e.args[-1].cond == sp.true else e.args
         for val, cond in reversed(pieces):
-            out = ca.if_else(conv(cond), conv(val), out, True)
+            out = ca.if_else(conv(cond), conv(val), out)
         return out
     for cls, rel in _RELATIONS.items():
         if isinstance(e, cls):

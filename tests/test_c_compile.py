@@ -1,0 +1,73 @@
+"""gcc and clang compile every generated .c with the strict warning set; the
+step's objects need only libm and hold no writable data."""
+
+import shutil
+import subprocess
+from functools import cache
+from pathlib import Path
+
+import pytest
+
+from codegen.build import STRICT_WARNINGS
+
+GENERATED = Path(__file__).resolve().parent.parent / "generated"
+FLAGS = ["-std=c99", "-O2", *STRICT_WARNINGS]
+# (source, include dirs): the example is compiled against both variants.
+UNITS = [("double/wmr.c", ["double"]), ("float/wmr.c", ["float"]), ("wmr_plant.c", ["."]),
+         ("main.c", ["double", "."]), ("main.c", ["float", "."])]
+COMPILERS = [pytest.param(cc, marks=pytest.mark.skipif(shutil.which(cc) is None,
+                                                        reason=f"{cc} not installed"))
+             for cc in ("gcc", "clang")]
+
+
+def compile_unit(cc, src, includes, obj):
+    cmd = [cc, *FLAGS, *(f"-I{GENERATED / i}" for i in includes), "-c", str(GENERATED / src),
+           "-o", str(obj)]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stderr == ""
+
+
+@cache
+def libm_symbols() -> frozenset:
+    path = subprocess.run(["gcc", "-print-file-name=libm.so.6"], capture_output=True,
+                          text=True).stdout.strip()
+    out = subprocess.run(["nm", "-D", "--defined-only", path], capture_output=True,
+                         text=True, check=True).stdout
+    return frozenset(line.split()[-1].split("@")[0] for line in out.splitlines() if line)
+
+
+@pytest.mark.parametrize("cc", COMPILERS)
+@pytest.mark.parametrize("src,includes", UNITS, ids=[f"{s}-{i[0]}" for s, i in UNITS])
+def test_compiles_clean(cc, src, includes, tmp_path):
+    compile_unit(cc, src, includes, tmp_path / "x.o")
+
+
+@pytest.mark.parametrize("cc", COMPILERS)
+@pytest.mark.parametrize("src,includes", UNITS[:3], ids=[s for s, _ in UNITS[:3]])
+def test_only_libm_and_no_writable_data(cc, src, includes, tmp_path):
+    obj = tmp_path / "x.o"
+    compile_unit(cc, src, includes, obj)
+    rows = [line.split() for line in subprocess.run(
+        ["nm", str(obj)], capture_output=True, text=True, check=True).stdout.splitlines()]
+    undefined = {r[1] for r in rows if len(r) == 2 and r[0] == "U"}
+    assert undefined, "expected at least sqrt/cos from libm"
+    assert undefined <= libm_symbols(), undefined - libm_symbols()
+    writable = [r for r in rows if len(r) == 3 and r[1] in "DdBbCGgSsVv"]
+    assert not writable, writable
+    exported = {r[2] for r in rows if len(r) == 3 and r[1] == "T"}
+    assert all(name.startswith("wmr_") for name in exported), exported
+
+
+def test_example_builds_and_runs(tmp_path):
+    out = tmp_path / "gen"
+    shutil.copytree(GENERATED, out, ignore=shutil.ignore_patterns("example_*"))
+    subprocess.run(["make", "-s", "-C", str(out)], check=True, capture_output=True)
+    for variant in ("double", "float"):
+        csv = subprocess.run([str(out / f"example_{variant}")], capture_output=True, text=True,
+                             check=True).stdout.splitlines()
+        header = csv[0].split(",")
+        last = dict(zip(header, map(float, csv[-1].split(",")), strict=True))
+        # The paper's straight line: after 20 s the robot tracks the reference.
+        assert abs(last["X"] - last["X_r"]) < 0.2 and abs(last["Y"] - last["Y_r"]) < 0.2
+        assert len(csv) == 202
