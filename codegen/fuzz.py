@@ -1,0 +1,63 @@
+"""`make fuzz`: a bounded libFuzzer run of the generated wmr_step (double and
+float) under AddressSanitizer + UndefinedBehaviorSanitizer (any UB aborts).
+The target, codegen/fuzz_target.c, states the contract it checks."""
+
+import argparse
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+from .build import CACHE, GENERATED, cache_key
+
+TARGET = Path(__file__).resolve().parent / "fuzz_target.c"
+FLAGS = ("-std=c99", "-g", "-O1", "-fsanitize=fuzzer,address,undefined",
+         "-fno-sanitize-recover=all", "-fsanitize=float-cast-overflow")
+
+
+def build(real: str, cc: str = "clang", generated: Path = GENERATED) -> Path:
+    sources = [TARGET, generated / real / "wmr.c"]
+    key = cache_key(sources, [generated / real], cc, FLAGS)
+    exe = CACHE / key / f"wmr_fuzz_{real}"
+    if not exe.is_file():
+        exe.parent.mkdir(parents=True, exist_ok=True)
+        subprocess.run([cc, *FLAGS, f"-I{generated / real}", "-o", str(exe),
+                        *map(str, sources), "-lm"], check=True)
+    return exe
+
+
+def run(real: str, runs: int, max_time: int, seed: int = 1, generated: Path = GENERATED) -> int:
+    """Executions run; raises CalledProcessError on a crash or contract failure."""
+    exe = build(real, generated=generated)
+    cmd = [str(exe), f"-runs={runs}", f"-max_total_time={max_time}", f"-seed={seed}",
+           "-max_len=512", "-print_final_stats=1"]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    if proc.returncode != 0:
+        sys.stderr.write(proc.stderr[-4000:])
+        raise subprocess.CalledProcessError(proc.returncode, cmd)
+    m = re.search(r"stat::number_of_executed_units:\s*(\d+)", proc.stderr)
+    return int(m.group(1)) if m else -1
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m codegen.fuzz", description=__doc__)
+    ap.add_argument("--runs", type=int, default=500_000)
+    ap.add_argument("--max-time", type=int, default=60, help="seconds per variant")
+    ap.add_argument("--real", choices=("double", "float"), action="append")
+    args = ap.parse_args(argv)
+    if shutil.which("clang") is None:
+        print("fuzz: skipped, clang (with libFuzzer) is not installed")
+        return 0
+    for real in args.real or ["double", "float"]:
+        try:
+            n = run(real, args.runs, args.max_time)
+        except subprocess.CalledProcessError:
+            print(f"fuzz {real}: FAILED (see the sanitizer report above)")
+            return 1
+        print(f"fuzz {real}: executions={n} crashes=0 (ASan+UBSan, contract checks)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
