@@ -1,0 +1,109 @@
+"""The harness: C loop vs Python loop, convergence to the continuous loop,
+divergence as a result, figures, the CLI's JSON, issue 5's closed loop."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from harness import cli, cmd_crosscheck, metrics
+from harness.cmd_simulate import simulate
+from harness.scenario import load_scenario
+from harness.sim import run_c, run_python
+
+SCEN = Path(__file__).resolve().parent.parent / "scenarios"
+
+
+def _sc(name, **run):
+    sc = load_scenario(SCEN / f"{name}.toml")
+    return sc.with_run(**run) if run else sc
+
+
+@pytest.mark.parametrize("name", ["paper_line", "paper_s_curve"])
+def test_c_loop_matches_python_loop(name):
+    r = cmd_crosscheck.c_vs_python(_sc(name, duration=2.0))
+    assert r["ok"] and r["max_trajectory_diff"] <= 1e-9, r
+
+
+def test_float_close_to_double():
+    r = cmd_crosscheck.float_vs_double(_sc("paper_circle", duration=5.0, law="composite"))
+    assert r["ok"] and r["max_diff"] < 1e-3, r
+
+
+def test_sampled_loop_converges_to_continuous_loop():
+    r = cmd_crosscheck.convergence(_sc("paper_line"), 3.0)
+    errs = r["errors"]
+    assert all(a > b for a, b in zip(errs, errs[1:], strict=False)), errs
+    assert 0.8 <= r["observed_order"] <= 1.3 and r["ok"], r
+
+
+def test_plant_against_cvodes():
+    assert cmd_crosscheck.plant_check(cases=10)["ok"]
+
+
+def test_diverging_run_is_a_result():
+    # The paper's (20) as printed on the circle leaves the 50 m bound (see report).
+    doc = simulate(SCEN / "paper_circle.toml", law="paper_printed", compare=False)
+    assert doc["run"]["completed"] is False
+    assert doc["run"]["stop_reason"] == "left the divergence bound"
+    assert doc["verdict"].startswith("diverged")
+    json.dumps({k: v for k, v in doc.items() if k != "_result"})
+
+
+def test_step_error_stops_the_run():
+    # A zero heading guess norm is impossible; force the observer guard instead:
+    # epsilon larger than |zhat| = 1 makes the very first step fail (ERR_OBSERVER).
+    sc = _sc("paper_line", duration=1.0).with_gains(epsilon=2.0)
+    for res in (run_c(sc), run_python(sc)):
+        assert res.stop_reason == 1 and res.stop_index == 0 and res.last_status == -4
+
+
+def test_figures_are_png(tmp_path):
+    doc = simulate(SCEN / "paper_line.toml", out=tmp_path, compare=False)
+    (png,) = doc["plots"]
+    data = Path(png).read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000
+
+
+def test_cli_simulate_json_and_trace(tmp_path, capsys):
+    trace = tmp_path / "t.csv"
+    assert cli.main(["simulate", str(SCEN / "paper_s_curve.toml"), "--json",
+                     "--trace", str(trace)]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["scenario"] == "paper_s_curve" and len(doc["comparison"]) == 8
+    assert {"rms_over_run", "settling_time", "wheel", "heading_error", "switches"} <= set(
+        doc["metrics"])
+    assert doc["metrics"]["wheel"]["peak"] <= 30.0 + 1e-9  # the 30 rad/s limit holds
+    lines = trace.read_text().splitlines()
+    assert lines[0].startswith("t,X,Y,theta") and len(lines) == 100_001
+
+
+def test_cli_bad_scenario_exits_2(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text((SCEN / "paper_line.toml").read_text().replace("duration = 100.0",
+                                                                  "duration = -1.0"))
+    assert cli.main(["simulate", str(bad)]) == 2
+    assert "duration" in capsys.readouterr().err
+
+
+def _offsets(res):
+    _, e2, _ = metrics.tracking_errors(res.col("x_ref"), res.col("y_ref"), res.col("theta_ref"),
+                                       res.col("X"), res.col("Y"), res.col("theta"))
+    est = np.maximum(np.abs(res.col("a_hat_L") - res.col("a_L")),
+                     np.abs(res.col("a_hat_R") - res.col("a_R")))
+    return np.abs(e2), est
+
+
+def test_issue5_composite_removes_the_offset():
+    """On a curved reference the composite law's e2 and estimation errors fall
+    below 1e-3 within the scenario; the derived (paper) law keeps an offset."""
+    sc = _sc("circle_constant_slip")
+    comp = run_c(sc.with_run(law="composite"))
+    plain = run_c(sc.with_run(law="derived"))
+    assert comp.completed and plain.completed
+    e2, est = _offsets(comp)
+    tail = comp.t >= 30.0
+    assert np.max(e2[tail]) < 1e-3 and np.max(est[tail]) < 1e-3
+    e2p, estp = _offsets(plain)
+    assert np.mean(e2p[tail]) > 1e-2 and np.min(estp[tail]) > 0.1
