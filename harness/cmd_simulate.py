@@ -70,7 +70,7 @@ def _fmt(x, spec=".4g"):
 
 
 def comparison_markdown(rows) -> str:
-    lines = ["| law | observer omega | result | RMS ||e|| | t_s (s) | final ||e|| | final e2 (m) "
+    lines = ["| law | observer omega | result | RMS ‖e‖ | t_s (s) | final ‖e‖ | final e2 (m) "
              "| final ahat_L - a_L | final ahat_R - a_R |",
              "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:

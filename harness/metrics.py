@@ -146,12 +146,15 @@ def compute(res, spec: SettleSpec = SettleSpec()) -> dict:
     return out
 
 
-def verdict(res, m: dict) -> str:
-    """Plain label for the comparison tables."""
+def verdict(res, m: dict, bounded: float = 0.05) -> str:
+    """Plain label for the comparison tables: diverged (stopped early);
+    converged (t_s exists and the final ||e|| <= `bounded`); converged, then
+    lost; bounded but not settled within the settling window; never converged."""
     if not res.completed:
         return f"diverged at t = {res.stop_index * res.scenario.gains.Ts:.3f} s"
-    if m["settling_time"] is None:
-        return "never converged"
-    if m["error_norm_final"] > 0.05:
-        return "converged, then lost (final ||e|| > 0.05)"
-    return "converged"
+    final_ok = m["error_norm_final"] <= bounded
+    if m["settling_time"] is not None:
+        return "converged" if final_ok else f"converged, then lost (final ‖e‖ > {bounded:g})"
+    if final_ok:
+        return f"bounded (final ‖e‖ <= {bounded:g}), not settled in the window"
+    return "never converged"

@@ -1,0 +1,139 @@
+"""`wmrslip report [--out DIR]`: one Markdown report with its figures.
+
+Sections: the verifier's results with the paper's errata; the three
+scenarios' metrics next to the paper's Table 1/Table 2; the comparison
+tables (laws x observer omega source); the composite law against the
+derived law on a curved reference (issue 5); the crosscheck; figures.
+Where this toolkit's numbers differ from the paper's, both are shown."""
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+from . import metrics
+from .cmd_crosscheck import crosscheck
+from .cmd_crosscheck import markdown as crosscheck_markdown
+from .cmd_simulate import _fmt, comparison, comparison_markdown, timed_run
+from .plots import compare_figure, run_figure
+from .scenario import load_scenario
+
+SCEN = Path(__file__).resolve().parent.parent / "scenarios"
+# Section VI: Table 1 (simulation) and Table 2 (experiment, this paper's method).
+PAPER_TABLE = {"paper_line": (0.030, 2.234), "paper_circle": (0.030, 4.132),
+               "paper_s_curve": (0.030, 0.613)}
+CURVED = "circle_constant_slip"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", type=Path, default=Path("out/report"), help="output folder")
+    p.add_argument("--crosscheck-duration", type=float, default=None,
+                   help="shorten the crosscheck's C-vs-Python runs (default: whole scenarios)")
+
+
+def verification_section() -> list[str]:
+    try:
+        from design.config import load_gains
+        from design.verify import run_verification
+    except ImportError:  # hook: the verifier is the lead's (design/verify.py)
+        return ["## Verification", "", "_design.verify is not available in this checkout._", ""]
+    res = run_verification(load_gains(), "gains_paper.toml")
+    lines = ["## Verification (`wmrslip verify`)", "",
+             f"Overall: **{'OK' if res['ok'] else 'DESIGN FAILS'}** (design claims must hold; "
+             "paper claims that fail are errata).", "",
+             "| id | paper eq. | origin | holds | statement |", "|---|---|---|---|---|"]
+    for c in res["claims"]:
+        mark = "yes" if c["holds"] else ("**erratum**" if c["origin"] == "paper" else "**FAILS**")
+        lines.append(f"| {c['id']} | {c['paper_eq'] or '-'} | {c['origin']} | {mark} | "
+                     f"{c['statement']} |")
+    errata = [c for c in res["claims"] if c["origin"] == "paper" and not c["holds"]]
+    lines += ["", f"Errata found: {', '.join(c['paper_eq'] for c in errata) or 'none'}.", ""]
+    return lines
+
+
+def scenario_section(out: Path) -> tuple[list[str], dict]:
+    lines = ["## The paper's scenarios", "",
+             "Metrics of the scenario as configured (derived adaptive law, observer fed the "
+             "commanded omega, C step in the loop). RMS ||e|| here is the root mean square of "
+             "the paper's ||e|| over the run; t_s is the first time after which ||e|| stays "
+             "below max(3 % of ||e||(0), 1e-3) until the first slip switch (README). The paper "
+             "does not say what its single 'RMS value' 0.030 is (it equals its 3 % band).", "",
+             "| scenario | result | paper RMS | RMS ‖e‖ over run | RMS last 10 % | final ‖e‖ "
+             "| paper t_s (s) | t_s (s) | peak wheel (rad/s) | time at limit (s) | heading err. "
+             "final (rad) |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    tables, runs = [], {}
+    for name, (p_rms, p_ts) in PAPER_TABLE.items():
+        sc = load_scenario(SCEN / f"{name}.toml")
+        res = timed_run(sc)
+        m = metrics.compute(res)
+        runs[name] = res
+        fig = run_figure(res, out / f"{name}.png", f"{name}: {sc.gains.law} law")
+        lines.append(f"| {name} | {metrics.verdict(res, m)} | {p_rms:.3f} | "
+                     f"{_fmt(m.get('rms_over_run'))} | {_fmt(m.get('rms_last_10pct'))} | "
+                     f"{_fmt(m.get('error_norm_final'))} | {p_ts:.3f} | "
+                     f"{_fmt(m.get('settling_time'))} | {_fmt(m['wheel']['peak'])} | "
+                     f"{_fmt(m['wheel']['time_at_limit'])} | "
+                     f"{_fmt(m['heading_error']['final'])} |")
+        sw = [f"t = {s['time']:g} s: peak ||e|| {s['peak_error_norm']:.3g}, estimates within "
+              f"2 % after {_fmt(s['estimate_reentry_delay'])} s" for s in m["switches"][1:9]]
+        tables += [f"### {name}", "", sc.description, "", f"![{name}]({fig.name})", ""]
+        if sw:
+            tables += ["Slip switches: " + "; ".join(sw) + ("; ..." if len(m["switches"]) > 9
+                                                            else "") + ".", ""]
+        tables += ["Comparison (each row a full run; '-' = not reached):", "",
+                   comparison_markdown(comparison(sc)), ""]
+    return lines + [""] + tables, runs
+
+
+def curved_section(out: Path) -> list[str]:
+    sc = load_scenario(SCEN / f"{CURVED}.toml")
+    runs = {"derived (paper design)": timed_run(sc.with_run(law="derived")),
+            "composite (issue 5)": timed_run(sc.with_run(law="composite"))}
+    fig = compare_figure(runs, out / f"{CURVED}_compare.png",
+                         "circle, constant slip a_L = 1.3, a_R = 1.1")
+    figs = [run_figure(r, out / f"{CURVED}_{lab.split()[0]}.png", f"{CURVED}: {lab}")
+            for lab, r in runs.items()]
+    lines = ["## Curved reference: the paper's design keeps an offset, the composite law "
+             "removes it (issue 5)", "", sc.description + f" (gamma = {sc.gains.gamma:g}).", "",
+             "| law | mean |e2| over the last half (m) | final e2 (m) | final ahat_L - a_L "
+             "| final ahat_R - a_R | e2 and estimate errors below 1e-3 from |",
+             "|---|---|---|---|---|---|"]
+    for lab, r in runs.items():
+        _, e2, _ = metrics.tracking_errors(r.col("x_ref"), r.col("y_ref"), r.col("theta_ref"),
+                                           r.col("X"), r.col("Y"), r.col("theta"))
+        est = np.maximum(np.abs(r.col("a_hat_L") - r.col("a_L")),
+                         np.abs(r.col("a_hat_R") - r.col("a_R")))
+        bad = np.nonzero(~((np.abs(e2) < 1e-3) & (est < 1e-3)))[0]
+        since = (r.t[bad[-1] + 1] if len(bad) and bad[-1] + 1 < len(r.t)
+                 else (0.0 if not len(bad) else None))
+        half = r.t >= r.t[-1] / 2
+        lines.append(f"| {lab} | {np.mean(np.abs(e2[half])):.3g} | {e2[-1]:.3g} | "
+                     f"{r.col('a_hat_L')[-1] - r.col('a_L')[-1]:.3g} | "
+                     f"{r.col('a_hat_R')[-1] - r.col('a_R')[-1]:.3g} | "
+                     f"{'never' if since is None else f't = {since:.2f} s'} |")
+    lines += ["", f"![comparison]({fig.name})", ""] + [f"![{f.stem}]({f.name})" for f in figs]
+    return lines + [""]
+
+
+def run(args) -> int:
+    out = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    parts = ["# wmrslip report", "",
+             "Generated by `wmrslip report`. The references follow the paper's STATED "
+             "velocities (v_r, omega_r) and initial reference poses; its printed trajectory "
+             "equations disagree with them (x = 2 cos t has v_r = 2 m/s; X = Y = t has "
+             "v_r = sqrt 2 m/s).", ""]
+    parts += verification_section()
+    scen, _ = scenario_section(out)
+    parts += scen
+    parts += curved_section(out)
+    cc = crosscheck(duration=args.crosscheck_duration)
+    parts += ["## Cross-check (`wmrslip crosscheck`)", "",
+              f"Overall: **{'PASS' if cc['ok'] else 'FAIL'}**.", "", crosscheck_markdown(cc), ""]
+    parts += [f"_Report built in {time.perf_counter() - t0:.1f} s._", ""]
+    path = out / "report.md"
+    path.write_text("\n".join(parts))
+    print(f"report: {path}")
+    return 0
