@@ -70,8 +70,7 @@ def _max_diff(a, b, cols):
 def sensitivity(sc, arrays=None) -> float:
     """Max trajectory change of the C loop when X(0) moves by PROBE metres."""
     arrays = arrays or loop_arrays(sc)
-    moved = dict(sc.initial, X=sc.initial["X"] + PROBE)
-    sc2 = type(sc)(**{**{k: getattr(sc, k) for k in sc.__dataclass_fields__}, "initial": moved})
+    sc2 = sc.with_initial(X=sc.initial["X"] + PROBE)
     return max(_max_diff(run_c(sc, "double", arrays), run_c(sc2, "double", arrays),
                          TRAJECTORY).values())
 

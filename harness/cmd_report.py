@@ -88,12 +88,17 @@ def scenario_section(out: Path) -> tuple[list[str], dict]:
 
 def curved_section(out: Path) -> list[str]:
     sc = load_scenario(SCEN / f"{CURVED}.toml")
-    runs = {"derived (paper design)": timed_run(sc.with_run(law="derived")),
-            "composite (issue 5)": timed_run(sc.with_run(law="composite"))}
+    # The derived law with the gyro-fed observer isolates the LaSalle offset
+    # (e1, e3 -> 0, e2 and the estimates stay wrong); fed the commanded omega,
+    # the observer is also wrong whenever the estimates are (slip mismatch).
+    runs = {"derived, observer omega commanded": timed_run(sc.with_run(law="derived")),
+            "derived, observer omega gyro": timed_run(sc.with_run(law="derived",
+                                                                  omega_source="gyro")),
+            "composite (issue 5), omega commanded": timed_run(sc.with_run(law="composite"))}
     fig = compare_figure(runs, out / f"{CURVED}_compare.png",
                          "circle, constant slip a_L = 1.3, a_R = 1.1")
-    figs = [run_figure(r, out / f"{CURVED}_{lab.split()[0]}.png", f"{CURVED}: {lab}")
-            for lab, r in runs.items()]
+    figs = [run_figure(r, out / f"{CURVED}_{i}.png", f"{CURVED}: {lab}")
+            for i, (lab, r) in enumerate(runs.items())]
     lines = ["## Curved reference: the paper's design keeps an offset, the composite law "
              "removes it (issue 5)", "", sc.description + f" (gamma = {sc.gains.gamma:g}).", "",
              "| law | mean |e2| over the last half (m) | final e2 (m) | final ahat_L - a_L "

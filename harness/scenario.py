@@ -146,6 +146,11 @@ class Scenario:
     def with_slip(self, slip: dict) -> "Scenario":
         return _assemble(self, slip=_check_slip(slip, f"{self.source}: [slip]"))
 
+    def with_initial(self, **changes) -> "Scenario":
+        initial = dict(self.initial, **changes)
+        return _assemble(self, initial=_check_with_extras(initial, INITIAL_SCHEMA,
+                                                          f"{self.source}: [initial]"))
+
     def with_gains(self, **changes) -> "Scenario":
         return _assemble(self, gains=self.gains.replace(**changes))
 

@@ -218,6 +218,12 @@ def test_overflow_is_err_output(lib):
     run_failing(lib, inputs, state, params, STATUS["ERR_OUTPUT"], reference=lib.real == "double")
 
 
+def test_observer_overflow_is_err_output(lib):
+    inputs, state, params = base_point()
+    state["alpha"] = 1e200 if lib.real == "double" else 1e30  # |z_hat|^2 overflows
+    run_failing(lib, inputs, state, params, STATUS["ERR_OUTPUT"], reference=lib.real == "double")
+
+
 def test_init(lib):
     p = lib.params_default()
     status, s = lib.init(p, -2.0, -2.0, 0.3)

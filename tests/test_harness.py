@@ -97,13 +97,17 @@ def _offsets(res):
 
 def test_issue5_composite_removes_the_offset():
     """On a curved reference the composite law's e2 and estimation errors fall
-    below 1e-3 within the scenario; the derived (paper) law keeps an offset."""
+    below 1e-3 within the scenario; the derived (paper) law keeps an offset,
+    with the observer fed the commanded omega and (cleanly, e1 and e3 -> 0)
+    with the gyro's."""
     sc = _sc("circle_constant_slip")
     comp = run_c(sc.with_run(law="composite"))
-    plain = run_c(sc.with_run(law="derived"))
-    assert comp.completed and plain.completed
+    assert comp.completed
     e2, est = _offsets(comp)
     tail = comp.t >= 30.0
     assert np.max(e2[tail]) < 1e-3 and np.max(est[tail]) < 1e-3
-    e2p, estp = _offsets(plain)
-    assert np.mean(e2p[tail]) > 1e-2 and np.min(estp[tail]) > 0.1
+    for src, e2_min, est_min in (("commanded", 1e-2, 0.1), ("gyro", 5e-3, 0.02)):
+        plain = run_c(sc.with_run(law="derived", omega_source=src))
+        assert plain.completed
+        e2p, estp = _offsets(plain)
+        assert np.mean(e2p[tail]) > e2_min and np.min(estp[tail]) > est_min, src
