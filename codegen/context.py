@@ -122,6 +122,16 @@ def _statement_data(pr, stmts, real_c):
     return out
 
 
+def finite_residue(values: list[str]) -> str:
+    """C expression that is 0 when every value is finite and NaN otherwise:
+    x - x per value, summed as a balanced tree (short dependency chain)."""
+    terms = [f"({v} - {v})" for v in values]
+    while len(terms) > 1:
+        terms = [f"({a} + {b})" if b else a
+                 for a, b in zip(terms[::2], [*terms[1::2], None], strict=False)]
+    return terms[0]
+
+
 def total_ops(stmts) -> int:
     return int(sum(sp.count_ops(e) for _, e in stmts))
 
@@ -146,8 +156,11 @@ def step_context(real_c: str, gains: Gains) -> dict:
     def value(v):
         return pr.doprint(v)
 
-    finite = [value(v) for n, v in outputs + next_state
-              if n not in flags and v.name not in known]
+    # Every result the reference evaluation checks (each once), and |z_hat|^2:
+    # its overflow (Python raises OverflowError on z**2) would otherwise
+    # give a finite, wrong heading (0, 0).
+    finite = list(dict.fromkeys([value(step.guard)] + [
+        value(v) for n, v in outputs + next_state if n not in flags and v.name not in known]))
     gains_d = gains.as_dict()
     defaults = []
     for s in step.params:
@@ -183,7 +196,9 @@ def step_context(real_c: str, gains: Gains) -> dict:
                    .replace("PROJECTION", "PROJECTED").replace("LIMIT", "LIMITED")}
                   for n, v in outputs if n in flags],
         "next_state": [{"name": n, "value": value(v)} for n, v in next_state],
-        "finite_checks": finite,
+        "output_residue": finite_residue(finite),
+        "input_residue": finite_residue([names[s.name] for s in step.inputs]),
+        "state_residue": finite_residue([names[s.name] for s in step.state]),
         "param_checks": [{"macro": f"WMR_PARAM_{s.name.upper()}", "cond": pr.doprint(c)}
                          for s, c in param_conditions()],
         "param_defaults": defaults,

@@ -200,56 +200,12 @@ static int32_t wmr_step_checked(const wmr_params *p, const wmr_inputs *in, wmr_s
     const double beta_next = p->Ts*(-_tmp27*z4_hat + omega_observer*z3_hat) + s->beta;
     const double out_omega_L = omega_L_cmd*wheel_scale;
     const double out_omega_R = omega_R_cmd*wheel_scale;
-    if (!isfinite(out_omega_L)) {
-        return WMR_ERR_OUTPUT;
-    }
-    if (!isfinite(out_omega_R)) {
-        return WMR_ERR_OUTPUT;
-    }
-    if (!isfinite(v_applied)) {
-        return WMR_ERR_OUTPUT;
-    }
-    if (!isfinite(omega_applied)) {
-        return WMR_ERR_OUTPUT;
-    }
-    if (!isfinite(e1)) {
-        return WMR_ERR_OUTPUT;
-    }
-    if (!isfinite(e2)) {
-        return WMR_ERR_OUTPUT;
-    }
-    if (!isfinite(sin_e3)) {
-        return WMR_ERR_OUTPUT;
-    }
-    if (!isfinite(cos_e3)) {
-        return WMR_ERR_OUTPUT;
-    }
-    if (!isfinite(cos_theta_hat)) {
-        return WMR_ERR_OUTPUT;
-    }
-    if (!isfinite(sin_theta_hat)) {
-        return WMR_ERR_OUTPUT;
-    }
-    if (!isfinite(prediction_error)) {
-        return WMR_ERR_OUTPUT;
-    }
-    if (!isfinite(a_hat_L_next)) {
-        return WMR_ERR_OUTPUT;
-    }
-    if (!isfinite(a_hat_R_next)) {
-        return WMR_ERR_OUTPUT;
-    }
-    if (!isfinite(alpha_next)) {
-        return WMR_ERR_OUTPUT;
-    }
-    if (!isfinite(beta_next)) {
-        return WMR_ERR_OUTPUT;
-    }
-    if (!isfinite(v_applied)) {
-        return WMR_ERR_OUTPUT;
-    }
-    if (!isfinite(omega_applied)) {
-        return WMR_ERR_OUTPUT;
+    {
+        /* x - x is 0 for finite x and NaN for inf/NaN: one test for all results. */
+        const wmr_real residue = (((((observer_norm_sq - observer_norm_sq) + (out_omega_L - out_omega_L)) + ((out_omega_R - out_omega_R) + (v_applied - v_applied))) + (((omega_applied - omega_applied) + (e1 - e1)) + ((e2 - e2) + (sin_e3 - sin_e3)))) + ((((cos_e3 - cos_e3) + (cos_theta_hat - cos_theta_hat)) + ((sin_theta_hat - sin_theta_hat) + (prediction_error - prediction_error))) + (((a_hat_L_next - a_hat_L_next) + (a_hat_R_next - a_hat_R_next)) + ((alpha_next - alpha_next) + (beta_next - beta_next)))));
+        if (!isfinite(residue)) {
+            return WMR_ERR_OUTPUT;
+        }
     }
     if (limit_active != 0) {
         status |= WMR_FLAG_LIMITED;
@@ -280,55 +236,38 @@ static int32_t wmr_step_checked(const wmr_params *p, const wmr_inputs *in, wmr_s
     return status;
 }
 
-/* Parameters, then non-finite inputs, then non-finite state. */
+/* Parameters, then non-finite inputs, then non-finite state; branch-free
+ * within each group (the same conditions as wmr_params_check). */
 static int32_t wmr_check(const wmr_params *p, const wmr_inputs *in, const wmr_state *s)
 {
-    if (wmr_params_check(p) != 0) {
+    const int32_t params_ok = 1
+        & (p->b > 0)
+        & (p->r > 0)
+        & (p->k1 > 0)
+        & (p->k2 > 0)
+        & (p->k3 > 0)
+        & (p->rho_L > 0)
+        & (p->rho_R > 0)
+        & (p->gamma >= 0)
+        & (p->L > 0)
+        & (p->a_min > 0)
+        & (p->a_max >= p->a_min)
+        & (p->wheel_limit >= 0)
+        & (p->Ts > 0)
+        & (p->epsilon > 0)
+        & ((p->law <= 3) && (p->law >= 0))
+        & ((p->omega_source <= 1) && (p->omega_source >= 0))
+        ;
+    /* x - x is 0 for finite x and NaN for inf/NaN. */
+    const wmr_real input_residue = (((((in->X - in->X) + (in->Y - in->Y)) + ((in->x_ref - in->x_ref) + (in->y_ref - in->y_ref))) + (((in->cos_theta_ref - in->cos_theta_ref) + (in->sin_theta_ref - in->sin_theta_ref)) + ((in->v_ref - in->v_ref) + (in->omega_ref - in->omega_ref)))) + (in->omega_gyro - in->omega_gyro));
+    const wmr_real state_residue = ((((s->a_hat_L - s->a_hat_L) + (s->a_hat_R - s->a_hat_R)) + ((s->alpha - s->alpha) + (s->beta - s->beta))) + ((s->v_prev - s->v_prev) + (s->omega_prev - s->omega_prev)));
+    if (!params_ok) {
         return WMR_ERR_PARAMS;
     }
-    if (!isfinite(in->X)) {
+    if (!isfinite(input_residue)) {
         return WMR_ERR_INPUT;
     }
-    if (!isfinite(in->Y)) {
-        return WMR_ERR_INPUT;
-    }
-    if (!isfinite(in->x_ref)) {
-        return WMR_ERR_INPUT;
-    }
-    if (!isfinite(in->y_ref)) {
-        return WMR_ERR_INPUT;
-    }
-    if (!isfinite(in->cos_theta_ref)) {
-        return WMR_ERR_INPUT;
-    }
-    if (!isfinite(in->sin_theta_ref)) {
-        return WMR_ERR_INPUT;
-    }
-    if (!isfinite(in->v_ref)) {
-        return WMR_ERR_INPUT;
-    }
-    if (!isfinite(in->omega_ref)) {
-        return WMR_ERR_INPUT;
-    }
-    if (!isfinite(in->omega_gyro)) {
-        return WMR_ERR_INPUT;
-    }
-    if (!isfinite(s->a_hat_L)) {
-        return WMR_ERR_STATE;
-    }
-    if (!isfinite(s->a_hat_R)) {
-        return WMR_ERR_STATE;
-    }
-    if (!isfinite(s->alpha)) {
-        return WMR_ERR_STATE;
-    }
-    if (!isfinite(s->beta)) {
-        return WMR_ERR_STATE;
-    }
-    if (!isfinite(s->v_prev)) {
-        return WMR_ERR_STATE;
-    }
-    if (!isfinite(s->omega_prev)) {
+    if (!isfinite(state_residue)) {
         return WMR_ERR_STATE;
     }
     return WMR_OK;

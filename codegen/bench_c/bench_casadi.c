@@ -1,0 +1,69 @@
+/* Tight loops over the two CasADi-generated functions in casadi_step.c:
+ * paper_form(inputs8, state6, params16) and same_form(inputs9, state6,
+ * params16), each -> (outputs15, next_state6). */
+#include <math.h>
+#include <string.h>
+
+#include "casadi_step.h"
+#include "timing.h"
+
+static double ins_paper[BENCH_TABLE][8], ins_same[BENCH_TABLE][9], sts[BENCH_TABLE][6];
+static volatile double bench_sink_casadi;
+
+typedef int (*casadi_fn)(const casadi_real **arg, casadi_real **res, casadi_int *iw,
+                         casadi_real *w, int mem);
+
+static void load(const double *tab)
+{
+    size_t i;
+    for (i = 0; i < BENCH_TABLE; ++i) {
+        const double *row = tab + i * BENCH_COLS;
+        memcpy(ins_same[i], row, sizeof ins_same[i]);
+        /* paper form: the reference heading as an angle */
+        ins_paper[i][0] = row[0];
+        ins_paper[i][1] = row[1];
+        ins_paper[i][2] = row[2];
+        ins_paper[i][3] = row[3];
+        ins_paper[i][4] = atan2(row[5], row[4]);
+        ins_paper[i][5] = row[6];
+        ins_paper[i][6] = row[7];
+        ins_paper[i][7] = row[8];
+        memcpy(sts[i], row + 9, sizeof sts[i]);
+    }
+}
+
+static double run(casadi_fn f, const double *ins, size_t n_in, const double *params, long n)
+{
+    double out[15], next[6], s[6], w[4096], acc = 0.0, t0, t1;
+    casadi_int iw[64];
+    const casadi_real *arg[3];
+    casadi_real *res[2];
+    long k;
+    res[0] = out;
+    res[1] = next;
+    arg[2] = params;
+    t0 = bench_now_ns();
+    for (k = 0; k < n; ++k) {
+        size_t i = (size_t)k & (BENCH_TABLE - 1);
+        memcpy(s, sts[i], sizeof s);
+        arg[0] = ins + i * n_in;
+        arg[1] = s;
+        f(arg, res, iw, w, 0);
+        acc += out[0] + next[2];
+    }
+    t1 = bench_now_ns();
+    bench_sink_casadi = acc;
+    return (t1 - t0) / (double)n;
+}
+
+double bench_casadi_paper(const double *tab, long n)
+{
+    load(tab);
+    return run(paper_form, &ins_paper[0][0], 8, tab + 15, n);
+}
+
+double bench_casadi_same(const double *tab, long n)
+{
+    load(tab);
+    return run(same_form, &ins_same[0][0], 9, tab + 15, n);
+}
