@@ -139,9 +139,12 @@ def run(args) -> int:
         print(f"  peak wheel speed {m['wheel']['peak']:.3f} rad/s, at limit "
               f"{m['wheel']['time_at_limit']:.3f} s; heading error final "
               f"{m['heading_error']['final']:.2e} rad")
-    for s in m.get("switches", [])[1:]:
+    switches = m.get("switches", [])[1:]
+    for s in switches[:8]:
         print(f"  switch t={s['time']:.3f} s: peak ||e|| {s['peak_error_norm']:.4f}, estimates "
               f"within 2 % after {_fmt(s['estimate_reentry_delay'])} s")
+    if len(switches) > 8:
+        print(f"  ... {len(switches) - 8} more switches (see --json)")
     if doc["comparison"]:
         print(comparison_markdown(doc["comparison"]))
     for p in doc["plots"]:
