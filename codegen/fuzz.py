@@ -30,8 +30,10 @@ def build(real: str, cc: str = "clang", generated: Path = GENERATED) -> Path:
 def run(real: str, runs: int, max_time: int, seed: int = 1, generated: Path = GENERATED) -> int:
     """Executions run; raises CalledProcessError on a crash or contract failure."""
     exe = build(real, generated=generated)
+    artifacts = CACHE / "fuzz-artifacts"  # crash inputs land here, not in the cwd
+    artifacts.mkdir(parents=True, exist_ok=True)
     cmd = [str(exe), f"-runs={runs}", f"-max_total_time={max_time}", f"-seed={seed}",
-           "-max_len=512", "-print_final_stats=1"]
+           "-max_len=512", "-print_final_stats=1", f"-artifact_prefix={artifacts}/"]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     if proc.returncode != 0:
         sys.stderr.write(proc.stderr[-4000:])

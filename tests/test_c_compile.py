@@ -71,3 +71,13 @@ def test_example_builds_and_runs(tmp_path):
         # The paper's straight line: after 20 s the robot tracks the reference.
         assert abs(last["X"] - last["X_r"]) < 0.2 and abs(last["Y"] - last["Y_r"]) < 0.2
         assert len(csv) == 202
+
+
+@pytest.mark.skipif(shutil.which("arm-none-eabi-gcc") is None,
+                    reason="arm-none-eabi-gcc not installed")
+def test_cortex_m4f_build_has_no_data_or_bss():
+    from codegen.size import measure
+
+    m = measure("float")
+    assert m["data"] == 0 and m["bss"] == 0
+    assert 0 < m["text"] < 8192 and 0 < m["stack_bytes"] < 512
