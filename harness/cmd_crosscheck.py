@@ -41,6 +41,10 @@ TS_LIST = (0.01, 0.005, 0.002, 0.001, 0.0005, 0.00025)
 # reported, not required).
 PROBE = 1e-12
 PROBE_LIMIT = 1e-9
+# For the order check a loop only needs to respond (roughly) linearly to
+# perturbations of the size of the discretisation error: required unless it
+# amplifies X(0) perturbations more than this (a 1e-8 m change grows to 1 m).
+ORDER_AMPLIFICATION_LIMIT = 1e8
 LAWS_CHECKED = ("derived", "composite")
 ORDER_RANGE = (0.7, 1.6)
 # RK4 truncation grows as (h omega)^5; at 1 ms the bound is CVODES's own accuracy.
@@ -51,8 +55,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--duration", type=float,
                    help="shorten check 1 to this many seconds (default: the whole scenario)")
-    p.add_argument("--ct-duration", type=float, default=10.0,
-                   help="seconds of the continuous-time comparison (default 10)")
+    p.add_argument("--ct-duration", type=float, default=45.0,
+                   help="seconds of the continuous-time comparison (default 45: through "
+                   "the paper's slip switches at 30 and 40 s)")
     p.add_argument("--scenarios", nargs="+", default=list(CHECK_SCENARIOS),
                    help="scenario names or files (default: paper_line paper_circle)")
 
@@ -138,12 +143,13 @@ def convergence(sc, duration: float) -> dict:
               for i in range(len(errors) - 1)]
     last = orders[-1]
     in_range = last is not None and ORDER_RANGE[0] <= last <= ORDER_RANGE[1]
-    conditioned = sensitivity(sc.with_run(Ts=0.001)) <= PROBE_LIMIT
+    amplification = sensitivity(sc.with_run(Ts=0.001)) / PROBE
+    conditioned = amplification <= ORDER_AMPLIFICATION_LIMIT
     return {"scenario": sc.name, "law": sc.gains.law, "omega_source": sc.gains.omega_source,
             "duration": duration, "Ts": list(TS_LIST), "errors": errors, "orders": orders,
             "observed_order": last, "expected_order_range": list(ORDER_RANGE),
-            "well_conditioned": conditioned, "required": conditioned,
-            "ok": bool(in_range or not conditioned)}
+            "amplification": amplification, "well_conditioned": conditioned,
+            "required": conditioned, "ok": bool(in_range or not conditioned)}
 
 
 class _PIn(ctypes.Structure):
@@ -188,7 +194,7 @@ def plant_check(cases: int = 50, seed: int = 0) -> dict:
             "ok": all(worst[h] <= PLANT_TOL[h] for h in hs)}
 
 
-def crosscheck(names=CHECK_SCENARIOS, duration=None, ct_duration=10.0) -> dict:
+def crosscheck(names=CHECK_SCENARIOS, duration=None, ct_duration=45.0) -> dict:
     scs = [_load(n) for n in names]
     short = [sc.with_run(duration=duration) if duration else sc for sc in scs]
     doc = {"c_vs_python": [c_vs_python(sc.with_run(law=law)) for sc in short
@@ -224,7 +230,8 @@ def markdown(doc) -> str:
         out.append(f"| sampled vs continuous loop ({r['law']}, {r['duration']:g} s) | "
                    f"{r['scenario']} | {errs}; orders {ords} | order in "
                    f"{r['expected_order_range']}{'' if r['required'] else ' (not required)'}"
-                   f"{cond(r)} | {r['ok']} |")
+                   f"; X(0) perturbations amplified {r['amplification']:.1e}x{cond(r)} | "
+                   f"{r['ok']} |")
     p = doc["plant"]
     diffs = ", ".join(f"h = {h * 1e3:g} ms: {d:.2e}" for h, d in zip(p["h"], p["max_abs_diff"],
                                                                      strict=True))
