@@ -64,6 +64,20 @@ def _live(statements, roots):
     return live
 
 
+def _factored(expr, intermediates):
+    """Sums collected in the step's intermediates (e1, sin_e3, ...) and common
+    factors pulled out (rho_k of the update laws, a_k/r of the wheel map
+    (15)); kept only when it has fewer operations. Piecewise: per branch."""
+    if isinstance(expr, sp.Piecewise):
+        return sp.Piecewise(*[(_factored(e, intermediates), c) for e, c in expr.args])
+    if not isinstance(expr, sp.Add):
+        return expr
+    expanded = sp.expand(expr)
+    syms = sorted(expanded.free_symbols & intermediates, key=lambda v: (-expanded.count(v), v.name))
+    out = sp.factor_terms(sp.collect(expanded, syms))
+    return out if sp.count_ops(out) < sp.count_ops(expr) else expr
+
+
 def lower(step):
     """Straight-line statements of `step` after CSE, split at the guard.
 
@@ -71,7 +85,8 @@ def lower(step):
     statement as (symbol, expr); outputs / next_state as (field, symbol or
     expr) pairs where the value is a symbol bound by a statement or a
     declared input/state/parameter."""
-    stmts = list(step.assignments)
+    intermediates = {s for s, _ in step.assignments}
+    stmts = [(s, _factored(e, intermediates)) for s, e in step.assignments]
     guard_names = {s.name for s, _ in stmts[:step.guard_count]}
 
     def bind(prefix, pairs):

@@ -8,7 +8,7 @@
 
 #include "wmr_plant.h"
 
-/* Total ops: 39 */
+/* Total ops: 35 */
 void wmr_plant_step(const wmr_plant_params *p, const wmr_plant_inputs *in, wmr_plant_state *x,
                     wmr_plant_outputs *y)
 {
@@ -20,10 +20,9 @@ void wmr_plant_step(const wmr_plant_params *p, const wmr_plant_inputs *in, wmr_p
     const double _tmp3 = p->h*omega_body;
     const double _tmp4 = _tmp3 + x->theta;
     const double _tmp5 = (1.0/2.0)*_tmp3 + x->theta;
-    const double _tmp6 = 4*v_body;
-    const double _tmp7 = (1.0/6.0)*p->h;
-    const double X_next = x->X + _tmp7*(_tmp6*cos(_tmp5) + v_body*cos(_tmp4) + v_body*cos(x->theta));
-    const double Y_next = x->Y + _tmp7*(_tmp6*sin(_tmp5) + v_body*sin(_tmp4) + v_body*sin(x->theta));
+    const double _tmp6 = (1.0/6.0)*p->h*v_body;
+    const double X_next = x->X + _tmp6*(cos(_tmp4) + 4*cos(_tmp5) + cos(x->theta));
+    const double Y_next = x->Y + _tmp6*(sin(_tmp4) + 4*sin(_tmp5) + sin(x->theta));
     const double theta_next = _tmp4;
     const double distance_next = x->distance + p->h*fabs(v_body);
     y->v = v_body;

@@ -130,7 +130,7 @@ int32_t wmr_init(const wmr_params *p, wmr_real X0, wmr_real Y0, wmr_real heading
 }
 
 /* The step proper, after the parameter and finiteness checks; writes *out
- * and *s only on success. Total ops: 170 */
+ * and *s only on success. Total ops: 154 */
 static int32_t wmr_step_checked(const wmr_params *p, const wmr_inputs *in, wmr_state *s,
                                 wmr_outputs *out)
 {
@@ -155,9 +155,9 @@ static int32_t wmr_step_checked(const wmr_params *p, const wmr_inputs *in, wmr_s
     const double v_cmd = cos_e3*in->v_ref + e1*p->k1;
     const double omega_cmd = e2*p->k2*in->v_ref + p->k3*sin_e3 + in->omega_ref;
     const double _tmp2 = 1.0/(p->r);
-    const double _tmp3 = (1.0/2.0)*_tmp2*p->b*omega_cmd;
-    const double omega_L_cmd = _tmp2*s->a_hat_L*v_cmd - _tmp3*s->a_hat_L;
-    const double omega_R_cmd = _tmp2*s->a_hat_R*v_cmd + _tmp3*s->a_hat_R;
+    const double _tmp3 = (1.0/2.0)*p->b*omega_cmd;
+    const double omega_L_cmd = _tmp2*s->a_hat_L*(-_tmp3 + v_cmd);
+    const double omega_R_cmd = _tmp2*s->a_hat_R*(_tmp3 + v_cmd);
     const double wheel_peak = ((fabs(omega_R_cmd)) > (fabs(omega_L_cmd)) ? (fabs(omega_R_cmd)) : (fabs(omega_L_cmd)));
     const int32_t _tmp4 = (p->wheel_limit < wheel_peak) && (p->wheel_limit > 0);
     const int32_t limit_active = ((_tmp4) ? (1) : (0));
@@ -165,39 +165,35 @@ static int32_t wmr_step_checked(const wmr_params *p, const wmr_inputs *in, wmr_s
     const double v_applied = v_cmd*wheel_scale;
     const double omega_applied = omega_cmd*wheel_scale;
     const double prediction_error = in->omega_gyro - s->omega_prev;
-    const double _tmp10 = 1.0/(p->b);
-    const double _tmp9 = 1.0/(p->k2);
-    const double _tmp12 = _tmp9*sin_e3;
-    const double _tmp13 = _tmp12*p->rho_L;
-    const double _tmp11 = _tmp10*v_applied;
-    const double _tmp14 = _tmp11*_tmp13;
-    const int32_t _tmp15 = p->law == 1;
-    const double _tmp16 = e1*v_applied;
-    const double _tmp17 = (1.0/2.0)*_tmp16;
-    const double _tmp18 = (1.0/2.0)*omega_applied;
-    const double _tmp19 = p->b*s->omega_prev;
-    const double _tmp20 = (1.0/2.0)*_tmp10*p->gamma*prediction_error;
-    const int32_t _tmp21 = p->law == 2;
-    const double _tmp22 = _tmp10*e2;
-    const int32_t _tmp23 = p->law == 3;
-    const double _tmp5 = (1.0/4.0)*p->b;
-    const double _tmp6 = e1*omega_applied;
+    const double _tmp6 = sin_e3/p->k2;
+    const double _tmp8 = 1.0/(p->b);
+    const double _tmp9 = _tmp8*v_applied;
+    const double _tmp10 = _tmp6*_tmp9;
+    const double _tmp11 = p->b*omega_applied;
+    const double _tmp12 = (1.0/4.0)*e1;
+    const double _tmp5 = (1.0/2.0)*omega_applied;
     const double _tmp7 = _tmp5*_tmp6;
-    const double _tmp8 = _tmp7*p->rho_L;
-    const double rate_L = ((_tmp15) ? (-_tmp14 - _tmp8 + (1.0/2.0)*_tmp9*omega_applied*p->rho_L*sin_e3 + (1.0/2.0)*e1*p->rho_L*v_applied) : (((_tmp21) ? (_tmp13*_tmp18 - _tmp14 + _tmp17*p->rho_L + _tmp20*p->rho_L*(-_tmp19 + 2*s->v_prev) - _tmp8) : (((_tmp23) ? (p->rho_L*(-_tmp12*(_tmp10*v_applied - _tmp18) - _tmp6*(_tmp5 + (1.0/2.0)*e2) + e1*v_applied*(_tmp22 + 1.0/2.0))) : (0))))));
+    const double _tmp13 = -_tmp10 + _tmp12*(-_tmp11 + 2*v_applied) + _tmp7;
+    const int32_t _tmp14 = p->law == 1;
+    const double _tmp15 = (1.0/2.0)*p->gamma*prediction_error;
+    const int32_t _tmp16 = p->law == 2;
+    const double _tmp17 = (1.0/4.0)*p->b;
+    const double _tmp18 = e1*omega_applied;
+    const double _tmp19 = _tmp8*e2;
+    const int32_t _tmp20 = p->law == 3;
+    const double rate_L = ((_tmp14) ? (_tmp13*p->rho_L) : (((_tmp16) ? (p->rho_L*(_tmp13 + _tmp15*(2*_tmp8*s->v_prev - s->omega_prev))) : (((_tmp20) ? (p->rho_L*(-_tmp18*(_tmp17 + (1.0/2.0)*e2) - _tmp6*(-_tmp5 + _tmp8*v_applied) + e1*v_applied*(_tmp19 + 1.0/2.0))) : (0))))));
     const double a_hat_L_euler = p->Ts*rate_L + s->a_hat_L;
-    const int32_t _tmp24 = p->law != 0;
-    const double a_hat_L_next = ((_tmp24) ? (((((p->a_min) > (a_hat_L_euler) ? (p->a_min) : (a_hat_L_euler))) < (p->a_max) ? (((p->a_min) > (a_hat_L_euler) ? (p->a_min) : (a_hat_L_euler))) : (p->a_max))) : (s->a_hat_L));
-    const double _tmp25 = _tmp12*p->rho_R;
-    const double _tmp26 = _tmp11*_tmp25 + _tmp17*p->rho_R + _tmp18*_tmp25 + _tmp7*p->rho_R;
-    const double rate_R = ((_tmp15) ? (_tmp26) : (((_tmp21) ? (-_tmp20*p->rho_R*(_tmp19 + 2*s->v_prev) + _tmp26) : (((_tmp23) ? (p->rho_R*(_tmp12*(_tmp11 + _tmp18) + _tmp16*(1.0/2.0 - _tmp22) - _tmp6*(-_tmp5 + (1.0/2.0)*e2))) : (0))))));
+    const int32_t _tmp21 = p->law != 0;
+    const double a_hat_L_next = ((_tmp21) ? (((((p->a_min) > (a_hat_L_euler) ? (p->a_min) : (a_hat_L_euler))) < (p->a_max) ? (((p->a_min) > (a_hat_L_euler) ? (p->a_min) : (a_hat_L_euler))) : (p->a_max))) : (s->a_hat_L));
+    const double _tmp22 = _tmp10 + _tmp12*(_tmp11 + 2*v_applied) + _tmp7;
+    const double rate_R = ((_tmp14) ? (_tmp22*p->rho_R) : (((_tmp16) ? (p->rho_R*(-_tmp15*(2*_tmp8*s->v_prev + s->omega_prev) + _tmp22)) : (((_tmp20) ? (p->rho_R*(-_tmp18*(-_tmp17 + (1.0/2.0)*e2) + _tmp6*(_tmp5 + _tmp9) + e1*v_applied*(1.0/2.0 - _tmp19))) : (0))))));
     const double a_hat_R_euler = p->Ts*rate_R + s->a_hat_R;
-    const double a_hat_R_next = ((_tmp24) ? (((((p->a_min) > (a_hat_R_euler) ? (p->a_min) : (a_hat_R_euler))) < (p->a_max) ? (((p->a_min) > (a_hat_R_euler) ? (p->a_min) : (a_hat_R_euler))) : (p->a_max))) : (s->a_hat_R));
-    const int32_t projection_active = (((((a_hat_L_euler < p->a_min) || (a_hat_L_euler > p->a_max)) && (_tmp24)) || (((a_hat_R_euler < p->a_min) || (a_hat_R_euler > p->a_max)) && (_tmp24))) ? (1) : (0));
+    const double a_hat_R_next = ((_tmp21) ? (((((p->a_min) > (a_hat_R_euler) ? (p->a_min) : (a_hat_R_euler))) < (p->a_max) ? (((p->a_min) > (a_hat_R_euler) ? (p->a_min) : (a_hat_R_euler))) : (p->a_max))) : (s->a_hat_R));
+    const int32_t projection_active = (((((a_hat_L_euler < p->a_min) || (a_hat_L_euler > p->a_max)) && (_tmp21)) || (((a_hat_R_euler < p->a_min) || (a_hat_R_euler > p->a_max)) && (_tmp21))) ? (1) : (0));
     const double omega_observer = ((p->omega_source == 1) ? (in->omega_gyro) : (omega_applied));
-    const double _tmp27 = p->L*v_applied;
-    const double alpha_next = p->Ts*(-_tmp27*z3_hat - omega_observer*z4_hat) + s->alpha;
-    const double beta_next = p->Ts*(-_tmp27*z4_hat + omega_observer*z3_hat) + s->beta;
+    const double _tmp23 = p->L*v_applied;
+    const double alpha_next = p->Ts*(-_tmp23*z3_hat - omega_observer*z4_hat) + s->alpha;
+    const double beta_next = p->Ts*(-_tmp23*z4_hat + omega_observer*z3_hat) + s->beta;
     const double out_omega_L = omega_L_cmd*wheel_scale;
     const double out_omega_R = omega_R_cmd*wheel_scale;
     {
@@ -236,32 +232,13 @@ static int32_t wmr_step_checked(const wmr_params *p, const wmr_inputs *in, wmr_s
     return status;
 }
 
-/* Parameters, then non-finite inputs, then non-finite state; branch-free
- * within each group (the same conditions as wmr_params_check). */
+/* Parameters, then non-finite inputs, then non-finite state. */
 static int32_t wmr_check(const wmr_params *p, const wmr_inputs *in, const wmr_state *s)
 {
-    const int32_t params_ok = 1
-        & (p->b > 0)
-        & (p->r > 0)
-        & (p->k1 > 0)
-        & (p->k2 > 0)
-        & (p->k3 > 0)
-        & (p->rho_L > 0)
-        & (p->rho_R > 0)
-        & (p->gamma >= 0)
-        & (p->L > 0)
-        & (p->a_min > 0)
-        & (p->a_max >= p->a_min)
-        & (p->wheel_limit >= 0)
-        & (p->Ts > 0)
-        & (p->epsilon > 0)
-        & ((p->law <= 3) && (p->law >= 0))
-        & ((p->omega_source <= 1) && (p->omega_source >= 0))
-        ;
-    /* x - x is 0 for finite x and NaN for inf/NaN. */
+    /* x - x is 0 for finite x and NaN for inf/NaN: one test per group. */
     const wmr_real input_residue = (((((in->X - in->X) + (in->Y - in->Y)) + ((in->x_ref - in->x_ref) + (in->y_ref - in->y_ref))) + (((in->cos_theta_ref - in->cos_theta_ref) + (in->sin_theta_ref - in->sin_theta_ref)) + ((in->v_ref - in->v_ref) + (in->omega_ref - in->omega_ref)))) + (in->omega_gyro - in->omega_gyro));
     const wmr_real state_residue = ((((s->a_hat_L - s->a_hat_L) + (s->a_hat_R - s->a_hat_R)) + ((s->alpha - s->alpha) + (s->beta - s->beta))) + ((s->v_prev - s->v_prev) + (s->omega_prev - s->omega_prev)));
-    if (!params_ok) {
+    if (wmr_params_check(p) != 0) {
         return WMR_ERR_PARAMS;
     }
     if (!isfinite(input_residue)) {
