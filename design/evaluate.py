@@ -7,7 +7,7 @@ from functools import cache
 
 import sympy as sp
 
-from .step import FLAG_OUTPUTS, STATUS, Step, build_step, param_conditions
+from .step import FLAG_OUTPUTS, STATUS, IsFinite, Step, build_step, param_conditions
 
 
 class CompiledStep:
@@ -22,14 +22,19 @@ class CompiledStep:
         args = [*step.inputs, *step.state, *step.params] + [s for s, _ in step.assignments]
         self._outputs = [(n, sp.lambdify(args, e, modules="math")) for n, e in step.outputs]
         self._next = [(n, sp.lambdify(args, e, modules="math")) for n, e in step.next_state]
-        self._conds = [(s.name, sp.lambdify([*step.params], c, modules="math"))
-                       for s, c in (param_conditions() if step.name == "step" else ())]
+        # IsFinite(x) is checked with math.isfinite, the rest lambdified.
+        self._conds = []
+        for sym, cond in (param_conditions() if step.name == "step" else ()):
+            finite = cond.atoms(IsFinite)
+            rest = cond.xreplace({f: sp.true for f in finite})
+            self._conds.append((sym.name, [f.args[0].name for f in finite],
+                                sp.lambdify([*step.params], rest, modules="math")))
 
     def check_params(self, params: dict) -> int:
         values = [params[s.name] for s in self.step.params]
-        for i, (_, cond) in enumerate(self._conds, start=1):
+        for i, (_, finite, cond) in enumerate(self._conds, start=1):
             try:
-                ok = bool(cond(*values))
+                ok = all(math.isfinite(params[n]) for n in finite) and bool(cond(*values))
             except (ValueError, ZeroDivisionError):
                 ok = False
             if not ok:

@@ -208,6 +208,19 @@ def build_step() -> Step:
 
 
 # -- the step's contract beyond its expressions -------------------------------
+class IsFinite(sp.logic.boolalg.BooleanFunction):
+    """x is neither infinite nor NaN (C99 `isfinite`): `b > 0` alone admits
+    b = inf."""
+
+    nargs = 1
+
+    @classmethod
+    def eval(cls, x):
+        if x.is_number:
+            return sp.true if x.is_finite else sp.false
+        return None
+
+
 # Status of one step: >= 0 success (bit flags), < 0 error (state untouched).
 STATUS = {
     "OK": 0,
@@ -224,12 +237,13 @@ STATUS = {
 def param_conditions():
     """Validity of each parameter, in PARAMS order: (symbol, condition).
 
-    The gain conditions are those the verifier derives (k1 > 0, k3/k2 > 0,
-    k2 > 0, rho_k > 0 for V and V-dot; gamma >= 0 for the composite law;
-    L > 0 for (27)); the rest are physical. wmr_params_check returns the
-    1-based index of the first parameter whose condition fails, 0 if none."""
+    Every real parameter must be finite. The gain conditions are those the
+    verifier derives (k1 > 0, k3/k2 > 0, k2 > 0, rho_k > 0 for V and V-dot;
+    gamma >= 0 for the composite law; L > 0 for (27)); the rest are physical.
+    wmr_params_check returns the 1-based index of the first parameter whose
+    condition fails, 0 if none."""
     S = _sym
-    return (
+    conditions = (
         (S["b"], S["b"] > 0), (S["r"], S["r"] > 0),
         (S["k1"], S["k1"] > 0), (S["k2"], S["k2"] > 0), (S["k3"], S["k3"] > 0),
         (S["rho_L"], S["rho_L"] > 0), (S["rho_R"], S["rho_R"] > 0),
@@ -241,3 +255,5 @@ def param_conditions():
         (S["omega_source"], sp.And(S["omega_source"] >= 0,
                                    S["omega_source"] <= max(OMEGA_SOURCES.values()))),
     )
+    return tuple((sym, sp.And(IsFinite(sym), cond) if sym in REAL_PARAMS else cond)
+                 for sym, cond in conditions)

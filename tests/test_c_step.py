@@ -184,9 +184,9 @@ INVALID = {"b": [0.0, -1.0], "r": [0.0], "k1": [0.0, -2.0], "k2": [0.0], "k3": [
 @pytest.mark.parametrize("name,index", [(s.name, i) for i, s in enumerate(PARAMS, start=1)])
 def test_invalid_parameter(lib, name, index):
     inputs, state, params = base_point()
-    # NaN must fail every real condition. (+inf passes the design's conditions,
-    # e.g. b > 0; reported to the design owner, not asserted here.)
-    values = INVALID[name] + ([] if PARAMS[index - 1].is_integer else [math.nan])
+    # NaN and +-inf must fail every real condition (b > 0 alone admits inf).
+    nonfinite = [] if PARAMS[index - 1].is_integer else [math.nan, math.inf, -math.inf]
+    values = INVALID[name] + nonfinite
     for value in values:
         bad = dict(params, **{name: value})
         assert lib.params_check(to_struct(lib.Params, bad)) == index, (name, value)
