@@ -17,8 +17,9 @@ SCENARIOS := paper_line paper_circle paper_s_curve
 .PHONY: all setup system-packages verify generate check-generated build test lint \
         size fuzz bench crosscheck simulate report clean
 
-all: setup verify generate build crosscheck simulate report
-	@echo "report: $(OUT)/report/report.md"
+all: setup verify generate build crosscheck simulate
+	@$(CLI) report --out $(OUT)/report --crosscheck $(OUT)/crosscheck.json
+	@echo "main job done; report: $(OUT)/report/report.md"
 
 setup: system-packages $(STAMP)
 
@@ -71,7 +72,7 @@ bench: setup
 	$(PY) -m harness.bench_sim
 
 crosscheck: setup
-	$(CLI) crosscheck
+	$(CLI) crosscheck --save $(OUT)/crosscheck.json
 
 simulate: setup
 	@for s in $(SCENARIOS); do $(CLI) simulate scenarios/$$s.toml --out $(OUT)/$$s || exit 1; done

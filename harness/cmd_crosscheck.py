@@ -53,6 +53,8 @@ PLANT_TOL = {0.001: 1e-11, 0.01: 1e-9}
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--save", type=Path, default=None, metavar="FILE",
+                   help="also write the JSON object to FILE (for `wmrslip report --crosscheck`)")
     p.add_argument("--duration", type=float,
                    help="shorten check 1 to this many seconds (default: the whole scenario)")
     p.add_argument("--ct-duration", type=float, default=45.0,
@@ -242,6 +244,9 @@ def markdown(doc) -> str:
 
 def run(args) -> int:
     doc = crosscheck(args.scenarios, args.duration, args.ct_duration)
+    if args.save is not None:
+        args.save.parent.mkdir(parents=True, exist_ok=True)
+        args.save.write_text(json.dumps(doc, indent=2) + "\n")
     print(json.dumps(doc, indent=2) if args.json else markdown(doc))
     if not args.json:
         print("crosscheck:", "PASS" if doc["ok"] else "FAIL")

@@ -7,10 +7,13 @@ derived law on a curved reference (issue 5); the crosscheck; figures.
 Where this toolkit's numbers differ from the paper's, both are shown."""
 
 import argparse
+import json
 import time
 from pathlib import Path
 
 import numpy as np
+
+from design.config import ConfigError
 
 from . import metrics
 from .cmd_crosscheck import crosscheck
@@ -30,14 +33,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, default=Path("out/report"), help="output folder")
     p.add_argument("--crosscheck-duration", type=float, default=None,
                    help="shorten the crosscheck's C-vs-Python runs (default: whole scenarios)")
+    p.add_argument("--crosscheck", type=Path, default=None, metavar="FILE",
+                   help="use the results `wmrslip crosscheck --save FILE` wrote instead of "
+                        "running the crosscheck again")
 
 
 def verification_section() -> list[str]:
-    try:
-        from design.config import load_gains
-        from design.verify import run_verification
-    except ImportError:  # hook: the verifier is the lead's (design/verify.py)
-        return ["## Verification", "", "_design.verify is not available in this checkout._", ""]
+    from design.config import load_gains
+    from design.verify import run_verification
+
     res = run_verification(load_gains(), "gains_paper.toml")
     lines = ["## Verification (`wmrslip verify`)", "",
              f"Overall: **{'OK' if res['ok'] else 'DESIGN FAILS'}** (design claims must hold; "
@@ -134,7 +138,13 @@ def run(args) -> int:
     scen, _ = scenario_section(out)
     parts += scen
     parts += curved_section(out)
-    cc = crosscheck(duration=args.crosscheck_duration)
+    if args.crosscheck is not None:
+        try:
+            cc = json.loads(args.crosscheck.read_text())
+        except (OSError, ValueError) as exc:
+            raise ConfigError(f"{args.crosscheck}: cannot read crosscheck results: {exc}") from None
+    else:
+        cc = crosscheck(duration=args.crosscheck_duration)
     parts += ["## Cross-check (`wmrslip crosscheck`)", "",
               f"Overall: **{'PASS' if cc['ok'] else 'FAIL'}**.", "", crosscheck_markdown(cc), ""]
     parts += [f"_Report built in {time.perf_counter() - t0:.1f} s._", ""]

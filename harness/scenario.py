@@ -19,6 +19,7 @@ import numpy as np
 
 from design.config import ConfigError, Gains, check_table, load_gains, read_toml
 from design.step import LAWS, OMEGA_SOURCES
+from design.verify import require_valid_gains
 
 
 def _finite(x):
@@ -258,9 +259,10 @@ def validate_scenario(data: Any, source: str, base_dir: Path) -> Scenario:
     run = parts["run"]
     if run["duration"] < run["Ts"]:
         raise ConfigError(f"{source}: [run].duration: shorter than one sample period")
-    sc = Scenario(data["name"], data["description"], source, ref, parts["initial"], slip,
-                  parts["noise"], gains, run)
-    return _assemble(sc)
+    sc = _assemble(Scenario(data["name"], data["description"], source, ref, parts["initial"],
+                            slip, parts["noise"], gains, run))
+    require_valid_gains(sc.gains, source)
+    return sc
 
 
 def load_scenario(path: str | Path) -> Scenario:
