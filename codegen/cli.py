@@ -4,7 +4,8 @@ is exactly what the design and gains generate."""
 import sys
 from pathlib import Path
 
-from design.config import load_gains
+from design.config import PAPER_GAINS, load_gains
+from design.verify import require_valid_gains
 
 from .render import differences, render_all, write
 
@@ -19,7 +20,9 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
-    files = render_all(load_gains(args.gains))
+    gains = load_gains(args.gains)
+    require_valid_gains(gains, str(args.gains or PAPER_GAINS))
+    files = render_all(gains)
     if args.check is not None:
         problems = differences(files, args.check)
         for line in problems:

@@ -201,6 +201,7 @@ def step_context(real_c: str, gains: Gains) -> dict:
 
     return {
         "real": real_c,
+        "real_max": {"double": "DBL_MAX", "float": "FLT_MAX"}[real_c],
         "zero": zero,
         "guard": _statement_data(pr, guard, real_c),
         "guard_check": pr.doprint(sp.GreaterThan(step.guard, eps * eps)),

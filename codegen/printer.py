@@ -69,9 +69,6 @@ class StepPrinter(C99CodePrinter):
     def _print_Or(self, expr):
         return self._logic(expr.args, "||")
 
-    def _print_IsFinite(self, expr):
-        return f"isfinite({self._print(expr.args[0])})"
-
     def _print_Not(self, expr):
         return f"!({self._print(expr.args[0])})"
 

@@ -3,11 +3,12 @@ against. Each assignment is lambdified once (math module, float64) and run in
 order; the status logic mirrors the generated C step exactly."""
 
 import math
+import sys
 from functools import cache
 
 import sympy as sp
 
-from .step import FLAG_OUTPUTS, STATUS, IsFinite, Step, build_step, param_conditions
+from .step import FLAG_OUTPUTS, REAL_MAX, STATUS, Step, build_step, param_conditions
 
 
 class CompiledStep:
@@ -22,19 +23,15 @@ class CompiledStep:
         args = [*step.inputs, *step.state, *step.params] + [s for s, _ in step.assignments]
         self._outputs = [(n, sp.lambdify(args, e, modules="math")) for n, e in step.outputs]
         self._next = [(n, sp.lambdify(args, e, modules="math")) for n, e in step.next_state]
-        # IsFinite(x) is checked with math.isfinite, the rest lambdified.
-        self._conds = []
-        for sym, cond in (param_conditions() if step.name == "step" else ()):
-            finite = cond.atoms(IsFinite)
-            rest = cond.xreplace({f: sp.true for f in finite})
-            self._conds.append((sym.name, [f.args[0].name for f in finite],
-                                sp.lambdify([*step.params], rest, modules="math")))
+        self._conds = [(sym.name, sp.lambdify([*step.params],
+                                              cond.subs(REAL_MAX, sys.float_info.max), "math"))
+                       for sym, cond in (param_conditions() if step.name == "step" else ())]
 
     def check_params(self, params: dict) -> int:
         values = [params[s.name] for s in self.step.params]
-        for i, (_, finite, cond) in enumerate(self._conds, start=1):
+        for i, (_, cond) in enumerate(self._conds, start=1):
             try:
-                ok = all(math.isfinite(params[n]) for n in finite) and bool(cond(*values))
+                ok = bool(cond(*values))
             except (ValueError, ZeroDivisionError):
                 ok = False
             if not ok:

@@ -208,18 +208,10 @@ def build_step() -> Step:
 
 
 # -- the step's contract beyond its expressions -------------------------------
-class IsFinite(sp.logic.boolalg.BooleanFunction):
-    """x is neither infinite nor NaN (C99 `isfinite`): `b > 0` alone admits
-    b = inf."""
-
-    nargs = 1
-
-    @classmethod
-    def eval(cls, x):
-        if x.is_number:
-            return sp.true if x.is_finite else sp.false
-        return None
-
+# The largest finite real of the C type (DBL_MAX or FLT_MAX): `b > 0` alone
+# admits b = +inf, `b > 0 and b <= REAL_MAX` is exactly "positive and finite"
+# (NaN fails both comparisons, -inf the first).
+REAL_MAX = sp.Symbol("WMR_REAL_MAX", positive=True)
 
 # Status of one step: >= 0 success (bit flags), < 0 error (state untouched).
 STATUS = {
@@ -255,5 +247,5 @@ def param_conditions():
         (S["omega_source"], sp.And(S["omega_source"] >= 0,
                                    S["omega_source"] <= max(OMEGA_SOURCES.values()))),
     )
-    return tuple((sym, sp.And(IsFinite(sym), cond) if sym in REAL_PARAMS else cond)
+    return tuple((sym, sp.And(cond, sym <= REAL_MAX) if sym in REAL_PARAMS else cond)
                  for sym, cond in conditions)

@@ -16,7 +16,7 @@ import sympy as sp
 
 from . import invariant, model, observer, paper
 from .algebra import residual
-from .config import GAINS_SCHEMA, Gains
+from .config import GAINS_SCHEMA, ConfigError, Gains
 from .control import (
     Derivation,
     composite_design,
@@ -305,6 +305,15 @@ def check_gains(gains: Gains) -> list[str]:
             keys = ", ".join(f"{_KEY[k]} = {getattr(gains, k)}" for k in free)
             errors.append(f"{keys}: violates {sp.factor(cond)} > 0 ({label})")
     return errors
+
+
+def require_valid_gains(gains: Gains, source: str) -> Gains:
+    """`gains` if they satisfy the derived sign conditions, else ConfigError
+    naming the first offending key (for generate and simulate)."""
+    errors = check_gains(gains)
+    if errors:
+        raise ConfigError(f"{source}: {errors[0]}")
+    return gains
 
 
 def gains_claims(gains: Gains, source: str) -> list[Claim]:
