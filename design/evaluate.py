@@ -23,12 +23,13 @@ class CompiledStep:
         args = [*step.inputs, *step.state, *step.params] + [s for s, _ in step.assignments]
         self._outputs = [(n, sp.lambdify(args, e, modules="math")) for n, e in step.outputs]
         self._next = [(n, sp.lambdify(args, e, modules="math")) for n, e in step.next_state]
-        self._conds = [(sym.name, sp.lambdify([*step.params],
-                                              cond.subs(REAL_MAX, sys.float_info.max), "math"))
+        # REAL_MAX is passed as an argument: printed as a literal it would round
+        # up to inf.
+        self._conds = [(sym.name, sp.lambdify([*step.params, REAL_MAX], cond, "math"))
                        for sym, cond in (param_conditions() if step.name == "step" else ())]
 
     def check_params(self, params: dict) -> int:
-        values = [params[s.name] for s in self.step.params]
+        values = [params[s.name] for s in self.step.params] + [sys.float_info.max]
         for i, (_, cond) in enumerate(self._conds, start=1):
             try:
                 ok = bool(cond(*values))
