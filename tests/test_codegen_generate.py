@@ -95,7 +95,9 @@ def test_total_ops_and_deterministic_temporaries(files):
 
 def test_float_variant_differs_only_in_real_type(files):
     d, f = files["double/wmr.h"], files["float/wmr.h"]
-    assert d.replace("typedef double wmr_real;", "typedef float wmr_real;") == f
+    # The API differs only in wmr_real and its largest finite value.
+    assert (d.replace("typedef double wmr_real;", "typedef float wmr_real;")
+            .replace("#define WMR_REAL_MAX DBL_MAX", "#define WMR_REAL_MAX FLT_MAX")) == f
     c = files["float/wmr.c"]
     assert "sqrtf(" in c and "sqrt(" not in c.replace("sqrtf(", "")
     assert re.search(r"\d\.\d+F\b", c) and not re.search(r"\d\.\d+(?![\dFe])", c)
