@@ -22,48 +22,49 @@ class ConfigError(ValueError):
     """A configuration file is malformed; the message names the key."""
 
 
-def _finite(x):
+# Range checks for schema entries (shared with the scenario schema).
+def finite(x):
     return math.isfinite(x)
 
 
-def _positive(x):
+def positive(x):
     return math.isfinite(x) and x > 0
 
 
-def _nonnegative(x):
+def nonnegative(x):
     return math.isfinite(x) and x >= 0
 
 
 # section -> key -> (kind, check, what the check requires)
 GAINS_SCHEMA: dict[str, dict[str, tuple[str, Any, str]]] = {
     "robot": {
-        "b": ("number", _positive, "a positive wheel separation in m"),
-        "r": ("number", _positive, "a positive wheel radius in m"),
+        "b": ("number", positive, "a positive wheel separation in m"),
+        "r": ("number", positive, "a positive wheel radius in m"),
     },
     "control": {
-        "k1": ("number", _finite, "a finite number"),
-        "k2": ("number", _finite, "a finite number"),
-        "k3": ("number", _finite, "a finite number"),
+        "k1": ("number", finite, "a finite number"),
+        "k2": ("number", finite, "a finite number"),
+        "k3": ("number", finite, "a finite number"),
     },
     "adaptation": {
         "law": ("choice", tuple(LAWS), "one of " + ", ".join(LAWS)),
-        "rho_L": ("number", _finite, "a finite number"),
-        "rho_R": ("number", _finite, "a finite number"),
-        "gamma": ("number", _finite, "a finite number"),
-        "a_min": ("number", _positive, "a positive lower bound on a_k (a_k >= 1 physically)"),
-        "a_max": ("number", _positive, "a positive upper bound on a_k"),
+        "rho_L": ("number", finite, "a finite number"),
+        "rho_R": ("number", finite, "a finite number"),
+        "gamma": ("number", finite, "a finite number"),
+        "a_min": ("number", positive, "a positive lower bound on a_k (a_k >= 1 physically)"),
+        "a_max": ("number", positive, "a positive upper bound on a_k"),
     },
     "observer": {
-        "L": ("number", _finite, "a finite number"),
+        "L": ("number", finite, "a finite number"),
         "omega_source": ("choice", tuple(OMEGA_SOURCES), "one of " + ", ".join(OMEGA_SOURCES)),
-        "epsilon": ("number", _positive, "a positive degeneracy threshold on |zhat|"),
-        "v_min": ("number", _positive, "a positive minimum forward speed (Assumption 4)"),
-        "v_max": ("number", _positive, "a positive maximum forward speed"),
-        "omega_max": ("number", _nonnegative, "a non-negative maximum |omega|"),
+        "epsilon": ("number", positive, "a positive degeneracy threshold on |zhat|"),
+        "v_min": ("number", positive, "a positive minimum forward speed (Assumption 4)"),
+        "v_max": ("number", positive, "a positive maximum forward speed"),
+        "omega_max": ("number", nonnegative, "a non-negative maximum |omega|"),
     },
     "sampling": {
-        "Ts": ("number", _positive, "a positive sample period in s"),
-        "wheel_limit": ("number", _nonnegative, "a non-negative limit in rad/s (0: none)"),
+        "Ts": ("number", positive, "a positive sample period in s"),
+        "wheel_limit": ("number", nonnegative, "a non-negative limit in rad/s (0: none)"),
     },
 }
 

@@ -11,6 +11,16 @@ import numpy as np  # noqa: E402
 from . import metrics  # noqa: E402
 
 
+def _save(fig, path: Path, title: str) -> Path:
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
 def run_figure(res, path: Path, title: str = "") -> Path:
     """(a) path vs reference, (b) e1..e3, (c), (d) estimates vs true a_L, a_R,
     (e) wheel speeds, (f) heading-estimate error."""
@@ -49,14 +59,7 @@ def run_figure(res, path: Path, title: str = "") -> Path:
     a.set(xlabel="t (s)", ylabel="rad", title="(f) heading-estimate error")
     for a in ax.flat:
         a.grid(alpha=0.3)
-    if title:
-        fig.suptitle(title)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
+    return _save(fig, path, title)
 
 
 def compare_figure(runs: dict, path: Path, title: str = "") -> Path:
@@ -77,11 +80,4 @@ def compare_figure(runs: dict, path: Path, title: str = "") -> Path:
         a.axhline(1e-3, color="k", ls=":", lw=1)
         a.grid(alpha=0.3)
         a.legend(fontsize=8)
-    if title:
-        fig.suptitle(title)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
+    return _save(fig, path, title)

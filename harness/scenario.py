@@ -17,21 +17,18 @@ from typing import Any
 
 import numpy as np
 
-from design.config import ConfigError, Gains, check_table, load_gains, read_toml
+from design.config import (
+    ConfigError,
+    Gains,
+    check_table,
+    finite,
+    load_gains,
+    nonnegative,
+    positive,
+    read_toml,
+)
 from design.step import LAWS, OMEGA_SOURCES
 from design.verify import require_valid_gains
-
-
-def _finite(x):
-    return math.isfinite(x)
-
-
-def _positive(x):
-    return math.isfinite(x) and x > 0
-
-
-def _nonnegative(x):
-    return math.isfinite(x) and x >= 0
 
 
 def _slip_value(x):  # (14): a_k = 1/(1 - i_k) with i_k in [0, 1) (Assumption 1)
@@ -44,21 +41,21 @@ def _integer(x):
 
 REFERENCE_SCHEMA = {
     "kind": ("choice", ("line", "circle", "s_curve"), "one of line, circle, s_curve"),
-    "x0": ("number", _finite, "a finite initial X_r in m"),
-    "y0": ("number", _finite, "a finite initial Y_r in m"),
-    "theta0": ("number", _finite, "a finite initial theta_r in rad"),
-    "v_r": ("number", _positive, "a positive reference speed in m/s (Theorem 2 needs v_r != 0)"),
-    "omega_r": ("number", _finite, "a finite mean reference yaw rate in rad/s"),
-    "omega_amplitude": ("number", _nonnegative, "a non-negative amplitude in rad/s"),
-    "omega_period": ("number", _nonnegative, "a non-negative period in s (0: constant omega_r)"),
+    "x0": ("number", finite, "a finite initial X_r in m"),
+    "y0": ("number", finite, "a finite initial Y_r in m"),
+    "theta0": ("number", finite, "a finite initial theta_r in rad"),
+    "v_r": ("number", positive, "a positive reference speed in m/s (Theorem 2 needs v_r != 0)"),
+    "omega_r": ("number", finite, "a finite mean reference yaw rate in rad/s"),
+    "omega_amplitude": ("number", nonnegative, "a non-negative amplitude in rad/s"),
+    "omega_period": ("number", nonnegative, "a non-negative period in s (0: constant omega_r)"),
 }
 INITIAL_SCHEMA = {
-    "X": ("number", _finite, "a finite initial X in m"),
-    "Y": ("number", _finite, "a finite initial Y in m"),
-    "theta": ("number", _finite, "a finite initial heading in rad"),
+    "X": ("number", finite, "a finite initial X in m"),
+    "Y": ("number", finite, "a finite initial Y in m"),
+    "theta": ("number", finite, "a finite initial heading in rad"),
     "heading_guess": ("heading", None, 'a number in rad or "reference"'),
-    "a_hat_L": ("number", _positive, "a positive initial estimate of a_L"),
-    "a_hat_R": ("number", _positive, "a positive initial estimate of a_R"),
+    "a_hat_L": ("number", positive, "a positive initial estimate of a_L"),
+    "a_hat_R": ("number", positive, "a positive initial estimate of a_R"),
 }
 SLIP_KINDS = ("time", "position", "random")
 SLIP_SCHEMAS = {
@@ -69,23 +66,23 @@ SLIP_SCHEMAS = {
     },
     "position": {
         "kind": ("choice", SLIP_KINDS, "one of " + ", ".join(SLIP_KINDS)),
-        "spacing": ("number", _positive, "a positive distance between patch starts in m"),
-        "length": ("number", _positive, "a positive patch length in m"),
-        "offset": ("number", _nonnegative, "a non-negative distance to the first patch in m"),
+        "spacing": ("number", positive, "a positive distance between patch starts in m"),
+        "length": ("number", positive, "a positive patch length in m"),
+        "offset": ("number", nonnegative, "a non-negative distance to the first patch in m"),
         "a_L": ("number", _slip_value, "a_L on a patch, >= 1"),
         "a_R": ("number", _slip_value, "a_R on a patch, >= 1"),
     },
     "random": {
         "kind": ("choice", SLIP_KINDS, "one of " + ", ".join(SLIP_KINDS)),
         "seed": ("number", _integer, "a non-negative integer seed"),
-        "mean_interval": ("number", _positive, "a positive mean time between switches in s"),
+        "mean_interval": ("number", positive, "a positive mean time between switches in s"),
         "low": ("number", _slip_value, "the lowest a_k, >= 1"),
         "high": ("number", _slip_value, "the highest a_k, >= low"),
     },
 }
 NOISE_SCHEMA = {
-    "xy_std": ("number", _nonnegative, "a non-negative std of the X, Y noise in m"),
-    "gyro_std": ("number", _nonnegative, "a non-negative std of the gyro noise in rad/s"),
+    "xy_std": ("number", nonnegative, "a non-negative std of the X, Y noise in m"),
+    "gyro_std": ("number", nonnegative, "a non-negative std of the gyro noise in rad/s"),
     "seed": ("number", _integer, "a non-negative integer seed"),
 }
 GAINS_REF_SCHEMA = {
@@ -93,12 +90,12 @@ GAINS_REF_SCHEMA = {
     "overrides": ("table", None, "a table of gain values"),
 }
 RUN_SCHEMA = {
-    "duration": ("number", _positive, "a positive duration in s"),
-    "Ts": ("number", _positive, "a positive sample period in s"),
-    "wheel_limit": ("number", _nonnegative, "a non-negative limit in rad/s (0: none)"),
+    "duration": ("number", positive, "a positive duration in s"),
+    "Ts": ("number", positive, "a positive sample period in s"),
+    "wheel_limit": ("number", nonnegative, "a non-negative limit in rad/s (0: none)"),
     "omega_source": ("choice", tuple(OMEGA_SOURCES), "one of " + ", ".join(OMEGA_SOURCES)),
     "law": ("choice", tuple(LAWS), "one of " + ", ".join(LAWS)),
-    "divergence_bound": ("number", _positive, "a positive distance from the reference in m "
+    "divergence_bound": ("number", positive, "a positive distance from the reference in m "
                          "beyond which a run counts as diverged"),
 }
 SECTIONS = {"name": None, "description": None, "reference": REFERENCE_SCHEMA,
