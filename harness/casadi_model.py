@@ -8,8 +8,7 @@ velocities (4), reference (5), the derived update laws (or the composite
 / printed (20) ones) with the gyro prediction error measured as true omega
 minus commanded omega, and the projection onto [a_min, a_max] as the
 continuous projection operator (rate zeroed when it pushes outwards at a
-bound). The sympy expressions are converted with `sympy.lambdify` onto
-CasADi's SX functions (the few elementary functions the design uses)."""
+bound). The sympy expressions are converted by `codegen.to_casadi`."""
 
 from functools import cache
 
@@ -17,6 +16,7 @@ import casadi as ca
 import numpy as np
 import sympy as sp
 
+from codegen.to_casadi import to_casadi
 from design import model, observer, paper
 from design.control import composite_design, derive, paper_design
 from design.symbols import (
@@ -50,13 +50,13 @@ from design.symbols import theta as theta_t
 from design.symbols import theta_r as theta_r_t
 
 STATE_NAMES = ("X", "Y", "theta", "X_r", "Y_r", "theta_r", "a_hat_L", "a_hat_R", "alpha", "beta")
-CASADI_FUNCS = {"sin": ca.sin, "cos": ca.cos, "sqrt": ca.sqrt, "exp": ca.exp}
 
 
-def to_casadi(args, exprs):
-    """sympy expressions of `args` -> list of CasADi expressions of SX args."""
-    fn = sp.lambdify(args, exprs, modules=[CASADI_FUNCS])
-    return fn
+def _sx(exprs, values: dict):
+    """CasADi expressions of sympy `exprs`, each symbol replaced by values[symbol]."""
+    names = {sym.name: val for sym, val in values.items()}
+    cache: dict = {}
+    return [to_casadi(e, names, cache) for e in exprs]
 
 
 @cache
@@ -112,8 +112,9 @@ def integrate(sc, t_out: np.ndarray, segments, x0, rtol=1e-12, atol=1e-12):
     wr = ref["omega_r"]
     if ref["omega_period"] > 0:
         wr = wr + ref["omega_amplitude"] * ca.sin(2 * np.pi * ts / ref["omega_period"])
-    f = to_casadi([*S, aLs, aRs, vr_s, wr_s], rhs)
-    ode = ca.vertcat(*f(*[xs[i] for i in range(len(S))], pa[0], pa[1], ref["v_r"], wr))
+    values = {**{sym: xs[i] for i, sym in enumerate(S)}, aLs: pa[0], aRs: pa[1],
+              vr_s: ca.SX(ref["v_r"]), wr_s: ca.SX(wr)}
+    ode = ca.vertcat(*_sx(rhs, values))
     # Projection onto [a_min, a_max] (continuous form of the step's clamp).
     for i in (6, 7):
         out = ca.logic_or(ca.logic_and(xs[i] <= g.a_min, ode[i] < 0),
@@ -147,8 +148,7 @@ def plant_integrator(h: float, rtol=1e-13, atol=1e-14):
     xs, ps = ca.SX.sym("x", 3), ca.SX.sym("p", 6)
     wl, wr_, aL, aR, bb, rr = sp.symbols("wl wr aL aR bb rr", real=True)
     vb, wb = model.body_velocity_a(wl, wr_, aL, aR).subs({b: bb, r: rr})
-    f = to_casadi([wl, wr_, aL, aR, bb, rr], [vb, wb])
-    vel = f(*[ps[i] for i in range(6)])
+    vel = _sx([vb, wb], {sym: ps[i] for i, sym in enumerate((wl, wr_, aL, aR, bb, rr))})
     ode = ca.vertcat(vel[0] * ca.cos(xs[2]), vel[0] * ca.sin(xs[2]), vel[1])
     return ca.integrator("P", "cvodes", {"x": xs, "p": ps, "ode": ode}, 0, h,
                          {"reltol": rtol, "abstol": atol})
