@@ -25,9 +25,11 @@ setup: system-packages $(STAMP)
 
 system-packages:
 	@missing=""; \
-	command -v clang >/dev/null || missing="$$missing clang libclang-rt-14-dev"; \
-	command -v valgrind >/dev/null || missing="$$missing valgrind"; \
-	command -v arm-none-eabi-gcc >/dev/null || missing="$$missing gcc-arm-none-eabi"; \
+	if command -v dpkg-query >/dev/null; then \
+	  for pkg in $(APT_PACKAGES); do \
+	    dpkg-query -W -f='$${Status}' $$pkg 2>/dev/null | grep -q "ok installed" || missing="$$missing $$pkg"; \
+	  done; \
+	fi; \
 	if [ -n "$$missing" ]; then \
 	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
 	    echo "setup: apt-get install$$missing"; \
