@@ -156,6 +156,18 @@ def validate_gains(data: Any, source: str) -> Gains:
     return Gains(**flat)
 
 
+def dump_gains(gains: Gains, header: str = "") -> str:
+    """`gains` as a gains TOML file (the inverse of `load_gains`)."""
+    lines = [f"# {line}" for line in header.splitlines()]
+    flat = gains.as_dict()
+    for sec, keys in GAINS_SCHEMA.items():
+        lines += ["", f"[{sec}]"]
+        for key in keys:
+            val = flat[key]
+            lines.append(f'{key} = "{val}"' if isinstance(val, str) else f"{key} = {val!r}")
+    return "\n".join(lines).lstrip("\n") + "\n"
+
+
 def read_toml(path: str | Path) -> dict[str, Any]:
     path = Path(path)
     try:

@@ -15,6 +15,7 @@ SUBCOMMANDS = {
     "simulate": ("harness.cmd_simulate", "simulate a scenario with the C step in the loop"),
     "crosscheck": ("harness.cmd_crosscheck", "cross-check the C step against the design"),
     "report": ("harness.cmd_report", "write the Markdown report with figures"),
+    "tune": ("harness.cmd_tune", "tune gains on scenarios, write the gains file, regenerate"),
 }
 
 
