@@ -12,6 +12,7 @@ vanishes on it), which makes it invariant, so the set is exactly that family.
 
 from dataclasses import dataclass
 from functools import cache
+from itertools import combinations
 
 import sympy as sp
 
@@ -97,7 +98,6 @@ def degeneracy_conditions(derivation: Derivation, reference: str = "circle"):
     if rows < len(unknowns):
         return None
     # Any square minor of full rank: take the first full-rank selection of rows.
-    from itertools import combinations
     for idx in combinations(range(J.rows), len(unknowns)):
         det = sp.factor(J.extract(list(idx), list(range(J.cols))).det())
         if det != 0:

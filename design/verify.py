@@ -24,6 +24,7 @@ from .control import (
     paper_design,
     prediction_error,
     substitute_velocity_law,
+    vdot_nominal_form,
     vdot_under_laws,
 )
 from .symbols import (
@@ -112,7 +113,7 @@ def paper_claims(plain: Derivation) -> list[Claim]:
     out.append(_identity("vdot_chain_rule", "(18)", "paper",
                          "(18) is the time derivative of (17) along (16)",
                          paper.eq18(cl), plain.vdot_unknown_rates))
-    nominal = _nominal(plain.vdot_unknown_rates, plain)
+    nominal = vdot_nominal_form(plain.vdot_unknown_rates, plain.design)
     out.append(_identity("vdot_substituted", "(19)", "paper",
                          "(19) is (18) with (10) and (16) substituted",
                          paper.eq19(), nominal))
@@ -167,11 +168,6 @@ def paper_claims(plain: Derivation) -> list[Claim]:
                              f"omega_r = {traj['omega_r']} (by (6))",
                              sp.Matrix([traj["v_r"], traj["omega_r"]]), got))
     return out
-
-
-def _nominal(vdot, derivation):
-    from .control import vdot_nominal_form
-    return vdot_nominal_form(vdot, derivation.design)
 
 
 # -- the toolkit's own design ---------------------------------------------------
