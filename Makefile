@@ -33,8 +33,9 @@ system-packages:
 	if [ -n "$$missing" ]; then \
 	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
 	    echo "setup: apt-get install$$missing"; \
-	    apt-get update -qq >/dev/null && \
-	    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing >/dev/null; \
+	    { apt-get update -qq >/dev/null && \
+	      DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing >/dev/null; } || \
+	    echo "setup: apt-get failed; the checks that need$$missing will say so"; \
 	  else \
 	    echo "setup: missing$$missing (install them with apt-get as root); continuing"; \
 	  fi; \
