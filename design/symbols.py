@@ -48,6 +48,10 @@ v_obs, w_obs = sp.symbols("v_o omega_o", real=True)
 # Sample period of the discrete step.
 Ts = sp.Symbol("T_s", positive=True)
 
+# Gains-file keys (design.config) of the geometry and gain symbols.
+GAIN_SYMBOLS = {"b": b, "r": r, "k1": k1, "k2": k2, "k3": k3, "rho_L": rho_L, "rho_R": rho_R,
+                "gamma": gamma, "L": L}
+
 # Pose and reference as functions of time, for differentiating (8).
 X, Y, theta = (sp.Function(n, real=True)(t) for n in ("X", "Y", "theta"))
 X_r, Y_r, theta_r = (sp.Function(n, real=True)(t) for n in ("X_r", "Y_r", "theta_r"))

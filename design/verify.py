@@ -28,20 +28,15 @@ from .control import (
     vdot_under_laws,
 )
 from .symbols import (
+    GAIN_SYMBOLS,
     L,
     a_L,
     a_R,
     a_til_L,
     a_til_R,
-    b,
     e1,
     e2,
     e3,
-    gamma,
-    k1,
-    k2,
-    k3,
-    r,
     rho_L,
     rho_R,
     t,
@@ -279,8 +274,6 @@ def observer_claims() -> list[Claim]:
 # -- numbers: gains against the derived conditions --------------------------------
 
 _KEY = {name: f"[{sec}] {name}" for sec, keys in GAINS_SCHEMA.items() for name in keys}
-_GAIN_SYMBOLS = {"b": b, "r": r, "k1": k1, "k2": k2, "k3": k3, "rho_L": rho_L,
-                 "rho_R": rho_R, "gamma": gamma, "L": L}
 
 
 def selected_derivation(gains: Gains) -> Derivation:
@@ -293,9 +286,9 @@ def check_gains(gains: Gains) -> list[str]:
     errors = []
     conds = list(selected_derivation(gains).conditions())
     conds.append(("observer: L v_min > 0 for (27)-(29)", L * sp.Symbol("v_min", positive=True)))
-    values = {s: sp.nsimplify(getattr(gains, n)) for n, s in _GAIN_SYMBOLS.items()}
+    values = {s: sp.nsimplify(getattr(gains, n)) for n, s in GAIN_SYMBOLS.items()}
     for label, cond in conds:
-        free = sorted(str(s) for s in sp.sympify(cond).free_symbols if str(s) in _GAIN_SYMBOLS)
+        free = sorted(str(s) for s in sp.sympify(cond).free_symbols if str(s) in GAIN_SYMBOLS)
         val = sp.sympify(cond).subs(values)
         if val.is_positive is not True:
             keys = ", ".join(f"{_KEY[k]} = {getattr(gains, k)}" for k in free)

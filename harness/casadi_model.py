@@ -20,7 +20,7 @@ from codegen.to_casadi import to_casadi
 from design import model, observer, paper
 from design.control import composite_design, derive, paper_design
 from design.symbols import (
-    L,
+    GAIN_SYMBOLS,
     a_hat_L,
     a_hat_R,
     a_L,
@@ -29,14 +29,8 @@ from design.symbols import (
     e1,
     e2,
     e3,
-    gamma,
-    k1,
-    k2,
-    k3,
     pred_err,
     r,
-    rho_L,
-    rho_R,
     v,
     v_r,
     w,
@@ -93,8 +87,6 @@ def closed_loop_rhs(law: str, omega_source: str):
     return S, t, (vr_s, wr_s), rhs
 
 
-GAIN_SYMBOLS = {"b": b, "r": r, "k1": k1, "k2": k2, "k3": k3, "rho_L": rho_L, "rho_R": rho_R,
-                "gamma": gamma, "L": L}
 
 
 def integrate(sc, t_out: np.ndarray, segments, x0, rtol=1e-12, atol=1e-12):
