@@ -9,10 +9,9 @@ from pathlib import Path
 import numpy as np
 
 from codegen.build import GENERATED, build_shared, variant_dir
-from design.step import INT_PARAMS, REAL_PARAMS
+from codegen.ctypes_api import CTYPES_REAL, structs
 
 CSRC = Path(__file__).resolve().parent / "csrc"
-REALS = {"double": ctypes.c_double, "float": ctypes.c_float}
 
 
 class SimSetup(ctypes.Structure):
@@ -24,12 +23,9 @@ class SimSetup(ctypes.Structure):
         "sand_spacing", "sand_length", "sand_offset", "sand_a_L", "sand_a_R")]
 
 
-@cache
 def params_struct(real: str):
-    """wmr_params: the design's REAL_PARAMS then INT_PARAMS, in order (step.py)."""
-    fields = [(s.name, REALS[real]) for s in REAL_PARAMS]
-    fields += [(s.name, ctypes.c_int32) for s in INT_PARAMS]
-    return type(f"wmr_params_{real}", (ctypes.Structure,), {"_fields_": fields})
+    """wmr_params for `real`, from the step's ctypes binding."""
+    return structs(real)["params"]
 
 
 @cache
@@ -46,6 +42,6 @@ def load(real: str = "double"):
                                 ctypes.POINTER(ctypes.c_int64), ctypes.POINTER(ctypes.c_int32)]
     lib.wmr_sim_columns.restype = ctypes.c_int32
     lib.wmr_sim_real_size.restype = ctypes.c_int32
-    if lib.wmr_sim_real_size() != ctypes.sizeof(REALS[real]):
+    if lib.wmr_sim_real_size() != ctypes.sizeof(CTYPES_REAL[real]):
         raise RuntimeError(f"library real type does not match '{real}'")
     return lib
