@@ -176,14 +176,8 @@ def step_context(real_c: str, gains: Gains) -> dict:
     # give a finite, wrong heading (0, 0).
     finite = list(dict.fromkeys([value(step.guard)] + [
         value(v) for n, v in outputs + next_state if n not in flags and v.name not in known]))
-    gains_d = gains.as_dict()
-    defaults = []
-    for s in step.params:
-        if s.is_integer:
-            table = LAWS if s.name == "law" else OMEGA_SOURCES
-            defaults.append({"name": s.name, "value": str(table[gains_d[s.name]])})
-        else:
-            defaults.append({"name": s.name, "value": _exact_literal(pr, gains_d[s.name])})
+    defaults = [{"name": n, "value": str(v) if isinstance(v, int) else _exact_literal(pr, v)}
+                for n, v in gains.step_params().items()]
 
     # wmr_init: solve the observer estimate (23) z_hat = (cos g, sin g) at
     # (X0, Y0) for (alpha, beta); estimates start at the no-slip value a = 1.

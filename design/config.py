@@ -13,7 +13,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-from .step import LAWS, OMEGA_SOURCES
+from .step import LAWS, OMEGA_SOURCES, PARAMS
 
 PAPER_GAINS = Path(__file__).resolve().parent.parent / "scenarios" / "gains_paper.toml"
 
@@ -93,6 +93,13 @@ class Gains:
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
+
+    def step_params(self) -> dict[str, float | int]:
+        """The step's parameters (design.step.PARAMS, in order) from these
+        gains; the selectors as their integer codes."""
+        codes = {"law": LAWS, "omega_source": OMEGA_SOURCES}
+        return {s.name: codes[s.name][getattr(self, s.name)] if s.is_integer
+                else float(getattr(self, s.name)) for s in PARAMS}
 
     def replace(self, **changes) -> "Gains":
         d = self.as_dict()

@@ -22,7 +22,6 @@ import numpy as np
 import sympy as sp
 
 from design.observer import observer_estimates
-from design.step import LAWS, OMEGA_SOURCES
 from design.symbols import L
 
 from .scenario import Scenario, noise_arrays, reference_arrays, sand_slip, slip_arrays
@@ -75,12 +74,7 @@ class SimResult:
 
 def step_params(sc: Scenario) -> dict:
     """The C step's parameter struct from the scenario's gains."""
-    g = sc.gains
-    p = {k: float(getattr(g, k)) for k in ("b", "r", "k1", "k2", "k3", "rho_L", "rho_R", "gamma",
-                                           "L", "a_min", "a_max", "wheel_limit", "Ts", "epsilon")}
-    p["law"] = LAWS[g.law]
-    p["omega_source"] = OMEGA_SOURCES[g.omega_source]
-    return p
+    return sc.gains.step_params()
 
 
 def initial_state(sc: Scenario) -> dict:
