@@ -65,14 +65,14 @@ lint: setup
 	$(VENV)/bin/ruff check design codegen harness tests
 
 size: setup
-	$(PY) -m codegen.size
+	$(PY) -m wmrslip.codegen.size
 
 fuzz: setup
-	$(PY) -m codegen.fuzz
+	$(PY) -m wmrslip.codegen.fuzz
 
 bench: setup
-	$(PY) -m codegen.bench
-	$(PY) -m harness.bench_sim
+	$(PY) -m wmrslip.codegen.bench
+	$(PY) -m wmrslip.harness.bench_sim
 
 crosscheck: setup
 	$(CLI) crosscheck --save $(OUT)/crosscheck.json

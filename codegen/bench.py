@@ -27,7 +27,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from design.step import INPUTS, PARAMS, STATE, build_step
+from wmrslip.design.step import INPUTS, PARAMS, STATE, build_step
 
 from .build import BASE_FLAGS, GENERATED
 from .ctypes_api import load_plant_library, load_step_library, to_dict
@@ -142,7 +142,7 @@ def callgrind_per_step(exe: Path, table: Path, name: str) -> float:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m codegen.bench", description=__doc__)
+    ap = argparse.ArgumentParser(prog="python -m wmrslip.codegen.bench", description=__doc__)
     ap.add_argument("--repeats", type=int, default=9)
     ap.add_argument("--steps", type=int, default=400_000)
     ap.add_argument("--generated", type=Path, default=GENERATED,

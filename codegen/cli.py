@@ -4,8 +4,8 @@ is exactly what the design and gains generate."""
 import sys
 from pathlib import Path
 
-from design.config import PAPER_GAINS, load_gains
-from design.verify import require_valid_gains
+from wmrslip.design.config import PAPER_GAINS, load_gains
+from wmrslip.design.verify import require_valid_gains
 
 from .render import differences, render_all, write
 

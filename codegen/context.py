@@ -13,9 +13,9 @@ import json
 
 import sympy as sp
 
-from design.config import Gains
-from design.plant import build_plant
-from design.step import FLAG_OUTPUTS, LAWS, OMEGA_SOURCES, STATUS, build_step, param_conditions
+from wmrslip.design.config import Gains
+from wmrslip.design.plant import build_plant
+from wmrslip.design.step import FLAG_OUTPUTS, LAWS, OMEGA_SOURCES, STATUS, build_step, param_conditions
 
 from .printer import printer
 

@@ -7,8 +7,8 @@ from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
 
-from design.plant import PLANT_INPUTS, PLANT_OUTPUT_NAMES, PLANT_PARAMS, PLANT_STATE
-from design.step import FLAG_OUTPUTS, INPUTS, OUTPUT_NAMES, PARAMS, STATE
+from wmrslip.design.plant import PLANT_INPUTS, PLANT_OUTPUT_NAMES, PLANT_PARAMS, PLANT_STATE
+from wmrslip.design.step import FLAG_OUTPUTS, INPUTS, OUTPUT_NAMES, PARAMS, STATE
 
 from .build import GENERATED, build_shared, variant_dir
 

@@ -43,7 +43,7 @@ def run(real: str, runs: int, max_time: int, seed: int = 1, generated: Path = GE
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m codegen.fuzz", description=__doc__)
+    ap = argparse.ArgumentParser(prog="python -m wmrslip.codegen.fuzz", description=__doc__)
     ap.add_argument("--runs", type=int, default=2_000_000)
     ap.add_argument("--max-time", type=int, default=60, help="seconds per variant")
     ap.add_argument("--real", choices=("double", "float"), action="append")

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import jinja2
 
-from design.config import Gains
+from wmrslip.design.config import Gains
 
 from .build import STRICT_WARNINGS
 from .context import canonical_json, render_context, sha256_text

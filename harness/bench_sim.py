@@ -1,4 +1,4 @@
-"""`python -m harness.bench_sim`: wall time of one paper scenario (100 s at
+"""`python -m wmrslip.harness.bench_sim`: wall time of one paper scenario (100 s at
 Ts = 1 ms) with the C step in the C loop (median of 5), and of the Python
 loop with the design's evaluation (one run of 10 s, scaled to 100 s)."""
 

@@ -16,10 +16,10 @@ import casadi as ca
 import numpy as np
 import sympy as sp
 
-from codegen.to_casadi import to_casadi
-from design import model, observer, paper
-from design.control import composite_design, derive, paper_design
-from design.symbols import (
+from wmrslip.codegen.to_casadi import to_casadi
+from wmrslip.design import model, observer, paper
+from wmrslip.design.control import composite_design, derive, paper_design
+from wmrslip.design.symbols import (
     GAIN_SYMBOLS,
     a_hat_L,
     a_hat_R,
@@ -36,12 +36,12 @@ from design.symbols import (
     w,
     w_r,
 )
-from design.symbols import X as X_t
-from design.symbols import X_r as X_r_t
-from design.symbols import Y as Y_t
-from design.symbols import Y_r as Y_r_t
-from design.symbols import theta as theta_t
-from design.symbols import theta_r as theta_r_t
+from wmrslip.design.symbols import X as X_t
+from wmrslip.design.symbols import X_r as X_r_t
+from wmrslip.design.symbols import Y as Y_t
+from wmrslip.design.symbols import Y_r as Y_r_t
+from wmrslip.design.symbols import theta as theta_t
+from wmrslip.design.symbols import theta_r as theta_r_t
 
 STATE_NAMES = ("X", "Y", "theta", "X_r", "Y_r", "theta_r", "a_hat_L", "a_hat_R", "alpha", "beta")
 

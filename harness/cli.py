@@ -10,12 +10,12 @@ import importlib
 import sys
 
 SUBCOMMANDS = {
-    "verify": ("harness.cmd_verify", "verify the stability derivation exactly, report errata"),
-    "generate": ("codegen.cli", "regenerate the embedded C into generated/ (or check it)"),
-    "simulate": ("harness.cmd_simulate", "simulate a scenario with the C step in the loop"),
-    "crosscheck": ("harness.cmd_crosscheck", "cross-check the C step against the design"),
-    "report": ("harness.cmd_report", "write the Markdown report with figures"),
-    "tune": ("harness.cmd_tune", "tune gains on scenarios, write the gains file, regenerate"),
+    "verify": ("wmrslip.harness.cmd_verify", "verify the stability derivation exactly, report errata"),
+    "generate": ("wmrslip.codegen.cli", "regenerate the embedded C into generated/ (or check it)"),
+    "simulate": ("wmrslip.harness.cmd_simulate", "simulate a scenario with the C step in the loop"),
+    "crosscheck": ("wmrslip.harness.cmd_crosscheck", "cross-check the C step against the design"),
+    "report": ("wmrslip.harness.cmd_report", "write the Markdown report with figures"),
+    "tune": ("wmrslip.harness.cmd_tune", "tune gains on scenarios, write the gains file, regenerate"),
 }
 
 
@@ -39,7 +39,7 @@ def main(argv: list[str] | None = None) -> int:
         module.add_arguments(parsers[chosen])
     args = parser.parse_args(argv)
     module = importlib.import_module(SUBCOMMANDS[args.command][0])
-    from design.config import ConfigError
+    from wmrslip.design.config import ConfigError
 
     try:
         return int(module.run(args) or 0)

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
-from codegen.build import GENERATED, build_shared, variant_dir
-from codegen.ctypes_api import CTYPES_REAL, structs
+from wmrslip.codegen.build import GENERATED, build_shared, variant_dir
+from wmrslip.codegen.ctypes_api import CTYPES_REAL, structs
 
 CSRC = Path(__file__).resolve().parent / "csrc"
 

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from design.config import ConfigError
+from wmrslip.design.config import ConfigError
 
 from . import metrics
 from .cmd_crosscheck import crosscheck
@@ -39,8 +39,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def verification_section() -> list[str]:
-    from design.config import load_gains
-    from design.verify import run_verification
+    from wmrslip.design.config import load_gains
+    from wmrslip.design.verify import run_verification
 
     res = run_verification(load_gains(), "gains_paper.toml")
     lines = ["## Verification (`wmrslip verify`)", "",

@@ -8,7 +8,7 @@ import json
 import time
 from pathlib import Path
 
-from design.step import LAWS, OMEGA_SOURCES
+from wmrslip.design.step import LAWS, OMEGA_SOURCES
 
 from . import metrics
 from .scenario import load_scenario

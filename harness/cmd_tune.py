@@ -16,7 +16,7 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
-    from design.config import dump_gains
+    from wmrslip.design.config import dump_gains
 
     from .tune import load_spec, tune, tuned_gains
 
@@ -34,8 +34,8 @@ def run(args) -> int:
         args.gains_out.write_text(text)
         result["gains_file"] = str(args.gains_out)
     if args.generate is not None:
-        from codegen.build import build_shared
-        from codegen.render import render_all, write
+        from wmrslip.codegen.build import build_shared
+        from wmrslip.codegen.render import render_all, write
 
         write(render_all(gains), args.generate)
         for real in ("double", "float"):

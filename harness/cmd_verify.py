@@ -12,8 +12,8 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
-    from design.config import PAPER_GAINS, load_gains
-    from design.verify import format_report, run_verification
+    from wmrslip.design.config import PAPER_GAINS, load_gains
+    from wmrslip.design.verify import format_report, run_verification
 
     gains = load_gains(args.gains)
     source = (args.gains or PAPER_GAINS).name

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from design.config import (
+from wmrslip.design.config import (
     ConfigError,
     Gains,
     check_table,
@@ -27,8 +27,8 @@ from design.config import (
     positive,
     read_toml,
 )
-from design.step import LAWS, OMEGA_SOURCES
-from design.verify import require_valid_gains
+from wmrslip.design.step import LAWS, OMEGA_SOURCES
+from wmrslip.design.verify import require_valid_gains
 
 
 def _slip_value(x):  # (14): a_k = 1/(1 - i_k) with i_k in [0, 1) (Assumption 1)

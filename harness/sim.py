@@ -21,8 +21,8 @@ from dataclasses import dataclass
 import numpy as np
 import sympy as sp
 
-from design.observer import observer_estimates
-from design.symbols import L
+from wmrslip.design.observer import observer_estimates
+from wmrslip.design.symbols import L
 
 from .scenario import Scenario, noise_arrays, reference_arrays, sand_slip, slip_arrays
 
@@ -103,7 +103,7 @@ def _off_bound(sc, x, y, ref, k) -> bool:
 
 def run_python(sc: Scenario, arrays: dict | None = None) -> SimResult:
     """The loop with `design.evaluate` (slow; the crosscheck's reference)."""
-    from design.evaluate import compiled_plant, compiled_step
+    from wmrslip.design.evaluate import compiled_plant, compiled_step
 
     step, plant = compiled_step(), compiled_plant()
     arrays = arrays or loop_arrays(sc)

@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from design.config import GAINS_SCHEMA, ConfigError, Gains, check_table, positive, read_toml
-from design.verify import require_valid_gains
+from wmrslip.design.config import GAINS_SCHEMA, ConfigError, Gains, check_table, positive, read_toml
+from wmrslip.design.verify import require_valid_gains
 
 from . import metrics
 from .scenario import Scenario, load_scenario

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from codegen.build import STRICT_WARNINGS
+from wmrslip.codegen.build import STRICT_WARNINGS
 
 GENERATED = Path(__file__).resolve().parent.parent / "generated"
 FLAGS = ["-std=c99", "-O2", *STRICT_WARNINGS]
@@ -76,7 +76,7 @@ def test_example_builds_and_runs(tmp_path):
 @pytest.mark.skipif(shutil.which("arm-none-eabi-gcc") is None,
                     reason="arm-none-eabi-gcc not installed")
 def test_cortex_m4f_build_has_no_data_or_bss():
-    from codegen.size import measure
+    from wmrslip.codegen.size import measure
 
     m = measure("float")
     assert m["data"] == 0 and m["bss"] == 0

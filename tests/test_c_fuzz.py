@@ -6,8 +6,8 @@ import subprocess
 
 import pytest
 
-from codegen import fuzz
-from codegen.build import GENERATED
+from wmrslip.codegen import fuzz
+from wmrslip.codegen.build import GENERATED
 
 pytestmark = pytest.mark.skipif(shutil.which("clang") is None, reason="clang not installed")
 

@@ -16,16 +16,16 @@ import math
 import numpy as np
 import pytest
 
-from codegen.build import GENERATED
-from codegen.ctypes_api import (
+from wmrslip.codegen.build import GENERATED
+from wmrslip.codegen.ctypes_api import (
     REAL_OUTPUTS,
     load_plant_library,
     load_step_library,
     to_dict,
     to_struct,
 )
-from design.evaluate import compiled_plant, compiled_step
-from design.step import INPUTS, LAWS, OMEGA_SOURCES, PARAMS, STATE, STATUS
+from wmrslip.design.evaluate import compiled_plant, compiled_step
+from wmrslip.design.step import INPUTS, LAWS, OMEGA_SOURCES, PARAMS, STATE, STATUS
 
 TOL = {"double": 1e-12, "float": 1e-5}
 N_RANDOM = 10_000

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import sympy as sp
 
-from codegen.to_casadi import step_function, to_casadi
-from design.evaluate import compiled_step
-from design.step import INPUTS, PARAMS, STATE, build_step
+from wmrslip.codegen.to_casadi import step_function, to_casadi
+from wmrslip.design.evaluate import compiled_step
+from wmrslip.design.step import INPUTS, PARAMS, STATE, build_step
 
 x, y = sp.symbols("x y", real=True)
 n = sp.Symbol("n", integer=True)

@@ -11,9 +11,9 @@ from pathlib import Path
 import jinja2
 import pytest
 
-from codegen.context import design_hash
-from codegen.render import FILES, environment, render_all
-from design.config import load_gains
+from wmrslip.codegen.context import design_hash
+from wmrslip.codegen.render import FILES, environment, render_all
+from wmrslip.design.config import load_gains
 
 REPO = Path(__file__).resolve().parent.parent
 GENERATED = REPO / "generated"
@@ -25,7 +25,7 @@ def files():
 
 
 def cli(*args):
-    return subprocess.run([sys.executable, "-m", "harness.cli", "generate", *args],
+    return subprocess.run([sys.executable, "-m", "wmrslip.harness.cli", "generate", *args],
                           capture_output=True, text=True, cwd=REPO)
 
 

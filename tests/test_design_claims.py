@@ -3,8 +3,8 @@ our own hand derivation of the paper (independent of the verifier's code)."""
 
 import pytest
 
-from design.config import load_gains
-from design.verify import run_verification
+from wmrslip.design.config import load_gains
+from wmrslip.design.verify import run_verification
 
 
 @pytest.fixture(scope="module")

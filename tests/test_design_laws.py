@@ -3,17 +3,17 @@ changed control law changes the certificate, the composite law adds -gamma eps^2
 
 import sympy as sp
 
-from design import invariant
-from design.algebra import canonical, is_zero
-from design.control import (
+from wmrslip.design import invariant
+from wmrslip.design.algebra import canonical, is_zero
+from wmrslip.design.control import (
     composite_design,
     derive,
     paper_design,
     prediction_error,
     vdot_under_laws,
 )
-from design.paper import eq21, update_law_20
-from design.symbols import a_L, a_R, a_til_L, a_til_R, b, e1, e3, gamma, k1, k2, k3, v, w
+from wmrslip.design.paper import eq21, update_law_20
+from wmrslip.design.symbols import a_L, a_R, a_til_L, a_til_R, b, e1, e3, gamma, k1, k2, k3, v, w
 
 
 def test_derived_laws_give_exact_certificate():
@@ -75,8 +75,8 @@ def test_composite_invariant_set_trivial_where_paper_law_is_not():
 def test_paper_law_equilibrium_family_is_an_equilibrium_numerically():
     """Independent check of the LaSalle family: at e1 = e3 = 0, e2 = 0.1 and the
     family's estimates, the closed-loop vector field vanishes numerically."""
-    from design.control import closed_loop_vector_field
-    from design.symbols import v_r, w_r
+    from wmrslip.design.control import closed_loop_vector_field
+    from wmrslip.design.symbols import v_r, w_r
     plain = derive(paper_design())
     inv = invariant.largest_invariant_set(plain, "circle")
     (sol,) = inv.solutions

@@ -6,15 +6,15 @@ import numpy as np
 import pytest
 import sympy as sp
 
-from design import observer
-from design.control import (
+from wmrslip.design import observer
+from wmrslip.design.control import (
     closed_loop_vector_field,
     composite_design,
     derive,
     paper_design,
     vdot_under_laws,
 )
-from design.symbols import (
+from wmrslip.design.symbols import (
     L,
     a_L,
     a_R,

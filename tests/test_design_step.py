@@ -5,11 +5,11 @@ import math
 
 import sympy as sp
 
-from design import model
-from design.algebra import is_zero
-from design.control import derive, paper_design
-from design.evaluate import compiled_step
-from design.step import LAWS, STATUS, build_step
+from wmrslip.design import model
+from wmrslip.design.algebra import is_zero
+from wmrslip.design.control import derive, paper_design
+from wmrslip.design.evaluate import compiled_step
+from wmrslip.design.step import LAWS, STATUS, build_step
 
 STEP = build_step()
 # Each assignment as written (in earlier assignment symbols), and inlined for

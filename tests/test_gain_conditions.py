@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from design.config import PAPER_GAINS
-from harness.cli import main
+from wmrslip.design.config import PAPER_GAINS
+from wmrslip.harness.cli import main
 
 SCENARIO = Path(__file__).resolve().parent.parent / "scenarios" / "paper_line.toml"
 

@@ -7,10 +7,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from harness import cli, cmd_crosscheck, metrics
-from harness.cmd_simulate import simulate
-from harness.scenario import load_scenario
-from harness.sim import run_c, run_python
+from wmrslip.harness import cli, cmd_crosscheck, metrics
+from wmrslip.harness.cmd_simulate import simulate
+from wmrslip.harness.scenario import load_scenario
+from wmrslip.harness.sim import run_c, run_python
 
 SCEN = Path(__file__).resolve().parent.parent / "scenarios"
 

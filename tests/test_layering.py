@@ -10,13 +10,19 @@ ROOT = Path(__file__).resolve().parent.parent
 FORBIDDEN = {"design": {"codegen", "harness"}, "codegen": {"harness"}}
 
 
+def _top(module: str) -> str:
+    """The package a module belongs to: wmrslip.design.model -> design."""
+    parts = module.split(".")
+    return parts[1] if parts[0] == "wmrslip" and len(parts) > 1 else parts[0]
+
+
 def _imports(path: Path) -> set[str]:
     names = set()
     for node in ast.walk(ast.parse(path.read_text())):
         if isinstance(node, ast.Import):
-            names |= {a.name.split(".")[0] for a in node.names}
+            names |= {_top(a.name) for a in node.names}
         elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
-            names.add(node.module.split(".")[0])
+            names.add(_top(node.module))
     return names
 
 

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from harness.metrics import (
+from wmrslip.harness.metrics import (
     SettleSpec,
     error_norm,
     reentry_time,

@@ -6,8 +6,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from design.config import ConfigError, read_toml
-from harness.scenario import load_scenario, reference_arrays, slip_arrays, validate_scenario
+from wmrslip.design.config import ConfigError, read_toml
+from wmrslip.harness.scenario import load_scenario, reference_arrays, slip_arrays, validate_scenario
 
 SCEN = Path(__file__).resolve().parent.parent / "scenarios"
 NAMES = ("paper_line", "paper_circle", "paper_s_curve", "circle_constant_slip")

@@ -5,10 +5,10 @@ from pathlib import Path
 
 import pytest
 
-from design.config import ConfigError, dump_gains, load_gains
-from design.verify import check_gains
-from harness.cli import main
-from harness.tune import load_spec, objective, tune
+from wmrslip.design.config import ConfigError, dump_gains, load_gains
+from wmrslip.design.verify import check_gains
+from wmrslip.harness.cli import main
+from wmrslip.harness.tune import load_spec, objective, tune
 
 SCEN = Path(__file__).resolve().parent.parent / "scenarios"
 

@@ -5,8 +5,8 @@ from pathlib import Path
 
 import pytest
 
-from design.config import PAPER_GAINS
-from harness.cli import main
+from wmrslip.design.config import PAPER_GAINS
+from wmrslip.harness.cli import main
 
 PAPER = PAPER_GAINS.read_text()
 
