@@ -1,10 +1,17 @@
 """The simulated plant: slip kinematics (4), wheel speeds held for one period.
 
 Used by the harness (and the generated example) to move the robot between
-samples. One classical RK4 step of (4) with constant inputs; because
-theta-dot is then constant, RK4 is Simpson's rule on the exact integral and
-its error is O(h^5 omega^4) per step (3e-19 m at h = 1 ms, omega = 1 rad/s).
-The harness checks it against CasADi's adaptive integrator.
+samples. With the wheel speeds held over [0, h], (4) gives constant body
+velocities v, omega, so the unicycle (3) has the closed-form solution
+  theta(h) = theta + omega h,
+  X(h) = X + v h sinc(omega h / 2) cos(theta + omega h / 2),
+  Y(h) = Y + v h sinc(omega h / 2) sin(theta + omega h / 2),
+derived and proved below (`exact_flow_residuals`): one sin/cos pair per
+step. sinc(x) = sin(x)/x has a removable singularity at x = 0 (omega -> 0,
+driving straight): below SINC_SERIES_THRESHOLD it is its Taylor polynomial
+(`sinc_series`), whose truncation error is below half an ulp of 1 there
+(`sinc_series_error_bound`); above, sin(x)/x, accurate to a few ulps.
+The harness checks the step against CasADi's adaptive integrator.
 """
 
 from functools import cache
@@ -21,6 +28,53 @@ PLANT_STATE = _r("X Y theta distance")
 PLANT_PARAMS = _r("b r h")
 PLANT_OUTPUT_NAMES = ("v", "omega")
 
+# |x| below which sinc(x) is the polynomial: there the first omitted term,
+# x^8 / 9!, is 1.8e-18 at most, below 2^-53 / 2 (half an ulp of 1).
+SINC_SERIES_THRESHOLD = sp.Rational(3, 100)
+SINC_SERIES_ORDER = 8  # terms up to x^6
+
+
+def sinc_series(x):
+    """Taylor polynomial of sin(x)/x about 0, up to x^(SINC_SERIES_ORDER - 2),
+    derived by SymPy (not typed)."""
+    return sp.horner(sp.series(sp.sin(x) / x, x, 0, SINC_SERIES_ORDER).removeO(), x)
+
+
+def sinc_series_error_bound():
+    """|sinc(x) - sinc_series(x)| <= |x|^8/9! for |x| < 1 (alternating series
+    with decreasing terms); returned at the threshold, exact rational."""
+    x = sp.Symbol("x")
+    nxt = sp.series(sp.sin(x) / x, x, 0, SINC_SERIES_ORDER + 2).removeO() - sinc_series(x)
+    return sp.Abs(nxt.subs(x, SINC_SERIES_THRESHOLD))
+
+
+def sinc(x):
+    """sinc as the generated C computes it: series near 0, sin(x)/x elsewhere."""
+    return sp.Piecewise((sinc_series(x), sp.Abs(x) < SINC_SERIES_THRESHOLD),
+                        (sp.sin(x) / x, True))
+
+
+def closed_form_increment(v, w, theta0, h):
+    """(dX, dY) over [0, h] of (3) with constant v, omega, in the sinc form
+    (sinc written as sin(x)/x: the form the proof below differentiates)."""
+    half = w * h / 2
+    s = sp.sin(half) / half
+    return v * h * s * sp.cos(theta0 + half), v * h * s * sp.sin(theta0 + half)
+
+
+def exact_flow_residuals() -> tuple[sp.Expr, sp.Expr]:
+    """The closed form solves (3): d/dh of (dX, dY) minus (v cos, v sin) of
+    theta0 + omega h, in canonical form (both are 0 exactly). dX, dY vanish
+    at h = 0 in the limit (sinc -> 1), checked by `sp.limit` in the tests.
+    omega is written as 2 u / h after differentiating, so that the canonical
+    form sees one angle u (and theta0) instead of omega h and omega h / 2."""
+    from .algebra import canonical
+
+    v, w, th, h, u = sp.symbols("v omega theta0 h u", real=True)
+    dX, dY = closed_form_increment(v, w, th, h)
+    res = (sp.diff(dX, h) - v * sp.cos(th + w * h), sp.diff(dY, h) - v * sp.sin(th + w * h))
+    return tuple(canonical(sp.expand(e.subs(w, 2 * u / h))) for e in res)
+
 
 @cache
 def build_plant() -> Step:
@@ -32,20 +86,14 @@ def build_plant() -> Step:
     P = Program()
     v = P.let("v_body", sp.factor(vel[0]))
     w = P.let("omega_body", sp.factor(vel[1]))
-
-    def f(th):  # (3)/(4): d(X, Y, theta)/dt at heading th
-        return sp.Matrix([v * sp.cos(th), v * sp.sin(th), w])
-
     h = S["h"]
-    th0 = S["theta"]
-    k1 = f(th0)
-    k2 = f(th0 + h / 2 * k1[2])
-    k3 = f(th0 + h / 2 * k2[2])
-    k4 = f(th0 + h * k3[2])
-    inc = (k1 + 2 * k2 + 2 * k3 + k4) * h / 6
-    nx = P.let("X_next", S["X"] + inc[0])
-    ny = P.let("Y_next", S["Y"] + inc[1])
-    nth = P.let("theta_next", S["theta"] + inc[2])
+    half = P.let("half_turn", w * h / 2)
+    # v h sinc(omega h / 2): the chord length of the arc driven in one period.
+    chord = P.let("chord", v * h * sinc(half))
+    mid = P.let("mid_heading", S["theta"] + half)
+    nx = P.let("X_next", S["X"] + chord * sp.cos(mid))
+    ny = P.let("Y_next", S["Y"] + chord * sp.sin(mid))
+    nth = P.let("theta_next", S["theta"] + w * h)
     nd = P.let("distance_next", S["distance"] + sp.Abs(v) * h)
     P.check_declared(PLANT_INPUTS + PLANT_STATE + PLANT_PARAMS)
     return Step("plant", PLANT_INPUTS, PLANT_STATE, PLANT_PARAMS, tuple(P.assignments), 0, None,

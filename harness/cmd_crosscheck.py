@@ -4,11 +4,11 @@
    Python evaluation of the same design step (`design.evaluate`): the
    trajectories must agree to 1e-9 over the whole scenario. The float C
    step is compared with the double one within a stated tolerance.
-2. The sampled loop (Euler update + ZOH, RK4 plant) converges to the
+2. The sampled loop (Euler update + ZOH, closed-form plant) converges to the
    continuous-time closed loop integrated by CasADi/CVODES (tight
    tolerance, piecewise over slip switches) as Ts shrinks: errors for
    Ts = 10, 5, 2, 1 ms and the observed order (expected ~1).
-3. The RK4 plant step (generated C) against CVODES on (4), one period.
+3. The closed-form plant step (generated C) against CVODES on (4), one period.
 Exit status 1 if any check fails.
 """
 
@@ -47,7 +47,7 @@ PROBE_LIMIT = 1e-9
 ORDER_AMPLIFICATION_LIMIT = 1e8
 LAWS_CHECKED = ("derived", "composite")
 ORDER_RANGE = (0.7, 1.6)
-# RK4 truncation grows as (h omega)^5; at 1 ms the bound is CVODES's own accuracy.
+# The plant step is exact up to rounding: the bound is CVODES's own accuracy.
 PLANT_TOL = {0.001: 1e-11, 0.01: 1e-9}
 
 
@@ -171,7 +171,7 @@ class _POut(ctypes.Structure):
 
 
 def plant_check(cases: int = 50, seed: int = 0) -> dict:
-    """The generated RK4 plant (the one in the loop) against CVODES on (4)."""
+    """The generated closed-form plant (the one in the loop) against CVODES on (4)."""
     from . import casadi_model, clib
 
     lib = clib.load("double")
@@ -238,7 +238,8 @@ def markdown(doc) -> str:
     diffs = ", ".join(f"h = {h * 1e3:g} ms: {d:.2e}" for h, d in zip(p["h"], p["max_abs_diff"],
                                                                      strict=True))
     tols = ", ".join(f"{t:g}" for t in p["tolerance"])
-    out.append(f"| RK4 plant vs CVODES, {p['cases']} cases | - | {diffs} | {tols} | {p['ok']} |")
+    out.append(f"| closed-form plant vs CVODES, {p['cases']} cases | - | {diffs} | {tols} "
+               f"| {p['ok']} |")
     return "\n".join(out)
 
 

@@ -8,7 +8,8 @@ in `run_python` (the design's Python evaluation):
      from the sand patches at the robot's travelled distance at t_k;
   3. the step gets X, Y (+ noise) and the reference at t_k, returns the
      wheel speeds (15), held over the period (ZOH);
-  4. the plant moves by one RK4 step of (4) (`design.plant`).
+  4. the plant moves by the closed-form solution of (4) over the period
+     (`design.plant`).
 The run stops early, and says where, if the step returns an error status or
 the robot leaves `divergence_bound` metres around the reference: a diverging
 run is a result, not an exception.
