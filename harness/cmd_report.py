@@ -70,7 +70,7 @@ def scenario_section(out: Path) -> tuple[list[str], dict]:
     for name, (p_rms, p_ts) in PAPER_TABLE.items():
         sc = load_scenario(SCEN / f"{name}.toml")
         res = timed_run(sc)
-        m = metrics.compute(res)
+        m = res.metrics
         runs[name] = res
         fig = run_figure(res, out / f"{name}.png", f"{name}: {sc.gains.law} law")
         lines.append(f"| {name} | {metrics.verdict(res, m)} | {p_rms:.3f} | "

@@ -40,9 +40,10 @@ def run_summary(res) -> dict:
             "last_status": res.last_status, "wall_time_s": res.wall_time}
 
 
-def timed_run(sc, real="double"):
+def timed_run(sc, real="double", trace=True):
+    """One run through the batch engine; its metrics were computed in C."""
     t0 = time.perf_counter()
-    res = run_c(sc, real)
+    res = run_c(sc, real, trace=trace)
     res.wall_time = time.perf_counter() - t0
     return res
 
@@ -51,8 +52,8 @@ def comparison(sc, real="double") -> list[dict]:
     rows = []
     for label, law in COMPARISON_LAWS:
         for src in OMEGA_SOURCES:
-            res = timed_run(sc.with_run(law=law, omega_source=src), real)
-            m = metrics.compute(res)
+            res = timed_run(sc.with_run(law=law, omega_source=src), real, trace=False)
+            m = res.metrics
             fe = m.get("final_errors", {})
             fa = m.get("final_estimate_errors", {})
             rows.append({"label": label, "law": law, "omega_source": src,
@@ -106,7 +107,7 @@ def simulate(path, law=None, omega_source=None, real="double", out=None, compare
     if changes:
         sc = sc.with_run(**changes)
     res = timed_run(sc, real)
-    m = metrics.compute(res)
+    m = res.metrics
     doc = {"scenario": sc.name, "source": sc.source, "law": sc.gains.law,
            "omega_source": sc.gains.omega_source, "real": real, "Ts": sc.gains.Ts,
            "duration": sc.run["duration"], "wheel_limit": sc.gains.wheel_limit,

@@ -57,12 +57,19 @@ INITIAL_SCHEMA = {
     "a_hat_L": ("number", positive, "a positive initial estimate of a_L"),
     "a_hat_R": ("number", positive, "a positive initial estimate of a_R"),
 }
-SLIP_KINDS = ("time", "position", "random")
+SLIP_KINDS = ("time", "distance", "position", "random")
 SLIP_SCHEMAS = {
     "time": {
         "kind": ("choice", SLIP_KINDS, "one of " + ", ".join(SLIP_KINDS)),
         "a_L": ("schedule", None, "a list of [time, a_L] pairs, times increasing from 0"),
         "a_R": ("schedule", None, "a list of [time, a_R] pairs, times increasing from 0"),
+    },
+    "distance": {  # switches at the robot's travelled distance (sweeps' worst runs)
+        "kind": ("choice", SLIP_KINDS, "one of " + ", ".join(SLIP_KINDS)),
+        "a_L": ("schedule", None, "a list of [distance, a_L] pairs, distances increasing "
+                "from 0"),
+        "a_R": ("schedule", None, "a list of [distance, a_R] pairs, distances increasing "
+                "from 0"),
     },
     "position": {
         "kind": ("choice", SLIP_KINDS, "one of " + ", ".join(SLIP_KINDS)),
@@ -83,7 +90,11 @@ SLIP_SCHEMAS = {
 NOISE_SCHEMA = {
     "xy_std": ("number", nonnegative, "a non-negative std of the X, Y noise in m"),
     "gyro_std": ("number", nonnegative, "a non-negative std of the gyro noise in rad/s"),
-    "seed": ("number", _integer, "a non-negative integer seed"),
+    "gyro_bias": ("number", finite, "a finite constant gyro bias in rad/s"),
+    "gyro_bias_walk": ("number", nonnegative, "a non-negative bias random walk in "
+                       "rad/s/sqrt(s)"),
+    "seed": ("number", lambda x: _integer(x) and x < 2**53,
+             "a non-negative integer seed below 2^53 (exact in a double)"),
 }
 GAINS_REF_SCHEMA = {
     "file": ("string", None, "a gains file path, relative to the scenario"),
@@ -103,7 +114,8 @@ SECTIONS = {"name": None, "description": None, "reference": REFERENCE_SCHEMA,
             "gains": GAINS_REF_SCHEMA, "run": RUN_SCHEMA}
 OPTIONAL = {"description": "", "noise": {"xy_std": 0.0, "gyro_std": 0.0, "seed": 0}}
 DEFAULTS = {"initial": {"heading_guess": "reference"}, "gains": {"overrides": {}},
-            "run": {"divergence_bound": 50.0}}
+            "run": {"divergence_bound": 50.0},
+            "noise": {"gyro_bias": 0.0, "gyro_bias_walk": 0.0}}
 
 
 @dataclass(frozen=True)
@@ -148,6 +160,10 @@ class Scenario:
         initial = dict(self.initial, **changes)
         return _assemble(self, initial=_check_with_extras(initial, INITIAL_SCHEMA,
                                                           f"{self.source}: [initial]"))
+
+    def with_noise(self, **changes) -> "Scenario":
+        noise = dict(self.noise, **changes)
+        return _assemble(self, noise=check_table(noise, NOISE_SCHEMA, f"{self.source}: [noise]"))
 
     def with_gains(self, **changes) -> "Scenario":
         return _assemble(self, gains=self.gains.replace(**changes))
@@ -316,7 +332,8 @@ def reference_arrays(sc: Scenario, t: np.ndarray | None = None) -> dict[str, np.
 
 
 def slip_time_schedule(sc: Scenario) -> tuple[tuple, tuple] | None:
-    """((t, a_L)...), ((t, a_R)...) for time and random schedules; None for position."""
+    """((t, a_L)...), ((t, a_R)...) for time and random schedules; None for
+    position and distance schedules."""
     s = sc.slip
     if s["kind"] == "time":
         return s["a_L"], s["a_R"]
@@ -333,47 +350,3 @@ def slip_time_schedule(sc: Scenario) -> tuple[tuple, tuple] | None:
             sched.append(tuple(pairs))
         return tuple(sched)
     return None
-
-
-def slip_arrays(sc: Scenario, t: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
-    """True a_L, a_R held over each period [t_k, t_k + Ts), from a time schedule.
-
-    A switch at time t_s applies from the first sample at or after t_s
-    (with a small tolerance for the floating-point grid)."""
-    sched = slip_time_schedule(sc)
-    if sched is None:
-        return None
-    out = []
-    for pairs in sched:
-        times = np.array([p[0] for p in pairs])
-        vals = np.array([p[1] for p in pairs])
-        idx = np.searchsorted(times, t + 1e-9 * sc.run["Ts"], side="right") - 1
-        out.append(vals[idx])
-    return out[0], out[1]
-
-
-def sand_slip(sc: Scenario, distance: float) -> tuple[float, float]:
-    """Slip on the robot's travelled distance: patches of `length` m every `spacing` m."""
-    s = sc.slip
-    d = distance - s["offset"]
-    on = d >= 0 and math.fmod(d, s["spacing"]) < s["length"]
-    return (s["a_L"], s["a_R"]) if on else (1.0, 1.0)
-
-
-def slip_switch_times(sc: Scenario) -> list[float]:
-    """Times within the run at which a time schedule switches (empty for position)."""
-    sched = slip_time_schedule(sc)
-    if sched is None:
-        return []
-    times = {p[0] for pairs in sched for p in pairs if 0 < p[0] < sc.run["duration"]}
-    return sorted(times)
-
-
-def noise_arrays(sc: Scenario, n: int) -> dict[str, np.ndarray]:
-    """Seeded Gaussian noise on X, Y and on the gyro (zeros if the std is 0)."""
-    rng = np.random.default_rng(int(sc.noise["seed"]))
-    xy = sc.noise["xy_std"]
-    g = sc.noise["gyro_std"]
-    return {"X": rng.normal(0.0, xy, n) if xy > 0 else np.zeros(n),
-            "Y": rng.normal(0.0, xy, n) if xy > 0 else np.zeros(n),
-            "gyro": rng.normal(0.0, g, n) if g > 0 else np.zeros(n)}

@@ -1,11 +1,11 @@
 """The sampled closed loop: controller step, held wheel speeds, plant step.
 
-One sample k (t_k = k Ts), identically in the C loop (csrc/sim_loop.c) and
-in `run_python` (the design's Python evaluation):
+One sample k (t_k = k Ts), identically in the C batch engine
+(csrc/batch.c, `run_c`) and in `run_python` (the design's Python evaluation):
   1. the gyro reads the true omega of the previous period (0 before t = 0:
-     the robot starts at rest), plus noise;
-  2. the true slip a_L, a_R for [t_k, t_k + Ts): from the time arrays, or
-     from the sand patches at the robot's travelled distance at t_k;
+     the robot starts at rest), plus its bias and noise;
+  2. the true slip a_L, a_R for [t_k, t_k + Ts): from the switch points by
+     time, by the robot's travelled distance at t_k, or the sand patches;
   3. the step gets X, Y (+ noise) and the reference at t_k, returns the
      wheel speeds (15), held over the period (ZOH);
   4. the plant moves by the closed-form solution of (4) over the period
@@ -15,17 +15,13 @@ the robot leaves `divergence_bound` metres around the reference: a diverging
 run is a result, not an exception.
 """
 
-import ctypes
 import math
 from dataclasses import dataclass
 
 import numpy as np
-import sympy as sp
 
-from wmrslip.design.observer import observer_estimates
-from wmrslip.design.symbols import L
-
-from .scenario import Scenario, noise_arrays, reference_arrays, sand_slip, slip_arrays
+from . import batch
+from .scenario import Scenario, reference_arrays
 
 # Columns the loop writes for each sample k (row k: the state at t_k, what the
 # step computed from it, and the true slip/velocities over [t_k, t_k + Ts)).
@@ -44,8 +40,6 @@ STEP_TO_TRACE = (("omega_L", "omega_L"), ("omega_R", "omega_R"), ("v_cmd", "v"),
                  ("cos_theta_hat", "cos_theta_hat"), ("sin_theta_hat", "sin_theta_hat"),
                  ("a_hat_L", "a_hat_L"), ("a_hat_R", "a_hat_R"),
                  ("prediction_error", "prediction_error"))
-# Reference columns passed to the C loop, in sim_loop.c's R_* order.
-REF_COLUMNS = ("x_ref", "y_ref", "cos_theta_ref", "sin_theta_ref", "v_ref", "omega_ref")
 STOP_REASONS = {0: "completed", 1: "step error", 2: "left the divergence bound"}
 
 
@@ -58,6 +52,7 @@ class SimResult:
     stop_index: int              # first sample not completed (== samples if completed)
     last_status: int             # the step's status at stop_index (or at the end)
     wall_time: float = 0.0
+    metrics: dict | None = None  # computed by the C engine as the run went (run_c)
 
     @property
     def completed(self) -> bool:
@@ -73,33 +68,50 @@ class SimResult:
         return self.ref["t"][: len(self.trace)]
 
 
-def step_params(sc: Scenario) -> dict:
-    """The C step's parameter struct from the scenario's gains."""
-    return sc.gains.step_params()
-
-
 def initial_state(sc: Scenario) -> dict:
     """Observer state from the heading guess: (23) solved for alpha, beta so
-    that zhat = (cos, sin) of the guess at the measured initial position."""
-    g = sc.heading_guess
-    X0, Y0 = sc.initial["X"], sc.initial["Y"]
-    zx, zy = (float(sp.sympify(z).subs(L, sc.gains.L)) for z in observer_estimates(0, 0, X0, Y0))
+    that zhat = (cos, sin) of the guess at the initial position (as
+    csrc/batch.c's controller_init)."""
+    g, L = sc.heading_guess, sc.gains.L
     return {"a_hat_L": sc.initial["a_hat_L"], "a_hat_R": sc.initial["a_hat_R"],
-            "alpha": math.cos(g) - zx, "beta": math.sin(g) - zy,
+            "alpha": math.cos(g) - L * sc.initial["X"], "beta": math.sin(g) - L * sc.initial["Y"],
             "v_prev": 0.0, "omega_prev": 0.0}
 
 
-def loop_arrays(sc: Scenario) -> dict:
-    """Everything the loop reads, precomputed: reference, slip, noise."""
+def loop_arrays(sc: Scenario, real: str = "double") -> dict:
+    """Everything the loop reads besides the state: the reference, the run
+    (its slip schedule) and the noise the engine adds (from the C generator)."""
+    from . import clib
+
     ref = reference_arrays(sc)
     n = len(ref["t"])
-    slip = slip_arrays(sc, ref["t"])
-    return {"ref": ref, "slip": slip, "noise": noise_arrays(sc, n), "n": n}
+    run = batch.run_of(sc)
+    return {"ref": ref, "run": run, "noise": batch.noise_arrays(clib.load(real), run,
+                                                                 sc.gains.Ts, n), "n": n}
 
 
 def _off_bound(sc, x, y, ref, k) -> bool:
     d = math.hypot(x - ref["x_ref"][k], y - ref["y_ref"][k])
     return not (d <= sc.run["divergence_bound"])  # also catches NaN
+
+
+class _Slip:
+    """The slip of a `batch.Run` sample by sample, as csrc/batch.c applies it."""
+
+    def __init__(self, run: batch.Run, Ts: float):
+        self.run, self.tol, self.Ts, self.next, self.a = run, 1e-9 * Ts, Ts, 0, (1.0, 1.0)
+
+    def at(self, k: int, distance: float) -> tuple[float, float]:
+        r = self.run
+        if r.slip_mode == "patches":
+            spacing, length, offset, aL, aR = r.slip
+            d = distance - offset
+            return (aL, aR) if d >= 0 and math.fmod(d, spacing) < length else (1.0, 1.0)
+        where = k * self.Ts + self.tol if r.slip_mode == "time" else distance
+        while self.next < len(r.slip) and r.slip[self.next][0] <= where:
+            self.a = r.slip[self.next][1:]
+            self.next += 1
+        return self.a
 
 
 def run_python(sc: Scenario, arrays: dict | None = None) -> SimResult:
@@ -112,8 +124,8 @@ def run_python(sc: Scenario, arrays: dict | None = None) -> SimResult:
     # Plain Python floats: numpy scalars make every lambdified call slower.
     ref = {k: v.tolist() for k, v in arrays["ref"].items()}
     noise = {k: v.tolist() for k, v in arrays["noise"].items()}
-    slip = None if arrays["slip"] is None else [a.tolist() for a in arrays["slip"]]
-    params = step_params(sc)
+    slip = _Slip(arrays["run"], sc.gains.Ts)
+    params = sc.gains.step_params()
     pparams = {"b": sc.gains.b, "r": sc.gains.r, "h": sc.gains.Ts}
     state = initial_state(sc)
     x = {"X": sc.initial["X"], "Y": sc.initial["Y"], "theta": sc.initial["theta"],
@@ -126,7 +138,7 @@ def run_python(sc: Scenario, arrays: dict | None = None) -> SimResult:
             reason = 2
             break
         gyro = omega_true_prev + noise["gyro"][k]
-        aL, aR = (slip[0][k], slip[1][k]) if slip is not None else sand_slip(sc, x["distance"])
+        aL, aR = slip.at(k, x["distance"])
         inputs = {"X": x["X"] + noise["X"][k], "Y": x["Y"] + noise["Y"][k],
                   "x_ref": ref["x_ref"][k], "y_ref": ref["y_ref"][k],
                   "cos_theta_ref": ref["cos_theta_ref"][k],
@@ -153,33 +165,18 @@ def run_python(sc: Scenario, arrays: dict | None = None) -> SimResult:
     return SimResult(sc, arrays["ref"], trace[:k], reason, k, int(status))
 
 
-def run_c(sc: Scenario, real: str = "double", arrays: dict | None = None) -> SimResult:
-    """The loop in C (csrc/sim_loop.c) with the generated step: the fast path."""
+def run_c(sc: Scenario, real: str = "double", arrays: dict | None = None,
+          trace: bool = True) -> SimResult:
+    """One run through the C batch engine (the generated step and plant in
+    C, metrics computed in C): the path of `simulate`, sweeps and tuning."""
     from . import clib
 
     lib = clib.load(real)
-    if lib.wmr_sim_columns() != len(TRACE_COLUMNS):
-        raise RuntimeError("csrc/sim_loop.c and TRACE_COLUMNS disagree")
-    arrays = arrays or loop_arrays(sc)
-    ref, slip, noise, n = arrays["ref"], arrays["slip"], arrays["noise"], arrays["n"]
-    P = clib.params_struct(real)(**step_params(sc))
-    st = initial_state(sc)
-    setup = clib.SimSetup(X0=sc.initial["X"], Y0=sc.initial["Y"], theta0=sc.initial["theta"],
-                          a_hat_L0=st["a_hat_L"], a_hat_R0=st["a_hat_R"], alpha0=st["alpha"],
-                          beta0=st["beta"], divergence_bound=sc.run["divergence_bound"],
-                          slip_by_position=int(slip is None))
-    if slip is None:
-        s = sc.slip
-        setup.sand_spacing, setup.sand_length, setup.sand_offset = (
-            s["spacing"], s["length"], s["offset"])
-        setup.sand_a_L, setup.sand_a_R = s["a_L"], s["a_R"]
-        slip = (np.ones(n), np.ones(n))
-    R = np.ascontiguousarray(np.column_stack([ref[c] for c in REF_COLUMNS]))
-    N = np.ascontiguousarray(np.column_stack([noise["X"], noise["Y"], noise["gyro"]]))
-    trace = np.zeros((n, len(TRACE_COLUMNS)))
-    stop, status = ctypes.c_int64(0), ctypes.c_int32(0)
-    reason = lib.wmr_sim_run(ctypes.byref(P), ctypes.byref(setup), n, R,
-                             np.ascontiguousarray(slip[0], dtype=float),
-                             np.ascontiguousarray(slip[1], dtype=float), N, trace,
-                             ctypes.byref(stop), ctypes.byref(status))
-    return SimResult(sc, ref, trace[: stop.value], int(reason), int(stop.value), int(status.value))
+    if lib.wmr_batch_columns() != len(TRACE_COLUMNS):
+        raise RuntimeError("csrc/batch.c and TRACE_COLUMNS disagree")
+    ref = arrays["ref"] if arrays else reference_arrays(sc)
+    (res,) = batch.run_batch(lib, batch.reference_matrix(ref), sc.gains.Ts, [batch.run_of(sc)],
+                             trace=trace)
+    tr = res.trace if trace else np.zeros((0, len(TRACE_COLUMNS)))
+    return SimResult(sc, ref, tr, res.stop_reason, res.stop_index, res.last_status,
+                     metrics=res.metrics)

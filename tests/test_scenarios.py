@@ -7,7 +7,12 @@ import numpy as np
 import pytest
 
 from wmrslip.design.config import ConfigError, read_toml
-from wmrslip.harness.scenario import load_scenario, reference_arrays, slip_arrays, validate_scenario
+from wmrslip.harness.scenario import (
+    load_scenario,
+    reference_arrays,
+    slip_time_schedule,
+    validate_scenario,
+)
 
 SCEN = Path(__file__).resolve().parent.parent / "scenarios"
 NAMES = ("paper_line", "paper_circle", "paper_s_curve", "circle_constant_slip")
@@ -32,10 +37,10 @@ def test_reference_uses_stated_velocities():
 
 
 def test_paper_slip_schedule():
+    # (the engine applies it sample by sample: tests/test_batch.py)
     sc = load_scenario(SCEN / "paper_line.toml")
-    t = np.array([0.0, 29.999, 30.0, 45.0, 60.0, 75.0])
-    aL, aR = slip_arrays(sc, t)
-    assert list(aL) == [1, 1, 1.5, 1.5, 1, 1] and list(aR) == [1, 1, 1, 2, 2, 1]
+    assert slip_time_schedule(sc) == (((0.0, 1.0), (30.0, 1.5), (60.0, 1.0)),
+                                      ((0.0, 1.0), (40.0, 2.0), (70.0, 1.0)))
 
 
 def _data():
@@ -103,9 +108,20 @@ def test_gain_override_errors():
 def test_random_and_position_slip():
     sc = load_scenario(SCEN / "paper_line.toml").with_slip(
         {"kind": "random", "seed": 3, "mean_interval": 10.0, "low": 1.0, "high": 2.0})
-    a1 = slip_arrays(sc, np.arange(0, 100, 0.5))
-    a2 = slip_arrays(sc, np.arange(0, 100, 0.5))
-    assert np.array_equal(a1[0], a2[0]) and len(set(a1[0])) > 2  # seeded, several values
+    a1, a2 = slip_time_schedule(sc), slip_time_schedule(sc)
+    assert a1 == a2 and len({a for _, a in a1[0]}) > 2  # seeded, several values
     with pytest.raises(ConfigError, match="length"):
         sc.with_slip({"kind": "position", "spacing": 1.0, "length": 2.0, "offset": 0.0,
                       "a_L": 1.2, "a_R": 1.2})
+
+
+def test_noise_keys_and_distance_slip():
+    d = _data()
+    d["noise"] = {"xy_std": 0.0, "gyro_std": 0.0, "seed": 0, "gyro_bias": 0.02,
+                  "gyro_bias_walk": 1e-4}
+    assert validate_scenario(d, "x.toml", SCEN).noise["gyro_bias"] == 0.02
+    d["noise"]["gyro_bias_walk"] = -1.0
+    _expect(d, "gyro_bias_walk")
+    d = _data()
+    d["slip"] = {"kind": "distance", "a_L": [[0.0, 1.0], [2.0, 1.5]], "a_R": [[1.0, 1.0]]}
+    _expect(d, "a_R")

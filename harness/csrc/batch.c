@@ -1,0 +1,479 @@
+/* Batch engine: many closed-loop runs per call, in C.
+ *
+ * Each run: the generated controller step (wmr.h, double or float) and the
+ * generated plant step (wmr_plant.h: closed-form solution of (4) over one
+ * period), on one shared reference, with its own parameters, initial pose,
+ * slip schedule and noise seed. Sample k, as documented in harness/sim.py:
+ *   gyro = true omega of the previous period + bias_k + noise; slip from the
+ *   schedule (by time, by travelled distance, or periodic patches); the step;
+ *   wheel speeds held over [t_k, t_k + Ts); the plant step.
+ * Metrics are accumulated as the run goes, with the definitions of
+ * harness/metrics.py (tests compare the two); the trace is optional.
+ *
+ * Noise is counter-based: sample k of stream j of a run depends only on
+ * (seed, j, k), so run i of a sweep is the same on any worker, in any order.
+ * The caller owns all memory. */
+#include <math.h>
+#include <stdint.h>
+#include <string.h>
+
+#include "wmr.h"
+#include "wmr_plant.h"
+
+enum {
+    C_X, C_Y, C_THETA, C_DISTANCE, C_X_MEAS, C_Y_MEAS, C_OMEGA_GYRO, C_A_L, C_A_R,
+    C_OMEGA_L, C_OMEGA_R, C_V_CMD, C_OMEGA_CMD, C_E1, C_E2, C_SIN_E3, C_COS_E3,
+    C_COS_THETA_HAT, C_SIN_THETA_HAT, C_A_HAT_L, C_A_HAT_R, C_PRED_ERR,
+    C_V_TRUE, C_OMEGA_TRUE, C_STATUS, N_COLUMNS
+};
+
+/* Reference columns, row-major (n, 7). */
+enum { R_X, R_Y, R_COS, R_SIN, R_V, R_OMEGA, R_THETA, N_REF };
+enum { SLIP_TIME = 0, SLIP_DISTANCE = 1, SLIP_PATCHES = 2 };
+enum { SEG_TIME, SEG_A_L, SEG_A_R, SEG_PEAK, SEG_REENTRY, N_SEG };
+enum { STREAM_XY = 0, STREAM_GYRO = 1 };
+
+typedef struct {
+    int64_t n;                /* samples per run (the reference's length) */
+    double Ts;                /* sample period of the reference grid, s */
+    double settle_rel, settle_floor, estimate_band; /* metrics.SettleSpec */
+    int64_t seg_capacity;     /* rows of the per-run segment table */
+} wmr_batch_config;
+
+typedef struct {
+    double X0, Y0, theta0;            /* true initial pose */
+    double heading_guess;             /* observer's initial heading, rad */
+    double a_hat_L0, a_hat_R0;        /* initial estimates */
+    double divergence_bound;          /* m from the reference: stop beyond it */
+    double xy_std, gyro_std;          /* white noise on X, Y (m) and the gyro (rad/s) */
+    double gyro_bias;                 /* constant gyro bias at t = 0, rad/s */
+    double gyro_bias_walk;            /* bias random walk, rad/s/sqrt(s) */
+    uint64_t noise_seed;
+    int32_t slip_mode;                /* SLIP_TIME, SLIP_DISTANCE, SLIP_PATCHES */
+    int32_t slip_count;               /* points of this run's schedule */
+    int64_t slip_first;               /* its first point in the shared arrays */
+    double sand_spacing, sand_length, sand_offset, sand_a_L, sand_a_R;
+} wmr_batch_run;
+
+typedef struct {
+    int32_t stop_reason;      /* 0 completed, 1 step error, 2 diverged */
+    int32_t last_status;
+    int64_t samples;          /* samples completed */
+    double error_norm_initial, error_norm_final, error_norm_max;
+    double rms_over_run, rms_last_10pct;
+    double settling_time;     /* NaN: never settled in the window */
+    double settling_window_end;
+    double e1_final, e2_final, e3_final, a_L_error_final, a_R_error_final;
+    double wheel_peak, time_at_limit;
+    double heading_initial, heading_max, heading_final, heading_rms;
+    int64_t segments;         /* slip segments (may exceed seg_capacity) */
+} wmr_batch_metrics;
+
+int32_t wmr_batch_columns(void) { return N_COLUMNS; }
+int32_t wmr_batch_real_size(void) { return (int32_t)sizeof(wmr_real); }
+int32_t wmr_batch_run_size(void) { return (int32_t)sizeof(wmr_batch_run); }
+int32_t wmr_batch_metrics_size(void) { return (int32_t)sizeof(wmr_batch_metrics); }
+int32_t wmr_batch_config_size(void) { return (int32_t)sizeof(wmr_batch_config); }
+
+/* ---- counter-based noise --------------------------------------------------
+ * splitmix64's output function applied to key + (k + 1) * golden: the k-th
+ * output of splitmix64 seeded with key, computed without the k - 1 before it.
+ * Each (seed, stream) has its own key. */
+static const uint64_t GOLDEN = 0x9e3779b97f4a7c15ULL;
+
+static uint64_t mix64(uint64_t z)
+{
+    z = (z ^ (z >> 30)) * 0xbf58476d1ce4e5b9ULL;
+    z = (z ^ (z >> 27)) * 0x94d049bb133111ebULL;
+    return z ^ (z >> 31);
+}
+
+static uint64_t stream_key(uint64_t seed, uint64_t stream)
+{
+    return mix64(seed ^ mix64((stream + 1) * GOLDEN));
+}
+
+/* Two standard normal variates for counter k of a stream: Marsaglia's polar
+ * method (no trigonometry) on pairs of 53-bit uniforms in (-1, 1); attempt j
+ * of counter k draws hash counters 128 k + 2 j + 1, + 2, so every sample has
+ * its own counters whatever happened at the others. An attempt is accepted
+ * with probability pi/4; 64 rejections in a row (probability 1e-43) give 0. */
+static void normal_pair(uint64_t key, uint64_t k, double *z0, double *z1)
+{
+    const double two52 = 1.0 / 4503599627370496.0;
+    uint64_t j;
+    for (j = 0; j < 64; ++j) {
+        uint64_t c = 128 * k + 2 * j;
+        double u = (double)(mix64(key + (c + 1) * GOLDEN) >> 11) * two52 - 1.0;
+        double v = (double)(mix64(key + (c + 2) * GOLDEN) >> 11) * two52 - 1.0;
+        double q = u * u + v * v;
+        if (q > 0.0 && q < 1.0) {
+            double f = sqrt(-2.0 * log(q) / q);
+            *z0 = u * f;
+            *z1 = v * f;
+            return;
+        }
+    }
+    *z0 = 0.0;
+    *z1 = 0.0;
+}
+
+/* The measurement noise of one run: noise[k] = (dX, dY, gyro offset) where
+ * the gyro offset is bias_k + gyro_std * n_k and bias follows the random
+ * walk bias_{k+1} = bias_k + walk sqrt(Ts) w_k. Zero stds give exact zeros. */
+typedef struct {
+    uint64_t key_xy, key_gyro;
+    double xy_std, gyro_std, walk_step, bias;
+} noise_gen;
+
+static void noise_start(noise_gen *g, const wmr_batch_run *r, double Ts)
+{
+    g->key_xy = stream_key(r->noise_seed, STREAM_XY);
+    g->key_gyro = stream_key(r->noise_seed, STREAM_GYRO);
+    g->xy_std = r->xy_std;
+    g->gyro_std = r->gyro_std;
+    g->walk_step = r->gyro_bias_walk * sqrt(Ts);
+    g->bias = r->gyro_bias;
+}
+
+static void noise_next(noise_gen *g, uint64_t k, double *dx, double *dy, double *dg)
+{
+    double z0 = 0.0, z1 = 0.0;
+    *dx = 0.0; *dy = 0.0;
+    if (g->xy_std > 0.0) {
+        normal_pair(g->key_xy, k, &z0, &z1);
+        *dx = g->xy_std * z0;
+        *dy = g->xy_std * z1;
+    }
+    z0 = 0.0; z1 = 0.0;
+    if (g->gyro_std > 0.0 || g->walk_step > 0.0) normal_pair(g->key_gyro, k, &z0, &z1);
+    *dg = g->gyro_std > 0.0 ? g->bias + g->gyro_std * z0 : g->bias;
+    if (g->walk_step > 0.0) g->bias += g->walk_step * z1;
+}
+
+/* The noise arrays of one run, (n, 3) row-major: what the run loop adds, for
+ * the Python loop (harness/sim.py:run_python) and the tests. */
+void wmr_batch_noise(const wmr_batch_run *r, double Ts, int64_t n, double *out)
+{
+    noise_gen g;
+    int64_t k;
+    noise_start(&g, r, Ts);
+    for (k = 0; k < n; ++k) noise_next(&g, (uint64_t)k, out + 3 * k, out + 3 * k + 1,
+                                        out + 3 * k + 2);
+}
+
+/* ---- slip ---------------------------------------------------------------- */
+typedef struct {
+    const double *at, *aL, *aR; /* this run's schedule points */
+    int32_t count, next;        /* next: first point not applied yet */
+    double a_L, a_R;
+} slip_sched;
+
+/* Apply every point whose time (or distance) is reached. A time switch at
+ * t_s applies from the first sample at or after t_s, with the tolerance
+ * 1e-9 Ts of scenario.slip_arrays for the floating-point grid. */
+static void slip_advance(slip_sched *s, double where)
+{
+    while (s->next < s->count && s->at[s->next] <= where) {
+        s->a_L = s->aL[s->next];
+        s->a_R = s->aR[s->next];
+        s->next++;
+    }
+}
+
+static void patches(const wmr_batch_run *r, double distance, double *aL, double *aR)
+{
+    double d = distance - r->sand_offset;
+    int on = d >= 0.0 && fmod(d, r->sand_spacing) < r->sand_length;
+    *aL = on ? r->sand_a_L : 1.0;
+    *aR = on ? r->sand_a_R : 1.0;
+}
+
+/* ---- metrics (harness/metrics.py) ----------------------------------------- */
+/* max without libm's call (fmax is not inlined at -O2); NaN-free arguments. */
+static double max2(double a, double b) { return a > b ? a : b; }
+
+/* To (-pi, pi], as metrics.wrap = atan2(sin a, cos a), which is a itself
+ * there (up to its rounding): the trigonometry only runs outside. */
+static double wrap(double a)
+{
+    const double pi = 3.141592653589793;
+    return (a <= pi && a > -pi) ? a : atan2(sin(a), cos(a));
+}
+
+typedef struct {
+    double *seg;              /* this run's segment table (seg_capacity, N_SEG) */
+    int64_t cap, nseg;
+    int64_t seg_start, seg_last_out;
+    double seg_peak;
+    double band;              /* settling band, from ||e||(0) */
+    int64_t first_switch;     /* -1 until the first switch */
+    int64_t settle_last_out;
+    double sum_en2, sum_he2, en_max, he_max;
+    int64_t limited;
+    double wheel_peak;
+    double prev_aL, prev_aR;
+} metrics_acc;
+
+static void seg_close(metrics_acc *m, int64_t end, double Ts)
+{
+    if (m->nseg < m->cap) {
+        double *row = m->seg + m->nseg * N_SEG;
+        double t0 = (double)m->seg_start * Ts;
+        row[SEG_PEAK] = m->seg_peak;
+        if (m->seg_last_out < 0) row[SEG_REENTRY] = 0.0;
+        else if (m->seg_last_out + 1 < end)
+            row[SEG_REENTRY] = (double)(m->seg_last_out + 1) * Ts - t0;
+        else row[SEG_REENTRY] = NAN;
+    }
+    m->nseg++;
+}
+
+static void seg_open(metrics_acc *m, int64_t k, double Ts, double aL, double aR)
+{
+    if (m->nseg < m->cap) {
+        double *row = m->seg + m->nseg * N_SEG;
+        row[SEG_TIME] = (double)k * Ts;
+        row[SEG_A_L] = aL;
+        row[SEG_A_R] = aR;
+    }
+    m->seg_start = k;
+    m->seg_last_out = -1;
+    m->seg_peak = -INFINITY;
+}
+
+/* ---- one run --------------------------------------------------------------- */
+/* The controller: the only lines that call the generated step's API. */
+static int32_t controller_init(const wmr_params *p, const wmr_batch_run *r, wmr_state *s)
+{
+    s->a_hat_L = (wmr_real)r->a_hat_L0;
+    s->a_hat_R = (wmr_real)r->a_hat_R0;
+    /* (23) solved for alpha, beta so that zhat = (cos, sin) of the guess at
+     * the initial position: alpha = cos(guess) - L X0, beta = sin(guess) - L Y0. */
+    s->alpha = (wmr_real)(cos(r->heading_guess) - (double)p->L * r->X0);
+    s->beta = (wmr_real)(sin(r->heading_guess) - (double)p->L * r->Y0);
+    s->v_prev = 0;
+    s->omega_prev = 0;
+    return 0;
+}
+
+static int32_t controller_step(const wmr_params *p, const wmr_inputs *in, wmr_state *s,
+                               wmr_outputs *out)
+{
+    return wmr_step(p, in, s, out);
+}
+
+static void run_one(const wmr_batch_config *c, const wmr_params *p, const wmr_batch_run *r,
+                    const double *ref, const double *slip_at, const double *slip_aL,
+                    const double *slip_aR, wmr_batch_metrics *res, double *seg,
+                    double *trace, double *scratch)
+{
+    const double Ts = c->Ts, tol = 1e-9 * c->Ts;
+    wmr_plant_params pp;
+    wmr_plant_state x;
+    wmr_state s;
+    noise_gen g;
+    slip_sched sl;
+    metrics_acc m;
+    double omega_true_prev = 0.0; /* the robot is at rest before t = 0 */
+    double e1, e2, e3 = 0.0, en = 0.0, he = 0.0, aL = 1.0, aR = 1.0;
+    double ahL = 0.0, ahR = 0.0, last_dX = 0.0, last_dY = 0.0, last_theta = 0.0;
+    const double bound_sq = r->divergence_bound * r->divergence_bound;
+    int64_t k, n_done;
+    int32_t status, reason = 0;
+
+    pp.b = (double)p->b;
+    pp.r = (double)p->r;
+    pp.h = (double)p->Ts;
+    x.X = r->X0; x.Y = r->Y0; x.theta = r->theta0; x.distance = 0.0;
+    noise_start(&g, r, Ts);
+    sl.at = slip_at + r->slip_first;
+    sl.aL = slip_aL + r->slip_first;
+    sl.aR = slip_aR + r->slip_first;
+    sl.count = r->slip_count;
+    sl.next = 0;
+    sl.a_L = 1.0;
+    sl.a_R = 1.0;
+    memset(&m, 0, sizeof m);
+    m.seg = seg;
+    m.cap = c->seg_capacity;
+    m.first_switch = -1;
+    m.settle_last_out = -1;
+    m.en_max = -INFINITY;
+    m.he_max = -INFINITY;
+
+    status = controller_init(p, r, &s);
+    for (k = 0; k < c->n && status >= 0; ++k) {
+        const double *rk = ref + k * N_REF;
+        double dx, dy, dg, gyro, ch, sh, dX = rk[R_X] - x.X, dY = rk[R_Y] - x.Y;
+        wmr_inputs in;
+        wmr_outputs out;
+        wmr_plant_inputs pin;
+        wmr_plant_outputs pout;
+
+        /* distance to the reference beyond the bound (or NaN): diverged */
+        if (!(dX * dX + dY * dY <= bound_sq)) {
+            reason = 2;
+            break;
+        }
+        noise_next(&g, (uint64_t)k, &dx, &dy, &dg);
+        gyro = omega_true_prev + dg;
+        if (r->slip_mode == SLIP_TIME) {
+            slip_advance(&sl, (double)k * Ts + tol);
+            aL = sl.a_L; aR = sl.a_R;
+        } else if (r->slip_mode == SLIP_DISTANCE) {
+            slip_advance(&sl, x.distance);
+            aL = sl.a_L; aR = sl.a_R;
+        } else {
+            patches(r, x.distance, &aL, &aR);
+        }
+
+        in.X = (wmr_real)(x.X + dx);
+        in.Y = (wmr_real)(x.Y + dy);
+        in.x_ref = (wmr_real)rk[R_X];
+        in.y_ref = (wmr_real)rk[R_Y];
+        in.cos_theta_ref = (wmr_real)rk[R_COS];
+        in.sin_theta_ref = (wmr_real)rk[R_SIN];
+        in.v_ref = (wmr_real)rk[R_V];
+        in.omega_ref = (wmr_real)rk[R_OMEGA];
+        in.omega_gyro = (wmr_real)gyro;
+        status = controller_step(p, &in, &s, &out);
+
+        if (trace != NULL) {
+            double *row = trace + k * N_COLUMNS;
+            row[C_X] = x.X; row[C_Y] = x.Y; row[C_THETA] = x.theta;
+            row[C_DISTANCE] = x.distance;
+            row[C_X_MEAS] = (double)in.X; row[C_Y_MEAS] = (double)in.Y;
+            row[C_OMEGA_GYRO] = (double)in.omega_gyro; row[C_A_L] = aL; row[C_A_R] = aR;
+            row[C_OMEGA_L] = (double)out.omega_L; row[C_OMEGA_R] = (double)out.omega_R;
+            row[C_V_CMD] = (double)out.v; row[C_OMEGA_CMD] = (double)out.omega;
+            row[C_E1] = (double)out.e1; row[C_E2] = (double)out.e2;
+            row[C_SIN_E3] = (double)out.sin_e3; row[C_COS_E3] = (double)out.cos_e3;
+            row[C_COS_THETA_HAT] = (double)out.cos_theta_hat;
+            row[C_SIN_THETA_HAT] = (double)out.sin_theta_hat;
+            row[C_A_HAT_L] = (double)out.a_hat_L; row[C_A_HAT_R] = (double)out.a_hat_R;
+            row[C_PRED_ERR] = (double)out.prediction_error;
+            row[C_STATUS] = (double)status;
+            row[C_V_TRUE] = 0.0; row[C_OMEGA_TRUE] = 0.0;
+        }
+        if (status < 0) {
+            reason = 1;
+            break;
+        }
+
+        /* Metrics of sample k: (8) with the TRUE pose, ||e||, the heading-
+         * estimate error, the wheels, the slip segments. e1^2 + e2^2 is the
+         * squared distance to the reference ((8) rotates it), so ||e|| needs
+         * no trigonometry; e1, e2 themselves are computed for the last
+         * sample only. */
+        e3 = wrap(rk[R_THETA] - x.theta);
+        en = sqrt((dX * dX + dY * dY + e3 * e3) / 3.0);
+        last_dX = dX;
+        last_dY = dY;
+        last_theta = x.theta;
+        ch = (double)out.cos_theta_hat;
+        sh = (double)out.sin_theta_hat;
+        he = fabs(wrap(atan2(sh, ch) - x.theta));
+        ahL = (double)out.a_hat_L;
+        ahR = (double)out.a_hat_R;
+        if (k == 0) {
+            res->error_norm_initial = en;
+            res->heading_initial = he;
+            m.band = max2(c->settle_rel * en, c->settle_floor);
+            seg_open(&m, 0, Ts, aL, aR);
+        } else if (aL != m.prev_aL || aR != m.prev_aR) {
+            seg_close(&m, k, Ts);
+            seg_open(&m, k, Ts, aL, aR);
+            if (m.first_switch < 0) m.first_switch = k;
+        }
+        m.prev_aL = aL;
+        m.prev_aR = aR;
+        if (m.first_switch < 0 && !(en <= m.band)) m.settle_last_out = k;
+        if (!(fabs(ahL - aL) <= c->estimate_band * fabs(aL)
+              && fabs(ahR - aR) <= c->estimate_band * fabs(aR))) m.seg_last_out = k;
+        m.seg_peak = max2(m.seg_peak, en);
+        m.en_max = max2(m.en_max, en);
+        m.he_max = max2(m.he_max, he);
+        scratch[k] = en * en;
+        m.sum_en2 += en * en;
+        m.sum_he2 += he * he;
+        m.wheel_peak = max2(m.wheel_peak, max2(fabs((double)out.omega_L),
+                                               fabs((double)out.omega_R)));
+        if (status & WMR_FLAG_LIMITED) m.limited++;
+
+        /* Zero-order hold: the wheel speeds act over [t_k, t_k + Ts). */
+        pin.omega_L = (double)out.omega_L;
+        pin.omega_R = (double)out.omega_R;
+        pin.a_L = aL;
+        pin.a_R = aR;
+        wmr_plant_step(&pp, &pin, &x, &pout);
+        omega_true_prev = pout.omega;
+        if (trace != NULL) {
+            trace[k * N_COLUMNS + C_V_TRUE] = pout.v;
+            trace[k * N_COLUMNS + C_OMEGA_TRUE] = pout.omega;
+        }
+    }
+    if (status < 0 && reason == 0) { reason = 1; k = 0; } /* controller_init failed */
+    n_done = k;
+    res->stop_reason = reason;
+    res->last_status = status;
+    res->samples = n_done;
+    if (n_done == 0) {
+        res->segments = 0;
+        return;
+    }
+    seg_close(&m, n_done, Ts);
+    {
+        /* tail: t >= t[-1] - 0.1 (t[-1] - t[0]), the last 10 % of the run */
+        double t_last = (double)(n_done - 1) * Ts, from = t_last - 0.1 * (t_last - 0.0);
+        double tail = 0.0;
+        int64_t j, count = 0;
+        for (j = n_done - 1; j >= 0 && (double)j * Ts >= from; --j) {
+            tail += scratch[j];
+            count++;
+        }
+        res->rms_last_10pct = sqrt(tail / (double)count);
+    }
+    res->error_norm_final = en;
+    res->error_norm_max = m.en_max;
+    res->rms_over_run = sqrt(m.sum_en2 / (double)n_done);
+    {
+        int64_t wlen = m.first_switch >= 0 ? m.first_switch : n_done;
+        if (m.settle_last_out < 0) res->settling_time = 0.0;
+        else if (m.settle_last_out + 1 < wlen)
+            res->settling_time = (double)(m.settle_last_out + 1) * Ts;
+        else res->settling_time = NAN;
+        res->settling_window_end = (double)(m.first_switch >= 0 ? m.first_switch
+                                                                : n_done - 1) * Ts;
+    }
+    e1 = cos(last_theta) * last_dX + sin(last_theta) * last_dY;
+    e2 = -sin(last_theta) * last_dX + cos(last_theta) * last_dY;
+    res->e1_final = e1;
+    res->e2_final = e2;
+    res->e3_final = e3;
+    res->a_L_error_final = ahL - aL;
+    res->a_R_error_final = ahR - aR;
+    res->wheel_peak = m.wheel_peak;
+    res->time_at_limit = (double)m.limited * Ts;
+    res->heading_max = m.he_max;
+    res->heading_final = he;
+    res->heading_rms = sqrt(m.sum_he2 / (double)n_done);
+    res->segments = m.nseg;
+}
+
+/* Runs [0, count) of a batch. params[i], runs[i] describe run i; its metrics
+ * go to metrics[i], its segments to seg + i * seg_capacity * N_SEG; trace,
+ * if not NULL, holds (count, n, N_COLUMNS); scratch holds n doubles. */
+void wmr_batch(const wmr_batch_config *c, int64_t count, const wmr_params *params,
+               const wmr_batch_run *runs, const double *ref, const double *slip_at,
+               const double *slip_aL, const double *slip_aR, wmr_batch_metrics *metrics,
+               double *seg, double *trace, double *scratch)
+{
+    int64_t i;
+    for (i = 0; i < count; ++i) {
+        memset(&metrics[i], 0, sizeof metrics[i]);
+        run_one(c, &params[i], &runs[i], ref, slip_at, slip_aL, slip_aR, &metrics[i],
+                seg + i * c->seg_capacity * N_SEG,
+                trace != NULL ? trace + i * c->n * N_COLUMNS : NULL, scratch);
+    }
+}

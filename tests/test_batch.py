@@ -1,0 +1,165 @@
+"""The batch engine (csrc/batch.c): its metrics against harness/metrics.py on
+the same trace, `simulate` as a batch of one run, slip by time and by
+distance, counter-based noise, several runs per call equal to one each."""
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from wmrslip.harness import batch, clib, metrics
+from wmrslip.harness.cli import main
+from wmrslip.harness.scenario import load_scenario, reference_arrays
+from wmrslip.harness.sim import COL, run_c, run_python
+
+SCEN = Path(__file__).resolve().parent.parent / "scenarios"
+# Sums (RMS) are accumulated in order in C and pairwise by NumPy: they agree
+# to rounding; every time, peak, final value and count agrees exactly.
+SUM_KEYS = {"rms_over_run", "rms_last_10pct", "rms"}
+REL = 1e-12
+
+
+def _sc(name="paper_line", **run):
+    sc = load_scenario(SCEN / f"{name}.toml")
+    return sc.with_run(**run) if run else sc
+
+
+def _compare(c, py, path="metrics"):
+    assert type(c) is type(py) or (c is None) == (py is None), (path, c, py)
+    if isinstance(py, dict):
+        assert set(c) == set(py), (path, set(c) ^ set(py))
+        for k in py:
+            _compare(c[k], py[k], f"{path}.{k}")
+    elif isinstance(py, list):
+        assert len(c) == len(py), (path, len(c), len(py))
+        for i, (a, b) in enumerate(zip(c, py, strict=True)):
+            _compare(a, b, f"{path}[{i}]")
+    elif isinstance(py, float) and path.rsplit(".", 1)[-1] in SUM_KEYS:
+        assert c == pytest.approx(py, rel=REL, abs=1e-300), path
+    elif isinstance(py, float):
+        # ||e|| and the heading error: same formula, libm vs NumPy's rounding.
+        assert c == pytest.approx(py, rel=1e-14, abs=1e-15), path
+    else:
+        assert c == py, path
+
+
+@pytest.mark.parametrize("name,law,src,settles", [("paper_line", "composite", "gyro", True),
+                                                  ("paper_circle", "derived", "commanded", False),
+                                                  ("paper_s_curve", "composite", "gyro", False)])
+def test_c_metrics_equal_the_python_definitions(name, law, src, settles):
+    res = run_c(_sc(name, law=law, omega_source=src))
+    ref = metrics.compute(res)
+    _compare(res.metrics, ref)
+    # The settling time is a real event (or its absence), not a default.
+    assert (ref["settling_time"] is not None) == settles
+    assert not settles or ref["settling_time"] > 0.5
+    assert len(ref["switches"]) > 1
+
+
+def test_c_metrics_on_a_diverging_and_a_failing_run():
+    res = run_c(_sc("paper_circle", law="paper_printed"))
+    assert res.stop_reason == 2
+    _compare(res.metrics, metrics.compute(res))
+    failing = run_c(_sc(duration=1.0).with_gains(epsilon=2.0))
+    assert failing.stop_reason == 1 and failing.metrics == metrics.compute(failing)
+
+
+def test_batch_of_many_equals_runs_one_by_one():
+    sc = _sc(law="composite", omega_source="gyro", duration=5.0)
+    lib = clib.load()
+    ref = batch.reference_matrix(reference_arrays(sc))
+    base = batch.run_of(sc)
+    runs = [replace(base, X0=base.X0 + 0.1 * i, xy_std=1e-3 * i, gyro_std=1e-3,
+                         gyro_bias=0.01, gyro_bias_walk=1e-3, noise_seed=i) for i in range(5)]
+    together = batch.run_batch(lib, ref, sc.gains.Ts, runs)
+    for i, run in enumerate(runs):
+        (alone,) = batch.run_batch(lib, ref, sc.gains.Ts, [run])
+        assert alone.metrics == together[i].metrics
+    assert len({json.dumps(r.metrics) for r in together}) == len(runs)
+
+
+def test_simulate_json_matches_batch(capsys):
+    sc = _sc("paper_s_curve", law="composite", omega_source="gyro")
+    (res,) = batch.run_batch(clib.load(), batch.reference_matrix(reference_arrays(sc)),
+                             sc.gains.Ts, [batch.run_of(sc)])
+    assert main(["simulate", str(SCEN / "paper_s_curve.toml"), "--law", "composite",
+                 "--omega-source", "gyro", "--json", "--no-compare"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert json.dumps(doc["metrics"]) == json.dumps(res.metrics)
+
+
+def test_time_switch_applies_from_the_first_sample_at_or_after_it():
+    sc = _sc(duration=75.0)
+    res = run_c(sc)
+    t = res.t
+    for when, aL, aR in ((0.0, 1, 1), (29.999, 1, 1), (30.0, 1.5, 1), (45.0, 1.5, 2),
+                         (60.0, 1, 2), (70.0, 1, 1)):
+        k = int(round(when / sc.gains.Ts))
+        assert t[k] == pytest.approx(when)
+        assert (res.trace[k, COL["a_L"]], res.trace[k, COL["a_R"]]) == (aL, aR), when
+
+
+def test_distance_schedule_switches_at_the_travelled_distance():
+    sc = _sc(duration=20.0, law="composite", omega_source="gyro").with_slip(
+        {"kind": "distance", "a_L": [[0.0, 1.0], [3.0, 1.4]], "a_R": [[0.0, 1.0], [5.0, 1.2]]})
+    res = run_c(sc)
+    d, aL, aR = (res.trace[:, COL[c]] for c in ("distance", "a_L", "a_R"))
+    assert np.all(aL == np.where(d >= 3.0, 1.4, 1.0))
+    assert np.all(aR == np.where(d >= 5.0, 1.2, 1.0))
+    assert d[-1] > 5.0
+    # the Python loop applies the same schedule (the crosscheck's reference)
+    py = run_python(sc.with_run(duration=8.0))
+    c8 = run_c(sc.with_run(duration=8.0))
+    assert np.array_equal(py.trace[:, COL["a_L"]], c8.trace[:, COL["a_L"]])
+    assert np.max(np.abs(py.trace[:, COL["X"]] - c8.trace[:, COL["X"]])) < 1e-9
+
+
+def _noise(seed, n=200_000, **kw):
+    run = replace(batch.run_of(_sc()), noise_seed=seed, **kw)
+    return batch.noise_arrays(clib.load(), run, 1e-3, n)
+
+
+def test_noise_is_standard_normal_and_seeded():
+    z = _noise(7, xy_std=1.0, gyro_std=1.0)
+    for name in ("X", "Y", "gyro"):
+        x = z[name]
+        # mean 0 and variance 1 within 5 standard errors; normal tails
+        assert abs(np.mean(x)) < 5 / np.sqrt(len(x))
+        assert abs(np.var(x) - 1) < 5 * np.sqrt(2 / len(x))
+        assert 0.0455 * 0.9 < np.mean(np.abs(x) > 2) < 0.0455 * 1.1
+    assert abs(np.corrcoef(z["X"], z["Y"])[0, 1]) < 0.01
+    assert abs(np.corrcoef(z["X"][1:], z["X"][:-1])[0, 1]) < 0.01
+    again = _noise(7, xy_std=1.0, gyro_std=1.0)
+    assert all(np.array_equal(z[k], again[k]) for k in z)
+    other = _noise(8, xy_std=1.0, gyro_std=1.0)
+    assert abs(np.corrcoef(z["X"], other["X"])[0, 1]) < 0.01
+
+
+def test_noise_sample_k_depends_on_k_only():
+    """Counter-based: a shorter run has the same first samples."""
+    long, short = _noise(3, xy_std=0.5, n=5000), _noise(3, xy_std=0.5, n=100)
+    assert np.array_equal(long["X"][:100], short["X"])
+
+
+def test_gyro_bias_and_random_walk():
+    const = _noise(1, n=1000, gyro_bias=0.05)
+    assert np.all(const["gyro"] == 0.05) and np.all(const["X"] == 0.0)
+    walk = 0.01
+    runs = np.array([_noise(s, n=10_000, gyro_bias_walk=walk)["gyro"][-1] for s in range(300)])
+    # bias(t) - bias(0) ~ N(0, walk^2 t): t = 10 s (9999 increments of 1 ms)
+    assert np.std(runs) == pytest.approx(walk * np.sqrt(9.999), rel=0.15)
+
+
+def test_gyro_bias_enters_the_loop():
+    sc = _sc("paper_circle", law="composite", omega_source="gyro", duration=60.0)
+    clean = run_c(sc)
+    biased = run_c(sc.with_noise(gyro_bias=0.05))
+    # at rest before t = 0: the first gyro reading is the bias alone
+    assert clean.trace[0, COL["omega_gyro"]] == 0.0
+    assert biased.trace[0, COL["omega_gyro"]] == 0.05
+    # the plain observer keeps an offset under bias (issue 11 measures it)
+    e2 = {k: abs(r.metrics["final_errors"]["e2"]) for k, r in (("clean", clean),
+                                                               ("biased", biased))}
+    assert e2["biased"] > 10 * e2["clean"], e2
