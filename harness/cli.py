@@ -15,6 +15,7 @@ SUBCOMMANDS = {
     "simulate": ("wmrslip.harness.cmd_simulate", "simulate a scenario with the C step in the loop"),
     "crosscheck": ("wmrslip.harness.cmd_crosscheck", "cross-check the C step against the design"),
     "report": ("wmrslip.harness.cmd_report", "write the Markdown report with figures"),
+    "sweep": ("wmrslip.harness.cmd_sweep", "Monte Carlo sweep of the closed loop"),
     "tune": ("wmrslip.harness.cmd_tune", "tune gains on scenarios, write the gains file, regenerate"),
 }
 

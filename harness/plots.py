@@ -81,3 +81,46 @@ def compare_figure(runs: dict, path: Path, title: str = "") -> Path:
         a.grid(alpha=0.3)
         a.legend(fontsize=8)
     return _save(fig, path, title)
+
+
+SWEEP_PANELS = (("settling_time", "settling time t_s (s)", False),
+                ("rms_over_run", "RMS ‖e‖ over the run", True),
+                ("wheel_peak", "peak wheel speed (rad/s)", False),
+                ("reentry_max", "slowest estimate re-entry after a switch (s)", False))
+
+
+def _sweep_values(combo, key):
+    x = np.array([r[key] for r in combo["_records"] if r[key] is not None], dtype=float)
+    return x[np.isfinite(x)]
+
+
+def sweep_figures(summary, out: Path, title: str) -> list[Path]:
+    """Histograms and ECDFs of the per-run metrics, one line per law and
+    omega source (runs where a metric does not exist are left out)."""
+    paths = []
+    for kind in ("hist", "ecdf"):
+        fig, axes = plt.subplots(2, 2, figsize=(11, 7))
+        for ax, (key, label, log) in zip(axes.ravel(), SWEEP_PANELS, strict=True):
+            for combo in summary:
+                x = _sweep_values(combo, key)
+                name = f"{combo['law']}, {combo['omega_source']} (n = {len(x)})"
+                if len(x) == 0:
+                    continue
+                if log:
+                    x = np.maximum(x, 1e-12)
+                if kind == "hist":
+                    bins = (np.geomspace(x.min(), x.max() * 1.0001, 40)
+                            if log and x.max() > x.min() else 40)
+                    ax.hist(x, bins=bins, histtype="step", lw=1.2, label=name)
+                else:
+                    xs = np.sort(x)
+                    ax.step(xs, np.arange(1, len(xs) + 1) / len(xs), where="post", lw=1.2,
+                            label=name)
+            if log:
+                ax.set_xscale("log")
+            ax.set(xlabel=label, ylabel="runs" if kind == "hist" else "share of runs")
+            ax.grid(alpha=0.3)
+            ax.legend(fontsize=7)
+        paths.append(_save(fig, Path(out) / f"sweep_{kind}.png", f"{title}: "
+                           + ("histograms" if kind == "hist" else "empirical CDFs")))
+    return paths

@@ -3,6 +3,7 @@ the same trace, `simulate` as a batch of one run, slip by time and by
 distance, counter-based noise, several runs per call equal to one each."""
 
 import json
+import math
 from dataclasses import replace
 from pathlib import Path
 
@@ -129,6 +130,14 @@ def test_noise_is_standard_normal_and_seeded():
         assert abs(np.mean(x)) < 5 / np.sqrt(len(x))
         assert abs(np.var(x) - 1) < 5 * np.sqrt(2 / len(x))
         assert 0.0455 * 0.9 < np.mean(np.abs(x) > 2) < 0.0455 * 1.1
+    # Kolmogorov-Smirnov distance to the normal CDF (the 99.9 % bound at
+    # n = 2e5 is 0.0044), and the ziggurat's tail beyond its R = 3.44
+    x = np.sort(np.concatenate([z[k] for k in ("X", "Y", "gyro")]))
+    cdf = 0.5 * (1 + np.vectorize(math.erf)(x / math.sqrt(2)))
+    n = len(x)
+    assert np.max(np.abs(cdf - np.arange(1, n + 1) / n)) < 1.95 / math.sqrt(n)
+    tail = np.mean(np.abs(x) > 3.6)  # 2 (1 - Phi(3.6)) = 3.18e-4
+    assert 3.18e-4 * 0.75 < tail < 3.18e-4 * 1.25
     assert abs(np.corrcoef(z["X"], z["Y"])[0, 1]) < 0.01
     assert abs(np.corrcoef(z["X"][1:], z["X"][:-1])[0, 1]) < 0.01
     again = _noise(7, xy_std=1.0, gyro_std=1.0)

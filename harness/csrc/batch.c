@@ -93,29 +93,68 @@ static uint64_t stream_key(uint64_t seed, uint64_t stream)
     return mix64(seed ^ mix64((stream + 1) * GOLDEN));
 }
 
-/* Two standard normal variates for counter k of a stream: Marsaglia's polar
- * method (no trigonometry) on pairs of 53-bit uniforms in (-1, 1); attempt j
- * of counter k draws hash counters 128 k + 2 j + 1, + 2, so every sample has
- * its own counters whatever happened at the others. An attempt is accepted
- * with probability pi/4; 64 rejections in a row (probability 1e-43) give 0. */
-static void normal_pair(uint64_t key, uint64_t k, double *z0, double *z1)
+/* Standard normal variates: Doornik's ZIGNOR ziggurat (128 layers; "An
+ * Improved Ziggurat Method to Generate Normal Random Samples", 2005). Variate
+ * v of a stream draws its uniforms from hash counters 64 v + 1, 64 v + 2, ...
+ * so every variate has its own counters whatever happened to the others;
+ * one draw suffices 99 % of the time. */
+#define ZIG_C 128
+#define ZIG_R 3.442619855899
+#define ZIG_V 9.91256303526217e-3
+static double zig_x[ZIG_C + 1], zig_r[ZIG_C];
+static int zig_ready = 0;
+
+static void zig_init(void)
 {
-    const double two52 = 1.0 / 4503599627370496.0;
-    uint64_t j;
-    for (j = 0; j < 64; ++j) {
-        uint64_t c = 128 * k + 2 * j;
-        double u = (double)(mix64(key + (c + 1) * GOLDEN) >> 11) * two52 - 1.0;
-        double v = (double)(mix64(key + (c + 2) * GOLDEN) >> 11) * two52 - 1.0;
-        double q = u * u + v * v;
-        if (q > 0.0 && q < 1.0) {
-            double f = sqrt(-2.0 * log(q) / q);
-            *z0 = u * f;
-            *z1 = v * f;
-            return;
-        }
+    double f = exp(-0.5 * ZIG_R * ZIG_R);
+    int i;
+    if (zig_ready) return;
+    zig_x[0] = ZIG_V / f; /* the bottom layer with the tail: V / f(R) */
+    zig_x[1] = ZIG_R;
+    zig_x[ZIG_C] = 0.0;
+    for (i = 2; i < ZIG_C; ++i) {
+        zig_x[i] = sqrt(-2.0 * log(ZIG_V / zig_x[i - 1] + f));
+        f = exp(-0.5 * zig_x[i] * zig_x[i]);
     }
-    *z0 = 0.0;
-    *z1 = 0.0;
+    for (i = 0; i < ZIG_C; ++i) zig_r[i] = zig_x[i + 1] / zig_x[i];
+    zig_ready = 1;
+}
+
+typedef struct { uint64_t key, next; } counter;
+
+static uint64_t draw(counter *c) { return mix64(c->key + (++c->next) * GOLDEN); }
+
+static double uniform01(counter *c) /* in (0, 1] */
+{
+    return (double)((draw(c) >> 11) + 1) * (1.0 / 9007199254740992.0);
+}
+
+static double normal(uint64_t key, uint64_t v)
+{
+    counter c;
+    int j;
+    c.key = key;
+    c.next = 64 * v;
+    for (j = 0; j < 20; ++j) {
+        uint64_t h = draw(&c);
+        double u = (double)(h >> 11) * (2.0 / 9007199254740992.0) - 1.0; /* [-1, 1) */
+        unsigned i = (unsigned)(h & 0x7F);
+        double x, f0, f1;
+        if (fabs(u) < zig_r[i]) return u * zig_x[i];
+        if (i == 0) { /* the tail beyond R (Marsaglia 1964) */
+            double t, y;
+            do {
+                t = log(uniform01(&c)) / ZIG_R;
+                y = log(uniform01(&c));
+            } while (-2.0 * y < t * t && c.next < 64 * v + 60);
+            return u < 0.0 ? t - ZIG_R : ZIG_R - t;
+        }
+        x = u * zig_x[i]; /* a wedge */
+        f0 = exp(-0.5 * (zig_x[i] * zig_x[i] - x * x));
+        f1 = exp(-0.5 * (zig_x[i + 1] * zig_x[i + 1] - x * x));
+        if (f1 + uniform01(&c) * (f0 - f1) < 1.0) return x;
+    }
+    return 0.0; /* 20 rejections in a row: probability below 1e-38 */
 }
 
 /* The measurement noise of one run: noise[k] = (dX, dY, gyro offset) where
@@ -128,6 +167,7 @@ typedef struct {
 
 static void noise_start(noise_gen *g, const wmr_batch_run *r, double Ts)
 {
+    zig_init();
     g->key_xy = stream_key(r->noise_seed, STREAM_XY);
     g->key_gyro = stream_key(r->noise_seed, STREAM_GYRO);
     g->xy_std = r->xy_std;
@@ -136,19 +176,14 @@ static void noise_start(noise_gen *g, const wmr_batch_run *r, double Ts)
     g->bias = r->gyro_bias;
 }
 
+/* Sample k: variates 2k, 2k + 1 of the xy stream (X, Y) and of the gyro
+ * stream (white noise, bias increment). */
 static void noise_next(noise_gen *g, uint64_t k, double *dx, double *dy, double *dg)
 {
-    double z0 = 0.0, z1 = 0.0;
-    *dx = 0.0; *dy = 0.0;
-    if (g->xy_std > 0.0) {
-        normal_pair(g->key_xy, k, &z0, &z1);
-        *dx = g->xy_std * z0;
-        *dy = g->xy_std * z1;
-    }
-    z0 = 0.0; z1 = 0.0;
-    if (g->gyro_std > 0.0 || g->walk_step > 0.0) normal_pair(g->key_gyro, k, &z0, &z1);
-    *dg = g->gyro_std > 0.0 ? g->bias + g->gyro_std * z0 : g->bias;
-    if (g->walk_step > 0.0) g->bias += g->walk_step * z1;
+    *dx = g->xy_std > 0.0 ? g->xy_std * normal(g->key_xy, 2 * k) : 0.0;
+    *dy = g->xy_std > 0.0 ? g->xy_std * normal(g->key_xy, 2 * k + 1) : 0.0;
+    *dg = g->gyro_std > 0.0 ? g->bias + g->gyro_std * normal(g->key_gyro, 2 * k) : g->bias;
+    if (g->walk_step > 0.0) g->bias += g->walk_step * normal(g->key_gyro, 2 * k + 1);
 }
 
 /* The noise arrays of one run, (n, 3) row-major: what the run loop adds, for

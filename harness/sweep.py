@@ -1,0 +1,301 @@
+"""Monte Carlo sweeps on the batch engine: draw runs from a sweep spec, run
+them in chunks on local processes or a Dask cluster, summarise per law.
+
+Run i of a sweep draws everything it varies from its own generator, NumPy's
+Philox keyed by (seed, i), and its noise from the engine's counter-based
+generator with a seed drawn there: run i is the same on any worker, in any
+order, so the summary does not depend on how the work was split. Every
+(law, omega source) pair runs the same scenarios (paired comparison).
+
+Classes: converged (`metrics.verdict`'s "converged": settled in the window
+before the first switch and final ||e|| <= converged_bound), bounded
+(completed otherwise), diverged (stopped early: left the divergence bound
+or a step error).
+"""
+
+import math
+import os
+import time
+from contextlib import contextmanager
+from dataclasses import dataclass, replace
+from functools import cache
+from pathlib import Path
+
+import numpy as np
+
+from . import batch, clib
+from .scenario import load_scenario, reference_arrays
+from .sweep_spec import SweepSpec
+
+CHUNK = 25  # runs per task: a few tenths of a second of work each
+CLASSES = ("converged", "bounded", "diverged")
+PERCENTILE_KEYS = ("settling_time", "rms_over_run", "wheel_peak", "reentry_max")
+
+
+@dataclass(frozen=True)
+class Job:
+    """One task: what a worker needs to rebuild and run its runs."""
+    spec: SweepSpec
+    base_dir: str
+    law: str
+    omega_source: str
+    indices: tuple[int, ...]
+
+
+@cache
+def _base(base_dir: str, file: str, law: str, omega_source: str):
+    sc = load_scenario(Path(base_dir) / file).with_run(law=law, omega_source=omega_source)
+    return sc, batch.run_of(sc)
+
+
+@cache
+def _reference(base_dir: str, file: str):
+    sc = load_scenario(Path(base_dir) / file)
+    return batch.reference_matrix(reference_arrays(sc)), sc.gains.Ts
+
+
+def _schedule(g, s) -> tuple:
+    """One wheel's [(at, a)...]: from (0, 1) (no slip), then s.switches
+    switches at sorted uniform `at` with a_k = 1/(1 - i_k) (14)."""
+    m = int(g.integers(s.switches[0], s.switches[1], endpoint=True))
+    at = np.sort(g.uniform(s.at[0], s.at[1], m))
+    a = 1.0 / (1.0 - g.uniform(s.i[0], s.i[1], m))
+    pairs, last = [(0.0, 1.0)], 0.0
+    for t, v in zip(at.tolist(), a.tolist(), strict=True):
+        if t > last:  # strictly increasing from 0 (a tie has probability 0)
+            pairs.append((t, v))
+            last = t
+    return tuple(pairs)
+
+
+def draw_run(spec: SweepSpec, index: int, base_dir: str, law: str, omega_source: str):
+    """Run `index` of the sweep for one law and omega source."""
+    file = spec.scenarios[index % len(spec.scenarios)]
+    sc, base = _base(base_dir, file, law, omega_source)
+    g = np.random.Generator(np.random.Philox(key=(spec.seed << 64) | index))
+    u = lambda r: float(g.uniform(r[0], r[1]))  # noqa: E731  (lo == hi gives lo)
+    ini, nz, sl = spec.initial, spec.noise, spec.slip
+    changes = {"X0": base.X0 + u(ini.dX), "Y0": base.Y0 + u(ini.dY),
+               "theta0": base.theta0 + u(ini.dtheta),
+               "heading_guess": base.heading_guess + u(ini.heading_guess_error),
+               "xy_std": u(nz.xy_std), "gyro_std": u(nz.gyro_std), "gyro_bias": u(nz.gyro_bias),
+               "gyro_bias_walk": u(nz.gyro_bias_walk)}
+    wl = u(spec.run.wheel_limit) if spec.run.wheel_limit is not None else None
+    changes["noise_seed"] = int(g.integers(0, 2**53))
+    schedules = None
+    if sl.by != "scenario":
+        schedules = (_schedule(g, sl), _schedule(g, sl))
+        changes.update(slip_mode=sl.by, slip=batch.merge_schedules(*schedules))
+    if wl is not None:
+        changes["params"] = dict(base.params, wheel_limit=wl)
+    tag = {"index": index, "scenario": file, "schedules": schedules}
+    return replace(base, **changes, tag=tag)
+
+
+def classify(res: batch.BatchResult, bound: float) -> str:
+    m = res.metrics
+    if res.stop_reason != 0:
+        return "diverged"
+    if m["settling_time"] is not None and m["error_norm_final"] <= bound:
+        return "converged"
+    return "bounded"
+
+
+def record(res: batch.BatchResult, bound: float, Ts: float) -> dict:
+    """What the summary keeps of one run."""
+    m = res.metrics
+    delays = [s["estimate_reentry_delay"] for s in m.get("switches", [])[1:]]
+    finite = [d for d in delays if d is not None]
+    return {"index": res.run.tag["index"], "scenario": res.run.tag["scenario"],
+            "class": classify(res, bound),
+            "stop_time": None if res.stop_reason == 0 else res.stop_index * Ts,
+            "settling_time": m.get("settling_time"), "rms_over_run": m.get("rms_over_run"),
+            "error_norm_final": m.get("error_norm_final"),
+            "wheel_peak": m["wheel"]["peak"] if "wheel" in m else None,
+            "switches": len(delays), "reentry_max": max(finite) if finite else None,
+            "reentry_never": len(delays) - len(finite)}
+
+
+def run_job(job: Job) -> tuple[list[dict], float]:
+    """A worker's task: the job's runs through the batch engine, grouped by
+    base scenario (one reference per call). Returns the records and the
+    CPU seconds the worker spent on them."""
+    cpu0 = time.process_time()
+    lib = clib.load("double")
+    out = {}
+    by_file: dict[str, list] = {}
+    for i in job.indices:
+        run = draw_run(job.spec, i, job.base_dir, job.law, job.omega_source)
+        by_file.setdefault(run.tag["scenario"], []).append(run)
+    for file, runs in by_file.items():
+        ref, Ts = _reference(job.base_dir, file)
+        for res in batch.run_batch(lib, ref, Ts, runs):
+            out[res.run.tag["index"]] = record(res, job.spec.report.converged_bound, Ts)
+    return [out[i] for i in job.indices], time.process_time() - cpu0
+
+
+def jobs_for(spec: SweepSpec, base_dir: Path) -> list[Job]:
+    return [Job(spec, str(base_dir), law, src, tuple(range(lo, min(lo + CHUNK, spec.runs))))
+            for law in spec.laws for src in spec.omega_sources
+            for lo in range(0, spec.runs, CHUNK)]
+
+
+def default_workers() -> int:
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+
+
+class _Serial:
+    """The jobs in this process, in order."""
+
+    def map(self, jobs):
+        for i, job in enumerate(jobs):
+            yield i, run_job(job)
+
+
+class _Dask:
+    """The jobs on a Dask cluster, yielded as they finish."""
+
+    def __init__(self, client):
+        self.client = client
+
+    def map(self, jobs):
+        from dask.distributed import as_completed
+
+        futures = self.client.map(run_job, jobs, pure=False)
+        index = {f.key: i for i, f in enumerate(futures)}
+        for fut in as_completed(futures):
+            yield index[fut.key], fut.result()
+
+
+@contextmanager
+def engine(workers: int = 1, scheduler: str | None = None):
+    """Where jobs run: an existing Dask cluster (`scheduler` address), a
+    LocalCluster of `workers` processes on loopback, or this process when
+    workers == 1. The same `run_job` on each."""
+    if scheduler is None and workers <= 1:
+        yield _Serial()
+        return
+    from dask.distributed import Client, LocalCluster
+
+    cluster = None
+    if scheduler is None:
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                               host="127.0.0.1", dashboard_address=None)
+    client = Client(scheduler if scheduler is not None else cluster)
+    try:
+        yield _Dask(client)
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+def execute(jobs: list[Job], workers: int = 1, scheduler: str | None = None,
+            progress: bool = True, where=None) -> tuple[list[list[dict]], float]:
+    """Every job's records, in job order (whatever order they finish in), on
+    `where` (an `engine`) or on a new engine(workers, scheduler); and the
+    workers' CPU seconds."""
+    from tqdm import tqdm
+
+    if where is None:
+        with engine(workers, scheduler) as eng:
+            return execute(jobs, progress=progress, where=eng)
+    total = sum(len(j.indices) for j in jobs)
+    results: dict[int, list[dict]] = {}
+    cpu = 0.0
+    with tqdm(total=total, unit="run", desc="sweep", disable=not progress or None,
+              smoothing=0.1) as bar:
+        for i, (recs, seconds) in where.map(jobs):
+            results[i] = recs
+            cpu += seconds
+            bar.update(len(jobs[i].indices))
+    return [results[i] for i in range(len(jobs))], cpu
+
+
+def _percentiles(values) -> dict:
+    x = np.array([v for v in values if v is not None and math.isfinite(v)], dtype=float)
+    if len(x) == 0:
+        return {"count": 0, "p50": None, "p95": None, "max": None}
+    return {"count": int(len(x)), "p50": float(np.percentile(x, 50)),
+            "p95": float(np.percentile(x, 95)), "max": float(np.max(x))}
+
+
+def _severity(r: dict):
+    rms = r["rms_over_run"]
+    return (CLASSES.index(r["class"]) * -1, -(rms if rms is not None else math.inf), r["index"])
+
+
+def summarise(spec: SweepSpec, jobs: list[Job], results: list[list[dict]]) -> list[dict]:
+    """Per (law, omega source): shares, percentiles, worst runs (records)."""
+    groups: dict[tuple[str, str], list[dict]] = {}
+    for job, recs in zip(jobs, results, strict=True):
+        groups.setdefault((job.law, job.omega_source), []).extend(recs)
+    out = []
+    for (law, src), recs in groups.items():
+        recs.sort(key=lambda r: r["index"])
+        n = len(recs)
+        counts = {c: sum(r["class"] == c for r in recs) for c in CLASSES}
+        worst = sorted(recs, key=_severity)[: spec.report.worst]
+        out.append({"law": law, "omega_source": src, "runs": n, **counts,
+                    **{f"share_{c}": counts[c] / n for c in CLASSES},
+                    "percentiles": {k: _percentiles(r[k] for r in recs)
+                                    for k in PERCENTILE_KEYS},
+                    "switches": sum(r["switches"] for r in recs),
+                    "reentry_never": sum(r["reentry_never"] for r in recs),
+                    "worst": worst, "_records": recs})
+    return out
+
+
+# -- replayable worst runs -------------------------------------------------------
+
+def scenario_document(spec: SweepSpec, base_dir: Path, run: batch.Run, law: str,
+                      omega_source: str, out_dir: Path, title: str) -> dict:
+    """The run as a scenario file's content (base scenario's file with the
+    run's draws filled in); `simulate` on it replays the run exactly."""
+    from wmrslip.design.config import read_toml
+
+    file = run.tag["scenario"]
+    raw = read_toml(Path(base_dir) / file)
+    doc = {k: v for k, v in raw.items()}
+    doc["name"] = f"{spec.name}_{law}_{omega_source}_run{run.tag['index']}"
+    doc["description"] = title
+    doc["initial"] = {**raw["initial"], "X": run.X0, "Y": run.Y0, "theta": run.theta0,
+                      "heading_guess": run.heading_guess, "a_hat_L": run.a_hat_L0,
+                      "a_hat_R": run.a_hat_R0}
+    if run.tag["schedules"] is not None:
+        sL, sR = run.tag["schedules"]
+        doc["slip"] = {"kind": run.slip_mode, "a_L": [list(p) for p in sL],
+                       "a_R": [list(p) for p in sR]}
+    doc["noise"] = {"xy_std": run.xy_std, "gyro_std": run.gyro_std, "gyro_bias": run.gyro_bias,
+                    "gyro_bias_walk": run.gyro_bias_walk, "seed": run.noise_seed}
+    gains_file = (Path(base_dir) / file).parent / raw["gains"]["file"]
+    doc["gains"] = {**raw["gains"], "file": os.path.relpath(gains_file.resolve(),
+                                                            out_dir.resolve())}
+    doc["run"] = {**raw["run"], "law": law, "omega_source": omega_source,
+                  "wheel_limit": float(run.params["wheel_limit"])}
+    return doc
+
+
+def write_worst(spec: SweepSpec, base_dir: Path, summary: list[dict], out_dir: Path) -> None:
+    """Each combination's worst runs as scenario files under out_dir/worst;
+    their full metrics (re-run here: the same engine on the same run) go
+    into the summary."""
+    import tomli_w
+
+    folder = out_dir / "worst"
+    folder.mkdir(parents=True, exist_ok=True)
+    lib = clib.load("double")
+    for combo in summary:
+        law, src = combo["law"], combo["omega_source"]
+        for rank, rec in enumerate(combo["worst"], 1):
+            run = draw_run(spec, rec["index"], str(base_dir), law, src)
+            ref, Ts = _reference(str(base_dir), run.tag["scenario"])
+            (res,) = batch.run_batch(lib, ref, Ts, [run])
+            title = (f"Worst run {rank} of sweep {spec.name} ({law} law, observer omega {src}): "
+                     f"run {rec['index']}, seed {spec.seed}, {rec['class']}. Replay: wmrslip "
+                     "simulate FILE")
+            doc = scenario_document(spec, base_dir, run, law, src, folder, title)
+            path = folder / f"{doc['name']}.toml"
+            path.write_text(f"# {title}\n" + tomli_w.dumps(doc))
+            rec["file"] = str(Path("worst") / path.name)
+            rec["metrics"] = res.metrics

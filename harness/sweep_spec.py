@@ -1,0 +1,152 @@
+"""Sweep specs (TOML): a typed model (pydantic v2: strict types, no unknown
+keys, finite numbers, limits) and its loader.
+
+A spec names base scenarios (run i uses scenarios[i % len]) and the
+distributions every run draws from. A distribution is a number (fixed) or
+[low, high] (uniform). Errors are one `ConfigError` line naming the file and
+the key.
+"""
+
+import math
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError
+
+from wmrslip.design.config import ConfigError, read_toml
+from wmrslip.design.step import LAWS, OMEGA_SOURCES
+
+MAX_RUNS = 1_000_000       # runs per law and omega source
+MAX_SWITCHES = 100         # slip switches per wheel and run
+MAX_WORST = 100            # worst runs written per law and omega source
+
+
+def _range(x: Any) -> tuple[float, float]:
+    """A number (fixed) or [low, high], finite, low <= high."""
+    num = lambda v: isinstance(v, int | float) and not isinstance(v, bool)  # noqa: E731
+    if num(x):
+        lo = hi = x
+    elif isinstance(x, list) and len(x) == 2 and all(num(v) for v in x):
+        lo, hi = x
+    else:
+        raise ValueError(f"expected a number or [low, high], got {x!r}")
+    lo, hi = float(lo), float(hi)
+    if not (math.isfinite(lo) and math.isfinite(hi)) or lo > hi:
+        raise ValueError(f"expected finite [low, high] with low <= high, got {x!r}")
+    return lo, hi
+
+
+def _within(lo: float, hi: float, what: str, hi_open: bool = False):
+    def check(r: tuple[float, float]) -> tuple[float, float]:
+        top_ok = r[1] < hi if hi_open else r[1] <= hi
+        if r[0] < lo or not top_ok:
+            raise ValueError(f"{what}: expected values in [{lo:g}, {hi:g}"
+                             f"{')' if hi_open else ']'}, got [{r[0]:g}, {r[1]:g}]")
+        return r
+    return AfterValidator(check)
+
+
+Range = Annotated[Any, AfterValidator(_range)]
+Offset = Range
+NonNeg = Annotated[Range, _within(0.0, math.inf, "a non-negative quantity")]
+
+
+def _int_range(x: Any) -> tuple[int, int]:
+    ok = lambda v: isinstance(v, int) and not isinstance(v, bool)  # noqa: E731
+    if isinstance(x, list) and len(x) == 2 and all(ok(v) for v in x) and x[0] <= x[1]:
+        lo, hi = x
+    elif ok(x):
+        lo = hi = x
+    else:
+        raise ValueError(f"expected a whole number or [low, high] of whole numbers, got {x!r}")
+    if not 0 <= lo <= hi <= MAX_SWITCHES:
+        raise ValueError(f"expected counts in [0, {MAX_SWITCHES}], got {x!r}")
+    return lo, hi
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(strict=True, extra="forbid", frozen=True, validate_default=True)
+
+
+class InitialDist(_Model):
+    """Offsets added to the base scenario's initial pose and heading guess."""
+    dX: Offset = 0.0
+    dY: Offset = 0.0
+    dtheta: Offset = 0.0
+    heading_guess_error: Offset = 0.0
+
+
+class SlipDist(_Model):
+    """Per wheel: a number of switches, their times (s) or travelled
+    distances (m), and the slip ratio i_k after each (a_k = 1/(1 - i_k), (14));
+    by = "scenario" keeps the base scenario's slip."""
+    by: Literal["time", "distance", "scenario"] = "time"
+    switches: Annotated[Any, AfterValidator(_int_range)] = [0, 3]
+    at: NonNeg = [10.0, 90.0]
+    i: Annotated[Range, _within(0.0, 1.0, "slip ratios i_k (Assumption 1)", hi_open=True)] = [
+        0.0, 0.6]
+
+
+class NoiseDist(_Model):
+    xy_std: NonNeg = 0.0
+    gyro_std: NonNeg = 0.0
+    gyro_bias: Range = 0.0
+    gyro_bias_walk: NonNeg = 0.0
+
+
+class RunDist(_Model):
+    wheel_limit: NonNeg | None = None  # None: the base scenario's
+
+
+class ReportSpec(_Model):
+    worst: Annotated[int, Field(ge=0, le=MAX_WORST)] = 5
+    converged_bound: Annotated[float, Field(gt=0, allow_inf_nan=False)] = 0.05
+
+
+class SweepSpec(_Model):
+    name: str
+    description: str = ""
+    scenarios: Annotated[list[str], Field(min_length=1, max_length=100)]
+    runs: Annotated[int, Field(ge=1, le=MAX_RUNS)] = 1000
+    seed: Annotated[int, Field(ge=0, lt=2**63)] = 0
+    laws: Annotated[list[Literal[tuple(LAWS)]], Field(min_length=1)] = ["composite"]
+    omega_sources: Annotated[list[Literal[tuple(OMEGA_SOURCES)]], Field(min_length=1)] = [
+        "gyro"]
+    initial: InitialDist = InitialDist()
+    slip: SlipDist = SlipDist()
+    noise: NoiseDist = NoiseDist()
+    run: RunDist = RunDist()
+    report: ReportSpec = ReportSpec()
+
+
+def _key(loc) -> str:
+    out = ""
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        elif "[" in str(part) or str(part).startswith("function-"):
+            continue  # pydantic's union-member and validator tags
+        else:
+            out += f".{part}" if out else str(part)
+    return out
+
+
+def format_error(source: str, exc: ValidationError) -> str:
+    """The first error of `exc` as one line naming the file and the key."""
+    err = exc.errors(include_url=False)[0]
+    msg = err["msg"].removeprefix("Value error, ")
+    key = _key(err["loc"])
+    return f"{source}: {key}: {msg}" if key else f"{source}: {msg}"
+
+
+def validate_sweep_spec(data: Any, source: str) -> SweepSpec:
+    try:
+        return SweepSpec.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(format_error(source, exc)) from None
+
+
+def load_sweep_spec(path: str | Path) -> tuple[SweepSpec, Path]:
+    """The spec and the folder its scenario paths are relative to."""
+    path = Path(path)
+    return validate_sweep_spec(read_toml(path), path.name), path.parent

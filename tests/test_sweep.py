@@ -1,0 +1,197 @@
+"""`wmrslip sweep`: determinism across worker counts and on a Dask cluster,
+worst runs that replay, the spec's validation, the report files."""
+
+import json
+from dataclasses import asdict
+from pathlib import Path
+
+import pytest
+
+from wmrslip.harness import sweep
+from wmrslip.harness.batch import run_of
+from wmrslip.harness.cli import main
+from wmrslip.harness.scenario import load_scenario
+from wmrslip.harness.sweep_spec import load_sweep_spec
+
+SCEN = Path(__file__).resolve().parent.parent / "scenarios"
+
+SPEC = f'''name = "small"
+description = "test sweep"
+scenarios = ["{SCEN / "paper_line.toml"}", "{SCEN / "paper_circle.toml"}"]
+runs = 8
+seed = 11
+laws = ["composite", "derived"]
+omega_sources = ["gyro"]
+[initial]
+dX = [-0.2, 0.2]
+heading_guess_error = [-0.2, 0.2]
+[slip]
+by = "time"
+switches = [0, 2]
+at = [10.0, 90.0]
+i = [0.0, 0.6]
+[noise]
+xy_std = [0.0, 0.002]
+gyro_std = [0.0, 0.005]
+gyro_bias = [-0.01, 0.01]
+gyro_bias_walk = [0.0, 1e-4]
+[run]
+wheel_limit = [25.0, 35.0]
+[report]
+worst = 2
+'''
+
+
+@pytest.fixture(scope="module")
+def spec_file(tmp_path_factory) -> Path:
+    p = tmp_path_factory.mktemp("sweep") / "spec.toml"
+    p.write_text(SPEC)
+    return p
+
+
+def _json(capsys, *args) -> str:
+    assert main(["sweep", *map(str, args), "--json", "--no-progress"]) == 0
+    return capsys.readouterr().out
+
+
+@pytest.fixture(scope="module")
+def serial(spec_file):
+    spec, base = load_sweep_spec(spec_file)
+    jobs = sweep.jobs_for(spec, base)
+    return spec, jobs, sweep.execute(jobs, workers=1, progress=False)[0]
+
+
+def test_same_json_for_one_and_two_workers(spec_file, capsys):
+    one = _json(capsys, spec_file, "--workers", "1")
+    two = _json(capsys, spec_file, "--workers", "2")
+    assert one == two
+    doc = json.loads(one)
+    assert [(c["law"], c["omega_source"]) for c in doc["combinations"]] == [
+        ("composite", "gyro"), ("derived", "gyro")]
+    for c in doc["combinations"]:
+        assert c["converged"] + c["bounded"] + c["diverged"] == c["runs"] == 8
+
+
+def test_dask_cluster_gives_the_local_numbers(spec_file, capsys):
+    from dask.distributed import LocalCluster
+
+    local = _json(capsys, spec_file, "--workers", "1")
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                      dashboard_address=None) as cluster:
+        assert cluster.scheduler_address.startswith("tcp://127.0.0.1:")
+        remote = _json(capsys, spec_file, "--scheduler", cluster.scheduler_address)
+    assert remote == local
+
+
+def test_runs_depend_on_seed_and_index_only(serial):
+    spec, jobs, results = serial
+    base = str(jobs[0].base_dir)
+    a = sweep.draw_run(spec, 5, base, "composite", "gyro")
+    assert a == sweep.draw_run(spec, 5, base, "composite", "gyro")
+    assert a != sweep.draw_run(spec, 6, base, "composite", "gyro")
+    other = spec.model_copy(update={"seed": 12})
+    assert a != sweep.draw_run(other, 5, base, "composite", "gyro")
+    # the same scenario i for every law (paired comparison)
+    d = sweep.draw_run(spec, 5, base, "derived", "gyro")
+    assert {k: v for k, v in asdict(a).items() if k != "params"} == {
+        k: v for k, v in asdict(d).items() if k != "params"}
+
+
+def test_worst_runs_replay_their_metrics(spec_file, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["sweep", str(spec_file), "--workers", "1", "--out", str(out),
+                 "--no-progress"]) == 0
+    capsys.readouterr()
+    doc = json.loads((out / "sweep.json").read_text())
+    spec, base = load_sweep_spec(spec_file)
+    checked = 0
+    for combo in doc["combinations"]:
+        assert len(combo["worst"]) == 2
+        for rec in combo["worst"]:
+            path = out / rec["file"]
+            # the file describes the very run of the sweep ...
+            run = sweep.draw_run(spec, rec["index"], str(base), combo["law"],
+                                 combo["omega_source"])
+            assert run_of(load_scenario(path)) == run
+            # ... and `simulate` on it prints the sweep's metrics, every digit
+            assert main(["simulate", str(path), "--json", "--no-compare"]) == 0
+            sim = json.loads(capsys.readouterr().out)
+            assert json.dumps(sim["metrics"]) == json.dumps(rec["metrics"])
+            assert sim["metrics"]["rms_over_run"] == rec["rms_over_run"]
+            assert sim["metrics"]["settling_time"] == rec["settling_time"]
+            checked += 1
+    assert checked == 4
+    for f in ("summary.md", "sweep_hist.png", "sweep_ecdf.png"):
+        assert (out / f).stat().st_size > 1000, f
+    assert (out / "sweep_hist.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    md = (out / "summary.md").read_text()
+    assert "| composite | gyro |" in md and "worst/" in md
+
+
+def test_worst_runs_are_the_worst(serial):
+    spec, jobs, results = serial
+    summary = sweep.summarise(spec, jobs, results)
+    rank = {"diverged": 0, "bounded": 1, "converged": 2}
+    for combo in summary:
+        worst = combo["worst"]
+        rest = [r for r in combo["_records"] if r["index"] not in {w["index"] for w in worst}]
+        for w in worst:
+            for r in rest:
+                assert (rank[w["class"]], -w["rms_over_run"]) <= (rank[r["class"]],
+                                                                   -r["rms_over_run"])
+
+
+def test_a_sweep_without_variation_repeats_the_scenario(tmp_path, capsys):
+    spec = tmp_path / "fixed.toml"
+    spec.write_text(f'name = "fixed"\nscenarios = ["{SCEN / "paper_line.toml"}"]\nruns = 3\n'
+                    'laws = ["composite"]\nomega_sources = ["gyro"]\n[slip]\nby = "scenario"\n')
+    doc = json.loads(_json(capsys, spec, "--workers", "1"))
+    (combo,) = doc["combinations"]
+    assert main(["simulate", str(SCEN / "paper_line.toml"), "--law", "composite",
+                 "--omega-source", "gyro", "--json", "--no-compare"]) == 0
+    m = json.loads(capsys.readouterr().out)["metrics"]
+    p = combo["percentiles"]
+    assert p["rms_over_run"]["p50"] == p["rms_over_run"]["max"] == m["rms_over_run"]
+    assert p["settling_time"]["max"] == m["settling_time"]
+
+
+@pytest.mark.parametrize("edit,key", [
+    (("runs = 8", "runs = 0"), "runs"),
+    (("seed = 11", "seed = -1"), "seed"),
+    (("i = [0.0, 0.6]", "i = [0.0, 1.0]"), "slip.i"),
+    (("dX = [-0.2, 0.2]", "dX = [0.2, -0.2]"), "initial.dX"),
+    (("dX = [-0.2, 0.2]", "dX = \"wide\""), "initial.dX"),
+    (('laws = ["composite", "derived"]', 'laws = ["magic"]'), "laws"),
+    (("worst = 2", "worst = 2\nworse = 3"), "report.worse"),
+    (("switches = [0, 2]", "switches = [0, 1000]"), "slip.switches"),
+    (("xy_std = [0.0, 0.002]", "xy_std = [-1.0, 0.002]"), "noise.xy_std"),
+    (("wheel_limit = [25.0, 35.0]", "wheel_limit = inf"), "run.wheel_limit"),
+])
+def test_invalid_spec_is_one_line_naming_the_key(tmp_path, capsys, edit, key):
+    bad = tmp_path / "bad.toml"
+    assert edit[0] in SPEC
+    bad.write_text(SPEC.replace(*edit))
+    assert main(["sweep", str(bad), "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and f"bad.toml: {key}" in err, err
+
+
+@pytest.mark.parametrize("args,key", [(["--runs", "0"], "--runs"),
+                                      (["--workers", "0"], "--workers")])
+def test_invalid_arguments_exit_2(spec_file, capsys, args, key):
+    assert main(["sweep", str(spec_file), *args, "--no-progress"]) == 2
+    assert key in capsys.readouterr().err
+
+
+def test_unwritable_out_is_refused_before_work(spec_file, tmp_path, capsys):
+    f = tmp_path / "file"
+    f.write_text("")
+    assert main(["sweep", str(spec_file), "--out", str(f), "--no-progress"]) == 2
+    assert "--out" in capsys.readouterr().err
+
+
+def test_shipped_paper_sweep_loads():
+    spec, base = load_sweep_spec(SCEN / "sweep_paper.toml")
+    assert spec.runs >= 1000 and spec.slip.i[1] == 0.6 and spec.run.wheel_limit == (30.0, 30.0)
+    for f in spec.scenarios:
+        load_scenario(base / f)
