@@ -18,7 +18,7 @@ import os
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass, replace
-from functools import cache
+from functools import cache, lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -40,11 +40,15 @@ class Job:
     law: str
     omega_source: str
     indices: tuple[int, ...]
+    gains: tuple[tuple[str, float], ...] = ()  # gain overrides (a tuning candidate)
 
 
-@cache
-def _base(base_dir: str, file: str, law: str, omega_source: str):
+@lru_cache(maxsize=256)
+def _base(base_dir: str, file: str, law: str, omega_source: str,
+          gains: tuple[tuple[str, float], ...] = ()):
     sc = load_scenario(Path(base_dir) / file).with_run(law=law, omega_source=omega_source)
+    if gains:
+        sc = sc.with_gains(**dict(gains))
     return sc, batch.run_of(sc)
 
 
@@ -68,10 +72,11 @@ def _schedule(g, s) -> tuple:
     return tuple(pairs)
 
 
-def draw_run(spec: SweepSpec, index: int, base_dir: str, law: str, omega_source: str):
-    """Run `index` of the sweep for one law and omega source."""
+def draw_run(spec: SweepSpec, index: int, base_dir: str, law: str, omega_source: str,
+             gains: tuple[tuple[str, float], ...] = ()):
+    """Run `index` of the sweep for one law and omega source (and gains)."""
     file = spec.scenarios[index % len(spec.scenarios)]
-    sc, base = _base(base_dir, file, law, omega_source)
+    sc, base = _base(base_dir, file, law, omega_source, gains)
     g = np.random.Generator(np.random.Philox(key=(spec.seed << 64) | index))
     u = lambda r: float(g.uniform(r[0], r[1]))  # noqa: E731  (lo == hi gives lo)
     ini, nz, sl = spec.initial, spec.noise, spec.slip
@@ -125,7 +130,7 @@ def run_job(job: Job) -> tuple[list[dict], float]:
     out = {}
     by_file: dict[str, list] = {}
     for i in job.indices:
-        run = draw_run(job.spec, i, job.base_dir, job.law, job.omega_source)
+        run = draw_run(job.spec, i, job.base_dir, job.law, job.omega_source, job.gains)
         by_file.setdefault(run.tag["scenario"], []).append(run)
     for file, runs in by_file.items():
         ref, Ts = _reference(job.base_dir, file)
@@ -134,8 +139,9 @@ def run_job(job: Job) -> tuple[list[dict], float]:
     return [out[i] for i in job.indices], time.process_time() - cpu0
 
 
-def jobs_for(spec: SweepSpec, base_dir: Path) -> list[Job]:
-    return [Job(spec, str(base_dir), law, src, tuple(range(lo, min(lo + CHUNK, spec.runs))))
+def jobs_for(spec: SweepSpec, base_dir: Path, gains: dict | None = None) -> list[Job]:
+    g = tuple(sorted((gains or {}).items()))
+    return [Job(spec, str(base_dir), law, src, tuple(range(lo, min(lo + CHUNK, spec.runs))), g)
             for law in spec.laws for src in spec.omega_sources
             for lo in range(0, spec.runs, CHUNK)]
 
