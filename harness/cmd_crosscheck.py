@@ -141,7 +141,7 @@ def convergence(sc, duration: float) -> dict:
         errors.append(float(max(np.max(np.abs(res.col(c)[k] - ct[:, i]))
                                 for c, i in cols.items())))
     orders = [math.log(errors[i] / errors[i + 1]) / math.log(TS_LIST[i] / TS_LIST[i + 1])
-              if errors[i + 1] > 0 and math.isfinite(errors[i]) else None
+              if 0 < errors[i] < math.inf and 0 < errors[i + 1] < math.inf else None
               for i in range(len(errors) - 1)]
     last = orders[-1]
     in_range = last is not None and ORDER_RANGE[0] <= last <= ORDER_RANGE[1]
@@ -196,8 +196,12 @@ def plant_check(cases: int = 50, seed: int = 0) -> dict:
             "ok": all(worst[h] <= PLANT_TOL[h] for h in hs)}
 
 
-def crosscheck(names=CHECK_SCENARIOS, duration=None, ct_duration=45.0) -> dict:
+def crosscheck(names=CHECK_SCENARIOS, duration=None, ct_duration=45.0,
+               gains: dict | None = None) -> dict:
+    """Every check; `gains` overrides the scenarios' gains (a tuned set)."""
     scs = [_load(n) for n in names]
+    if gains:
+        scs = [sc.with_gains(**gains) for sc in scs]
     short = [sc.with_run(duration=duration) if duration else sc for sc in scs]
     doc = {"c_vs_python": [c_vs_python(sc.with_run(law=law)) for sc in short
                            for law in LAWS_CHECKED],

@@ -1,0 +1,369 @@
+"""`wmrslip tune SPEC.toml` on Optuna: gains tuned over sweep distributions.
+
+Each trial draws gains (log-uniform in the spec's ranges) with Optuna's TPE
+or CMA-ES sampler (one objective) or NSGA-II (several: a Pareto front), runs
+the spec's sweeps with those gains on the batch engine, and returns the
+objectives (shares converged, percentiles of settling time, RMS ||e||,
+estimate re-entry, peak wheel speed). A candidate that violates the derived
+sign conditions or the observer's sample-period bound is a pruned trial,
+not a crash. The study lives in Optuna's storage: a SQLite file by default,
+so an interrupted study resumes where it stopped and several processes or
+machines can work on one study (`--storage URL`).
+"""
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import AfterValidator, Field, ValidationError
+
+from wmrslip.design.config import GAINS_SCHEMA, ConfigError, Gains, load_gains, read_toml
+from wmrslip.design.step import LAWS, OMEGA_SOURCES
+
+from . import sweep
+from .sweep_spec import SweepSpec, _Model, format_error, load_sweep_spec
+
+NUMERIC_GAINS = tuple(k for keys in GAINS_SCHEMA.values() for k, (kind, _, _) in keys.items()
+                      if kind == "number")
+# Gains a tuner must not move: geometry, bounds, run settings (the scenario's).
+FIXED_GAINS = ("b", "r", "a_min", "a_max", "Ts", "wheel_limit", "v_min", "v_max", "omega_max",
+               "epsilon")
+TUNABLE = tuple(g for g in NUMERIC_GAINS if g not in FIXED_GAINS)
+SHARE_METRICS = tuple(f"share_{c}" for c in sweep.CLASSES)
+STAT_METRICS = tuple(f"{k}.{q}" for k in sweep.PERCENTILE_KEYS for q in ("p50", "p95", "max"))
+METRICS = SHARE_METRICS + STAT_METRICS
+MAX_TRIALS = 100_000
+MAX_TUNE_RUNS = 100_000  # runs per sweep and trial
+
+
+def _gain_range(x: Any) -> tuple[float, float]:
+    num = lambda v: isinstance(v, int | float) and not isinstance(v, bool)  # noqa: E731
+    if not (isinstance(x, list) and len(x) == 2 and all(num(v) for v in x)):
+        raise ValueError(f"expected [low, high], got {x!r}")
+    lo, hi = float(x[0]), float(x[1])
+    if not (math.isfinite(hi) and 0 < lo < hi):
+        raise ValueError(f"expected [low, high] with 0 < low < high (log-uniform), got {x!r}")
+    return lo, hi
+
+
+class Objective(_Model):
+    sweep: str
+    metric: Literal[METRICS]
+    direction: Literal["minimize", "maximize"]
+
+
+class TuneSpec(_Model):
+    name: Annotated[str, Field(pattern=r"^[A-Za-z0-9_.-]{1,64}$")]
+    description: str = ""
+    gains: str  # the gains file the candidates change (relative to the spec)
+    law: Literal[tuple(LAWS)] = "composite"
+    omega_source: Literal[tuple(OMEGA_SOURCES)] = "gyro"
+    wheel_limit: Annotated[float, Field(ge=0, allow_inf_nan=False)] | None = None
+    sweeps: Annotated[dict[str, str], Field(min_length=1, max_length=8)]
+    runs: Annotated[int, Field(ge=1, le=MAX_TUNE_RUNS)] | None = None  # per sweep and trial
+    trials: Annotated[int, Field(ge=1, le=MAX_TRIALS)] = 100
+    seed: Annotated[int, Field(ge=0, lt=2**32)] = 0
+    sampler: Literal["tpe", "cmaes", "nsga2"] | None = None
+    parameters: Annotated[dict[Literal[TUNABLE],
+                               Annotated[Any, AfterValidator(_gain_range)]],
+                          Field(min_length=1)]
+    objectives: Annotated[list[Objective], Field(min_length=1, max_length=4)]
+
+
+@dataclass(frozen=True)
+class Tuning:
+    spec: TuneSpec
+    source: str
+    base_dir: Path
+    gains: Gains                       # the starting gains, law etc. set
+    sweeps: dict[str, tuple[SweepSpec, Path]]
+
+
+def load_tune_spec(path: str | Path) -> Tuning:
+    path = Path(path)
+    try:
+        spec = TuneSpec.model_validate(read_toml(path))
+    except ValidationError as exc:
+        raise ConfigError(format_error(path.name, exc)) from None
+    for i, o in enumerate(spec.objectives):
+        if o.sweep not in spec.sweeps:
+            raise ConfigError(f"{path.name}: objectives[{i}].sweep: '{o.sweep}' is not one of "
+                              f"the [sweeps] ({', '.join(spec.sweeps)})")
+    if spec.sampler == "cmaes" and len(spec.objectives) > 1:
+        raise ConfigError(f"{path.name}: sampler: cmaes takes one objective (nsga2: several)")
+    if spec.sampler == "nsga2" and len(spec.objectives) == 1:
+        raise ConfigError(f"{path.name}: sampler: nsga2 needs several objectives (tpe, cmaes: "
+                          "one)")
+    gains = load_gains(path.parent / spec.gains)
+    changes = {"law": spec.law, "omega_source": spec.omega_source}
+    if spec.wheel_limit is not None:
+        changes["wheel_limit"] = spec.wheel_limit
+    gains = gains.replace(**changes)
+    sweeps = {}
+    for key, file in spec.sweeps.items():
+        s, base = load_sweep_spec(path.parent / file)
+        update = {"laws": [spec.law], "omega_sources": [spec.omega_source]}
+        if spec.runs is not None:
+            update["runs"] = spec.runs
+        sweeps[key] = (s.model_copy(update=update), base)
+    return Tuning(spec, path.name, path.parent, gains, sweeps)
+
+
+def rejection(gains: Gains) -> str | None:
+    """Why a candidate is refused (None: accepted): the derived sign
+    conditions, then the observer's Euler contraction bound on Ts."""
+    from wmrslip.design.verify import check_gains, gains_claims
+
+    errors = check_gains(gains)
+    if errors:
+        return errors[0]
+    for c in gains_claims(gains, "candidate"):
+        if c.id == "gains.sample_period" and not c.holds:
+            return c.residual
+    return None
+
+
+def metric_value(combo: dict, metric: str) -> float:
+    """One objective from a sweep's summary; a statistic that does not exist
+    (no run settled, no switch) is +inf (the worst for a minimised metric)."""
+    if metric in SHARE_METRICS:
+        return float(combo[metric])
+    key, q = metric.split(".")
+    v = combo["percentiles"][key][q]
+    return math.inf if v is None else float(v)
+
+
+def evaluate(t: Tuning, values: dict[str, float], where) -> dict:
+    """The sweeps of the spec with `values` applied: {sweep: summary combo}."""
+    out = {}
+    for key, (s, base) in t.sweeps.items():
+        jobs = sweep.jobs_for(s, base, gains=values)
+        results, _ = sweep.execute(jobs, progress=False, where=where)
+        (combo,) = sweep.summarise(s, jobs, results)
+        out[key] = {k: v for k, v in combo.items() if k not in ("_records", "worst")}
+    return out
+
+
+def _sampler(t: Tuning):
+    import optuna
+
+    kind = t.spec.sampler or ("tpe" if len(t.spec.objectives) == 1 else "nsga2")
+    if kind == "cmaes":
+        return optuna.samplers.CmaEsSampler(seed=t.spec.seed)
+    if kind == "nsga2":
+        return optuna.samplers.NSGAIISampler(seed=t.spec.seed)
+    return optuna.samplers.TPESampler(seed=t.spec.seed, multivariate=True)
+
+
+def open_study(t: Tuning, storage: str):
+    import optuna
+
+    directions = [o.direction for o in t.spec.objectives]
+    return optuna.create_study(study_name=t.spec.name, storage=storage, sampler=_sampler(t),
+                               directions=directions, load_if_exists=True)
+
+
+def finished(study) -> int:
+    import optuna
+
+    done = (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED)
+    return sum(tr.state in done for tr in study.get_trials(deepcopy=False))
+
+
+def objective_fn(t: Tuning, where):
+    import optuna
+
+    def objective(trial):
+        values = {g: trial.suggest_float(g, lo, hi, log=True)
+                  for g, (lo, hi) in t.spec.parameters.items()}
+        try:
+            gains = t.gains.replace(**values)
+        except ConfigError as exc:
+            trial.set_user_attr("rejected", str(exc))
+            raise optuna.TrialPruned(str(exc)) from None
+        why = rejection(gains)
+        if why is not None:
+            trial.set_user_attr("rejected", why)
+            raise optuna.TrialPruned(why)
+        summary = evaluate(t, values, where)
+        trial.set_user_attr("summary", summary)
+        vals = [metric_value(summary[o.sweep], o.metric) for o in t.spec.objectives]
+        return vals[0] if len(vals) == 1 else tuple(vals)
+
+    return objective
+
+
+def best_trials(t: Tuning, study) -> list:
+    """The best trial (one objective) or the Pareto front, in trial order."""
+    import optuna
+
+    complete = [tr for tr in study.get_trials(deepcopy=False)
+                if tr.state == optuna.trial.TrialState.COMPLETE]
+    if not complete:
+        return []
+    return [study.best_trial] if len(t.spec.objectives) == 1 else sorted(
+        study.best_trials, key=lambda tr: tr.number)
+
+
+def chosen(t: Tuning, front: list):
+    """The trial whose gains are written: the best, or on a Pareto front
+    the best in the first objective (ties: the next objectives)."""
+    sign = [1 if o.direction == "minimize" else -1 for o in t.spec.objectives]
+    return min(front, key=lambda tr: (tuple(s * v for s, v in zip(sign, tr.values,
+                                                                  strict=True)), tr.number))
+
+
+def tune(t: Tuning, storage: str, where, progress: bool = True, trials: int | None = None):
+    """Run the study until it has `trials` (default: the spec's) finished
+    trials; returns the study. Ctrl-C stops it with every finished trial kept."""
+    import optuna
+    from tqdm import tqdm
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    study = open_study(t, storage)
+    total = trials or t.spec.trials
+    remaining = max(0, total - finished(study))
+    bar = tqdm(total=remaining, unit="trial", desc=f"tune {t.spec.name}",
+               disable=not progress or None)
+
+    def callback(study, trial):
+        bar.update(1)
+        front = best_trials(t, study)
+        if front:
+            best = chosen(t, front)
+            bar.set_postfix_str("best " + ", ".join(f"{o.metric} {v:.4g}" for o, v in zip(
+                t.spec.objectives, best.values, strict=True)))
+
+    try:
+        if remaining:
+            # other processes on the same study count too: stop at `total`
+            stop = optuna.study.MaxTrialsCallback(total, states=(
+                optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED))
+            study.optimize(objective_fn(t, where), n_trials=remaining,
+                           callbacks=[stop, callback], catch=())
+    finally:
+        bar.close()
+    return study
+
+
+def tuned_gains(t: Tuning, trial) -> Gains:
+    return t.gains.replace(**trial.params)
+
+
+def trial_row(t: Tuning, tr) -> dict:
+    return {"number": tr.number, "values": list(tr.values), "params": dict(tr.params),
+            "summary": tr.user_attrs.get("summary")}
+
+
+def document(t: Tuning, study) -> dict:
+    import optuna
+
+    states = [tr.state for tr in study.get_trials(deepcopy=False)]
+    front = best_trials(t, study)
+    doc = {"name": t.spec.name, "study": study.study_name,
+           "objectives": [o.model_dump() for o in t.spec.objectives],
+           "trials": {s.name.lower(): states.count(s) for s in (
+               optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED,
+               optuna.trial.TrialState.FAIL)},
+           "start": {g: getattr(t.gains, g) for g in t.spec.parameters},
+           "best": trial_row(t, chosen(t, front)) if front else None,
+           "pareto": [trial_row(t, tr) for tr in front] if len(t.spec.objectives) > 1 else []}
+    return doc
+
+
+def pareto_figure(t: Tuning, study, path: Path) -> Path | None:
+    """Every completed trial and the Pareto front, first two objectives."""
+    if len(t.spec.objectives) < 2:
+        return None
+    import optuna
+
+    from .plots import _save, plt
+
+    done = [tr for tr in study.get_trials(deepcopy=False)
+            if tr.state == optuna.trial.TrialState.COMPLETE]
+    front = best_trials(t, study)
+    fig, ax = plt.subplots(figsize=(6.5, 5))
+    o1, o2 = t.spec.objectives[:2]
+    clip = lambda v: v if math.isfinite(v) else math.nan  # noqa: E731
+    ax.scatter([clip(tr.values[0]) for tr in done], [clip(tr.values[1]) for tr in done], s=10,
+               color="0.6", label="trials")
+    pts = sorted((tr.values[0], tr.values[1]) for tr in front)
+    ax.plot([clip(p[0]) for p in pts], [clip(p[1]) for p in pts], "o-", color="C3",
+            label="Pareto front")
+    ax.set(xlabel=f"{o1.sweep}: {o1.metric} ({o1.direction})",
+           ylabel=f"{o2.sweep}: {o2.metric} ({o2.direction})")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    return _save(fig, path, f"tune {t.spec.name}: {len(done)} trials")
+
+
+PAPER_SCENARIOS = ("paper_line", "paper_circle", "paper_s_curve")
+SCEN = Path(__file__).resolve().parent.parent / "scenarios"
+
+
+def scenario_table(t: Tuning, gains_by_label: dict[str, Gains]) -> list[dict]:
+    """The paper's scenarios with the spec's law, omega source and wheel
+    limit, for each set of gains: t_s, RMS, slowest re-entry, peak wheel."""
+    from .sim import run_c
+
+    rows = []
+    for name in PAPER_SCENARIOS:
+        sc = load_scenario_for(t, name)
+        for label, g in gains_by_label.items():
+            res = run_c(sc.with_gains(**{k: getattr(g, k) for k in t.spec.parameters}),
+                        trace=False)
+            m = res.metrics
+            delays = [s["estimate_reentry_delay"] for s in m.get("switches", [])[1:]]
+            rows.append({"scenario": name, "gains": label, "completed": res.completed,
+                         "settling_time": m.get("settling_time"),
+                         "rms_over_run": m.get("rms_over_run"),
+                         "reentry_max": (None if not delays or None in delays else max(delays)),
+                         "reentry_never": sum(d is None for d in delays),
+                         "wheel_peak": m["wheel"]["peak"] if "wheel" in m else None})
+    return rows
+
+
+def load_scenario_for(t: Tuning, name: str):
+    from .scenario import load_scenario
+
+    changes = {"law": t.spec.law, "omega_source": t.spec.omega_source}
+    if t.spec.wheel_limit is not None:
+        changes["wheel_limit"] = t.spec.wheel_limit
+    return load_scenario(SCEN / f"{name}.toml").with_run(**changes)
+
+
+def generate_and_check(t: Tuning, gains: Gains, out: Path, start: Gains,
+                       crosscheck_durations: tuple[float | None, float] = (None, 45.0)) -> dict:
+    """--generate: the C regenerated with `gains` as wmr_params_default,
+    compiled with the strict flags (both real types, and the example through
+    its Makefile), `verify` and the crosscheck re-run with them, and the
+    paper's scenarios before / after."""
+    import shutil
+    import subprocess
+
+    from wmrslip.codegen.build import build_shared
+    from wmrslip.codegen.render import render_all, write
+    from wmrslip.design.verify import run_verification
+
+    from .cmd_crosscheck import crosscheck
+
+    write(render_all(gains), out)
+    for real in ("double", "float"):
+        build_shared([out / real / "wmr.c"], [out / real], name=f"wmr_{real}")
+    example = None
+    if shutil.which("make"):
+        proc = subprocess.run(["make", "-s", "-C", str(out)], capture_output=True, text=True)
+        example = proc.returncode == 0
+    verification = run_verification(gains, t.source)
+    tuned = {g: getattr(gains, g) for g in t.spec.parameters}
+    cc = crosscheck(duration=crosscheck_durations[0], ct_duration=crosscheck_durations[1],
+                    gains=tuned)
+    failed = [f"{kind}: {r['scenario']}, {r['law']}" for kind in (
+        "c_vs_python", "float_vs_double", "convergence") for r in cc[kind] if not r["ok"]]
+    if not cc["plant"]["ok"]:
+        failed.append("plant")
+    return {"generated": str(out), "example_built": example,
+            "verify_ok": verification["ok"], "crosscheck_ok": cc["ok"],
+            "crosscheck_failed": failed,
+            "scenarios": scenario_table(t, {"start": start, "tuned": gains})}

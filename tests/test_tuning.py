@@ -1,0 +1,184 @@
+"""The Optuna tuner (harness/tuning.py): spec validation, pruned candidates,
+SQLite storage with resume after an interrupt, two processes on one study,
+determinism for a seed, the regenerated C of `--generate`."""
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import optuna
+import pytest
+
+from wmrslip.design.config import ConfigError
+from wmrslip.harness import sweep, tuning
+
+SCEN = Path(__file__).resolve().parent.parent / "scenarios"
+
+SWEEP = f'''name = "nominal"
+scenarios = ["{SCEN / "paper_line.toml"}", "{SCEN / "paper_circle.toml"}"]
+runs = 2
+[slip]
+by = "scenario"
+[run]
+wheel_limit = 30.0
+'''
+
+SPEC = f'''name = "t1"
+gains = "{SCEN / "gains_paper.toml"}"
+wheel_limit = 30.0
+trials = 4
+seed = 1
+[sweeps]
+nominal = "sw.toml"
+[parameters]
+k1 = [0.5, 20.0]
+gamma = [0.1, 10.0]
+[[objectives]]
+sweep = "nominal"
+metric = "settling_time.max"
+direction = "minimize"
+'''
+
+
+def _files(tmp_path, spec=SPEC) -> Path:
+    (tmp_path / "sw.toml").write_text(SWEEP)
+    p = tmp_path / "spec.toml"
+    p.write_text(spec)
+    return p
+
+
+def _storage(path: Path) -> str:
+    return f"sqlite:///{path}"
+
+
+def _tune(spec_path, db, trials=None):
+    t = tuning.load_tune_spec(spec_path)
+    with sweep.engine(1) as where:
+        return t, tuning.tune(t, _storage(db), where, progress=False, trials=trials)
+
+
+@pytest.mark.parametrize("edit,key", [
+    (("trials = 4", "trials = 0"), "trials"),
+    (("k1 = [0.5, 20.0]", "k1 = [0.0, 20.0]"), "parameters.k1"),
+    (("k1 = [0.5, 20.0]", "b = [0.1, 1.0]"), "parameters.b"),
+    (('metric = "settling_time.max"', 'metric = "speed"'), "objectives[0].metric"),
+    (('sweep = "nominal"', 'sweep = "robust"'), "objectives[0].sweep"),
+    (("seed = 1", "seed = 1\nseeds = 2"), "seeds"),
+    (('nominal = "sw.toml"', 'nominal = "missing.toml"'), "missing.toml"),
+])
+def test_invalid_spec_names_the_key(tmp_path, edit, key):
+    assert edit[0] in SPEC
+    with pytest.raises(ConfigError, match=key.replace("[", r"\[").replace("]", r"\]")) as exc:
+        tuning.load_tune_spec(_files(tmp_path, SPEC.replace(*edit)))
+    assert "\n" not in str(exc.value)
+
+
+def test_rejected_candidates_are_pruned_trials(tmp_path):
+    # L this large breaks the observer's Euler contraction bound at Ts = 1 ms
+    spec = SPEC.replace("gamma = [0.1, 10.0]", "L = [2000.0, 5000.0]")
+    t, study = _tune(_files(tmp_path, spec), tmp_path / "s.db")
+    states = [tr.state for tr in study.trials]
+    assert states == [optuna.trial.TrialState.PRUNED] * 4
+    assert all("T_s" in tr.user_attrs["rejected"] or "Ts" in tr.user_attrs["rejected"]
+               for tr in study.trials)
+    assert tuning.best_trials(t, study) == []
+
+
+def test_deterministic_for_a_seed(tmp_path):
+    spec = _files(tmp_path)
+    _, a = _tune(spec, tmp_path / "a.db")
+    _, b = _tune(spec, tmp_path / "b.db")
+    assert [(tr.params, tr.values) for tr in a.trials] == [(tr.params, tr.values)
+                                                           for tr in b.trials]
+    assert len({tr.values[0] for tr in a.trials}) > 1  # the gains matter
+
+
+def test_resume_keeps_finished_trials(tmp_path):
+    spec, db = _files(tmp_path), tmp_path / "s.db"
+    _, first = _tune(spec, db, trials=2)
+    kept = [(tr.number, tr.params, tr.values) for tr in first.trials]
+    _, again = _tune(spec, db)  # the spec's 4: two more
+    assert len(again.trials) == 4
+    assert [(tr.number, tr.params, tr.values) for tr in again.trials[:2]] == kept
+
+
+SCRIPT = textwrap.dedent("""
+    import sys
+    from wmrslip.harness import sweep, tuning
+    t = tuning.load_tune_spec(sys.argv[1])
+    with sweep.engine(1) as where:
+        tuning.tune(t, sys.argv[2], where, progress=False, trials=int(sys.argv[3]))
+""")
+
+
+def _finished(db) -> int:
+    try:
+        s = optuna.load_study(study_name="t1", storage=_storage(db))
+    except KeyError:  # the file exists, the study not yet
+        return 0
+    return tuning.finished(s)
+
+
+def test_interrupted_study_resumes(tmp_path):
+    spec, db = _files(tmp_path), tmp_path / "s.db"
+    proc = subprocess.Popen([sys.executable, "-c", SCRIPT, str(spec), _storage(db), "1000"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    deadline = time.time() + 120
+    while time.time() < deadline and (not db.exists() or _finished(db) < 2):
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGINT)  # Ctrl-C
+    proc.wait(timeout=60)
+    done = _finished(db)
+    assert 2 <= done < 1000
+    before = {tr.number: tr.params for tr in optuna.load_study(
+        study_name="t1", storage=_storage(db)).trials if tr.state.is_finished()}
+    _, study = _tune(spec, db, trials=done + 2)
+    assert tuning.finished(study) == done + 2
+    for tr in study.trials:
+        if tr.number in before:
+            assert tr.params == before[tr.number]
+
+
+def test_two_processes_share_one_sqlite_study(tmp_path):
+    spec, db = _files(tmp_path), tmp_path / "s.db"
+    _tune(spec, db, trials=1)  # create the study (its schema) once
+    env = dict(os.environ)
+    procs = [subprocess.Popen([sys.executable, "-c", SCRIPT, str(spec), _storage(db), "8"],
+                              env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+             for _ in range(2)]
+    for p in procs:
+        assert p.wait(timeout=300) == 0, p.stderr.read().decode()
+    study = optuna.load_study(study_name="t1", storage=_storage(db))
+    states = [tr.state for tr in study.trials]
+    assert optuna.trial.TrialState.FAIL not in states
+    assert tuning.finished(study) >= 8
+    numbers = [tr.number for tr in study.trials]
+    assert numbers == list(range(len(numbers)))  # one sequence, nothing lost
+
+
+def test_generate_carries_the_tuned_gains(tmp_path):
+    from wmrslip.codegen.render import differences, render_all
+
+    # (k1 below ~1 contracts so slowly that float's rounding exceeds the
+    # crosscheck's float-vs-double tolerance: a finding the report shows)
+    spec = _files(tmp_path, SPEC.replace("k1 = [0.5, 20.0]", "k1 = [2.0, 20.0]"))
+    t, study = _tune(spec, tmp_path / "s.db")
+    best = tuning.chosen(t, tuning.best_trials(t, study))
+    gains = tuning.tuned_gains(t, best)
+    out = tmp_path / "gen"
+    rep = tuning.generate_and_check(t, gains, out, t.gains, crosscheck_durations=(2.0, 3.0))
+    text = (out / "double" / "wmr.c").read_text()
+    assert f"p->k1 = {gains.k1!r};" in text and f"p->gamma = {gains.gamma!r};" in text
+    assert "p->wheel_limit = 30.0;" in text
+    assert differences(render_all(gains), out) == []  # regeneration is byte-identical
+    assert rep["verify_ok"] and rep["example_built"] is not False
+    # C against the design's evaluation with the tuned gains (the short
+    # continuous-time comparison used here does not resolve the circle's
+    # transient, so only these are required in this test)
+    assert not [f for f in rep["crosscheck_failed"] if f.startswith("c_vs_python")]
+    labels = {(r["scenario"], r["gains"]) for r in rep["scenarios"]}
+    assert ("paper_line", "tuned") in labels and ("paper_s_curve", "start") in labels
