@@ -5,6 +5,7 @@ import sys
 from pathlib import Path
 
 from wmrslip.design.config import PAPER_GAINS, load_gains
+from wmrslip.design.validation import check_output
 from wmrslip.design.verify import require_valid_gains
 
 from .render import differences, render_all, write
@@ -20,7 +21,9 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
+    check_output(args.out, "--out", directory=True)
     gains = load_gains(args.gains)
+    # sign conditions and the observer's sample-period bound: generate refuses
     require_valid_gains(gains, str(args.gains or PAPER_GAINS))
     files = render_all(gains)
     if args.check is not None:

@@ -1,72 +1,137 @@
-"""Gains files (TOML): load, validate, and flatten.
+"""Gains files (TOML): the typed model, load, validate, and flatten.
 
-Validation is by a declared schema: unknown sections or keys, missing keys,
-wrong types and out-of-range values are `ConfigError`s whose message names
-the file and the key. Range checks here are the physical ones (a length is
-positive, a period is positive); the sign conditions a gain must satisfy
-for stability are derived by the verifier (`design.verify.check_gains`).
+`GainsFile` is the file's pydantic model (strict types, unknown keys
+forbidden, no inf/nan, bounded numbers; see design.validation); errors are
+one-line `ConfigError`s naming the file and the key. Range checks here are
+the physical ones and those derived from the generated real types
+(`design.ranges`); the sign conditions a gain must satisfy for stability
+are derived by the verifier (`design.verify.check_gains`), and the bound on
+every intermediate of the step over the `[envelope]` by `design.ranges`.
 """
 
 import math
-import tomllib
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
+from pydantic import model_validator
+
+from . import ranges
 from .step import LAWS, OMEGA_SOURCES, PARAMS
+from .validation import ConfigError, Number, Pair, StrictModel, load_model, read_toml
 
 PAPER_GAINS = Path(__file__).resolve().parent.parent / "scenarios" / "gains_paper.toml"
 
+__all__ = ["PAPER_GAINS", "ConfigError", "Gains", "GainsFile", "GAINS_SECTIONS", "dump_gains",
+           "load_gains", "read_toml", "validate_gains"]
 
-class ConfigError(ValueError):
-    """A configuration file is malformed; the message names the key."""
+# Explicit physical bounds (README "Limits"). Lengths from a 1 mm toy to a
+# 100 m vehicle; a_k = 1/(1 - i_k) <= 100 is slip ratio i_k <= 0.99; gains
+# beyond 1e6 (1/s or comparable) make Ts * gain >> 1 at any Ts this accepts.
+LENGTH = {"ge": 1e-3, "le": 100.0}
+GAIN = {"ge": -1e6, "le": 1e6}
+SLIP_MAX = 100.0
+SPEED_MAX = 100.0          # m/s
+YAW_RATE_MAX = 1000.0      # rad/s
+WHEEL_MAX = 1e4            # rad/s
+TS_MAX = 1.0               # s
+POSITION_MAX = 1e6         # m
+# epsilon: epsilon^2 (the guard compares |zhat|^2 with it) must be a normal
+# number of the narrowest generated real type, or the guard underflows and
+# 1/sqrt(0) is reached; and below the observer's operating |zhat| ~ 1 (27).
+EPSILON_MIN = math.sqrt(max(t.min_normal for t in ranges.REAL_TYPES.values()))
+EPSILON_MAX = 1.0
 
 
-# Range checks for schema entries (shared with the scenario schema).
-def finite(x):
-    return math.isfinite(x)
+class Robot(StrictModel):
+    b: Number("wheel separation in m", **LENGTH)
+    r: Number("wheel radius in m", **LENGTH)
 
 
-def positive(x):
-    return math.isfinite(x) and x > 0
+class Control(StrictModel):  # (10)
+    k1: Number("gain k1 of (10); sign condition derived by verify", **GAIN)
+    k2: Number("gain k2 of (10); sign condition derived by verify", **GAIN)
+    k3: Number("gain k3 of (10); sign condition derived by verify", **GAIN)
 
 
-def nonnegative(x):
-    return math.isfinite(x) and x >= 0
+class Adaptation(StrictModel):  # (17), (20)
+    law: Literal[tuple(LAWS)]  # type: ignore[valid-type]
+    rho_L: Number("adaptation gain rho_1 of (17)", **GAIN)
+    rho_R: Number("adaptation gain rho_2 of (17)", **GAIN)
+    gamma: Number("composite-law weight (issue 5)", **GAIN)
+    a_min: Number("lower bound on a_k = 1/(1 - i_k) (a_k >= 1 physically)", gt=0, le=SLIP_MAX)
+    a_max: Number("upper bound on a_k", gt=0, le=SLIP_MAX)
+
+    @model_validator(mode="after")
+    def _order(self):
+        if self.a_min > self.a_max:
+            raise ValueError(f"a_min {self.a_min} exceeds a_max {self.a_max}")
+        return self
 
 
-# section -> key -> (kind, check, what the check requires)
-GAINS_SCHEMA: dict[str, dict[str, tuple[str, Any, str]]] = {
-    "robot": {
-        "b": ("number", positive, "a positive wheel separation in m"),
-        "r": ("number", positive, "a positive wheel radius in m"),
-    },
-    "control": {
-        "k1": ("number", finite, "a finite number"),
-        "k2": ("number", finite, "a finite number"),
-        "k3": ("number", finite, "a finite number"),
-    },
-    "adaptation": {
-        "law": ("choice", tuple(LAWS), "one of " + ", ".join(LAWS)),
-        "rho_L": ("number", finite, "a finite number"),
-        "rho_R": ("number", finite, "a finite number"),
-        "gamma": ("number", finite, "a finite number"),
-        "a_min": ("number", positive, "a positive lower bound on a_k (a_k >= 1 physically)"),
-        "a_max": ("number", positive, "a positive upper bound on a_k"),
-    },
-    "observer": {
-        "L": ("number", finite, "a finite number"),
-        "omega_source": ("choice", tuple(OMEGA_SOURCES), "one of " + ", ".join(OMEGA_SOURCES)),
-        "epsilon": ("number", positive, "a positive degeneracy threshold on |zhat|"),
-        "v_min": ("number", positive, "a positive minimum forward speed (Assumption 4)"),
-        "v_max": ("number", positive, "a positive maximum forward speed"),
-        "omega_max": ("number", nonnegative, "a non-negative maximum |omega|"),
-    },
-    "sampling": {
-        "Ts": ("number", positive, "a positive sample period in s"),
-        "wheel_limit": ("number", nonnegative, "a non-negative limit in rad/s (0: none)"),
-    },
-}
+class Observer(StrictModel):  # (23)
+    L: Number("observer gain L of (23)", **GAIN)
+    omega_source: Literal[tuple(OMEGA_SOURCES)]  # type: ignore[valid-type]
+    epsilon: Number("degeneracy threshold on |zhat|: epsilon^2 a normal float, below |zhat| ~ 1",
+                    ge=EPSILON_MIN, lt=EPSILON_MAX)
+    v_min: Number("minimum forward speed in m/s (Assumption 4)", gt=0, le=SPEED_MAX)
+    v_max: Number("maximum forward speed in m/s", gt=0, le=SPEED_MAX)
+    omega_max: Number("maximum |omega| in rad/s", ge=0, le=YAW_RATE_MAX)
+
+    @model_validator(mode="after")
+    def _order(self):
+        if self.v_min > self.v_max:
+            raise ValueError(f"v_min {self.v_min} exceeds v_max {self.v_max}")
+        return self
+
+
+class Sampling(StrictModel):
+    Ts: Number("sample period in s", gt=0, le=TS_MAX)
+    wheel_limit: Number("wheel-speed limit in rad/s (0: none)", ge=0, le=WHEEL_MAX)
+
+
+class Envelope(StrictModel):
+    """The operating envelope the range analysis of the step covers (with
+    [observer] v_min..v_max, omega_max)."""
+
+    position: Pair("[low, high] of X, Y and the reference position, in m")
+    reference_speed: Pair("[low, high] of the reference speed v_r in m/s")
+
+    @model_validator(mode="after")
+    def _ranges(self):
+        lo, hi = self.position
+        if not -POSITION_MAX <= lo < hi <= POSITION_MAX:
+            raise ValueError(f"position: need -{POSITION_MAX:g} <= low < high <= "
+                             f"{POSITION_MAX:g}, got {self.position}")
+        lo, hi = self.reference_speed
+        if not 0 < lo <= hi <= SPEED_MAX:
+            raise ValueError(f"reference_speed: need 0 < low <= high <= {SPEED_MAX:g}, "
+                             f"got {self.reference_speed}")
+        return self
+
+
+class GainsFile(StrictModel):
+    """A gains file: robot geometry, gains, observer, sampling, envelope."""
+
+    robot: Robot
+    control: Control
+    adaptation: Adaptation
+    observer: Observer
+    sampling: Sampling
+    envelope: Envelope
+
+    @model_validator(mode="after")
+    def _envelope_in_speed_box(self):
+        hi = self.envelope.reference_speed[1]
+        if hi > self.observer.v_max:
+            raise ValueError(f"[envelope].reference_speed: high {hi} exceeds [observer].v_max "
+                             f"{self.observer.v_max}")
+        return self
+
+
+# section -> its keys, in file order
+GAINS_SECTIONS: dict[str, tuple[str, ...]] = {
+    sec: tuple(info.annotation.model_fields) for sec, info in GainsFile.model_fields.items()}
 
 
 @dataclass(frozen=True)
@@ -90,6 +155,8 @@ class Gains:
     omega_max: float
     Ts: float
     wheel_limit: float
+    position: tuple[float, float]
+    reference_speed: tuple[float, float]
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -111,55 +178,14 @@ class Gains:
 
 
 def _nest(flat: dict[str, Any]) -> dict[str, dict[str, Any]]:
-    return {sec: {k: flat[k] for k in keys} for sec, keys in GAINS_SCHEMA.items()}
-
-
-def check_table(data: Any, schema: dict[str, tuple[str, Any, str]], where: str) -> dict:
-    """Validate one TOML table against {key: (kind, check, requirement)}."""
-    if not isinstance(data, dict):
-        raise ConfigError(f"{where}: expected a table")
-    unknown = sorted(set(data) - set(schema))
-    if unknown:
-        raise ConfigError(f"{where}: unknown key '{unknown[0]}' (allowed: {', '.join(schema)})")
-    out = {}
-    for key, (kind, check, need) in schema.items():
-        if key not in data:
-            raise ConfigError(f"{where}: missing key '{key}' ({need})")
-        val = data[key]
-        if kind == "number":
-            if isinstance(val, bool) or not isinstance(val, int | float):
-                raise ConfigError(f"{where}.{key}: expected {need}, got {val!r}")
-            val = float(val)
-            if not check(val):
-                raise ConfigError(f"{where}.{key}: expected {need}, got {val!r}")
-        elif kind == "choice":
-            if val not in check:
-                raise ConfigError(f"{where}.{key}: expected {need}, got {val!r}")
-        elif kind == "string":
-            if not isinstance(val, str):
-                raise ConfigError(f"{where}.{key}: expected {need}, got {val!r}")
-        out[key] = val
-    return out
+    return {sec: {k: list(flat[k]) if isinstance(flat[k], tuple) else flat[k] for k in keys}
+            for sec, keys in GAINS_SECTIONS.items()}
 
 
 def validate_gains(data: Any, source: str) -> Gains:
-    if not isinstance(data, dict):
-        raise ConfigError(f"{source}: expected a table of sections")
-    unknown = sorted(set(data) - set(GAINS_SCHEMA))
-    if unknown:
-        raise ConfigError(f"{source}: unknown section [{unknown[0]}] "
-                          f"(allowed: {', '.join(GAINS_SCHEMA)})")
-    flat: dict[str, Any] = {}
-    for sec, schema in GAINS_SCHEMA.items():
-        if sec not in data:
-            raise ConfigError(f"{source}: missing section [{sec}]")
-        flat.update(check_table(data[sec], schema, f"{source}: [{sec}]"))
-    if flat["a_min"] > flat["a_max"]:
-        raise ConfigError(f"{source}: [adaptation].a_min: {flat['a_min']} exceeds "
-                          f"a_max {flat['a_max']}")
-    if flat["v_min"] > flat["v_max"]:
-        raise ConfigError(f"{source}: [observer].v_min: {flat['v_min']} exceeds "
-                          f"v_max {flat['v_max']}")
+    model = load_model(GainsFile, data, source)
+    flat = {k: tuple(v) if isinstance(v, list) else v
+            for sec in GAINS_SECTIONS for k, v in getattr(model, sec).model_dump().items()}
     return Gains(**flat)
 
 
@@ -167,25 +193,14 @@ def dump_gains(gains: Gains, header: str = "") -> str:
     """`gains` as a gains TOML file (the inverse of `load_gains`)."""
     lines = [f"# {line}" for line in header.splitlines()]
     flat = gains.as_dict()
-    for sec, keys in GAINS_SCHEMA.items():
+    for sec, keys in GAINS_SECTIONS.items():
         lines += ["", f"[{sec}]"]
         for key in keys:
             val = flat[key]
-            lines.append(f'{key} = "{val}"' if isinstance(val, str) else f"{key} = {val!r}")
+            text = (f'"{val}"' if isinstance(val, str) else
+                    f"[{val[0]!r}, {val[1]!r}]" if isinstance(val, tuple) else repr(val))
+            lines.append(f"{key} = {text}")
     return "\n".join(lines).lstrip("\n") + "\n"
-
-
-def read_toml(path: str | Path) -> dict[str, Any]:
-    path = Path(path)
-    try:
-        with path.open("rb") as fh:
-            return tomllib.load(fh)
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: no such file") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: malformed TOML: {exc}") from None
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read: {exc.strerror}") from None
 
 
 def load_gains(path: str | Path | None = None) -> Gains:

@@ -14,9 +14,9 @@ from itertools import product
 
 import sympy as sp
 
-from . import invariant, model, observer, paper
+from . import invariant, model, observer, paper, ranges
 from .algebra import residual
-from .config import GAINS_SCHEMA, ConfigError, Gains
+from .config import GAINS_SECTIONS, ConfigError, Gains
 from .control import (
     Derivation,
     composite_design,
@@ -27,6 +27,7 @@ from .control import (
     vdot_nominal_form,
     vdot_under_laws,
 )
+from .step import build_step
 from .symbols import (
     GAIN_SYMBOLS,
     L,
@@ -273,7 +274,7 @@ def observer_claims() -> list[Claim]:
 
 # -- numbers: gains against the derived conditions --------------------------------
 
-_KEY = {name: f"[{sec}] {name}" for sec, keys in GAINS_SCHEMA.items() for name in keys}
+_KEY = {name: f"[{sec}] {name}" for sec, keys in GAINS_SECTIONS.items() for name in keys}
 
 
 def selected_derivation(gains: Gains) -> Derivation:
@@ -286,7 +287,8 @@ def check_gains(gains: Gains) -> list[str]:
     errors = []
     conds = list(selected_derivation(gains).conditions())
     conds.append(("observer: L v_min > 0 for (27)-(29)", L * sp.Symbol("v_min", positive=True)))
-    values = {s: sp.nsimplify(getattr(gains, n)) for n, s in GAIN_SYMBOLS.items()}
+    # Exact binary value of each float (nsimplify would round 1e-40 to 0).
+    values = {s: sp.Rational(getattr(gains, n)) for n, s in GAIN_SYMBOLS.items()}
     for label, cond in conds:
         free = sorted(str(s) for s in sp.sympify(cond).free_symbols if str(s) in GAIN_SYMBOLS)
         val = sp.sympify(cond).subs(values)
@@ -296,13 +298,42 @@ def check_gains(gains: Gains) -> list[str]:
     return errors
 
 
-def require_valid_gains(gains: Gains, source: str) -> Gains:
-    """`gains` if they satisfy the derived sign conditions, else ConfigError
-    naming the first offending key (for generate and simulate)."""
+def sample_period_bound(gains: Gains) -> float:
+    """The largest Ts for which the observer's Euler map contracts over the
+    speed box v in [v_min, v_max], |omega| <= omega_max (observer.euler_bound)."""
+    _, _, _, bound = observer.euler_contraction_bound()
+    vals = {L: gains.L, w: gains.omega_max}
+    return min(float(bound.subs({**vals, v: gains.v_min})),
+               float(bound.subs({**vals, v: gains.v_max})))
+
+
+def require_valid_gains(gains: Gains, source: str, sample_period: bool = True) -> Gains:
+    """`gains` if they satisfy the derived sign conditions and (unless
+    `sample_period` is False) the observer's sample-period bound, else a
+    ConfigError naming the first offending key (for generate, simulate, tune)."""
     errors = check_gains(gains)
     if errors:
         raise ConfigError(f"{source}: {errors[0]}")
+    if sample_period:
+        bound = sample_period_bound(gains)
+        if not gains.Ts < bound:
+            raise ConfigError(f"{source}: [sampling] Ts = {gains.Ts} is not below the "
+                              f"observer's Euler contraction bound {bound:.6g} s")
     return gains
+
+
+def range_claims(gains: Gains, source: str, analysis: dict) -> list[Claim]:
+    """One claim per generated real type: no overflow and no precision lost
+    anywhere in the step inside the gains file's envelope (design.ranges)."""
+    out = []
+    for tname in ranges.REAL_TYPES:
+        probs = analysis["problems"][tname]
+        wheel = max(analysis["outputs"][n]["max_abs"] for n in ("omega_L", "omega_R"))
+        out.append(_fact(f"gains.range_{tname}", None, "design",
+                         f"inside the [envelope] of {source}, every intermediate of the "
+                         f"{tname} step is finite and keeps precision (worst wheel command "
+                         f"{wheel:.3g} rad/s)", not probs, "; ".join(probs)))
+    return out
 
 
 def gains_claims(gains: Gains, source: str) -> list[Claim]:
@@ -311,10 +342,7 @@ def gains_claims(gains: Gains, source: str) -> list[Claim]:
     out.append(_fact("gains.sign_conditions", None, "design",
                      f"the gains of {source} ({gains.law} law) satisfy the derived sign "
                      "conditions", not errs, "; ".join(errs)))
-    Ts_sym, _, _, bound = observer.euler_contraction_bound()
-    vals = {L: gains.L, w: gains.omega_max}
-    worst = min(float(bound.subs({**vals, v: gains.v_min})),
-                float(bound.subs({**vals, v: gains.v_max})))
+    worst = sample_period_bound(gains)
     out.append(_fact("gains.sample_period", None, "design",
                      f"T_s = {gains.Ts} s is below the Euler contraction bound of the "
                      f"observer over v in [{gains.v_min}, {gains.v_max}], |omega| <= "
@@ -344,9 +372,11 @@ def _symbolic_claims():
 
 
 def run_verification(gains: Gains, source: str = "gains") -> dict:
+    analysis = ranges.analyse(build_step(), gains)
     claims = list(_symbolic_claims()) + gains_claims(gains, source)
+    claims += range_claims(gains, source, analysis)
     ok = all(c.holds for c in claims if c.origin == "design")
-    return {"ok": ok, "claims": [c.as_dict() for c in claims]}
+    return {"ok": ok, "claims": [c.as_dict() for c in claims], "range": analysis}
 
 
 def update_law_text() -> dict[str, list[str]]:

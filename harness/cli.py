@@ -16,12 +16,21 @@ SUBCOMMANDS = {
     "crosscheck": ("wmrslip.harness.cmd_crosscheck", "cross-check the C step against the design"),
     "report": ("wmrslip.harness.cmd_report", "write the Markdown report with figures"),
     "tune": ("wmrslip.harness.cmd_tune", "tune gains on scenarios, write the gains file, regenerate"),
+    "schema": ("wmrslip.harness.cmd_schema", "print the JSON Schema of a configuration file kind"),
 }
 
 
+class Parser(argparse.ArgumentParser):
+    """argparse, with a usage error as one line (exit 2) like every other
+    configuration error."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {' '.join(message.split())} (see --help)\n")
+
+
 def build_parser() -> tuple[argparse.ArgumentParser, dict]:
-    parser = argparse.ArgumentParser(prog="wmrslip", description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    parser = Parser(prog="wmrslip", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
     sub.required = True
     parsers = {}
     for name, (_, help_) in SUBCOMMANDS.items():
@@ -39,7 +48,7 @@ def main(argv: list[str] | None = None) -> int:
         module.add_arguments(parsers[chosen])
     args = parser.parse_args(argv)
     module = importlib.import_module(SUBCOMMANDS[args.command][0])
-    from wmrslip.design.config import ConfigError
+    from wmrslip.design.validation import ConfigError
 
     try:
         return int(module.run(args) or 0)

@@ -20,7 +20,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .scenario import load_scenario, slip_time_schedule
+from wmrslip.design.validation import check_output, dumps
+
+from .scenario import MAX_DURATION, load_scenario, slip_time_schedule
 from .sim import initial_state, loop_arrays, run_c, run_python
 
 SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
@@ -51,13 +53,24 @@ ORDER_RANGE = (0.7, 1.6)
 PLANT_TOL = {0.001: 1e-11, 0.01: 1e-9}
 
 
+def seconds(text: str) -> float:
+    """A positive duration argument, at most MAX_DURATION s."""
+    try:
+        x = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of seconds, got {text!r}") from None
+    if not 0 < x <= MAX_DURATION:
+        raise argparse.ArgumentTypeError(f"expected 0 < seconds <= {MAX_DURATION:g}, got {text}")
+    return x
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--save", type=Path, default=None, metavar="FILE",
                    help="also write the JSON object to FILE (for `wmrslip report --crosscheck`)")
-    p.add_argument("--duration", type=float,
+    p.add_argument("--duration", type=seconds,
                    help="shorten check 1 to this many seconds (default: the whole scenario)")
-    p.add_argument("--ct-duration", type=float, default=45.0,
+    p.add_argument("--ct-duration", type=seconds, default=45.0,
                    help="seconds of the continuous-time comparison (default 45: through "
                    "the paper's slip switches at 30 and 40 s)")
     p.add_argument("--scenarios", nargs="+", default=list(CHECK_SCENARIOS),
@@ -226,7 +239,9 @@ def markdown(doc) -> str:
                    f"{r['max_diff']:.2e}{cond(r)} | {r['tolerance']:g}"
                    f"{'' if r['required'] else ' (not required)'} | {r['ok']} |")
     for r in doc["convergence"]:
-        errs = ", ".join(f"{t * 1e3:g} ms: {e:.3e}" for t, e in zip(r["Ts"], r["errors"],
+        errs = ", ".join(f"{t * 1e3:g} ms: " + ("diverged" if e is None or not math.isfinite(e)
+                                                  else f"{e:.3e}")
+                         for t, e in zip(r["Ts"], r["errors"],
                                                                      strict=True))
         ords = ", ".join("-" if o is None else f"{o:.2f}" for o in r["orders"])
         out.append(f"| sampled vs continuous loop ({r['law']}, {r['duration']:g} s) | "
@@ -243,11 +258,12 @@ def markdown(doc) -> str:
 
 
 def run(args) -> int:
+    check_output(args.save, "--save")
     doc = crosscheck(args.scenarios, args.duration, args.ct_duration)
     if args.save is not None:
         args.save.parent.mkdir(parents=True, exist_ok=True)
-        args.save.write_text(json.dumps(doc, indent=2) + "\n")
-    print(json.dumps(doc, indent=2) if args.json else markdown(doc))
+        args.save.write_text(dumps(doc, indent=2) + "\n")
+    print(dumps(doc, indent=2) if args.json else markdown(doc))
     if not args.json:
         print("crosscheck:", "PASS" if doc["ok"] else "FAIL")
     return 0 if doc["ok"] else 1

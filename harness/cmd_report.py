@@ -126,7 +126,10 @@ def curved_section(out: Path) -> list[str]:
 
 
 def run(args) -> int:
+    from wmrslip.design.validation import check_output, read_text
+
     out = args.out
+    check_output(out, "--out", directory=True)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     parts = ["# wmrslip report", "",
@@ -140,8 +143,8 @@ def run(args) -> int:
     parts += curved_section(out)
     if args.crosscheck is not None:
         try:
-            cc = json.loads(args.crosscheck.read_text())
-        except (OSError, ValueError) as exc:
+            cc = json.loads(read_text(args.crosscheck, 64 << 20))
+        except json.JSONDecodeError as exc:
             raise ConfigError(f"{args.crosscheck}: cannot read crosscheck results: {exc}") from None
     else:
         cc = crosscheck(duration=args.crosscheck_duration)

@@ -4,11 +4,11 @@ sources (a diverging combination is a row saying so, not an exception)."""
 
 import argparse
 import csv
-import json
 import time
 from pathlib import Path
 
 from wmrslip.design.step import LAWS, OMEGA_SOURCES
+from wmrslip.design.validation import check_output, dumps
 
 from . import metrics
 from .scenario import load_scenario
@@ -31,6 +31,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="override the observer's omega source")
     p.add_argument("--real", choices=("double", "float"), default="double")
     p.add_argument("--no-compare", action="store_true", help="skip the comparison table")
+    p.add_argument("--allow-unstable-ts", action="store_true",
+                   help="run even if Ts is not below the observer's Euler contraction bound "
+                   "(to study the instability; refused otherwise)")
 
 
 def run_summary(res) -> dict:
@@ -100,8 +103,9 @@ def write_trace(res, path: Path) -> None:
             w.writerow([f"{x:.10g}" for x in row])
 
 
-def simulate(path, law=None, omega_source=None, real="double", out=None, compare=True) -> dict:
-    sc = load_scenario(path)
+def simulate(path, law=None, omega_source=None, real="double", out=None, compare=True,
+             allow_unstable_ts=False) -> dict:
+    sc = load_scenario(path, allow_unstable_ts)
     changes = {k: v for k, v in (("law", law), ("omega_source", omega_source)) if v}
     if changes:
         sc = sc.with_run(**changes)
@@ -122,13 +126,15 @@ def simulate(path, law=None, omega_source=None, real="double", out=None, compare
 
 
 def run(args) -> int:
+    check_output(args.out, "--out", directory=True)
+    check_output(args.trace, "--trace")
     doc = simulate(args.scenario, args.law, args.omega_source, args.real, args.out,
-                   not args.no_compare)
+                   not args.no_compare, args.allow_unstable_ts)
     res = doc.pop("_result")
     if args.trace:
         write_trace(res, args.trace)
     if args.json:
-        print(json.dumps(doc, indent=2))
+        print(dumps(doc, indent=2))
         return 0
     m = doc["metrics"]
     print(f"{doc['scenario']}: law {doc['law']}, observer omega {doc['omega_source']}, "

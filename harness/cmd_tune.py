@@ -2,7 +2,6 @@
 gains on scenarios, write the tuned gains file, and optionally regenerate
 the embedded C from it and compile it."""
 
-import json
 from pathlib import Path
 
 
@@ -17,9 +16,12 @@ def add_arguments(parser) -> None:
 
 def run(args) -> int:
     from wmrslip.design.config import dump_gains
+    from wmrslip.design.validation import check_output, dumps
 
     from .tune import load_spec, tune, tuned_gains
 
+    check_output(args.gains_out, "--gains-out")
+    check_output(args.generate, "--generate", directory=True)
     spec = load_spec(args.spec)
     result = tune(spec)
     if result["best"]["objective"] == float("inf"):
@@ -43,7 +45,7 @@ def run(args) -> int:
                          name=f"wmr_{real}")
         result["generated"] = str(args.generate)
     if args.json:
-        print(json.dumps(result, indent=2))
+        print(dumps(result, indent=2))
         return 0
     for h in result["history"]:
         vals = ", ".join(f"{k} = {v:.4g}" for k, v in h["values"].items())

@@ -1,6 +1,5 @@
 """`wmrslip verify [--gains FILE] [--json]`: the exact stability report."""
 
-import json
 import sys
 from pathlib import Path
 
@@ -13,13 +12,14 @@ def add_arguments(parser) -> None:
 
 def run(args) -> int:
     from wmrslip.design.config import PAPER_GAINS, load_gains
+    from wmrslip.design.validation import dumps
     from wmrslip.design.verify import format_report, run_verification
 
     gains = load_gains(args.gains)
     source = (args.gains or PAPER_GAINS).name
     result = run_verification(gains, source)
     if args.json:
-        print(json.dumps(result, indent=2))
+        print(dumps(result, indent=2))
     else:
         print(format_report(result))
     for claim in result["claims"]:

@@ -6,104 +6,202 @@ measurement noise, the initial pose and observer/estimate initial values,
 the gains (a gains file relative to the scenario, plus overrides), and the
 run settings (Ts, duration, wheel limit, observer omega source, law).
 
-Validation reuses `design.config.check_table`: unknown keys, missing keys,
-wrong types and out-of-range values are `ConfigError`s naming the key.
+The file's model is `ScenarioFile` (pydantic, strict; design.validation):
+unknown keys, missing keys, wrong types and out-of-range values are one-line
+`ConfigError`s naming the file and the key. Limits (README "Limits") are
+checked on load, before any work: the sample count, the density of a random
+slip schedule, initial estimates inside [a_min, a_max], and the sign
+conditions and the sample-period bound of the gains.
 """
 
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal
 
 import numpy as np
+from pydantic import Field, model_validator
 
-from wmrslip.design.config import (
+from wmrslip.design.config import SLIP_MAX, SPEED_MAX, YAW_RATE_MAX, Gains, load_gains
+from wmrslip.design.step import LAWS, OMEGA_SOURCES
+from wmrslip.design.validation import (
     ConfigError,
-    Gains,
-    check_table,
-    finite,
-    load_gains,
-    nonnegative,
-    positive,
+    Count,
+    Number,
+    StrictModel,
+    Text,
+    load_model,
     read_toml,
 )
-from wmrslip.design.step import LAWS, OMEGA_SOURCES
 from wmrslip.design.verify import require_valid_gains
 
+# Limits (README "Limits"). A run keeps ~35 float64 columns per sample in
+# memory (trace + reference), 2e6 samples ~ 0.6 GB.
+MAX_SAMPLES = 2_000_000
+MAX_SWITCHES = 100_000           # expected switches of a random slip schedule, per wheel
+MAX_SCHEDULE = 10_000            # [time, a] pairs of a time schedule
+MAX_DURATION = 1e6               # s
+POSITION = {"ge": -1e6, "le": 1e6}
+ANGLE = {"ge": -1e3, "le": 1e3}  # rad; headings are used through sin/cos
+SEED_MAX = 2**63 - 1
+# Gains keys a scenario sets in [run] (one source of truth), not in overrides.
+RUN_KEYS = ("Ts", "wheel_limit", "omega_source", "law")
 
-def _slip_value(x):  # (14): a_k = 1/(1 - i_k) with i_k in [0, 1) (Assumption 1)
-    return math.isfinite(x) and x >= 1
+Slip = Annotated[float, Field(description="a_k = 1/(1 - i_k) >= 1 (14), Assumption 1",
+                              ge=1, le=SLIP_MAX)]
+Pair = Annotated[list[Annotated[float, Field(ge=0)]], Field(min_length=2, max_length=2)]
+Schedule = Annotated[list[Pair], Field(
+    description="[[time, a_k], ...]: times from 0, increasing; a_k >= 1", min_length=1,
+    max_length=MAX_SCHEDULE)]
 
 
-def _integer(x):
-    return math.isfinite(x) and x == int(x) and x >= 0
+class Reference(StrictModel):
+    kind: Literal["line", "circle", "s_curve"]
+    x0: Number("initial X_r in m", **POSITION)
+    y0: Number("initial Y_r in m", **POSITION)
+    theta0: Number("initial theta_r in rad", **ANGLE)
+    v_r: Number("reference speed in m/s (Theorem 2 needs v_r != 0)", gt=0, le=SPEED_MAX)
+    omega_r: Number("mean reference yaw rate in rad/s", ge=-YAW_RATE_MAX, le=YAW_RATE_MAX)
+    omega_amplitude: Number("yaw-rate amplitude in rad/s", ge=0, le=YAW_RATE_MAX)
+    omega_period: Number("yaw-rate period in s (0: constant omega_r)", ge=0, le=MAX_DURATION)
+
+    @model_validator(mode="after")
+    def _both(self):
+        if (self.omega_amplitude > 0) != (self.omega_period > 0):
+            raise ValueError("omega_amplitude and omega_period must both be zero or both "
+                             "positive")
+        return self
 
 
-REFERENCE_SCHEMA = {
-    "kind": ("choice", ("line", "circle", "s_curve"), "one of line, circle, s_curve"),
-    "x0": ("number", finite, "a finite initial X_r in m"),
-    "y0": ("number", finite, "a finite initial Y_r in m"),
-    "theta0": ("number", finite, "a finite initial theta_r in rad"),
-    "v_r": ("number", positive, "a positive reference speed in m/s (Theorem 2 needs v_r != 0)"),
-    "omega_r": ("number", finite, "a finite mean reference yaw rate in rad/s"),
-    "omega_amplitude": ("number", nonnegative, "a non-negative amplitude in rad/s"),
-    "omega_period": ("number", nonnegative, "a non-negative period in s (0: constant omega_r)"),
-}
-INITIAL_SCHEMA = {
-    "X": ("number", finite, "a finite initial X in m"),
-    "Y": ("number", finite, "a finite initial Y in m"),
-    "theta": ("number", finite, "a finite initial heading in rad"),
-    "heading_guess": ("heading", None, 'a number in rad or "reference"'),
-    "a_hat_L": ("number", positive, "a positive initial estimate of a_L"),
-    "a_hat_R": ("number", positive, "a positive initial estimate of a_R"),
-}
+class Initial(StrictModel):
+    X: Number("initial X in m", **POSITION)
+    Y: Number("initial Y in m", **POSITION)
+    theta: Number("initial heading in rad", **ANGLE)
+    heading_guess: Literal["reference"] | Number("observer's initial heading in rad",
+                                                 **ANGLE) = "reference"
+    a_hat_L: Number("initial estimate of a_L, inside the gains' [a_min, a_max]", gt=0,
+                    le=SLIP_MAX)
+    a_hat_R: Number("initial estimate of a_R, inside the gains' [a_min, a_max]", gt=0,
+                    le=SLIP_MAX)
+
+
+class TimeSlip(StrictModel):
+    kind: Literal["time"]
+    a_L: Schedule
+    a_R: Schedule
+
+    @model_validator(mode="after")
+    def _schedules(self):
+        for side in ("a_L", "a_R"):
+            prev = None
+            for i, (t, a) in enumerate(getattr(self, side)):
+                if (i == 0 and t != 0) or (prev is not None and t <= prev):
+                    raise ValueError(f"{side}[{i}]: times must start at 0 and increase, "
+                                     f"got {t!r}")
+                if a < 1:
+                    raise ValueError(f"{side}[{i}]: slip parameter must be >= 1, got {a!r}")
+                if a > SLIP_MAX:
+                    raise ValueError(f"{side}[{i}]: slip parameter must be <= {SLIP_MAX:g}")
+                prev = t
+        return self
+
+
+class PositionSlip(StrictModel):
+    kind: Literal["position"]
+    spacing: Number("distance between patch starts in m", gt=0, le=1e6)
+    length: Number("patch length in m, below spacing", gt=0, le=1e6)
+    offset: Number("distance to the first patch in m", ge=0, le=1e6)
+    a_L: Slip
+    a_R: Slip
+
+    @model_validator(mode="after")
+    def _fits(self):
+        if self.length >= self.spacing:
+            raise ValueError(f"length {self.length} must be below spacing {self.spacing}")
+        return self
+
+
+class RandomSlip(StrictModel):
+    kind: Literal["random"]
+    seed: Count("random seed", ge=0, le=SEED_MAX)
+    mean_interval: Number("mean time between switches in s", gt=0, le=MAX_DURATION)
+    low: Slip
+    high: Slip
+
+    @model_validator(mode="after")
+    def _order(self):
+        if self.high < self.low:
+            raise ValueError(f"high {self.high} is below low {self.low}")
+        return self
+
+
 SLIP_KINDS = ("time", "position", "random")
-SLIP_SCHEMAS = {
-    "time": {
-        "kind": ("choice", SLIP_KINDS, "one of " + ", ".join(SLIP_KINDS)),
-        "a_L": ("schedule", None, "a list of [time, a_L] pairs, times increasing from 0"),
-        "a_R": ("schedule", None, "a list of [time, a_R] pairs, times increasing from 0"),
-    },
-    "position": {
-        "kind": ("choice", SLIP_KINDS, "one of " + ", ".join(SLIP_KINDS)),
-        "spacing": ("number", positive, "a positive distance between patch starts in m"),
-        "length": ("number", positive, "a positive patch length in m"),
-        "offset": ("number", nonnegative, "a non-negative distance to the first patch in m"),
-        "a_L": ("number", _slip_value, "a_L on a patch, >= 1"),
-        "a_R": ("number", _slip_value, "a_R on a patch, >= 1"),
-    },
-    "random": {
-        "kind": ("choice", SLIP_KINDS, "one of " + ", ".join(SLIP_KINDS)),
-        "seed": ("number", _integer, "a non-negative integer seed"),
-        "mean_interval": ("number", positive, "a positive mean time between switches in s"),
-        "low": ("number", _slip_value, "the lowest a_k, >= 1"),
-        "high": ("number", _slip_value, "the highest a_k, >= low"),
-    },
-}
-NOISE_SCHEMA = {
-    "xy_std": ("number", nonnegative, "a non-negative std of the X, Y noise in m"),
-    "gyro_std": ("number", nonnegative, "a non-negative std of the gyro noise in rad/s"),
-    "seed": ("number", _integer, "a non-negative integer seed"),
-}
-GAINS_REF_SCHEMA = {
-    "file": ("string", None, "a gains file path, relative to the scenario"),
-    "overrides": ("table", None, "a table of gain values"),
-}
-RUN_SCHEMA = {
-    "duration": ("number", positive, "a positive duration in s"),
-    "Ts": ("number", positive, "a positive sample period in s"),
-    "wheel_limit": ("number", nonnegative, "a non-negative limit in rad/s (0: none)"),
-    "omega_source": ("choice", tuple(OMEGA_SOURCES), "one of " + ", ".join(OMEGA_SOURCES)),
-    "law": ("choice", tuple(LAWS), "one of " + ", ".join(LAWS)),
-    "divergence_bound": ("number", positive, "a positive distance from the reference in m "
-                         "beyond which a run counts as diverged"),
-}
-SECTIONS = {"name": None, "description": None, "reference": REFERENCE_SCHEMA,
-            "initial": INITIAL_SCHEMA, "slip": None, "noise": NOISE_SCHEMA,
-            "gains": GAINS_REF_SCHEMA, "run": RUN_SCHEMA}
-OPTIONAL = {"description": "", "noise": {"xy_std": 0.0, "gyro_std": 0.0, "seed": 0}}
-DEFAULTS = {"initial": {"heading_guess": "reference"}, "gains": {"overrides": {}},
-            "run": {"divergence_bound": 50.0}}
+SlipTable = Annotated[TimeSlip | PositionSlip | RandomSlip, Field(discriminator="kind")]
+
+
+class Noise(StrictModel):
+    xy_std: Number("std of the X, Y noise in m", ge=0, le=1e3) = 0.0
+    gyro_std: Number("std of the gyro noise in rad/s", ge=0, le=1e3) = 0.0
+    seed: Count("random seed", ge=0, le=SEED_MAX) = 0
+
+
+class GainsRef(StrictModel):
+    file: Text("gains file, relative to the scenario")
+    overrides: dict[str, float | str] = Field(
+        default_factory=dict, description="gain values replacing the gains file's (not the "
+        "run settings " + ", ".join(RUN_KEYS) + ", which [run] sets)")
+
+    @model_validator(mode="after")
+    def _not_run_keys(self):
+        bad = [k for k in self.overrides if k in RUN_KEYS]
+        if bad:
+            raise ValueError(f"overrides.{bad[0]}: a run setting; set it in [run]")
+        return self
+
+
+class Run(StrictModel):
+    duration: Number("duration in s", gt=0, le=MAX_DURATION)
+    Ts: Number("sample period in s", gt=0, le=1.0)
+    wheel_limit: Number("wheel-speed limit in rad/s (0: none)", ge=0, le=1e4)
+    omega_source: Literal[tuple(OMEGA_SOURCES)]  # type: ignore[valid-type]
+    law: Literal[tuple(LAWS)]  # type: ignore[valid-type]
+    divergence_bound: Number("distance from the reference in m beyond which a run counts "
+                             "as diverged", gt=0, le=1e6) = 50.0
+
+    @model_validator(mode="after")
+    def _samples(self):
+        if self.duration < self.Ts:
+            raise ValueError("duration: shorter than one sample period")
+        n = self.duration / self.Ts
+        if n > MAX_SAMPLES:
+            raise ValueError(f"duration {self.duration:g} s / Ts {self.Ts:g} s = {n:.4g} "
+                             f"samples, above the limit of {MAX_SAMPLES}")
+        return self
+
+
+class ScenarioFile(StrictModel):
+    """A scenario: reference, slip, noise, initial values, gains, run settings."""
+
+    name: Text("scenario name", max_length=200)
+    description: Text("one line about the scenario", max_length=2000) = ""
+    reference: Reference
+    initial: Initial
+    slip: SlipTable
+    noise: Noise = Noise()
+    gains: GainsRef
+    run: Run
+
+    @model_validator(mode="after")
+    def _density(self):
+        _check_density(self.slip.model_dump(), self.run.duration)
+        return self
+
+
+def _check_density(slip: dict, duration: float) -> None:
+    if slip["kind"] == "random" and duration / slip["mean_interval"] > MAX_SWITCHES:
+        raise ValueError(f"[slip].mean_interval: {slip['mean_interval']:g} s over a "
+                         f"{duration:g} s run is {duration / slip['mean_interval']:.3g} "
+                         f"expected switches, above the limit of {MAX_SWITCHES}")
 
 
 @dataclass(frozen=True)
@@ -133,24 +231,35 @@ class Scenario:
 
     def with_run(self, **changes) -> "Scenario":
         """A copy with run settings changed (law, omega_source, Ts, duration...)."""
-        run = dict(self.run)
-        for k, val in changes.items():
-            if k not in run:
+        for k in changes:
+            if k not in self.run:
                 raise ConfigError(f"{self.source}: unknown run setting '{k}'")
-            run[k] = val
-        checked = check_table(run, RUN_SCHEMA, f"{self.source}: [run]")
-        return _assemble(self, run=checked)
+        run = load_model(Run, {**self.run, **changes}, f"{self.source}: [run]")
+        return _assemble(self, run=run.model_dump())
 
     def with_slip(self, slip: dict) -> "Scenario":
-        return _assemble(self, slip=_check_slip(slip, f"{self.source}: [slip]"))
+        from pydantic import TypeAdapter, ValidationError
+
+        try:
+            checked = TypeAdapter(SlipTable).validate_python(slip)
+        except ValidationError as exc:
+            raise ConfigError(f"{self.source}: [slip]: {exc.errors()[0]['msg']}") from None
+        return _assemble(self, slip=_slip_dict(checked))
 
     def with_initial(self, **changes) -> "Scenario":
-        initial = dict(self.initial, **changes)
-        return _assemble(self, initial=_check_with_extras(initial, INITIAL_SCHEMA,
-                                                          f"{self.source}: [initial]"))
+        initial = load_model(Initial, {**self.initial, **changes}, f"{self.source}: [initial]")
+        return _assemble(self, initial=initial.model_dump())
 
     def with_gains(self, **changes) -> "Scenario":
         return _assemble(self, gains=self.gains.replace(**changes))
+
+
+def _slip_dict(slip) -> dict:
+    d = slip.model_dump()
+    if d["kind"] == "time":  # schedules as tuples of (time, a) pairs
+        for side in ("a_L", "a_R"):
+            d[side] = tuple((float(t), float(a)) for t, a in d[side])
+    return d
 
 
 def _assemble(sc: Scenario, **parts) -> Scenario:
@@ -160,111 +269,44 @@ def _assemble(sc: Scenario, **parts) -> Scenario:
     r = d["run"]
     d["gains"] = d["gains"].replace(Ts=r["Ts"], wheel_limit=r["wheel_limit"],
                                     omega_source=r["omega_source"], law=r["law"])
+    g, ini = d["gains"], d["initial"]
+    for side in ("L", "R"):
+        a = ini[f"a_hat_{side}"]
+        if not g.a_min <= a <= g.a_max:
+            raise ConfigError(f"{sc.source}: [initial].a_hat_{side}: {a} is outside the gains' "
+                              f"[a_min, a_max] = [{g.a_min}, {g.a_max}]")
+    try:
+        _check_density(d["slip"], r["duration"])
+    except ValueError as exc:
+        raise ConfigError(f"{sc.source}: {exc}") from None
     return Scenario(**d)
 
 
-def _check_schedule(val, where: str) -> tuple[tuple[float, float], ...]:
-    if not isinstance(val, list) or not val:
-        raise ConfigError(f"{where}: expected a non-empty list of [time, value] pairs")
-    out = []
-    for i, pair in enumerate(val):
-        ok = (isinstance(pair, list) and len(pair) == 2
-              and all(isinstance(x, int | float) and not isinstance(x, bool) for x in pair))
-        if not ok or not all(math.isfinite(float(x)) for x in pair):
-            raise ConfigError(f"{where}[{i}]: expected [time, value], got {pair!r}")
-        t, a = float(pair[0]), float(pair[1])
-        if not _slip_value(a):
-            raise ConfigError(f"{where}[{i}]: slip parameter must be >= 1, got {a!r}")
-        if (i == 0 and t != 0) or (i > 0 and t <= out[-1][0]):
-            raise ConfigError(f"{where}[{i}]: times must start at 0 and increase, got {t!r}")
-        out.append((t, a))
-    return tuple(out)
-
-
-def _check_with_extras(data, schema, where):
-    """check_table for number/choice/string keys; the other kinds here."""
-    plain = {k: s for k, s in schema.items() if s[0] in ("number", "choice", "string")}
-    extras = {k: s for k, s in schema.items() if k not in plain}
-    if not isinstance(data, dict):
-        raise ConfigError(f"{where}: expected a table")
-    out = check_table({k: v for k, v in data.items() if k not in extras},
-                      plain, where)
-    for key, (kind, _, need) in extras.items():
-        if key not in data:
-            raise ConfigError(f"{where}: missing key '{key}' ({need})")
-        val = data[key]
-        if kind == "schedule":
-            val = _check_schedule(val, f"{where}.{key}")
-        elif kind == "heading":
-            if not (val == "reference" or (isinstance(val, int | float)
-                                           and not isinstance(val, bool)
-                                           and math.isfinite(val))):
-                raise ConfigError(f"{where}.{key}: expected {need}, got {val!r}")
-        elif kind == "table" and not isinstance(val, dict):
-            raise ConfigError(f"{where}.{key}: expected {need}, got {val!r}")
-        out[key] = val
-    return out
-
-
-def _check_slip(data, where):
-    if not isinstance(data, dict):
-        raise ConfigError(f"{where}: expected a table")
-    kind = data.get("kind")
-    if kind not in SLIP_SCHEMAS:
-        raise ConfigError(f"{where}.kind: expected one of {', '.join(SLIP_KINDS)}, got {kind!r}")
-    out = _check_with_extras(data, SLIP_SCHEMAS[kind], where)
-    if kind == "random" and out["high"] < out["low"]:
-        raise ConfigError(f"{where}.high: {out['high']} is below low {out['low']}")
-    if kind == "position" and out["length"] >= out["spacing"]:
-        raise ConfigError(f"{where}.length: {out['length']} must be below spacing "
-                          f"{out['spacing']}")
-    return out
-
-
-def validate_scenario(data: Any, source: str, base_dir: Path) -> Scenario:
-    if not isinstance(data, dict):
-        raise ConfigError(f"{source}: expected a table of sections")
-    unknown = sorted(set(data) - set(SECTIONS))
-    if unknown:
-        raise ConfigError(f"{source}: unknown section or key '{unknown[0]}' "
-                          f"(allowed: {', '.join(SECTIONS)})")
-    data = {**OPTIONAL, **data}
-    for sec in SECTIONS:
-        if sec not in data:
-            raise ConfigError(f"{source}: missing section [{sec}]" if sec != "name"
-                              else f"{source}: missing key 'name'")
-    for key in ("name", "description"):
-        if not isinstance(data[key], str):
-            raise ConfigError(f"{source}.{key}: expected a string, got {data[key]!r}")
-    parts = {}
-    for sec in ("reference", "initial", "noise", "gains", "run"):
-        table = data[sec]
-        if isinstance(table, dict):
-            table = {**DEFAULTS.get(sec, {}), **table}
-        parts[sec] = _check_with_extras(table, SECTIONS[sec], f"{source}: [{sec}]")
-    ref = parts["reference"]
-    if (ref["omega_amplitude"] > 0) != (ref["omega_period"] > 0):
-        raise ConfigError(f"{source}: [reference].omega_period: amplitude and period must "
-                          "both be zero or both positive")
-    slip = _check_slip(data["slip"], f"{source}: [slip]")
-    gains_path = base_dir / parts["gains"]["file"]
+def validate_scenario(data: Any, source: str, base_dir: Path,
+                      allow_unstable_ts: bool = False) -> Scenario:
+    """The scenario in `data`; `allow_unstable_ts` admits a Ts above the
+    observer's contraction bound (to study the instability on purpose)."""
+    model = load_model(ScenarioFile, data, source, tags=SLIP_KINDS)
+    gains_path = base_dir / model.gains.file
     gains = load_gains(gains_path)
+    # The gains file on its own first: its errors are its own.
+    require_valid_gains(gains, str(gains_path), sample_period=False)
     try:
-        gains = gains.replace(**parts["gains"]["overrides"])
+        gains = gains.replace(**model.gains.overrides)
     except ConfigError as exc:
         raise ConfigError(f"{source}: [gains.overrides]: {exc}") from None
-    run = parts["run"]
-    if run["duration"] < run["Ts"]:
-        raise ConfigError(f"{source}: [run].duration: shorter than one sample period")
-    sc = _assemble(Scenario(data["name"], data["description"], source, ref, parts["initial"],
-                            slip, parts["noise"], gains, run))
-    require_valid_gains(sc.gains, source)
+    proto = Scenario(model.name, model.description, source, model.reference.model_dump(),
+                     model.initial.model_dump(), _slip_dict(model.slip),
+                     model.noise.model_dump(), gains, model.run.model_dump())
+    sc = _assemble(proto)
+    require_valid_gains(sc.gains, f"{source}: [gains.overrides] or [run]",
+                        sample_period=not allow_unstable_ts)
     return sc
 
 
-def load_scenario(path: str | Path) -> Scenario:
+def load_scenario(path: str | Path, allow_unstable_ts: bool = False) -> Scenario:
     path = Path(path)
-    return validate_scenario(read_toml(path), path.name, path.parent)
+    return validate_scenario(read_toml(path), path.name, path.parent, allow_unstable_ts)
 
 
 # -- sampled arrays -------------------------------------------------------------

@@ -11,10 +11,22 @@ tuned gains file is always one `wmrslip verify` accepts.
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 
-from wmrslip.design.config import GAINS_SCHEMA, ConfigError, Gains, check_table, positive, read_toml
+from pydantic import Field, model_validator
+
+from wmrslip.design.config import Gains
+from wmrslip.design.validation import (
+    ConfigError,
+    Count,
+    Pair,
+    StrictModel,
+    Text,
+    load_model,
+    read_toml,
+)
 from wmrslip.design.verify import require_valid_gains
 
 from . import metrics
@@ -22,19 +34,87 @@ from .scenario import Scenario, load_scenario
 from .sim import run_c
 
 OBJECTIVES = ("rms_over_run", "rms_last_10pct", "error_norm_final", "settling_time")
-NUMERIC_GAINS = tuple(k for keys in GAINS_SCHEMA.values() for k, (kind, _, _) in keys.items()
-                      if kind == "number")
+# The gains a candidate can change. Not: Ts, wheel_limit, law, omega_source
+# (the scenario's [run] sets them, so every candidate would score the same),
+# the geometry b, r (measured, not tuned), the bounds a_min, a_max, the
+# speed box, epsilon and the envelope (declarations, not gains).
+TUNABLE = ("k1", "k2", "k3", "rho_L", "rho_R", "gamma", "L")
+# Limits (README "Limits"): the number of closed-loop runs a spec may ask for.
+MAX_POINTS = 101
+MAX_SWEEPS = 20
+MAX_SCENARIOS = 32
+MAX_RUNS = 20_000          # scenarios x (1 + parameters x points x sweeps)
 
-SPEC_SCHEMA = {
-    "name": ("string", None, "a name for the tuning run"),
-    "scenarios": ("list", None, "a list of scenario files, relative to the spec"),
-    "objective": ("choice", OBJECTIVES, "one of " + ", ".join(OBJECTIVES)),
-}
-SEARCH_SCHEMA = {
-    "points": ("number", lambda x: positive(x) and x >= 3 and x == int(x),
-               "a whole number of grid points >= 3"),
-    "sweeps": ("number", lambda x: positive(x) and x == int(x), "a positive whole number"),
-}
+
+def _range(name: str):
+    return Field(default=None, description=f"[low, high] of {name}, 0 < low < high, "
+                 "searched on a log grid")
+
+
+class Parameters(StrictModel):
+    """The gains to tune, each as [low, high]."""
+
+    k1: Pair("[low, high] of k1") | None = _range("k1")
+    k2: Pair("[low, high] of k2") | None = _range("k2")
+    k3: Pair("[low, high] of k3") | None = _range("k3")
+    rho_L: Pair("[low, high] of rho_L") | None = _range("rho_L")
+    rho_R: Pair("[low, high] of rho_R") | None = _range("rho_R")
+    gamma: Pair("[low, high] of gamma") | None = _range("gamma")
+    L: Pair("[low, high] of L") | None = _range("L")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _tunable(cls, data):
+        from wmrslip.design.config import GAINS_SECTIONS
+
+        if isinstance(data, dict):
+            gains = {k for keys in GAINS_SECTIONS.values() for k in keys}
+            for key in data:
+                if key in gains and key not in TUNABLE:
+                    raise ValueError(f"{key}: not tunable (tunable: {', '.join(TUNABLE)}); "
+                                     "Ts, wheel_limit, law and omega_source are the "
+                                     "scenario's [run] settings")
+        return data
+
+    @model_validator(mode="after")
+    def _ranges(self):
+        given = self.ranges()
+        if not given:
+            raise ValueError("expected at least one gain = [low, high]")
+        for key, (lo, hi) in given.items():
+            if not 0 < lo < hi:
+                raise ValueError(f"{key}: expected [low, high] with 0 < low < high, got "
+                                 f"{[lo, hi]}")
+        return self
+
+    def ranges(self) -> dict[str, tuple[float, float]]:
+        return {k: (float(v[0]), float(v[1])) for k in TUNABLE
+                if (v := getattr(self, k)) is not None}
+
+
+class Search(StrictModel):
+    points: Count("grid points per gain", ge=3, le=MAX_POINTS)
+    sweeps: Count("coordinate-descent passes", ge=1, le=MAX_SWEEPS)
+
+
+class TuneSpecFile(StrictModel):
+    """A tuning spec: scenarios, the metric to minimise, gain ranges, search."""
+
+    name: Text("a name for the tuning run", max_length=200)
+    scenarios: list[Text("scenario file, relative to the spec")] = Field(
+        min_length=1, max_length=MAX_SCENARIOS)
+    objective: Literal[OBJECTIVES]  # type: ignore[valid-type]
+    parameters: Parameters
+    search: Search
+
+    @model_validator(mode="after")
+    def _runs(self):
+        n = len(self.scenarios) * (1 + len(self.parameters.ranges()) * self.search.points
+                                   * self.search.sweeps)
+        if n > MAX_RUNS:
+            raise ValueError(f"[search]: {n} closed-loop runs (scenarios x parameters x points "
+                             f"x sweeps), above the limit of {MAX_RUNS}")
+        return self
 
 
 @dataclass(frozen=True)
@@ -50,37 +130,14 @@ class TuneSpec:
 
 def load_spec(path: str | Path) -> TuneSpec:
     path = Path(path)
-    data = read_toml(path)
     src = path.name
-    top = {k: v for k, v in data.items() if k not in ("parameters", "search")}
-    unknown = sorted(set(data) - {*SPEC_SCHEMA, "parameters", "search"})
-    if unknown:
-        raise ConfigError(f"{src}: unknown key '{unknown[0]}'")
-    for key in ("parameters", "search"):
-        if key not in data:
-            raise ConfigError(f"{src}: missing table [{key}]")
-    lists = {k: v for k, v in top.items() if SPEC_SCHEMA.get(k, ("",))[0] == "list"}
-    head = check_table({k: v for k, v in top.items() if k not in lists},
-                       {k: s for k, s in SPEC_SCHEMA.items() if s[0] != "list"}, src)
-    files = top.get("scenarios")
-    if not isinstance(files, list) or not files or not all(isinstance(f, str) for f in files):
-        raise ConfigError(f"{src}.scenarios: expected a non-empty list of scenario files")
-    search = check_table(data["search"], SEARCH_SCHEMA, f"{src}: [search]")
-    ranges = {}
-    if not isinstance(data["parameters"], dict) or not data["parameters"]:
-        raise ConfigError(f"{src}: [parameters]: expected at least one gain = [low, high]")
-    for gain, rng in data["parameters"].items():
-        where = f"{src}: [parameters].{gain}"
-        if gain not in NUMERIC_GAINS:
-            raise ConfigError(f"{where}: not a numeric gain (allowed: {', '.join(NUMERIC_GAINS)})")
-        ok = (isinstance(rng, list) and len(rng) == 2
-              and all(isinstance(x, int | float) and not isinstance(x, bool) for x in rng))
-        if not ok or not (0 < rng[0] < rng[1] and math.isfinite(rng[1])):
-            raise ConfigError(f"{where}: expected [low, high] with 0 < low < high, got {rng!r}")
-        ranges[gain] = (float(rng[0]), float(rng[1]))
-    scenarios = tuple(load_scenario(path.parent / f) for f in files)
-    return TuneSpec(head["name"], src, scenarios, head["objective"], ranges,
-                    int(search["points"]), int(search["sweeps"]))
+    data = read_toml(path)
+    m = load_model(TuneSpecFile, data, src)
+    ranges = m.parameters.ranges()
+    ranges = {k: ranges[k] for k in data["parameters"]}  # the file's order
+    scenarios = tuple(load_scenario(path.parent / f) for f in m.scenarios)
+    return TuneSpec(m.name, src, scenarios, m.objective, ranges, m.search.points,
+                    m.search.sweeps)
 
 
 def objective(spec: TuneSpec, values: dict[str, float]) -> float:

@@ -7,9 +7,9 @@ import math
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from wmrslip.design.config import GAINS_SCHEMA, PAPER_GAINS, ConfigError, read_toml, validate_gains
+from wmrslip.design.config import GAINS_SECTIONS, PAPER_GAINS, ConfigError, read_toml, validate_gains
 
-KEYS = [(sec, key) for sec, keys in GAINS_SCHEMA.items() for key in keys]
+KEYS = [(sec, key) for sec, keys in GAINS_SECTIONS.items() for key in keys]
 VALUES = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-10**6, 10**6),
                    st.text(max_size=8), st.booleans(), st.lists(st.integers(), max_size=2))
 
@@ -28,5 +28,7 @@ def test_any_value_loads_or_names_the_key(where, value):
     got = getattr(gains, key)
     if isinstance(got, float):
         assert math.isfinite(got) and got == float(value)
+    elif isinstance(got, tuple):  # [envelope] pairs
+        assert list(got) == value
     else:
         assert got == value

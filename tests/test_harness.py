@@ -1,6 +1,7 @@
 """The harness: C loop vs Python loop, convergence to the continuous loop,
 divergence as a result, figures, the CLI's JSON, issue 5's closed loop."""
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -54,7 +55,9 @@ def test_diverging_run_is_a_result():
 def test_step_error_stops_the_run():
     # A zero heading guess norm is impossible; force the observer guard instead:
     # epsilon larger than |zhat| = 1 makes the very first step fail (ERR_OBSERVER).
-    sc = _sc("paper_line", duration=1.0).with_gains(epsilon=2.0)
+    # The gains model refuses epsilon >= 1, so the loader is bypassed on purpose.
+    sc = _sc("paper_line", duration=1.0)
+    sc = dataclasses.replace(sc, gains=dataclasses.replace(sc.gains, epsilon=2.0))
     for res in (run_c(sc), run_python(sc)):
         assert res.stop_reason == 1 and res.stop_index == 0 and res.last_status == -4
 

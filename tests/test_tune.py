@@ -62,13 +62,15 @@ def test_candidates_violating_the_conditions_are_infinite(tmp_path):
 @pytest.mark.parametrize("edit, needle", [
     (("gamma = [0.2, 5.0]", "gamma = [5.0, 0.2]"), "0 < low < high"),
     (("gamma = [0.2, 5.0]", "gamma = [0.0, 5.0]"), "0 < low < high"),
-    (("gamma = [0.2, 5.0]", "law = [1, 2]"), "not a numeric gain"),
-    (("gamma = [0.2, 5.0]", "zeta = [1, 2]"), "not a numeric gain"),
+    (("gamma = [0.2, 5.0]", "law = [1, 2]"), "law: not tunable"),
+    (("gamma = [0.2, 5.0]", "Ts = [0.001, 0.002]"), "Ts: not tunable"),
+    (("gamma = [0.2, 5.0]", "wheel_limit = [1, 30]"), "wheel_limit: not tunable"),
+    (("gamma = [0.2, 5.0]", "zeta = [1, 2]"), "unknown key 'zeta'"),
     (('objective = "rms_over_run"', 'objective = "beauty"'), "objective"),
     (("points = 3", "points = 2"), "points"),
     (("sweeps = 1", "sweeps = 1\nextra = 2"), "unknown key 'extra'"),
     (('name = "t"', 'name = "t"\nfoo = 1'), "unknown key 'foo'"),
-    (("[search]\npoints = 3\nsweeps = 1\n", ""), "missing table [search]"),
+    (("[search]\npoints = 3\nsweeps = 1\n", ""), "missing section [search]"),
 ])
 def test_bad_spec(tmp_path, edit, needle):
     with pytest.raises(ConfigError) as exc:

@@ -1,0 +1,33 @@
+"""`wmrslip schema KIND`: the JSON Schema of a configuration file kind, for
+editors with a TOML language server (a file names it with a first line
+`#:schema ../schemas/KIND.schema.json`); committed under schemas/."""
+
+import json
+
+
+def models() -> dict:
+    from wmrslip.design.config import GainsFile
+
+    from .scenario import ScenarioFile
+    from .tune import TuneSpecFile
+
+    return {"gains": GainsFile, "scenario": ScenarioFile, "tune": TuneSpecFile}
+
+
+KINDS = ("gains", "scenario", "tune")
+
+
+def schema_text(kind: str) -> str:
+    schema = models()[kind].model_json_schema()
+    schema = {"$schema": "https://json-schema.org/draft/2020-12/schema",
+              "$id": f"{kind}.schema.json", **schema}
+    return json.dumps(schema, indent=2, sort_keys=True, allow_nan=False) + "\n"
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("kind", choices=KINDS, help="configuration file kind")
+
+
+def run(args) -> int:
+    print(schema_text(args.kind), end="")
+    return 0
