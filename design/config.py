@@ -174,7 +174,7 @@ class Gains:
         if unknown:
             raise ConfigError(f"unknown gain(s): {', '.join(sorted(unknown))}")
         d.update(changes)
-        return validate_gains(_nest(d), "<override>")
+        return validate_gains(_nest(d), "")
 
 
 def _nest(flat: dict[str, Any]) -> dict[str, dict[str, Any]]:

@@ -13,6 +13,7 @@ the CLI prints and exits 2 on. Limits are checked before any work starts.
 import json
 import math
 import os
+import re
 import stat
 import tomllib
 import typing
@@ -141,7 +142,7 @@ def where(source: str, loc: tuple, table: bool = False) -> str:
     text = f"[{head}]" if rest or table else str(head)
     for part in rest:
         text += f"[{part}]" if isinstance(part, int) else f".{part}"
-    return f"{source}: {text}"
+    return f"{source}: {text}" if source else text
 
 
 def _description(model: type[BaseModel] | None, loc: tuple) -> str:
@@ -152,6 +153,11 @@ def _description(model: type[BaseModel] | None, loc: tuple) -> str:
     return parent.model_fields[loc[-1]].description or ""
 
 
+# Location parts pydantic adds for union members and wrapped validators.
+_PYDANTIC_LOC = re.compile(r"^(literal\[|function-|constrained-|list\[|dict\[|tuple\[|union\[|"
+                           r"(float|int|str|bool|none)$)")
+
+
 def format_error(exc: ValidationError, source: str, model: type[BaseModel] | None = None,
                  tags: tuple[str, ...] = ()) -> ConfigError:
     """The first error of a pydantic ValidationError as one line: file, key,
@@ -159,18 +165,18 @@ def format_error(exc: ValidationError, source: str, model: type[BaseModel] | Non
     pydantic puts into locations (dropped: the file has no such key)."""
     errors = exc.errors(include_url=False)
     err = errors[0]
-    loc = tuple(p for p in err["loc"] if p not in tags and not str(p).startswith("function-"))
+    loc = tuple(p for p in err["loc"] if p not in tags and not _PYDANTIC_LOC.match(str(p)))
     kind, value = err["type"], err.get("input")
     if kind == "missing":
         parent, key = loc[:-1], loc[-1]
         what = "missing section" if _is_table(model, loc) else "missing key"
-        text = f"{where(source, parent)}: {what} " + (f"[{key}]" if what.endswith("section")
+        text = f"{where(source, parent, True)}: {what} " + (f"[{key}]" if what.endswith("section")
                                                       else f"'{key}'")
     elif kind == "extra_forbidden":
         parent, key = loc[:-1], loc[-1]
         what = "unknown section" if not parent and isinstance(value, dict) else "unknown key"
         allowed = _allowed(model, parent)
-        text = (f"{where(source, parent)}: {what} "
+        text = (f"{where(source, parent, True)}: {what} "
                 + (f"[{key}]" if what.endswith("section") else f"'{key}'")
                 + (f" (allowed: {', '.join(allowed)})" if allowed else ""))
     else:
