@@ -14,7 +14,7 @@ OUT    ?= out
 APT_PACKAGES := clang libclang-rt-14-dev valgrind gcc-arm-none-eabi
 SCENARIOS := paper_line paper_circle paper_s_curve
 
-.PHONY: all setup system-packages verify generate check-generated build test lint \
+.PHONY: all setup system-packages verify generate check-generated schemas build test lint \
         size fuzz bench crosscheck simulate report clean
 
 all: setup verify generate build crosscheck simulate
@@ -54,6 +54,10 @@ generate: setup
 
 check-generated: setup
 	$(CLI) generate --check generated
+
+# The JSON Schemas of the configuration files (tests check they are current).
+schemas: setup
+	@for kind in gains scenario tune; do $(CLI) schema $$kind > schemas/$$kind.schema.json; done
 
 build: setup
 	$(MAKE) -s -C generated

@@ -402,6 +402,19 @@ def format_report(result: dict) -> str:
     for label, laws in update_law_text().items():
         for law in laws:
             lines.append(f"  [{label}] {law}")
+    rng = result.get("range")
+    if rng is not None:
+        env = rng["envelope"]
+        lines.append("")
+        lines.append(f"Range analysis of the step over the envelope (X, Y in {env['position']} m, "
+                     f"v_r in {env['reference_speed']} m/s, v in {env['v']} m/s, |omega| <= "
+                     f"{env['omega_max']} rad/s, |zhat_k| <= {env['zhat_max']}): worst |output|, "
+                     "headroom to the largest float / double (decades):")
+        for name, o in rng["outputs"].items():
+            h = o["headroom_decades"]
+            fmt = lambda x: "-" if x is None else f"{x:.1f}"  # noqa: E731
+            lines.append(f"  {name:18} {o['max_abs']:10.3g}   float {fmt(h['float']):>6}   "
+                         f"double {fmt(h['double']):>6}")
     design = [c for c in result["claims"] if c["origin"] == "design"]
     errata = [c for c in result["claims"] if c["origin"] == "paper" and not c["holds"]]
     lines.append("")

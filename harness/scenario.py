@@ -139,6 +139,10 @@ SLIP_KINDS = ("time", "position", "random")
 SlipTable = Annotated[TimeSlip | PositionSlip | RandomSlip, Field(discriminator="kind")]
 
 
+class _SlipOnly(StrictModel):
+    slip: SlipTable
+
+
 class Noise(StrictModel):
     xy_std: Number("std of the X, Y noise in m", ge=0, le=1e3) = 0.0
     gyro_std: Number("std of the gyro noise in rad/s", ge=0, le=1e3) = 0.0
@@ -238,12 +242,7 @@ class Scenario:
         return _assemble(self, run=run.model_dump())
 
     def with_slip(self, slip: dict) -> "Scenario":
-        from pydantic import TypeAdapter, ValidationError
-
-        try:
-            checked = TypeAdapter(SlipTable).validate_python(slip)
-        except ValidationError as exc:
-            raise ConfigError(f"{self.source}: [slip]: {exc.errors()[0]['msg']}") from None
+        checked = load_model(_SlipOnly, {"slip": slip}, self.source, tags=SLIP_KINDS).slip
         return _assemble(self, slip=_slip_dict(checked))
 
     def with_initial(self, **changes) -> "Scenario":
