@@ -16,7 +16,7 @@ import numpy as np
 from wmrslip.design.config import ConfigError
 
 from . import metrics
-from .cmd_crosscheck import crosscheck
+from .cmd_crosscheck import crosscheck, seconds
 from .cmd_crosscheck import markdown as crosscheck_markdown
 from .cmd_simulate import _fmt, comparison, comparison_markdown, timed_run
 from .plots import compare_figure, run_figure
@@ -31,7 +31,7 @@ CURVED = "circle_constant_slip"
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, default=Path("out/report"), help="output folder")
-    p.add_argument("--crosscheck-duration", type=float, default=None,
+    p.add_argument("--crosscheck-duration", type=seconds, default=None,
                    help="shorten the crosscheck's C-vs-Python runs (default: whole scenarios)")
     p.add_argument("--crosscheck", type=Path, default=None, metavar="FILE",
                    help="use the results `wmrslip crosscheck --save FILE` wrote instead of "

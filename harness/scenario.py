@@ -274,11 +274,32 @@ def _assemble(sc: Scenario, **parts) -> Scenario:
         if not g.a_min <= a <= g.a_max:
             raise ConfigError(f"{sc.source}: [initial].a_hat_{side}: {a} is outside the gains' "
                               f"[a_min, a_max] = [{g.a_min}, {g.a_max}]")
+    _check_envelope(sc.source, d["reference"], ini, g)
     try:
         _check_density(d["slip"], r["duration"])
     except ValueError as exc:
         raise ConfigError(f"{sc.source}: {exc}") from None
     return Scenario(**d)
+
+
+def _check_envelope(source: str, ref: dict, ini: dict, g: Gains) -> None:
+    """The run starts inside the gains' declared envelope (the range
+    analysis of the step covers only that): initial positions, v_r, and the
+    reference yaw rate inside the speed box."""
+    lo, hi = g.position
+    for sec, key, val in (("reference", "x0", ref["x0"]), ("reference", "y0", ref["y0"]),
+                          ("initial", "X", ini["X"]), ("initial", "Y", ini["Y"])):
+        if not lo <= val <= hi:
+            raise ConfigError(f"{source}: [{sec}].{key}: {val} is outside the gains' "
+                              f"[envelope].position [{lo}, {hi}]")
+    vlo, vhi = g.reference_speed
+    if not vlo <= ref["v_r"] <= vhi:
+        raise ConfigError(f"{source}: [reference].v_r: {ref['v_r']} is outside the gains' "
+                          f"[envelope].reference_speed [{vlo}, {vhi}]")
+    peak = abs(ref["omega_r"]) + ref["omega_amplitude"]
+    if peak > g.omega_max:
+        raise ConfigError(f"{source}: [reference].omega_r: |omega_r| + omega_amplitude = "
+                          f"{peak} exceeds the gains' [observer].omega_max {g.omega_max}")
 
 
 def validate_scenario(data: Any, source: str, base_dir: Path,
