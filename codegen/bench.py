@@ -29,18 +29,28 @@ import numpy as np
 
 from wmrslip.design.step import INPUTS, PARAMS, STATE, build_step
 
-from .build import BASE_FLAGS, GENERATED
+from .build import BASE_FLAGS, source_dir
 from .ctypes_api import load_plant_library, load_step_library, to_dict
 from .to_casadi import to_casadi
 
 HERE = Path(__file__).resolve().parent / "bench_c"
-API = ("wmr_params_default", "wmr_params_check", "wmr_init", "wmr_step", "wmr_heading", "wmr_e3")
-NAMES = ("wmr_double", "wmr_float", "casadi_paper_form", "casadi_same_form")
+API = ("wmr_params_default", "wmr_configure", "wmr_init", "wmr_step", "wmr_heading", "wmr_e3")
+BENCH_LAWS = ("fixed", "derived", "composite", "paper_printed")
+HEADLINE = "composite"  # the targets are quoted for this law, in double
 
 
-def casadi_functions() -> tuple[ca.Function, ca.Function]:
-    step = build_step()
-    sx = {s.name: ca.SX.sym(s.name) for s in (*INPUTS, *STATE, *PARAMS)}
+def names(laws=BENCH_LAWS) -> list[str]:
+    out = []
+    for law in laws:
+        out += [f"wmr_{law}_double", f"wmr_{law}_float", f"casadi_paper_form_{law}",
+                f"casadi_same_form_{law}"]
+    return out
+
+
+def casadi_functions(law: str) -> tuple[ca.Function, ca.Function]:
+    step = build_step(law)
+    params = step.params
+    sx = {s.name: ca.SX.sym(s.name) for s in (*step.inputs, *step.state, *params)}
     theta_ref = ca.SX.sym("theta_ref")
 
     def function(name, paper):
@@ -62,23 +72,24 @@ def casadi_functions() -> tuple[ca.Function, ca.Function]:
                 env[sym.name] = to_casadi(expr, env, cache)
         outs = ca.vertcat(*[to_casadi(e, env, cache) for _, e in step.outputs])
         nxt = ca.vertcat(*[to_casadi(e, env, cache) for _, e in step.next_state])
-        names = [s.name for s in INPUTS]
+        names = [s.name for s in step.inputs]
         if paper:
             names = [n for n in names if n not in ("cos_theta_ref", "sin_theta_ref")]
             names.insert(4, "theta_ref")
         ins = ca.vertcat(*[theta_ref if n == "theta_ref" else sx[n] for n in names])
-        return ca.Function(name, [ins, ca.vertcat(*[sx[s.name] for s in STATE]),
-                                  ca.vertcat(*[sx[s.name] for s in PARAMS])], [outs, nxt])
+        return ca.Function(name, [ins, ca.vertcat(*[sx[s.name] for s in step.state]),
+                                  ca.vertcat(*[sx[s.name] for s in params])], [outs, nxt])
 
-    return function("paper_form", True), function("same_form", False)
+    return function(f"paper_form_{law}", True), function(f"same_form_{law}", False)
 
 
 def sample_table() -> np.ndarray:
     """1024 rows (inputs, state before the step, params) of the paper's
-    straight line, every 5th sample from t = 0, via the compiled C."""
-    lib, plant = load_step_library("double"), load_plant_library()
+    straight line with the composite law, every 5th sample from t = 0."""
+    lib, plant = load_step_library(HEADLINE), load_plant_library()
     p = lib.params_default()
-    _, s = lib.init(p, -2.0, -2.0, 0.0)
+    _, config = lib.configure(p)
+    _, s = lib.init(config, -2.0, -2.0, 0.0)
     params = to_dict(p)
     x = {"X": -2.0, "Y": -2.0, "theta": math.pi / 4, "distance": 0.0}
     c = math.cos(math.pi / 4)
@@ -89,7 +100,7 @@ def sample_table() -> np.ndarray:
                   "cos_theta_ref": c, "sin_theta_ref": c, "v_ref": 0.5, "omega_ref": 0.0,
                   "omega_gyro": 0.0}
         state = to_dict(s)
-        status, out, nxt = lib.step_dicts(inputs, state, params)
+        status, out, nxt = lib.step_dicts(inputs, state, config)
         assert status >= 0
         if k % 5 == 0:
             rows.append([*(inputs[v.name] for v in INPUTS), *(state[v.name] for v in STATE),
@@ -101,12 +112,10 @@ def sample_table() -> np.ndarray:
     return np.asarray(rows, dtype=np.float64)
 
 
-def build(folder: Path, cc: str = "gcc", generated: Path = GENERATED) -> Path:
-    paper, same = casadi_functions()
-    cg = ca.CodeGenerator("casadi_step.c", {"with_header": True})
-    cg.add(paper)
-    cg.add(same)
-    cg.generate(str(folder) + "/")
+def build(folder: Path, laws=BENCH_LAWS, cc: str = "gcc",
+          sources: dict | None = None) -> Path:
+    """The benchmark executable; `sources` maps (law, real) to a folder with
+    wmr.h/wmr.c (default: the rendered build of the design)."""
     flags = [*BASE_FLAGS, "-D_POSIX_C_SOURCE=199309L"]
     objs = []
 
@@ -114,17 +123,37 @@ def build(folder: Path, cc: str = "gcc", generated: Path = GENERATED) -> Path:
         subprocess.run([cc, *extra, "-c", str(src), "-o", str(folder / out)], check=True)
         objs.append(str(folder / out))
 
-    for real in ("double", "float"):
-        rename = [f"-D{f}={f.replace('wmr_', f'wmr_{real}_')}" for f in API]
-        inc = [f"-I{generated / real}", f"-I{HERE}"]
-        compile_(generated / real / "wmr.c", f"wmr_{real}.o", [*flags, *rename, *inc])
-        compile_(HERE / "bench_step.c", f"bench_{real}.o",
-                 [*flags, *rename, *inc, f"-DBENCH_FN=bench_wmr_{real}"])
     # CasADi's output is not -Wextra -Werror clean (unused arguments): same
     # -std/-O2/-fPIC, its warnings not enforced.
     loose = ["-std=c99", "-O2", "-fPIC", "-D_POSIX_C_SOURCE=199309L"]
-    compile_(folder / "casadi_step.c", "casadi_step.o", loose)
-    compile_(HERE / "bench_casadi.c", "bench_casadi.o", [*loose, f"-I{folder}", f"-I{HERE}"])
+    entries = []
+    for law in laws:
+        paper, same = casadi_functions(law)
+        cg = ca.CodeGenerator(f"casadi_{law}.c", {"with_header": False})
+        cg.add(paper)
+        cg.add(same)
+        cg.generate(str(folder) + "/")
+        compile_(folder / f"casadi_{law}.c", f"casadi_{law}.o", loose)
+        compile_(HERE / "bench_casadi.c", f"bench_casadi_{law}.o",
+                 [*loose, f"-I{HERE}", f"-DLAW={law}"])
+        for real in ("double", "float"):
+            src = (sources or {}).get((law, real)) or source_dir(law, "plain", real)
+            tag = f"{law}_{real}"
+            rename = [f"-D{f}={f.replace('wmr_', f'wmr_{tag}_')}" for f in API]
+            rename += [f"-Dwmr_{h}=wmr_{tag}_{h}" for h in ("min", "max", "error")]
+            inc = [f"-I{src}", f"-I{HERE}"]
+            compile_(src / "wmr.c", f"wmr_{tag}.o", [*flags, *rename, *inc])
+            compile_(HERE / "bench_step.c", f"bench_{tag}.o",
+                     [*flags, *rename, *inc, f"-DBENCH_FN=bench_wmr_{tag}"])
+            entries.append((f"wmr_{tag}", f"bench_wmr_{tag}"))
+        entries += [(f"casadi_paper_form_{law}", f"bench_casadi_paper_{law}"),
+                    (f"casadi_same_form_{law}", f"bench_casadi_same_{law}")]
+    decls = "".join(f"double {fn}(const double *, long);\n" for _, fn in entries)
+    table = ",\n".join(f'    {{"{n}", {fn}}}' for n, fn in entries)
+    (folder / "bench_list.c").write_text(
+        f'#include "timing.h"\n{decls}const bench_entry BENCHES[] = {{\n{table}\n}};\n'
+        f"const size_t N_BENCH = sizeof BENCHES / sizeof BENCHES[0];\n")
+    compile_(folder / "bench_list.c", "bench_list.o", [*flags, f"-I{HERE}"])
     compile_(HERE / "bench_main.c", "bench_main.o", [*flags, f"-I{HERE}"])
     exe = folder / "bench"
     subprocess.run([cc, "-o", str(exe), *objs, "-lm"], check=True)
@@ -145,31 +174,37 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m wmrslip.codegen.bench", description=__doc__)
     ap.add_argument("--repeats", type=int, default=9)
     ap.add_argument("--steps", type=int, default=400_000)
-    ap.add_argument("--generated", type=Path, default=GENERATED,
-                    help="folder of generated C to time (default: generated/)")
+    ap.add_argument("--laws", nargs="+", default=list(BENCH_LAWS), choices=BENCH_LAWS)
     args = ap.parse_args(argv)
+    laws = args.laws if HEADLINE in args.laws else [HEADLINE, *args.laws]
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
-        exe = build(folder, generated=args.generated)
+        exe = build(folder, laws)
         table = folder / "table.bin"
         sample_table().tofile(table)
         out = subprocess.run([str(exe), str(table), str(args.repeats), str(args.steps)],
                              capture_output=True, text=True, check=True).stdout
-        times: dict[str, list[float]] = {n: [] for n in NAMES}
+        times: dict[str, list[float]] = {n: [] for n in names(laws)}
         for line in out.splitlines():
             name, ns = line.split()
             times[name].append(float(ns))
         med = {n: statistics.median(v) for n, v in times.items()}
-        for n in NAMES:
+        for n in names(laws):
             print(f"{n}_ns_per_step={med[n]:.2f}")
-        print(f"ratio_vs_casadi_paper_form={med['wmr_double'] / med['casadi_paper_form']:.3f}")
-        print(f"ratio_vs_casadi_same_form={med['wmr_double'] / med['casadi_same_form']:.3f}")
-        print(f"(float: ratio_vs_casadi_paper_form="
-              f"{med['wmr_float'] / med['casadi_paper_form']:.3f}; median of {args.repeats} "
-              f"x {args.steps} steps)")
+        for law in laws:
+            for real in ("double", "float"):
+                for form in ("paper_form", "same_form"):
+                    suffix = "" if (law, real) == (HEADLINE, "double") else f"_{law}_{real}"
+                    ratio = med[f"wmr_{law}_{real}"] / med[f"casadi_{form}_{law}"]
+                    print(f"ratio_vs_casadi_{form}{suffix}={ratio:.3f}")
+        print(f"(ratios without a suffix: {HEADLINE} law, double; median of {args.repeats} "
+              f"x {args.steps} steps, all in one process)")
         if shutil.which("valgrind"):
-            for n in NAMES:
-                print(f"{n}_instructions_per_step={callgrind_per_step(exe, table, n):.1f}")
+            for n in names(laws):
+                count = callgrind_per_step(exe, table, n)
+                print(f"{n}_instructions_per_step={count:.1f}")
+                if n == f"wmr_{HEADLINE}_double":
+                    print(f"instructions_per_step={count:.1f}")
         else:
             print("callgrind: skipped, valgrind is not installed")
     return 0

@@ -4,6 +4,7 @@ sources' contents, the headers they can see, the compiler and the flags
 newer build also uses. No chdir; the build writes to a temporary name and
 renames, so concurrent builds of the same key are safe."""
 
+import functools
 import hashlib
 import os
 import subprocess
@@ -22,6 +23,29 @@ BASE_FLAGS = ("-std=c99", "-O2", "-fPIC", *STRICT_WARNINGS)
 
 def variant_dir(real: str) -> Path:
     return GENERATED / real
+
+
+@functools.cache
+def source_dir(law: str, observer: str = "plain", real: str = "double",
+               cache: Path = CACHE) -> Path:
+    """Folder holding wmr.h and wmr.c of one build (update law, observer
+    variant, real type), rendered from the design with the paper's gains as
+    defaults into build/cache/src-<hash of the text>/ (written once)."""
+    from .render import render_variant
+
+    files = render_variant(law, observer, real)
+    h = hashlib.sha256()
+    for name, text in sorted(files.items()):
+        h.update(name.encode() + b"\0" + text.encode() + b"\0")
+    folder = cache / f"src-{h.hexdigest()[:32]}"
+    if not all((folder / n).is_file() for n in files):
+        folder.mkdir(parents=True, exist_ok=True)
+        for name, text in files.items():
+            fd, tmp = tempfile.mkstemp(dir=folder)
+            with os.fdopen(fd, "w") as fh:
+                fh.write(text)
+            os.replace(tmp, folder / name)
+    return folder
 
 
 def _compiler_id(cc: str) -> str:

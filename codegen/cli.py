@@ -5,6 +5,7 @@ import sys
 from pathlib import Path
 
 from wmrslip.design.config import PAPER_GAINS, load_gains
+from wmrslip.design.step import LAWS, OBSERVERS
 from wmrslip.design.verify import require_valid_gains
 
 from .render import differences, render_all, write
@@ -17,12 +18,23 @@ def add_arguments(parser) -> None:
                        help="exit 1 if DIR differs from what would be generated")
     parser.add_argument("--gains", type=Path, default=None,
                         help="gains TOML for wmr_params_default (default: the paper's)")
+    parser.add_argument("--law", choices=tuple(LAWS), default=None,
+                        help="the update law compiled in (default: the gains file's; "
+                        "paper_printed only when asked for by name)")
+    parser.add_argument("--observer", choices=tuple(OBSERVERS), default="plain",
+                        help="observer variant (default: plain)")
 
 
 def run(args) -> int:
     gains = load_gains(args.gains)
     require_valid_gains(gains, str(args.gains or PAPER_GAINS))
-    files = render_all(gains)
+    law = args.law or gains.law
+    if law == "paper_printed" and args.law is None:
+        print(f"{args.gains or PAPER_GAINS}: law 'paper_printed' (the paper's (20) as printed) "
+              "is for comparison only; pass --law paper_printed to generate it",
+              file=sys.stderr)
+        return 2
+    files = render_all(gains, law, args.observer)
     if args.check is not None:
         problems = differences(files, args.check)
         for line in problems:
@@ -33,6 +45,7 @@ def run(args) -> int:
             return 1
         print(f"{args.check}: {len(files)} files up to date")
         return 0
-    write(files, args.out)
-    print(f"wrote {len(files)} files to {args.out}")
+    removed = write(files, args.out)
+    print(f"wrote {len(files)} files ({law} law, {args.observer} observer) to {args.out}"
+          + (f"; removed {len(removed)} stale: {', '.join(removed)}" if removed else ""))
     return 0

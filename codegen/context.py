@@ -1,27 +1,52 @@
-"""The render context: the design's step as plain, sorted data for the
-templates (statements already printed as C, one list per block).
+"""The render context: one build of the step (update law, observer variant,
+real type) as plain, sorted data for the templates, statements already
+printed as C.
 
-Statements: the step's named assignments, then one per output and next-state
-expression that is not already a bare symbol. `sympy.cse` runs over all of
-them at once (temporaries `_tmp0, _tmp1, ...` in SymPy's canonical order, so
-the numbering is deterministic), and each temporary is emitted just before
-its first use, so the observer guard block computes only what the guard needs.
+The step arrives split (`design.split.configure`): the configuration
+fields and their expressions (printed into `wmr_configure`), the statements
+of the step proper in terms of them. Statements: the step's named
+assignments, then one per output and next-state expression that is not a
+bare symbol. `sympy.cse` runs over all of them at once (temporaries `_tmp0,
+_tmp1, ...` in SymPy's canonical order, so the numbering is deterministic),
+and each temporary is emitted just before its first use, so the observer
+guard block computes only what the guard needs.
 """
 
 import hashlib
 import json
 
 import sympy as sp
-
 from wmrslip.design.config import Gains
 from wmrslip.design.plant import build_plant
-from wmrslip.design.step import FLAG_OUTPUTS, LAWS, OMEGA_SOURCES, STATUS, build_step, param_conditions
+from wmrslip.design.split import configure, factored, finite_checks
+from wmrslip.design.step import OMEGA_SOURCES, STATUS, build_step
 
 from .printer import printer
 
-API_VERSION = (0, 1, 0)
+API_VERSION = (0, 2, 0)
 PREFIX = "wmr"
-STRUCT_POINTERS = {"inputs": "in", "state": "s", "params": "p"}
+REALS = ("double", "float")
+OBSERVER_DEFAULT = "plain"
+# Units of the user's parameters (header comments).
+UNITS = {"b": "m, wheel separation", "r": "m, wheel radius", "k1": "1/s, (10)",
+         "k2": "1/m^2, (10)", "k3": "1/s, (10)", "rho_L": "adaptation gain, (20)",
+         "rho_R": "adaptation gain, (20)", "gamma": "composite-law weight",
+         "L": "1/m, observer gain (23)", "a_min": "lower bound of a_hat (1: no slip)",
+         "a_max": "upper bound of a_hat", "wheel_limit": "rad/s, 0: none",
+         "Ts": "s, sample period", "epsilon": "threshold on |z_hat|, (30)",
+         "omega_source": "WMR_OMEGA_COMMANDED or WMR_OMEGA_GYRO"}
+INPUT_UNITS = {"X": "m, measured position", "Y": "m, measured position",
+               "x_ref": "m, reference position", "y_ref": "m, reference position",
+               "cos_theta_ref": "cos of the reference heading", "sin_theta_ref":
+               "sin of the reference heading", "v_ref": "m/s, reference speed",
+               "omega_ref": "rad/s, reference yaw rate", "omega_gyro": "rad/s, gyro reading"}
+OUTPUT_UNITS = {"omega_L": "rad/s, left wheel command", "omega_R": "rad/s, right wheel command",
+                "v": "m/s, applied body speed", "omega": "rad/s, applied yaw rate",
+                "e1": "m, (8) with the estimated heading", "e2": "m, (8)",
+                "sin_e3": "(8)", "cos_e3": "(8)", "cos_theta_hat": "(30)",
+                "sin_theta_hat": "(30)", "a_hat_L": "estimate used this sample",
+                "a_hat_R": "estimate used this sample",
+                "prediction_error": "rad/s, gyro minus the previous command's omega"}
 
 
 def sha256_text(text: str) -> str:
@@ -42,14 +67,6 @@ def _is_int_valued(expr, int_symbols=frozenset()) -> bool:
     return isinstance(expr, sp.Piecewise) and all(e.is_Integer for e, _ in expr.args)
 
 
-def _names(step) -> dict[str, str]:
-    names = {}
-    for group in ("inputs", "state", "params"):
-        for s in getattr(step, group):
-            names[s.name] = f"{STRUCT_POINTERS[group]}->{s.name}"
-    return names
-
-
 def _live(statements, roots):
     """Names of the statements the roots depend on (dead code would be an
     -Wunused-variable error under -Werror)."""
@@ -64,45 +81,31 @@ def _live(statements, roots):
     return live
 
 
-def _factored(expr, intermediates):
-    """Sums collected in the step's intermediates (e1, sin_e3, ...) and common
-    factors pulled out (rho_k of the update laws, a_k/r of the wheel map
-    (15)); kept only when it has fewer operations. Piecewise: per branch."""
-    if isinstance(expr, sp.Piecewise):
-        return sp.Piecewise(*[(_factored(e, intermediates), c) for e, c in expr.args])
-    if not isinstance(expr, sp.Add):
-        return expr
-    expanded = sp.expand(expr)
-    syms = sorted(expanded.free_symbols & intermediates, key=lambda v: (-expanded.count(v), v.name))
-    out = sp.factor_terms(sp.collect(expanded, syms))
-    return out if sp.count_ops(out) < sp.count_ops(expr) else expr
+def lower(statements, guard_count, outputs, next_state, extra=(), guard_roots=()):
+    """Straight-line statements after CSE, split at the guard.
 
+    Returns (guard_statements, body_statements, outputs, next_state, extra),
+    each statement as (symbol, expr); outputs / next_state as (field,
+    symbol) pairs, `extra` as symbols (values to check), every expression
+    that is not a bare symbol bound to a statement (identical ones share)."""
+    stmts = list(statements)
+    guard_names = {s.name for s, _ in stmts[:guard_count]}
+    bound: dict = {}
 
-def lower(step):
-    """Straight-line statements of `step` after CSE, split at the guard.
+    def bind(prefix, name, expr):
+        expr = sp.sympify(expr)
+        if isinstance(expr, sp.Symbol) or expr.is_Number:
+            return expr
+        if expr not in bound:
+            sym = sp.Symbol(f"{prefix}_{name}", real=True)
+            stmts.append((sym, expr))
+            bound[expr] = sym
+        return bound[expr]
 
-    Returns (guard_statements, body_statements, outputs, next_state), each
-    statement as (symbol, expr); outputs / next_state as (field, symbol or
-    expr) pairs where the value is a symbol bound by a statement or a
-    declared input/state/parameter."""
-    intermediates = {s for s, _ in step.assignments}
-    stmts = [(s, _factored(e, intermediates)) for s, e in step.assignments]
-    guard_names = {s.name for s, _ in stmts[:step.guard_count]}
-
-    def bind(prefix, pairs):
-        out = []
-        for name, expr in pairs:
-            expr = sp.sympify(expr)
-            if not isinstance(expr, sp.Symbol):
-                sym = sp.Symbol(f"{prefix}_{name}", real=True)
-                stmts.append((sym, expr))
-                expr = sym
-            out.append((name, expr))
-        return out
-
-    outputs = bind("out", step.outputs)
-    next_state = bind("next", step.next_state)
-    roots = [e for _, e in outputs + next_state] + ([step.guard] if step.guard else [])
+    outputs = [(n, bind("out", n, e)) for n, e in outputs]
+    next_state = [(n, bind("next", n, e)) for n, e in next_state]
+    extra = [bind("check", str(i), e) for i, e in enumerate(extra)]
+    roots = [e for _, e in outputs + next_state] + extra + list(guard_roots)
     live = _live(stmts, roots)
     stmts = [(s, e) for s, e in stmts if s.name in live]
 
@@ -123,7 +126,17 @@ def lower(step):
         into = guard if sym.name in guard_names else body
         emit(expr, into)
         into.append((sym, expr))
-    return guard, body, outputs, next_state
+    return guard, body, outputs, next_state, extra
+
+
+def _int_text(pr, e) -> str:
+    """A 0/1 int32_t value: a flag Piecewise((1, cond), (0, True)) or a condition."""
+    if isinstance(e, sp.Piecewise):
+        (one, cond), (zero, _) = e.args
+        if (one, zero) != (1, 0):
+            raise ValueError(f"not a 0/1 flag: {e}")
+        e = cond
+    return f"(({pr.doprint(e)}) ? 1 : 0)"
 
 
 def _statement_data(pr, stmts, real_c):
@@ -133,14 +146,16 @@ def _statement_data(pr, stmts, real_c):
         if is_int:
             ints.add(s)
         out.append({"name": s.name, "type": "int32_t" if is_int else real_c,
-                    "expr": pr.doprint(e)})
+                    "expr": _int_text(pr, e) if is_int else pr.doprint(e)})
     return out
 
 
-def finite_residue(values: list[str]) -> str:
+def finite_residue(values: list[str], zero: str) -> str:
     """C expression that is 0 when every value is finite and NaN otherwise:
     x - x per value, summed as a balanced tree (short dependency chain)."""
     terms = [f"({v} - {v})" for v in values]
+    if not terms:
+        return zero
     while len(terms) > 1:
         terms = [f"({a} + {b})" if b else a
                  for a, b in zip(terms[::2], [*terms[1::2], None], strict=False)]
@@ -151,71 +166,101 @@ def total_ops(stmts) -> int:
     return int(sum(sp.count_ops(e) for _, e in stmts))
 
 
-def _exact_literal(pr, x: float) -> str:
+def _exact_literal(real_c: str, x: float) -> str:
     """Shortest round-trip decimal of a double, with the printer's suffix."""
     text = repr(float(x))
     if "e" not in text and "." not in text:
         text += ".0"
-    return text + ("F" if pr.real_type == "float" else "")
+    return text + ("F" if real_c == "float" else "")
 
 
-def step_context(real_c: str, gains: Gains) -> dict:
-    step = build_step()
-    names = _names(step)
+def _flag_macro(name: str) -> str:
+    return {"limit_active": "WMR_FLAG_LIMITED", "projection_active": "WMR_FLAG_PROJECTED"}[name]
+
+
+def step_context(law: str, observer: str, real_c: str, gains: Gains) -> dict:
+    """Everything one (law, observer, real) build's wmr.h and wmr.c need."""
+    step = build_step(law, observer)
+    c = configure(step)
+    cfg_syms = {f.symbol.name for f in c.config}
+    names = {s.name: f"in->{s.name}" for s in step.inputs}
+    names.update({s.name: f"s->{s.name}" for s in step.state})
+    names.update({n: f"c->{n}" for n in cfg_syms})
     pr = printer(real_c, names)
-    guard, body, outputs, next_state = lower(step)
-    known = set(names)
-    flags = [n for n in FLAG_OUTPUTS]
-    eps = next(s for s in step.params if s.name == "epsilon")
+    zero = _exact_literal(real_c, 0.0)
+    _, minimal = finite_checks(c)
+    guard, body, outputs, next_state, checks = lower(
+        c.statements, c.guard_count, c.outputs, c.next_state, extra=minimal,
+        guard_roots=list(c.guard_ok.free_symbols))
+    flags = set(step.flags)
+    value = pr.doprint
 
-    def value(v):
-        return pr.doprint(v)
-
-    # Every result the reference evaluation checks (each once), and |z_hat|^2:
-    # its overflow (Python raises OverflowError on z**2) would otherwise
-    # give a finite, wrong heading (0, 0).
-    finite = list(dict.fromkeys([value(step.guard)] + [
-        value(v) for n, v in outputs + next_state if n not in flags and v.name not in known]))
-    defaults = [{"name": n, "value": str(v) if isinstance(v, int) else _exact_literal(pr, v)}
+    # wmr_configure: parameter conditions, then the constants in order.
+    ppr = printer(real_c, {**{s.name: f"p->{s.name}" for s in step.params},
+                           **{f.symbol.name: f"t.{f.symbol.name}" for f in c.config
+                              if f.symbol not in step.params}})
+    param_index = {s: i for i, s in enumerate(step.params, start=1)}
+    checks_p = []
+    for s, cond in step.conditions:
+        text = ppr.doprint(cond)
+        checks_p.append({"macro": f"WMR_PARAM_{s.name.upper()}", "cond": text})
+    fields = []
+    for f in c.config:
+        if f.symbol in step.params:
+            expr = f"p->{f.symbol.name}"
+        elif f.is_int:
+            expr = _int_text(ppr, f.expr)
+        else:
+            expr = ppr.doprint(f.expr)
+        fields.append({"name": f.symbol.name, "type": "int32_t" if f.is_int else "wmr_real",
+                       "expr": expr, "derived": f.symbol not in step.params,
+                       "check": not f.is_int and f.symbol not in step.params,
+                       "comment": str(f.expr) if f.symbol not in step.params
+                       else UNITS.get(f.symbol.name, ""),
+                       "blame": f"WMR_PARAM_{f.blame.name.upper()}",
+                       "blame_index": param_index[f.blame]})
+    ipr = printer(real_c, {**{n: f"c->{n}" for n in cfg_syms},
+                           **{a.name: a.name for a in step.init_args}})
+    defaults = [{"name": n, "value": str(v) if isinstance(v, int) else _exact_literal(real_c, v)}
                 for n, v in gains.step_params().items()]
-
-    # wmr_init: solve the observer estimate (23) z_hat = (cos g, sin g) at
-    # (X0, Y0) for (alpha, beta); estimates start at the no-slip value a = 1.
-    S = {x.name: x for x in step.inputs + step.state + step.params}
-    X0, Y0, g = sp.symbols("X0 Y0 heading_guess", real=True)
-    zhat = dict((sym.name, e) for sym, e in step.assignments[:2])
-    at0 = {S["X"]: X0, S["Y"]: Y0}
-    alpha0 = sp.solve(sp.Eq(zhat["z3_hat"].xreplace(at0), sp.cos(g)), S["alpha"])[0]
-    beta0 = sp.solve(sp.Eq(zhat["z4_hat"].xreplace(at0), sp.sin(g)), S["beta"])[0]
-    a0 = sp.Min(sp.Max(sp.Integer(1), S["a_min"]), S["a_max"])
-    init = {"a_hat_L": a0, "a_hat_R": a0, "alpha": alpha0, "beta": beta0,
-            "v_prev": sp.Integer(0), "omega_prev": sp.Integer(0)}
-    assert tuple(init) == tuple(s.name for s in step.state)
-    zero = _exact_literal(pr, 0.0)
-
+    real_outputs = [n for n, _ in step.outputs if n not in flags]
     return {
         "real": real_c,
         "real_max": {"double": "DBL_MAX", "float": "FLT_MAX"}[real_c],
         "zero": zero,
-        "guard": _statement_data(pr, guard, real_c),
-        "guard_check": pr.doprint(sp.GreaterThan(step.guard, eps * eps)),
-        "body": _statement_data(pr, body, real_c),
+        "law": law,
+        "observer": observer,
+        "guard": _statement_data(pr, guard, "wmr_real"),
+        "guard_check": value(c.guard_ok),
+        "body": _statement_data(pr, body, "wmr_real"),
         "ops": total_ops(guard + body),
         "outputs": [{"name": n, "value": value(v)} for n, v in outputs if n not in flags],
-        "flags": [{"name": value(v), "macro": f"WMR_FLAG_{n.removesuffix('_active').upper()}"
-                   .replace("PROJECTION", "PROJECTED").replace("LIMIT", "LIMITED")}
-                  for n, v in outputs if n in flags],
+        "flags": [{"name": value(v), "macro": _flag_macro(n)} for n, v in outputs
+                  if n in flags and not (isinstance(v, sp.Number) and v == 0)],
         "next_state": [{"name": n, "value": value(v)} for n, v in next_state],
-        "output_residue": finite_residue(finite),
-        "input_residue": finite_residue([names[s.name] for s in step.inputs]),
-        "state_residue": finite_residue([names[s.name] for s in step.state]),
-        "param_checks": [{"macro": f"WMR_PARAM_{s.name.upper()}", "cond": pr.doprint(c)}
-                         for s, c in param_conditions()],
+        "output_residue": finite_residue([value(v) for v in checks], zero),
+        "input_residue": finite_residue([names[s.name] for s in step.inputs], zero),
+        "state_residue": finite_residue([names[s.name] for s in step.state], zero),
+        "init_residue": finite_residue([a.name for a in step.init_args], zero),
+        "init_result_residue": finite_residue([f"next_{n}" for n, _ in c.init], zero),
+        "param_checks": checks_p,
         "param_defaults": defaults,
-        "init": [{"name": n, "value": pr.doprint(e)} for n, e in init.items()],
-        "heading": pr.doprint(sp.atan2(sp.Symbol("out->sin_theta_hat"),
-                                       sp.Symbol("out->cos_theta_hat"))),
-        "e3": pr.doprint(sp.atan2(sp.Symbol("out->sin_e3"), sp.Symbol("out->cos_e3"))),
+        "config": fields,
+        "config_checks": [f for f in fields if f["check"]],
+        "init_args": [a.name for a in step.init_args],
+        "init": [{"name": n, "value": ipr.doprint(e)} for n, e in c.init],
+        "heading": value(sp.atan2(sp.Symbol("out->sin_theta_hat"),
+                                  sp.Symbol("out->cos_theta_hat"))),
+        "e3": value(sp.atan2(sp.Symbol("out->sin_e3"), sp.Symbol("out->cos_e3"))),
+        "inputs": [{"name": s.name, "unit": INPUT_UNITS.get(s.name, "")} for s in step.inputs],
+        "state": [s.name for s in step.state],
+        "real_params": [{"name": s.name, "unit": UNITS.get(s.name, "")} for s in step.params
+                        if not s.is_integer],
+        "int_params": [{"name": s.name, "unit": UNITS.get(s.name, "")} for s in step.params
+                       if s.is_integer],
+        "param_macros": [{"macro": f"WMR_PARAM_{s.name.upper()}", "index": i}
+                         for i, s in enumerate(step.params, start=1)],
+        "real_outputs": [{"name": n, "unit": OUTPUT_UNITS.get(n, "")} for n in real_outputs],
     }
 
 
@@ -226,7 +271,9 @@ def plant_context() -> dict:
         for s in getattr(plant, group):
             names[s.name] = f"{ptr}->{s.name}"
     pr = printer("double", names)
-    guard, body, outputs, next_state = lower(plant)
+    inter = {s for s, _ in plant.assignments}
+    stmts_in = [(s, factored(e, inter)) for s, e in plant.assignments]
+    guard, body, outputs, next_state, _ = lower(stmts_in, 0, plant.outputs, plant.next_state)
     stmts = guard + body
     return {
         "body": _statement_data(pr, stmts, "double"),
@@ -239,13 +286,13 @@ def plant_context() -> dict:
     }
 
 
-def design_hash() -> str:
-    """Hash of the design's expressions (step and plant, in order)."""
+def design_hash(law: str, observer: str = OBSERVER_DEFAULT) -> str:
+    """Hash of the design's expressions (this build's step, and the plant)."""
     parts = []
-    for st in (build_step(), build_plant()):
+    for st in (build_step(law, observer), build_plant()):
         parts.append(sp.srepr((st.inputs, st.state, st.params, st.assignments, st.guard_count,
-                               st.guard, st.outputs, st.next_state)))
-    parts.append(sp.srepr(param_conditions()))
+                               st.guard, st.outputs, st.next_state, st.guard_ok, st.init,
+                               st.conditions)))
     return sha256_text("\n".join(parts))
 
 
@@ -253,26 +300,18 @@ def gains_hash(gains: Gains) -> str:
     return sha256_text(canonical_json(gains.as_dict()))
 
 
-def render_context(gains: Gains) -> dict:
-    step = build_step()
-    flag_names = set(FLAG_OUTPUTS)
-    real_outputs = [n for n in (n for n, _ in step.outputs) if n not in flag_names]
+def render_context(gains: Gains, law: str, observer: str = OBSERVER_DEFAULT,
+                   reals=REALS) -> dict:
     return {
         "prefix": PREFIX,
         "version": list(API_VERSION),
-        "design_hash": design_hash(),
+        "law": law,
+        "observer": observer,
+        "design_hash": design_hash(law, observer),
         "gains_hash": gains_hash(gains),
-        "inputs": [s.name for s in step.inputs],
-        "state": [s.name for s in step.state],
-        "real_params": [s.name for s in step.params if not s.is_integer],
-        "int_params": [s.name for s in step.params if s.is_integer],
-        "param_macros": [{"macro": f"WMR_PARAM_{s.name.upper()}", "index": i}
-                         for i, s in enumerate(step.params, start=1)],
-        "real_outputs": real_outputs,
         "status": [{"macro": f"WMR_{k}", "value": v} for k, v in STATUS.items()],
-        "laws": [{"macro": f"WMR_LAW_{k.upper()}", "value": v} for k, v in LAWS.items()],
         "omega_sources": [{"macro": f"WMR_OMEGA_{k.upper()}", "value": v}
                           for k, v in OMEGA_SOURCES.items()],
-        "variants": {real: step_context(real, gains) for real in ("double", "float")},
+        "variants": {real: step_context(law, observer, real, gains) for real in reals},
         "plant": plant_context(),
     }

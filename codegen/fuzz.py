@@ -1,6 +1,7 @@
-"""`make fuzz`: a bounded libFuzzer run of the generated wmr_step (double and
-float) under AddressSanitizer + UndefinedBehaviorSanitizer (any UB aborts).
-The target, codegen/fuzz_target.c, states the contract it checks."""
+"""`make fuzz`: a bounded libFuzzer run of wmr_configure + wmr_step, each
+update law in double and float, under AddressSanitizer +
+UndefinedBehaviorSanitizer (any UB aborts). The target,
+codegen/fuzz_target.c, states the contract it checks."""
 
 import argparse
 import re
@@ -9,27 +10,32 @@ import subprocess
 import sys
 from pathlib import Path
 
-from .build import CACHE, GENERATED, cache_key
+from wmrslip.design.step import LAWS
+
+from .build import CACHE, cache_key, source_dir
 
 TARGET = Path(__file__).resolve().parent / "fuzz_target.c"
 FLAGS = ("-std=c99", "-g", "-O1", "-fsanitize=fuzzer,address,undefined",
          "-fno-sanitize-recover=all", "-fsanitize=float-cast-overflow")
 
 
-def build(real: str, cc: str = "clang", generated: Path = GENERATED) -> Path:
-    sources = [TARGET, generated / real / "wmr.c"]
-    key = cache_key(sources, [generated / real], cc, FLAGS)
-    exe = CACHE / key / f"wmr_fuzz_{real}"
+def build(law: str, real: str, cc: str = "clang", src: Path | None = None) -> Path:
+    """The fuzzer of one build (`src`: a folder with wmr.h/wmr.c instead)."""
+    src = src if src is not None else source_dir(law, "plain", real)
+    sources = [TARGET, src / "wmr.c"]
+    key = cache_key(sources, [src], cc, FLAGS)
+    exe = CACHE / key / f"wmr_fuzz_{law}_{real}"
     if not exe.is_file():
         exe.parent.mkdir(parents=True, exist_ok=True)
-        subprocess.run([cc, *FLAGS, f"-I{generated / real}", "-o", str(exe),
-                        *map(str, sources), "-lm"], check=True)
+        subprocess.run([cc, *FLAGS, f"-I{src}", "-o", str(exe), *map(str, sources), "-lm"],
+                       check=True)
     return exe
 
 
-def run(real: str, runs: int, max_time: int, seed: int = 1, generated: Path = GENERATED) -> int:
+def run(law: str, real: str, runs: int, max_time: int, seed: int = 1,
+        src: Path | None = None) -> int:
     """Executions run; raises CalledProcessError on a crash or contract failure."""
-    exe = build(real, generated=generated)
+    exe = build(law, real, src=src)
     artifacts = CACHE / "fuzz-artifacts"  # crash inputs land here, not in the cwd
     artifacts.mkdir(parents=True, exist_ok=True)
     cmd = [str(exe), f"-runs={runs}", f"-max_total_time={max_time}", f"-seed={seed}",
@@ -44,20 +50,22 @@ def run(real: str, runs: int, max_time: int, seed: int = 1, generated: Path = GE
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m wmrslip.codegen.fuzz", description=__doc__)
-    ap.add_argument("--runs", type=int, default=2_000_000)
-    ap.add_argument("--max-time", type=int, default=60, help="seconds per variant")
+    ap.add_argument("--runs", type=int, default=1_000_000)
+    ap.add_argument("--max-time", type=int, default=30, help="seconds per build")
     ap.add_argument("--real", choices=("double", "float"), action="append")
+    ap.add_argument("--law", choices=tuple(LAWS), action="append")
     args = ap.parse_args(argv)
     if shutil.which("clang") is None:
         print("fuzz: skipped, clang (with libFuzzer) is not installed")
         return 0
-    for real in args.real or ["double", "float"]:
-        try:
-            n = run(real, args.runs, args.max_time)
-        except subprocess.CalledProcessError:
-            print(f"fuzz {real}: FAILED (see the sanitizer report above)")
-            return 1
-        print(f"fuzz {real}: executions={n} crashes=0 (ASan+UBSan, contract checks)")
+    for law in args.law or list(LAWS):
+        for real in args.real or ["double", "float"]:
+            try:
+                n = run(law, real, args.runs, args.max_time)
+            except subprocess.CalledProcessError:
+                print(f"fuzz {law} {real}: FAILED (see the sanitizer report above)")
+                return 1
+            print(f"fuzz {law} {real}: executions={n} crashes=0 (ASan+UBSan, contract checks)")
     return 0
 
 

@@ -1,11 +1,17 @@
 /*
- * libFuzzer target for the generated wmr_step (double or float, chosen by
- * the include path). The first byte picks how the rest becomes structs:
- *   even: raw bytes (any bit pattern: NaN, inf, denormals, invalid ints);
- *   odd:  folded into the valid region (|x|, law mod 4, ...) so the fuzzer
- *         also reaches the arithmetic, not only the parameter check.
- * Aborts when the contract breaks: on error the state must be bit-identical
- * and the outputs zero; on success every output and next state is finite.
+ * libFuzzer target for one build of the generated step (double or float,
+ * chosen by the include path): wmr_configure on fuzzed parameters, then
+ * wmr_step on fuzzed inputs and state. The first byte picks how the rest
+ * becomes structs:
+ *   bit 0: parameters folded into the valid region (finite, positive,
+ *          omega_source mod 2, a_min <= a_max) so the fuzzer reaches the step;
+ *   bit 1: inputs and state folded into finite values in [-10, 10);
+ *   otherwise raw bytes (any bit pattern: NaN, inf, denormals, invalid ints).
+ * Aborts when the contract breaks: a rejected configuration leaves *c
+ * bit-identical; on a step error the state must be bit-identical and the
+ * outputs zero; on success every output and next state is finite, and so
+ * were the inputs and the state (the step checks them only on its cold
+ * path: a non-finite one must still be reported).
  */
 #include <math.h>
 #include <stddef.h>
@@ -15,22 +21,38 @@
 
 #include "wmr.h"
 
-static void fold(wmr_params *p, wmr_inputs *in, wmr_state *s)
+/* A finite value in [lo, lo + span): finite x folded, anything else lo. */
+static wmr_real into(wmr_real x, double lo, double span)
+{
+    const double a = fabs((double)x);
+    return (wmr_real)(isfinite(a) ? lo + fmod(a, span) : lo);
+}
+
+static void fold_params(wmr_params *p)
 {
     wmr_real *r = (wmr_real *)p;
     size_t i;
-    for (i = 0; i < (size_t)(WMR_N_PARAMS - 2); ++i) {
-        r[i] = (wmr_real)fabs((double)r[i]);
+    for (i = 0; i < (size_t)(WMR_N_PARAMS - 1); ++i) {
+        r[i] = into(r[i], 1e-3, 100.0);
     }
-    p->law = (int32_t)((uint32_t)p->law % 4u);
     p->omega_source = (int32_t)((uint32_t)p->omega_source % 2u);
     if (p->a_max < p->a_min) {
         wmr_real t = p->a_max;
         p->a_max = p->a_min;
         p->a_min = t;
     }
-    (void)in;
-    (void)s;
+}
+
+static void fold_signals(wmr_inputs *in, wmr_state *s)
+{
+    wmr_real *a = (wmr_real *)in, *b = (wmr_real *)s;
+    size_t i;
+    for (i = 0; i < (size_t)WMR_N_INPUTS; ++i) {
+        a[i] = into(a[i], -10.0, 20.0);
+    }
+    for (i = 0; i < (size_t)WMR_N_STATE; ++i) {
+        b[i] = into(b[i], -10.0, 20.0);
+    }
 }
 
 static int all_finite(const wmr_real *x, size_t n)
@@ -47,22 +69,33 @@ static int all_finite(const wmr_real *x, size_t n)
 int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
 {
     wmr_params p;
+    wmr_config c, c_before;
     wmr_inputs in;
     wmr_state s, before;
     wmr_outputs out;
-    int32_t status, check;
+    int32_t status;
     if (size < 1 + sizeof p + sizeof in + sizeof s) {
         return 0;
     }
     memcpy(&p, data + 1, sizeof p);
     memcpy(&in, data + 1 + sizeof p, sizeof in);
     memcpy(&s, data + 1 + sizeof p + sizeof in, sizeof s);
-    if (data[0] & 1u) {
-        fold(&p, &in, &s);
+    if ((data[0] & 1u) != 0u) {
+        fold_params(&p);
+    }
+    if ((data[0] & 2u) != 0u) {
+        fold_signals(&in, &s); /* then only overflow or the guard can fail */
     }
     before = s;
-    check = wmr_params_check(&p);
-    status = wmr_step(&p, &in, &s, &out);
+    memset(&c, 0xA5, sizeof c);
+    c_before = c;
+    if (wmr_configure(&p, &c) != WMR_OK) {
+        if (memcmp(&c, &c_before, sizeof c) != 0) {
+            abort(); /* config changed on a rejected configuration */
+        }
+        return 0;
+    }
+    status = wmr_step(&c, &in, &s, &out);
     if (status != out.status) {
         abort();
     }
@@ -77,23 +110,28 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
                 abort();
             }
         }
-        if (check != 0 && status != WMR_ERR_PARAMS) {
-            abort();
-        }
     } else {
-        /* success implies valid params and finite in/out/state */
-        if (check != 0 || !all_finite(&in.X, (size_t)WMR_N_INPUTS)) {
-            abort();
+        /* success implies finite inputs and state, and finite results */
+        if (!all_finite(&in.X, (size_t)WMR_N_INPUTS) ||
+            !all_finite(&before.a_hat_L, (size_t)WMR_N_STATE)) {
+            abort(); /* a non-finite input or state was not reported */
         }
         if (!all_finite(&out.omega_L, (size_t)WMR_N_OUTPUTS) ||
             !all_finite(&s.a_hat_L, (size_t)WMR_N_STATE)) {
             abort(); /* non-finite output for finite, valid arguments */
         }
     }
-    if (check == 0 && all_finite(&in.X, (size_t)WMR_N_INPUTS) &&
+    if (all_finite(&in.X, (size_t)WMR_N_INPUTS) &&
         all_finite(&before.a_hat_L, (size_t)WMR_N_STATE) &&
-        (status == WMR_ERR_PARAMS || status == WMR_ERR_INPUT || status == WMR_ERR_STATE)) {
-        abort();
+        (status == WMR_ERR_INPUT || status == WMR_ERR_STATE)) {
+        abort(); /* an input or state error for finite inputs and state */
+    }
+    if (!all_finite(&in.X, (size_t)WMR_N_INPUTS) && status != WMR_ERR_INPUT) {
+        abort(); /* a non-finite input must be reported as such */
+    }
+    if (all_finite(&in.X, (size_t)WMR_N_INPUTS) &&
+        !all_finite(&before.a_hat_L, (size_t)WMR_N_STATE) && status != WMR_ERR_STATE) {
+        abort(); /* a non-finite state must be reported as such */
     }
     return 0;
 }

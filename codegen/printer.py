@@ -6,10 +6,14 @@ clean with -Wdouble-promotion. Beyond SymPy's printer:
 - symbols print through a name map (`p->k1`, `in->X`, `s->alpha`), so no
   local can shadow a libm name such as `gamma`;
 - small integer powers are products, x**-1/2 is 1/sqrt(x) (no `pow` call);
-- Min/Max are ternaries with Python's `min`/`max` argument semantics (the
-  reference evaluation lambdifies to them), so C and Python agree bit for
-  bit even on NaN, and no libm call is made;
-- Piecewise is a one-line ternary chain: only the selected branch runs.
+- Min/Max call the static inline helpers wmr_min/wmr_max of wmr.c, which
+  have Python's `min`/`max` argument semantics (the reference evaluation
+  lambdifies to them), so C and Python agree bit for bit even on NaN, and
+  no libm call is made;
+- Piecewise is a ternary: only the selected branch runs;
+- integers print as real literals (`2.0`, `0.0F`: no mixed essential types,
+  MISRA C:2012 rule 10.4) except in integer context (`int_mode`); a
+  boolean symbol (a 0/1 int32_t field) prints as `(x != 0)`.
 """
 
 import sympy as sp
@@ -26,8 +30,20 @@ class StepPrinter(C99CodePrinter):
         self.real_type = real_type
         self.names = dict(names or {})
 
+    int_mode = False
+
     def _print_Symbol(self, expr):
-        return self.names.get(expr.name, expr.name)
+        name = self.names.get(expr.name, expr.name)
+        if expr.is_real is None and expr.is_integer is None:  # a 0/1 flag
+            return f"({name} != 0)"
+        return name
+
+    def _print_Integer(self, expr):
+        if self.int_mode:
+            return str(int(expr))
+        return self._print(sp.Float(int(expr)))
+
+    _print_Zero = _print_One = _print_NegativeOne = _print_Integer
 
     def _print_Pow(self, expr):
         base, exp = expr.base, expr.exp
@@ -45,19 +61,18 @@ class StepPrinter(C99CodePrinter):
     def _print_Function_name(self, name):
         return name + ("f" if self.real_type == "float" else "")
 
-    def _minmax(self, args, op):
-        # Python's min(a, b) keeps a unless b < a; max keeps a unless b > a.
+    def _minmax(self, args, fn):
+        # wmr_min(a, b) keeps a unless b < a, as Python's min (left to right).
         acc = self._print(args[0])
         for arg in args[1:]:
-            b = self._print(arg)
-            acc = f"(({b}) {op} ({acc}) ? ({b}) : ({acc}))"
+            acc = f"{fn}({acc}, {self._print(arg)})"
         return acc
 
     def _print_Min(self, expr):
-        return self._minmax(expr.args, "<")
+        return self._minmax(expr.args, "wmr_min")
 
     def _print_Max(self, expr):
-        return self._minmax(expr.args, ">")
+        return self._minmax(expr.args, "wmr_max")
 
     def _logic(self, args, op):
         # Every operand parenthesised: no precedence puzzles, no -Wparentheses.
@@ -79,6 +94,21 @@ class StepPrinter(C99CodePrinter):
         for e, c in reversed(expr.args[:-1]):
             out = f"(({self._print(c)}) ? ({self._print(e)}) : ({out}))"
         return out
+
+    def _print_Relational(self, expr):
+        # integer operands (a selector) compare with integer literals
+        if any(a.is_Symbol and a.is_integer for a in expr.args):
+            lhs, rhs = self.int_expr(expr.lhs), self.int_expr(expr.rhs)
+            return f"{lhs} {expr.rel_op} {rhs}"
+        return super()._print_Relational(expr)
+
+    def int_expr(self, expr) -> str:
+        """`expr` printed with integers as integers (int32_t context)."""
+        self.int_mode = True
+        try:
+            return self._print(expr)
+        finally:
+            self.int_mode = False
 
 
 def printer(real_type: str, names: dict[str, str] | None = None) -> StepPrinter:

@@ -5,11 +5,10 @@ import difflib
 from pathlib import Path
 
 import jinja2
-
-from wmrslip.design.config import Gains
+from wmrslip.design.config import Gains, load_gains
 
 from .build import STRICT_WARNINGS
-from .context import canonical_json, render_context, sha256_text
+from .context import OBSERVER_DEFAULT, canonical_json, render_context, sha256_text
 
 TEMPLATES = Path(__file__).resolve().parent / "templates"
 
@@ -28,7 +27,7 @@ FILES = (
 )
 
 # The paper's straight-line case (Section VI) for the example main.c.
-EXAMPLE = {"v_r": "0.5", "X0": "-2.0", "Y0": "-2.0", "heading_guess": "0.0",
+EXAMPLE = {"v_r": "0.5", "omega_r": "0.0", "X0": "-2.0", "Y0": "-2.0", "heading_guess": "0.0",
            "a_L": "1.5", "a_R": "2.0", "duration": "20.0", "print_every": "100"}
 
 
@@ -39,9 +38,24 @@ def environment() -> jinja2.Environment:
                               autoescape=False)
 
 
-def render_all(gains: Gains) -> dict[str, str]:
-    """{relative path: text} of every generated file, manifest.json included."""
-    ctx = render_context(gains)
+def render_variant(law: str, observer: str, real: str, gains: Gains | None = None) -> dict:
+    """{"wmr.h": text, "wmr.c": text} of one build (the build cache's input)."""
+    gains = gains if gains is not None else load_gains()
+    ctx = render_context(gains, law, observer, reals=(real,))
+    env = environment()
+    out = {}
+    for template, path, variant in FILES:
+        if variant == real:
+            data = dict(ctx, template=template, **ctx["variants"][real])
+            out[path.split("/")[-1]] = env.get_template(template).render(data)
+    return out
+
+
+def render_all(gains: Gains, law: str | None = None,
+               observer: str = OBSERVER_DEFAULT) -> dict[str, str]:
+    """{relative path: text} of every generated file, manifest.json included;
+    the law defaults to the gains file's."""
+    ctx = render_context(gains, law or gains.law, observer)
     ctx["example"] = EXAMPLE
     ctx["warning_flags"] = " ".join(STRICT_WARNINGS)
     env = environment()
@@ -63,17 +77,39 @@ def render_all(gains: Gains) -> dict[str, str]:
     return files
 
 
-def write(files: dict[str, str], out: Path) -> None:
+# Build products the generated .gitignore names: neither stale nor extra.
+IGNORED = ("example_double", "example_float", "build")
+
+
+def _present(out: Path) -> set[str]:
+    """Relative paths of the files under `out`, build products left out."""
+    if not out.is_dir():
+        return set()
+    return {p.relative_to(out).as_posix() for p in out.rglob("*")
+            if p.is_file() and p.relative_to(out).parts[0] not in IGNORED}
+
+
+def write(files: dict[str, str], out: Path) -> list[str]:
+    """Write `files` under `out` and remove the files it no longer holds;
+    returns the removed paths."""
     for rel, text in sorted(files.items()):
         path = out / rel
         path.parent.mkdir(parents=True, exist_ok=True)
         if not path.exists() or path.read_text() != text:
             path.write_text(text)
+    stale = sorted(_present(out) - set(files))
+    for rel in stale:
+        (out / rel).unlink()
+    for d in sorted({p for p in out.rglob("*") if p.is_dir()}, reverse=True):
+        if not any(d.iterdir()):
+            d.rmdir()
+    return stale
 
 
 def differences(files: dict[str, str], out: Path) -> list[str]:
-    """One line per generated file that is missing or differs under `out`."""
-    problems = []
+    """One line per generated file that is missing, differs or is extra under `out`."""
+    problems = [f"extra: {rel} (not generated; stale?)"
+                for rel in sorted(_present(out) - set(files))]
     for rel, text in sorted(files.items()):
         path = out / rel
         if not path.is_file():

@@ -3,7 +3,9 @@
 This is the single description that the code generator prints and that the
 harness evaluates in Python. Inputs, state, parameters and outputs are
 explicit ordered lists (the C structs follow this order; a new symbol never
-reorders anything silently).
+reorders anything silently). One step is built per update law and observer
+variant (`build_step(law, observer)`): both are build-time choices, never
+switched per sample.
 
 One step at sample k (Euler, wheel speeds held over [k Ts, (k+1) Ts)):
   1. (23), (22): zhat = (alpha + L X, beta + L Y); its norm must exceed
@@ -14,12 +16,23 @@ One step at sample k (Euler, wheel speeds held over [k Ts, (k+1) Ts)):
   3. (10): velocity law; (15): wheel speeds with the current estimates.
   4. Optional wheel-speed limit: both wheels scaled by one factor, so the
      commanded curvature is kept; v, omega below are the applied ones.
-  5. Update laws (law selects fixed / derived / composite / paper (20) as
-     printed), Euler step, projection onto [a_min, a_max].
-  6. (23): Euler step of alpha, beta with v applied and omega applied or gyro.
+  5. The update law of the build (fixed / derived / composite / paper (20)
+     as printed), Euler step, projection onto [a_min, a_max].
+  6. The observer variant's update: for "plain", (23) by Euler with v
+     applied and omega applied or the gyro's.
+
+Observer variants (`OBSERVERS`) plug in as objects with the interface of
+`PlainObserver`: the state fields and gains they add, the conditions on
+those gains, the heading estimate (z3_hat, z4_hat) of (23), the yaw rate
+they read from the gyro (a bias-estimating variant returns the corrected
+omega_gyro - b_hat, which the composite law's prediction error then uses),
+their update (next state of their fields) and their initial state. To add
+one: write such a class, register it in OBSERVERS under its name; the
+generator (`wmrslip generate --observer NAME`), the build cache, the Python
+evaluation and the ctypes binding follow from the lists it declares.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cache
 
 import sympy as sp
@@ -35,7 +48,7 @@ from .symbols import gamma as gamma_s
 from .symbols import theta as theta_t
 from .symbols import theta_r as theta_r_t
 
-# Run-time selectors (integers in the C parameter struct).
+# Update laws (one per build) and the observer's omega source (run-time).
 LAWS = {"fixed": 0, "derived": 1, "composite": 2, "paper_printed": 3}
 OMEGA_SOURCES = {"commanded": 0, "gyro": 1}
 
@@ -45,31 +58,95 @@ def _reals(names):
 
 
 INPUTS = _reals("X Y x_ref y_ref cos_theta_ref sin_theta_ref v_ref omega_ref omega_gyro")
-STATE = _reals("a_hat_L a_hat_R alpha beta v_prev omega_prev")
 REAL_PARAMS = _reals("b r k1 k2 k3 rho_L rho_R gamma L a_min a_max wheel_limit Ts epsilon")
-INT_PARAMS = tuple(sp.Symbol(n, integer=True) for n in ("law", "omega_source"))
-PARAMS = REAL_PARAMS + INT_PARAMS
+INT_PARAMS = (sp.Symbol("omega_source", integer=True),)
 OUTPUT_NAMES = ("omega_L", "omega_R", "v", "omega", "e1", "e2", "sin_e3", "cos_e3",
                 "cos_theta_hat", "sin_theta_hat", "a_hat_L", "a_hat_R", "prediction_error",
                 "limit_active", "projection_active")
 # Outputs that are 0/1 flags; the C step turns them into status bits.
 FLAG_OUTPUTS = ("limit_active", "projection_active")
-
-_sym = {s.name: s for s in INPUTS + STATE + PARAMS}
+# Arguments of wmr_init besides the configuration.
+INIT_ARGS = _reals("X0 Y0 heading_guess a_hat_L0 a_hat_R0")
 
 # The design's symbols, renamed to the step's C-facing names.
-_DESIGN_TO_STEP = {b: _sym["b"], r: _sym["r"], k1: _sym["k1"], k2: _sym["k2"], k3: _sym["k3"],
-                   rho_L: _sym["rho_L"], rho_R: _sym["rho_R"], gamma_s: _sym["gamma"],
-                   L: _sym["L"]}
+_DESIGN_NAMES = {b: "b", r: "r", k1: "k1", k2: "k2", k3: "k3", rho_L: "rho_L", rho_R: "rho_R",
+                 gamma_s: "gamma", L: "L"}
+
+
+def real(name: str) -> sp.Symbol:
+    return sp.Symbol(name, real=True)
+
+
+class PlainObserver:
+    """The paper's heading observer (22)-(23), Euler-discretised, state
+    (alpha, beta), fed v applied and omega applied or the gyro's."""
+
+    name = "plain"
+    state = _reals("alpha beta")
+    real_params: tuple[sp.Symbol, ...] = ()
+
+    def param_conditions(self, S):
+        return ()
+
+    def estimate(self, S):
+        """(23): (z3_hat, z4_hat) from the state and the measured position."""
+        return tuple(to_step(z, S) for z in
+                     observer.observer_estimates(S["alpha"], S["beta"], S["X"], S["Y"]))
+
+    def gyro(self, S):
+        """The yaw rate the design reads from the gyro."""
+        return S["omega_gyro"]
+
+    def update(self, P, S, z3h, z4h, v_app, w_obs):
+        """{state field: next value}: (23) by Euler."""
+        d_alpha, d_beta = (to_step(x, S) for x in observer.observer_rates(z3h, z4h, v_app, w_obs))
+        return {"alpha": P.let("alpha_next", S["alpha"] + S["Ts"] * d_alpha),
+                "beta": P.let("beta_next", S["beta"] + S["Ts"] * d_beta)}
+
+    def init(self, S, A):
+        """{state field: initial value}: (23) solved so that z_hat is the unit
+        vector of the heading guess at the initial position."""
+        z3h, z4h = self.estimate({**S, "X": A["X0"], "Y": A["Y0"]})
+        return {"alpha": sp.solve(sp.Eq(z3h, sp.cos(A["heading_guess"])), S["alpha"])[0],
+                "beta": sp.solve(sp.Eq(z4h, sp.sin(A["heading_guess"])), S["beta"])[0]}
+
+
+OBSERVERS = {"plain": PlainObserver()}
+
+
+def _observer(name: str):
+    if name not in OBSERVERS:
+        raise ValueError(f"unknown observer variant {name!r} (one of {', '.join(OBSERVERS)})")
+    return OBSERVERS[name]
+
+
+def state_of(observer_name: str = "plain") -> tuple[sp.Symbol, ...]:
+    return (*_reals("a_hat_L a_hat_R"), *_observer(observer_name).state,
+            *_reals("v_prev omega_prev"))
+
+
+def params_of(observer_name: str = "plain") -> tuple[sp.Symbol, ...]:
+    return (*REAL_PARAMS, *_observer(observer_name).real_params, *INT_PARAMS)
+
+
+STATE = state_of("plain")
+PARAMS = params_of("plain")
+
+
+def to_step(expr, S):
+    """A design expression in the step's C-facing symbols."""
+    return sp.sympify(expr).xreplace({d: S[n] for d, n in _DESIGN_NAMES.items()})
 
 
 @dataclass(frozen=True)
 class Step:
     """The step as straight-line code: `assignments` in order, each a fresh
     symbol bound to an expression of inputs, state, parameters and earlier
-    symbols. The first `guard_count` assignments compute `guard`, which the
-    caller checks (observer norm squared >= epsilon^2) before the rest.
-    `outputs` and `next_state` name expressions in OUTPUT_NAMES / STATE order."""
+    symbols. The first `guard_count` assignments compute what `guard_ok`
+    (the observer guard |z_hat|^2 >= epsilon^2) needs, checked before the
+    rest. `outputs` and `next_state` name expressions in OUTPUT_NAMES /
+    state order. `init` gives the initial state from `init_args`, and
+    `conditions` the validity condition of each parameter."""
 
     name: str
     inputs: tuple[sp.Symbol, ...]
@@ -80,6 +157,13 @@ class Step:
     guard: sp.Symbol | None
     outputs: tuple[tuple[str, sp.Expr], ...]
     next_state: tuple[tuple[str, sp.Expr], ...]
+    guard_ok: sp.Basic | None = None
+    init_args: tuple[sp.Symbol, ...] = ()
+    init: tuple[tuple[str, sp.Expr], ...] = ()
+    conditions: tuple[tuple[sp.Symbol, sp.Basic], ...] = ()
+    law: str = ""
+    observer: str = ""
+    flags: tuple[str, ...] = field(default=FLAG_OUTPUTS)
 
     def inlined(self) -> dict[str, sp.Expr]:
         """Every output and next state as one expression of the declared symbols."""
@@ -91,10 +175,6 @@ class Step:
         if self.guard is not None:
             out[self.guard.name] = env[self.guard]
         return out
-
-
-def _to_step(expr):
-    return sp.sympify(expr).xreplace(_DESIGN_TO_STEP)
 
 
 class Program:
@@ -118,13 +198,17 @@ class Program:
 
 
 @cache
-def build_step() -> Step:
-    S = _sym
+def build_step(law: str = "composite", observer: str = "plain") -> Step:
+    """The sample step with update law `law` (a key of LAWS) and observer
+    variant `observer` (a key of OBSERVERS)."""
+    if law not in LAWS:
+        raise ValueError(f"unknown law {law!r} (one of {', '.join(LAWS)})")
+    obs = _observer(observer)
+    inputs, state, params = INPUTS, state_of(observer), params_of(observer)
+    S = {s.name: s for s in inputs + state + params}
     P = Program()
     # 1. Observer estimate (23) and its normalisation (30) without atan2.
-    z3h, z4h = (P.let(n, _to_step(z)) for n, z in zip(
-        ("z3_hat", "z4_hat"), observer.observer_estimates(S["alpha"], S["beta"], S["X"], S["Y"]),
-        strict=True))
+    z3h, z4h = (P.let(n, z) for n, z in zip(("z3_hat", "z4_hat"), obs.estimate(S), strict=True))
     norm_sq = P.let("observer_norm_sq", z3h**2 + z4h**2)
     guard_count = len(P.assignments)
     inv_norm = P.let("inv_norm", 1 / sp.sqrt(norm_sq))
@@ -146,9 +230,9 @@ def build_step() -> Step:
     # 3. (10) and (15).
     plain = derive(paper_design())
     comp = derive(composite_design())
-    v_cmd, w_cmd = (P.let(n, _to_step(x.xreplace(errs)))
+    v_cmd, w_cmd = (P.let(n, to_step(x.xreplace(errs), S))
                     for n, x in zip(("v_cmd", "omega_cmd"), plain.design.velocity_law, strict=True))
-    wheels = [P.let(n, _to_step(x)) for n, x in zip(
+    wheels = [P.let(n, to_step(x, S)) for n, x in zip(
         ("omega_L_cmd", "omega_R_cmd"),
         model.wheel_speeds(v_cmd, w_cmd, S["a_hat_L"], S["a_hat_R"]), strict=True)]
 
@@ -160,37 +244,36 @@ def build_step() -> Step:
     v_app = P.let("v_applied", scale * v_cmd)
     w_app = P.let("omega_applied", scale * w_cmd)
 
-    # 5. Update laws in the applied (v, omega). The composite term pairs the
-    # gyro error measured now with the command that produced it, which was
-    # held over the previous period (v_prev, omega_prev).
+    # 5. The update law in the applied (v, omega). The composite term pairs
+    # the gyro error measured now with the command that produced it, which
+    # was held over the previous period (v_prev, omega_prev).
     applied = {sp.sin(e3): sin_e3, e1: e1_k, e2: e2_k, v: v_app, w: w_app}
-    eps = P.let("prediction_error", S["omega_gyro"] - S["omega_prev"])
+    gyro = obs.gyro(S)
+    eps = P.let("prediction_error", gyro - S["omega_prev"])
     prev = {v: S["v_prev"], w: S["omega_prev"]}
-    law = S["law"]
-    adaptive = sp.Ne(law, LAWS["fixed"])
     next_a, proj_flags = [], []
     for k, side in enumerate("LR"):
         a_hat = S[f"a_hat_{side}"]
-        base = _to_step(plain.laws[k].xreplace(applied))
-        gradient = _to_step(comp.prediction_weights[k].xreplace(prev)) * eps
-        printed = _to_step(paper.update_law_20()[k].xreplace(applied))
-        rate = P.let(f"rate_{side}", sp.Piecewise(
-            (base, sp.Eq(law, LAWS["derived"])),
-            (base + gradient, sp.Eq(law, LAWS["composite"])),
-            (printed, sp.Eq(law, LAWS["paper_printed"])),
-            (0, True)))
-        euler = P.let(f"a_hat_{side}_euler", a_hat + S["Ts"] * rate)
-        next_a.append(P.let(f"a_hat_{side}_next", sp.Piecewise(
-            (sp.Min(sp.Max(euler, S["a_min"]), S["a_max"]), adaptive), (a_hat, True))))
-        proj_flags.append(sp.And(adaptive, sp.Or(euler < S["a_min"], euler > S["a_max"])))
-    proj_flag = P.let("projection_active", sp.Piecewise((1, sp.Or(*proj_flags)), (0, True)))
+        if law == "fixed":
+            next_a.append(a_hat)
+            continue
+        if law == "paper_printed":
+            rate = paper.update_law_20()[k].xreplace(applied)
+        else:
+            rate = plain.laws[k].xreplace(applied)
+            if law == "composite":
+                rate += comp.prediction_weights[k].xreplace(prev) * eps
+        euler = P.let(f"a_hat_{side}_euler", a_hat + S["Ts"] * to_step(rate, S))
+        next_a.append(P.let(f"a_hat_{side}_next", sp.Min(sp.Max(euler, S["a_min"]),
+                                                          S["a_max"])))
+        proj_flags.append(sp.Or(euler < S["a_min"], euler > S["a_max"]))
+    proj_flag = (P.let("projection_active", sp.Piecewise((1, sp.Or(*proj_flags)), (0, True)))
+                 if proj_flags else sp.Integer(0))
 
-    # 6. Observer (23), Euler, fed v applied and omega applied or the gyro's.
+    # 6. The observer variant's update, fed v applied and omega applied or the gyro's.
     w_obs = P.let("omega_observer", sp.Piecewise(
-        (S["omega_gyro"], sp.Eq(S["omega_source"], OMEGA_SOURCES["gyro"])), (w_app, True)))
-    d_alpha, d_beta = (_to_step(x) for x in observer.observer_rates(z3h, z4h, v_app, w_obs))
-    alpha_next = P.let("alpha_next", S["alpha"] + S["Ts"] * d_alpha)
-    beta_next = P.let("beta_next", S["beta"] + S["Ts"] * d_beta)
+        (gyro, sp.Eq(S["omega_source"], OMEGA_SOURCES["gyro"])), (w_app, True)))
+    obs_next = obs.update(P, S, z3h, z4h, v_app, w_obs)
 
     outputs = {
         "omega_L": scale * wheels[0], "omega_R": scale * wheels[1], "v": v_app, "omega": w_app,
@@ -199,12 +282,21 @@ def build_step() -> Step:
         "a_hat_L": S["a_hat_L"], "a_hat_R": S["a_hat_R"], "prediction_error": eps,
         "limit_active": limit_flag, "projection_active": proj_flag,
     }
-    next_state = {"a_hat_L": next_a[0], "a_hat_R": next_a[1], "alpha": alpha_next,
-                  "beta": beta_next, "v_prev": v_app, "omega_prev": w_app}
-    assert tuple(outputs) == OUTPUT_NAMES and tuple(next_state) == tuple(x.name for x in STATE)
-    P.check_declared(INPUTS + STATE + PARAMS)
-    return Step("step", INPUTS, STATE, PARAMS, tuple(P.assignments), guard_count, norm_sq,
-                tuple(outputs.items()), tuple(next_state.items()))
+    next_state = {"a_hat_L": next_a[0], "a_hat_R": next_a[1], **obs_next,
+                  "v_prev": v_app, "omega_prev": w_app}
+    assert tuple(outputs) == OUTPUT_NAMES and tuple(next_state) == tuple(x.name for x in state)
+    P.check_declared(inputs + state + params)
+
+    # wmr_init: the estimates as given, the observer's state from the heading guess.
+    A = {a.name: a for a in INIT_ARGS}
+    init = {"a_hat_L": A["a_hat_L0"], "a_hat_R": A["a_hat_R0"], **obs.init(S, A),
+            "v_prev": sp.Integer(0), "omega_prev": sp.Integer(0)}
+    assert tuple(init) == tuple(x.name for x in state)
+    return Step("step", inputs, state, params, tuple(P.assignments), guard_count, norm_sq,
+                tuple(outputs.items()), tuple(next_state.items()),
+                guard_ok=sp.GreaterThan(norm_sq, S["epsilon"] ** 2), init_args=INIT_ARGS,
+                init=tuple(init.items()), conditions=param_conditions(observer), law=law,
+                observer=observer)
 
 
 # -- the step's contract beyond its expressions -------------------------------
@@ -214,11 +306,11 @@ def build_step() -> Step:
 REAL_MAX = sp.Symbol("WMR_REAL_MAX", positive=True)
 
 # Status of one step: >= 0 success (bit flags), < 0 error (state untouched).
+# (-1 was "invalid parameters": wmr_configure now validates them once.)
 STATUS = {
     "OK": 0,
     "FLAG_LIMITED": 1,       # the wheel-speed limit scaled the command
     "FLAG_PROJECTED": 2,     # an estimate was projected onto [a_min, a_max]
-    "ERR_PARAMS": -1,        # wmr_params_check failed
     "ERR_INPUT": -2,         # a non-finite input
     "ERR_STATE": -3,         # a non-finite state
     "ERR_OBSERVER": -4,      # |zhat| < epsilon: heading estimate undefined
@@ -226,15 +318,17 @@ STATUS = {
 }
 
 
-def param_conditions():
-    """Validity of each parameter, in PARAMS order: (symbol, condition).
+@cache
+def param_conditions(observer_name: str = "plain"):
+    """Validity of each parameter, in params_of(observer) order: (symbol, condition).
 
     Every real parameter must be finite. The gain conditions are those the
     verifier derives (k1 > 0, k3/k2 > 0, k2 > 0, rho_k > 0 for V and V-dot;
     gamma >= 0 for the composite law; L > 0 for (27)); the rest are physical.
-    wmr_params_check returns the 1-based index of the first parameter whose
-    condition fails, 0 if none."""
-    S = _sym
+    wmr_configure returns the 1-based index of the first parameter whose
+    condition fails (or whose derived constant is not finite), 0 if none."""
+    obs = _observer(observer_name)
+    S = {s.name: s for s in params_of(observer_name)}
     conditions = (
         (S["b"], S["b"] > 0), (S["r"], S["r"] > 0),
         (S["k1"], S["k1"] > 0), (S["k2"], S["k2"] > 0), (S["k3"], S["k3"] > 0),
@@ -243,9 +337,10 @@ def param_conditions():
         (S["a_min"], S["a_min"] > 0), (S["a_max"], S["a_max"] >= S["a_min"]),
         (S["wheel_limit"], S["wheel_limit"] >= 0), (S["Ts"], S["Ts"] > 0),
         (S["epsilon"], S["epsilon"] > 0),
-        (S["law"], sp.And(S["law"] >= 0, S["law"] <= max(LAWS.values()))),
+        *obs.param_conditions(S),
         (S["omega_source"], sp.And(S["omega_source"] >= 0,
                                    S["omega_source"] <= max(OMEGA_SOURCES.values()))),
     )
-    return tuple((sym, sp.And(cond, sym <= REAL_MAX) if sym in REAL_PARAMS else cond)
+    assert tuple(s for s, _ in conditions) == params_of(observer_name)
+    return tuple((sym, sp.And(cond, sym <= REAL_MAX) if not sym.is_integer else cond)
                  for sym, cond in conditions)

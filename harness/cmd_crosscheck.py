@@ -13,7 +13,6 @@ Exit status 1 if any check fails.
 """
 
 import argparse
-import ctypes
 import json
 import math
 from pathlib import Path
@@ -154,27 +153,15 @@ def convergence(sc, duration: float) -> dict:
             "required": conditioned, "ok": bool(in_range or not conditioned)}
 
 
-class _PIn(ctypes.Structure):
-    _fields_ = [(n, ctypes.c_double) for n in ("omega_L", "omega_R", "a_L", "a_R")]
-
-
-class _PState(ctypes.Structure):
-    _fields_ = [(n, ctypes.c_double) for n in ("X", "Y", "theta", "distance")]
-
-
-class _PPar(ctypes.Structure):
-    _fields_ = [(n, ctypes.c_double) for n in ("b", "r", "h")]
-
-
-class _POut(ctypes.Structure):
-    _fields_ = [(n, ctypes.c_double) for n in ("v", "omega")]
-
-
 def plant_check(cases: int = 50, seed: int = 0) -> dict:
     """The generated RK4 plant (the one in the loop) against CVODES on (4)."""
-    from . import casadi_model, clib
+    from wmrslip.codegen.ctypes_api import load_plant_library
+    from wmrslip.design.config import load_gains
 
-    lib = clib.load("double")
+    from . import casadi_model
+
+    plant = load_plant_library()
+    g = load_gains()  # the paper's robot: b, r
     rng = np.random.default_rng(seed)
     worst, hs = {}, (0.001, 0.01)
     for h in hs:
@@ -184,12 +171,11 @@ def plant_check(cases: int = 50, seed: int = 0) -> dict:
             wl, wr = rng.uniform(-30, 30, 2)
             aL, aR = rng.uniform(1, 3, 2)
             x0 = [*rng.uniform(-5, 5, 2), rng.uniform(-math.pi, math.pi)]
-            st = _PState(*x0, 0.0)
-            lib.wmr_plant_step(ctypes.byref(_PPar(0.5, 0.125, h)),
-                               ctypes.byref(_PIn(wl, wr, aL, aR)), ctypes.byref(st),
-                               ctypes.byref(_POut()))
-            ref = np.array(F(x0=x0, p=[wl, wr, aL, aR, 0.5, 0.125])["xf"]).ravel()
-            err = float(np.max(np.abs(np.array([st.X, st.Y, st.theta]) - ref)))
+            _, st = plant.step_dicts({"omega_L": wl, "omega_R": wr, "a_L": aL, "a_R": aR},
+                                     dict(zip(("X", "Y", "theta"), x0, strict=True),
+                                          distance=0.0), {"b": g.b, "r": g.r, "h": h})
+            ref = np.array(F(x0=x0, p=[wl, wr, aL, aR, g.b, g.r])["xf"]).ravel()
+            err = float(np.max(np.abs(np.array([st["X"], st["Y"], st["theta"]]) - ref)))
             worst[h] = max(worst[h], err)
     return {"cases": cases * len(hs), "h": list(hs), "wheel_speed_range": [-30, 30],
             "max_abs_diff": [worst[h] for h in hs], "tolerance": [PLANT_TOL[h] for h in hs],

@@ -19,16 +19,14 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import sympy as sp
 
-from wmrslip.design.observer import observer_estimates
-from wmrslip.design.symbols import L
+from wmrslip.codegen.ctypes_api import plant_structs, to_struct
 
 from .scenario import Scenario, noise_arrays, reference_arrays, sand_slip, slip_arrays
 
 # Columns the loop writes for each sample k (row k: the state at t_k, what the
 # step computed from it, and the true slip/velocities over [t_k, t_k + Ts)).
-# csrc/sim_loop.c writes the same columns in the same order (checked on load).
+# csrc/sim_loop.c reads their indices from the header clib prints from this list.
 TRACE_COLUMNS = (
     "X", "Y", "theta", "distance", "X_meas", "Y_meas", "omega_gyro", "a_L", "a_R",
     "omega_L", "omega_R", "v_cmd", "omega_cmd", "e1_hat", "e2_hat", "sin_e3_hat", "cos_e3_hat",
@@ -43,8 +41,6 @@ STEP_TO_TRACE = (("omega_L", "omega_L"), ("omega_R", "omega_R"), ("v_cmd", "v"),
                  ("cos_theta_hat", "cos_theta_hat"), ("sin_theta_hat", "sin_theta_hat"),
                  ("a_hat_L", "a_hat_L"), ("a_hat_R", "a_hat_R"),
                  ("prediction_error", "prediction_error"))
-# Reference columns passed to the C loop, in sim_loop.c's R_* order.
-REF_COLUMNS = ("x_ref", "y_ref", "cos_theta_ref", "sin_theta_ref", "v_ref", "omega_ref")
 STOP_REASONS = {0: "completed", 1: "step error", 2: "left the divergence bound"}
 
 
@@ -77,15 +73,42 @@ def step_params(sc: Scenario) -> dict:
     return sc.gains.step_params()
 
 
+def plant_params(sc: Scenario) -> dict:
+    """The simulated robot's parameters: the controller's geometry and period."""
+    return {"b": sc.gains.b, "r": sc.gains.r, "h": sc.gains.Ts}
+
+
+def init_args(sc: Scenario) -> tuple:
+    """wmr_init's arguments: initial position, heading guess, estimates."""
+    return (sc.initial["X"], sc.initial["Y"], sc.heading_guess, sc.initial["a_hat_L"],
+            sc.initial["a_hat_R"])
+
+
+def build_of(sc: Scenario) -> tuple[str, str]:
+    """(law, observer variant) of the scenario's build; the observer is the
+    gains' `observer` where the gains name one, else "plain"."""
+    return sc.gains.law, getattr(sc.gains, "observer", "plain")
+
+
+def reference_step(sc: Scenario):
+    """The Python evaluation of the scenario's build."""
+    from wmrslip.design.evaluate import compiled_step
+
+    return compiled_step(*build_of(sc))
+
+
 def initial_state(sc: Scenario) -> dict:
-    """Observer state from the heading guess: (23) solved for alpha, beta so
-    that zhat = (cos, sin) of the guess at the measured initial position."""
-    g = sc.heading_guess
-    X0, Y0 = sc.initial["X"], sc.initial["Y"]
-    zx, zy = (float(sp.sympify(z).subs(L, sc.gains.L)) for z in observer_estimates(0, 0, X0, Y0))
-    return {"a_hat_L": sc.initial["a_hat_L"], "a_hat_R": sc.initial["a_hat_R"],
-            "alpha": math.cos(g) - zx, "beta": math.sin(g) - zy,
-            "v_prev": 0.0, "omega_prev": 0.0}
+    """The state wmr_init starts from (in the Python evaluation; the C loop
+    calls wmr_init itself): the observer state of (23) solved for the heading
+    guess at the initial position, the estimates as given."""
+    step = reference_step(sc)
+    status, config = step.configure(step_params(sc))
+    if status:
+        raise ValueError(f"{sc.name}: invalid parameter {step.step.params[status - 1].name}")
+    status, state = step.init(config, *init_args(sc))
+    if status:
+        raise ValueError(f"{sc.name}: wmr_init failed ({status})")
+    return state
 
 
 def loop_arrays(sc: Scenario) -> dict:
@@ -103,17 +126,17 @@ def _off_bound(sc, x, y, ref, k) -> bool:
 
 def run_python(sc: Scenario, arrays: dict | None = None) -> SimResult:
     """The loop with `design.evaluate` (slow; the crosscheck's reference)."""
-    from wmrslip.design.evaluate import compiled_plant, compiled_step
+    from wmrslip.design.evaluate import compiled_plant
 
-    step, plant = compiled_step(), compiled_plant()
+    step, plant = reference_step(sc), compiled_plant()
     arrays = arrays or loop_arrays(sc)
     n = arrays["n"]
     # Plain Python floats: numpy scalars make every lambdified call slower.
     ref = {k: v.tolist() for k, v in arrays["ref"].items()}
     noise = {k: v.tolist() for k, v in arrays["noise"].items()}
     slip = None if arrays["slip"] is None else [a.tolist() for a in arrays["slip"]]
-    params = step_params(sc)
-    pparams = {"b": sc.gains.b, "r": sc.gains.r, "h": sc.gains.Ts}
+    _, config = step.configure(step_params(sc))
+    pparams = plant_params(sc)
     state = initial_state(sc)
     x = {"X": sc.initial["X"], "Y": sc.initial["Y"], "theta": sc.initial["theta"],
          "distance": 0.0}
@@ -131,7 +154,7 @@ def run_python(sc: Scenario, arrays: dict | None = None) -> SimResult:
                   "cos_theta_ref": ref["cos_theta_ref"][k],
                   "sin_theta_ref": ref["sin_theta_ref"][k],
                   "v_ref": ref["v_ref"][k], "omega_ref": ref["omega_ref"][k], "omega_gyro": gyro}
-        status, out, state = step(inputs, state, params)
+        status, out, state = step(inputs, state, config)
         row = trace[k]
         for c in ("X", "Y", "theta", "distance"):
             row[COL[c]] = x[c]
@@ -156,16 +179,14 @@ def run_c(sc: Scenario, real: str = "double", arrays: dict | None = None) -> Sim
     """The loop in C (csrc/sim_loop.c) with the generated step: the fast path."""
     from . import clib
 
-    lib = clib.load(real)
-    if lib.wmr_sim_columns() != len(TRACE_COLUMNS):
-        raise RuntimeError("csrc/sim_loop.c and TRACE_COLUMNS disagree")
+    lib = clib.load(*build_of(sc), real)
     arrays = arrays or loop_arrays(sc)
     ref, slip, noise, n = arrays["ref"], arrays["slip"], arrays["noise"], arrays["n"]
-    P = clib.params_struct(real)(**step_params(sc))
-    st = initial_state(sc)
-    setup = clib.SimSetup(X0=sc.initial["X"], Y0=sc.initial["Y"], theta0=sc.initial["theta"],
-                          a_hat_L0=st["a_hat_L"], a_hat_R0=st["a_hat_R"], alpha0=st["alpha"],
-                          beta0=st["beta"], divergence_bound=sc.run["divergence_bound"],
+    config = lib.config_of(step_params(sc))
+    pp = to_struct(plant_structs()["params"], plant_params(sc))
+    X0, Y0, guess, aL0, aR0 = init_args(sc)
+    setup = clib.SimSetup(X0=X0, Y0=Y0, theta0=sc.initial["theta"], heading_guess=guess,
+                          a_hat_L0=aL0, a_hat_R0=aR0, divergence_bound=sc.run["divergence_bound"],
                           slip_by_position=int(slip is None))
     if slip is None:
         s = sc.slip
@@ -173,11 +194,11 @@ def run_c(sc: Scenario, real: str = "double", arrays: dict | None = None) -> Sim
             s["spacing"], s["length"], s["offset"])
         setup.sand_a_L, setup.sand_a_R = s["a_L"], s["a_R"]
         slip = (np.ones(n), np.ones(n))
-    R = np.ascontiguousarray(np.column_stack([ref[c] for c in REF_COLUMNS]))
-    N = np.ascontiguousarray(np.column_stack([noise["X"], noise["Y"], noise["gyro"]]))
+    R = np.ascontiguousarray(np.column_stack([ref[c] for c in clib.REF_COLUMNS]))
+    N = np.ascontiguousarray(np.column_stack([noise[c] for c in clib.NOISE_COLUMNS]))
     trace = np.zeros((n, len(TRACE_COLUMNS)))
     stop, status = ctypes.c_int64(0), ctypes.c_int32(0)
-    reason = lib.wmr_sim_run(ctypes.byref(P), ctypes.byref(setup), n, R,
+    reason = lib.lib.wmr_sim_run(ctypes.byref(config), ctypes.byref(pp), ctypes.byref(setup), n, R,
                              np.ascontiguousarray(slip[0], dtype=float),
                              np.ascontiguousarray(slip[1], dtype=float), N, trace,
                              ctypes.byref(stop), ctypes.byref(status))

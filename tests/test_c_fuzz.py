@@ -7,22 +7,37 @@ import subprocess
 import pytest
 
 from wmrslip.codegen import fuzz
-from wmrslip.codegen.build import GENERATED
+from wmrslip.codegen.build import source_dir
+from wmrslip.design.step import LAWS
 
 pytestmark = pytest.mark.skipif(shutil.which("clang") is None, reason="clang not installed")
 
 
+@pytest.mark.parametrize("law", list(LAWS))
 @pytest.mark.parametrize("real", ["double", "float"])
-def test_short_fuzz_run(real):
-    assert fuzz.run(real, runs=30_000, max_time=20) == 30_000
+def test_short_fuzz_run(law, real):
+    assert fuzz.run(law, real, runs=20_000, max_time=20) == 20_000
+
+
+def _broken(tmp_path, old, new):
+    src = tmp_path / "src"
+    shutil.copytree(source_dir("composite", "plain", "double"), src)
+    wmr_c = src / "wmr.c"
+    text = wmr_c.read_text()
+    assert old in text
+    wmr_c.write_text(text.replace(old, new))
+    return src
 
 
 def test_fuzz_target_catches_nonzero_error_outputs(tmp_path):
-    gen = tmp_path / "gen"
-    shutil.copytree(GENERATED / "double", gen / "double")
-    wmr_c = gen / "double" / "wmr.c"
-    text = wmr_c.read_text()
-    assert "        out->omega_L = 0.0;\n" in text
-    wmr_c.write_text(text.replace("        out->omega_L = 0.0;\n", "        out->omega_L = 1.0;\n"))
+    src = _broken(tmp_path, "        out->omega_L = 0.0;\n", "        out->omega_L = 1.0;\n")
     with pytest.raises(subprocess.CalledProcessError):
-        fuzz.run("double", runs=30_000, max_time=20, generated=gen)
+        fuzz.run("composite", "double", runs=30_000, max_time=20, src=src)
+
+
+def test_fuzz_target_catches_an_unreported_non_finite_input(tmp_path):
+    # Without its input check the cold path would call a NaN input an
+    # observer or output error.
+    src = _broken(tmp_path, "        status = WMR_ERR_INPUT;\n", "        status = otherwise;\n")
+    with pytest.raises(subprocess.CalledProcessError):
+        fuzz.run("composite", "double", runs=30_000, max_time=20, src=src)

@@ -1,5 +1,6 @@
-"""The compiled step (ctypes) against the Python evaluation of the same
-design step, design.evaluate.compiled_step().
+"""Each build of the compiled step (update law x real type, through the
+harness's loader) against the Python evaluation of the same design step,
+design.evaluate.compiled_step(law): configure, init and step.
 
 Norms (status codes must be equal in both):
 - double, fieldwise: |c - py| <= 1e-12 * max(1, |py|) for every output and
@@ -12,28 +13,26 @@ Norms (status codes must be equal in both):
 
 import ctypes
 import math
+import sys
 
 import numpy as np
 import pytest
+import sympy as sp
 
-from wmrslip.codegen.build import GENERATED
-from wmrslip.codegen.ctypes_api import (
-    REAL_OUTPUTS,
-    load_plant_library,
-    load_step_library,
-    to_dict,
-    to_struct,
-)
+from wmrslip.codegen.ctypes_api import load_plant_library, to_dict, to_struct
 from wmrslip.design.evaluate import compiled_plant, compiled_step
 from wmrslip.design.step import INPUTS, LAWS, OMEGA_SOURCES, PARAMS, STATE, STATUS
+from wmrslip.harness import clib
 
 TOL = {"double": 1e-12, "float": 1e-5}
 N_RANDOM = 10_000
+BUILDS = [(law, real) for law in LAWS for real in ("double", "float")]
 
 
-@pytest.fixture(scope="module", params=["double", "float"])
+@pytest.fixture(scope="module", params=BUILDS, ids=[f"{a}-{b}" for a, b in BUILDS])
 def lib(request):
-    return load_step_library(request.param)
+    law, real = request.param
+    return clib.load(law, "plain", real)
 
 
 def random_points(n, seed=3):
@@ -53,7 +52,7 @@ def random_points(n, seed=3):
         "gamma": u(0, 2, n), "L": u(0.1, 3, n), "a_min": a_min, "a_max": a_min + u(0, 5, n),
         "wheel_limit": np.where(g.random(n) < 0.5, 0.0, u(1, 100, n)),
         "Ts": u(1e-4, 1e-2, n), "epsilon": np.full(n, 1e-6),
-        "law": g.integers(0, len(LAWS), n), "omega_source": g.integers(0, len(OMEGA_SOURCES), n),
+        "omega_source": g.integers(0, len(OMEGA_SOURCES), n),
     }
     for i in range(n):
         yield tuple({s.name: cols[s.name][i].item() for s in group}
@@ -67,22 +66,35 @@ def as_real(real, d):
     return {k: (v if isinstance(v, int) else float(np.float32(v))) for k, v in d.items()}
 
 
+def configs(lib, params):
+    """(C config struct, Python config dict) of the same parameters; both
+    configurations must succeed and, in double, hold the same values."""
+    ref = compiled_step(lib.law)
+    status, c = lib.configure(to_struct(lib.Params, params))
+    ref_status, pc = ref.configure(params)
+    assert status == ref_status == 0, (status, ref_status)
+    if lib.real == "double":
+        assert to_dict(c) == pc
+    return c, pc
+
+
 def compare(lib, inputs, state, params):
     inputs, state, params = (as_real(lib.real, d) for d in (inputs, state, params))
-    status, out, nxt = lib.step_dicts(inputs, state, params)
-    ref_status, ref_out, ref_nxt = compiled_step()(inputs, state, params)
+    c, pc = configs(lib, params)
+    status, out, nxt = lib.step_dicts(inputs, state, c)
+    ref_status, ref_out, ref_nxt = compiled_step(lib.law)(inputs, state, pc)
     assert status == ref_status, (status, ref_status, inputs, state, params)
     assert out["status"] == status
     # outputs and next state separately (a_hat_L names a field of each)
-    pairs = [(n, out[n], ref_out[n]) for n in REAL_OUTPUTS]
+    pairs = [(n, out[n], ref_out[n]) for n in lib.real_outputs]
     pairs += [(f"next {n}", nxt[n], ref) for n, ref in ref_nxt.items()]
     if lib.real == "double":
-        for n, c, ref in pairs:
-            assert abs(c - ref) <= TOL["double"] * max(1.0, abs(ref)), n
+        for n, cv, ref in pairs:
+            assert abs(cv - ref) <= TOL["double"] * max(1.0, abs(ref)), n
     else:
         scale = max(1.0, *(abs(ref) for _, _, ref in pairs))
-        n, c, ref = max(pairs, key=lambda x: abs(x[1] - x[2]))
-        assert abs(c - ref) <= TOL["float"] * scale, n
+        n, cv, ref = max(pairs, key=lambda x: abs(x[1] - x[2]))
+        assert abs(cv - ref) <= TOL["float"] * scale, n
     return status
 
 
@@ -90,27 +102,31 @@ def test_random_points(lib):
     statuses = set()
     for inputs, state, params in random_points(N_RANDOM):
         statuses.add(compare(lib, inputs, state, params))
-    # the sample exercises plain, limited and projected steps
-    assert {0, STATUS["FLAG_LIMITED"], STATUS["FLAG_PROJECTED"]} <= statuses
+    # the sample exercises plain, limited and projected steps (no projection
+    # with fixed estimates)
+    expected = {0, STATUS["FLAG_LIMITED"]}
+    if lib.law != "fixed":
+        expected.add(STATUS["FLAG_PROJECTED"])
+    assert expected <= statuses
 
 
-def base_point():
+def base_point(law="composite"):
     th = math.pi / 4
     inputs = {"X": -2.0, "Y": -2.0, "x_ref": 0.1, "y_ref": 0.1, "cos_theta_ref": math.cos(th),
               "sin_theta_ref": math.sin(th), "v_ref": 0.5, "omega_ref": 0.0, "omega_gyro": 0.1}
-    lib = load_step_library("double")
-    params = to_dict(lib.params_default())
-    status, s = lib.init(lib.params_default(), -2.0, -2.0, 0.0)
+    lib = clib.load(law, "plain", "double")
+    p = lib.params_default()
+    _, c = lib.configure(p)
+    status, s = lib.init(c, -2.0, -2.0, 0.0)
     assert status == 0
-    return inputs, to_dict(s), params
+    return inputs, to_dict(s), to_dict(p)
 
 
 def edge_cases():
     L = 1.2
     cases = {}
-    for law, lv in LAWS.items():
-        for src, sv in OMEGA_SOURCES.items():
-            cases[f"law={law},omega={src}"] = ({}, {}, {"law": lv, "omega_source": sv})
+    for src, sv in OMEGA_SOURCES.items():
+        cases[f"omega={src}"] = ({}, {}, {"omega_source": sv})
     cases["v_ref=0"] = ({"v_ref": 0.0, "omega_ref": 0.0}, {}, {})
     cases["at reference"] = ({"x_ref": -2.0, "y_ref": -2.0, "cos_theta_ref": 1.0,
                               "sin_theta_ref": 0.0, "v_ref": 0.0}, {}, {})
@@ -128,23 +144,23 @@ def edge_cases():
     cases["limit active, far"] = ({"x_ref": 50.0, "y_ref": -40.0}, {}, {"wheel_limit": 30.0})
     cases["limit inactive"] = ({}, {}, {"wheel_limit": 1e6})
     cases["observer norm 2 epsilon"] = ({"X": 0.0, "Y": 0.0}, {"alpha": 2e-6, "beta": 0.0}, {})
-    cases["gamma = 0"] = ({}, {}, {"gamma": 0.0, "law": LAWS["composite"]})
+    cases["gamma = 0"] = ({}, {}, {"gamma": 0.0})
     return cases
 
 
 @pytest.mark.parametrize("case", list(edge_cases()))
-@pytest.mark.parametrize("real", ["double", "float"])
-def test_edge_cases(real, case):
+@pytest.mark.parametrize("law,real", BUILDS, ids=[f"{a}-{b}" for a, b in BUILDS])
+def test_edge_cases(law, real, case):
     di, ds, dp = edge_cases()[case]
-    inputs, state, params = base_point()
+    inputs, state, params = base_point(law)
     inputs.update(di)
     state.update(ds)
     params.update(dp)
-    status = compare(load_step_library(real), inputs, state, params)
+    status = compare(clib.load(law, "plain", real), inputs, state, params)
     assert status >= 0
     if case.startswith("limit active"):
         assert status & STATUS["FLAG_LIMITED"]
-    if case == "a outside bounds":
+    if case == "a outside bounds" and law != "fixed":
         assert status & STATUS["FLAG_PROJECTED"]
 
 
@@ -153,23 +169,23 @@ def raw(struct) -> bytes:
 
 
 def run_failing(lib, inputs, state, params, expected, reference=True):
-    p, i, s = (to_struct(cls, d) for cls, d in
-               ((lib.Params, params), (lib.Inputs, inputs), (lib.State, state)))
+    c, pc = configs(lib, params)
+    i, s = to_struct(lib.Inputs, inputs), to_struct(lib.State, state)
     before = raw(s)
-    out = lib.Outputs(**{n: 7.0 for n in REAL_OUTPUTS})
-    status = lib.step(p, i, s, out)
+    out = lib.Outputs(**{n: 7.0 for n in lib.real_outputs})
+    status = lib.step(c, i, s, out)
     assert status == expected == out.status
     assert raw(s) == before, "state changed on error"
-    assert all(getattr(out, n) == 0.0 for n in REAL_OUTPUTS)
+    assert all(getattr(out, n) == 0.0 for n in lib.real_outputs)
     if reference:
-        assert compiled_step()(inputs, state, params)[0] == expected
+        assert compiled_step(lib.law)(inputs, state, pc)[0] == expected
 
 
 @pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf], ids=["nan", "inf", "-inf"])
 @pytest.mark.parametrize("group,field", [("inputs", s.name) for s in INPUTS]
                          + [("state", s.name) for s in STATE])
 def test_non_finite_field(lib, group, field, bad):
-    inputs, state, params = base_point()
+    inputs, state, params = base_point(lib.law)
     (inputs if group == "inputs" else state)[field] = bad
     code = STATUS["ERR_INPUT"] if group == "inputs" else STATUS["ERR_STATE"]
     run_failing(lib, inputs, state, params, code)
@@ -178,40 +194,110 @@ def test_non_finite_field(lib, group, field, bad):
 INVALID = {"b": [0.0, -1.0], "r": [0.0], "k1": [0.0, -2.0], "k2": [0.0], "k3": [-1.0],
            "rho_L": [0.0], "rho_R": [-5.0], "gamma": [-0.1], "L": [0.0], "a_min": [0.0],
            "a_max": [0.5], "wheel_limit": [-1.0], "Ts": [0.0], "epsilon": [0.0],
-           "law": [-1, 4], "omega_source": [-1, 2]}
+           "omega_source": [-1, 2]}
 
 
 @pytest.mark.parametrize("name,index", [(s.name, i) for i, s in enumerate(PARAMS, start=1)])
-def test_invalid_parameter(lib, name, index):
-    inputs, state, params = base_point()
+def test_configure_rejects_invalid_parameter(lib, name, index):
+    _, _, params = base_point(lib.law)
     # NaN and +-inf must fail every real condition (b > 0 alone admits inf).
     nonfinite = [] if PARAMS[index - 1].is_integer else [math.nan, math.inf, -math.inf]
-    values = INVALID[name] + nonfinite
-    for value in values:
+    good_status, config = lib.configure(to_struct(lib.Params, params))
+    assert good_status == 0
+    before = raw(config)
+    for value in INVALID[name] + nonfinite:
         bad = dict(params, **{name: value})
-        assert lib.params_check(to_struct(lib.Params, bad)) == index, (name, value)
-        assert compiled_step().check_params(bad) == index
-        run_failing(lib, inputs, state, bad, STATUS["ERR_PARAMS"])
+        assert lib.configure(to_struct(lib.Params, bad), config)[0] == index, (name, value)
+        assert raw(config) == before, "config changed on error"
+        assert compiled_step(lib.law).configure(bad)[0] == index
 
 
-def test_header_param_macros_match_design():
-    header = (GENERATED / "double" / "wmr.h").read_text()
+# Valid parameters whose derived constants may not be finite in double: a
+# denormal k2 (1/k2 and rho/(b k2) of the update laws overflow), a denormal r
+# (1/r of the wheel map (15)), a huge epsilon (epsilon^2).
+NON_FINITE_CONSTANTS = [("k2", 1e-310), ("r", 1e-310), ("epsilon", 1e200)]
+
+
+def expected_configure_status(law, params) -> int:
+    """Independently of the float arithmetic: each constant evaluated exactly
+    (rationals); the first whose magnitude exceeds DBL_MAX names its parameter."""
+    ref = compiled_step(law)
+    exact = {s: sp.Rational(params[s.name]) for s in PARAMS}
+    for f in ref.configured.config:
+        if f.is_int:
+            continue
+        value = sp.sympify(f.expr).xreplace(exact)
+        exact[f.symbol] = value
+        if abs(value) > sp.Float(sys.float_info.max, 30):
+            return 1 + list(PARAMS).index(f.blame)
+    return 0
+
+
+@pytest.mark.parametrize("name,value", NON_FINITE_CONSTANTS)
+@pytest.mark.parametrize("law", list(LAWS))
+def test_configure_rejects_non_finite_derived_constant(law, name, value):
+    lib = clib.load(law, "plain", "double")
+    _, _, params = base_point(law)
+    bad = dict(params, **{name: value})
+    # the parameter itself passes its condition
+    assert compiled_step(law).check_params(bad) == 0
+    expected = expected_configure_status(law, bad)
+    if law != "fixed" or name != "k2":  # fixed estimates need no 1/k2
+        assert expected == 1 + [s.name for s in PARAMS].index(name)
+    _, config = lib.configure(to_struct(lib.Params, params))
+    before = raw(config)
+    assert lib.configure(to_struct(lib.Params, bad), config)[0] == expected
+    if expected:
+        assert raw(config) == before
+    assert compiled_step(law).configure(bad)[0] == expected
+
+
+def test_k2_denormal_is_no_longer_a_projected_step():
+    """Issue 8's bug: with k2 = 1e-310 the update rate was NaN, the
+    projection turned it into a bound and the step reported status 2. Now
+    wmr_configure rejects k2 (above) and, should a non-finite rate arise
+    anyway, it reaches the output check: here a configuration with an
+    infinite 1/k2 is forced into the C and the Python step."""
+    lib = clib.load("composite", "plain", "double")
+    inputs, state, params = base_point("composite")
+    c, pc = configs(lib, params)
+    ref = compiled_step("composite")
+    blamed = [f.symbol.name for f in ref.configured.config
+              if f.blame.name == "k2" or "k2" in {s.name for s in f.expr.free_symbols}]
+    assert blamed, "no constant depends on k2"
+    for n in blamed:
+        if n != "k2":
+            setattr(c, n, math.inf)
+            pc[n] = math.inf
+    i, s = to_struct(lib.Inputs, inputs), to_struct(lib.State, state)
+    before = raw(s)
+    out = lib.Outputs()
+    assert lib.step(c, i, s, out) == STATUS["ERR_OUTPUT"]
+    assert raw(s) == before
+    assert ref(inputs, state, pc)[0] == STATUS["ERR_OUTPUT"]
+
+
+def test_header_macros_match_design():
+    from wmrslip.codegen.build import source_dir
+
+    header = (source_dir("composite", "plain", "double") / "wmr.h").read_text()
     for i, s in enumerate(PARAMS, start=1):
-        assert f"#define WMR_PARAM_{s.name.upper()} {i}\n" in header
+        assert f"#define WMR_PARAM_{s.name.upper()} ({i})\n" in header
     for k, v in STATUS.items():
-        assert f"#define WMR_{k} {v}\n" in header
+        assert f"#define WMR_{k} ({v})\n" in header
+    assert '#define WMR_LAW_NAME "composite"\n' in header
 
 
 @pytest.mark.parametrize("near", [0.0, 1e-7])
 def test_zero_observer_state(lib, near):
-    inputs, state, params = base_point()
+    inputs, state, params = base_point(lib.law)
     state["alpha"] = -params["L"] * inputs["X"] + near
     state["beta"] = -params["L"] * inputs["Y"]
     run_failing(lib, inputs, state, params, STATUS["ERR_OBSERVER"])
 
 
 def test_overflow_is_err_output(lib):
-    inputs, state, params = base_point()
+    inputs, state, params = base_point(lib.law)
     big = 1e308 if lib.real == "double" else 3e38  # e1 finite, k1 e1 overflows
     inputs.update({"x_ref": big, "y_ref": -big})
     # (the float32 overflow is not one in the float64 reference)
@@ -219,30 +305,34 @@ def test_overflow_is_err_output(lib):
 
 
 def test_observer_overflow_is_err_output(lib):
-    inputs, state, params = base_point()
+    inputs, state, params = base_point(lib.law)
     state["alpha"] = 1e200 if lib.real == "double" else 1e30  # |z_hat|^2 overflows
     run_failing(lib, inputs, state, params, STATUS["ERR_OUTPUT"], reference=lib.real == "double")
 
 
 def test_init(lib):
     p = lib.params_default()
-    status, s = lib.init(p, -2.0, -2.0, 0.3)
+    _, c = lib.configure(p)
+    status, s = lib.init(c, -2.0, -2.0, 0.3, 1.5, 2.0)
     assert status == 0
     tol = TOL[lib.real] * 10
     assert abs(s.alpha - (math.cos(0.3) + p.L * 2.0)) <= tol
     assert abs(s.beta - (math.sin(0.3) + p.L * 2.0)) <= tol
-    assert (s.a_hat_L, s.a_hat_R, s.v_prev, s.omega_prev) == (1.0, 1.0, 0.0, 0.0)
-    p.a_min = 1.5
-    assert lib.init(p, 0.0, 0.0, 0.0)[1].a_hat_L == 1.5  # 1 clamped to [a_min, a_max]
+    assert (s.a_hat_L, s.a_hat_R, s.v_prev, s.omega_prev) == (1.5, 2.0, 0.0, 0.0)
+    _, ref = compiled_step(lib.law).init(to_dict(c), -2.0, -2.0, 0.3, 1.5, 2.0)
+    if lib.real == "double":
+        assert ref == to_dict(s)
     before = raw(s)
-    assert lib.init(p, math.nan, 0.0, 0.0, s)[0] == STATUS["ERR_INPUT"]
-    p.k1 = -1.0
-    assert lib.init(p, 0.0, 0.0, 0.0, s)[0] == STATUS["ERR_PARAMS"]
-    assert raw(s) == before
+    for bad in range(5):
+        args = [-2.0, -2.0, 0.3, 1.5, 2.0]
+        args[bad] = math.nan
+        assert lib.init(c, *args, state=s)[0] == STATUS["ERR_INPUT"]
+        assert raw(s) == before
+        assert compiled_step(lib.law).init(to_dict(c), *args)[0] == STATUS["ERR_INPUT"]
 
 
 def test_angles_for_display(lib):
-    inputs, state, params = base_point()
+    inputs, state, params = base_point(lib.law)
     status, out, _ = lib.step_dicts(inputs, state, params)
     o = lib.last
     assert abs(lib.heading(o) - math.atan2(out["sin_theta_hat"], out["cos_theta_hat"])) < 1e-6

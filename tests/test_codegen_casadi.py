@@ -8,7 +8,7 @@ import sympy as sp
 
 from wmrslip.codegen.to_casadi import step_function, to_casadi
 from wmrslip.design.evaluate import compiled_step
-from wmrslip.design.step import INPUTS, PARAMS, STATE, build_step
+from wmrslip.design.step import INPUTS, LAWS, PARAMS, STATE, build_step
 
 x, y = sp.symbols("x y", real=True)
 n = sp.Symbol("n", integer=True)
@@ -43,10 +43,11 @@ def test_unsupported_and_unknown_symbols_raise():
         to_casadi(x + y, {"x": ca.SX.sym("x")})
 
 
-def test_step_function_matches_design():
-    step = build_step()
+@pytest.mark.parametrize("law", list(LAWS))
+def test_step_function_matches_design(law):
+    step = build_step(law)
     f = step_function(step)
-    ev = compiled_step()
+    ev = compiled_step(law)
     names = [n for n, _ in step.outputs]
     g = np.random.default_rng(1)
     for _ in range(300):
@@ -56,7 +57,7 @@ def test_step_function_matches_design():
                            if s.is_integer else g.uniform(0.2, 3)) for s in PARAMS}
         params["a_max"] = params["a_min"] + 2.0
         params["epsilon"] = 1e-6
-        status, out, nxt = ev(inputs, state, params)
+        status, out, nxt = ev.run(inputs, state, params)
         assert status >= 0
         o, s = f([inputs[v.name] for v in INPUTS], [state[v.name] for v in STATE],
                  [params[v.name] for v in PARAMS])

@@ -46,12 +46,50 @@ def test_check_fails_on_a_changed_or_missing_file(tmp_path):
     out = tmp_path / "gen"
     shutil.copytree(GENERATED, out)
     wmr_c = out / "double" / "wmr.c"
-    wmr_c.write_text(wmr_c.read_text().replace("return WMR_ERR_OBSERVER;", "return 0;"))
+    text = wmr_c.read_text()
+    assert "wmr_error(in, s, WMR_ERR_OBSERVER)" in text
+    wmr_c.write_text(text.replace("wmr_error(in, s, WMR_ERR_OBSERVER)", "0"))
     proc = cli("--check", str(out))
     assert proc.returncode == 1 and "differs: double/wmr.c" in proc.stderr
     wmr_c.unlink()
     proc = cli("--check", str(out))
     assert proc.returncode == 1 and "missing: double/wmr.c" in proc.stderr
+
+
+def test_check_fails_on_a_stale_or_extra_file_and_out_removes_it(tmp_path):
+    out = tmp_path / "gen"
+    shutil.copytree(GENERATED, out)
+    (out / "double" / "wmr_old.c").write_text("/* from an earlier layout */\n")
+    (out / "notes.txt").write_text("x\n")
+    proc = cli("--check", str(out))
+    assert proc.returncode == 1
+    assert "extra: double/wmr_old.c" in proc.stderr and "extra: notes.txt" in proc.stderr
+    # build products the generated .gitignore names are neither
+    (out / "example_double").write_text("binary\n")
+    proc = cli("--out", str(out))
+    assert proc.returncode == 0 and "removed 2 stale" in proc.stdout
+    assert not (out / "double" / "wmr_old.c").exists() and not (out / "notes.txt").exists()
+    assert (out / "example_double").exists()
+    assert cli("--check", str(out)).returncode == 0
+
+
+def test_one_law_per_build_and_paper_printed_only_by_name(tmp_path):
+    assert cli("--out", str(tmp_path / "c"), "--law", "composite").returncode == 0
+    h = (tmp_path / "c" / "double" / "wmr.h").read_text()
+    c = (tmp_path / "c" / "double" / "wmr.c").read_text()
+    params_struct = h.split("wmr_params;")[0].rsplit("typedef struct {", 1)[1]
+    assert '#define WMR_LAW_NAME "composite"' in h and " law;" not in params_struct
+    assert "->law" not in c and "WMR_LAW_" not in c
+    # the default build is the gains file's law, never the printed (20) by default
+    default = (GENERATED / "double" / "wmr.h").read_text()
+    assert f'#define WMR_LAW_NAME "{load_gains().law}"' in default
+    text = (REPO / "scenarios" / "gains_paper.toml").read_text()
+    gains = tmp_path / "printed.toml"
+    gains.write_text(re.sub(r'law = "\w+"', 'law = "paper_printed"', text))
+    proc = cli("--out", str(tmp_path / "p"), "--gains", str(gains))
+    assert proc.returncode == 2 and "--law paper_printed" in proc.stderr
+    assert cli("--out", str(tmp_path / "p"), "--gains", str(gains), "--law",
+               "paper_printed").returncode == 0
 
 
 def test_bad_gains_file_is_a_config_error(tmp_path):
@@ -71,7 +109,7 @@ def test_gains_reach_params_default(tmp_path):
 
 
 def test_preamble_and_no_machine_specifics(files):
-    h = design_hash()
+    h = design_hash(load_gains().law)
     for rel, text in files.items():
         if rel == "manifest.json":
             continue
@@ -98,15 +136,21 @@ def test_float_variant_differs_only_in_real_type(files):
     # The API differs only in wmr_real and its largest finite value.
     assert (d.replace("typedef double wmr_real;", "typedef float wmr_real;")
             .replace("#define WMR_REAL_MAX DBL_MAX", "#define WMR_REAL_MAX FLT_MAX")) == f
-    c = files["float/wmr.c"]
+    # Every intermediate is wmr_real: the sources differ only in literals'
+    # F suffixes and libm's f suffixes.
+    c, cd = files["float/wmr.c"], files["double/wmr.c"]
+    assert "double" not in c and "float" not in cd.replace("float.h", "")
     assert "sqrtf(" in c and "sqrt(" not in c.replace("sqrtf(", "")
     assert re.search(r"\d\.\d+F\b", c) and not re.search(r"\d\.\d+(?![\dFe])", c)
+    unsuffixed = re.sub(r"(\d[\d.]*(?:e[-+]?\d+)?)F\b", r"\1", c)
+    unsuffixed = re.sub(r"\b(sqrt|fabs|cos|sin|atan2)f\(", r"\1(", unsuffixed)
+    assert unsuffixed == cd
 
 
 def test_manifest_is_sorted_and_hashes_files(files):
     manifest = json.loads(files["manifest.json"])
     assert files["manifest.json"] == json.dumps(manifest, sort_keys=True, indent=1) + "\n"
-    assert manifest["design_hash"] == design_hash()
+    assert manifest["design_hash"] == design_hash(load_gains().law)
     assert set(manifest["files"]) == set(files) - {"manifest.json"}
     assert {"context_hash", "gains_hash", "context"} <= set(manifest)
 

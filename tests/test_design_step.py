@@ -9,9 +9,9 @@ from wmrslip.design import model
 from wmrslip.design.algebra import is_zero
 from wmrslip.design.control import derive, paper_design
 from wmrslip.design.evaluate import compiled_step
-from wmrslip.design.step import LAWS, STATUS, build_step
+from wmrslip.design.step import STATUS, build_step
 
-STEP = build_step()
+STEP = build_step("derived")
 # Each assignment as written (in earlier assignment symbols), and inlined for
 # the first few (small) ones.
 RAW = {sym.name: expr for sym, expr in STEP.assignments}
@@ -43,7 +43,8 @@ def test_step_errors_are_8_with_the_normalised_observer_state():
 
 def test_step_rate_is_the_derived_law():
     der = derive(paper_design())
-    rate = RAW["rate_L"].args[0][0]  # the `derived` branch
+    # a_hat_L_euler = a_hat_L + Ts * rate (Euler)
+    rate = sp.expand((RAW["a_hat_L_euler"] - S["a_hat_L"]) / S["Ts"])
     law = der.laws[0].subs({sp.Symbol("v", real=True): SYM["v_applied"],
                             sp.Symbol("omega", real=True): SYM["omega_applied"],
                             sp.sin(sp.Symbol("e3", real=True)): SYM["sin_e3"]})
@@ -52,10 +53,31 @@ def test_step_rate_is_the_derived_law():
     assert is_zero(rate - law)
 
 
-def _paper_point(law="derived"):
+def _euler_rate(law):
+    raw = {sym.name: expr for sym, expr in build_step(law).assignments}
+    return sp.expand((raw["a_hat_L_euler"] - S["a_hat_L"]) / S["Ts"]), raw
+
+
+def test_one_law_per_build():
+    """Each build holds its law only, with no run-time law selector."""
+    fixed = dict(build_step("fixed").next_state)
+    assert fixed["a_hat_L"] == S["a_hat_L"] and fixed["a_hat_R"] == S["a_hat_R"]
+    derived, _ = _euler_rate("derived")
+    composite, raw = _euler_rate("composite")
+    printed, _ = _euler_rate("paper_printed")
+    # composite = derived + the prediction-error term, which only it has
+    eps = SYM["prediction_error"]
+    assert eps not in derived.free_symbols and eps in composite.free_symbols
+    assert is_zero(composite.subs(eps, 0) - derived)
+    # the paper's (20) as printed is not the derived law (the verifier says why)
+    assert not is_zero(printed - derived)
+    for law in ("fixed", "derived", "composite", "paper_printed"):
+        assert "law" not in {s.name for s in build_step(law).params}
+
+
+def _paper_point():
     p = dict(b=0.5, r=0.125, k1=2.0, k2=6.0, k3=3.0, rho_L=20.0, rho_R=20.0, gamma=0.5, L=1.2,
-             a_min=1.0, a_max=5.0, wheel_limit=0.0, Ts=1e-3, epsilon=1e-6, law=LAWS[law],
-             omega_source=0)
+             a_min=1.0, a_max=5.0, wheel_limit=0.0, Ts=1e-3, epsilon=1e-6, omega_source=0)
     th = math.pi / 4
     st = dict(a_hat_L=1.0, a_hat_R=1.0, alpha=math.cos(th) + 1.2 * 2, beta=math.sin(th) + 1.2 * 2,
               v_prev=0.0, omega_prev=0.0)
@@ -68,7 +90,7 @@ def test_reference_step_at_the_paper_initial_condition():
     # Robot at (-2, -2) heading pi/4, reference at the origin heading pi/4:
     # e1 = 2 sqrt 2 along the heading, e2 = 0, e3 = 0, v = v_r + k1 e1.
     inp, st, p = _paper_point()
-    status, out, nxt = compiled_step()(inp, st, p)
+    status, out, nxt = compiled_step("derived").run(inp, st, p)
     assert status == STATUS["OK"]
     assert math.isclose(out["e1"], 2 * math.sqrt(2), rel_tol=1e-14)
     assert abs(out["e2"]) < 1e-14 and abs(out["sin_e3"]) < 1e-14
@@ -78,19 +100,19 @@ def test_reference_step_at_the_paper_initial_condition():
 
 def test_reference_step_errors_leave_state_untouched():
     inp, st, p = _paper_point()
-    assert compiled_step()({**inp, "X": math.nan}, st, p)[0] == STATUS["ERR_INPUT"]
-    assert compiled_step()(inp, {**st, "beta": math.inf}, p)[0] == STATUS["ERR_STATE"]
-    assert compiled_step()(inp, st, {**p, "k1": -1.0})[0] == STATUS["ERR_PARAMS"]
+    assert compiled_step("derived").run({**inp, "X": math.nan}, st, p)[0] == STATUS["ERR_INPUT"]
+    assert compiled_step("derived").run(inp, {**st, "beta": math.inf}, p)[0] == STATUS["ERR_STATE"]
+    assert compiled_step("derived").configure({**p, "k1": -1.0})[0] == 3  # WMR_PARAM_K1
     zero = {**st, "alpha": 1.2 * 2, "beta": 1.2 * 2}  # zhat = 0
-    status, out, nxt = compiled_step()(inp, zero, p)
+    status, out, nxt = compiled_step("derived").run(inp, zero, p)
     assert status == STATUS["ERR_OBSERVER"] and nxt == zero and out["omega_L"] == 0.0
 
 
 def test_wheel_limit_scales_both_wheels_and_keeps_curvature():
     inp, st, p = _paper_point()
     inp = {**inp, "omega_ref": 0.5, "y_ref": 0.3}
-    _, free, _ = compiled_step()(inp, st, p)
-    status, lim, _ = compiled_step()(inp, st, {**p, "wheel_limit": 10.0})
+    _, free, _ = compiled_step("derived").run(inp, st, p)
+    status, lim, _ = compiled_step("derived").run(inp, st, {**p, "wheel_limit": 10.0})
     assert status & STATUS["FLAG_LIMITED"]
     assert math.isclose(max(abs(lim["omega_L"]), abs(lim["omega_R"])), 10.0, rel_tol=1e-14)
     assert math.isclose(lim["omega_L"] / lim["omega_R"], free["omega_L"] / free["omega_R"],

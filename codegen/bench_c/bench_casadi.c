@@ -1,11 +1,21 @@
-/* Tight loops over the two CasADi-generated functions in casadi_step.c:
- * paper_form(inputs8, state6, params16) and same_form(inputs9, state6,
- * params16), each -> (outputs15, next_state6). */
+/* Tight loops over the CasADi-generated functions of one law in
+ * casadi_<law>.c: paper_form_<law>(inputs8, state6, params15) and
+ * same_form_<law>(inputs9, state6, params15), each -> (outputs15, next_state6).
+ * Compiled once per law with -DLAW=<law>. */
 #include <math.h>
 #include <string.h>
 
-#include "casadi_step.h"
 #include "timing.h"
+
+#define CAT2(a, b) a##b
+#define CAT(a, b) CAT2(a, b)
+#define PAPER CAT(paper_form_, LAW)
+#define SAME CAT(same_form_, LAW)
+
+typedef long long int casadi_int;
+typedef double casadi_real;
+int PAPER(const casadi_real **arg, casadi_real **res, casadi_int *iw, casadi_real *w, int mem);
+int SAME(const casadi_real **arg, casadi_real **res, casadi_int *iw, casadi_real *w, int mem);
 
 static double ins_paper[BENCH_TABLE][8], ins_same[BENCH_TABLE][9], sts[BENCH_TABLE][6];
 static volatile double bench_sink_casadi;
@@ -56,14 +66,14 @@ static double run(casadi_fn f, const double *ins, size_t n_in, const double *par
     return (t1 - t0) / (double)n;
 }
 
-double bench_casadi_paper(const double *tab, long n)
+double CAT(bench_casadi_paper_, LAW)(const double *tab, long n)
 {
     load(tab);
-    return run(paper_form, &ins_paper[0][0], 8, tab + 15, n);
+    return run(PAPER, &ins_paper[0][0], 8, tab + 15, n);
 }
 
-double bench_casadi_same(const double *tab, long n)
+double CAT(bench_casadi_same_, LAW)(const double *tab, long n)
 {
     load(tab);
-    return run(same_form, &ins_same[0][0], 9, tab + 15, n);
+    return run(SAME, &ins_same[0][0], 9, tab + 15, n);
 }

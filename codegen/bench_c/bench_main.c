@@ -1,4 +1,4 @@
-/* make bench: one process, all four steps on the same table of closed-loop
+/* make bench: one process, every timed function on the same table of closed-loop
  * samples; `bench TABLE REPEATS N` prints "name ns_per_step" per repeat,
  * interleaved; `bench TABLE 0 N name` runs one loop (for callgrind). */
 #include <stdio.h>
@@ -7,15 +7,7 @@
 
 #include "timing.h"
 
-typedef double (*bench_fn)(const double *, long);
-static const struct {
-    const char *name;
-    bench_fn fn;
-} BENCHES[] = {{"wmr_double", bench_wmr_double},
-               {"wmr_float", bench_wmr_float},
-               {"casadi_paper_form", bench_casadi_paper},
-               {"casadi_same_form", bench_casadi_same}};
-#define N_BENCH (sizeof BENCHES / sizeof BENCHES[0])
+/* BENCHES and N_BENCH: bench_list.c, written by codegen/bench.py. */
 
 int main(int argc, char **argv)
 {

@@ -1,5 +1,7 @@
-/* Tight loop over the generated wmr_step; compiled once per variant with
- * -DBENCH_FN=bench_wmr_<real> and that variant's include path. */
+/* Tight loop over the generated wmr_step; compiled once per build with
+ * -DBENCH_FN=bench_wmr_<law>_<real> and that build's include path. The
+ * configuration is made once (wmr_configure), as firmware does. */
+#include <stdlib.h>
 #include <string.h>
 
 #include "timing.h"
@@ -12,16 +14,19 @@ static volatile double bench_sink_step;
 double BENCH_FN(const double *tab, long n)
 {
     wmr_params p;
+    wmr_config c;
     wmr_real *pr = (wmr_real *)&p;
     wmr_outputs out;
     double acc = 0.0, t0, t1;
     long k;
     size_t i, j;
-    for (j = 0; j < (size_t)WMR_N_PARAMS - 2; ++j) {
+    for (j = 0; j < (size_t)WMR_N_PARAMS - 1; ++j) {
         pr[j] = (wmr_real)tab[15 + j];
     }
-    p.law = (int32_t)tab[15 + WMR_N_PARAMS - 2];
     p.omega_source = (int32_t)tab[15 + WMR_N_PARAMS - 1];
+    if (wmr_configure(&p, &c) != WMR_OK) {
+        abort();
+    }
     for (i = 0; i < BENCH_TABLE; ++i) {
         wmr_real *a = (wmr_real *)&ins[i], *b = (wmr_real *)&sts[i];
         for (j = 0; j < WMR_N_INPUTS; ++j) {
@@ -36,7 +41,7 @@ double BENCH_FN(const double *tab, long n)
         wmr_state s;
         i = (size_t)k & (BENCH_TABLE - 1);
         s = sts[i];
-        acc += (double)wmr_step(&p, &ins[i], &s, &out) + (double)out.omega_L + (double)s.alpha;
+        acc += (double)wmr_step(&c, &ins[i], &s, &out) + (double)out.omega_L + (double)s.alpha;
     }
     t1 = bench_now_ns();
     bench_sink_step = acc;

@@ -8,7 +8,8 @@
 #include <time.h>
 
 #define BENCH_TABLE 1024 /* rows cycled through; a power of two */
-#define BENCH_COLS 31    /* inputs 9, state 6, params 16 (ints as doubles) */
+#define BENCH_COLS 30    /* inputs 9, state 6, params 15 (ints as doubles) */
+#define BENCH_PARAMS 15
 
 static inline double bench_now_ns(void)
 {
@@ -17,10 +18,12 @@ static inline double bench_now_ns(void)
     return (double)ts.tv_sec * 1e9 + (double)ts.tv_nsec;
 }
 
-/* Per variant: ns per step over n steps (rows of tab cycled), or the
- * instruction-count loop when ns is not wanted. */
-double bench_wmr_double(const double *tab, long n);
-double bench_wmr_float(const double *tab, long n);
-double bench_casadi_paper(const double *tab, long n);
-double bench_casadi_same(const double *tab, long n);
+/* One timed function: ns per step over n steps (rows of tab cycled). */
+typedef double (*bench_fn)(const double *, long);
+typedef struct {
+    const char *name;
+    bench_fn fn;
+} bench_entry;
+extern const bench_entry BENCHES[];
+extern const size_t N_BENCH;
 #endif
