@@ -10,12 +10,16 @@ CLI    := $(VENV)/bin/wmrslip
 STAMP  := $(VENV)/.setup-stamp
 OUT    ?= out
 # Debian packages the checks need: clang (second compiler, libFuzzer),
-# cppcheck, valgrind (callgrind counts), gcc-arm-none-eabi (`make size`).
-APT_PACKAGES := clang libclang-rt-14-dev valgrind gcc-arm-none-eabi
+# valgrind (callgrind counts), gcc-arm-none-eabi (`make size`, `make pil`),
+# libnewlib-arm-none-eabi (the target's libc/libm), qemu-system-arm (`make
+# pil`: the emulated Cortex-M4F), cppcheck (its MISRA addon), cmake (the
+# CMake drop-in test).
+APT_PACKAGES := clang libclang-rt-14-dev valgrind gcc-arm-none-eabi libnewlib-arm-none-eabi \
+                qemu-system-arm cppcheck cmake
 SCENARIOS := paper_line paper_circle paper_s_curve
 
 .PHONY: all setup system-packages verify generate check-generated build test lint \
-        size fuzz bench crosscheck simulate report clean
+        size fuzz bench pil misra crosscheck simulate report clean
 
 all: setup verify generate build crosscheck simulate
 	@$(CLI) report --out $(OUT)/report --crosscheck $(OUT)/crosscheck.json
@@ -69,6 +73,9 @@ size: setup
 
 fuzz: setup
 	$(PY) -m wmrslip.codegen.fuzz
+
+pil: setup
+	$(PY) -m wmrslip.harness.pil
 
 bench: setup
 	$(PY) -m wmrslip.codegen.bench

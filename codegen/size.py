@@ -1,46 +1,77 @@
-"""`make size`: the float step built for a Cortex-M4F at -Os; prints
-text/data/bss (arm-none-eabi-size) and the worst stack usage
-(-fstack-usage). Skipped, with exit status 0, when the toolchain is absent."""
+"""`make size`: one build of the step (composite law by default) for a
+Cortex-M4F at -Os, float and double, with and without -fno-math-errno:
+text per function (-ffunction-sections, arm-none-eabi-size -A), the whole
+library's text/data/bss, and each function's stack (-fstack-usage). Prints
+key=value lines; the headline (float, -fno-math-errno as the README
+recommends) as m4f_step_text_bytes= and m4f_step_stack_bytes=. Skipped,
+with exit status 0, when the toolchain is absent."""
 
+import argparse
 import shutil
 import subprocess
 import sys
 import tempfile
 from pathlib import Path
 
-from .build import GENERATED, STRICT_WARNINGS
+from .build import STRICT_WARNINGS, source_dir
 
 CC = "arm-none-eabi-gcc"
-FLAGS = ("-std=c99", "-mcpu=cortex-m4", "-mthumb", "-mfloat-abi=hard", "-mfpu=fpv4-sp-d16",
-         "-Os", "-ffunction-sections", "-fdata-sections", "-fstack-usage", *STRICT_WARNINGS)
+M4F = ("-mcpu=cortex-m4", "-mthumb", "-mfloat-abi=hard", "-mfpu=fpv4-sp-d16")
+FLAGS = ("-std=c99", *M4F, "-Os", "-ffunction-sections", "-fdata-sections", "-fstack-usage",
+         *STRICT_WARNINGS)
+NO_ERRNO = "-fno-math-errno"
+FUNCTIONS = ("wmr_step", "wmr_configure", "wmr_init", "wmr_error", "wmr_params_default",
+             "wmr_heading", "wmr_e3")
 
 
-def measure(real: str = "float") -> dict:
-    """{"text", "data", "bss", "stack_bytes", "stack_function"} of generated/<real>/wmr.c."""
+def measure(real: str = "float", law: str = "composite", errno: bool = False,
+            src: Path | None = None) -> dict:
+    """{"text", "data", "bss", "functions": {name: {"text", "stack"}}} of one build."""
+    src = src if src is not None else source_dir(law, "plain", real)
     with tempfile.TemporaryDirectory() as tmp:
         obj = Path(tmp) / "wmr.o"
-        subprocess.run([CC, *FLAGS, f"-I{GENERATED / real}", "-c", str(GENERATED / real / "wmr.c"),
-                        "-o", str(obj)], check=True)
+        flags = [*FLAGS] + ([] if errno else [NO_ERRNO])
+        subprocess.run([CC, *flags, f"-I{src}", "-c", str(src / "wmr.c"), "-o", str(obj)],
+                       check=True)
         size = subprocess.run(["arm-none-eabi-size", str(obj)], capture_output=True, text=True,
                               check=True).stdout.splitlines()[1].split()
-        worst = ("", 0)
+        sections = subprocess.run(["arm-none-eabi-size", "-A", str(obj)], capture_output=True,
+                                  text=True, check=True).stdout.splitlines()
+        funcs: dict[str, dict] = {}
+        for line in sections:
+            parts = line.split()
+            if len(parts) >= 2 and parts[0].startswith(".text.") and parts[1].isdigit():
+                funcs.setdefault(parts[0].removeprefix(".text."), {})["text"] = int(parts[1])
         for line in obj.with_suffix(".su").read_text().splitlines():
             where, nbytes, _kind = line.split("\t")
-            if int(nbytes) > worst[1]:
-                worst = (where.rsplit(":", 1)[-1], int(nbytes))
-    return {"text": int(size[0]), "data": int(size[1]), "bss": int(size[2]),
-            "stack_function": worst[0], "stack_bytes": worst[1]}
+            funcs.setdefault(where.rsplit(":", 1)[-1], {})["stack"] = int(nbytes)
+    return {"text": int(size[0]), "data": int(size[1]), "bss": int(size[2]), "functions": funcs}
 
 
-def main() -> int:
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m wmrslip.codegen.size", description=__doc__)
+    ap.add_argument("--law", default="composite")
+    args = ap.parse_args(argv)
     if shutil.which(CC) is None:
         print(f"size: skipped, {CC} is not installed (apt-get install gcc-arm-none-eabi)")
         return 0
     for real in ("float", "double"):
-        m = measure(real)
-        print(f"size {real} step, Cortex-M4F -Os: text={m['text']} data={m['data']} "
-              f"bss={m['bss']} worst_stack={m['stack_bytes']} bytes ({m['stack_function']})")
-    print("(the double variant uses software double arithmetic on this FPU; use float)")
+        for errno in (False, True):
+            m = measure(real, args.law, errno)
+            tag = f"m4f_{real}{'_errno' if errno else ''}"
+            print(f"{tag}_library_text_bytes={m['text']} {tag}_library_data_bytes={m['data']} "
+                  f"{tag}_library_bss_bytes={m['bss']}")
+            for fn in FUNCTIONS:
+                f = m["functions"].get(fn)
+                if f:
+                    print(f"{tag}_{fn}_text_bytes={f.get('text', 0)} "
+                          f"{tag}_{fn}_stack_bytes={f.get('stack', 0)}")
+            if (real, errno) == ("float", False):
+                step = m["functions"]["wmr_step"]
+                print(f"m4f_step_text_bytes={step['text']}")
+                print(f"m4f_step_stack_bytes={step['stack']}")
+    print(f"(law {args.law}; -Os {' '.join(M4F)}; '_errno' lines: without {NO_ERRNO}, where "
+          "sqrtf keeps its errno call; double uses software doubles on this FPU: use float)")
     return 0
 
 

@@ -1,0 +1,94 @@
+"""`make pil`: processor in the loop. A host closed-loop run (the C loop
+with the float step) of paper_s_curve, with the composite law and with the
+derived law, gives the input sequence (measured position, reference, gyro:
+exactly what the step saw); `codegen.pil` replays it through the same build
+on the host and on an emulated Cortex-M4F and compares every output and
+state field, bit for bit. The host replay must also reproduce the closed
+loop's own outputs (so the sequence was captured exactly). Prints key=value
+lines; exits 1 on a mismatch; skips, naming the Debian package, where a
+tool is missing."""
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from wmrslip.codegen import pil
+from wmrslip.codegen.ctypes_api import to_dict
+from wmrslip.design.step import INPUTS
+
+from . import clib
+from .scenario import load_scenario
+from .sim import STEP_TO_TRACE, init_args, loop_arrays, run_c, step_params
+
+SCENARIO = Path(__file__).resolve().parent.parent / "scenarios" / "paper_s_curve.toml"
+LAWS = ("composite", "derived")
+MIN_STEPS = 100_000
+# Trace column of each input field.
+TRACE_OF_INPUT = {"X": "X_meas", "Y": "Y_meas", "omega_gyro": "omega_gyro"}
+
+
+def closed_loop_inputs(law: str, duration: float | None = None):
+    """(scenario, params, init args, inputs (n, 9) float32, host loop result)."""
+    sc = load_scenario(SCENARIO).with_run(law=law)
+    if duration is not None:
+        sc = sc.with_run(duration=duration)
+    arrays = loop_arrays(sc)
+    res = run_c(sc, "float", arrays)
+    n = res.stop_index
+    cols = []
+    for s in INPUTS:
+        if s.name in TRACE_OF_INPUT:
+            cols.append(res.col(TRACE_OF_INPUT[s.name])[:n])
+        else:
+            cols.append(arrays["ref"][s.name][:n])
+    inputs = np.column_stack(cols).astype(np.float32)
+    return sc, step_params(sc), init_args(sc), inputs, res
+
+
+def replay(law: str, duration: float | None = None, target_flags=()) -> dict:
+    sc, params, init, inputs, res = closed_loop_inputs(law, duration)
+    # the host float build's wmr_init, as the closed loop started
+    lib = clib.load(law, "plain", "float")
+    status, state0 = lib.init(lib.config_of(params), *init)
+    assert status == 0
+    r = pil.run(law, params, init, to_dict(state0), inputs, target_flags=target_flags)
+    # the host replay reproduces the closed loop's own step outputs exactly
+    loop_differs = sum(int(np.count_nonzero(r.host["out"][o].astype(np.float64)
+                                            != res.col(c)[:r.steps]))
+                       for c, o in STEP_TO_TRACE)
+    return {"law": law, "steps": r.steps, "mismatches": r.mismatches, "fields": r.fields_differing,
+            "status": (r.host_status, r.target_status), "completed": res.completed,
+            "init_identical": r.init_identical, "loop_differs": loop_differs}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m wmrslip.harness.pil", description=__doc__)
+    ap.add_argument("--duration", type=float, help="shorter runs (default: the scenario's)")
+    args = ap.parse_args(argv)
+    gone = pil.missing()
+    if gone:
+        print(f"pil: skipped, missing Debian package(s): {' '.join(gone)} "
+              "(make setup installs them as root)")
+        return 0
+    total, bad, ok = 0, 0, True
+    for law in LAWS:
+        r = replay(law, args.duration)
+        total += r["steps"]
+        bad += r["mismatches"]
+        print(f"pil_{law}_steps={r['steps']} pil_{law}_mismatches={r['mismatches']} "
+              f"pil_{law}_init_identical={int(r['init_identical'])} "
+              f"pil_{law}_host_replay_vs_loop_mismatches={r['loop_differs']}"
+              + (f" (fields: {', '.join(r['fields'])})" if r["fields"] else ""))
+        ok = ok and r["mismatches"] == 0 and r["loop_differs"] == 0 and (
+            args.duration is not None or r["steps"] >= MIN_STEPS)
+    size = pil.target_size("composite")
+    print(f"pil_target=cortex-m4f(qemu-system-arm -M {pil.MACHINE}) pil_steps={total} "
+          f"pil_mismatches={bad} m4f_step_text_bytes={size['text']} "
+          f"m4f_step_stack_bytes={size['stack']}")
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
