@@ -77,6 +77,9 @@ fuzz: setup
 pil: setup
 	$(PY) -m wmrslip.harness.pil
 
+misra: setup
+	$(PY) -m wmrslip.codegen.misra
+
 bench: setup
 	$(PY) -m wmrslip.codegen.bench
 	$(PY) -m wmrslip.harness.bench_sim

@@ -136,15 +136,20 @@ def _int_text(pr, e) -> str:
         if (one, zero) != (1, 0):
             raise ValueError(f"not a 0/1 flag: {e}")
         e = cond
-    return f"(({pr.doprint(e)}) ? 1 : 0)"
+    # int32_t operands: the ternary is not of a narrower essential type (10.6)
+    return f"(({pr.doprint(e)}) ? (int32_t)1 : (int32_t)0)"
 
 
 def _statement_data(pr, stmts, real_c):
-    ints, out = set(), []
+    """Statements as C; a 0/1 int32_t temporary is used as `(t != 0)` in the
+    conditions after it (an essentially Boolean controlling expression, 14.4)."""
+    ints, flags, out = set(), {}, []
     for s, e in stmts:
+        e = e.xreplace(flags)
         is_int = _is_int_valued(e, ints)
         if is_int:
             ints.add(s)
+            flags[s] = sp.Symbol(s.name)  # no assumptions: printed as a flag
         out.append({"name": s.name, "type": "int32_t" if is_int else real_c,
                     "expr": _int_text(pr, e) if is_int else pr.doprint(e)})
     return out

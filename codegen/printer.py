@@ -45,6 +45,41 @@ class StepPrinter(C99CodePrinter):
 
     _print_Zero = _print_One = _print_NegativeOne = _print_Integer
 
+    def _print_Add(self, expr, order=None):
+        # MISRA C:2012 12.1: every product or quotient in a sum parenthesised.
+        out = []
+        for term in self._as_ordered_terms(expr, order=order):
+            neg = term.could_extract_minus_sign()
+            t = -term if neg else term
+            text = self._print(t)
+            if not (t.is_Atom or isinstance(t, sp.Function)):
+                text = f"({text})"
+            out.append((" - " if neg else " + ", text))
+        first_sign, first = out[0]
+        head = f"-{first}" if first_sign == " - " else first
+        return head + "".join(sign + text for sign, text in out[1:])
+
+    def _print_Rational(self, expr):
+        if expr.is_Integer:
+            return self._print_Integer(expr)
+        return f"({self._print(sp.Integer(expr.p))}/{self._print(sp.Integer(expr.q))})"
+
+    def _print_Mul(self, expr):
+        # A sign or a rational coefficient as its own parenthesised factor:
+        # (-1.0/2.0)*p->b, not -1.0/2.0*p->b (12.1).
+        c, rest = expr.as_coeff_Mul()
+        if c == 1 or c == -1:
+            body = super()._print_Mul(rest)
+            if c == -1:
+                return f"-({body})" if isinstance(rest, sp.Mul) else f"-{body}"
+            return body
+        if c.is_Rational and not c.is_Integer:
+            lit = self._print_Rational(c)
+        else:
+            lit = self._print(c) if c > 0 else f"({self._print(c)})"
+        return f"{lit}*{self._print(rest)}" if not isinstance(rest, sp.Add) else \
+            f"{lit}*({self._print(rest)})"
+
     def _print_Pow(self, expr):
         base, exp = expr.base, expr.exp
         one = self._print(sp.Float(1.0))

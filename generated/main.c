@@ -18,6 +18,9 @@
  * Build: make -C generated; run: ./example_double > line.csv
  */
 #include <math.h>
+/* MISRA C:2012 21.6 deviation: this host example prints its trajectory;
+ * the firmware part (wmr.c, and control_tick here) uses no stdio. */
+/* cppcheck-suppress misra-c2012-21.6 */
 #include <stdio.h>
 
 #include "wmr.h"
@@ -31,8 +34,14 @@ typedef struct {
     wmr_outputs out;
     /* Reference generator, in double: a float position summed over 10^5
      * samples would drift by ~1e-3 m. */
-    double x_ref, y_ref, cos_ref, sin_ref, v_ref, omega_ref;
-    double cos_step, sin_step; /* rotation of the reference heading per sample */
+    double x_ref;
+    double y_ref;
+    double cos_ref;
+    double sin_ref;
+    double v_ref;
+    double omega_ref;
+    double cos_step; /* rotation of the reference heading per sample */
+    double sin_step;
     long k;
     long faults;
 } controller;
@@ -64,7 +73,8 @@ static void write_wheels(robot *rb, wmr_real omega_L, wmr_real omega_R)
 /* The fixed-rate callback: one call per sample period Ts. */
 static void control_tick(controller *ct, robot *rb, double Ts)
 {
-    const double c = ct->cos_ref, s = ct->sin_ref;
+    const double c = ct->cos_ref;
+    const double s = ct->sin_ref;
     int32_t status;
     read_sensors(rb, &ct->in);
     ct->in.x_ref = (wmr_real)ct->x_ref;
@@ -84,66 +94,75 @@ static void control_tick(controller *ct, robot *rb, double Ts)
      * heading (cos, sin) rotated incrementally (no sin/cos per sample). */
     ct->x_ref += Ts * ct->v_ref * c;
     ct->y_ref += Ts * ct->v_ref * s;
-    ct->cos_ref = c * ct->cos_step - s * ct->sin_step;
-    ct->sin_ref = s * ct->cos_step + c * ct->sin_step;
+    ct->cos_ref = (c * ct->cos_step) - (s * ct->sin_step);
+    ct->sin_ref = (s * ct->cos_step) + (c * ct->sin_step);
     ct->k += 1;
 }
 
 int main(void)
 {
     const double pi = 3.14159265358979323846;
-    const double theta_r = pi / 4.0, duration = 20.0;
+    const double theta_r = pi / 4.0;
+    const double duration = 20.0;
     wmr_params p;
     controller ct;
     robot rb;
     long n;
     int32_t status;
+    int exit_code = 1;
 
     wmr_params_default(&p); /* or the gains from flash; edit, then configure */
     status = wmr_configure(&p, &ct.config);
     if (status != WMR_OK) {
-        fprintf(stderr, "wmr_configure: invalid parameter %d\n", (int)status);
-        return 1;
+        (void)fprintf(stderr, "wmr_configure: invalid parameter %d\n", (int)status);
+    } else {
+        rb.p.b = (double)p.b;
+        rb.p.r = (double)p.r;
+        rb.p.h = (double)p.Ts;
+        rb.x.X = -2.0;
+        rb.x.Y = -2.0;
+        rb.x.theta = theta_r;
+        rb.x.distance = 0.0;
+        rb.y.v = 0.0;
+        rb.y.omega = 0.0;
+        status = wmr_init(&ct.config, (wmr_real)rb.x.X, (wmr_real)rb.x.Y,
+                          (wmr_real)0.0, (wmr_real)1.0, (wmr_real)1.0, &ct.state);
     }
-    rb.p.b = (double)p.b;
-    rb.p.r = (double)p.r;
-    rb.p.h = (double)p.Ts;
-    rb.x.X = -2.0;
-    rb.x.Y = -2.0;
-    rb.x.theta = theta_r;
-    rb.x.distance = 0.0;
-    rb.y.v = 0.0;
-    rb.y.omega = 0.0;
-    status = wmr_init(&ct.config, (wmr_real)rb.x.X, (wmr_real)rb.x.Y,
-                      (wmr_real)0.0, (wmr_real)1.0, (wmr_real)1.0, &ct.state);
-    if (status != WMR_OK) {
-        fprintf(stderr, "wmr_init failed: %d\n", (int)status);
-        return 1;
-    }
-    ct.x_ref = 0.0;
-    ct.y_ref = 0.0;
-    ct.cos_ref = cos(theta_r);
-    ct.sin_ref = sin(theta_r);
-    ct.v_ref = 0.5;
-    ct.omega_ref = 0.0;
-    ct.cos_step = cos(ct.omega_ref * (double)p.Ts);
-    ct.sin_step = sin(ct.omega_ref * (double)p.Ts);
-    ct.k = 0;
-    ct.faults = 0;
-    n = (long)(duration / (double)p.Ts + 0.5);
-    printf("t,X,Y,theta,X_r,Y_r,theta_hat,e1,e2,a_hat_L,a_hat_R,omega_L,omega_R,status\n");
-    while (ct.k <= n) {
-        const double t = (double)ct.k * (double)p.Ts;
-        const double x_ref = ct.x_ref, y_ref = ct.y_ref;
-        const long k = ct.k;
-        control_tick(&ct, &rb, (double)p.Ts);
-        if (k % 100 == 0) {
-            printf("%.4f,%.6f,%.6f,%.6f,%.6f,%.6f,%.6f,%.6f,%.6f,%.6f,%.6f,%.6f,%.6f,%d\n", t,
-                   rb.x.X, rb.x.Y, rb.x.theta, x_ref, y_ref,
-                   (double)wmr_heading(&ct.out), (double)ct.out.e1, (double)ct.out.e2,
-                   (double)ct.out.a_hat_L, (double)ct.out.a_hat_R, (double)ct.out.omega_L,
-                   (double)ct.out.omega_R, (int)ct.out.status);
+    if (status == WMR_OK) {
+        const double samples = (duration / (double)p.Ts) + 0.5;
+        ct.x_ref = 0.0;
+        ct.y_ref = 0.0;
+        ct.cos_ref = cos(theta_r);
+        ct.sin_ref = sin(theta_r);
+        ct.v_ref = 0.5;
+        ct.omega_ref = 0.0;
+        ct.cos_step = cos(ct.omega_ref * (double)p.Ts);
+        ct.sin_step = sin(ct.omega_ref * (double)p.Ts);
+        ct.k = 0;
+        ct.faults = 0;
+        n = (long)samples;
+        (void)printf("t,X,Y,theta,X_r,Y_r,theta_hat,e1,e2,a_hat_L,a_hat_R,omega_L,omega_R,status\n");
+        while (ct.k <= n) {
+            const double t = (double)ct.k * (double)p.Ts;
+            const double x_ref = ct.x_ref;
+            const double y_ref = ct.y_ref;
+            const long k = ct.k;
+            control_tick(&ct, &rb, (double)p.Ts);
+            if ((k % 100) == 0) {
+                (void)printf("%.4f,%.6f,%.6f,%.6f,%.6f,%.6f,%.6f,%.6f,%.6f,%.6f,%.6f,%.6f,%.6f,%d\n",
+                             t, rb.x.X, rb.x.Y, rb.x.theta, x_ref, y_ref,
+                             (double)wmr_heading(&ct.out), (double)ct.out.e1, (double)ct.out.e2,
+                             (double)ct.out.a_hat_L, (double)ct.out.a_hat_R,
+                             (double)ct.out.omega_L, (double)ct.out.omega_R, (int)ct.out.status);
+            }
         }
+        if (ct.faults == 0) {
+            exit_code = 0;
+        }
+    } else if (status < 0) {
+        (void)fprintf(stderr, "wmr_init failed: %d\n", (int)status);
+    } else {
+        /* wmr_configure's error, reported above */
     }
-    return ct.faults == 0 ? 0 : 1;
+    return exit_code;
 }

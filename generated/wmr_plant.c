@@ -19,12 +19,12 @@ void wmr_plant_step(const wmr_plant_params *p, const wmr_plant_inputs *in, wmr_p
     const double omega_body = _tmp2*(_tmp0 - _tmp1)/p->b;
     const double _tmp3 = p->h*omega_body;
     const double _tmp4 = _tmp3 + x->theta;
-    const double _tmp5 = (1.0/2.0)*_tmp3 + x->theta;
+    const double _tmp5 = ((1.0/2.0)*_tmp3) + x->theta;
     const double _tmp6 = (1.0/6.0)*p->h*v_body;
-    const double X_next = x->X + _tmp6*(cos(_tmp4) + 4.0*cos(_tmp5) + cos(x->theta));
-    const double Y_next = x->Y + _tmp6*(sin(_tmp4) + 4.0*sin(_tmp5) + sin(x->theta));
+    const double X_next = x->X + (_tmp6*(cos(_tmp4) + (4.0*cos(_tmp5)) + cos(x->theta)));
+    const double Y_next = x->Y + (_tmp6*(sin(_tmp4) + (4.0*sin(_tmp5)) + sin(x->theta)));
     const double theta_next = _tmp4;
-    const double distance_next = x->distance + p->h*fabs(v_body);
+    const double distance_next = x->distance + (p->h*fabs(v_body));
     y->v = v_body;
     y->omega = omega_body;
     x->X = X_next;

@@ -78,6 +78,8 @@ def test_example_builds_and_runs(tmp_path):
 def test_cortex_m4f_build_has_no_data_or_bss():
     from wmrslip.codegen.size import measure
 
-    m = measure("float")
-    assert m["data"] == 0 and m["bss"] == 0
-    assert 0 < m["text"] < 8192 and 0 < m["stack_bytes"] < 512
+    for law in ("derived", "composite"):
+        m = measure("float", law)
+        assert m["data"] == 0 and m["bss"] == 0
+        step = m["functions"]["wmr_step"]
+        assert 0 < step["text"] < m["text"] < 8192 and 0 < step["stack"] < 512

@@ -99,20 +99,20 @@ int32_t wmr_configure(const wmr_params *p, wmr_config *c)
         t.a_max = p->a_max;
         t.wheel_limit = p->wheel_limit;
         t.Ts = p->Ts;
-        t.d0 = -1.0F/2.0F*p->b;
+        t.d0 = (-1.0F/2.0F)*p->b;
         t.d1 = 1.0F/(p->r);
         t.d2 = (1.0F/2.0F)*p->b;
-        t.d3 = ((p->wheel_limit > 0.0F) ? 1 : 0);
+        t.d3 = ((p->wheel_limit > 0.0F) ? (int32_t)1 : (int32_t)0);
         t.d4 = (1.0F/2.0F)*p->rho_L;
         t.d5 = (1.0F/2.0F)*p->rho_L/p->k2;
-        t.d6 = -1.0F/4.0F*p->b*p->rho_L;
-        t.d7 = -p->rho_L/(p->b*p->k2);
+        t.d6 = (-1.0F/4.0F)*p->b*p->rho_L;
+        t.d7 = -(p->rho_L/(p->b*p->k2));
         t.d8 = (1.0F/2.0F)*p->rho_R;
         t.d9 = (1.0F/2.0F)*p->rho_R/p->k2;
         t.d10 = (1.0F/4.0F)*p->b*p->rho_R;
         t.d11 = p->rho_R/(p->b*p->k2);
-        t.d12 = ((p->omega_source == 1) ? 1 : 0);
-        t.d13 = -p->L;
+        t.d12 = ((p->omega_source == 1) ? (int32_t)1 : (int32_t)0);
+        t.d13 = -(p->L);
         t.d14 = p->epsilon*p->epsilon;
         /* A derived constant that is not finite names its first parameter. */
         if ((status == WMR_OK) && !isfinite(t.d0)) {
@@ -195,8 +195,8 @@ int32_t wmr_init(const wmr_config *c, wmr_real X0, wmr_real Y0, wmr_real heading
     } else {
         const wmr_real next_a_hat_L = a_hat_L0;
         const wmr_real next_a_hat_R = a_hat_R0;
-        const wmr_real next_alpha = X0*c->d13 + cosf(heading_guess);
-        const wmr_real next_beta = Y0*c->d13 + sinf(heading_guess);
+        const wmr_real next_alpha = (X0*c->d13) + cosf(heading_guess);
+        const wmr_real next_beta = (Y0*c->d13) + sinf(heading_guess);
         const wmr_real next_v_prev = 0.0F;
         const wmr_real next_omega_prev = 0.0F;
         const wmr_real results = ((((next_a_hat_L - next_a_hat_L) + (next_a_hat_R - next_a_hat_R)) + ((next_alpha - next_alpha) + (next_beta - next_beta))) + ((next_v_prev - next_v_prev) + (next_omega_prev - next_omega_prev)));
@@ -238,9 +238,9 @@ int32_t wmr_step(const wmr_config *c, const wmr_inputs *in, wmr_state *s, wmr_ou
 {
     int32_t status = WMR_OK;
     /* Observer estimate (23) and |z_hat|^2: the guard first. */
-    const wmr_real z3_hat = c->L*in->X + s->alpha;
-    const wmr_real z4_hat = c->L*in->Y + s->beta;
-    const wmr_real observer_norm_sq = z3_hat*z3_hat + z4_hat*z4_hat;
+    const wmr_real z3_hat = (c->L*in->X) + s->alpha;
+    const wmr_real z4_hat = (c->L*in->Y) + s->beta;
+    const wmr_real observer_norm_sq = (z3_hat*z3_hat) + (z4_hat*z4_hat);
     if (!(observer_norm_sq >= c->d14)) {
         status = wmr_error(in, s, WMR_ERR_OBSERVER);
     } else {
@@ -250,18 +250,18 @@ int32_t wmr_step(const wmr_config *c, const wmr_inputs *in, wmr_state *s, wmr_ou
         const wmr_real sin_theta_hat = inv_norm*z4_hat;
         const wmr_real _tmp0 = -in->X + in->x_ref;
         const wmr_real _tmp1 = -in->Y + in->y_ref;
-        const wmr_real e1 = _tmp0*cos_theta_hat + _tmp1*sin_theta_hat;
-        const wmr_real e2 = -_tmp0*sin_theta_hat + _tmp1*cos_theta_hat;
-        const wmr_real sin_e3 = cos_theta_hat*in->sin_theta_ref - in->cos_theta_ref*sin_theta_hat;
-        const wmr_real cos_e3 = cos_theta_hat*in->cos_theta_ref + sin_theta_hat*in->sin_theta_ref;
-        const wmr_real v_cmd = cos_e3*in->v_ref + e1*c->k1;
-        const wmr_real omega_cmd = e2*c->k2*in->v_ref + c->k3*sin_e3 + in->omega_ref;
-        const wmr_real omega_L_cmd = s->a_hat_L*c->d1*(c->d0*omega_cmd + v_cmd);
-        const wmr_real omega_R_cmd = s->a_hat_R*c->d1*(c->d2*omega_cmd + v_cmd);
+        const wmr_real e1 = (_tmp0*cos_theta_hat) + (_tmp1*sin_theta_hat);
+        const wmr_real e2 = -(_tmp0*sin_theta_hat) + (_tmp1*cos_theta_hat);
+        const wmr_real sin_e3 = (cos_theta_hat*in->sin_theta_ref) - (in->cos_theta_ref*sin_theta_hat);
+        const wmr_real cos_e3 = (cos_theta_hat*in->cos_theta_ref) + (sin_theta_hat*in->sin_theta_ref);
+        const wmr_real v_cmd = (cos_e3*in->v_ref) + (e1*c->k1);
+        const wmr_real omega_cmd = (e2*c->k2*in->v_ref) + (c->k3*sin_e3) + in->omega_ref;
+        const wmr_real omega_L_cmd = s->a_hat_L*c->d1*((c->d0*omega_cmd) + v_cmd);
+        const wmr_real omega_R_cmd = s->a_hat_R*c->d1*((c->d2*omega_cmd) + v_cmd);
         const wmr_real wheel_peak = wmr_max(fabsf(omega_L_cmd), fabsf(omega_R_cmd));
-        const int32_t _tmp2 = ((((c->d3 != 0)) && (c->wheel_limit < wheel_peak)) ? 1 : 0);
-        const int32_t limit_active = ((_tmp2) ? 1 : 0);
-        const wmr_real wheel_scale = ((_tmp2) ? (c->wheel_limit/wheel_peak) : (1.0F));
+        const int32_t _tmp2 = ((((c->d3 != 0)) && (c->wheel_limit < wheel_peak)) ? (int32_t)1 : (int32_t)0);
+        const int32_t limit_active = (((_tmp2 != 0)) ? (int32_t)1 : (int32_t)0);
+        const wmr_real wheel_scale = (((_tmp2 != 0)) ? (c->wheel_limit/wheel_peak) : (1.0F));
         const wmr_real v_applied = v_cmd*wheel_scale;
         const wmr_real omega_applied = omega_cmd*wheel_scale;
         const wmr_real prediction_error = in->omega_gyro - s->omega_prev;
@@ -269,15 +269,15 @@ int32_t wmr_step(const wmr_config *c, const wmr_inputs *in, wmr_state *s, wmr_ou
         const wmr_real _tmp4 = omega_applied*sin_e3;
         const wmr_real _tmp5 = e1*omega_applied;
         const wmr_real _tmp6 = sin_e3*v_applied;
-        const wmr_real a_hat_L_euler = c->Ts*(_tmp3*c->d4 + _tmp4*c->d5 + _tmp5*c->d6 + _tmp6*c->d7) + s->a_hat_L;
+        const wmr_real a_hat_L_euler = (c->Ts*((_tmp3*c->d4) + (_tmp4*c->d5) + (_tmp5*c->d6) + (_tmp6*c->d7))) + s->a_hat_L;
         const wmr_real a_hat_L_next = wmr_min(c->a_max, wmr_max(a_hat_L_euler, c->a_min));
-        const wmr_real a_hat_R_euler = c->Ts*(_tmp3*c->d8 + _tmp4*c->d9 + _tmp5*c->d10 + _tmp6*c->d11) + s->a_hat_R;
+        const wmr_real a_hat_R_euler = (c->Ts*((_tmp3*c->d8) + (_tmp4*c->d9) + (_tmp5*c->d10) + (_tmp6*c->d11))) + s->a_hat_R;
         const wmr_real a_hat_R_next = wmr_min(c->a_max, wmr_max(a_hat_R_euler, c->a_min));
-        const int32_t projection_active = (((a_hat_L_euler < c->a_min) || (a_hat_L_euler > c->a_max) || (a_hat_R_euler < c->a_min) || (a_hat_R_euler > c->a_max)) ? 1 : 0);
+        const int32_t projection_active = (((a_hat_L_euler < c->a_min) || (a_hat_L_euler > c->a_max) || (a_hat_R_euler < c->a_min) || (a_hat_R_euler > c->a_max)) ? (int32_t)1 : (int32_t)0);
         const wmr_real omega_observer = (((c->d12 != 0)) ? (in->omega_gyro) : (omega_applied));
         const wmr_real _tmp7 = c->d13*v_applied;
-        const wmr_real alpha_next = c->Ts*(_tmp7*z3_hat - omega_observer*z4_hat) + s->alpha;
-        const wmr_real beta_next = c->Ts*(_tmp7*z4_hat + omega_observer*z3_hat) + s->beta;
+        const wmr_real alpha_next = (c->Ts*((_tmp7*z3_hat) - (omega_observer*z4_hat))) + s->alpha;
+        const wmr_real beta_next = (c->Ts*((_tmp7*z4_hat) + (omega_observer*z3_hat))) + s->beta;
         const wmr_real out_omega_L = omega_L_cmd*wheel_scale;
         const wmr_real out_omega_R = omega_R_cmd*wheel_scale;
         /* x - x is 0 for finite x and NaN for inf/NaN: one test for all results. */
