@@ -99,7 +99,8 @@ class _Eval:
         self.env = env
         self.digits = digits_by_type
         self.seen: list[tuple[sp.Basic, object]] = []
-        self.absorbed: list[tuple[str, sp.Basic, object, object]] = []
+        self.absorbed: list[tuple[str, str, sp.Basic, object, object]] = []
+        self.current = ""  # the assignment being evaluated
 
     def __call__(self, e):
         x = self._node(e)
@@ -124,7 +125,7 @@ class _Eval:
                 if _mag(p) > 0 and _mig(rest) > 0:
                     for name, digits in self.digits.items():
                         if _mag(p) < mpmath.ldexp(_mig(rest), -(digits + 1)):
-                            self.absorbed.append((name, e.args[i], p, rest))
+                            self.absorbed.append((name, self.current, e.args[i], p, rest))
             return total
         if isinstance(e, sp.Mul):
             out = _iv(1)
@@ -251,8 +252,8 @@ def analyse(step, gains) -> dict:
     worst: dict[str, object] = {}   # assignment -> largest |node| inside it
     tiny: dict[str, object] = {}    # assignment -> smallest |node| of nodes excluding 0
     bounds = {}
-    for i, (sym, expr) in enumerate(step.assignments):
-        ev.seen = []
+    for sym, expr in step.assignments:
+        ev.seen, ev.current = [], sym.name
         x = ev(expr)
         if sym.name in pins:
             x = _meet(x, *pins[sym.name])
@@ -264,10 +265,9 @@ def analyse(step, gains) -> dict:
         worst[sym.name] = max([_mag(v) for _, v in ev.seen] + [_mag(x)])
         nz = [_mig(v) for _, v in ev.seen if _mig(v) > 0]
         tiny[sym.name] = min(nz) if nz else None
-        del i
     out_bounds = {}
     for name, expr in (*step.outputs, *((f"next_{n}", e) for n, e in step.next_state)):
-        ev.seen = []
+        ev.seen, ev.current = [], name
         out_bounds[name] = ev(sp.sympify(expr))
     problems = {n: [] for n in REAL_TYPES}
     for tname, t in REAL_TYPES.items():
@@ -278,12 +278,14 @@ def analyse(step, gains) -> dict:
             if tiny[name] is not None and tiny[name] < t.min_subnormal / 2:
                 problems[tname].append(f"a nonzero term of {name} can be {_fmt(tiny[name]):.3g}"
                                        f", which rounds to 0 in {tname}")
-        for tn, term, p, rest in ev.absorbed:
+        for tn, where, term, p, rest in ev.absorbed:
             if tn == tname:
+                text = str(term)
+                text = text if len(text) <= 40 else text[:37] + "..."
                 problems[tname].append(
-                    f"the term {term} (|.| <= {_fmt(_mag(p)):.3g}) is below half an ulp of the "
-                    f"rest of its sum (|.| >= {_fmt(_mig(rest)):.3g}) everywhere in the "
-                    f"envelope: lost entirely in {tname}")
+                    f"in {where}, the term {text} (|.| <= {_fmt(_mag(p)):.3g}) is below half an "
+                    f"ulp of the rest of its sum (|.| >= {_fmt(_mig(rest)):.3g}) everywhere in "
+                    f"the envelope: lost entirely in {tname}")
     outputs = {}
     for name, x in out_bounds.items():
         m = _mag(x)

@@ -25,6 +25,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 # -- limits (README "Limits") ---------------------------------------------------
 MAX_CONFIG_BYTES = 1 << 20       # a configuration file is at most 1 MiB
 MAX_MESSAGE_VALUE = 60           # characters of an offending value quoted in an error
+MAX_MESSAGE = 300                # characters of what is wrong
 
 
 class ConfigError(ValueError):
@@ -183,11 +184,21 @@ def format_error(exc: ValidationError, source: str, model: type[BaseModel] | Non
         msg = err["msg"].removeprefix("Value error, ").removeprefix("Assertion failed, ")
         if kind == "float_type" and isinstance(value, int) and not isinstance(value, bool):
             msg = "an integer beyond the range of a float"
+        elif kind in ("union_tag_invalid", "union_tag_not_found"):
+            ctx = err.get("ctx", {})
+            tag = value.get(ctx.get("discriminator", "").strip("'")) if isinstance(value, dict) \
+                else None
+            name = ctx.get("discriminator", "kind").strip("'")
+            msg = (f"{name}: expected one of "
+                   f"{ctx.get('expected_tags', '')}, got {short(tag)}")
+            value = None
+        if len(msg) > MAX_MESSAGE:  # pydantic quotes inputs in some messages
+            msg = msg[:MAX_MESSAGE] + "..."
         desc = _description(model, loc)
         text = f"{where(source, loc, _is_table(model, loc))}: {msg}"
         if desc and desc not in msg:
             text += f" ({desc})"
-        if not kind.startswith(("value_error", "assertion_error")):
+        if not kind.startswith(("value_error", "assertion_error", "union_tag")):
             text += f", got {short(value)}"
     if len(errors) > 1:
         text += f" (and {len(errors) - 1} more)"

@@ -372,7 +372,7 @@ def _symbolic_claims():
 
 
 def run_verification(gains: Gains, source: str = "gains") -> dict:
-    analysis = ranges.analyse(build_step(), gains)
+    analysis = ranges.analyse(build_step(gains.law), gains)  # the law the build compiles in
     claims = list(_symbolic_claims()) + gains_claims(gains, source)
     claims += range_claims(gains, source, analysis)
     ok = all(c.holds for c in claims if c.origin == "design")

@@ -138,7 +138,7 @@ def test_verify_json_is_strict(capsys):
 # -- range analysis -------------------------------------------------------------
 
 def test_range_analysis_passes_the_papers_gains():
-    res = ranges.analyse(build_step(), load_gains())
+    res = ranges.analyse(build_step(load_gains().law), load_gains())
     assert res["problems"] == {"float": [], "double": []}
     for name, out in res["outputs"].items():
         assert math.isfinite(out["max_abs"]), name
@@ -149,21 +149,22 @@ def test_range_analysis_flags_a_configuration_built_to_overflow():
     # k2 = 1e36 is outside the gains model's bounds (which keep every valid
     # file below FLT_MAX); the analysis itself must still see the overflow.
     g = dataclasses.replace(load_gains(), k2=1e36)
-    res = ranges.analyse(build_step(), g)
+    res = ranges.analyse(build_step(g.law), g)
     assert any("overflow" in p and "omega_cmd" in p for p in res["problems"]["float"])
     assert res["problems"]["double"] == []
     g = dataclasses.replace(load_gains(), k2=1e306)
-    assert any("overflow" in p for p in ranges.analyse(build_step(), g)["problems"]["double"])
+    assert any("overflow" in p for p in ranges.analyse(build_step(g.law), g)["problems"]["double"])
 
 
 def test_verify_fails_a_valid_file_that_loses_the_adaptation(tmp_path, capsys):
-    # rho_L = 1e-40 passes the sign conditions, but Ts * rate_L is below half
-    # an ulp of a_hat_L >= a_min everywhere: the estimate never moves.
+    # rho_L = 1e-40 passes the sign conditions, but the Euler increment
+    # Ts * rate_L is below half an ulp of a_hat_L >= a_min everywhere: the
+    # estimate never moves.
     path = _gains(tmp_path, ("rho_L = 20.0", "rho_L = 1e-40"))
     assert check_gains(load_gains(path)) == []
     assert cli.main(["verify", "--gains", str(path)]) == 1
     err = capsys.readouterr().err
-    assert "g.toml" in err and "Ts*rate_L" in err and "lost entirely" in err
+    assert "g.toml" in err and "in a_hat_L_euler" in err and "lost entirely" in err
 
 
 def test_a_gain_that_rounds_to_zero_in_float_fails_float_only():
@@ -178,8 +179,8 @@ def test_range_bounds_contain_sampled_steps():
     """Independent check: the step evaluated at random points of the
     envelope stays inside the analysed bounds."""
     g = load_gains()
-    res = ranges.analyse(build_step(), g)
-    step, params = compiled_step(), g.step_params()
+    res = ranges.analyse(build_step(g.law), g)
+    step, params = compiled_step(g.law), g.step_params()
     rng = np.random.default_rng(0)
     lo, hi = g.position
     for _ in range(300):
@@ -196,7 +197,7 @@ def test_range_bounds_contain_sampled_steps():
                  "alpha": z3 - g.L * X, "beta": z4 - g.L * Y,
                  "v_prev": rng.uniform(-g.v_max, g.v_max),
                  "omega_prev": rng.uniform(-g.omega_max, g.omega_max)}
-        status, outs, nxt = step(inputs, state, params)
+        status, outs, nxt = step.run(inputs, state, params)
         assert status >= 0
         values = {**outs, **{f"next_{k}": v for k, v in nxt.items()}}
         for name, b in res["outputs"].items():
