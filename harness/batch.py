@@ -185,16 +185,18 @@ def _seg_capacity(runs, n: int) -> int:
 def run_batch(lib, ref: np.ndarray, Ts: float, runs: list[Run], trace: bool = False,
               spec: SettleSpec = DEFAULT_SPEC) -> list[BatchResult]:
     """Run `runs` on the reference matrix `ref` (n, len(REF_COLUMNS)) with
-    the loaded library `lib` (`clib.load`)."""
+    the loaded build `lib` (`clib.load(law, observer, real)`)."""
     n, count = len(ref), len(runs)
     cap = _seg_capacity(runs, n)
     cfg = Config(n=n, Ts=Ts, settle_rel=spec.rel, settle_floor=spec.floor,
                  estimate_band=spec.estimate_band, seg_capacity=cap)
-    P = (lib.params_type * count)()
+    from . import clib
+
+    P = (lib.Params * count)()
     R = (RunStruct * count)()
     at, aL, aR = [], [], []
     for i, run in enumerate(runs):
-        P[i] = lib.params_type(**run.params)
+        P[i] = lib.Params(**run.params)
         R[i] = _run_struct(run, len(at))
         if run.slip_mode != "patches":
             for p in run.slip:
@@ -204,10 +206,10 @@ def run_batch(lib, ref: np.ndarray, Ts: float, runs: list[Run], trace: bool = Fa
     arr = lambda x: np.ascontiguousarray(x if len(x) else [0.0], dtype=float)  # noqa: E731
     M = (MetricsStruct * count)()
     seg = np.zeros((count, cap, len(SEG_COLUMNS)))
-    tr = np.zeros((count, n, lib.wmr_batch_columns())) if trace else None
+    tr = np.zeros((count, n, lib.lib.wmr_batch_columns())) if trace else None
     scratch = np.zeros(max(n, 1))
-    lib.wmr_batch(ctypes.byref(cfg), count, P, R, np.ascontiguousarray(ref), arr(at), arr(aL),
-                  arr(aR), M, seg, tr, scratch)
+    clib.batch_call(lib, ctypes.byref(cfg), count, P, R, np.ascontiguousarray(ref), arr(at),
+                    arr(aL), arr(aR), M, seg, tr, scratch)
     out = []
     for i, run in enumerate(runs):
         m = M[i]
@@ -220,7 +222,7 @@ def run_batch(lib, ref: np.ndarray, Ts: float, runs: list[Run], trace: bool = Fa
 def noise_arrays(lib, run: Run, Ts: float, n: int) -> dict[str, np.ndarray]:
     """The noise the engine adds in `run` (X, Y, gyro offset incl. bias)."""
     out = np.zeros((n, 3))
-    lib.wmr_batch_noise(ctypes.byref(_run_struct(run, 0)), Ts, n, out)
+    lib.lib.wmr_batch_noise(ctypes.byref(_run_struct(run, 0)), Ts, n, out)
     return {"X": out[:, 0].copy(), "Y": out[:, 1].copy(), "gyro": out[:, 2].copy()}
 
 

@@ -13,14 +13,15 @@ Exit status 1 if any check fails.
 """
 
 import argparse
-import ctypes
 import json
 import math
 from pathlib import Path
 
 import numpy as np
 
-from .scenario import load_scenario, slip_time_schedule
+from wmrslip.design.validation import check_output, dumps
+
+from .scenario import MAX_DURATION, load_scenario, slip_time_schedule
 from .sim import initial_state, loop_arrays, run_c, run_python
 
 SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
@@ -51,13 +52,24 @@ ORDER_RANGE = (0.7, 1.6)
 PLANT_TOL = {0.001: 1e-11, 0.01: 1e-9}
 
 
+def seconds(text: str) -> float:
+    """A positive duration argument, at most MAX_DURATION s."""
+    try:
+        x = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of seconds, got {text!r}") from None
+    if not 0 < x <= MAX_DURATION:
+        raise argparse.ArgumentTypeError(f"expected 0 < seconds <= {MAX_DURATION:g}, got {text}")
+    return x
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--save", type=Path, default=None, metavar="FILE",
                    help="also write the JSON object to FILE (for `wmrslip report --crosscheck`)")
-    p.add_argument("--duration", type=float,
+    p.add_argument("--duration", type=seconds,
                    help="shorten check 1 to this many seconds (default: the whole scenario)")
-    p.add_argument("--ct-duration", type=float, default=45.0,
+    p.add_argument("--ct-duration", type=seconds, default=45.0,
                    help="seconds of the continuous-time comparison (default 45: through "
                    "the paper's slip switches at 30 and 40 s)")
     p.add_argument("--scenarios", nargs="+", default=list(CHECK_SCENARIOS),
@@ -154,27 +166,15 @@ def convergence(sc, duration: float) -> dict:
             "required": conditioned, "ok": bool(in_range or not conditioned)}
 
 
-class _PIn(ctypes.Structure):
-    _fields_ = [(n, ctypes.c_double) for n in ("omega_L", "omega_R", "a_L", "a_R")]
-
-
-class _PState(ctypes.Structure):
-    _fields_ = [(n, ctypes.c_double) for n in ("X", "Y", "theta", "distance")]
-
-
-class _PPar(ctypes.Structure):
-    _fields_ = [(n, ctypes.c_double) for n in ("b", "r", "h")]
-
-
-class _POut(ctypes.Structure):
-    _fields_ = [(n, ctypes.c_double) for n in ("v", "omega")]
-
-
 def plant_check(cases: int = 50, seed: int = 0) -> dict:
     """The generated closed-form plant (the one in the loop) against CVODES on (4)."""
-    from . import casadi_model, clib
+    from wmrslip.codegen.ctypes_api import load_plant_library
+    from wmrslip.design.config import load_gains
 
-    lib = clib.load("double")
+    from . import casadi_model
+
+    plant = load_plant_library()
+    g = load_gains()  # the paper's robot: b, r
     rng = np.random.default_rng(seed)
     worst, hs = {}, (0.001, 0.01)
     for h in hs:
@@ -184,12 +184,11 @@ def plant_check(cases: int = 50, seed: int = 0) -> dict:
             wl, wr = rng.uniform(-30, 30, 2)
             aL, aR = rng.uniform(1, 3, 2)
             x0 = [*rng.uniform(-5, 5, 2), rng.uniform(-math.pi, math.pi)]
-            st = _PState(*x0, 0.0)
-            lib.wmr_plant_step(ctypes.byref(_PPar(0.5, 0.125, h)),
-                               ctypes.byref(_PIn(wl, wr, aL, aR)), ctypes.byref(st),
-                               ctypes.byref(_POut()))
-            ref = np.array(F(x0=x0, p=[wl, wr, aL, aR, 0.5, 0.125])["xf"]).ravel()
-            err = float(np.max(np.abs(np.array([st.X, st.Y, st.theta]) - ref)))
+            _, st = plant.step_dicts({"omega_L": wl, "omega_R": wr, "a_L": aL, "a_R": aR},
+                                     dict(zip(("X", "Y", "theta"), x0, strict=True),
+                                          distance=0.0), {"b": g.b, "r": g.r, "h": h})
+            ref = np.array(F(x0=x0, p=[wl, wr, aL, aR, g.b, g.r])["xf"]).ravel()
+            err = float(np.max(np.abs(np.array([st["X"], st["Y"], st["theta"]]) - ref)))
             worst[h] = max(worst[h], err)
     return {"cases": cases * len(hs), "h": list(hs), "wheel_speed_range": [-30, 30],
             "max_abs_diff": [worst[h] for h in hs], "tolerance": [PLANT_TOL[h] for h in hs],
@@ -230,7 +229,9 @@ def markdown(doc) -> str:
                    f"{r['max_diff']:.2e}{cond(r)} | {r['tolerance']:g}"
                    f"{'' if r['required'] else ' (not required)'} | {r['ok']} |")
     for r in doc["convergence"]:
-        errs = ", ".join(f"{t * 1e3:g} ms: {e:.3e}" for t, e in zip(r["Ts"], r["errors"],
+        errs = ", ".join(f"{t * 1e3:g} ms: " + ("diverged" if e is None or not math.isfinite(e)
+                                                  else f"{e:.3e}")
+                         for t, e in zip(r["Ts"], r["errors"],
                                                                      strict=True))
         ords = ", ".join("-" if o is None else f"{o:.2f}" for o in r["orders"])
         out.append(f"| sampled vs continuous loop ({r['law']}, {r['duration']:g} s) | "
@@ -248,11 +249,12 @@ def markdown(doc) -> str:
 
 
 def run(args) -> int:
+    check_output(args.save, "--save")
     doc = crosscheck(args.scenarios, args.duration, args.ct_duration)
     if args.save is not None:
         args.save.parent.mkdir(parents=True, exist_ok=True)
-        args.save.write_text(json.dumps(doc, indent=2) + "\n")
-    print(json.dumps(doc, indent=2) if args.json else markdown(doc))
+        args.save.write_text(dumps(doc, indent=2) + "\n")
+    print(dumps(doc, indent=2) if args.json else markdown(doc))
     if not args.json:
         print("crosscheck:", "PASS" if doc["ok"] else "FAIL")
     return 0 if doc["ok"] else 1

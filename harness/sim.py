@@ -25,7 +25,7 @@ from .scenario import Scenario, reference_arrays
 
 # Columns the loop writes for each sample k (row k: the state at t_k, what the
 # step computed from it, and the true slip/velocities over [t_k, t_k + Ts)).
-# csrc/sim_loop.c writes the same columns in the same order (checked on load).
+# csrc/batch.c writes the same columns in the same order (checked on load).
 TRACE_COLUMNS = (
     "X", "Y", "theta", "distance", "X_meas", "Y_meas", "omega_gyro", "a_L", "a_R",
     "omega_L", "omega_R", "v_cmd", "omega_cmd", "e1_hat", "e2_hat", "sin_e3_hat", "cos_e3_hat",
@@ -68,14 +68,47 @@ class SimResult:
         return self.ref["t"][: len(self.trace)]
 
 
+def step_params(sc: Scenario) -> dict:
+    """The C step's parameter struct from the scenario's gains."""
+    return sc.gains.step_params()
+
+
+def plant_params(sc: Scenario) -> dict:
+    """The simulated robot's parameters: the controller's geometry and period."""
+    return {"b": sc.gains.b, "r": sc.gains.r, "h": sc.gains.Ts}
+
+
+def init_args(sc: Scenario) -> tuple:
+    """wmr_init's arguments: initial position, heading guess, estimates."""
+    return (sc.initial["X"], sc.initial["Y"], sc.heading_guess, sc.initial["a_hat_L"],
+            sc.initial["a_hat_R"])
+
+
+def build_of(sc: Scenario) -> tuple[str, str]:
+    """(law, observer variant) of the scenario's build; the observer is the
+    gains' `observer` where the gains name one, else "plain"."""
+    return sc.gains.law, getattr(sc.gains, "observer", "plain")
+
+
+def reference_step(sc: Scenario):
+    """The Python evaluation of the scenario's build."""
+    from wmrslip.design.evaluate import compiled_step
+
+    return compiled_step(*build_of(sc))
+
+
 def initial_state(sc: Scenario) -> dict:
-    """Observer state from the heading guess: (23) solved for alpha, beta so
-    that zhat = (cos, sin) of the guess at the initial position (as
-    csrc/batch.c's controller_init)."""
-    g, L = sc.heading_guess, sc.gains.L
-    return {"a_hat_L": sc.initial["a_hat_L"], "a_hat_R": sc.initial["a_hat_R"],
-            "alpha": math.cos(g) - L * sc.initial["X"], "beta": math.sin(g) - L * sc.initial["Y"],
-            "v_prev": 0.0, "omega_prev": 0.0}
+    """The state wmr_init starts from (in the Python evaluation; the C loop
+    calls wmr_init itself): the observer state of (23) solved for the heading
+    guess at the initial position, the estimates as given."""
+    step = reference_step(sc)
+    status, config = step.configure(step_params(sc))
+    if status:
+        raise ValueError(f"{sc.name}: invalid parameter {step.step.params[status - 1].name}")
+    status, state = step.init(config, *init_args(sc))
+    if status:
+        raise ValueError(f"{sc.name}: wmr_init failed ({status})")
+    return state
 
 
 def loop_arrays(sc: Scenario, real: str = "double") -> dict:
@@ -86,8 +119,8 @@ def loop_arrays(sc: Scenario, real: str = "double") -> dict:
     ref = reference_arrays(sc)
     n = len(ref["t"])
     run = batch.run_of(sc)
-    return {"ref": ref, "run": run, "noise": batch.noise_arrays(clib.load(real), run,
-                                                                 sc.gains.Ts, n), "n": n}
+    return {"ref": ref, "run": run, "noise": batch.noise_arrays(clib.load(*build_of(sc), real),
+                                                                 run, sc.gains.Ts, n), "n": n}
 
 
 def _off_bound(sc, x, y, ref, k) -> bool:
@@ -116,17 +149,17 @@ class _Slip:
 
 def run_python(sc: Scenario, arrays: dict | None = None) -> SimResult:
     """The loop with `design.evaluate` (slow; the crosscheck's reference)."""
-    from wmrslip.design.evaluate import compiled_plant, compiled_step
+    from wmrslip.design.evaluate import compiled_plant
 
-    step, plant = compiled_step(), compiled_plant()
+    step, plant = reference_step(sc), compiled_plant()
     arrays = arrays or loop_arrays(sc)
     n = arrays["n"]
     # Plain Python floats: numpy scalars make every lambdified call slower.
     ref = {k: v.tolist() for k, v in arrays["ref"].items()}
     noise = {k: v.tolist() for k, v in arrays["noise"].items()}
     slip = _Slip(arrays["run"], sc.gains.Ts)
-    params = sc.gains.step_params()
-    pparams = {"b": sc.gains.b, "r": sc.gains.r, "h": sc.gains.Ts}
+    _, config = step.configure(step_params(sc))
+    pparams = plant_params(sc)
     state = initial_state(sc)
     x = {"X": sc.initial["X"], "Y": sc.initial["Y"], "theta": sc.initial["theta"],
          "distance": 0.0}
@@ -144,7 +177,7 @@ def run_python(sc: Scenario, arrays: dict | None = None) -> SimResult:
                   "cos_theta_ref": ref["cos_theta_ref"][k],
                   "sin_theta_ref": ref["sin_theta_ref"][k],
                   "v_ref": ref["v_ref"][k], "omega_ref": ref["omega_ref"][k], "omega_gyro": gyro}
-        status, out, state = step(inputs, state, params)
+        status, out, state = step(inputs, state, config)
         row = trace[k]
         for c in ("X", "Y", "theta", "distance"):
             row[COL[c]] = x[c]
@@ -171,8 +204,8 @@ def run_c(sc: Scenario, real: str = "double", arrays: dict | None = None,
     C, metrics computed in C): the path of `simulate`, sweeps and tuning."""
     from . import clib
 
-    lib = clib.load(real)
-    if lib.wmr_batch_columns() != len(TRACE_COLUMNS):
+    lib = clib.load(*build_of(sc), real)
+    if lib.lib.wmr_batch_columns() != len(TRACE_COLUMNS):
         raise RuntimeError("csrc/batch.c and TRACE_COLUMNS disagree")
     ref = arrays["ref"] if arrays else reference_arrays(sc)
     (res,) = batch.run_batch(lib, batch.reference_matrix(ref), sc.gains.Ts, [batch.run_of(sc)],

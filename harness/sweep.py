@@ -25,6 +25,7 @@ import numpy as np
 
 from . import batch, clib
 from .scenario import load_scenario, reference_arrays
+from .sim import build_of
 from .sweep_spec import SweepSpec
 
 CHUNK = 25  # runs per task: a few tenths of a second of work each
@@ -126,13 +127,16 @@ def run_job(job: Job) -> tuple[list[dict], float]:
     base scenario (one reference per call). Returns the records and the
     CPU seconds the worker spent on them."""
     cpu0 = time.process_time()
-    lib = clib.load("double")
+    lib = None
     out = {}
     by_file: dict[str, list] = {}
     for i in job.indices:
         run = draw_run(job.spec, i, job.base_dir, job.law, job.omega_source, job.gains)
         by_file.setdefault(run.tag["scenario"], []).append(run)
     for file, runs in by_file.items():
+        if lib is None:  # the build of the job's law (and the scenario's observer)
+            lib = clib.load(*build_of(_base(job.base_dir, file, job.law, job.omega_source,
+                                            job.gains)[0]), "double")
         ref, Ts = _reference(job.base_dir, file)
         for res in batch.run_batch(lib, ref, Ts, runs):
             out[res.run.tag["index"]] = record(res, job.spec.report.converged_bound, Ts)
@@ -290,13 +294,13 @@ def write_worst(spec: SweepSpec, base_dir: Path, summary: list[dict], out_dir: P
 
     folder = out_dir / "worst"
     folder.mkdir(parents=True, exist_ok=True)
-    lib = clib.load("double")
     for combo in summary:
         law, src = combo["law"], combo["omega_source"]
         for rank, rec in enumerate(combo["worst"], 1):
             run = draw_run(spec, rec["index"], str(base_dir), law, src)
             ref, Ts = _reference(str(base_dir), run.tag["scenario"])
-            (res,) = batch.run_batch(lib, ref, Ts, [run])
+            sc = _base(str(base_dir), run.tag["scenario"], law, src)[0]
+            (res,) = batch.run_batch(clib.load(*build_of(sc), "double"), ref, Ts, [run])
             title = (f"Worst run {rank} of sweep {spec.name} ({law} law, observer omega {src}): "
                      f"run {rec['index']}, seed {spec.seed}, {rec['class']}. Replay: wmrslip "
                      "simulate FILE")

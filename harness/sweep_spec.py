@@ -3,18 +3,18 @@ keys, finite numbers, limits) and its loader.
 
 A spec names base scenarios (run i uses scenarios[i % len]) and the
 distributions every run draws from. A distribution is a number (fixed) or
-[low, high] (uniform). Errors are one `ConfigError` line naming the file and
-the key.
+[low, high] (uniform). The model is a `design.validation.StrictModel`;
+errors are its one-line `ConfigError` naming the file and the key.
 """
 
 import math
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError
+from pydantic import AfterValidator, Field, WithJsonSchema
 
-from wmrslip.design.config import ConfigError, read_toml
 from wmrslip.design.step import LAWS, OMEGA_SOURCES
+from wmrslip.design.validation import StrictModel, load_model, read_toml
 
 MAX_RUNS = 1_000_000       # runs per law and omega source
 MAX_SWITCHES = 100         # slip switches per wheel and run
@@ -46,7 +46,11 @@ def _within(lo: float, hi: float, what: str, hi_open: bool = False):
     return AfterValidator(check)
 
 
-Range = Annotated[Any, AfterValidator(_range)]
+_RANGE_SCHEMA = WithJsonSchema({
+    "description": "a number (fixed) or [low, high] (uniform)",
+    "anyOf": [{"type": "number"}, {"type": "array", "items": {"type": "number"},
+                                   "minItems": 2, "maxItems": 2}]})
+Range = Annotated[Any, AfterValidator(_range), _RANGE_SCHEMA]
 Offset = Range
 NonNeg = Annotated[Range, _within(0.0, math.inf, "a non-negative quantity")]
 
@@ -64,8 +68,8 @@ def _int_range(x: Any) -> tuple[int, int]:
     return lo, hi
 
 
-class _Model(BaseModel):
-    model_config = ConfigDict(strict=True, extra="forbid", frozen=True, validate_default=True)
+class _Model(StrictModel):
+    pass
 
 
 class InitialDist(_Model):
@@ -81,7 +85,10 @@ class SlipDist(_Model):
     distances (m), and the slip ratio i_k after each (a_k = 1/(1 - i_k), (14));
     by = "scenario" keeps the base scenario's slip."""
     by: Literal["time", "distance", "scenario"] = "time"
-    switches: Annotated[Any, AfterValidator(_int_range)] = [0, 3]
+    switches: Annotated[Any, AfterValidator(_int_range), WithJsonSchema({
+        "description": "switches per wheel: a whole number or [low, high]",
+        "anyOf": [{"type": "integer"}, {"type": "array", "items": {"type": "integer"},
+                                        "minItems": 2, "maxItems": 2}]})] = [0, 3]
     at: NonNeg = [10.0, 90.0]
     i: Annotated[Range, _within(0.0, 1.0, "slip ratios i_k (Assumption 1)", hi_open=True)] = [
         0.0, 0.6]
@@ -119,31 +126,8 @@ class SweepSpec(_Model):
     report: ReportSpec = ReportSpec()
 
 
-def _key(loc) -> str:
-    out = ""
-    for part in loc:
-        if isinstance(part, int):
-            out += f"[{part}]"
-        elif "[" in str(part) or str(part).startswith("function-"):
-            continue  # pydantic's union-member and validator tags
-        else:
-            out += f".{part}" if out else str(part)
-    return out
-
-
-def format_error(source: str, exc: ValidationError) -> str:
-    """The first error of `exc` as one line naming the file and the key."""
-    err = exc.errors(include_url=False)[0]
-    msg = err["msg"].removeprefix("Value error, ")
-    key = _key(err["loc"])
-    return f"{source}: {key}: {msg}" if key else f"{source}: {msg}"
-
-
 def validate_sweep_spec(data: Any, source: str) -> SweepSpec:
-    try:
-        return SweepSpec.model_validate(data)
-    except ValidationError as exc:
-        raise ConfigError(format_error(source, exc)) from None
+    return load_model(SweepSpec, data, source)
 
 
 def load_sweep_spec(path: str | Path) -> tuple[SweepSpec, Path]:

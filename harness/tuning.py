@@ -18,18 +18,17 @@ from typing import Annotated, Any, Literal
 
 from pydantic import AfterValidator, Field, ValidationError
 
-from wmrslip.design.config import GAINS_SCHEMA, ConfigError, Gains, load_gains, read_toml
+from wmrslip.design.config import Gains, load_gains
 from wmrslip.design.step import LAWS, OMEGA_SOURCES
+from wmrslip.design.validation import ConfigError, format_error, read_toml
 
 from . import sweep
-from .sweep_spec import SweepSpec, _Model, format_error, load_sweep_spec
+from .sweep_spec import SweepSpec, _Model, load_sweep_spec
 
-NUMERIC_GAINS = tuple(k for keys in GAINS_SCHEMA.values() for k, (kind, _, _) in keys.items()
-                      if kind == "number")
-# Gains a tuner must not move: geometry, bounds, run settings (the scenario's).
-FIXED_GAINS = ("b", "r", "a_min", "a_max", "Ts", "wheel_limit", "v_min", "v_max", "omega_max",
-               "epsilon")
-TUNABLE = tuple(g for g in NUMERIC_GAINS if g not in FIXED_GAINS)
+# The gains a candidate can change. Not: Ts, wheel_limit, law, omega_source
+# (run settings), the geometry b, r (measured, not tuned), the bounds a_min,
+# a_max, the speed box, epsilon and the envelope (declarations, not gains).
+TUNABLE = ("k1", "k2", "k3", "rho_L", "rho_R", "gamma", "L")
 SHARE_METRICS = tuple(f"share_{c}" for c in sweep.CLASSES)
 STAT_METRICS = tuple(f"{k}.{q}" for k in sweep.PERCENTILE_KEYS for q in ("p50", "p95", "max"))
 METRICS = SHARE_METRICS + STAT_METRICS
@@ -85,7 +84,7 @@ def load_tune_spec(path: str | Path) -> Tuning:
     try:
         spec = TuneSpec.model_validate(read_toml(path))
     except ValidationError as exc:
-        raise ConfigError(format_error(path.name, exc)) from None
+        raise format_error(exc, path.name, TuneSpec) from None
     for i, o in enumerate(spec.objectives):
         if o.sweep not in spec.sweeps:
             raise ConfigError(f"{path.name}: objectives[{i}].sweep: '{o.sweep}' is not one of "

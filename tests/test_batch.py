@@ -63,13 +63,14 @@ def test_c_metrics_on_a_diverging_and_a_failing_run():
     res = run_c(_sc("paper_circle", law="paper_printed"))
     assert res.stop_reason == 2
     _compare(res.metrics, metrics.compute(res))
-    failing = run_c(_sc(duration=1.0).with_gains(epsilon=2.0))
+    sc = _sc(duration=1.0)  # epsilon above |zhat| = 1 (the loader refuses it: bypassed)
+    failing = run_c(replace(sc, gains=replace(sc.gains, epsilon=2.0)))
     assert failing.stop_reason == 1 and failing.metrics == metrics.compute(failing)
 
 
 def test_batch_of_many_equals_runs_one_by_one():
     sc = _sc(law="composite", omega_source="gyro", duration=5.0)
-    lib = clib.load()
+    lib = clib.load("composite", "plain", "double")
     ref = batch.reference_matrix(reference_arrays(sc))
     base = batch.run_of(sc)
     runs = [replace(base, X0=base.X0 + 0.1 * i, xy_std=1e-3 * i, gyro_std=1e-3,
@@ -83,7 +84,7 @@ def test_batch_of_many_equals_runs_one_by_one():
 
 def test_simulate_json_matches_batch(capsys):
     sc = _sc("paper_s_curve", law="composite", omega_source="gyro")
-    (res,) = batch.run_batch(clib.load(), batch.reference_matrix(reference_arrays(sc)),
+    (res,) = batch.run_batch(clib.load("composite"), batch.reference_matrix(reference_arrays(sc)),
                              sc.gains.Ts, [batch.run_of(sc)])
     assert main(["simulate", str(SCEN / "paper_s_curve.toml"), "--law", "composite",
                  "--omega-source", "gyro", "--json", "--no-compare"]) == 0
@@ -119,7 +120,7 @@ def test_distance_schedule_switches_at_the_travelled_distance():
 
 def _noise(seed, n=200_000, **kw):
     run = replace(batch.run_of(_sc()), noise_seed=seed, **kw)
-    return batch.noise_arrays(clib.load(), run, 1e-3, n)
+    return batch.noise_arrays(clib.load("composite"), run, 1e-3, n)
 
 
 def test_noise_is_standard_normal_and_seeded():

@@ -158,14 +158,14 @@ def test_a_sweep_without_variation_repeats_the_scenario(tmp_path, capsys):
 @pytest.mark.parametrize("edit,key", [
     (("runs = 8", "runs = 0"), "runs"),
     (("seed = 11", "seed = -1"), "seed"),
-    (("i = [0.0, 0.6]", "i = [0.0, 1.0]"), "slip.i"),
-    (("dX = [-0.2, 0.2]", "dX = [0.2, -0.2]"), "initial.dX"),
-    (("dX = [-0.2, 0.2]", "dX = \"wide\""), "initial.dX"),
-    (('laws = ["composite", "derived"]', 'laws = ["magic"]'), "laws"),
-    (("worst = 2", "worst = 2\nworse = 3"), "report.worse"),
-    (("switches = [0, 2]", "switches = [0, 1000]"), "slip.switches"),
-    (("xy_std = [0.0, 0.002]", "xy_std = [-1.0, 0.002]"), "noise.xy_std"),
-    (("wheel_limit = [25.0, 35.0]", "wheel_limit = inf"), "run.wheel_limit"),
+    (("i = [0.0, 0.6]", "i = [0.0, 1.0]"), "[slip].i"),
+    (("dX = [-0.2, 0.2]", "dX = [0.2, -0.2]"), "[initial].dX"),
+    (("dX = [-0.2, 0.2]", "dX = \"wide\""), "[initial].dX"),
+    (('laws = ["composite", "derived"]', 'laws = ["magic"]'), "[laws][0]"),
+    (("worst = 2", "worst = 2\nworse = 3"), "[report]: unknown key 'worse'"),
+    (("switches = [0, 2]", "switches = [0, 1000]"), "[slip].switches"),
+    (("xy_std = [0.0, 0.002]", "xy_std = [-1.0, 0.002]"), "[noise].xy_std"),
+    (("wheel_limit = [25.0, 35.0]", "wheel_limit = inf"), "[run].wheel_limit"),
 ])
 def test_invalid_spec_is_one_line_naming_the_key(tmp_path, capsys, edit, key):
     bad = tmp_path / "bad.toml"

@@ -278,24 +278,23 @@ static void seg_open(metrics_acc *m, int64_t k, double Ts, double aL, double aR)
 }
 
 /* ---- one run --------------------------------------------------------------- */
-/* The controller: the only lines that call the generated step's API. */
-static int32_t controller_init(const wmr_params *p, const wmr_batch_run *r, wmr_state *s)
+/* The controller: the only lines that call the generated step's API.
+ * wmr_configure refusing the parameters is reported as status
+ * BATCH_ERR_PARAMS (the Python side validates them first). */
+#define BATCH_ERR_PARAMS (-1)
+
+static int32_t controller_init(const wmr_params *p, const wmr_batch_run *r, wmr_config *cfg,
+                               wmr_state *s)
 {
-    s->a_hat_L = (wmr_real)r->a_hat_L0;
-    s->a_hat_R = (wmr_real)r->a_hat_R0;
-    /* (23) solved for alpha, beta so that zhat = (cos, sin) of the guess at
-     * the initial position: alpha = cos(guess) - L X0, beta = sin(guess) - L Y0. */
-    s->alpha = (wmr_real)(cos(r->heading_guess) - (double)p->L * r->X0);
-    s->beta = (wmr_real)(sin(r->heading_guess) - (double)p->L * r->Y0);
-    s->v_prev = 0;
-    s->omega_prev = 0;
-    return 0;
+    if (wmr_configure(p, cfg) != 0) return BATCH_ERR_PARAMS;
+    return wmr_init(cfg, (wmr_real)r->X0, (wmr_real)r->Y0, (wmr_real)r->heading_guess,
+                    (wmr_real)r->a_hat_L0, (wmr_real)r->a_hat_R0, s);
 }
 
-static int32_t controller_step(const wmr_params *p, const wmr_inputs *in, wmr_state *s,
+static int32_t controller_step(const wmr_config *cfg, const wmr_inputs *in, wmr_state *s,
                                wmr_outputs *out)
 {
-    return wmr_step(p, in, s, out);
+    return wmr_step(cfg, in, s, out);
 }
 
 static void run_one(const wmr_batch_config *c, const wmr_params *p, const wmr_batch_run *r,
@@ -306,6 +305,7 @@ static void run_one(const wmr_batch_config *c, const wmr_params *p, const wmr_ba
     const double Ts = c->Ts, tol = 1e-9 * c->Ts;
     wmr_plant_params pp;
     wmr_plant_state x;
+    wmr_config cfg;
     wmr_state s;
     noise_gen g;
     slip_sched sl;
@@ -337,7 +337,7 @@ static void run_one(const wmr_batch_config *c, const wmr_params *p, const wmr_ba
     m.en_max = -INFINITY;
     m.he_max = -INFINITY;
 
-    status = controller_init(p, r, &s);
+    status = controller_init(p, r, &cfg, &s);
     for (k = 0; k < c->n && status >= 0; ++k) {
         const double *rk = ref + k * N_REF;
         double dx, dy, dg, gyro, ch, sh, dX = rk[R_X] - x.X, dY = rk[R_Y] - x.Y;
@@ -372,7 +372,7 @@ static void run_one(const wmr_batch_config *c, const wmr_params *p, const wmr_ba
         in.v_ref = (wmr_real)rk[R_V];
         in.omega_ref = (wmr_real)rk[R_OMEGA];
         in.omega_gyro = (wmr_real)gyro;
-        status = controller_step(p, &in, &s, &out);
+        status = controller_step(&cfg, &in, &s, &out);
 
         if (trace != NULL) {
             double *row = trace + k * N_COLUMNS;
