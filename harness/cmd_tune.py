@@ -1,58 +1,110 @@
-"""`wmrslip tune SPEC [--json] [--gains-out FILE] [--generate DIR]`: tune
-gains on scenarios, write the tuned gains file, and optionally regenerate
-the embedded C from it and compile it."""
+"""`wmrslip tune SPEC.toml`: tune gains with Optuna over sweep
+distributions (TPE / CMA-ES, NSGA-II for several objectives), the study in
+a SQLite file by default (Ctrl-C keeps every finished trial; running the
+command again resumes), or any database Optuna supports (`--storage URL`,
+several processes or machines on one study). Writes the tuned gains file;
+`--generate DIR` regenerates the C with them, compiles it, re-runs verify,
+the crosscheck and the paper's scenarios and prints a before/after table."""
 
+import argparse
 from pathlib import Path
 
+from wmrslip.design.validation import ConfigError, check_output, dumps
 
-def add_arguments(parser) -> None:
-    parser.add_argument("spec", type=Path, help="tuning spec TOML")
-    parser.add_argument("--json", action="store_true", help="print one JSON object")
-    parser.add_argument("--gains-out", type=Path, default=None,
-                        help="write the tuned gains TOML here")
-    parser.add_argument("--generate", type=Path, default=None, metavar="DIR",
-                        help="regenerate the C from the tuned gains into DIR and compile it")
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("spec", type=Path, help="tuning spec TOML")
+    p.add_argument("--trials", type=int, help="finished trials to reach (default: the spec's)")
+    p.add_argument("--storage", help="Optuna storage URL (default: sqlite:///OUT/study.db)")
+    p.add_argument("--out", type=Path, help="folder of the study, gains and figures "
+                   "(default: out/tune/NAME)")
+    p.add_argument("--gains-out", type=Path, help="write the tuned gains here "
+                   "(default: OUT/gains.toml)")
+    p.add_argument("--generate", type=Path, metavar="DIR",
+                   help="regenerate the C with the tuned gains into DIR, compile and check it")
+    p.add_argument("--workers", type=int, default=None,
+                   help="local worker processes for each trial's sweeps (default: all cores)")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="run the sweeps on a Dask cluster")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _fmt(x, spec=".4g"):
+    return "-" if x is None else format(x, spec)
+
+
+def table(rows) -> str:
+    lines = ["| scenario | gains | completed | t_s (s) | RMS ‖e‖ | slowest re-entry (s) "
+             "| switches never re-entered | peak wheel (rad/s) |",
+             "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['scenario']} | {r['gains']} | {r['completed']} | "
+                     f"{_fmt(r['settling_time'])} | {_fmt(r['rms_over_run'])} | "
+                     f"{_fmt(r['reentry_max'])} | {r['reentry_never']} | "
+                     f"{_fmt(r['wheel_peak'])} |")
+    return "\n".join(lines)
 
 
 def run(args) -> int:
     from wmrslip.design.config import dump_gains
-    from wmrslip.design.validation import check_output, dumps
 
-    from .tune import load_spec, tune, tuned_gains
+    from . import sweep, tune
 
-    check_output(args.gains_out, "--gains-out")
+    t = tune.load_spec(args.spec)
+    if args.trials is not None and not 1 <= args.trials <= tune.MAX_TRIALS:
+        raise ConfigError(f"--trials: expected 1 to {tune.MAX_TRIALS}, got {args.trials}")
+    if args.workers is not None and args.workers < 1:
+        raise ConfigError(f"--workers: expected at least 1, got {args.workers}")
+    out = args.out or Path("out") / "tune" / t.spec.name
+    check_output(out, "--out", directory=True)
+    gains_out = args.gains_out or out / "gains.toml"
+    check_output(gains_out, "--gains-out")
     check_output(args.generate, "--generate", directory=True)
-    spec = load_spec(args.spec)
-    result = tune(spec)
-    if result["best"]["objective"] == float("inf"):
-        print(f"wmrslip tune: {spec.source}: no candidate completed every scenario")
+    out.mkdir(parents=True, exist_ok=True)
+    storage = args.storage or f"sqlite:///{(out / 'study.db').resolve()}"
+    workers = args.workers or sweep.default_workers()
+    with sweep.engine(workers, args.scheduler) as where:
+        try:
+            study = tune.tune(t, storage, where, progress=not args.no_progress,
+                              trials=args.trials)
+        except KeyboardInterrupt:
+            print(f"wmrslip tune: interrupted; finished trials are kept in {storage}; run "
+                  "the same command to resume")
+            return 130
+    doc = tune.document(t, study)
+    doc["storage"] = storage
+    front = tune.best_trials(t, study)
+    if not front:
+        print(f"wmrslip tune: {t.source}: no trial completed (all pruned: "
+              f"{doc['trials']['pruned']})")
         return 1
-    gains = tuned_gains(spec, result)
-    text = dump_gains(gains, f"Tuned by `wmrslip tune {spec.source}` ({spec.objective}: "
-                             f"{result['start']['objective']:.6g} -> "
-                             f"{result['best']['objective']:.6g}).")
-    if args.gains_out is not None:
-        args.gains_out.parent.mkdir(parents=True, exist_ok=True)
-        args.gains_out.write_text(text)
-        result["gains_file"] = str(args.gains_out)
+    best = tune.chosen(t, front)
+    gains = tune.tuned_gains(t, best)
+    vals = ", ".join(f"{o.sweep} {o.metric} = {v:.6g}" for o, v in zip(
+        t.spec.objectives, best.values, strict=True))
+    gains_out.parent.mkdir(parents=True, exist_ok=True)
+    gains_out.write_text(dump_gains(gains, f"Tuned by `wmrslip tune {t.source}` (Optuna study "
+                                           f"{t.spec.name}, trial {best.number}: {vals})."))
+    doc["gains_file"] = str(gains_out)
+    fig = tune.pareto_figure(t, study, out / "pareto.png")
+    doc["pareto_figure"] = None if fig is None else str(fig)
     if args.generate is not None:
-        from wmrslip.codegen.build import build_shared
-        from wmrslip.codegen.render import render_all, write
-
-        write(render_all(gains), args.generate)
-        for real in ("double", "float"):
-            build_shared([args.generate / real / "wmr.c"], [args.generate / real],
-                         name=f"wmr_{real}")
-        result["generated"] = str(args.generate)
+        doc["generate"] = tune.generate_and_check(t, gains, args.generate, t.gains)
     if args.json:
-        print(dumps(result, indent=2))
+        print(dumps(doc, indent=2))
         return 0
-    for h in result["history"]:
-        vals = ", ".join(f"{k} = {v:.4g}" for k, v in h["values"].items())
-        print(f"sweep {h['sweep']}: {vals}: {spec.objective} = {h['objective']:.6g}")
-    if args.gains_out is not None:
-        print(f"tuned gains: {args.gains_out}")
+    tr = doc["trials"]
+    print(f"tune {t.spec.name}: {tr['complete']} trials complete, {tr['pruned']} pruned "
+          f"(rejected candidates), {tr['fail']} failed; study {storage}")
+    print(f"  best: trial {best.number}: {vals}")
+    print("  gains: " + ", ".join(f"{k} = {v:.6g}" for k, v in best.params.items()))
+    if len(front) > 1:
+        print(f"  Pareto front: {len(front)} trials; figure {fig}")
+    print(f"  tuned gains: {gains_out}")
     if args.generate is not None:
-        print(f"regenerated and compiled: {args.generate} "
-              f"(build it into firmware, or `make -C {args.generate}`)")
+        g = doc["generate"]
+        print(f"  regenerated and compiled: {g['generated']}; verify "
+              f"{'ok' if g['verify_ok'] else 'FAILED'}; crosscheck "
+              f"{'ok' if g['crosscheck_ok'] else 'FAILED: ' + '; '.join(g['crosscheck_failed'])}")
+        print(table(g["scenarios"]))
     return 0

@@ -14,7 +14,6 @@ slip schedule, initial estimates inside [a_min, a_max], and the sign
 conditions and the sample-period bound of the gains.
 """
 
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Any, Literal

@@ -1,54 +1,54 @@
-"""Gain tuning: coordinate descent on log-spaced grids, each candidate
-simulated with the generated C step in the loop.
+"""`wmrslip tune SPEC.toml` on Optuna: gains tuned over sweep distributions.
 
-A tuning spec (TOML) names scenarios, the metric to minimise (summed over
-them; a run that diverges or leaves the metric undefined counts as +inf),
-and for each gain to tune its [low, high] range. Every candidate must pass
-the derived sign conditions (`design.verify.require_valid_gains`), so a
-tuned gains file is always one `wmrslip verify` accepts.
+Each trial draws gains (log-uniform in the spec's ranges) with Optuna's TPE
+or CMA-ES sampler (one objective) or NSGA-II (several: a Pareto front), runs
+the spec's sweeps with those gains on the batch engine, and returns the
+objectives (shares converged, percentiles of settling time, RMS ||e||,
+estimate re-entry, peak wheel speed). A candidate that violates the derived
+sign conditions or the observer's sample-period bound is a pruned trial,
+not a crash. The study lives in Optuna's storage: a SQLite file by default,
+so an interrupted study resumes where it stopped and several processes or
+machines can work on one study (`--storage URL`).
 """
 
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
-
-import numpy as np
+from typing import Annotated, Literal
 
 from pydantic import Field, model_validator
 
-from wmrslip.design.config import Gains
+from wmrslip.design.config import Gains, load_gains
+from wmrslip.design.step import LAWS, OMEGA_SOURCES
 from wmrslip.design.validation import (
     ConfigError,
     Count,
+    Number,
     Pair,
     StrictModel,
     Text,
     load_model,
     read_toml,
 )
-from wmrslip.design.verify import require_valid_gains
 
-from . import metrics
-from .scenario import Scenario, load_scenario
-from .sim import run_c
+from . import sweep
+from .scenario import load_scenario
+from .sweep_spec import SweepSpec, load_sweep_spec
 
-OBJECTIVES = ("rms_over_run", "rms_last_10pct", "error_norm_final", "settling_time")
 # The gains a candidate can change. Not: Ts, wheel_limit, law, omega_source
-# (the scenario's [run] sets them, so every candidate would score the same),
-# the geometry b, r (measured, not tuned), the bounds a_min, a_max, the
-# speed box, epsilon and the envelope (declarations, not gains).
+# (run settings), the geometry b, r (measured, not tuned), the bounds a_min,
+# a_max, the speed box, epsilon and the envelope (declarations, not gains).
 TUNABLE = ("k1", "k2", "k3", "rho_L", "rho_R", "gamma", "L")
-# Limits (README "Limits"): the number of closed-loop runs a spec may ask for.
-MAX_POINTS = 101
-MAX_SWEEPS = 20
-MAX_SCENARIOS = 32
-MAX_RUNS = 20_000          # scenarios x (1 + parameters x points x sweeps)
+SHARE_METRICS = tuple(f"share_{c}" for c in sweep.CLASSES)
+STAT_METRICS = tuple(f"{k}.{q}" for k in sweep.PERCENTILE_KEYS for q in ("p50", "p95", "max"))
+METRICS = SHARE_METRICS + STAT_METRICS
+MAX_TRIALS = 100_000  # limits (README "Limits")
+MAX_TUNE_RUNS = 100_000  # runs per sweep and trial
 
 
 def _range(name: str):
     return Field(default=None, description=f"[low, high] of {name}, 0 < low < high, "
-                 "searched on a log grid")
+                 "sampled log-uniformly")
 
 
 class Parameters(StrictModel):
@@ -72,19 +72,17 @@ class Parameters(StrictModel):
             for key in data:
                 if key in gains and key not in TUNABLE:
                     raise ValueError(f"{key}: not tunable (tunable: {', '.join(TUNABLE)}); "
-                                     "Ts, wheel_limit, law and omega_source are the "
-                                     "scenario's [run] settings")
+                                     "Ts, wheel_limit, law and omega_source are run settings")
         return data
 
     @model_validator(mode="after")
     def _ranges(self):
         given = self.ranges()
         if not given:
-            raise ValueError("expected at least one gain = [low, high]")
-        for key, (lo, hi) in given.items():
+            raise ValueError("no gain to tune: give at least one gain = [low, high]")
+        for k, (lo, hi) in given.items():
             if not 0 < lo < hi:
-                raise ValueError(f"{key}: expected [low, high] with 0 < low < high, got "
-                                 f"{[lo, hi]}")
+                raise ValueError(f"{k}: expected 0 < low < high, got [{lo}, {hi}]")
         return self
 
     def ranges(self) -> dict[str, tuple[float, float]]:
@@ -92,92 +90,328 @@ class Parameters(StrictModel):
                 if (v := getattr(self, k)) is not None}
 
 
-class Search(StrictModel):
-    points: Count("grid points per gain", ge=3, le=MAX_POINTS)
-    sweeps: Count("coordinate-descent passes", ge=1, le=MAX_SWEEPS)
+class Objective(StrictModel):
+    sweep: Text("the [sweeps] entry the metric is measured on", max_length=64)
+    metric: Literal[METRICS]  # type: ignore[valid-type]
+    direction: Literal["minimize", "maximize"]
 
 
 class TuneSpecFile(StrictModel):
-    """A tuning spec: scenarios, the metric to minimise, gain ranges, search."""
+    """A tuning spec: gains to tune, sweeps to evaluate them on, objectives."""
 
-    name: Text("a name for the tuning run", max_length=200)
-    scenarios: list[Text("scenario file, relative to the spec")] = Field(
-        min_length=1, max_length=MAX_SCENARIOS)
-    objective: Literal[OBJECTIVES]  # type: ignore[valid-type]
+    name: Annotated[str, Field(pattern=r"^[A-Za-z0-9_.-]{1,64}$",
+                               description="study name (letters, digits, _ . -)")]
+    description: Text("one line about the spec", max_length=2000) = ""
+    gains: Text("the gains file the candidates change, relative to the spec")
+    law: Literal[tuple(LAWS)] = "composite"  # type: ignore[valid-type]
+    omega_source: Literal[tuple(OMEGA_SOURCES)] = "gyro"  # type: ignore[valid-type]
+    wheel_limit: Number("wheel-speed limit written into the tuned gains (rad/s, 0: none)",
+                        ge=0, le=1e4) | None = None
+    sweeps: Annotated[dict[str, Text("a sweep spec file, relative to the spec")],
+                      Field(min_length=1, max_length=8, description="name = sweep spec file")]
+    runs: Count("runs per sweep and trial (default: each sweep's)", ge=1,
+                le=MAX_TUNE_RUNS) | None = None
+    trials: Count("finished trials the study is run to", ge=1, le=MAX_TRIALS) = 100
+    seed: Count("sampler seed", ge=0, lt=2**32) = 0
+    sampler: Literal["tpe", "cmaes", "nsga2"] | None = None
     parameters: Parameters
-    search: Search
+    objectives: Annotated[list[Objective], Field(min_length=1, max_length=4)]
 
     @model_validator(mode="after")
-    def _runs(self):
-        n = len(self.scenarios) * (1 + len(self.parameters.ranges()) * self.search.points
-                                   * self.search.sweeps)
-        if n > MAX_RUNS:
-            raise ValueError(f"[search]: {n} closed-loop runs (scenarios x parameters x points "
-                             f"x sweeps), above the limit of {MAX_RUNS}")
+    def _consistent(self):
+        for i, o in enumerate(self.objectives):
+            if o.sweep not in self.sweeps:
+                raise ValueError(f"objectives[{i}].sweep: '{o.sweep}' is not one of the "
+                                 f"[sweeps] ({', '.join(self.sweeps)})")
+        if self.sampler == "cmaes" and len(self.objectives) > 1:
+            raise ValueError("sampler: cmaes takes one objective (nsga2: several)")
+        if self.sampler == "nsga2" and len(self.objectives) == 1:
+            raise ValueError("sampler: nsga2 needs several objectives (tpe, cmaes: one)")
         return self
 
 
 @dataclass(frozen=True)
-class TuneSpec:
-    name: str
+class Tuning:
+    spec: TuneSpecFile
     source: str
-    scenarios: tuple[Scenario, ...]
-    objective: str
-    ranges: dict[str, tuple[float, float]]
-    points: int
-    sweeps: int
+    base_dir: Path
+    gains: Gains                       # the starting gains, law etc. set
+    sweeps: dict[str, tuple[SweepSpec, Path]]
 
 
-def load_spec(path: str | Path) -> TuneSpec:
+def load_spec(path: str | Path) -> Tuning:
+    """The spec, its gains and its sweeps (each loaded and checked)."""
     path = Path(path)
-    src = path.name
-    data = read_toml(path)
-    m = load_model(TuneSpecFile, data, src)
-    ranges = m.parameters.ranges()
-    ranges = {k: ranges[k] for k in data["parameters"]}  # the file's order
-    scenarios = tuple(load_scenario(path.parent / f) for f in m.scenarios)
-    return TuneSpec(m.name, src, scenarios, m.objective, ranges, m.search.points,
-                    m.search.sweeps)
+    spec = load_model(TuneSpecFile, read_toml(path), path.name)
+    gains = load_gains(path.parent / spec.gains)
+    changes = {"law": spec.law, "omega_source": spec.omega_source}
+    if spec.wheel_limit is not None:
+        changes["wheel_limit"] = spec.wheel_limit
+    gains = gains.replace(**changes)
+    sweeps = {}
+    for key, file in spec.sweeps.items():
+        s, base = load_sweep_spec(path.parent / file)
+        update = {"laws": [spec.law], "omega_sources": [spec.omega_source]}
+        if spec.runs is not None:
+            update["runs"] = spec.runs
+        for f in s.scenarios:  # every base scenario loads (errors before any work)
+            load_scenario(base / f)
+        sweeps[key] = (s.model_copy(update=update), base)
+    return Tuning(spec, path.name, path.parent, gains, sweeps)
 
 
-def objective(spec: TuneSpec, values: dict[str, float]) -> float:
-    """Sum of the spec's metric over its scenarios with `values` applied."""
-    total = 0.0
-    for sc in spec.scenarios:
+def rejection(gains: Gains) -> str | None:
+    """Why a candidate is refused (None: accepted): the derived sign
+    conditions, then the observer's Euler contraction bound on Ts."""
+    from wmrslip.design.verify import check_gains, gains_claims
+
+    errors = check_gains(gains)
+    if errors:
+        return errors[0]
+    for c in gains_claims(gains, "candidate"):
+        if c.id == "gains.sample_period" and not c.holds:
+            return c.residual
+    return None
+
+
+def metric_value(combo: dict, metric: str) -> float:
+    """One objective from a sweep's summary; a statistic that does not exist
+    (no run settled, no switch) is +inf (the worst for a minimised metric)."""
+    if metric in SHARE_METRICS:
+        return float(combo[metric])
+    key, q = metric.split(".")
+    v = combo["percentiles"][key][q]
+    return math.inf if v is None else float(v)
+
+
+def evaluate(t: Tuning, values: dict[str, float], where) -> dict:
+    """The sweeps of the spec with `values` applied: {sweep: summary combo}."""
+    out = {}
+    for key, (s, base) in t.sweeps.items():
+        jobs = sweep.jobs_for(s, base, gains=values)
+        results, _ = sweep.execute(jobs, progress=False, where=where)
+        (combo,) = sweep.summarise(s, jobs, results)
+        out[key] = {k: v for k, v in combo.items() if k not in ("_records", "worst")}
+    return out
+
+
+def _sampler(t: Tuning):
+    import optuna
+
+    kind = t.spec.sampler or ("tpe" if len(t.spec.objectives) == 1 else "nsga2")
+    if kind == "cmaes":
+        return optuna.samplers.CmaEsSampler(seed=t.spec.seed)
+    if kind == "nsga2":
+        return optuna.samplers.NSGAIISampler(seed=t.spec.seed)
+    return optuna.samplers.TPESampler(seed=t.spec.seed, multivariate=True)
+
+
+def open_study(t: Tuning, storage: str):
+    import optuna
+
+    directions = [o.direction for o in t.spec.objectives]
+    return optuna.create_study(study_name=t.spec.name, storage=storage, sampler=_sampler(t),
+                               directions=directions, load_if_exists=True)
+
+
+def finished(study) -> int:
+    import optuna
+
+    done = (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED)
+    return sum(tr.state in done for tr in study.get_trials(deepcopy=False))
+
+
+def objective_fn(t: Tuning, where):
+    import optuna
+
+    def objective(trial):
+        values = {g: trial.suggest_float(g, lo, hi, log=True)
+                  for g, (lo, hi) in t.spec.parameters.ranges().items()}
         try:
-            require_valid_gains(sc.gains.replace(**values), sc.source)
-        except ConfigError:
-            return math.inf
-        res = run_c(sc.with_gains(**values))
-        m = metrics.compute(res)
-        val = m.get(spec.objective)
-        if not res.completed or val is None or not math.isfinite(val):
-            return math.inf
-        total += val
-    return total
+            gains = t.gains.replace(**values)
+        except ConfigError as exc:
+            trial.set_user_attr("rejected", str(exc))
+            raise optuna.TrialPruned(str(exc)) from None
+        why = rejection(gains)
+        if why is not None:
+            trial.set_user_attr("rejected", why)
+            raise optuna.TrialPruned(why)
+        summary = evaluate(t, values, where)
+        trial.set_user_attr("summary", summary)
+        vals = [metric_value(summary[o.sweep], o.metric) for o in t.spec.objectives]
+        return vals[0] if len(vals) == 1 else tuple(vals)
+
+    return objective
 
 
-def tune(spec: TuneSpec) -> dict:
-    """Coordinate descent: for each gain in turn, the best point of its log
-    grid with the others fixed; `sweeps` passes. Starts from the first
-    scenario's gains (clipped into the ranges)."""
-    base = spec.scenarios[0].gains
-    best = {g: float(np.clip(getattr(base, g), lo, hi)) for g, (lo, hi) in spec.ranges.items()}
-    start = {g: getattr(base, g) for g in spec.ranges}
-    history = [{"sweep": 0, "values": dict(start), "objective": objective(spec, start)}]
-    best_val = objective(spec, best)
-    for sweep in range(1, spec.sweeps + 1):
-        for gain, (lo, hi) in spec.ranges.items():
-            for x in np.geomspace(lo, hi, spec.points):
-                trial = {**best, gain: float(x)}
-                val = objective(spec, trial)
-                if val < best_val:
-                    best, best_val = trial, val
-        history.append({"sweep": sweep, "values": dict(best), "objective": best_val})
-    return {"name": spec.name, "objective": spec.objective, "start": history[0],
-            "best": {"values": best, "objective": best_val}, "history": history}
+def best_trials(t: Tuning, study) -> list:
+    """The best trial (one objective) or the Pareto front, in trial order."""
+    import optuna
+
+    complete = [tr for tr in study.get_trials(deepcopy=False)
+                if tr.state == optuna.trial.TrialState.COMPLETE]
+    if not complete:
+        return []
+    return [study.best_trial] if len(t.spec.objectives) == 1 else sorted(
+        study.best_trials, key=lambda tr: tr.number)
 
 
-def tuned_gains(spec: TuneSpec, result: dict) -> Gains:
-    gains = spec.scenarios[0].gains.replace(**result["best"]["values"])
-    return require_valid_gains(gains, spec.source)
+def chosen(t: Tuning, front: list):
+    """The trial whose gains are written: the best, or on a Pareto front
+    the best in the first objective (ties: the next objectives)."""
+    sign = [1 if o.direction == "minimize" else -1 for o in t.spec.objectives]
+    return min(front, key=lambda tr: (tuple(s * v for s, v in zip(sign, tr.values,
+                                                                  strict=True)), tr.number))
+
+
+def tune(t: Tuning, storage: str, where, progress: bool = True, trials: int | None = None):
+    """Run the study until it has `trials` (default: the spec's) finished
+    trials; returns the study. Ctrl-C stops it with every finished trial kept."""
+    import optuna
+    from tqdm import tqdm
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    study = open_study(t, storage)
+    total = trials or t.spec.trials
+    remaining = max(0, total - finished(study))
+    bar = tqdm(total=remaining, unit="trial", desc=f"tune {t.spec.name}",
+               disable=not progress or None)
+
+    def callback(study, trial):
+        bar.update(1)
+        front = best_trials(t, study)
+        if front:
+            best = chosen(t, front)
+            bar.set_postfix_str("best " + ", ".join(f"{o.metric} {v:.4g}" for o, v in zip(
+                t.spec.objectives, best.values, strict=True)))
+
+    try:
+        if remaining:
+            # other processes on the same study count too: stop at `total`
+            stop = optuna.study.MaxTrialsCallback(total, states=(
+                optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED))
+            study.optimize(objective_fn(t, where), n_trials=remaining,
+                           callbacks=[stop, callback], catch=())
+    finally:
+        bar.close()
+    return study
+
+
+def tuned_gains(t: Tuning, trial) -> Gains:
+    return t.gains.replace(**trial.params)
+
+
+def trial_row(t: Tuning, tr) -> dict:
+    return {"number": tr.number, "values": list(tr.values), "params": dict(tr.params),
+            "summary": tr.user_attrs.get("summary")}
+
+
+def document(t: Tuning, study) -> dict:
+    import optuna
+
+    states = [tr.state for tr in study.get_trials(deepcopy=False)]
+    front = best_trials(t, study)
+    doc = {"name": t.spec.name, "study": study.study_name,
+           "objectives": [o.model_dump() for o in t.spec.objectives],
+           "trials": {s.name.lower(): states.count(s) for s in (
+               optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED,
+               optuna.trial.TrialState.FAIL)},
+           "start": {g: getattr(t.gains, g) for g in t.spec.parameters.ranges()},
+           "best": trial_row(t, chosen(t, front)) if front else None,
+           "pareto": [trial_row(t, tr) for tr in front] if len(t.spec.objectives) > 1 else []}
+    return doc
+
+
+def pareto_figure(t: Tuning, study, path: Path) -> Path | None:
+    """Every completed trial and the Pareto front, first two objectives."""
+    if len(t.spec.objectives) < 2:
+        return None
+    import optuna
+
+    from .plots import _save, plt
+
+    done = [tr for tr in study.get_trials(deepcopy=False)
+            if tr.state == optuna.trial.TrialState.COMPLETE]
+    front = best_trials(t, study)
+    fig, ax = plt.subplots(figsize=(6.5, 5))
+    o1, o2 = t.spec.objectives[:2]
+    clip = lambda v: v if math.isfinite(v) else math.nan  # noqa: E731
+    ax.scatter([clip(tr.values[0]) for tr in done], [clip(tr.values[1]) for tr in done], s=10,
+               color="0.6", label="trials")
+    pts = sorted((tr.values[0], tr.values[1]) for tr in front)
+    ax.plot([clip(p[0]) for p in pts], [clip(p[1]) for p in pts], "o-", color="C3",
+            label="Pareto front")
+    ax.set(xlabel=f"{o1.sweep}: {o1.metric} ({o1.direction})",
+           ylabel=f"{o2.sweep}: {o2.metric} ({o2.direction})")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    return _save(fig, path, f"tune {t.spec.name}: {len(done)} trials")
+
+
+PAPER_SCENARIOS = ("paper_line", "paper_circle", "paper_s_curve")
+SCEN = Path(__file__).resolve().parent.parent / "scenarios"
+
+
+def scenario_table(t: Tuning, gains_by_label: dict[str, Gains]) -> list[dict]:
+    """The paper's scenarios with the spec's law, omega source and wheel
+    limit, for each set of gains: t_s, RMS, slowest re-entry, peak wheel."""
+    from .sim import run_c
+
+    rows = []
+    for name in PAPER_SCENARIOS:
+        sc = load_scenario_for(t, name)
+        for label, g in gains_by_label.items():
+            res = run_c(sc.with_gains(**{k: getattr(g, k) for k in t.spec.parameters.ranges()}),
+                        trace=False)
+            m = res.metrics
+            delays = [s["estimate_reentry_delay"] for s in m.get("switches", [])[1:]]
+            rows.append({"scenario": name, "gains": label, "completed": res.completed,
+                         "settling_time": m.get("settling_time"),
+                         "rms_over_run": m.get("rms_over_run"),
+                         "reentry_max": (None if not delays or None in delays else max(delays)),
+                         "reentry_never": sum(d is None for d in delays),
+                         "wheel_peak": m["wheel"]["peak"] if "wheel" in m else None})
+    return rows
+
+
+def load_scenario_for(t: Tuning, name: str):
+    changes = {"law": t.spec.law, "omega_source": t.spec.omega_source}
+    if t.spec.wheel_limit is not None:
+        changes["wheel_limit"] = t.spec.wheel_limit
+    return load_scenario(SCEN / f"{name}.toml").with_run(**changes)
+
+
+def generate_and_check(t: Tuning, gains: Gains, out: Path, start: Gains,
+                       crosscheck_durations: tuple[float | None, float] = (None, 45.0)) -> dict:
+    """--generate: the C regenerated with `gains` as wmr_params_default,
+    compiled with the strict flags (both real types, and the example through
+    its Makefile), `verify` and the crosscheck re-run with them, and the
+    paper's scenarios before / after."""
+    import shutil
+    import subprocess
+
+    from wmrslip.codegen.build import build_shared
+    from wmrslip.codegen.render import render_all, write
+    from wmrslip.design.verify import run_verification
+
+    from .cmd_crosscheck import crosscheck
+
+    write(render_all(gains), out)
+    for real in ("double", "float"):
+        build_shared([out / real / "wmr.c"], [out / real], name=f"wmr_{real}")
+    example = None
+    if shutil.which("make"):
+        proc = subprocess.run(["make", "-s", "-C", str(out)], capture_output=True, text=True)
+        example = proc.returncode == 0
+    verification = run_verification(gains, t.source)
+    tuned = {g: getattr(gains, g) for g in t.spec.parameters.ranges()}
+    cc = crosscheck(duration=crosscheck_durations[0], ct_duration=crosscheck_durations[1],
+                    gains=tuned)
+    failed = [f"{kind}: {r['scenario']}, {r['law']}" for kind in (
+        "c_vs_python", "float_vs_double", "convergence") for r in cc[kind] if not r["ok"]]
+    if not cc["plant"]["ok"]:
+        failed.append("plant")
+    return {"generated": str(out), "example_built": example,
+            "verify_ok": verification["ok"], "crosscheck_ok": cc["ok"],
+            "crosscheck_failed": failed,
+            "scenarios": scenario_table(t, {"start": start, "tuned": gains})}

@@ -118,7 +118,8 @@ def _base_scenario():
 
 def _base_tune():
     doc = read_toml(SCEN / "tune_composite.toml")
-    doc["scenarios"] = [str(SCEN / "circle_constant_slip.toml")]
+    doc["gains"] = str(SCEN / "gains_paper.toml")
+    doc["sweeps"] = {"nominal": str(SCEN / "sweep_nominal.toml")}
     return doc
 
 

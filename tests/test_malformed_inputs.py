@@ -36,9 +36,14 @@ def _scenario_using(tmp_path, gains: Path) -> Path:
 
 
 def _spec_using(tmp_path, scenario: Path) -> Path:
+    """A tune spec whose sweep runs `scenario`."""
+    sw = tmp_path / "uses_scenario_sweep.toml"
+    sw.write_text(f'name = "s"\nscenarios = ["{scenario}"]\nruns = 1\n[slip]\nby = "scenario"\n')
     p = tmp_path / "uses_scenario.toml"
-    p.write_text(f'name = "t"\nscenarios = ["{scenario}"]\nobjective = "rms_over_run"\n'
-                 "[parameters]\ngamma = [0.2, 5.0]\n[search]\npoints = 3\nsweeps = 1\n")
+    p.write_text(f'name = "t"\ngains = "{SCEN / "gains_paper.toml"}"\ntrials = 1\n'
+                 f'[sweeps]\nnominal = "{sw}"\n[parameters]\ngamma = [0.2, 5.0]\n'
+                 '[[objectives]]\nsweep = "nominal"\nmetric = "rms_over_run.max"\n'
+                 'direction = "minimize"\n')
     return p
 
 

@@ -1,84 +1,210 @@
-"""`wmrslip tune`: spec validation, the search, and the tuned gains file."""
+"""`wmrslip tune` on Optuna (harness/tune.py): spec validation, pruned candidates,
+SQLite storage with resume after an interrupt, two processes on one study,
+determinism for a seed, the regenerated C of `--generate`."""
 
 import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
 from pathlib import Path
 
+import optuna
 import pytest
 
-from wmrslip.design.config import ConfigError, dump_gains, load_gains
-from wmrslip.design.verify import check_gains
+from wmrslip.design.config import ConfigError
+from wmrslip.harness import sweep
+from wmrslip.harness import tune as tuning
 from wmrslip.harness.cli import main
-from wmrslip.harness.tune import load_spec, objective, tune
 
 SCEN = Path(__file__).resolve().parent.parent / "scenarios"
 
-SPEC = f'''name = "t"
-scenarios = ["{SCEN / "circle_constant_slip.toml"}"]
-objective = "rms_over_run"
+SWEEP = f'''name = "nominal"
+scenarios = ["{SCEN / "paper_line.toml"}", "{SCEN / "paper_circle.toml"}"]
+runs = 2
+[slip]
+by = "scenario"
+[run]
+wheel_limit = 30.0
+'''
+
+SPEC = f'''name = "t1"
+gains = "{SCEN / "gains_paper.toml"}"
+wheel_limit = 30.0
+trials = 4
+seed = 1
+[sweeps]
+nominal = "sw.toml"
 [parameters]
-gamma = [0.2, 5.0]
-[search]
-points = 3
-sweeps = 1
+k1 = [0.5, 20.0]
+gamma = [0.1, 10.0]
+[[objectives]]
+sweep = "nominal"
+metric = "settling_time.max"
+direction = "minimize"
 '''
 
 
-def _spec(tmp_path, text=SPEC):
+def _files(tmp_path, spec=SPEC) -> Path:
+    (tmp_path / "sw.toml").write_text(SWEEP)
     p = tmp_path / "spec.toml"
-    p.write_text(text)
+    p.write_text(spec)
     return p
 
 
-def test_dump_gains_round_trips(tmp_path):
-    g = load_gains().replace(gamma=1.25, law="composite", wheel_limit=30.0)
-    p = tmp_path / "g.toml"
-    p.write_text(dump_gains(g, "header\nline two"))
-    assert load_gains(p) == g
-    assert p.read_text().startswith("# header\n# line two\n")
+def _storage(path: Path) -> str:
+    return f"sqlite:///{path}"
 
 
-def test_search_never_worsens_and_output_is_valid(tmp_path, capsys):
-    spec = load_spec(_spec(tmp_path))
-    res = tune(spec)
-    assert res["best"]["objective"] <= res["start"]["objective"]
-    # the reported best is what the objective gives for those values
-    assert objective(spec, res["best"]["values"]) == res["best"]["objective"]
-    out = tmp_path / "tuned.toml"
-    gen = tmp_path / "gen"
-    assert main(["tune", str(_spec(tmp_path)), "--json", "--gains-out", str(out),
-                 "--generate", str(gen)]) == 0
-    doc = json.loads(capsys.readouterr().out)
-    tuned = load_gains(out)
-    assert tuned.gamma == pytest.approx(doc["best"]["values"]["gamma"])
-    assert check_gains(tuned) == []
-    assert f"p->gamma = {tuned.gamma!r}" in (gen / "double" / "wmr.c").read_text()
+def _tune(spec_path, db, trials=None):
+    t = tuning.load_spec(spec_path)
+    with sweep.engine(1) as where:
+        return t, tuning.tune(t, _storage(db), where, progress=False, trials=trials)
 
 
-def test_candidates_violating_the_conditions_are_infinite(tmp_path):
-    spec = load_spec(_spec(tmp_path))
-    assert objective(spec, {"k1": -1.0}) == float("inf")
-
-
-@pytest.mark.parametrize("edit, needle", [
-    (("gamma = [0.2, 5.0]", "gamma = [5.0, 0.2]"), "0 < low < high"),
-    (("gamma = [0.2, 5.0]", "gamma = [0.0, 5.0]"), "0 < low < high"),
-    (("gamma = [0.2, 5.0]", "law = [1, 2]"), "law: not tunable"),
-    (("gamma = [0.2, 5.0]", "Ts = [0.001, 0.002]"), "Ts: not tunable"),
-    (("gamma = [0.2, 5.0]", "wheel_limit = [1, 30]"), "wheel_limit: not tunable"),
-    (("gamma = [0.2, 5.0]", "zeta = [1, 2]"), "unknown key 'zeta'"),
-    (('objective = "rms_over_run"', 'objective = "beauty"'), "objective"),
-    (("points = 3", "points = 2"), "points"),
-    (("sweeps = 1", "sweeps = 1\nextra = 2"), "unknown key 'extra'"),
-    (('name = "t"', 'name = "t"\nfoo = 1'), "unknown key 'foo'"),
-    (("[search]\npoints = 3\nsweeps = 1\n", ""), "missing section [search]"),
+@pytest.mark.parametrize("edit,key", [
+    (("trials = 4", "trials = 0"), "trials"),
+    (("k1 = [0.5, 20.0]", "k1 = [0.0, 20.0]"), "k1"),
+    (("k1 = [0.5, 20.0]", "b = [0.1, 1.0]"), "b: not tunable"),
+    (('metric = "settling_time.max"', 'metric = "speed"'), "metric"),
+    (('sweep = "nominal"', 'sweep = "robust"'), "objectives[0].sweep"),
+    (("seed = 1", "seed = 1\nseeds = 2"), "seeds"),
+    (('nominal = "sw.toml"', 'nominal = "missing.toml"'), "missing.toml"),
 ])
-def test_bad_spec(tmp_path, edit, needle):
+def test_invalid_spec_is_one_line_naming_the_key(tmp_path, capsys, edit, key):
+    assert edit[0] in SPEC
+    spec = _files(tmp_path, SPEC.replace(*edit))
     with pytest.raises(ConfigError) as exc:
-        load_spec(_spec(tmp_path, SPEC.replace(*edit)))
-    assert needle in str(exc.value)
-
-
-def test_bad_spec_cli_is_one_line(tmp_path, capsys):
-    assert main(["tune", str(_spec(tmp_path, SPEC.replace("points = 3", "points = 1.5")))]) == 2
+        tuning.load_spec(spec)
+    assert "\n" not in str(exc.value) and key in str(exc.value), str(exc.value)
+    assert main(["tune", str(spec), "--out", str(tmp_path / "o"), "--no-progress"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "points" in err[0]
+    assert len(err) == 1 and key in err[0] and ("spec.toml" in err[0] or "missing" in key)
+
+
+def test_cli_writes_valid_gains_and_resumes(tmp_path, capsys):
+    from wmrslip.design.config import load_gains
+    from wmrslip.design.verify import check_gains
+
+    spec, out = _files(tmp_path), tmp_path / "o"
+    argv = ["tune", str(spec), "--out", str(out), "--workers", "1", "--no-progress", "--json"]
+    assert main([*argv, "--trials", "2"]) == 0
+    first = json.loads(capsys.readouterr().out)
+    assert first["trials"]["complete"] == 2
+    assert main(argv) == 0  # the spec's 4: resumes with two more
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["trials"]["complete"] == 4 and doc["best"]["values"][0] <= first["best"][
+        "values"][0]
+    g = load_gains(out / "gains.toml")
+    assert check_gains(g) == [] and g.law == "composite" and g.wheel_limit == 30.0
+    assert g.k1 == doc["best"]["params"]["k1"]
+
+
+def test_rejected_candidates_are_pruned_trials(tmp_path):
+    # L this large breaks the observer's Euler contraction bound at Ts = 1 ms
+    spec = SPEC.replace("gamma = [0.1, 10.0]", "L = [2000.0, 5000.0]")
+    t, study = _tune(_files(tmp_path, spec), tmp_path / "s.db")
+    states = [tr.state for tr in study.trials]
+    assert states == [optuna.trial.TrialState.PRUNED] * 4
+    assert all("T_s" in tr.user_attrs["rejected"] or "Ts" in tr.user_attrs["rejected"]
+               for tr in study.trials)
+    assert tuning.best_trials(t, study) == []
+
+
+def test_deterministic_for_a_seed(tmp_path):
+    spec = _files(tmp_path)
+    _, a = _tune(spec, tmp_path / "a.db")
+    _, b = _tune(spec, tmp_path / "b.db")
+    assert [(tr.params, tr.values) for tr in a.trials] == [(tr.params, tr.values)
+                                                           for tr in b.trials]
+    assert len({tr.values[0] for tr in a.trials}) > 1  # the gains matter
+
+
+def test_resume_keeps_finished_trials(tmp_path):
+    spec, db = _files(tmp_path), tmp_path / "s.db"
+    _, first = _tune(spec, db, trials=2)
+    kept = [(tr.number, tr.params, tr.values) for tr in first.trials]
+    _, again = _tune(spec, db)  # the spec's 4: two more
+    assert len(again.trials) == 4
+    assert [(tr.number, tr.params, tr.values) for tr in again.trials[:2]] == kept
+
+
+SCRIPT = textwrap.dedent("""
+    import sys
+    from wmrslip.harness import sweep, tune
+    t = tune.load_spec(sys.argv[1])
+    with sweep.engine(1) as where:
+        tune.tune(t, sys.argv[2], where, progress=False, trials=int(sys.argv[3]))
+""")
+
+
+def _finished(db) -> int:
+    try:
+        s = optuna.load_study(study_name="t1", storage=_storage(db))
+    except KeyError:  # the file exists, the study not yet
+        return 0
+    return tuning.finished(s)
+
+
+def test_interrupted_study_resumes(tmp_path):
+    spec, db = _files(tmp_path), tmp_path / "s.db"
+    proc = subprocess.Popen([sys.executable, "-c", SCRIPT, str(spec), _storage(db), "1000"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    deadline = time.time() + 120
+    while time.time() < deadline and (not db.exists() or _finished(db) < 2):
+        time.sleep(0.2)
+    assert proc.poll() is None, proc.stderr.read().decode()
+    proc.send_signal(signal.SIGINT)  # Ctrl-C
+    proc.wait(timeout=60)
+    done = _finished(db)
+    assert 2 <= done < 1000
+    before = {tr.number: tr.params for tr in optuna.load_study(
+        study_name="t1", storage=_storage(db)).trials if tr.state.is_finished()}
+    _, study = _tune(spec, db, trials=done + 2)
+    assert tuning.finished(study) == done + 2
+    for tr in study.trials:
+        if tr.number in before:
+            assert tr.params == before[tr.number]
+
+
+def test_two_processes_share_one_sqlite_study(tmp_path):
+    spec, db = _files(tmp_path), tmp_path / "s.db"
+    _tune(spec, db, trials=1)  # create the study (its schema) once
+    env = dict(os.environ)
+    procs = [subprocess.Popen([sys.executable, "-c", SCRIPT, str(spec), _storage(db), "8"],
+                              env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+             for _ in range(2)]
+    for p in procs:
+        assert p.wait(timeout=300) == 0, p.stderr.read().decode()
+    study = optuna.load_study(study_name="t1", storage=_storage(db))
+    states = [tr.state for tr in study.trials]
+    assert optuna.trial.TrialState.FAIL not in states
+    assert tuning.finished(study) >= 8
+    numbers = [tr.number for tr in study.trials]
+    assert numbers == list(range(len(numbers)))  # one sequence, nothing lost
+
+
+def test_generate_carries_the_tuned_gains(tmp_path):
+    from wmrslip.codegen.render import differences, render_all
+
+    # (k1 below ~1 contracts so slowly that float's rounding exceeds the
+    # crosscheck's float-vs-double tolerance: a finding the report shows)
+    spec = _files(tmp_path, SPEC.replace("k1 = [0.5, 20.0]", "k1 = [2.0, 20.0]"))
+    t, study = _tune(spec, tmp_path / "s.db")
+    best = tuning.chosen(t, tuning.best_trials(t, study))
+    gains = tuning.tuned_gains(t, best)
+    out = tmp_path / "gen"
+    rep = tuning.generate_and_check(t, gains, out, t.gains, crosscheck_durations=(2.0, 3.0))
+    text = (out / "double" / "wmr.c").read_text()
+    assert f"p->k1 = {gains.k1!r};" in text and f"p->gamma = {gains.gamma!r};" in text
+    assert "p->wheel_limit = 30.0;" in text
+    assert differences(render_all(gains), out) == []  # regeneration is byte-identical
+    assert rep["verify_ok"] and rep["example_built"] is not False
+    # C against the design's evaluation with the tuned gains (the short
+    # continuous-time comparison used here does not resolve the circle's
+    # transient, so only these are required in this test)
+    assert not [f for f in rep["crosscheck_failed"] if f.startswith("c_vs_python")]
+    labels = {(r["scenario"], r["gains"]) for r in rep["scenarios"]}
+    assert ("paper_line", "tuned") in labels and ("paper_s_curve", "start") in labels

@@ -14,15 +14,20 @@ SCEN = (ROOT / "scenarios" / "paper_line.toml").read_text()
 SCEN = "\n".join(l for l in SCEN.splitlines() if not l.startswith("#"))
 SCEN = SCEN.replace('file = "gains_paper.toml"', 'file = "../../../scenarios/gains_paper.toml"') + "\n"
 TUNE = '''name = "t"
-scenarios = ["../../../scenarios/circle_constant_slip.toml"]
-objective = "rms_over_run"
+gains = "../../../scenarios/gains_paper.toml"
+wheel_limit = 30.0
+trials = 2
+
+[sweeps]
+nominal = "../../../scenarios/sweep_nominal.toml"
 
 [parameters]
 gamma = [0.2, 5.0]
 
-[search]
-points = 3
-sweeps = 1
+[[objectives]]
+sweep = "nominal"
+metric = "rms_over_run.max"
+direction = "minimize"
 '''
 
 
@@ -119,8 +124,8 @@ for row in scenario:
 
 t = lambda pat, rep: sub(TUNE, pat, rep)  # noqa: E731
 tune = [
-    ("param_ts", "[parameters]", t(r"^gamma = .*$", "Ts = [0.0005, 0.002]"), "Ts is the scenario's run setting"),
-    ("param_wheel_limit", "[parameters]", t(r"^gamma = .*$", "wheel_limit = [10.0, 30.0]"), "wheel_limit is the scenario's run setting"),
+    ("param_ts", "[parameters]", t(r"^gamma = .*$", "Ts = [0.0005, 0.002]"), "Ts is a run setting"),
+    ("param_wheel_limit", "[parameters]", t(r"^gamma = .*$", "wheel_limit = [10.0, 30.0]"), "wheel_limit is a run setting"),
     ("param_geometry", "[parameters]", t(r"^gamma = .*$", "b = [0.4, 0.6]"), "the geometry is not a gain"),
     ("param_unknown", "[parameters]", t(r"^gamma = .*$", "zeta = [1.0, 2.0]"), "an unknown gain"),
     ("param_reversed", "[parameters]", t(r"^gamma = .*$", "gamma = [5.0, 0.2]"), "a reversed range"),
@@ -128,19 +133,21 @@ tune = [
     ("param_three", "[parameters].gamma", t(r"^gamma = .*$", "gamma = [0.2, 1.0, 5.0]"), "three numbers for a range"),
     ("param_huge_integer", "[parameters].gamma", t(r"^gamma = .*$", "gamma = [1, 1" + "0" * 400 + "]"), "an integer beyond the float range"),
     ("param_none", "[parameters]", t(r"^gamma = .*\n", ""), "no parameter to tune"),
-    ("points_huge", "[search].points", t(r"^points = .*$", "points = 1000000"), "a million grid points"),
-    ("points_float", "[search].points", t(r"^points = .*$", "points = 3.0"), "a float for a count"),
-    ("sweeps_zero", "[search].sweeps", t(r"^sweeps = .*$", "sweeps = 0"), "zero sweeps"),
-    ("runs_total", "[search]", t(r"^gamma = .*$", "k1 = [1.0, 3.0]\nk2 = [1.0, 9.0]\nk3 = [1.0, 5.0]\nrho_L = [1.0, 50.0]\nrho_R = [1.0, 50.0]\ngamma = [0.1, 5.0]\nL = [0.5, 2.0]").replace("points = 3", "points = 101").replace("sweeps = 1", "sweeps = 20").replace('scenarios = ["../../../scenarios/circle_constant_slip.toml"]', 'scenarios = ["../../../scenarios/circle_constant_slip.toml", "../../../scenarios/paper_line.toml"]'), "28 282 closed-loop runs"),
-    ("scenarios_empty", "scenarios", t(r"^scenarios = .*$", "scenarios = []"), "no scenario"),
-    ("scenarios_string", "scenarios", t(r"^scenarios = .*$", 'scenarios = "x.toml"'), "a string where a list belongs"),
-    ("scenarios_many", "scenarios", t(r"^scenarios = .*$", "scenarios = [" + ", ".join(['"x.toml"'] * 100) + "]"), "100 scenarios"),
-    ("scenario_missing", "no such file", t(r"^scenarios = .*$", 'scenarios = ["no_such_scenario.toml"]'), "a scenario file that does not exist", "no_such_scenario.toml"),
-    ("scenario_bad", "[initial].a_hat_L", t(r"^scenarios = .*$", 'scenarios = ["../scenario/estimate_outside.toml"]'), "a malformed scenario", "estimate_outside.toml"),
-    ("objective", "objective", t(r"^objective = .*$", 'objective = "beauty"'), "an unknown objective"),
+    ("trials_huge", "trials", t(r"^trials = .*$", "trials = 1000000000"), "a billion trials"),
+    ("trials_float", "trials", t(r"^trials = .*$", "trials = 3.0"), "a float for a count"),
+    ("runs_zero", "runs", t(r"^trials = .*$", "trials = 2\nruns = 0"), "zero runs per sweep"),
+    ("sweeps_empty", "sweeps", t(r"^nominal = .*$", ""), "no sweep"),
+    ("sweeps_string", "sweeps", t(r"^\[sweeps\]\nnominal = .*$", 'sweeps = "x.toml"'), "a string where a table belongs"),
+    ("sweep_missing", "no such file", t(r"^nominal = .*$", 'nominal = "no_such_sweep.toml"'), "a sweep file that does not exist", "no_such_sweep.toml"),
+    ("sweep_bad", "[slip].i", t(r"^nominal = .*$", 'nominal = "../support/bad_sweep.toml"'), "a malformed sweep spec", "bad_sweep.toml"),
+    ("objective_metric", "metric", t(r"^metric = .*$", 'metric = "beauty"'), "an unknown objective metric"),
+    ("objective_sweep", "objectives[0].sweep", t(r'^sweep = .*$', 'sweep = "robust"'), "an objective on a sweep not in [sweeps]"),
+    ("objective_direction", "direction", t(r"^direction = .*$", 'direction = "sideways"'), "an unknown direction"),
+    ("sampler", "sampler", t(r"^trials = .*$", 'trials = 2\nsampler = "nsga2"'), "NSGA-II for one objective"),
+    ("name_path", "name", t(r"^name = .*$", 'name = "../etc"'), "a study name with a path in it"),
     ("unknown_key", "'foo'", TUNE.replace('name = "t"', 'name = "t"\nfoo = 1'), "an unknown key"),
-    ("parameters_array", "[parameters]", t(r"^\[parameters\]\ngamma = .*$", "parameters = [1, 2]"), "an array where a table belongs"),
-    ("missing_section", "[search]", TUNE[: TUNE.index("[search]")], "a missing section"),
+    ("parameters_array", "parameters", t(r"^\[parameters\]\ngamma = .*$", "parameters = [1, 2]"), "an array where a table belongs"),
+    ("missing_objectives", "objectives", TUNE[: TUNE.index("[[objectives]]")], "a missing section"),
     ("not_utf8", "UTF-8", TUNE.encode().replace(b'name = "t"', b'name = "\xff"'), "non-UTF-8 bytes"),
     ("nested_deep", "nested too deeply", t(r"^gamma = .*$", "gamma = " + "[" * 3000 + "]" * 3000), "an array nested 3000 deep"),
 ]
@@ -148,5 +155,6 @@ for row in tune:
     write("tune", *row[:4], *row[4:])
 
 neg = sub(GAINS, r"^k1 = .*$", "k1 = -2.0")
+(C / "support" / "bad_sweep.toml").write_text("# A sweep spec with a slip ratio of 1 (a_k infinite), referenced by the tune corpus.\n" + (ROOT / "scenarios" / "sweep_nominal.toml").read_text().replace('by = "scenario"', 'by = "time"\ni = [0.0, 1.0]').replace('"paper_', '"../../../scenarios/paper_'))
 (C / "support" / "negative_k1.toml").write_text("# A valid file with a sign error (k1 < 0), referenced by the scenario corpus.\n" + neg)
 print(len(gains), len(scenario), len(tune))
