@@ -34,7 +34,8 @@ from .ctypes_api import load_plant_library, load_step_library, to_dict
 from .to_casadi import to_casadi
 
 HERE = Path(__file__).resolve().parent / "bench_c"
-API = ("wmr_params_default", "wmr_configure", "wmr_init", "wmr_step", "wmr_heading", "wmr_e3")
+API = ("wmr_params_default", "wmr_configure", "wmr_init", "wmr_shift_origin", "wmr_step",
+       "wmr_heading", "wmr_e3")
 BENCH_LAWS = ("fixed", "derived", "composite", "paper_printed")
 HEADLINE = "composite"  # the targets are quoted for this law, in double
 

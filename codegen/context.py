@@ -226,6 +226,9 @@ def step_context(law: str, observer: str, real_c: str, gains: Gains) -> dict:
                        "blame_index": param_index[f.blame]})
     ipr = printer(real_c, {**{n: f"c->{n}" for n in cfg_syms},
                            **{a.name: a.name for a in step.init_args}})
+    spr = printer(real_c, {**{n: f"c->{n}" for n in cfg_syms},
+                           **{x.name: f"s->{x.name}" for x in step.state},
+                           **{a.name: a.name for a in step.shift_args}})
     defaults = [{"name": n, "value": str(v) if isinstance(v, int) else _exact_literal(real_c, v)}
                 for n, v in gains.step_params().items()]
     real_outputs = [n for n, _ in step.outputs if n not in flags]
@@ -254,6 +257,10 @@ def step_context(law: str, observer: str, real_c: str, gains: Gains) -> dict:
         "config_checks": [f for f in fields if f["check"]],
         "init_args": [a.name for a in step.init_args],
         "init": [{"name": n, "value": ipr.doprint(e)} for n, e in c.init],
+        "shift_args": [a.name for a in step.shift_args],
+        "shift_residue": finite_residue([a.name for a in step.shift_args], zero),
+        "shift": [{"name": n, "value": spr.doprint(e)} for n, e in c.shift],
+        "shift_result_residue": finite_residue([f"next_{n}" for n, _ in c.shift], zero),
         "heading": value(sp.atan2(sp.Symbol("out->sin_theta_hat"),
                                   sp.Symbol("out->cos_theta_hat"))),
         "e3": value(sp.atan2(sp.Symbol("out->sin_e3"), sp.Symbol("out->cos_e3"))),

@@ -98,6 +98,10 @@ class StepLibrary:
                                    a_hat_R0, ctypes.byref(state))
         return int(status), state
 
+    def shift_origin(self, config, dX: float, dY: float, state) -> int:
+        """Move the local origin to (dX, dY); `state` changed in place."""
+        return int(self.lib.wmr_shift_origin(ctypes.byref(config), dX, dY, ctypes.byref(state)))
+
     def step(self, config, inp, state, out=None) -> int:
         """Advance `state` in place, fill `out` (or a fresh one: `self.last`)."""
         out = self.Outputs() if out is None else out
@@ -137,6 +141,8 @@ def _declare(lib, real: str, S: dict) -> None:
     lib.wmr_configure.restype = ctypes.c_int32
     lib.wmr_init.argtypes = [P(S["config"]), *[c_real] * 5, P(S["state"])]
     lib.wmr_init.restype = ctypes.c_int32
+    lib.wmr_shift_origin.argtypes = [P(S["config"]), c_real, c_real, P(S["state"])]
+    lib.wmr_shift_origin.restype = ctypes.c_int32
     lib.wmr_step.argtypes = [P(S["config"]), P(S["inputs"]), P(S["state"]), P(S["outputs"])]
     lib.wmr_step.restype = ctypes.c_int32
     for f in ("wmr_heading", "wmr_e3"):

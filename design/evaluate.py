@@ -61,6 +61,8 @@ class CompiledStep:
         self.config_names = [f.symbol.name for f in c.config]
         cfg = [f.symbol for f in c.config]
         self._init = [(n, _lambdify([*cfg, *step.init_args], e)) for n, e in c.init]
+        self._shift = [(n, _lambdify([*cfg, *step.state, *step.shift_args], e))
+                       for n, e in c.shift]
         known = [*step.inputs, *step.state, *cfg]
         self._n_guard = c.guard_count
         self._assign = []
@@ -117,6 +119,18 @@ class CompiledStep:
         if not all(math.isfinite(x) for x in state.values()):
             return STATUS["ERR_OUTPUT"], None
         return STATUS["OK"], state
+
+    def shift_origin(self, config: dict, state: dict, dX, dY):
+        """(status, state) in a local origin moved by (dX, dY) (positions
+        then measured as X - dX, Y - dY): the heading estimate is unchanged."""
+        if not all(math.isfinite(a) for a in (dX, dY)):
+            return STATUS["ERR_INPUT"], dict(state)
+        vals = [config[n] for n in self.config_names] + [state[s.name] for s in self.step.state]
+        new = dict(state)
+        new.update({n: float(fn(*vals, dX, dY)) for n, fn in self._shift})
+        if not all(math.isfinite(x) for x in new.values()):
+            return STATUS["ERR_OUTPUT"], dict(state)
+        return STATUS["OK"], new
 
     def __call__(self, inputs: dict, state: dict, config: dict):
         """(status, outputs, next_state). On error, outputs are the C step's

@@ -55,6 +55,7 @@ class Configured:
     outputs: tuple[tuple[str, sp.Basic], ...]
     next_state: tuple[tuple[str, sp.Basic], ...]
     init: tuple[tuple[str, sp.Basic], ...]
+    shift: tuple[tuple[str, sp.Basic], ...] = ()
 
 
 def factored(expr, intermediates):
@@ -140,11 +141,12 @@ def configure(step: Step) -> Configured:
         return tuple((n, split(sp.sympify(e).xreplace(alias))) for n, e in pairs)
 
     outputs, next_state, init = rewrite(step.outputs), rewrite(step.next_state), rewrite(step.init)
+    shift = rewrite(step.shift)
     guard_ok = split(step.guard_ok.xreplace(alias))
     bare = tuple(ConstantField(p, p, p, bool(p.is_integer)) for p in step.params
                  if p in split.used_params)
     return Configured(step, bare + tuple(split.derived), tuple(statements), guard_count,
-                      guard_ok, outputs, next_state, init)
+                      guard_ok, outputs, next_state, init, shift)
 
 
 # -- which values the step checks for finiteness -------------------------------

@@ -67,6 +67,8 @@ OUTPUT_NAMES = ("omega_L", "omega_R", "v", "omega", "e1", "e2", "sin_e3", "cos_e
 FLAG_OUTPUTS = ("limit_active", "projection_active")
 # Arguments of wmr_init besides the configuration.
 INIT_ARGS = _reals("X0 Y0 heading_guess a_hat_L0 a_hat_R0")
+# Arguments of wmr_shift_origin: the new origin in the old coordinates.
+SHIFT_ARGS = _reals("dX dY")
 
 # The design's symbols, renamed to the step's C-facing names.
 _DESIGN_NAMES = {b: "b", r: "r", k1: "k1", k2: "k2", k3: "k3", rho_L: "rho_L", rho_R: "rho_R",
@@ -160,6 +162,8 @@ class Step:
     guard_ok: sp.Basic | None = None
     init_args: tuple[sp.Symbol, ...] = ()
     init: tuple[tuple[str, sp.Expr], ...] = ()
+    shift_args: tuple[sp.Symbol, ...] = ()
+    shift: tuple[tuple[str, sp.Expr], ...] = ()
     conditions: tuple[tuple[sp.Symbol, sp.Basic], ...] = ()
     law: str = ""
     observer: str = ""
@@ -292,11 +296,32 @@ def build_step(law: str = "composite", observer: str = "plain") -> Step:
     init = {"a_hat_L": A["a_hat_L0"], "a_hat_R": A["a_hat_R0"], **obs.init(S, A),
             "v_prev": sp.Integer(0), "omega_prev": sp.Integer(0)}
     assert tuple(init) == tuple(x.name for x in state)
+    shift = origin_shift(obs, S)
     return Step("step", inputs, state, params, tuple(P.assignments), guard_count, norm_sq,
                 tuple(outputs.items()), tuple(next_state.items()),
                 guard_ok=sp.GreaterThan(norm_sq, S["epsilon"] ** 2), init_args=INIT_ARGS,
-                init=tuple(init.items()), conditions=param_conditions(observer), law=law,
+                init=tuple(init.items()), shift_args=SHIFT_ARGS, shift=shift,
+                conditions=param_conditions(observer), law=law,
                 observer=observer)
+
+
+def origin_shift(obs, S) -> tuple[tuple[str, sp.Expr], ...]:
+    """The observer state in a local origin moved by (dX, dY): solved so
+    that the heading estimate is the same after the shift as before it
+    (positions X' = X - dX, Y' = Y - dY), for the state fields the estimate
+    depends on; the rest of the state is unchanged by a shift."""
+    dX, dY = SHIFT_ARGS
+    before = obs.estimate(S)
+    moved = [x for x in obs.state if any(e.has(x) for e in before)]
+    new = {x: sp.Symbol(f"{x.name}_shifted", real=True) for x in moved}
+    after = obs.estimate({**S, **{x.name: new[x] for x in moved},
+                          "X": S["X"] - dX, "Y": S["Y"] - dY})
+    (sol,) = sp.solve([a - b for a, b in zip(after, before, strict=True)], list(new.values()),
+                      dict=True)
+    out = tuple((x.name, sp.expand(sol[new[x]])) for x in moved)
+    for _, e in out:
+        assert not e.has(S["X"], S["Y"]), "the shift must not depend on the measurement"
+    return out
 
 
 # -- the step's contract beyond its expressions -------------------------------

@@ -214,6 +214,28 @@ int32_t wmr_init(const wmr_config *c, wmr_real X0, wmr_real Y0, wmr_real heading
     return status;
 }
 
+int32_t wmr_shift_origin(const wmr_config *c, wmr_real dX, wmr_real dY, wmr_state *s)
+{
+    int32_t status = WMR_OK;
+    const wmr_real args = ((dX - dX) + (dY - dY));
+    if (!isfinite(args)) {
+        status = WMR_ERR_INPUT;
+    } else {
+        /* The observer state for positions measured from (dX, dY): z_hat
+         * of (23) unchanged (design.step.origin_shift). */
+        const wmr_real next_alpha = (c->L*dX) + s->alpha;
+        const wmr_real next_beta = (c->L*dY) + s->beta;
+        const wmr_real results = ((next_alpha - next_alpha) + (next_beta - next_beta));
+        if (!isfinite(results)) {
+            status = WMR_ERR_OUTPUT;
+        } else {
+            s->alpha = next_alpha;
+            s->beta = next_beta;
+        }
+    }
+    return status;
+}
+
 /* Which error a failed check means: a non-finite input, else a non-finite
  * state, else `otherwise` (the observer guard, or an overflow). */
 static int32_t wmr_error(const wmr_inputs *in, const wmr_state *s, int32_t otherwise)

@@ -163,6 +163,12 @@ int32_t wmr_configure(const wmr_params *p, wmr_config *c);
  * WMR_ERR_INPUT for a non-finite argument; *s untouched on error. */
 int32_t wmr_init(const wmr_config *c, wmr_real X0, wmr_real Y0, wmr_real heading_guess,
                  wmr_real a_hat_L0, wmr_real a_hat_R0, wmr_state *s);
+/* Move the local origin to (dX, dY) (m, in the current coordinates): from
+ * the next sample on, pass positions and the reference relative to it
+ * (X - dX, x_ref - dX, ...). The heading estimate is unchanged; keeps float
+ * positions small (see the README). WMR_ERR_INPUT for a non-finite
+ * argument; *s untouched on error. */
+int32_t wmr_shift_origin(const wmr_config *c, wmr_real dX, wmr_real dY, wmr_state *s);
 /* One sample: fills *out, advances *s; on error zero outputs and *s untouched. */
 int32_t wmr_step(const wmr_config *c, const wmr_inputs *in, wmr_state *s, wmr_outputs *out);
 /* Angles for display only (the step itself is trig-free). */

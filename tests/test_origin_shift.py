@@ -1,0 +1,82 @@
+"""wmr_shift_origin: firmware can work in a local origin. The shift leaves
+the heading estimate exactly unchanged (exact simplification), the C and
+Python shifts agree, and in double a closed-loop run shifted mid-way
+matches the unshifted run to 1e-12."""
+
+import ctypes
+import math
+
+import numpy as np
+import sympy as sp
+
+from wmrslip.codegen.ctypes_api import plant_structs, to_dict
+from wmrslip.design.algebra import is_zero
+from wmrslip.design.evaluate import compiled_step
+from wmrslip.design.step import OBSERVERS, SHIFT_ARGS, STATUS, build_step
+from wmrslip.harness import clib
+
+
+def test_shift_keeps_the_estimate_exactly():
+    step = build_step("composite")
+    S = {s.name: s for s in (*step.inputs, *step.state, *step.params)}
+    dX, dY = SHIFT_ARGS
+    before = OBSERVERS["plain"].estimate(S)
+    shifted = {**S, **{n: e for n, e in step.shift}, "X": S["X"] - dX, "Y": S["Y"] - dY}
+    after = OBSERVERS["plain"].estimate(shifted)
+    assert all(is_zero(sp.expand(a - b)) for a, b in zip(after, before, strict=True))
+    assert {n for n, _ in step.shift} == {"alpha", "beta"}  # estimates, v_prev untouched
+
+
+def _loop(lib, config, n, shift_at=None, d=(0.0, 0.0)):
+    """Paper line (Section VI) closed loop through ctypes; returns the wheel
+    speeds, estimates and the (absolute) plant trajectory per sample."""
+    P = plant_structs()
+    pp = P["params"](b=0.5, r=0.125, h=0.001)
+    x = P["state"](X=-2.0, Y=-2.0, theta=math.pi / 4, distance=0.0)
+    y = P["outputs"]()
+    _, s = lib.init(config, -2.0, -2.0, 0.0)
+    out = lib.Outputs()
+    ox, oy = 0.0, 0.0  # the controller's origin
+    c = math.cos(math.pi / 4)
+    rows = []
+    for k in range(n):
+        if k == shift_at:
+            assert lib.shift_origin(config, d[0], d[1], s) == STATUS["OK"]
+            ox, oy = d
+        t = k * 0.001
+        inp = lib.Inputs(X=x.X - ox, Y=x.Y - oy, x_ref=0.5 * t * c - ox, y_ref=0.5 * t * c - oy,
+                         cos_theta_ref=c, sin_theta_ref=c, v_ref=0.5, omega_ref=0.0,
+                         omega_gyro=y.omega)
+        assert lib.step(config, inp, s, out) >= 0
+        rows.append([out.omega_L, out.omega_R, out.a_hat_L, out.a_hat_R, out.cos_theta_hat,
+                     out.sin_theta_hat, x.X, x.Y, x.theta])
+        u = P["inputs"](omega_L=out.omega_L, omega_R=out.omega_R, a_L=1.5, a_R=2.0)
+        lib.lib.wmr_plant_step(ctypes.byref(pp), ctypes.byref(u), ctypes.byref(x),
+                               ctypes.byref(y))
+    return np.array(rows)
+
+
+def test_closed_loop_shifted_mid_way_matches_to_1e_12():
+    lib = clib.load("composite", "plain", "double")
+    p = lib.params_default()
+    _, config = lib.configure(p)
+    plain = _loop(lib, config, 20_000)
+    shifted = _loop(lib, config, 20_000, shift_at=10_000, d=(3.7, -2.1))
+    assert np.max(np.abs(plain - shifted)) <= 1e-12
+    assert np.max(np.abs(plain[:10_000] - shifted[:10_000])) == 0.0
+
+
+def test_c_and_python_shift_agree_and_reject_non_finite():
+    lib = clib.load("composite", "plain", "double")
+    _, config = lib.configure(lib.params_default())
+    _, s = lib.init(config, 1000.0, -250.0, 0.4)
+    ref = compiled_step("composite")
+    before = to_dict(s)
+    assert lib.shift_origin(config, 999.5, -250.25, s) == 0
+    status, expected = ref.shift_origin(to_dict(config), before, 999.5, -250.25)
+    assert status == 0 and to_dict(s) == expected
+    moved = bytes(s)
+    assert lib.shift_origin(config, math.nan, 0.0, s) == STATUS["ERR_INPUT"]
+    assert lib.shift_origin(config, 0.0, math.inf, s) == STATUS["ERR_INPUT"]
+    assert bytes(s) == moved
+    assert ref.shift_origin(to_dict(config), before, math.nan, 0.0)[0] == STATUS["ERR_INPUT"]
