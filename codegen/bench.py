@@ -173,8 +173,8 @@ def callgrind_per_step(exe: Path, table: Path, name: str) -> float:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m wmrslip.codegen.bench", description=__doc__)
-    ap.add_argument("--repeats", type=int, default=9)
-    ap.add_argument("--steps", type=int, default=400_000)
+    ap.add_argument("--repeats", type=int, default=21)
+    ap.add_argument("--steps", type=int, default=200_000)
     ap.add_argument("--laws", nargs="+", default=list(BENCH_LAWS), choices=BENCH_LAWS)
     args = ap.parse_args(argv)
     laws = args.laws if HEADLINE in args.laws else [HEADLINE, *args.laws]

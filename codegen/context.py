@@ -255,6 +255,8 @@ def step_context(law: str, observer: str, real_c: str, gains: Gains) -> dict:
         "param_defaults": defaults,
         "config": fields,
         "config_checks": [f for f in fields if f["check"]],
+        "reciprocal_checks": [{"name": d.name, "macro": f"WMR_PARAM_{d.name.upper()}",
+                               "one": _exact_literal(real_c, 1.0)} for d in c.divisors],
         "init_args": [a.name for a in step.init_args],
         "init": [{"name": n, "value": ipr.doprint(e)} for n, e in c.init],
         "shift_args": [a.name for a in step.shift_args],

@@ -95,6 +95,10 @@ class CompiledStep:
         if bad:
             return bad, None
         vals = [params[s.name] for s in self.step.params]
+        for d in self.configured.divisors:
+            x = params[d.name]
+            if x == 0 or not math.isfinite(1.0 / x):
+                return 1 + self.step.params.index(d), None
         config = {}
         for name, fn, is_int, blame, bare in self._fields:
             try:

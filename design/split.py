@@ -7,7 +7,8 @@ expression graph, not from a list: walking each expression, a subtree free
 of inputs, state and intermediates is replaced by a configuration symbol,
 and within a sum, product, conjunction or disjunction the parameter-only
 operands are grouped into one constant (so Ts*rho_L*(...) reads one
-constant, and sin_e3/k2 multiplies by a stored 1/k2). An intermediate that
+constant, and sin_e3/k2 multiplies by a stored 1/k2); a constant factor of
+a sum whose every term has a constant factor is distributed into those. An intermediate that
 is itself parameter-only becomes a constant too.
 
 Before the split, sums are collected in the step's intermediates (e1,
@@ -56,6 +57,7 @@ class Configured:
     next_state: tuple[tuple[str, sp.Basic], ...]
     init: tuple[tuple[str, sp.Basic], ...]
     shift: tuple[tuple[str, sp.Basic], ...] = ()
+    divisors: tuple[sp.Symbol, ...] = ()  # parameters some constant divides by
 
 
 def factored(expr, intermediates):
@@ -113,6 +115,14 @@ class _Splitter:
             return expr
         if isinstance(expr, self.GROUPING):
             const = [a for a in expr.args if self.param_only(a)]
+            rest = [a for a in expr.args if a.free_symbols - self.consts]
+            if (isinstance(expr, sp.Mul) and const and len(rest) == 1
+                    and isinstance(rest[0], sp.Add)
+                    and all(any(self.param_only(f) for f in sp.Mul.make_args(t))
+                            for t in rest[0].args)):
+                # c*(c1 x + c2 y) -> (c c1) x + (c c2) y: one multiply fewer
+                coeff = [a for a in expr.args if a not in rest]
+                return self(sp.Add(*[sp.Mul(*coeff, t) for t in rest[0].args]))
             if const:
                 # numbers join the constant (b/2 is one field, not b times 1/2)
                 nums = [a for a in expr.args if not a.free_symbols]
@@ -145,8 +155,20 @@ def configure(step: Step) -> Configured:
     guard_ok = split(step.guard_ok.xreplace(alias))
     bare = tuple(ConstantField(p, p, p, bool(p.is_integer)) for p in step.params
                  if p in split.used_params)
+    # A parameter the constants divide by must have a finite reciprocal
+    # (k2 = 1e-310 is positive and finite, 1/k2 is not): checked first, so
+    # the error names it rather than another factor of the same constant.
+    inlined: dict = {}
+    divides = set()
+    for f in split.derived:
+        e = sp.sympify(f.expr).xreplace(inlined)
+        inlined[f.symbol] = e
+        divides |= {node.base for node in sp.preorder_traversal(e)
+                    if isinstance(node, sp.Pow) and node.exp.is_negative
+                    and node.base in step.params}
+    divisors = tuple(p for p in step.params if p in divides)
     return Configured(step, bare + tuple(split.derived), tuple(statements), guard_count,
-                      guard_ok, outputs, next_state, init, shift)
+                      guard_ok, outputs, next_state, init, shift, divisors)
 
 
 # -- which values the step checks for finiteness -------------------------------

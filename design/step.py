@@ -220,14 +220,21 @@ def build_step(law: str = "composite", observer: str = "plain") -> Step:
     s_hat = P.let("sin_theta_hat", z4h * inv_norm)
 
     # 2. (8) with the estimated heading; theta_r given as a unit vector.
-    trig = {sp.cos(theta_t): c_hat, sp.sin(theta_t): s_hat,
+    # e1, e2, sin e3, cos e3 are linear in (cos, sin) of the heading, so they
+    # are formed from z_hat and scaled by 1/|z_hat| last (checked below):
+    # the same values, with the sums computed while the square root runs.
+    trig = {sp.cos(theta_t): z3h, sp.sin(theta_t): z4h,
             sp.cos(theta_r_t): S["cos_theta_ref"], sp.sin(theta_r_t): S["sin_theta_ref"],
             X_t: S["X"], Y_t: S["Y"], X_r_t: S["x_ref"], Y_r_t: S["y_ref"]}
     err = model.tracking_error_definition()
-    e1_k = P.let("e1", err[0].xreplace(trig))
-    e2_k = P.let("e2", err[1].xreplace(trig))
-    sin_e3 = P.let("sin_e3", sp.expand_trig(sp.sin(theta_r_t - theta_t)).xreplace(trig))
-    cos_e3 = P.let("cos_e3", sp.expand_trig(sp.cos(theta_r_t - theta_t)).xreplace(trig))
+    exprs = {"e1": err[0], "e2": err[1],
+             "sin_e3": sp.expand_trig(sp.sin(theta_r_t - theta_t)),
+             "cos_e3": sp.expand_trig(sp.cos(theta_r_t - theta_t))}
+    k = sp.Symbol("k", positive=True)
+    scaled = {sp.cos(theta_t): k * sp.cos(theta_t), sp.sin(theta_t): k * sp.sin(theta_t)}
+    for name, e in exprs.items():  # homogeneous of degree 1 in (cos, sin)
+        assert sp.expand(e.xreplace(scaled) - k * e) == 0, name
+    e1_k, e2_k, sin_e3, cos_e3 = (P.let(n, inv_norm * e.xreplace(trig)) for n, e in exprs.items())
     errs = {sp.sin(e3): sin_e3, sp.cos(e3): cos_e3, e1: e1_k, e2: e2_k,
             v_r: S["v_ref"], w_r: S["omega_ref"]}
 

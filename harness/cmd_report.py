@@ -18,6 +18,7 @@ from wmrslip.design.config import ConfigError
 from . import metrics
 from .cmd_crosscheck import crosscheck
 from .cmd_crosscheck import markdown as crosscheck_markdown
+from .pil import report_section as pil_report_section
 from .cmd_simulate import _fmt, comparison, comparison_markdown, timed_run
 from .plots import compare_figure, run_figure
 from .scenario import load_scenario
@@ -147,6 +148,7 @@ def run(args) -> int:
         cc = crosscheck(duration=args.crosscheck_duration)
     parts += ["## Cross-check (`wmrslip crosscheck`)", "",
               f"Overall: **{'PASS' if cc['ok'] else 'FAIL'}**.", "", crosscheck_markdown(cc), ""]
+    parts += pil_report_section()
     parts += [f"_Report built in {time.perf_counter() - t0:.1f} s._", ""]
     path = out / "report.md"
     path.write_text("\n".join(parts))

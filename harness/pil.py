@@ -63,6 +63,24 @@ def replay(law: str, duration: float | None = None, target_flags=()) -> dict:
             "init_identical": r.init_identical, "loop_differs": loop_differs}
 
 
+def report_section() -> list[str]:
+    """The report's processor-in-the-loop lines (or why it was skipped)."""
+    lines = ["## Processor in the loop (`make pil`)", ""]
+    gone = pil.missing()
+    if gone:
+        return lines + [f"Skipped: missing Debian package(s) {' '.join(gone)}.", ""]
+    runs = [replay(law) for law in LAWS]
+    lines += ["| target | law | steps replayed | mismatches (bits, every output and state "
+              "field) | wmr_step text / stack on the target |", "|---|---|---|---|---|"]
+    for r in runs:
+        size = pil.target_size(r["law"])
+        lines.append(f"| Cortex-M4F, qemu-system-arm -M {pil.MACHINE} | {r['law']} | "
+                     f"{r['steps']} | {r['mismatches']} | {size['text']} B / {size['stack']} B "
+                     "(float, -Os) |")
+    return lines + ["", "The host float build and the target build of the same step, fed the "
+                    "input sequence of a host closed-loop run of paper_s_curve.", ""]
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m wmrslip.harness.pil", description=__doc__)
     ap.add_argument("--duration", type=float, help="shorter runs (default: the scenario's)")

@@ -223,12 +223,16 @@ def expected_configure_status(law, params) -> int:
     (rationals); the first whose magnitude exceeds DBL_MAX names its parameter."""
     ref = compiled_step(law)
     exact = {s: sp.Rational(params[s.name]) for s in PARAMS}
+    big = sp.Float(sys.float_info.max, 30)
+    for d in ref.configured.divisors:  # parameters divided by: 1/p must be finite
+        if abs(1 / exact[d]) > big:
+            return 1 + list(PARAMS).index(d)
     for f in ref.configured.config:
         if f.is_int:
             continue
         value = sp.sympify(f.expr).xreplace(exact)
         exact[f.symbol] = value
-        if abs(value) > sp.Float(sys.float_info.max, 30):
+        if abs(value) > big:
             return 1 + list(PARAMS).index(f.blame)
     return 0
 
