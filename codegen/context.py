@@ -232,7 +232,13 @@ def step_context(law: str, observer: str, real_c: str, gains: Gains) -> dict:
     defaults = [{"name": n, "value": str(v) if isinstance(v, int) else _exact_literal(real_c, v)}
                 for n, v in gains.step_params().items()]
     real_outputs = [n for n, _ in step.outputs if n not in flags]
+    body_data = _statement_data(pr, body, "wmr_real")
+    used = " ".join(st["expr"] for st in body_data)
+    helpers = [h for h in ({"name": "wmr_min", "py": "min", "word": "smaller", "op": "<"},
+                           {"name": "wmr_max", "py": "max", "word": "larger", "op": ">"})
+               if f"{h['name']}(" in used]
     return {
+        "helpers": helpers,
         "real": real_c,
         "real_max": {"double": "DBL_MAX", "float": "FLT_MAX"}[real_c],
         "zero": zero,
@@ -240,7 +246,7 @@ def step_context(law: str, observer: str, real_c: str, gains: Gains) -> dict:
         "observer": observer,
         "guard": _statement_data(pr, guard, "wmr_real"),
         "guard_check": value(c.guard_ok),
-        "body": _statement_data(pr, body, "wmr_real"),
+        "body": body_data,
         "ops": total_ops(guard + body),
         "outputs": [{"name": n, "value": value(v)} for n, v in outputs if n not in flags],
         "flags": [{"name": value(v), "macro": _flag_macro(n)} for n, v in outputs

@@ -9,13 +9,15 @@
 
 #include "wmr.h"
 
-/* Python's min/max semantics (keep the first operand unless the second is
- * strictly smaller/larger), as the reference evaluation has them. */
+/* Python's min semantics (keep the first operand unless the second is
+ * strictly smaller), as the reference evaluation has them. */
 static inline wmr_real wmr_min(wmr_real a, wmr_real b)
 {
     return (b < a) ? b : a;
 }
 
+/* Python's max semantics (keep the first operand unless the second is
+ * strictly larger), as the reference evaluation has them. */
 static inline wmr_real wmr_max(wmr_real a, wmr_real b)
 {
     return (b > a) ? b : a;
