@@ -229,8 +229,13 @@ def step_context(law: str, observer: str, real_c: str, gains: Gains) -> dict:
     spr = printer(real_c, {**{n: f"c->{n}" for n in cfg_syms},
                            **{x.name: f"s->{x.name}" for x in step.state},
                            **{a.name: a.name for a in step.shift_args}})
-    defaults = [{"name": n, "value": str(v) if isinstance(v, int) else _exact_literal(real_c, v)}
-                for n, v in gains.step_params().items()]
+    values = gains.step_params()
+    missing = [x.name for x in step.params if x.name not in values]
+    if missing:
+        raise ValueError(f"the gains give no value for {', '.join(missing)} "
+                         f"(a parameter of the {observer!r} observer variant)")
+    defaults = [{"name": x.name, "value": str(values[x.name]) if x.is_integer
+                 else _exact_literal(real_c, values[x.name])} for x in step.params]
     real_outputs = [n for n, _ in step.outputs if n not in flags]
     body_data = _statement_data(pr, body, "wmr_real")
     used = " ".join(st["expr"] for st in body_data)

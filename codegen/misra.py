@@ -19,8 +19,8 @@ DEVIATIONS = {
     "2.5": "advisory: wmr.h defines macros (status codes, WMR_PARAM_<NAME>, sizes, version) "
            "for the caller that wmr.c itself does not use",
 }
-FINDING = re.compile(r"^(?P<file>[^:\n]+):(?P<line>\d+):\d+: \w+: .*\[misra-c2012-(?P<rule>[\d.]+)\]",
-                     re.M)
+FINDING = re.compile(
+    r"^(?P<file>[^:\n]+):(?P<line>\d+):\d+: \w+: .*\[misra-c2012-(?P<rule>[\d.]+)\]", re.M)
 
 
 def units() -> list[tuple[Path, list[Path]]]:

@@ -27,9 +27,16 @@ those gains, the heading estimate (z3_hat, z4_hat) of (23), the yaw rate
 they read from the gyro (a bias-estimating variant returns the corrected
 omega_gyro - b_hat, which the composite law's prediction error then uses),
 their update (next state of their fields) and their initial state. To add
-one: write such a class, register it in OBSERVERS under its name; the
-generator (`wmrslip generate --observer NAME`), the build cache, the Python
-evaluation and the ctypes binding follow from the lists it declares.
+one: write such a class, register it in OBSERVERS under its name, and give
+its gains a value in `Gains.step_params()` (wmr_params_default needs them;
+generation names a missing one); the generator (`wmrslip generate
+--observer NAME`), the build cache (`codegen.build.source_dir(law, NAME,
+real)`), the Python evaluation (`compiled_step(law, NAME)`), the ctypes
+binding and the harness loader (`harness.clib.load(law, NAME, real)`)
+follow from the lists it declares; its state is placed after the plain
+observer's and before v_prev, its gains before omega_source. The origin
+shift is derived for it (`origin_shift`). tests/test_observer_variants.py
+runs a toy variant through all of it.
 """
 
 from dataclasses import dataclass, field
