@@ -182,7 +182,8 @@ def _strict(expr) -> frozenset:
     if isinstance(expr, sp.Pow):
         return _strict(expr.base) if expr.exp.is_positive else frozenset()
     if isinstance(expr, sp.Add | sp.Mul | sp.Abs) or (
-            isinstance(expr, sp.Function) and not isinstance(expr, sp.Min | sp.Max)):
+            isinstance(expr, sp.Function)
+            and not isinstance(expr, sp.Min | sp.Max | sp.Piecewise)):
         out = frozenset()
         for a in expr.args:
             out |= _strict(a)
