@@ -27,9 +27,16 @@ those gains, the heading estimate (z3_hat, z4_hat) of (23), the yaw rate
 they read from the gyro (a bias-estimating variant returns the corrected
 omega_gyro - b_hat, which the composite law's prediction error then uses),
 their update (next state of their fields) and their initial state. To add
-one: write such a class, register it in OBSERVERS under its name; the
-generator (`wmrslip generate --observer NAME`), the build cache, the Python
-evaluation and the ctypes binding follow from the lists it declares.
+one: write such a class, register it in OBSERVERS under its name, and give
+its gains a value in `Gains.step_params()` (wmr_params_default needs them;
+generation names a missing one); the generator (`wmrslip generate
+--observer NAME`), the build cache (`codegen.build.source_dir(law, NAME,
+real)`), the Python evaluation (`compiled_step(law, NAME)`), the ctypes
+binding and the harness loader (`harness.clib.load(law, NAME, real)`)
+follow from the lists it declares; its state is placed after the plain
+observer's and before v_prev, its gains before omega_source. The origin
+shift is derived for it (`origin_shift`). tests/test_observer_variants.py
+runs a toy variant through all of it.
 """
 
 from dataclasses import dataclass, field
@@ -67,6 +74,8 @@ OUTPUT_NAMES = ("omega_L", "omega_R", "v", "omega", "e1", "e2", "sin_e3", "cos_e
 FLAG_OUTPUTS = ("limit_active", "projection_active")
 # Arguments of wmr_init besides the configuration.
 INIT_ARGS = _reals("X0 Y0 heading_guess a_hat_L0 a_hat_R0")
+# Arguments of wmr_shift_origin: the new origin in the old coordinates.
+SHIFT_ARGS = _reals("dX dY")
 
 # The design's symbols, renamed to the step's C-facing names.
 _DESIGN_NAMES = {b: "b", r: "r", k1: "k1", k2: "k2", k3: "k3", rho_L: "rho_L", rho_R: "rho_R",
@@ -160,6 +169,8 @@ class Step:
     guard_ok: sp.Basic | None = None
     init_args: tuple[sp.Symbol, ...] = ()
     init: tuple[tuple[str, sp.Expr], ...] = ()
+    shift_args: tuple[sp.Symbol, ...] = ()
+    shift: tuple[tuple[str, sp.Expr], ...] = ()
     conditions: tuple[tuple[sp.Symbol, sp.Basic], ...] = ()
     law: str = ""
     observer: str = ""
@@ -216,14 +227,21 @@ def build_step(law: str = "composite", observer: str = "plain") -> Step:
     s_hat = P.let("sin_theta_hat", z4h * inv_norm)
 
     # 2. (8) with the estimated heading; theta_r given as a unit vector.
-    trig = {sp.cos(theta_t): c_hat, sp.sin(theta_t): s_hat,
+    # e1, e2, sin e3, cos e3 are linear in (cos, sin) of the heading, so they
+    # are formed from z_hat and scaled by 1/|z_hat| last (checked below):
+    # the same values, with the sums computed while the square root runs.
+    trig = {sp.cos(theta_t): z3h, sp.sin(theta_t): z4h,
             sp.cos(theta_r_t): S["cos_theta_ref"], sp.sin(theta_r_t): S["sin_theta_ref"],
             X_t: S["X"], Y_t: S["Y"], X_r_t: S["x_ref"], Y_r_t: S["y_ref"]}
     err = model.tracking_error_definition()
-    e1_k = P.let("e1", err[0].xreplace(trig))
-    e2_k = P.let("e2", err[1].xreplace(trig))
-    sin_e3 = P.let("sin_e3", sp.expand_trig(sp.sin(theta_r_t - theta_t)).xreplace(trig))
-    cos_e3 = P.let("cos_e3", sp.expand_trig(sp.cos(theta_r_t - theta_t)).xreplace(trig))
+    exprs = {"e1": err[0], "e2": err[1],
+             "sin_e3": sp.expand_trig(sp.sin(theta_r_t - theta_t)),
+             "cos_e3": sp.expand_trig(sp.cos(theta_r_t - theta_t))}
+    k = sp.Symbol("k", positive=True)
+    scaled = {sp.cos(theta_t): k * sp.cos(theta_t), sp.sin(theta_t): k * sp.sin(theta_t)}
+    for name, e in exprs.items():  # homogeneous of degree 1 in (cos, sin)
+        assert sp.expand(e.xreplace(scaled) - k * e) == 0, name
+    e1_k, e2_k, sin_e3, cos_e3 = (P.let(n, inv_norm * e.xreplace(trig)) for n, e in exprs.items())
     errs = {sp.sin(e3): sin_e3, sp.cos(e3): cos_e3, e1: e1_k, e2: e2_k,
             v_r: S["v_ref"], w_r: S["omega_ref"]}
 
@@ -292,11 +310,32 @@ def build_step(law: str = "composite", observer: str = "plain") -> Step:
     init = {"a_hat_L": A["a_hat_L0"], "a_hat_R": A["a_hat_R0"], **obs.init(S, A),
             "v_prev": sp.Integer(0), "omega_prev": sp.Integer(0)}
     assert tuple(init) == tuple(x.name for x in state)
+    shift = origin_shift(obs, S)
     return Step("step", inputs, state, params, tuple(P.assignments), guard_count, norm_sq,
                 tuple(outputs.items()), tuple(next_state.items()),
                 guard_ok=sp.GreaterThan(norm_sq, S["epsilon"] ** 2), init_args=INIT_ARGS,
-                init=tuple(init.items()), conditions=param_conditions(observer), law=law,
+                init=tuple(init.items()), shift_args=SHIFT_ARGS, shift=shift,
+                conditions=param_conditions(observer), law=law,
                 observer=observer)
+
+
+def origin_shift(obs, S) -> tuple[tuple[str, sp.Expr], ...]:
+    """The observer state in a local origin moved by (dX, dY): solved so
+    that the heading estimate is the same after the shift as before it
+    (positions X' = X - dX, Y' = Y - dY), for the state fields the estimate
+    depends on; the rest of the state is unchanged by a shift."""
+    dX, dY = SHIFT_ARGS
+    before = obs.estimate(S)
+    moved = [x for x in obs.state if any(e.has(x) for e in before)]
+    new = {x: sp.Symbol(f"{x.name}_shifted", real=True) for x in moved}
+    after = obs.estimate({**S, **{x.name: new[x] for x in moved},
+                          "X": S["X"] - dX, "Y": S["Y"] - dY})
+    (sol,) = sp.solve([a - b for a, b in zip(after, before, strict=True)], list(new.values()),
+                      dict=True)
+    out = tuple((x.name, sp.expand(sol[new[x]])) for x in moved)
+    for _, e in out:
+        assert not e.has(S["X"], S["Y"]), "the shift must not depend on the measurement"
+    return out
 
 
 # -- the step's contract beyond its expressions -------------------------------
