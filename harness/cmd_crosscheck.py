@@ -4,11 +4,11 @@
    Python evaluation of the same design step (`design.evaluate`): the
    trajectories must agree to 1e-9 over the whole scenario. The float C
    step is compared with the double one within a stated tolerance.
-2. The sampled loop (Euler update + ZOH, RK4 plant) converges to the
+2. The sampled loop (Euler update + ZOH, closed-form plant) converges to the
    continuous-time closed loop integrated by CasADi/CVODES (tight
    tolerance, piecewise over slip switches) as Ts shrinks: errors for
    Ts = 10, 5, 2, 1 ms and the observed order (expected ~1).
-3. The RK4 plant step (generated C) against CVODES on (4), one period.
+3. The closed-form plant step (generated C) against CVODES on (4), one period.
 Exit status 1 if any check fails.
 """
 
@@ -48,7 +48,7 @@ PROBE_LIMIT = 1e-9
 ORDER_AMPLIFICATION_LIMIT = 1e8
 LAWS_CHECKED = ("derived", "composite")
 ORDER_RANGE = (0.7, 1.6)
-# RK4 truncation grows as (h omega)^5; at 1 ms the bound is CVODES's own accuracy.
+# The plant step is exact up to rounding: the bound is CVODES's own accuracy.
 PLANT_TOL = {0.001: 1e-11, 0.01: 1e-9}
 
 
@@ -153,7 +153,7 @@ def convergence(sc, duration: float) -> dict:
         errors.append(float(max(np.max(np.abs(res.col(c)[k] - ct[:, i]))
                                 for c, i in cols.items())))
     orders = [math.log(errors[i] / errors[i + 1]) / math.log(TS_LIST[i] / TS_LIST[i + 1])
-              if errors[i + 1] > 0 and math.isfinite(errors[i]) else None
+              if 0 < errors[i] < math.inf and 0 < errors[i + 1] < math.inf else None
               for i in range(len(errors) - 1)]
     last = orders[-1]
     in_range = last is not None and ORDER_RANGE[0] <= last <= ORDER_RANGE[1]
@@ -167,7 +167,7 @@ def convergence(sc, duration: float) -> dict:
 
 
 def plant_check(cases: int = 50, seed: int = 0) -> dict:
-    """The generated RK4 plant (the one in the loop) against CVODES on (4)."""
+    """The generated closed-form plant (the one in the loop) against CVODES on (4)."""
     from wmrslip.codegen.ctypes_api import load_plant_library
     from wmrslip.design.config import load_gains
 
@@ -195,8 +195,12 @@ def plant_check(cases: int = 50, seed: int = 0) -> dict:
             "ok": all(worst[h] <= PLANT_TOL[h] for h in hs)}
 
 
-def crosscheck(names=CHECK_SCENARIOS, duration=None, ct_duration=45.0) -> dict:
+def crosscheck(names=CHECK_SCENARIOS, duration=None, ct_duration=45.0,
+               gains: dict | None = None) -> dict:
+    """Every check; `gains` overrides the scenarios' gains (a tuned set)."""
     scs = [_load(n) for n in names]
+    if gains:
+        scs = [sc.with_gains(**gains) for sc in scs]
     short = [sc.with_run(duration=duration) if duration else sc for sc in scs]
     doc = {"c_vs_python": [c_vs_python(sc.with_run(law=law)) for sc in short
                            for law in LAWS_CHECKED],
@@ -239,7 +243,8 @@ def markdown(doc) -> str:
     diffs = ", ".join(f"h = {h * 1e3:g} ms: {d:.2e}" for h, d in zip(p["h"], p["max_abs_diff"],
                                                                      strict=True))
     tols = ", ".join(f"{t:g}" for t in p["tolerance"])
-    out.append(f"| RK4 plant vs CVODES, {p['cases']} cases | - | {diffs} | {tols} | {p['ok']} |")
+    out.append(f"| closed-form plant vs CVODES, {p['cases']} cases | - | {diffs} | {tols} "
+               f"| {p['ok']} |")
     return "\n".join(out)
 
 

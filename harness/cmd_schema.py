@@ -9,12 +9,14 @@ def models() -> dict:
     from wmrslip.design.config import GainsFile
 
     from .scenario import ScenarioFile
+    from .sweep_spec import SweepSpec
     from .tune import TuneSpecFile
 
-    return {"gains": GainsFile, "scenario": ScenarioFile, "tune": TuneSpecFile}
+    return {"gains": GainsFile, "scenario": ScenarioFile, "tune": TuneSpecFile,
+            "sweep": SweepSpec}
 
 
-KINDS = ("gains", "scenario", "tune")
+KINDS = ("gains", "scenario", "tune", "sweep")
 
 
 def schema_text(kind: str) -> str:

@@ -14,7 +14,6 @@ slip schedule, initial estimates inside [a_min, a_max], and the sign
 conditions and the sample-period bound of the gains.
 """
 
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -106,6 +105,12 @@ class TimeSlip(StrictModel):
         return self
 
 
+class DistanceSlip(TimeSlip):
+    """Switches at the robot's travelled distance (m) instead of time (the
+    worst runs of a sweep with slip by distance)."""
+    kind: Literal["distance"]
+
+
 class PositionSlip(StrictModel):
     kind: Literal["position"]
     spacing: Number("distance between patch starts in m", gt=0, le=1e6)
@@ -135,8 +140,9 @@ class RandomSlip(StrictModel):
         return self
 
 
-SLIP_KINDS = ("time", "position", "random")
-SlipTable = Annotated[TimeSlip | PositionSlip | RandomSlip, Field(discriminator="kind")]
+SLIP_KINDS = ("time", "distance", "position", "random")
+SlipTable = Annotated[TimeSlip | DistanceSlip | PositionSlip | RandomSlip,
+                      Field(discriminator="kind")]
 
 
 class _SlipOnly(StrictModel):
@@ -146,6 +152,9 @@ class _SlipOnly(StrictModel):
 class Noise(StrictModel):
     xy_std: Number("std of the X, Y noise in m", ge=0, le=1e3) = 0.0
     gyro_std: Number("std of the gyro noise in rad/s", ge=0, le=1e3) = 0.0
+    gyro_bias: Number("constant gyro bias in rad/s (issue 11)", ge=-1e3, le=1e3) = 0.0
+    gyro_bias_walk: Number("random walk of the gyro bias in rad/s/sqrt(s)", ge=0,
+                           le=1e3) = 0.0
     seed: Count("random seed", ge=0, le=SEED_MAX) = 0
 
 
@@ -249,13 +258,17 @@ class Scenario:
         initial = load_model(Initial, {**self.initial, **changes}, f"{self.source}: [initial]")
         return _assemble(self, initial=initial.model_dump())
 
+    def with_noise(self, **changes) -> "Scenario":
+        noise = load_model(Noise, {**self.noise, **changes}, f"{self.source}: [noise]")
+        return _assemble(self, noise=noise.model_dump())
+
     def with_gains(self, **changes) -> "Scenario":
         return _assemble(self, gains=self.gains.replace(**changes))
 
 
 def _slip_dict(slip) -> dict:
     d = slip.model_dump()
-    if d["kind"] == "time":  # schedules as tuples of (time, a) pairs
+    if d["kind"] in ("time", "distance"):  # schedules as tuples of (at, a) pairs
         for side in ("a_L", "a_R"):
             d[side] = tuple((float(t), float(a)) for t, a in d[side])
     return d
@@ -378,7 +391,8 @@ def reference_arrays(sc: Scenario, t: np.ndarray | None = None) -> dict[str, np.
 
 
 def slip_time_schedule(sc: Scenario) -> tuple[tuple, tuple] | None:
-    """((t, a_L)...), ((t, a_R)...) for time and random schedules; None for position."""
+    """((t, a_L)...), ((t, a_R)...) for time and random schedules; None for
+    position and distance schedules."""
     s = sc.slip
     if s["kind"] == "time":
         return s["a_L"], s["a_R"]
@@ -395,47 +409,3 @@ def slip_time_schedule(sc: Scenario) -> tuple[tuple, tuple] | None:
             sched.append(tuple(pairs))
         return tuple(sched)
     return None
-
-
-def slip_arrays(sc: Scenario, t: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
-    """True a_L, a_R held over each period [t_k, t_k + Ts), from a time schedule.
-
-    A switch at time t_s applies from the first sample at or after t_s
-    (with a small tolerance for the floating-point grid)."""
-    sched = slip_time_schedule(sc)
-    if sched is None:
-        return None
-    out = []
-    for pairs in sched:
-        times = np.array([p[0] for p in pairs])
-        vals = np.array([p[1] for p in pairs])
-        idx = np.searchsorted(times, t + 1e-9 * sc.run["Ts"], side="right") - 1
-        out.append(vals[idx])
-    return out[0], out[1]
-
-
-def sand_slip(sc: Scenario, distance: float) -> tuple[float, float]:
-    """Slip on the robot's travelled distance: patches of `length` m every `spacing` m."""
-    s = sc.slip
-    d = distance - s["offset"]
-    on = d >= 0 and math.fmod(d, s["spacing"]) < s["length"]
-    return (s["a_L"], s["a_R"]) if on else (1.0, 1.0)
-
-
-def slip_switch_times(sc: Scenario) -> list[float]:
-    """Times within the run at which a time schedule switches (empty for position)."""
-    sched = slip_time_schedule(sc)
-    if sched is None:
-        return []
-    times = {p[0] for pairs in sched for p in pairs if 0 < p[0] < sc.run["duration"]}
-    return sorted(times)
-
-
-def noise_arrays(sc: Scenario, n: int) -> dict[str, np.ndarray]:
-    """Seeded Gaussian noise on X, Y and on the gyro (zeros if the std is 0)."""
-    rng = np.random.default_rng(int(sc.noise["seed"]))
-    xy = sc.noise["xy_std"]
-    g = sc.noise["gyro_std"]
-    return {"X": rng.normal(0.0, xy, n) if xy > 0 else np.zeros(n),
-            "Y": rng.normal(0.0, xy, n) if xy > 0 else np.zeros(n),
-            "gyro": rng.normal(0.0, g, n) if g > 0 else np.zeros(n)}
