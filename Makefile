@@ -17,11 +17,13 @@ OUT    ?= out
 APT_PACKAGES := clang libclang-rt-14-dev valgrind gcc-arm-none-eabi libnewlib-arm-none-eabi \
                 qemu-system-arm cppcheck cmake
 SCENARIOS := paper_line paper_circle paper_s_curve
+# The paper's scenarios with the tuned gains (composite law, gyro, 30 rad/s).
+TUNED := paper_line_tuned paper_circle_tuned paper_s_curve_tuned
 
 .PHONY: all setup system-packages verify generate check-generated schemas build test lint \
-        size fuzz bench pil misra crosscheck simulate report clean
+        size fuzz bench pil misra crosscheck simulate report sweep sweep-tuned tune clean
 
-all: setup verify generate build crosscheck simulate
+all: setup verify generate build crosscheck simulate sweep sweep-tuned
 	@$(CLI) report --out $(OUT)/report --crosscheck $(OUT)/crosscheck.json
 	@echo "main job done; report: $(OUT)/report/report.md"
 
@@ -92,7 +94,21 @@ crosscheck: setup
 	$(CLI) crosscheck --save $(OUT)/crosscheck.json
 
 simulate: setup
-	@for s in $(SCENARIOS); do $(CLI) simulate scenarios/$$s.toml --out $(OUT)/$$s || exit 1; done
+	@for s in $(SCENARIOS) $(TUNED); do $(CLI) simulate scenarios/$$s.toml --out $(OUT)/$$s || exit 1; done
+
+# Monte Carlo around the paper's scenarios (scenarios/sweep_paper.toml), all
+# cores; sweep-tuned: the same with the tuned design (the report reads it).
+sweep: setup
+	$(CLI) sweep scenarios/sweep_paper.toml --out $(OUT)/sweep_paper --no-progress
+
+sweep-tuned: setup
+	$(CLI) sweep scenarios/sweep_paper_tuned.toml --out $(OUT)/sweep_paper_tuned --no-progress
+
+# The shipped tuning spec end to end: the study (resumes if interrupted), the
+# tuned gains, the regenerated C, verify, crosscheck, before/after table.
+tune: setup
+	$(CLI) tune scenarios/tune_paper.toml --out $(OUT)/tune/gains_tuned \
+	  --gains-out $(OUT)/tune/gains_tuned/gains.toml --generate $(OUT)/tuned
 
 report: setup
 	$(CLI) report --out $(OUT)/report

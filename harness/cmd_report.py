@@ -39,6 +39,61 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "running the crosscheck again")
 
 
+# The summary table's designs: (label, scenario suffix, run changes).
+DESIGNS = (("paper's design as printed ((20), observer fed the commanded omega)", "",
+            {"law": "paper_printed", "omega_source": "commanded"}),
+           ("derived law (paper's gains, as configured)", "", {"law": "derived"}),
+           ("composite law, paper's gains (gyro, 30 rad/s)", "",
+            {"law": "composite", "omega_source": "gyro", "wheel_limit": 30.0}),
+           ("composite law, tuned gains (gyro, 30 rad/s)", "_tuned", {}))
+# Sweeps the report shows if `make sweep` / `make sweep-tuned` wrote them:
+# every law and omega source with the paper's gains, then the tuned design.
+SWEEPS = ("sweep_paper", "sweep_paper_tuned")
+
+
+def summary_section() -> list[str]:
+    """One table: each design on each paper scenario, beside Table 1 / 2."""
+    head = "| design | " + " | ".join(f"{n} t_s (s) [paper {PAPER_TABLE[n][1]:g}]"
+                                     for n in PAPER_TABLE) + " |"
+    lines = ["## Summary", "",
+             "Settling time t_s of ||e|| (README: first time after which ||e|| stays below "
+             "max(3 % of ||e||(0), 1e-3) until the first slip switch; the S-curve reaches its "
+             "first sand patch after 1.8-2 s, which ends its window: its t_s is not the paper's "
+             "Table 2 'convergence time', which the paper does not define) and the run's "
+             "verdict, beside the paper's Table 1 (line, circle) and Table 2 (S-curve).", "",
+             head,
+             "|---|" + "---|" * len(PAPER_TABLE)]
+    for label, suffix, changes in DESIGNS:
+        cells = []
+        for name in PAPER_TABLE:
+            path = SCEN / f"{name}{suffix}.toml"
+            if not path.is_file():
+                cells.append("-")
+                continue
+            sc = load_scenario(path)
+            res = timed_run(sc.with_run(**changes) if changes else sc, trace=False)
+            m = res.metrics
+            cells.append(f"{_fmt(m.get('settling_time'))} ({metrics.verdict(res, m)})")
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    return lines + [""]
+
+
+def sweep_section(out: Path) -> list[str]:
+    """The robustness sweeps (`make sweep`, `make sweep-tuned`), where written."""
+    from .cmd_sweep import markdown as sweep_markdown
+
+    lines = []
+    for name in SWEEPS:
+        doc_path = Path(out).parent / name / "sweep.json"
+        if not doc_path.is_file():
+            lines += [f"## Sweep {name}", "", f"Not run (`make` writes {doc_path}).", ""]
+            continue
+        md = sweep_markdown(json.loads(doc_path.read_text())).replace("# Sweep", "## Sweep", 1)
+        figs = [f"![{name} {k}](../{name}/sweep_{k}.png)" for k in ("hist", "ecdf")]
+        lines += [md.split("\n## Worst")[0], "", *figs, ""]
+    return lines
+
+
 def verification_section() -> list[str]:
     from wmrslip.design.config import load_gains
     from wmrslip.design.verify import run_verification
@@ -138,6 +193,8 @@ def run(args) -> int:
              "velocities (v_r, omega_r) and initial reference poses; its printed trajectory "
              "equations disagree with them (x = 2 cos t has v_r = 2 m/s; X = Y = t has "
              "v_r = sqrt 2 m/s).", ""]
+    parts += summary_section()
+    parts += sweep_section(out)
     parts += verification_section()
     scen, _ = scenario_section(out)
     parts += scen

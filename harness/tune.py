@@ -41,7 +41,8 @@ from .sweep_spec import SweepSpec, load_sweep_spec
 TUNABLE = ("k1", "k2", "k3", "rho_L", "rho_R", "gamma", "L")
 SHARE_METRICS = tuple(f"share_{c}" for c in sweep.CLASSES)
 STAT_METRICS = tuple(f"{k}.{q}" for k in sweep.PERCENTILE_KEYS for q in ("p50", "p95", "max"))
-METRICS = SHARE_METRICS + STAT_METRICS
+# reentry_never: switches after which an estimate never re-entered the 2 % band
+METRICS = SHARE_METRICS + STAT_METRICS + ("reentry_never",)
 MAX_TRIALS = 100_000  # limits (README "Limits")
 MAX_TUNE_RUNS = 100_000  # runs per sweep and trial
 
@@ -96,6 +97,25 @@ class Objective(StrictModel):
     direction: Literal["minimize", "maximize"]
 
 
+class Constraint(StrictModel):
+    """A metric bound every kept candidate must meet (Optuna's constraints:
+    infeasible trials rank behind feasible ones)."""
+    sweep: Text("the [sweeps] entry the metric is measured on", max_length=64)
+    metric: Literal[METRICS]  # type: ignore[valid-type]
+    at_most: Number("upper bound of the metric", ge=-1e12, le=1e12) | None = None
+    at_least: Number("lower bound of the metric", ge=-1e12, le=1e12) | None = None
+
+    @model_validator(mode="after")
+    def _one(self):
+        if (self.at_most is None) == (self.at_least is None):
+            raise ValueError("give exactly one of at_most, at_least")
+        return self
+
+    def violation(self, value: float) -> float:
+        """<= 0 where the bound holds (Optuna's convention)."""
+        return value - self.at_most if self.at_most is not None else self.at_least - value
+
+
 class TuneSpecFile(StrictModel):
     """A tuning spec: gains to tune, sweeps to evaluate them on, objectives."""
 
@@ -109,20 +129,25 @@ class TuneSpecFile(StrictModel):
                         ge=0, le=1e4) | None = None
     sweeps: Annotated[dict[str, Text("a sweep spec file, relative to the spec")],
                       Field(min_length=1, max_length=8, description="name = sweep spec file")]
-    runs: Count("runs per sweep and trial (default: each sweep's)", ge=1,
-                le=MAX_TUNE_RUNS) | None = None
+    runs: Annotated[dict[str, Count("runs per trial", ge=1, le=MAX_TUNE_RUNS)], Field(
+        description="sweep name = runs per trial (default: the sweep's own)")] = {}
     trials: Count("finished trials the study is run to", ge=1, le=MAX_TRIALS) = 100
     seed: Count("sampler seed", ge=0, lt=2**32) = 0
     sampler: Literal["tpe", "cmaes", "nsga2"] | None = None
     parameters: Parameters
     objectives: Annotated[list[Objective], Field(min_length=1, max_length=4)]
+    constraints: Annotated[list[Constraint], Field(max_length=8)] = []
 
     @model_validator(mode="after")
     def _consistent(self):
-        for i, o in enumerate(self.objectives):
-            if o.sweep not in self.sweeps:
-                raise ValueError(f"objectives[{i}].sweep: '{o.sweep}' is not one of the "
-                                 f"[sweeps] ({', '.join(self.sweeps)})")
+        for key in self.runs:
+            if key not in self.sweeps:
+                raise ValueError(f"runs.{key}: not one of the [sweeps] ({', '.join(self.sweeps)})")
+        for kind in ("objectives", "constraints"):
+            for i, o in enumerate(getattr(self, kind)):
+                if o.sweep not in self.sweeps:
+                    raise ValueError(f"{kind}[{i}].sweep: '{o.sweep}' is not one of the "
+                                     f"[sweeps] ({', '.join(self.sweeps)})")
         if self.sampler == "cmaes" and len(self.objectives) > 1:
             raise ValueError("sampler: cmaes takes one objective (nsga2: several)")
         if self.sampler == "nsga2" and len(self.objectives) == 1:
@@ -152,8 +177,8 @@ def load_spec(path: str | Path) -> Tuning:
     for key, file in spec.sweeps.items():
         s, base = load_sweep_spec(path.parent / file)
         update = {"laws": [spec.law], "omega_sources": [spec.omega_source]}
-        if spec.runs is not None:
-            update["runs"] = spec.runs
+        if key in spec.runs:
+            update["runs"] = spec.runs[key]
         for f in s.scenarios:  # every base scenario loads (errors before any work)
             load_scenario(base / f)
         sweeps[key] = (s.model_copy(update=update), base)
@@ -177,7 +202,7 @@ def rejection(gains: Gains) -> str | None:
 def metric_value(combo: dict, metric: str) -> float:
     """One objective from a sweep's summary; a statistic that does not exist
     (no run settled, no switch) is +inf (the worst for a minimised metric)."""
-    if metric in SHARE_METRICS:
+    if metric in SHARE_METRICS or metric == "reentry_never":
         return float(combo[metric])
     key, q = metric.split(".")
     v = combo["percentiles"][key][q]
@@ -195,15 +220,24 @@ def evaluate(t: Tuning, values: dict[str, float], where) -> dict:
     return out
 
 
+INFEASIBLE = 1e12  # a constraint value standing for "unbounded" (no re-entry at all)
+
+
 def _sampler(t: Tuning):
     import optuna
 
     kind = t.spec.sampler or ("tpe" if len(t.spec.objectives) == 1 else "nsga2")
+    # (the constraints reach the samplers through Trial.set_constraint)
     if kind == "cmaes":
         return optuna.samplers.CmaEsSampler(seed=t.spec.seed)
     if kind == "nsga2":
         return optuna.samplers.NSGAIISampler(seed=t.spec.seed)
     return optuna.samplers.TPESampler(seed=t.spec.seed, multivariate=True)
+
+
+def feasible(t: Tuning, trial) -> bool:
+    return all(c <= 0 for c in trial.user_attrs.get("constraints", [])) if t.spec.constraints \
+        else True
 
 
 def open_study(t: Tuning, storage: str):
@@ -238,6 +272,11 @@ def objective_fn(t: Tuning, where):
             raise optuna.TrialPruned(why)
         summary = evaluate(t, values, where)
         trial.set_user_attr("summary", summary)
+        cons = [min(c.violation(metric_value(summary[c.sweep], c.metric)), INFEASIBLE)
+                for c in t.spec.constraints]
+        trial.set_user_attr("constraints", cons)
+        for i, value in enumerate(cons):
+            trial.set_constraint(f"c{i}", value)
         vals = [metric_value(summary[o.sweep], o.metric) for o in t.spec.objectives]
         return vals[0] if len(vals) == 1 else tuple(vals)
 
@@ -250,10 +289,19 @@ def best_trials(t: Tuning, study) -> list:
 
     complete = [tr for tr in study.get_trials(deepcopy=False)
                 if tr.state == optuna.trial.TrialState.COMPLETE]
-    if not complete:
+    pool = [tr for tr in complete if feasible(t, tr)] or complete
+    if not pool:
         return []
-    return [study.best_trial] if len(t.spec.objectives) == 1 else sorted(
-        study.best_trials, key=lambda tr: tr.number)
+    sign = [1 if o.direction == "minimize" else -1 for o in t.spec.objectives]
+
+    def dominates(a, b):
+        x = [s * v for s, v in zip(sign, a.values, strict=True)]
+        y = [s * v for s, v in zip(sign, b.values, strict=True)]
+        return all(p <= q for p, q in zip(x, y, strict=True)) and x != y
+
+    # the non-dominated trials among the feasible ones (all, if none is)
+    front = [a for a in pool if not any(dominates(b, a) for b in pool)]
+    return sorted(front, key=lambda tr: tr.number)
 
 
 def chosen(t: Tuning, front: list):
@@ -279,6 +327,8 @@ def tune(t: Tuning, storage: str, where, progress: bool = True, trials: int | No
 
     def callback(study, trial):
         bar.update(1)
+        if trial.number % 10:
+            return
         front = best_trials(t, study)
         if front:
             best = chosen(t, front)

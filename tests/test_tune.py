@@ -208,3 +208,15 @@ def test_generate_carries_the_tuned_gains(tmp_path):
     assert not [f for f in rep["crosscheck_failed"] if f.startswith("c_vs_python")]
     labels = {(r["scenario"], r["gains"]) for r in rep["scenarios"]}
     assert ("paper_line", "tuned") in labels and ("paper_s_curve", "start") in labels
+
+
+def test_constraints_rank_infeasible_trials_behind(tmp_path):
+    # a bound the paper's line meets only with some k1: the kept trial meets it
+    spec = SPEC + ('[[constraints]]\nsweep = "nominal"\nmetric = "settling_time.max"\n'
+                   "at_most = 12.0\n")
+    t, study = _tune(_files(tmp_path, spec), tmp_path / "s.db", trials=6)
+    cons = [tr.user_attrs["constraints"][0] for tr in study.trials]
+    assert cons == [tr.values[0] - 12.0 for tr in study.trials]
+    assert any(c <= 0 for c in cons) and any(c > 0 for c in cons)  # both kinds occur
+    best = tuning.chosen(t, tuning.best_trials(t, study))
+    assert best.user_attrs["constraints"][0] <= 0

@@ -1,0 +1,55 @@
+"""The shipped tuned design (scenarios/gains_tuned.toml, from
+scenarios/tune_paper.toml) against issue 10's goal: composite law, gyro-fed
+observer, 30 rad/s wheel limit; settling no worse than the paper's Table 1
+on the line and circle, estimates back within 2 % within 10 s of every
+switch; a sample of sweep_paper_tuned converges (the full 1,000 runs: `make
+sweep-tuned`)."""
+
+from pathlib import Path
+
+import pytest
+
+from wmrslip.design.config import load_gains
+from wmrslip.design.verify import check_gains, gains_claims
+from wmrslip.harness import sweep
+from wmrslip.harness.scenario import load_scenario
+from wmrslip.harness.sim import run_c
+from wmrslip.harness.sweep_spec import load_sweep_spec
+
+SCEN = Path(__file__).resolve().parent.parent / "scenarios"
+TABLE_1 = {"paper_line": 2.234, "paper_circle": 4.132}  # s, the paper's settling times
+
+
+def test_tuned_gains_pass_the_design_conditions():
+    g = load_gains(SCEN / "gains_tuned.toml")
+    assert (g.law, g.omega_source, g.wheel_limit) == ("composite", "gyro", 30.0)
+    assert check_gains(g) == []
+    (ts,) = [c for c in gains_claims(g, "gains_tuned.toml") if c.id == "gains.sample_period"]
+    assert ts.holds
+
+
+@pytest.mark.parametrize("name", sorted(TABLE_1))
+def test_tuned_meets_table_1(name):
+    sc = load_scenario(SCEN / f"{name}_tuned.toml")
+    assert (sc.gains.law, sc.gains.omega_source, sc.gains.wheel_limit) == (
+        "composite", "gyro", 30.0)
+    res = run_c(sc, trace=False)
+    m = res.metrics
+    assert res.completed and m["settling_time"] is not None
+    assert m["settling_time"] <= TABLE_1[name]
+    delays = [s["estimate_reentry_delay"] for s in m["switches"][1:]]
+    assert delays and all(d is not None and d <= 10.0 for d in delays), delays
+    assert m["wheel"]["peak"] <= 30.0 + 1e-9
+
+
+def test_tuned_s_curve_stays_bounded():
+    res = run_c(load_scenario(SCEN / "paper_s_curve_tuned.toml"), trace=False)
+    assert res.completed and res.metrics["error_norm_final"] <= 0.05
+
+
+def test_tuned_sweep_sample_converges():
+    spec, base = load_sweep_spec(SCEN / "sweep_paper_tuned.toml")
+    spec = spec.model_copy(update={"runs": 150})
+    jobs = sweep.jobs_for(spec, base)
+    (combo,) = sweep.summarise(spec, jobs, sweep.execute(jobs, progress=False)[0])
+    assert combo["share_converged"] >= 0.99, combo["share_converged"]
