@@ -16,7 +16,7 @@ SUBCOMMANDS = {
     "crosscheck": ("wmrslip.harness.cmd_crosscheck", "cross-check the C step against the design"),
     "report": ("wmrslip.harness.cmd_report", "write the Markdown report with figures"),
     "sweep": ("wmrslip.harness.cmd_sweep", "Monte Carlo sweep of the closed loop"),
-    "tune": ("wmrslip.harness.cmd_tune", "tune gains on scenarios, write the gains file, regenerate"),
+    "tune": ("wmrslip.harness.cmd_tune", "tune gains with Optuna over sweeps, regenerate"),
     "schema": ("wmrslip.harness.cmd_schema", "print the JSON Schema of a configuration file kind"),
 }
 
