@@ -91,6 +91,11 @@ def sweep_section(out: Path) -> list[str]:
         md = sweep_markdown(json.loads(doc_path.read_text())).replace("# Sweep", "## Sweep", 1)
         figs = [f"![{name} {k}](../{name}/sweep_{k}.png)" for k in ("hist", "ecdf")]
         lines += [md.split("\n## Worst")[0], "", *figs, ""]
+    pareto = Path(out).parent / "tune" / "gains_tuned" / "pareto.png"
+    if pareto.is_file():  # `make tune` wrote the study of the tuned gains
+        lines += ["## Tuning (`make tune`)", "", "Trials of scenarios/tune_paper.toml and its "
+                  "Pareto front (first two objectives; README 'Findings' for the S-curve's "
+                  "trade-off).", "", "![pareto](../tune/gains_tuned/pareto.png)", ""]
     return lines
 
 
