@@ -168,15 +168,15 @@ def load_spec(path: str | Path) -> Tuning:
     """The spec, its gains and its sweeps (each loaded and checked)."""
     path = Path(path)
     spec = load_model(TuneSpecFile, read_toml(path), path.name)
-    gains = load_gains(path.parent / spec.gains)
-    changes = {"law": spec.law, "omega_source": spec.omega_source}
-    if spec.wheel_limit is not None:
-        changes["wheel_limit"] = spec.wheel_limit
-    gains = gains.replace(**changes)
+    gains = load_gains(path.parent / spec.gains).replace(**run_settings(spec))
     sweeps = {}
     for key, file in spec.sweeps.items():
         s, base = load_sweep_spec(path.parent / file)
+        # The spec's run settings win over the sweep's: candidates are scored
+        # as the gains file they become will run.
         update = {"laws": [spec.law], "omega_sources": [spec.omega_source]}
+        if spec.wheel_limit is not None:
+            update["run"] = s.run.model_copy(update={"wheel_limit": spec.wheel_limit})
         if key in spec.runs:
             update["runs"] = spec.runs[key]
         for f in s.scenarios:  # every base scenario loads (errors before any work)
@@ -440,11 +440,16 @@ def scenario_table(t: Tuning, gains_by_label: dict[str, Gains]) -> list[dict]:
     return rows
 
 
+def run_settings(spec: TuneSpecFile) -> dict:
+    """The run settings a tune spec fixes: law, omega source, wheel limit."""
+    changes = {"law": spec.law, "omega_source": spec.omega_source}
+    if spec.wheel_limit is not None:
+        changes["wheel_limit"] = spec.wheel_limit
+    return changes
+
+
 def load_scenario_for(t: Tuning, name: str):
-    changes = {"law": t.spec.law, "omega_source": t.spec.omega_source}
-    if t.spec.wheel_limit is not None:
-        changes["wheel_limit"] = t.spec.wheel_limit
-    return load_scenario(SCEN / f"{name}.toml").with_run(**changes)
+    return load_scenario(SCEN / f"{name}.toml").with_run(**run_settings(t.spec))
 
 
 def generate_and_check(t: Tuning, gains: Gains, out: Path, start: Gains,

@@ -65,6 +65,18 @@ def _tune(spec_path, db, trials=None):
         return t, tuning.tune(t, _storage(db), where, progress=False, trials=trials)
 
 
+def test_spec_run_settings_win_over_the_sweeps(tmp_path):
+    """Candidates are scored as the tuned gains file will run: the spec's
+    wheel limit, law and omega source replace the sweep's own."""
+    spec = _files(tmp_path, SPEC.replace("wheel_limit = 30.0", "wheel_limit = 12.5"))
+    (tmp_path / "sw.toml").write_text(SWEEP.replace("wheel_limit = 30.0", "wheel_limit = 0.0"))
+    t = tuning.load_spec(spec)
+    (s, _), = t.sweeps.values()
+    assert s.run.wheel_limit == 12.5
+    assert (s.laws, s.omega_sources) == ([t.spec.law], [t.spec.omega_source])
+    assert t.gains.wheel_limit == 12.5
+
+
 @pytest.mark.parametrize("edit,key", [
     (("trials = 4", "trials = 0"), "trials"),
     (("k1 = [0.5, 20.0]", "k1 = [0.0, 20.0]"), "k1"),
