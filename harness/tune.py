@@ -176,7 +176,8 @@ def load_spec(path: str | Path) -> Tuning:
         # as the gains file they become will run.
         update = {"laws": [spec.law], "omega_sources": [spec.omega_source]}
         if spec.wheel_limit is not None:
-            update["run"] = s.run.model_copy(update={"wheel_limit": spec.wheel_limit})
+            update["run"] = type(s.run).model_validate(
+                {**s.run.model_dump(), "wheel_limit": spec.wheel_limit})
         if key in spec.runs:
             update["runs"] = spec.runs[key]
         for f in s.scenarios:  # every base scenario loads (errors before any work)

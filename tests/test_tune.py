@@ -72,7 +72,7 @@ def test_spec_run_settings_win_over_the_sweeps(tmp_path):
     (tmp_path / "sw.toml").write_text(SWEEP.replace("wheel_limit = 30.0", "wheel_limit = 0.0"))
     t = tuning.load_spec(spec)
     (s, _), = t.sweeps.values()
-    assert s.run.wheel_limit == 12.5
+    assert s.run.wheel_limit == (12.5, 12.5)  # a range of one value
     assert (s.laws, s.omega_sources) == ([t.spec.law], [t.spec.omega_source])
     assert t.gains.wheel_limit == 12.5
 
