@@ -14,7 +14,7 @@ from itertools import product
 
 import sympy as sp
 
-from . import invariant, model, observer, paper
+from . import bias_observer, invariant, model, observer, paper
 from .algebra import residual
 from .config import GAINS_SCHEMA, ConfigError, Gains
 from .control import (
@@ -271,6 +271,101 @@ def observer_claims() -> list[Claim]:
     return out
 
 
+def bias_claims() -> list[Claim]:
+    """Issue 11: the gyro bias in (23), and the bias-estimating observer.
+
+    Ids under `bias.`; each has an unbiased counterpart named after it
+    (bias.observer.mismatch <-> observer.mismatch, ...)."""
+    B = bias_observer
+    out = []
+    zt = B._truth()
+    stated25 = [-L * v * z3_til - w * z4_til, w * z3_til - L * v * z4_til]
+    forcing = B.bias_forcing()
+    out.append(_identity("bias.observer.error", "(25)", "design",
+                         "(23) fed a gyro reading omega + beta_g: ztilde-dot = (25) + beta_g "
+                         "(zhat_4, -zhat_3)", sp.Matrix(B.biased_error_dynamics()),
+                         sp.Matrix([a + f for a, f in zip(stated25, forcing, strict=True)])))
+    (p1, p2), rates = B.heading_frame_dynamics()
+    bg = B.beta_g
+    out.append(_identity("bias.observer.heading_frame", "(25)", "design",
+                         "in the robot's frame, p = R(theta)^T zhat obeys p1-dot = L v (1 - p1) "
+                         "- beta_g p2, p2-dot = beta_g p1 - L v p2: free of theta and omega",
+                         sp.Matrix(rates), sp.Matrix([L * v * (1 - p1) - bg * p2,
+                                                      bg * p1 - L * v * p2])))
+    off = B.heading_offset()
+    s = sp.Symbol("s")
+    den = L**2 * v**2 + bg**2
+    out.append(_identity("bias.observer.heading_offset", None, "design",
+                         "with constant v and bias the plain observer settles at p = (L^2 v^2, "
+                         "L v beta_g)/(L^2 v^2 + beta_g^2): heading-estimate offset "
+                         "thetahat - theta = atan(beta_g/(L v)), |zhat| = L v/sqrt(L^2 v^2 + "
+                         "beta_g^2), for any omega; eigenvalues -L v +- i beta_g (stable for "
+                         "L v > 0)",
+                         sp.Matrix([off.equilibrium[p1], off.equilibrium[p2], off.tan_offset,
+                                    off.charpoly]),
+                         sp.Matrix([L**2 * v**2 / den, L * v * bg / den, bg / (L * v),
+                                    (s + L * v) ** 2 + bg**2])))
+    upd = B.update_law()
+    out.append(_identity("bias.update.measurable", None, "design",
+                         f"the bias update d(betahat_g)/dt = {upd} (position rates, i.e. "
+                         "per-sample increments over Ts) equals rho_b v (ztilde_3 zhat_4 - "
+                         "ztilde_4 zhat_3) along (3): the unmeasured cross term, weighted by v",
+                         upd.subs(zt), (B.rho_b * v * (z3_til * B.zh4 - z4_til * B.zh3)).subs(zt)))
+    ws = B.find_weight()
+    out.append(_fact("bias.lyapunov_weight", None, "design",
+                     "V_o = P |ztilde|^2/2 + btilde^2/(2 rho_b): the btilde-linear part of "
+                     f"V_o-dot vanishes iff P = {ws.weight}; a constant weight (P = 1) leaves "
+                     f"V_o-dot + L v |ztilde|^2 = {ws.constant_residual}, so no time-invariant "
+                     "V_o of this form has a certificate; V_o uses P = v (> 0 while moving)",
+                     ws.weight == v, f"weight found: {ws.weight}"))
+    res = B.certificate_residual()
+    out.append(_fact("bias.observer.certificate", "(27)", "design",
+                     "V_o = v |ztilde|^2/2 + btilde^2/(2 rho_b) along the bias-estimating "
+                     "observer: V_o-dot = -(L v^2 - vdot/2) |ztilde|^2 exactly; V_o > 0 and "
+                     "V_o-dot <= 0 when v > 0 and vdot < 2 L v^2 (counterpart of (27))",
+                     res == 0, str(res)))
+    sos, sols = B.invariant_set()
+    standing = sp.expand(upd.subs(zt).subs(v, 0))
+    out.append(_fact("bias.observer.invariant_set", "Theorem 1", "design",
+                     "largest invariant set in {V_o-dot = 0}: staying at ztilde = 0 needs "
+                     f"|ztilde-dot|^2 = {sos} = 0, so {{ztilde = 0, btilde = 0}} only, while "
+                     "v > 0 and vdot < 2 L v^2; at v = 0 the update is identically 0 (no "
+                     "heading information in the positions: the bias is unobservable)",
+                     sos == B.b_til**2 and sols == [0] and standing == 0,
+                     f"sum of squares {sos}, solutions {sols}, update at v = 0: {standing}"))
+    dv, extra = B.mismatch()
+    out.append(_identity("bias.observer.mismatch", "(27)", "design",
+                         "fed the commanded v + delta_v under slip (the update uses measured "
+                         "increments), V_o-dot = certificate + L v delta_v (ztilde_3 zhat_3 + "
+                         "ztilde_4 zhat_4): radial only (the heading-frame equilibrium is "
+                         "p = (v/v_o, 0)), sign-indefinite as for (23)",
+                         extra, (L * v * dv * (z3_til * B.zh3 + z4_til * B.zh4)).subs(zt)))
+    eb = B.euler_bound()
+    out.append(_identity("bias.observer.euler_bound", None, "design",
+                         "the Euler map of the linearised heading-frame error dynamics "
+                         "(radial, lateral, btilde) has eigenvalue 1 - L v T_s and a block "
+                         "[[1 - L v T_s, -T_s], [rho_b v T_s, 1]]; Jury's conditions: "
+                         + "; ".join(f"{lab} = {sp.factor(st)}" for lab, _, st in eb.jury)
+                         + f" > 0, i.e. a contraction iff 0 < T_s < {eb.bound} (the fixed-frame "
+                         "rotation adds the bound of (25))",
+                         sp.Matrix([e for _, e, _ in eb.jury]),
+                         sp.Matrix([st for _, _, st in eb.jury])))
+    for cid, err, what, consequence in (
+            ("bias.composite.raw_gyro", bg, "the raw gyro (bias beta_g)",
+             "at e1 = sin e3 = 0, V-dot = -gamma epsilon (epsilon + beta_g) > 0 while epsilon "
+             "lies between 0 and -beta_g: the estimates are pushed off the truth"),
+            ("bias.composite.certificate", B.b_til, "the bias-corrected gyro (error btilde)",
+             "the excess gamma btilde^2/4 vanishes as the bias estimate converges")):
+        vd, _ = B.composite_vdot_with_gyro_error(err)
+        first, second = B.composite_stated(err)
+        out.append(_identity(cid, "(21)", "design",
+                             f"[composite] prediction error from {what}: V-dot = certificate - "
+                             f"gamma epsilon {err} = -k1 e1^2 - (k3/k2) sin^2 e3 - gamma "
+                             f"(epsilon + {err}/2)^2 + gamma {err}^2/4: {consequence}",
+                             sp.Matrix([vd, vd]), sp.Matrix([first, second])))
+    return out
+
+
 # -- numbers: gains against the derived conditions --------------------------------
 
 _KEY = {name: f"[{sec}] {name}" for sec, keys in GAINS_SCHEMA.items() for name in keys}
@@ -339,7 +434,7 @@ def _symbolic_claims():
     comp = derive(composite_design())
     claims = paper_claims(plain) + [theorem2_claim(plain)]
     claims += design_claims(plain, "derived") + design_claims(comp, "composite")
-    claims += observer_claims()
+    claims += observer_claims() + bias_claims()
     return tuple(claims)
 
 
