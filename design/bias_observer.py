@@ -281,6 +281,35 @@ def euler_bound(update=None) -> EulerBound:
     return EulerBound(Ts, cp, (lin, quad), jury, sp.Min(2 / (L * v), L / rho_b))
 
 
+@cache
+def discrete_map(update=None):
+    """The firmware's map, linearised: Euler of the error dynamics in the
+    fixed frame (what the step computes), seen in the heading frame of each
+    sample, eps_k = R(theta_k)^T ztilde_k with theta_{k+1} = theta_k + omega Ts.
+
+    Returns (Ts, (c, s), M): M is the Jacobian at (0, 0, 0) of the map
+    (eps_k, btilde_k) -> (eps_{k+1}, btilde_{k+1}), with c, s standing for
+    cos(omega Ts), sin(omega Ts). It is constant (free of theta); at omega = 0
+    (c = 1, s = 0) it is I + Ts J of `linearised_heading_frame`. With
+    omega != 0 its eigenvalues depend on cos, sin of omega Ts: no closed-form
+    bound, the gains check evaluates its spectral radius."""
+    e1_, e2_ = sp.symbols("varepsilon_1 varepsilon_2", real=True)
+    Ts = sp.Symbol("T_s", positive=True)
+    c_, s_ = sp.symbols("c_wT s_wT", real=True)
+    d3, d4, db = estimating_error_dynamics(update)
+    c, s = sp.cos(th), sp.sin(th)
+    zt = {z3_til: c * e1_ - s * e2_, z4_til: s * e1_ + c * e2_}
+    z3n, z4n = (z + Ts * d.xreplace(zt) for z, d in zip((zt[z3_til], zt[z4_til]), (d3, d4),
+                                                        strict=True))
+    # R(theta + omega Ts)^T = R(omega Ts)^T R(theta)^T
+    r1, r2 = c * z3n + s * z4n, -s * z3n + c * z4n
+    nxt = [c_ * r1 + s_ * r2, -s_ * r1 + c_ * r2, b_til + Ts * db.xreplace(zt)]
+    states = [e1_, e2_, b_til]
+    M = sp.Matrix([[canonical(sp.diff(f, x).subs({y: 0 for y in states})) for x in states]
+                   for f in nxt])
+    return Ts, (c_, s_), M.applyfunc(sp.factor)
+
+
 # -- the composite law with the bias-corrected gyro -----------------------------
 
 @cache
@@ -305,7 +334,7 @@ def composite_stated(error):
 
 __all__ = ["HeadingOffset", "WeightSearch", "b_til", "beta_g", "bias_forcing",
            "biased_error_dynamics", "certificate_residual", "composite_stated",
-           "composite_vdot_with_gyro_error", "estimating_error_dynamics", "euler_bound",
-           "find_weight", "heading_frame_dynamics", "heading_offset", "invariant_set",
-           "linearised_heading_frame", "lyapunov_candidate", "mismatch", "rho_b", "update_law",
-           "v_dot", "vdot_candidate"]
+           "composite_vdot_with_gyro_error", "discrete_map", "estimating_error_dynamics",
+           "euler_bound", "find_weight", "heading_frame_dynamics", "heading_offset",
+           "invariant_set", "linearised_heading_frame", "lyapunov_candidate", "mismatch",
+           "rho_b", "update_law", "v_dot", "vdot_candidate"]

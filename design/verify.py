@@ -341,15 +341,20 @@ def bias_claims() -> list[Claim]:
                          "p = (v/v_o, 0)), sign-indefinite as for (23)",
                          extra, (L * v * dv * (z3_til * B.zh3 + z4_til * B.zh4)).subs(zt)))
     eb = B.euler_bound()
+    Ts_, (c_, s_), M = B.discrete_map()
+    _, _, J = B.linearised_heading_frame()
+    line = {c_: 1, s_: 0, w: 0}
     out.append(_identity("bias.observer.euler_bound", None, "design",
-                         "the Euler map of the linearised heading-frame error dynamics "
-                         "(radial, lateral, btilde) has eigenvalue 1 - L v T_s and a block "
-                         "[[1 - L v T_s, -T_s], [rho_b v T_s, 1]]; Jury's conditions: "
+                         "straight line (omega = 0): the step's Euler map, linearised in the "
+                         "heading frame (radial, lateral, btilde), is I + T_s J with "
+                         "eigenvalue 1 - L v T_s and the block [[1 - L v T_s, -T_s], "
+                         "[rho_b v T_s, 1]]; Jury's conditions: "
                          + "; ".join(f"{lab} = {sp.factor(st)}" for lab, _, st in eb.jury)
-                         + f" > 0, i.e. a contraction iff 0 < T_s < {eb.bound} (the fixed-frame "
-                         "rotation adds the bound of (25))",
-                         sp.Matrix([e for _, e, _ in eb.jury]),
-                         sp.Matrix([st for _, _, st in eb.jury])))
+                         + f" > 0, i.e. a contraction iff 0 < T_s < {eb.bound}. With omega != 0 "
+                         "the map's eigenvalues depend on cos, sin of omega T_s (no closed "
+                         "form); the gains check evaluates them",
+                         sp.Matrix([*[e for _, e, _ in eb.jury], *(M.subs(line) - sp.eye(3))]),
+                         sp.Matrix([*[st for _, _, st in eb.jury], *(Ts_ * J.subs(w, 0))])))
     for cid, err, what, consequence in (
             ("bias.composite.raw_gyro", bg, "the raw gyro (bias beta_g)",
              "at e1 = sin e3 = 0, V-dot = -gamma epsilon (epsilon + beta_g) > 0 while epsilon "

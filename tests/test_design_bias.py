@@ -253,3 +253,41 @@ def test_euler_bound_on_the_discrete_firmware_map(factor, converges):
         bh = bh + rho * (dX * z4h - dY * z3h)
     err = abs(bh - bias) + abs(math.cos(th) - al - LG * X) + abs(math.sin(th) - be - LG * Y)
     assert (err < 1e-6) == converges
+
+
+def _map_by_hand(LL, vv, ww, rho, Ts):
+    """The step's Euler map linearised at the truth, in the heading frame of
+    each sample, assembled by hand: rotate back by omega Ts after the Euler
+    step of the fixed-frame error dynamics."""
+    c, s = math.cos(ww * Ts), math.sin(ww * Ts)
+    back = np.array([[c, s], [-s, c]])
+    A = np.array([[1 - LL * vv * Ts, -ww * Ts], [ww * Ts, 1 - LL * vv * Ts]])
+    M = np.zeros((3, 3))
+    M[:2, :2] = back @ A
+    M[:2, 2] = back @ np.array([0.0, -Ts])
+    M[2, :] = [0.0, rho * vv * Ts, 1.0]
+    return M
+
+
+def _derived_map(LL, vv, ww, rho, Ts):
+    Ts_, (c_, s_), M = B.discrete_map()
+    return np.array(M.subs({L: LL, v: vv, w: ww, B.rho_b: rho, Ts_: Ts,
+                            c_: math.cos(ww * Ts), s_: math.sin(ww * Ts)}), dtype=float)
+
+
+def test_discrete_map_at_random_points():
+    rng = np.random.default_rng(23)
+    for _ in range(20):
+        args = (rng.uniform(0.2, 3), rng.uniform(0.1, 4), rng.uniform(-8, 8),
+                rng.uniform(0.05, 10), rng.uniform(1e-3, 0.2))
+        assert np.allclose(_derived_map(*args), _map_by_hand(*args), atol=1e-12)
+
+
+def test_straight_line_bound_is_not_enough_when_turning():
+    """What the README says: with omega != 0, T_s below both the bound of (25)
+    and L/rho_b can still leave the map's spectral radius above 1."""
+    LL, vv, ww, rho = 1.36, 0.49, -4.84, 11.3
+    plain = 2 * LL * vv / (LL**2 * vv**2 + ww**2)
+    Ts = 0.7 * min(plain, LL / rho)
+    assert max(abs(np.linalg.eigvals(_derived_map(LL, vv, ww, rho, Ts)))) > 1
+    assert max(abs(np.linalg.eigvals(_derived_map(LL, vv, 0.0, rho, Ts)))) < 1
