@@ -67,10 +67,10 @@ def _ddt(expr, field):
 # -- the plain observer (23) with a biased gyro --------------------------------
 
 @cache
-def biased_error_dynamics(v_fed=v) -> tuple[sp.Expr, sp.Expr]:
-    """(25) with (23) fed (v_fed, omega + beta_g): derived by the same code as
+def biased_error_dynamics(v_fed=v, bias=beta_g) -> tuple[sp.Expr, sp.Expr]:
+    """(25) with (23) fed (v_fed, omega + bias): derived by the same code as
     (25) (observer.error_dynamics), in ztilde and theta."""
-    return tuple(_plain(e) for e in observer.error_dynamics(v, w, v_fed, w + beta_g))
+    return tuple(_plain(e) for e in observer.error_dynamics(v, w, v_fed, w + bias))
 
 
 def bias_forcing(bias=beta_g):
@@ -80,14 +80,15 @@ def bias_forcing(bias=beta_g):
 
 
 @cache
-def heading_frame_dynamics():
+def heading_frame_dynamics(v_fed=v, bias=beta_g):
     """p = R(theta)^T zhat: the estimate seen from the robot. Returns
-    (p1, p2) symbols and their rates, derived from biased_error_dynamics.
+    (p1, p2) symbols and their rates, derived from biased_error_dynamics
+    ((23) fed v_fed and a gyro error `bias`).
 
     ztilde = z - R(theta) p, theta-dot = omega. The rates come out free of
     theta and omega: the offset depends on L, v and beta_g only."""
     p1, p2 = sp.symbols("p_1 p_2", real=True)
-    d3, d4 = biased_error_dynamics()
+    d3, d4 = biased_error_dynamics(v_fed, bias)
     c, s = sp.cos(th), sp.sin(th)
     field = {z3_til: d3, z4_til: d4, th: w}
     # p = R^T (z - ztilde)

@@ -334,12 +334,17 @@ def bias_claims() -> list[Claim]:
                      sos == B.b_til**2 and sols == [0] and standing == 0,
                      f"sum of squares {sos}, solutions {sols}, update at v = 0: {standing}"))
     dv, extra = B.mismatch()
+    (q1, q2), fed_rates = B.heading_frame_dynamics(v_obs, 0)
+    at_rest = [r.subs({q1: v / v_obs, q2: 0}) for r in fed_rates]
     out.append(_identity("bias.observer.mismatch", "(27)", "design",
-                         "fed the commanded v + delta_v under slip (the update uses measured "
-                         "increments), V_o-dot = certificate + L v delta_v (ztilde_3 zhat_3 + "
-                         "ztilde_4 zhat_4): radial only (the heading-frame equilibrium is "
-                         "p = (v/v_o, 0)), sign-indefinite as for (23)",
-                         extra, (L * v * dv * (z3_til * B.zh3 + z4_til * B.zh4)).subs(zt)))
+                         "fed the commanded v_o = v + delta_v under slip (the update uses "
+                         "measured increments), V_o-dot = certificate + L v delta_v (ztilde_3 "
+                         "zhat_3 + ztilde_4 zhat_4), sign-indefinite as for (23), but radial: "
+                         "with the bias matched the heading-frame estimate rests at "
+                         "p = (v/v_o, 0), heading exact",
+                         sp.Matrix([extra, *at_rest]),
+                         sp.Matrix([(L * v * dv * (z3_til * B.zh3 + z4_til * B.zh4)).subs(zt),
+                                    0, 0])))
     eb = B.euler_bound()
     Ts_, (c_, s_), M = B.discrete_map()
     _, _, J = B.linearised_heading_frame()
