@@ -21,8 +21,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--law", choices=tuple(LAWS), default=None,
                         help="the update law compiled in (default: the gains file's; "
                         "paper_printed only when asked for by name)")
-    parser.add_argument("--observer", choices=tuple(OBSERVERS), default="plain",
-                        help="observer variant (default: plain)")
+    parser.add_argument("--observer", choices=tuple(OBSERVERS), default=None,
+                        help="observer variant (default: the gains file's [observer] variant)")
 
 
 def run(args) -> int:
@@ -34,7 +34,8 @@ def run(args) -> int:
               "is for comparison only; pass --law paper_printed to generate it",
               file=sys.stderr)
         return 2
-    files = render_all(gains, law, args.observer)
+    observer = args.observer or gains.variant
+    files = render_all(gains, law, observer)
     if args.check is not None:
         problems = differences(files, args.check)
         for line in problems:
@@ -46,6 +47,6 @@ def run(args) -> int:
         print(f"{args.check}: {len(files)} files up to date")
         return 0
     removed = write(files, args.out)
-    print(f"wrote {len(files)} files ({law} law, {args.observer} observer) to {args.out}"
+    print(f"wrote {len(files)} files ({law} law, {observer} observer) to {args.out}"
           + (f"; removed {len(removed)} stale: {', '.join(removed)}" if removed else ""))
     return 0

@@ -34,7 +34,8 @@ UNITS = {"b": "m, wheel separation", "r": "m, wheel radius", "k1": "1/s, (10)",
          "L": "1/m, observer gain (23)", "a_min": "lower bound of a_hat (1: no slip)",
          "a_max": "upper bound of a_hat", "wheel_limit": "rad/s, 0: none",
          "Ts": "s, sample period", "epsilon": "threshold on |z_hat|, (30)",
-         "omega_source": "WMR_OMEGA_COMMANDED or WMR_OMEGA_GYRO"}
+         "omega_source": "WMR_OMEGA_COMMANDED or WMR_OMEGA_GYRO",
+         "rho_b": "rad/(s m), gyro-bias update gain (observer bias)"}
 INPUT_UNITS = {"X": "m, measured position", "Y": "m, measured position",
                "x_ref": "m, reference position", "y_ref": "m, reference position",
                "cos_theta_ref": "cos of the reference heading", "sin_theta_ref":
@@ -227,7 +228,7 @@ def step_context(law: str, observer: str, real_c: str, gains: Gains) -> dict:
     ipr = printer(real_c, {**{n: f"c->{n}" for n in cfg_syms},
                            **{a.name: a.name for a in step.init_args}})
     defaults = [{"name": n, "value": str(v) if isinstance(v, int) else _exact_literal(real_c, v)}
-                for n, v in gains.step_params().items()]
+                for n, v in gains.step_params(observer).items()]
     real_outputs = [n for n, _ in step.outputs if n not in flags]
     return {
         "real": real_c,

@@ -1,5 +1,5 @@
 """`make fuzz`: a bounded libFuzzer run of wmr_configure + wmr_step, each
-update law in double and float, under AddressSanitizer +
+update law and observer variant in double and float, under AddressSanitizer +
 UndefinedBehaviorSanitizer (any UB aborts). The target,
 codegen/fuzz_target.c, states the contract it checks."""
 
@@ -10,7 +10,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from wmrslip.design.step import LAWS
+from wmrslip.design.step import LAWS, OBSERVERS
 
 from .build import CACHE, cache_key, source_dir
 
@@ -19,12 +19,13 @@ FLAGS = ("-std=c99", "-g", "-O1", "-fsanitize=fuzzer,address,undefined",
          "-fno-sanitize-recover=all", "-fsanitize=float-cast-overflow")
 
 
-def build(law: str, real: str, cc: str = "clang", src: Path | None = None) -> Path:
+def build(law: str, real: str, cc: str = "clang", src: Path | None = None,
+          observer: str = "plain") -> Path:
     """The fuzzer of one build (`src`: a folder with wmr.h/wmr.c instead)."""
-    src = src if src is not None else source_dir(law, "plain", real)
+    src = src if src is not None else source_dir(law, observer, real)
     sources = [TARGET, src / "wmr.c"]
     key = cache_key(sources, [src], cc, FLAGS)
-    exe = CACHE / key / f"wmr_fuzz_{law}_{real}"
+    exe = CACHE / key / f"wmr_fuzz_{law}_{observer}_{real}"
     if not exe.is_file():
         exe.parent.mkdir(parents=True, exist_ok=True)
         subprocess.run([cc, *FLAGS, f"-I{src}", "-o", str(exe), *map(str, sources), "-lm"],
@@ -33,9 +34,9 @@ def build(law: str, real: str, cc: str = "clang", src: Path | None = None) -> Pa
 
 
 def run(law: str, real: str, runs: int, max_time: int, seed: int = 1,
-        src: Path | None = None) -> int:
+        src: Path | None = None, observer: str = "plain") -> int:
     """Executions run; raises CalledProcessError on a crash or contract failure."""
-    exe = build(law, real, src=src)
+    exe = build(law, real, src=src, observer=observer)
     artifacts = CACHE / "fuzz-artifacts"  # crash inputs land here, not in the cwd
     artifacts.mkdir(parents=True, exist_ok=True)
     cmd = [str(exe), f"-runs={runs}", f"-max_total_time={max_time}", f"-seed={seed}",
@@ -54,18 +55,21 @@ def main(argv=None) -> int:
     ap.add_argument("--max-time", type=int, default=30, help="seconds per build")
     ap.add_argument("--real", choices=("double", "float"), action="append")
     ap.add_argument("--law", choices=tuple(LAWS), action="append")
+    ap.add_argument("--observer", choices=tuple(OBSERVERS), action="append")
     args = ap.parse_args(argv)
     if shutil.which("clang") is None:
         print("fuzz: skipped, clang (with libFuzzer) is not installed")
         return 0
-    for law in args.law or list(LAWS):
-        for real in args.real or ["double", "float"]:
-            try:
-                n = run(law, real, args.runs, args.max_time)
-            except subprocess.CalledProcessError:
-                print(f"fuzz {law} {real}: FAILED (see the sanitizer report above)")
-                return 1
-            print(f"fuzz {law} {real}: executions={n} crashes=0 (ASan+UBSan, contract checks)")
+    for obs in args.observer or list(OBSERVERS):
+        for law in args.law or list(LAWS):
+            for real in args.real or ["double", "float"]:
+                name = f"{law} {real}" + ("" if obs == "plain" else f" observer {obs}")
+                try:
+                    n = run(law, real, args.runs, args.max_time, observer=obs)
+                except subprocess.CalledProcessError:
+                    print(f"fuzz {name}: FAILED (see the sanitizer report above)")
+                    return 1
+                print(f"fuzz {name}: executions={n} crashes=0 (ASan+UBSan, contract checks)")
     return 0
 
 

@@ -10,7 +10,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from wmrslip.design.step import LAWS
+from wmrslip.design.step import LAWS, OBSERVERS
 
 from .build import GENERATED, source_dir
 
@@ -29,10 +29,11 @@ def units() -> list[tuple[Path, list[Path]]]:
            (GENERATED / "float" / "wmr.c", [GENERATED / "float"]),
            (GENERATED / "wmr_plant.c", [GENERATED]),
            (GENERATED / "main.c", [GENERATED / "float", GENERATED])]
-    for law in LAWS:
-        for real in ("double", "float"):
-            src = source_dir(law, "plain", real)
-            out.append((src / "wmr.c", [src]))
+    for observer in OBSERVERS:
+        for law in LAWS:
+            for real in ("double", "float"):
+                src = source_dir(law, observer, real)
+                out.append((src / "wmr.c", [src]))
     return out
 
 

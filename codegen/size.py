@@ -25,9 +25,9 @@ FUNCTIONS = ("wmr_step", "wmr_configure", "wmr_init", "wmr_error", "wmr_params_d
 
 
 def measure(real: str = "float", law: str = "composite", errno: bool = False,
-            src: Path | None = None) -> dict:
+            src: Path | None = None, observer: str = "plain") -> dict:
     """{"text", "data", "bss", "functions": {name: {"text", "stack"}}} of one build."""
-    src = src if src is not None else source_dir(law, "plain", real)
+    src = src if src is not None else source_dir(law, observer, real)
     with tempfile.TemporaryDirectory() as tmp:
         obj = Path(tmp) / "wmr.o"
         flags = [*FLAGS] + ([] if errno else [NO_ERRNO])
@@ -70,6 +70,10 @@ def main(argv=None) -> int:
                 step = m["functions"]["wmr_step"]
                 print(f"m4f_step_text_bytes={step['text']}")
                 print(f"m4f_step_stack_bytes={step['stack']}")
+                # issue 11: the bias-estimating observer variant of the same law
+                bias = measure(real, args.law, errno, observer="bias")["functions"]["wmr_step"]
+                print(f"m4f_bias_step_text_bytes={bias['text']}")
+                print(f"m4f_bias_step_stack_bytes={bias['stack']}")
     print(f"(law {args.law}; -Os {' '.join(M4F)}; '_errno' lines: without {NO_ERRNO}, where "
           "sqrtf keeps its errno call; double uses software doubles on this FPU: use float)")
     return 0

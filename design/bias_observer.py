@@ -28,15 +28,9 @@ import sympy as sp
 from . import observer
 from .algebra import canonical
 from .control import composite_design, derive, prediction_error, vdot_under_laws
-from .symbols import L, gamma, pred_err, v, w, z3_til, z4_til
+from .symbols import L, b_til, beta_g, gamma, pred_err, rho_b, v, v_dot, w, z3_til, z4_til
 from .symbols import theta as theta_t
 
-# Gyro bias, its estimate's error btilde = beta_g - betahat_g, the update gain,
-# and the time derivative of the true speed (the Lyapunov weight is v(t)).
-beta_g = sp.Symbol("beta_g", real=True)
-b_til = sp.Symbol("btilde_g", real=True)
-rho_b = sp.Symbol("rho_b", positive=True)
-v_dot = sp.Symbol("vdot", real=True)
 th = sp.Symbol("theta", real=True)
 
 # Firmware quantities in the update: position rates (per-sample increments
@@ -311,6 +305,30 @@ def discrete_map(update=None):
     return Ts, (c_, s_), M.applyfunc(sp.factor)
 
 
+@cache
+def discrete_jury(update=None):
+    """Jury's conditions for the cubic characteristic polynomial
+    lam^3 + a2 lam^2 + a1 lam + a0 of `discrete_map`: its eigenvalues lie in
+    the unit disc iff p(1) > 0, -p(-1) > 0, 1 - a0^2 > 0 and
+    (1 - a0^2)^2 - (a0 a2 - a1)^2 > 0. Each is returned reduced with
+    s^2 = 1 - c^2 and factored (so that evaluating it does not cancel), as
+    (label, expression in L, v, omega, rho_b, T_s, c, s)."""
+    Ts, (c_, s_), M = discrete_map(update)
+    lam = sp.Symbol("lam")
+    a3, a2, a1, a0 = sp.Poly(sp.expand((lam * sp.eye(3) - M).det()), lam).all_coeffs()
+    if a3 != 1:
+        raise ArithmeticError("characteristic polynomial not monic")
+    circle = sp.Poly(s_**2 + c_**2 - 1, s_)
+
+    def reduced(e):
+        return sp.factor(sp.rem(sp.Poly(sp.expand(e), s_), circle).as_expr())
+
+    d0 = reduced(1 - a0**2)
+    return (("p(1)", reduced(1 + a2 + a1 + a0)), ("-p(-1)", reduced(1 - a2 + a1 - a0)),
+            ("1 - a0^2", d0), ("(1 - a0^2)^2 - (a0 a2 - a1)^2",
+                                 reduced(d0**2 - (a0 * a2 - a1) ** 2)))
+
+
 # -- the composite law with the bias-corrected gyro -----------------------------
 
 @cache
@@ -335,7 +353,7 @@ def composite_stated(error):
 
 __all__ = ["HeadingOffset", "WeightSearch", "b_til", "beta_g", "bias_forcing",
            "biased_error_dynamics", "certificate_residual", "composite_stated",
-           "composite_vdot_with_gyro_error", "discrete_map", "estimating_error_dynamics",
+           "composite_vdot_with_gyro_error", "discrete_jury", "discrete_map", "estimating_error_dynamics",
            "euler_bound", "find_weight", "heading_frame_dynamics", "heading_offset",
            "invariant_set", "linearised_heading_frame", "lyapunov_candidate", "mismatch",
            "rho_b", "update_law", "v_dot", "vdot_candidate"]

@@ -13,7 +13,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-from .step import LAWS, OMEGA_SOURCES, PARAMS
+from .step import LAWS, OBSERVERS, OMEGA_SOURCES, params_of
 
 PAPER_GAINS = Path(__file__).resolve().parent.parent / "scenarios" / "gains_paper.toml"
 
@@ -56,6 +56,8 @@ GAINS_SCHEMA: dict[str, dict[str, tuple[str, Any, str]]] = {
     },
     "observer": {
         "L": ("number", finite, "a finite number"),
+        "variant": ("choice", tuple(OBSERVERS), "one of " + ", ".join(OBSERVERS)),
+        "rho_b": ("number", finite, "a finite number (gyro-bias update gain, variant bias)"),
         "omega_source": ("choice", tuple(OMEGA_SOURCES), "one of " + ", ".join(OMEGA_SOURCES)),
         "epsilon": ("number", positive, "a positive degeneracy threshold on |zhat|"),
         "v_min": ("number", positive, "a positive minimum forward speed (Assumption 4)"),
@@ -83,6 +85,8 @@ class Gains:
     a_min: float
     a_max: float
     L: float
+    variant: str
+    rho_b: float
     omega_source: str
     epsilon: float
     v_min: float
@@ -94,12 +98,14 @@ class Gains:
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
 
-    def step_params(self) -> dict[str, float | int]:
-        """The step's parameters (design.step.PARAMS, in order) from these
-        gains; the selectors as their integer codes."""
+    def step_params(self, observer: str | None = None) -> dict[str, float | int]:
+        """The step's parameters (design.step.params_of(observer), in order;
+        the gains' own variant by default) from these gains; the selectors as
+        their integer codes."""
         codes = {"law": LAWS, "omega_source": OMEGA_SOURCES}
         return {s.name: codes[s.name][getattr(self, s.name)] if s.is_integer
-                else float(getattr(self, s.name)) for s in PARAMS}
+                else float(getattr(self, s.name))
+                for s in params_of(self.variant if observer is None else observer)}
 
     def replace(self, **changes) -> "Gains":
         d = self.as_dict()

@@ -19,7 +19,9 @@ One step at sample k (Euler, wheel speeds held over [k Ts, (k+1) Ts)):
   5. The update law of the build (fixed / derived / composite / paper (20)
      as printed), Euler step, projection onto [a_min, a_max].
   6. The observer variant's update: for "plain", (23) by Euler with v
-     applied and omega applied or the gyro's.
+     applied and omega applied or the gyro's; for "bias" (issue 11), (23)
+     fed the bias-corrected gyro and the bias estimate's update from the
+     position increments (design.bias_observer).
 
 Observer variants (`OBSERVERS`) plug in as objects with the interface of
 `PlainObserver`: the state fields and gains they add, the conditions on
@@ -37,7 +39,7 @@ from functools import cache
 
 import sympy as sp
 
-from . import model, observer, paper
+from . import bias_observer, model, observer, paper
 from .control import composite_design, derive, paper_design
 from .symbols import L, b, e1, e2, e3, k1, k2, k3, r, rho_L, rho_R, v, v_r, w, w_r
 from .symbols import X as X_t
@@ -111,7 +113,38 @@ class PlainObserver:
                 "beta": sp.solve(sp.Eq(z4h, sp.sin(A["heading_guess"])), S["beta"])[0]}
 
 
-OBSERVERS = {"plain": PlainObserver()}
+class BiasObserver(PlainObserver):
+    """Issue 11: (23) fed the bias-corrected gyro omega_gyro - b_hat, and the
+    bias estimate updated from the position increments of the last period
+    (design.bias_observer.update_law with (Xdot, Ydot) Ts = (X - X_prev,
+    Y - Y_prev)), whose certificate the verifier checks (bias.*)."""
+
+    name = "bias"
+    state = _reals("alpha beta b_hat X_prev Y_prev")
+    real_params = _reals("rho_b")
+
+    def param_conditions(self, S):
+        # V_o = v |ztilde|^2/2 + btilde^2/(2 rho_b): rho_b > 0.
+        return ((S["rho_b"], S["rho_b"] > 0),)
+
+    def gyro(self, S):
+        return S["omega_gyro"] - S["b_hat"]
+
+    def update(self, P, S, z3h, z4h, v_app, w_obs):
+        out = super().update(P, S, z3h, z4h, v_app, w_obs)
+        # Euler: b_hat + Ts rho_b (Xdot zhat_4 - Ydot zhat_3), Xdot Ts = X - X_prev.
+        inc = {bias_observer.X_dot: S["X"] - S["X_prev"], bias_observer.Y_dot: S["Y"] - S["Y_prev"],
+               bias_observer.zh3: z3h, bias_observer.zh4: z4h, bias_observer.rho_b: S["rho_b"]}
+        out["b_hat"] = P.let("b_hat_next", S["b_hat"] + bias_observer.update_law().xreplace(inc))
+        out["X_prev"], out["Y_prev"] = S["X"], S["Y"]
+        return out
+
+    def init(self, S, A):
+        # No bias known at start; the first increment is zero.
+        return {**super().init(S, A), "b_hat": sp.Integer(0), "X_prev": A["X0"], "Y_prev": A["Y0"]}
+
+
+OBSERVERS = {"plain": PlainObserver(), "bias": BiasObserver()}
 
 
 def _observer(name: str):

@@ -48,9 +48,17 @@ v_obs, w_obs = sp.symbols("v_o omega_o", real=True)
 # Sample period of the discrete step.
 Ts = sp.Symbol("T_s", positive=True)
 
+# Gyro bias (issue 11): the bias, its estimate's error btilde = beta_g -
+# betahat_g, the bias update gain, and the time derivative of the true speed
+# (the bias observer's Lyapunov weight is v(t)).
+beta_g = sp.Symbol("beta_g", real=True)
+b_til = sp.Symbol("btilde_g", real=True)
+rho_b = sp.Symbol("rho_b", positive=True)
+v_dot = sp.Symbol("vdot", real=True)
+
 # Gains-file keys (design.config) of the geometry and gain symbols.
 GAIN_SYMBOLS = {"b": b, "r": r, "k1": k1, "k2": k2, "k3": k3, "rho_L": rho_L, "rho_R": rho_R,
-                "gamma": gamma, "L": L}
+                "gamma": gamma, "L": L, "rho_b": rho_b}
 
 # Pose and reference as functions of time, for differentiating (8).
 X, Y, theta = (sp.Function(n, real=True)(t) for n in ("X", "Y", "theta"))

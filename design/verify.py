@@ -8,6 +8,7 @@ does not fail the run. Claims of origin "design" are the toolkit's own
 design; any failure makes `ok` false.
 """
 
+import math
 from dataclasses import dataclass
 from functools import cache
 from itertools import product
@@ -391,6 +392,8 @@ def check_gains(gains: Gains) -> list[str]:
     errors = []
     conds = list(selected_derivation(gains).conditions())
     conds.append(("observer: L v_min > 0 for (27)-(29)", L * sp.Symbol("v_min", positive=True)))
+    if gains.variant == "bias":
+        conds.append(("bias observer: V_o weight of btilde^2", 1 / (2 * bias_observer.rho_b)))
     values = {s: sp.nsimplify(getattr(gains, n)) for n, s in GAIN_SYMBOLS.items()}
     for label, cond in conds:
         free = sorted(str(s) for s in sp.sympify(cond).free_symbols if str(s) in GAIN_SYMBOLS)
@@ -425,8 +428,41 @@ def gains_claims(gains: Gains, source: str) -> list[Claim]:
                      f"observer over v in [{gains.v_min}, {gains.v_max}], |omega| <= "
                      f"{gains.omega_max}: {worst:.6g} s", gains.Ts < worst,
                      f"T_s = {gains.Ts} >= {worst:.6g} ([sampling] Ts)"))
+    out.append(bias_sample_period_claim(gains, worst))
     return out
 
+
+def bias_sample_period_claim(gains: Gains, plain_bound: float, grid: int = 25) -> Claim:
+    """The bias observer's Euler map (bias_observer.discrete_map) at the
+    gains: Jury's conditions on its characteristic polynomial
+    (bias_observer.discrete_jury) must hold on a grid of the speed box
+    (v in [v_min, v_max], |omega| <= omega_max), and T_s must lie below the
+    straight-line bound; with omega != 0 there is no closed form."""
+    Ts_, (c_, s_), _ = bias_observer.discrete_map()
+    eb = bias_observer.euler_bound()
+    at = {L: gains.L, bias_observer.rho_b: gains.rho_b, Ts_: gains.Ts}
+    jury = [(lab, sp.lambdify([v, w, c_, s_], e.subs(at), "math"))
+            for lab, e in bias_observer.discrete_jury()]
+    failed = []
+    for i in range(grid):
+        vv = gains.v_min + (gains.v_max - gains.v_min) * i / (grid - 1)
+        for j in range(2 * grid + 1):
+            ww = gains.omega_max * (j - grid) / grid
+            args = (vv, ww, math.cos(ww * gains.Ts), math.sin(ww * gains.Ts))
+            failed += [f"{lab} at v = {vv:.3g}, omega = {ww:.3g}" for lab, fn in jury
+                       if not fn(*args) > 0]
+    line = min(float(eb.bound.subs({L: gains.L, bias_observer.rho_b: gains.rho_b, v: vv}))
+               for vv in (gains.v_min, gains.v_max))
+    used = " (the variant in use)" if gains.variant == "bias" else ""
+    ok = not failed and gains.Ts < min(line, plain_bound)
+    return _fact("bias.gains.sample_period", None, "design",
+                 f"T_s = {gains.Ts} s, rho_b = {gains.rho_b}{used}: the bias observer's "
+                 "linearised Euler map is a contraction (Jury's conditions on its "
+                 f"characteristic polynomial) on a {grid} x {2 * grid + 1} grid of v in "
+                 f"[{gains.v_min}, {gains.v_max}], |omega| <= {gains.omega_max}; straight-line "
+                 f"bound min(2/(L v), L/rho_b) = {line:.6g} s, bound of (25) {plain_bound:.6g} s",
+                 ok, "; ".join(failed[:3]) or f"T_s = {gains.Ts} >= {min(line, plain_bound):.6g}"
+                 " ([sampling] Ts, [observer] rho_b)")
 
 def theorem2_claim(plain: Derivation) -> Claim:
     sets = {ref: invariant.largest_invariant_set(plain, ref) for ref in invariant.REFERENCES}

@@ -70,7 +70,7 @@ class SimResult:
 
 def step_params(sc: Scenario) -> dict:
     """The C step's parameter struct from the scenario's gains."""
-    return sc.gains.step_params()
+    return sc.gains.step_params(sc.gains.variant)
 
 
 def plant_params(sc: Scenario) -> dict:
@@ -85,9 +85,9 @@ def init_args(sc: Scenario) -> tuple:
 
 
 def build_of(sc: Scenario) -> tuple[str, str]:
-    """(law, observer variant) of the scenario's build; the observer is the
-    gains' `observer` where the gains name one, else "plain"."""
-    return sc.gains.law, getattr(sc.gains, "observer", "plain")
+    """(law, observer variant) of the scenario's build (the gains' law and
+    [observer] variant, which the scenario's [run] settings override)."""
+    return sc.gains.law, sc.gains.variant
 
 
 def reference_step(sc: Scenario):

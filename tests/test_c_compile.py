@@ -1,5 +1,7 @@
 """gcc and clang compile every generated .c with the strict warning set; the
-step's objects need only libm and hold no writable data."""
+step's objects need only libm and hold no writable data. The committed
+generated/ and, rendered the same way, the bias-estimating observer's build
+(issue 11) are both checked."""
 
 import shutil
 import subprocess
@@ -9,8 +11,11 @@ from pathlib import Path
 import pytest
 
 from wmrslip.codegen.build import STRICT_WARNINGS
+from wmrslip.codegen.render import render_all, write
+from wmrslip.design.config import load_gains
 
 GENERATED = Path(__file__).resolve().parent.parent / "generated"
+TREES = ("generated", "bias")
 FLAGS = ["-std=c99", "-O2", *STRICT_WARNINGS]
 # (source, include dirs): the example is compiled against both variants.
 UNITS = [("double/wmr.c", ["double"]), ("float/wmr.c", ["float"]), ("wmr_plant.c", ["."]),
@@ -20,8 +25,19 @@ COMPILERS = [pytest.param(cc, marks=pytest.mark.skipif(shutil.which(cc) is None,
              for cc in ("gcc", "clang")]
 
 
-def compile_unit(cc, src, includes, obj):
-    cmd = [cc, *FLAGS, *(f"-I{GENERATED / i}" for i in includes), "-c", str(GENERATED / src),
+@pytest.fixture(scope="module", params=TREES)
+def tree(request, tmp_path_factory):
+    """The folder of generated files: the committed one, or the composite
+    law's build with the bias observer rendered into a temporary folder."""
+    if request.param == "generated":
+        return GENERATED
+    out = tmp_path_factory.mktemp("bias")
+    write(render_all(load_gains(), "composite", "bias"), out)
+    return out
+
+
+def compile_unit(cc, src, includes, obj, tree=GENERATED):
+    cmd = [cc, *FLAGS, *(f"-I{tree / i}" for i in includes), "-c", str(tree / src),
            "-o", str(obj)]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
@@ -39,15 +55,15 @@ def libm_symbols() -> frozenset:
 
 @pytest.mark.parametrize("cc", COMPILERS)
 @pytest.mark.parametrize("src,includes", UNITS, ids=[f"{s}-{i[0]}" for s, i in UNITS])
-def test_compiles_clean(cc, src, includes, tmp_path):
-    compile_unit(cc, src, includes, tmp_path / "x.o")
+def test_compiles_clean(cc, src, includes, tmp_path, tree):
+    compile_unit(cc, src, includes, tmp_path / "x.o", tree)
 
 
 @pytest.mark.parametrize("cc", COMPILERS)
 @pytest.mark.parametrize("src,includes", UNITS[:3], ids=[s for s, _ in UNITS[:3]])
-def test_only_libm_and_no_writable_data(cc, src, includes, tmp_path):
+def test_only_libm_and_no_writable_data(cc, src, includes, tmp_path, tree):
     obj = tmp_path / "x.o"
-    compile_unit(cc, src, includes, obj)
+    compile_unit(cc, src, includes, obj, tree)
     rows = [line.split() for line in subprocess.run(
         ["nm", str(obj)], capture_output=True, text=True, check=True).stdout.splitlines()]
     undefined = {r[1] for r in rows if len(r) == 2 and r[0] == "U"}
@@ -59,9 +75,9 @@ def test_only_libm_and_no_writable_data(cc, src, includes, tmp_path):
     assert all(name.startswith("wmr_") for name in exported), exported
 
 
-def test_example_builds_and_runs(tmp_path):
+def test_example_builds_and_runs(tmp_path, tree):
     out = tmp_path / "gen"
-    shutil.copytree(GENERATED, out, ignore=shutil.ignore_patterns("example_*"))
+    shutil.copytree(tree, out, ignore=shutil.ignore_patterns("example_*"))
     subprocess.run(["make", "-s", "-C", str(out)], check=True, capture_output=True)
     for variant in ("double", "float"):
         csv = subprocess.run([str(out / f"example_{variant}")], capture_output=True, text=True,
@@ -78,8 +94,8 @@ def test_example_builds_and_runs(tmp_path):
 def test_cortex_m4f_build_has_no_data_or_bss():
     from wmrslip.codegen.size import measure
 
-    for law in ("derived", "composite"):
-        m = measure("float", law)
+    for law, observer in (("derived", "plain"), ("composite", "plain"), ("composite", "bias")):
+        m = measure("float", law, observer=observer)
         assert m["data"] == 0 and m["bss"] == 0
         step = m["functions"]["wmr_step"]
         assert 0 < step["text"] < m["text"] < 8192 and 0 < step["stack"] < 512

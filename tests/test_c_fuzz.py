@@ -8,15 +8,16 @@ import pytest
 
 from wmrslip.codegen import fuzz
 from wmrslip.codegen.build import source_dir
-from wmrslip.design.step import LAWS
+from wmrslip.design.step import LAWS, OBSERVERS
 
 pytestmark = pytest.mark.skipif(shutil.which("clang") is None, reason="clang not installed")
 
 
+@pytest.mark.parametrize("observer", list(OBSERVERS))
 @pytest.mark.parametrize("law", list(LAWS))
 @pytest.mark.parametrize("real", ["double", "float"])
-def test_short_fuzz_run(law, real):
-    assert fuzz.run(law, real, runs=20_000, max_time=20) == 20_000
+def test_short_fuzz_run(law, real, observer):
+    assert fuzz.run(law, real, runs=20_000, max_time=20, observer=observer) == 20_000
 
 
 def _broken(tmp_path, old, new):

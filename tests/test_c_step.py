@@ -1,6 +1,7 @@
-"""Each build of the compiled step (update law x real type, through the
-harness's loader) against the Python evaluation of the same design step,
-design.evaluate.compiled_step(law): configure, init and step.
+"""Each build of the compiled step (update law x observer variant x real
+type, through the harness's loader) against the Python evaluation of the same
+design step, design.evaluate.compiled_step(law, observer): configure, init
+and step.
 
 Norms (status codes must be equal in both):
 - double, fieldwise: |c - py| <= 1e-12 * max(1, |py|) for every output and
@@ -21,22 +22,36 @@ import sympy as sp
 
 from wmrslip.codegen.ctypes_api import load_plant_library, to_dict, to_struct
 from wmrslip.design.evaluate import compiled_plant, compiled_step
-from wmrslip.design.step import INPUTS, LAWS, OMEGA_SOURCES, PARAMS, STATE, STATUS
+from wmrslip.design.step import (
+    INPUTS,
+    LAWS,
+    OBSERVERS,
+    OMEGA_SOURCES,
+    PARAMS,
+    STATUS,
+    params_of,
+    state_of,
+)
 from wmrslip.harness import clib
 
 TOL = {"double": 1e-12, "float": 1e-5}
 N_RANDOM = 10_000
-BUILDS = [(law, real) for law in LAWS for real in ("double", "float")]
+BUILDS = [(law, obs, real) for obs in OBSERVERS for law in LAWS for real in ("double", "float")]
+IDS = [f"{a}-{b}-{c}" for a, b, c in BUILDS]
 
 
-@pytest.fixture(scope="module", params=BUILDS, ids=[f"{a}-{b}" for a, b in BUILDS])
+@pytest.fixture(scope="module", params=BUILDS, ids=IDS)
 def lib(request):
-    law, real = request.param
-    return clib.load(law, "plain", real)
+    return clib.load(*request.param)
 
 
-def random_points(n, seed=3):
-    """n (inputs, state, params) dicts, generated column-wise."""
+def reference(lib):
+    return compiled_step(lib.law, lib.observer)
+
+
+def random_points(n, seed=3, observer="plain"):
+    """n (inputs, state, params) dicts of the `observer` build, generated
+    column-wise."""
     g = np.random.default_rng(seed)
     u = g.uniform
     th_r = u(-np.pi, np.pi, n)
@@ -54,9 +69,12 @@ def random_points(n, seed=3):
         "Ts": u(1e-4, 1e-2, n), "epsilon": np.full(n, 1e-6),
         "omega_source": g.integers(0, len(OMEGA_SOURCES), n),
     }
+    # observer "bias": the estimate, the previous position, the gain
+    cols.update({"b_hat": u(-0.2, 0.2, n), "X_prev": cols["X"] + u(-0.05, 0.05, n),
+                 "Y_prev": cols["Y"] + u(-0.05, 0.05, n), "rho_b": u(0.01, 5, n)})
     for i in range(n):
         yield tuple({s.name: cols[s.name][i].item() for s in group}
-                    for group in (INPUTS, STATE, PARAMS))
+                    for group in (INPUTS, state_of(observer), params_of(observer)))
 
 
 def as_real(real, d):
@@ -69,7 +87,7 @@ def as_real(real, d):
 def configs(lib, params):
     """(C config struct, Python config dict) of the same parameters; both
     configurations must succeed and, in double, hold the same values."""
-    ref = compiled_step(lib.law)
+    ref = reference(lib)
     status, c = lib.configure(to_struct(lib.Params, params))
     ref_status, pc = ref.configure(params)
     assert status == ref_status == 0, (status, ref_status)
@@ -82,7 +100,7 @@ def compare(lib, inputs, state, params):
     inputs, state, params = (as_real(lib.real, d) for d in (inputs, state, params))
     c, pc = configs(lib, params)
     status, out, nxt = lib.step_dicts(inputs, state, c)
-    ref_status, ref_out, ref_nxt = compiled_step(lib.law)(inputs, state, pc)
+    ref_status, ref_out, ref_nxt = reference(lib)(inputs, state, pc)
     assert status == ref_status, (status, ref_status, inputs, state, params)
     assert out["status"] == status
     # outputs and next state separately (a_hat_L names a field of each)
@@ -100,7 +118,7 @@ def compare(lib, inputs, state, params):
 
 def test_random_points(lib):
     statuses = set()
-    for inputs, state, params in random_points(N_RANDOM):
+    for inputs, state, params in random_points(N_RANDOM, observer=lib.observer):
         statuses.add(compare(lib, inputs, state, params))
     # the sample exercises plain, limited and projected steps (no projection
     # with fixed estimates)
@@ -110,11 +128,11 @@ def test_random_points(lib):
     assert expected <= statuses
 
 
-def base_point(law="composite"):
+def base_point(law="composite", observer="plain"):
     th = math.pi / 4
     inputs = {"X": -2.0, "Y": -2.0, "x_ref": 0.1, "y_ref": 0.1, "cos_theta_ref": math.cos(th),
               "sin_theta_ref": math.sin(th), "v_ref": 0.5, "omega_ref": 0.0, "omega_gyro": 0.1}
-    lib = clib.load(law, "plain", "double")
+    lib = clib.load(law, observer, "double")
     p = lib.params_default()
     _, c = lib.configure(p)
     status, s = lib.init(c, -2.0, -2.0, 0.0)
@@ -145,18 +163,20 @@ def edge_cases():
     cases["limit inactive"] = ({}, {}, {"wheel_limit": 1e6})
     cases["observer norm 2 epsilon"] = ({"X": 0.0, "Y": 0.0}, {"alpha": 2e-6, "beta": 0.0}, {})
     cases["gamma = 0"] = ({}, {}, {"gamma": 0.0})
+    # observer "bias" (ignored by "plain"): moved since the last sample, a bias estimate
+    cases["moved, bias estimate"] = ({"X": -1.9, "Y": -2.05}, {"b_hat": 0.03}, {})
     return cases
 
 
 @pytest.mark.parametrize("case", list(edge_cases()))
-@pytest.mark.parametrize("law,real", BUILDS, ids=[f"{a}-{b}" for a, b in BUILDS])
-def test_edge_cases(law, real, case):
+@pytest.mark.parametrize("law,observer,real", BUILDS, ids=IDS)
+def test_edge_cases(law, observer, real, case):
     di, ds, dp = edge_cases()[case]
-    inputs, state, params = base_point(law)
+    inputs, state, params = base_point(law, observer)
     inputs.update(di)
-    state.update(ds)
+    state.update({k: v for k, v in ds.items() if k in state})
     params.update(dp)
-    status = compare(clib.load(law, "plain", real), inputs, state, params)
+    status = compare(clib.load(law, observer, real), inputs, state, params)
     assert status >= 0
     if case.startswith("limit active"):
         assert status & STATUS["FLAG_LIMITED"]
@@ -178,30 +198,52 @@ def run_failing(lib, inputs, state, params, expected, reference=True):
     assert raw(s) == before, "state changed on error"
     assert all(getattr(out, n) == 0.0 for n in lib.real_outputs)
     if reference:
-        assert compiled_step(lib.law)(inputs, state, pc)[0] == expected
+        assert compiled_step(lib.law, lib.observer)(inputs, state, pc)[0] == expected
+
+
+FIELDS = [("inputs", s.name) for s in INPUTS] + [("state", s.name) for s in state_of("plain")]
 
 
 @pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf], ids=["nan", "inf", "-inf"])
-@pytest.mark.parametrize("group,field", [("inputs", s.name) for s in INPUTS]
-                         + [("state", s.name) for s in STATE])
+@pytest.mark.parametrize("group,field", FIELDS)
 def test_non_finite_field(lib, group, field, bad):
-    inputs, state, params = base_point(lib.law)
+    inputs, state, params = base_point(lib.law, lib.observer)
     (inputs if group == "inputs" else state)[field] = bad
     code = STATUS["ERR_INPUT"] if group == "inputs" else STATUS["ERR_STATE"]
     run_failing(lib, inputs, state, params, code)
 
 
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf], ids=["nan", "inf", "-inf"])
+def test_non_finite_variant_state(bad):
+    """The state fields an observer variant adds (b_hat, X_prev, Y_prev)."""
+    extra = [(obs, s.name) for obs in OBSERVERS for s in state_of(obs)
+             if s not in state_of("plain")]
+    assert extra
+    for obs, name in extra:
+        lib = clib.load("composite", obs, "double")
+        inputs, state, params = base_point("composite", obs)
+        state[name] = bad
+        run_failing(lib, inputs, state, params, STATUS["ERR_STATE"])
+
+
 INVALID = {"b": [0.0, -1.0], "r": [0.0], "k1": [0.0, -2.0], "k2": [0.0], "k3": [-1.0],
            "rho_L": [0.0], "rho_R": [-5.0], "gamma": [-0.1], "L": [0.0], "a_min": [0.0],
            "a_max": [0.5], "wheel_limit": [-1.0], "Ts": [0.0], "epsilon": [0.0],
-           "omega_source": [-1, 2]}
+           "omega_source": [-1, 2], "rho_b": [0.0, -1.0]}
+ALL_PARAMS = list(dict.fromkeys(s for obs in OBSERVERS for s in params_of(obs)))
 
 
-@pytest.mark.parametrize("name,index", [(s.name, i) for i, s in enumerate(PARAMS, start=1)])
-def test_configure_rejects_invalid_parameter(lib, name, index):
-    _, _, params = base_point(lib.law)
+@pytest.mark.parametrize("name", [s.name for s in ALL_PARAMS])
+def test_configure_rejects_invalid_parameter(lib, name):
+    _, _, params = base_point(lib.law, lib.observer)
+    names = [s.name for s in params_of(lib.observer)]
+    if name not in names:  # a parameter of another variant: not in this struct
+        assert not hasattr(lib.Params(), name)
+        return
+    index = 1 + names.index(name)
     # NaN and +-inf must fail every real condition (b > 0 alone admits inf).
-    nonfinite = [] if PARAMS[index - 1].is_integer else [math.nan, math.inf, -math.inf]
+    nonfinite = [] if params_of(lib.observer)[index - 1].is_integer else [math.nan, math.inf,
+                                                                          -math.inf]
     good_status, config = lib.configure(to_struct(lib.Params, params))
     assert good_status == 0
     before = raw(config)
@@ -209,7 +251,7 @@ def test_configure_rejects_invalid_parameter(lib, name, index):
         bad = dict(params, **{name: value})
         assert lib.configure(to_struct(lib.Params, bad), config)[0] == index, (name, value)
         assert raw(config) == before, "config changed on error"
-        assert compiled_step(lib.law).configure(bad)[0] == index
+        assert reference(lib).configure(bad)[0] == index
 
 
 # Valid parameters whose derived constants may not be finite in double: a
@@ -218,38 +260,39 @@ def test_configure_rejects_invalid_parameter(lib, name, index):
 NON_FINITE_CONSTANTS = [("k2", 1e-310), ("r", 1e-310), ("epsilon", 1e200)]
 
 
-def expected_configure_status(law, params) -> int:
+def expected_configure_status(law, params, observer="plain") -> int:
     """Independently of the float arithmetic: each constant evaluated exactly
     (rationals); the first whose magnitude exceeds DBL_MAX names its parameter."""
-    ref = compiled_step(law)
-    exact = {s: sp.Rational(params[s.name]) for s in PARAMS}
+    ref = compiled_step(law, observer)
+    exact = {s: sp.Rational(params[s.name]) for s in params_of(observer)}
     for f in ref.configured.config:
         if f.is_int:
             continue
         value = sp.sympify(f.expr).xreplace(exact)
         exact[f.symbol] = value
         if abs(value) > sp.Float(sys.float_info.max, 30):
-            return 1 + list(PARAMS).index(f.blame)
+            return 1 + list(params_of(observer)).index(f.blame)
     return 0
 
 
 @pytest.mark.parametrize("name,value", NON_FINITE_CONSTANTS)
+@pytest.mark.parametrize("observer", list(OBSERVERS))
 @pytest.mark.parametrize("law", list(LAWS))
-def test_configure_rejects_non_finite_derived_constant(law, name, value):
-    lib = clib.load(law, "plain", "double")
-    _, _, params = base_point(law)
+def test_configure_rejects_non_finite_derived_constant(law, observer, name, value):
+    lib = clib.load(law, observer, "double")
+    _, _, params = base_point(law, observer)
     bad = dict(params, **{name: value})
     # the parameter itself passes its condition
-    assert compiled_step(law).check_params(bad) == 0
-    expected = expected_configure_status(law, bad)
+    assert compiled_step(law, observer).check_params(bad) == 0
+    expected = expected_configure_status(law, bad, observer)
     if law != "fixed" or name != "k2":  # fixed estimates need no 1/k2
-        assert expected == 1 + [s.name for s in PARAMS].index(name)
+        assert expected == 1 + [s.name for s in params_of(observer)].index(name)
     _, config = lib.configure(to_struct(lib.Params, params))
     before = raw(config)
     assert lib.configure(to_struct(lib.Params, bad), config)[0] == expected
     if expected:
         assert raw(config) == before
-    assert compiled_step(law).configure(bad)[0] == expected
+    assert compiled_step(law, observer).configure(bad)[0] == expected
 
 
 def test_k2_denormal_is_no_longer_a_projected_step():
@@ -286,18 +329,21 @@ def test_header_macros_match_design():
     for k, v in STATUS.items():
         assert f"#define WMR_{k} ({v})\n" in header
     assert '#define WMR_LAW_NAME "composite"\n' in header
+    bias = (source_dir("composite", "bias", "double") / "wmr.h").read_text()
+    for i, s in enumerate(params_of("bias"), start=1):
+        assert f"#define WMR_PARAM_{s.name.upper()} ({i})\n" in bias
 
 
 @pytest.mark.parametrize("near", [0.0, 1e-7])
 def test_zero_observer_state(lib, near):
-    inputs, state, params = base_point(lib.law)
+    inputs, state, params = base_point(lib.law, lib.observer)
     state["alpha"] = -params["L"] * inputs["X"] + near
     state["beta"] = -params["L"] * inputs["Y"]
     run_failing(lib, inputs, state, params, STATUS["ERR_OBSERVER"])
 
 
 def test_overflow_is_err_output(lib):
-    inputs, state, params = base_point(lib.law)
+    inputs, state, params = base_point(lib.law, lib.observer)
     big = 1e308 if lib.real == "double" else 3e38  # e1 finite, k1 e1 overflows
     inputs.update({"x_ref": big, "y_ref": -big})
     # (the float32 overflow is not one in the float64 reference)
@@ -305,7 +351,7 @@ def test_overflow_is_err_output(lib):
 
 
 def test_observer_overflow_is_err_output(lib):
-    inputs, state, params = base_point(lib.law)
+    inputs, state, params = base_point(lib.law, lib.observer)
     state["alpha"] = 1e200 if lib.real == "double" else 1e30  # |z_hat|^2 overflows
     run_failing(lib, inputs, state, params, STATUS["ERR_OUTPUT"], reference=lib.real == "double")
 
@@ -319,7 +365,9 @@ def test_init(lib):
     assert abs(s.alpha - (math.cos(0.3) + p.L * 2.0)) <= tol
     assert abs(s.beta - (math.sin(0.3) + p.L * 2.0)) <= tol
     assert (s.a_hat_L, s.a_hat_R, s.v_prev, s.omega_prev) == (1.5, 2.0, 0.0, 0.0)
-    _, ref = compiled_step(lib.law).init(to_dict(c), -2.0, -2.0, 0.3, 1.5, 2.0)
+    if lib.observer == "bias":  # no bias known; the first increment is zero
+        assert (s.b_hat, s.X_prev, s.Y_prev) == (0.0, -2.0, -2.0)
+    _, ref = reference(lib).init(to_dict(c), -2.0, -2.0, 0.3, 1.5, 2.0)
     if lib.real == "double":
         assert ref == to_dict(s)
     before = raw(s)
@@ -328,11 +376,11 @@ def test_init(lib):
         args[bad] = math.nan
         assert lib.init(c, *args, state=s)[0] == STATUS["ERR_INPUT"]
         assert raw(s) == before
-        assert compiled_step(lib.law).init(to_dict(c), *args)[0] == STATUS["ERR_INPUT"]
+        assert reference(lib).init(to_dict(c), *args)[0] == STATUS["ERR_INPUT"]
 
 
 def test_angles_for_display(lib):
-    inputs, state, params = base_point(lib.law)
+    inputs, state, params = base_point(lib.law, lib.observer)
     status, out, _ = lib.step_dicts(inputs, state, params)
     o = lib.last
     assert abs(lib.heading(o) - math.atan2(out["sin_theta_hat"], out["cos_theta_hat"])) < 1e-6

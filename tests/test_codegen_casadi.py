@@ -8,7 +8,7 @@ import sympy as sp
 
 from wmrslip.codegen.to_casadi import step_function, to_casadi
 from wmrslip.design.evaluate import compiled_step
-from wmrslip.design.step import INPUTS, LAWS, PARAMS, STATE, build_step
+from wmrslip.design.step import INPUTS, LAWS, OBSERVERS, build_step
 
 x, y = sp.symbols("x y", real=True)
 n = sp.Symbol("n", integer=True)
@@ -43,24 +43,26 @@ def test_unsupported_and_unknown_symbols_raise():
         to_casadi(x + y, {"x": ca.SX.sym("x")})
 
 
+@pytest.mark.parametrize("observer", list(OBSERVERS))
 @pytest.mark.parametrize("law", list(LAWS))
-def test_step_function_matches_design(law):
-    step = build_step(law)
+def test_step_function_matches_design(law, observer):
+    step = build_step(law, observer)
+    state_syms, param_syms = step.state, step.params
     f = step_function(step)
-    ev = compiled_step(law)
+    ev = compiled_step(law, observer)
     names = [n for n, _ in step.outputs]
     g = np.random.default_rng(1)
     for _ in range(300):
         inputs = {s.name: g.uniform(-3, 3) for s in INPUTS}
-        state = {s.name: g.uniform(0.5, 4) for s in STATE}
+        state = {s.name: g.uniform(0.5, 4) for s in state_syms}
         params = {s.name: (int(g.integers(0, 2 if s.name == "omega_source" else 4))
-                           if s.is_integer else g.uniform(0.2, 3)) for s in PARAMS}
+                           if s.is_integer else g.uniform(0.2, 3)) for s in param_syms}
         params["a_max"] = params["a_min"] + 2.0
         params["epsilon"] = 1e-6
         status, out, nxt = ev.run(inputs, state, params)
         assert status >= 0
-        o, s = f([inputs[v.name] for v in INPUTS], [state[v.name] for v in STATE],
-                 [params[v.name] for v in PARAMS])
+        o, s = f([inputs[v.name] for v in INPUTS], [state[v.name] for v in state_syms],
+                 [params[v.name] for v in param_syms])
         o, s = np.asarray(o).ravel(), np.asarray(s).ravel()
         np.testing.assert_allclose(o, [out[k] for k in names], rtol=1e-12, atol=1e-12)
-        np.testing.assert_allclose(s, [nxt[v.name] for v in STATE], rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(s, [nxt[v.name] for v in state_syms], rtol=1e-12, atol=1e-12)

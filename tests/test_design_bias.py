@@ -291,3 +291,61 @@ def test_straight_line_bound_is_not_enough_when_turning():
     Ts = 0.7 * min(plain, LL / rho)
     assert max(abs(np.linalg.eigvals(_derived_map(LL, vv, ww, rho, Ts)))) > 1
     assert max(abs(np.linalg.eigvals(_derived_map(LL, vv, 0.0, rho, Ts)))) < 1
+
+
+def test_discrete_jury_agrees_with_the_spectral_radius():
+    Ts_, (c_, s_), _ = B.discrete_map()
+    jury = [sp.lambdify([L, v, w, B.rho_b, Ts_, c_, s_], e, "math")
+            for _, e in B.discrete_jury()]
+    rng = np.random.default_rng(29)
+    seen = set()
+    for _ in range(400):
+        LL, vv, ww, rho = rng.uniform(0.2, 3), rng.uniform(0.1, 4), rng.uniform(-8, 8), \
+            10 ** rng.uniform(-1.5, 1.5)
+        Ts = 10 ** rng.uniform(-3, -0.3)
+        args = (LL, vv, ww, rho, Ts, math.cos(ww * Ts), math.sin(ww * Ts))
+        stable = all(f(*args) > 0 for f in jury)
+        radius = max(abs(np.linalg.eigvals(_map_by_hand(LL, vv, ww, rho, Ts))))
+        if abs(radius - 1) > 1e-9:
+            assert stable == (radius < 1), (args, radius)
+            seen.add(stable)
+    assert seen == {True, False}
+
+
+def test_gains_check_of_the_bias_variant():
+    from wmrslip.design.config import load_gains
+    from wmrslip.design.verify import check_gains, gains_claims
+
+    g = load_gains().replace(variant="bias")
+    assert check_gains(g) == []
+    errs = check_gains(g.replace(rho_b=-0.5))
+    assert errs and "[observer] rho_b = -0.5" in errs[0]
+    claim = {c.id: c for c in gains_claims(g, "g")}["bias.gains.sample_period"]
+    assert claim.holds
+    # T_s = 0.2 s: inside L/rho_b = 2.4 s, but turning at 10 rad/s breaks the map
+    bad = {c.id: c for c in gains_claims(g.replace(Ts=0.2), "g")}["bias.gains.sample_period"]
+    assert not bad.holds and "omega" in bad.residual
+
+
+def test_step_of_the_bias_variant():
+    """The generated step's bias update is the derived law with the position
+    increments for (Xdot, Ydot) Ts, and the gyro it uses (observer and
+    composite prediction error) is the corrected one; with b_hat = 0 every
+    other statement is the plain variant's."""
+    from wmrslip.design.algebra import is_zero
+    from wmrslip.design.step import build_step
+
+    st = build_step("composite", "bias")
+    S = {s.name: s for s in (*st.inputs, *st.state, *st.params)}
+    a = {sym.name: e for sym, e in st.assignments}
+    nxt = dict(st.next_state)
+    z3h, z4h = (sp.Symbol(n, real=True) for n in ("z3_hat", "z4_hat"))
+    expect = S["b_hat"] + B.update_law().xreplace({
+        B.X_dot: S["X"] - S["X_prev"], B.Y_dot: S["Y"] - S["Y_prev"], B.zh3: z3h, B.zh4: z4h,
+        B.rho_b: S["rho_b"]})
+    assert is_zero(a[nxt["b_hat"].name] - expect)
+    assert nxt["X_prev"] == S["X"] and nxt["Y_prev"] == S["Y"]
+    assert is_zero(a["prediction_error"] - (S["omega_gyro"] - S["b_hat"] - S["omega_prev"]))
+    plain = build_step("composite", "plain")
+    for sym, e in plain.assignments:
+        assert a[sym.name].subs(S["b_hat"], 0) == e, sym.name
