@@ -6,6 +6,7 @@ from pathlib import Path
 
 from wmrslip.design.config import PAPER_GAINS, load_gains
 from wmrslip.design.step import LAWS, OBSERVERS
+from wmrslip.design.validation import check_output
 from wmrslip.design.verify import require_valid_gains
 
 from .render import differences, render_all, write
@@ -26,7 +27,9 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
+    check_output(args.out, "--out", directory=True)
     gains = load_gains(args.gains)
+    # sign conditions and the observer's sample-period bound: generate refuses
     require_valid_gains(gains, str(args.gains or PAPER_GAINS))
     law = args.law or gains.law
     if law == "paper_printed" and args.law is None:
