@@ -34,7 +34,8 @@ from .ctypes_api import load_plant_library, load_step_library, to_dict
 from .to_casadi import to_casadi
 
 HERE = Path(__file__).resolve().parent / "bench_c"
-API = ("wmr_params_default", "wmr_configure", "wmr_init", "wmr_step", "wmr_heading", "wmr_e3")
+API = ("wmr_params_default", "wmr_configure", "wmr_init", "wmr_shift_origin", "wmr_step",
+       "wmr_heading", "wmr_e3")
 BENCH_LAWS = ("fixed", "derived", "composite", "paper_printed")
 HEADLINE = "composite"  # the targets are quoted for this law, in double
 
@@ -172,8 +173,8 @@ def callgrind_per_step(exe: Path, table: Path, name: str) -> float:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m wmrslip.codegen.bench", description=__doc__)
-    ap.add_argument("--repeats", type=int, default=9)
-    ap.add_argument("--steps", type=int, default=400_000)
+    ap.add_argument("--repeats", type=int, default=21)
+    ap.add_argument("--steps", type=int, default=200_000)
     ap.add_argument("--laws", nargs="+", default=list(BENCH_LAWS), choices=BENCH_LAWS)
     args = ap.parse_args(argv)
     laws = args.laws if HEADLINE in args.laws else [HEADLINE, *args.laws]

@@ -227,10 +227,24 @@ def step_context(law: str, observer: str, real_c: str, gains: Gains) -> dict:
                        "blame_index": param_index[f.blame]})
     ipr = printer(real_c, {**{n: f"c->{n}" for n in cfg_syms},
                            **{a.name: a.name for a in step.init_args}})
-    defaults = [{"name": n, "value": str(v) if isinstance(v, int) else _exact_literal(real_c, v)}
-                for n, v in gains.step_params(observer).items()]
+    spr = printer(real_c, {**{n: f"c->{n}" for n in cfg_syms},
+                           **{x.name: f"s->{x.name}" for x in step.state},
+                           **{a.name: a.name for a in step.shift_args}})
+    values = gains.step_params(observer)
+    missing = [x.name for x in step.params if x.name not in values]
+    if missing:
+        raise ValueError(f"the gains give no value for {', '.join(missing)} "
+                         f"(a parameter of the {observer!r} observer variant)")
+    defaults = [{"name": x.name, "value": str(values[x.name]) if x.is_integer
+                 else _exact_literal(real_c, values[x.name])} for x in step.params]
     real_outputs = [n for n, _ in step.outputs if n not in flags]
+    body_data = _statement_data(pr, body, "wmr_real")
+    used = " ".join(st["expr"] for st in body_data)
+    helpers = [h for h in ({"name": "wmr_min", "py": "min", "word": "smaller", "op": "<"},
+                           {"name": "wmr_max", "py": "max", "word": "larger", "op": ">"})
+               if f"{h['name']}(" in used]
     return {
+        "helpers": helpers,
         "real": real_c,
         "real_max": {"double": "DBL_MAX", "float": "FLT_MAX"}[real_c],
         "zero": zero,
@@ -238,7 +252,7 @@ def step_context(law: str, observer: str, real_c: str, gains: Gains) -> dict:
         "observer": observer,
         "guard": _statement_data(pr, guard, "wmr_real"),
         "guard_check": value(c.guard_ok),
-        "body": _statement_data(pr, body, "wmr_real"),
+        "body": body_data,
         "ops": total_ops(guard + body),
         "outputs": [{"name": n, "value": value(v)} for n, v in outputs if n not in flags],
         "flags": [{"name": value(v), "macro": _flag_macro(n)} for n, v in outputs
@@ -253,8 +267,14 @@ def step_context(law: str, observer: str, real_c: str, gains: Gains) -> dict:
         "param_defaults": defaults,
         "config": fields,
         "config_checks": [f for f in fields if f["check"]],
+        "reciprocal_checks": [{"name": d.name, "macro": f"WMR_PARAM_{d.name.upper()}",
+                               "one": _exact_literal(real_c, 1.0)} for d in c.divisors],
         "init_args": [a.name for a in step.init_args],
         "init": [{"name": n, "value": ipr.doprint(e)} for n, e in c.init],
+        "shift_args": [a.name for a in step.shift_args],
+        "shift_residue": finite_residue([a.name for a in step.shift_args], zero),
+        "shift": [{"name": n, "value": spr.doprint(e)} for n, e in c.shift],
+        "shift_result_residue": finite_residue([f"next_{n}" for n, _ in c.shift], zero),
         "heading": value(sp.atan2(sp.Symbol("out->sin_theta_hat"),
                                   sp.Symbol("out->cos_theta_hat"))),
         "e3": value(sp.atan2(sp.Symbol("out->sin_e3"), sp.Symbol("out->cos_e3"))),

@@ -264,14 +264,19 @@ def expected_configure_status(law, params, observer="plain") -> int:
     """Independently of the float arithmetic: each constant evaluated exactly
     (rationals); the first whose magnitude exceeds DBL_MAX names its parameter."""
     ref = compiled_step(law, observer)
-    exact = {s: sp.Rational(params[s.name]) for s in params_of(observer)}
+    names = list(params_of(observer))
+    exact = {s: sp.Rational(params[s.name]) for s in names}
+    big = sp.Float(sys.float_info.max, 30)
+    for d in ref.configured.divisors:  # parameters divided by: 1/p must be finite
+        if abs(1 / exact[d]) > big:
+            return 1 + names.index(d)
     for f in ref.configured.config:
         if f.is_int:
             continue
         value = sp.sympify(f.expr).xreplace(exact)
         exact[f.symbol] = value
-        if abs(value) > sp.Float(sys.float_info.max, 30):
-            return 1 + list(params_of(observer)).index(f.blame)
+        if abs(value) > big:
+            return 1 + names.index(f.blame)
     return 0
 
 
