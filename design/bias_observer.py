@@ -103,10 +103,11 @@ class HeadingOffset:
 
 
 @cache
-def heading_offset() -> HeadingOffset:
-    """Steady state of heading_frame_dynamics for constant v, beta_g: solved
-    exactly (the rates are affine in p). thetahat - theta = atan2(p2, p1)."""
-    (p1, p2), rates = heading_frame_dynamics()
+def heading_offset(v_fed=v) -> HeadingOffset:
+    """Steady state of heading_frame_dynamics for constant v, v_fed and
+    beta_g: solved exactly (the rates are affine in p).
+    thetahat - theta = atan2(p2, p1)."""
+    (p1, p2), rates = heading_frame_dynamics(v_fed)
     (eq,) = sp.solve(rates, [p1, p2], dict=True)
     eq = {k: sp.factor(val) for k, val in eq.items()}
     J = sp.Matrix(rates).jacobian([p1, p2])

@@ -295,18 +295,25 @@ def bias_claims() -> list[Claim]:
                          sp.Matrix(rates), sp.Matrix([L * v * (1 - p1) - bg * p2,
                                                       bg * p1 - L * v * p2])))
     off = B.heading_offset()
+    fed = B.heading_offset(v_obs)
+    (f1, f2) = fed.p
     s = sp.Symbol("s")
     den = L**2 * v**2 + bg**2
+    den_o = L**2 * v_obs**2 + bg**2
     out.append(_identity("bias.observer.heading_offset", None, "design",
                          "with constant v and bias the plain observer settles at p = (L^2 v^2, "
                          "L v beta_g)/(L^2 v^2 + beta_g^2): heading-estimate offset "
                          "thetahat - theta = atan(beta_g/(L v)), |zhat| = L v/sqrt(L^2 v^2 + "
                          "beta_g^2), for any omega; eigenvalues -L v +- i beta_g (stable for "
-                         "L v > 0)",
+                         "L v > 0). Fed the commanded v_o while moving at v (slip): p = "
+                         "(L^2 v v_o, L v beta_g)/(L^2 v_o^2 + beta_g^2), offset "
+                         "atan(beta_g/(L v_o))",
                          sp.Matrix([off.equilibrium[p1], off.equilibrium[p2], off.tan_offset,
-                                    off.charpoly]),
+                                    off.charpoly, fed.equilibrium[f1], fed.equilibrium[f2],
+                                    fed.tan_offset]),
                          sp.Matrix([L**2 * v**2 / den, L * v * bg / den, bg / (L * v),
-                                    (s + L * v) ** 2 + bg**2])))
+                                    (s + L * v) ** 2 + bg**2, L**2 * v * v_obs / den_o,
+                                    L * v * bg / den_o, bg / (L * v_obs)])))
     upd = B.update_law()
     out.append(_identity("bias.update.measurable", None, "design",
                          f"the bias update d(betahat_g)/dt = {upd} (position rates, i.e. "

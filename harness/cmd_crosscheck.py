@@ -103,7 +103,8 @@ def c_vs_python(sc) -> dict:
     probe = sensitivity(sc, arrays)
     conditioned = probe <= PROBE_LIMIT
     tol = C_VS_PYTHON_TOL if conditioned else max(C_VS_PYTHON_TOL, probe)
-    return {"scenario": sc.name, "law": sc.gains.law, "duration": sc.run["duration"],
+    return {"scenario": sc.name, "law": sc.gains.law, "observer": sc.gains.variant,
+            "duration": sc.run["duration"],
             "samples": rc.stop_index, "same_stop": same_stop, "max_abs_diff": diff,
             "max_trajectory_diff": worst, "probe_response": probe,
             "well_conditioned": conditioned, "tolerance": tol,
@@ -117,7 +118,8 @@ def float_vs_double(sc) -> dict:
     worst = max(d.values())
     conditioned = sensitivity(sc, arrays) <= PROBE_LIMIT
     ok = rd.stop_index == rf.stop_index and worst <= FLOAT_TOL
-    return {"scenario": sc.name, "law": sc.gains.law, "max_abs_diff": d, "max_diff": worst,
+    return {"scenario": sc.name, "law": sc.gains.law, "observer": sc.gains.variant,
+            "max_abs_diff": d, "max_diff": worst,
             "tolerance": FLOAT_TOL, "well_conditioned": conditioned,
             "required": conditioned, "ok": bool(ok or not conditioned)}
 
@@ -198,10 +200,14 @@ def plant_check(cases: int = 50, seed: int = 0) -> dict:
 def crosscheck(names=CHECK_SCENARIOS, duration=None, ct_duration=45.0) -> dict:
     scs = [_load(n) for n in names]
     short = [sc.with_run(duration=duration) if duration else sc for sc in scs]
-    doc = {"c_vs_python": [c_vs_python(sc.with_run(law=law)) for sc in short
-                           for law in LAWS_CHECKED],
-           "float_vs_double": [float_vs_double(sc.with_run(law=law)) for sc in short
-                               for law in LAWS_CHECKED],
+    # the laws with the plain observer; the composite law with the gyro-fed
+    # bias-estimating observer too (issue 11; the continuous-time model has
+    # the plain observer only)
+    builds = [sc.with_run(law=law) for sc in short for law in LAWS_CHECKED]
+    builds += [sc.with_run(law="composite", omega_source="gyro").with_gains(variant="bias")
+               for sc in short]
+    doc = {"c_vs_python": [c_vs_python(sc) for sc in builds],
+           "float_vs_double": [float_vs_double(sc) for sc in builds],
            "convergence": [convergence(sc.with_run(law=law), ct_duration) for sc in scs
                            for law in LAWS_CHECKED],
            "plant": plant_check()}
@@ -216,12 +222,14 @@ def markdown(doc) -> str:
         return "" if r["well_conditioned"] else " (ill-conditioned loop)"
 
     for r in doc["c_vs_python"]:
-        out.append(f"| C (double) vs Python, {r['law']}, {r['duration']:g} s | {r['scenario']} "
+        out.append(f"| C (double) vs Python, {r['law']}, observer {r['observer']}, "
+                   f"{r['duration']:g} s | {r['scenario']} "
                    f"| max diff {r['max_trajectory_diff']:.2e}; a {PROBE:g} m change of X(0) "
                    f"moves it by {r['probe_response']:.2e}{cond(r)} | {r['tolerance']:.2g} "
                    f"| {r['ok']} |")
     for r in doc["float_vs_double"]:
-        out.append(f"| C float vs C double, {r['law']} | {r['scenario']} | max diff "
+        out.append(f"| C float vs C double, {r['law']}, observer {r['observer']} | "
+                   f"{r['scenario']} | max diff "
                    f"{r['max_diff']:.2e}{cond(r)} | {r['tolerance']:g}"
                    f"{'' if r['required'] else ' (not required)'} | {r['ok']} |")
     for r in doc["convergence"]:

@@ -3,7 +3,8 @@
 Sections: the verifier's results with the paper's errata; the three
 scenarios' metrics next to the paper's Table 1/Table 2; the comparison
 tables (laws x observer omega source); the composite law against the
-derived law on a curved reference (issue 5); the crosscheck; figures.
+derived law on a curved reference (issue 5); the gyro bias's offsets per law
+and observer variant and the goal runs (issue 11); the crosscheck; figures.
 Where this toolkit's numbers differ from the paper's, both are shown."""
 
 import argparse
@@ -142,6 +143,10 @@ def run(args) -> int:
     scen, _ = scenario_section(out)
     parts += scen
     parts += curved_section(out)
+    from . import bias
+
+    parts += bias.report_section([load_scenario(SCEN / f"{n}.toml")
+                                  for n in bias.PAPER_SCENARIOS])
     if args.crosscheck is not None:
         try:
             cc = json.loads(read_text(args.crosscheck, 64 << 20))

@@ -7,7 +7,7 @@ import csv
 import time
 from pathlib import Path
 
-from wmrslip.design.step import LAWS, OMEGA_SOURCES
+from wmrslip.design.step import LAWS, OBSERVERS, OMEGA_SOURCES
 from wmrslip.design.validation import check_output, dumps
 
 from . import metrics
@@ -29,6 +29,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--law", choices=tuple(LAWS), help="override the scenario's law")
     p.add_argument("--omega-source", choices=tuple(OMEGA_SOURCES),
                    help="override the observer's omega source")
+    p.add_argument("--observer", choices=tuple(OBSERVERS),
+                   help="override the observer variant (the gains' [observer] variant)")
     p.add_argument("--real", choices=("double", "float"), default="double")
     p.add_argument("--no-compare", action="store_true", help="skip the comparison table")
     p.add_argument("--allow-unstable-ts", action="store_true",
@@ -51,20 +53,23 @@ def timed_run(sc, real="double"):
 
 
 def comparison(sc, real="double") -> list[dict]:
+    """Each law with each omega source (plain observer), and each law with the
+    gyro-fed bias-estimating observer (issue 11)."""
     rows = []
-    for label, law in COMPARISON_LAWS:
-        for src in OMEGA_SOURCES:
-            res = timed_run(sc.with_run(law=law, omega_source=src), real)
-            m = metrics.compute(res)
-            fe = m.get("final_errors", {})
-            fa = m.get("final_estimate_errors", {})
-            rows.append({"label": label, "law": law, "omega_source": src,
-                         "verdict": metrics.verdict(res, m), "completed": res.completed,
-                         "rms_over_run": m.get("rms_over_run"),
-                         "settling_time": m.get("settling_time"),
-                         "error_norm_final": m.get("error_norm_final"),
-                         "final_e2": fe.get("e2"), "final_estimate_error_L": fa.get("a_L"),
-                         "final_estimate_error_R": fa.get("a_R")})
+    cases = [(label, law, src, "plain") for label, law in COMPARISON_LAWS for src in OMEGA_SOURCES]
+    cases += [(label, law, "gyro", "bias") for label, law in COMPARISON_LAWS]
+    for label, law, src, variant in cases:
+        res = timed_run(sc.with_run(law=law, omega_source=src).with_gains(variant=variant), real)
+        m = metrics.compute(res)
+        fe = m.get("final_errors", {})
+        fa = m.get("final_estimate_errors", {})
+        rows.append({"label": label, "law": law, "omega_source": src, "observer": variant,
+                     "verdict": metrics.verdict(res, m), "completed": res.completed,
+                     "rms_over_run": m.get("rms_over_run"),
+                     "settling_time": m.get("settling_time"),
+                     "error_norm_final": m.get("error_norm_final"),
+                     "final_e2": fe.get("e2"), "final_estimate_error_L": fa.get("a_L"),
+                     "final_estimate_error_R": fa.get("a_R")})
     return rows
 
 
@@ -73,11 +78,11 @@ def _fmt(x, spec=".4g"):
 
 
 def comparison_markdown(rows) -> str:
-    lines = ["| law | observer omega | result | RMS ‖e‖ | t_s (s) | final ‖e‖ | final e2 (m) "
-             "| final ahat_L - a_L | final ahat_R - a_R |",
-             "|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| law | observer omega | observer | result | RMS ‖e‖ | t_s (s) | final ‖e‖ "
+             "| final e2 (m) | final ahat_L - a_L | final ahat_R - a_R |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        lines.append(f"| {r['label']} | {r['omega_source']} | {r['verdict']} | "
+        lines.append(f"| {r['label']} | {r['omega_source']} | {r['observer']} | {r['verdict']} | "
                      f"{_fmt(r['rms_over_run'])} | {_fmt(r['settling_time'])} | "
                      f"{_fmt(r['error_norm_final'])} | {_fmt(r['final_e2'])} | "
                      f"{_fmt(r['final_estimate_error_L'])} | {_fmt(r['final_estimate_error_R'])} |")
@@ -104,15 +109,18 @@ def write_trace(res, path: Path) -> None:
 
 
 def simulate(path, law=None, omega_source=None, real="double", out=None, compare=True,
-             allow_unstable_ts=False) -> dict:
+             allow_unstable_ts=False, observer=None) -> dict:
     sc = load_scenario(path, allow_unstable_ts)
     changes = {k: v for k, v in (("law", law), ("omega_source", omega_source)) if v}
     if changes:
         sc = sc.with_run(**changes)
+    if observer:
+        sc = sc.with_gains(variant=observer)
     res = timed_run(sc, real)
     m = metrics.compute(res)
     doc = {"scenario": sc.name, "source": sc.source, "law": sc.gains.law,
-           "omega_source": sc.gains.omega_source, "real": real, "Ts": sc.gains.Ts,
+           "omega_source": sc.gains.omega_source, "observer": sc.gains.variant, "real": real,
+           "Ts": sc.gains.Ts,
            "duration": sc.run["duration"], "wheel_limit": sc.gains.wheel_limit,
            "heading_guess": sc.heading_guess, "run": run_summary(res),
            "verdict": metrics.verdict(res, m), "metrics": m,
@@ -129,7 +137,7 @@ def run(args) -> int:
     check_output(args.out, "--out", directory=True)
     check_output(args.trace, "--trace")
     doc = simulate(args.scenario, args.law, args.omega_source, args.real, args.out,
-                   not args.no_compare, args.allow_unstable_ts)
+                   not args.no_compare, args.allow_unstable_ts, args.observer)
     res = doc.pop("_result")
     if args.trace:
         write_trace(res, args.trace)

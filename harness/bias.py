@@ -1,0 +1,182 @@
+"""Gyro bias in the closed loop (issue 11): runs with a biased gyro, the
+bias estimate and heading error read back from the trace, the table of
+offset against bias for each law and observer variant, and the goal runs.
+
+The simulated gyro reads the true omega of the previous period plus
+`gyro_bias` (rad/s) plus a random walk (`gyro_bias_walk`, rad/s/sqrt(s))
+plus the scenario's white noise (`harness.sim`). The bias-estimating
+variant's estimate is not a step output; it is recovered exactly from the
+trace: the step's prediction error is omega_gyro - b_hat - omega_prev, and
+omega_prev is the previous sample's applied omega.
+"""
+
+import math
+from dataclasses import replace
+
+import numpy as np
+
+
+from . import metrics
+from .scenario import Scenario
+from .sim import loop_arrays, run_c
+
+# A MEMS gyro as calibrated firmware sees it (choice; README "Gyro bias"):
+# white noise of 5e-3 rad/s per 1 ms sample (noise density 1.6e-4
+# rad/s/sqrt(Hz), 0.009 deg/s/sqrt(Hz)) and a bias random walk of 5e-5
+# rad/s/sqrt(s); the bias itself up to 0.05 rad/s (uncalibrated).
+MEMS_GYRO_STD = 5e-3
+MEMS_BIAS_WALK = 5e-5
+BIASES = (0.0, 0.005, 0.02, 0.05)
+GOAL_BIAS = 0.05
+GOAL_TOL = 1e-3
+WALK_SEED = 11
+
+
+def bias_series(n: int, Ts: float, bias: float, walk: float, seed: int = WALK_SEED) -> np.ndarray:
+    """The gyro bias at each sample: constant plus a Gaussian random walk."""
+    if walk == 0.0:
+        return np.full(n, float(bias))
+    steps = np.random.default_rng(seed).normal(0.0, walk * math.sqrt(Ts), n)
+    return bias + np.concatenate(([0.0], np.cumsum(steps[:-1])))
+
+
+def biased_arrays(sc: Scenario, bias: float, walk: float = 0.0) -> dict:
+    """The loop's arrays with the bias added to the gyro noise column;
+    arrays["bias"] holds the true bias per sample."""
+    arrays = loop_arrays(sc)
+    b = bias_series(arrays["n"], sc.gains.Ts, bias, walk)
+    arrays["noise"] = dict(arrays["noise"], gyro=arrays["noise"]["gyro"] + b)
+    arrays["bias"] = b
+    return arrays
+
+
+def bias_estimate(res) -> np.ndarray:
+    """b_hat per sample (the estimate used at sample k), from the trace:
+    omega_gyro - prediction_error - omega_applied(k-1); 0 for the plain variant."""
+    w_prev = np.concatenate(([0.0], res.col("omega_cmd")[:-1]))
+    return res.col("omega_gyro") - res.col("prediction_error") - w_prev
+
+
+def heading_error(res) -> np.ndarray:
+    """thetahat - theta, wrapped to (-pi, pi]."""
+    d = np.arctan2(res.col("sin_theta_hat"), res.col("cos_theta_hat")) - res.col("theta")
+    return np.arctan2(np.sin(d), np.cos(d))
+
+
+def configure(sc: Scenario, law: str, variant: str, gyro_std: float = 0.0,
+              seed: int = 0) -> Scenario:
+    """The scenario with the composite law (or `law`), the gyro-fed observer
+    of `variant`, and white gyro noise of `gyro_std`."""
+    sc = sc.with_run(law=law, omega_source="gyro").with_gains(variant=variant)
+    return replace(sc, noise=dict(sc.noise, gyro_std=gyro_std, seed=seed))
+
+
+def run(sc: Scenario, bias: float, walk: float = 0.0, real: str = "double") -> dict:
+    """One run with a biased gyro; its figures at the end of the run."""
+    arrays = biased_arrays(sc, bias, walk)
+    res = run_c(sc, real, arrays)
+    m = metrics.compute(res)
+    n = len(res.t)
+    out = {"scenario": sc.name, "law": sc.gains.law, "observer": sc.gains.variant,
+           "bias": bias, "walk": walk, "gyro_std": sc.noise["gyro_std"],
+           "completed": res.completed, "verdict": metrics.verdict(res, m)}
+    if n == 0:
+        return out
+    b_hat = bias_estimate(res)
+    head = heading_error(res)
+    fe, fa = m.get("final_errors", {}), m.get("final_estimate_errors", {})
+    tail = res.t >= res.t[-1] - 10.0
+    v_fed = float(np.mean(res.col("v_cmd")[tail]))
+    out.update({
+        "final_e2": fe.get("e2"), "final_a_L_error": fa.get("a_L"),
+        "final_a_R_error": fa.get("a_R"),
+        "final_heading_error": float(head[-1]),
+        "mean_heading_error_last_10s": float(np.mean(head[tail])),
+        "final_bias_estimate": float(b_hat[-1]),
+        "final_bias_error": float(b_hat[-1] - arrays["bias"][n - 1]),
+        "max_abs_e2_last_10s": float(np.max(np.abs(
+            metrics.tracking_errors(res.col("x_ref"), res.col("y_ref"), res.col("theta_ref"),
+                                    res.col("X"), res.col("Y"), res.col("theta"))[1][tail]))),
+        # bias.observer.heading_offset: the plain observer fed v_o settles at
+        # atan(beta / (L v_o)) (constant speed and bias)
+        "closed_form_heading_offset": math.atan2(bias, sc.gains.L * v_fed),
+        "v_fed_last_10s": v_fed,
+    })
+    return out
+
+
+def offset_table(scenarios, laws=("derived", "composite"), variants=("plain", "bias"),
+                 biases=BIASES) -> list[dict]:
+    """Final offsets against the bias, per law and observer variant (no noise)."""
+    return [run(configure(sc, law, variant), b) for sc in scenarios for law in laws
+            for variant in variants for b in biases]
+
+
+def goal_runs(scenarios, variants=("plain", "bias")) -> list[dict]:
+    """Issue 11's goal: composite law, bias 0.05 rad/s plus MEMS noise; and,
+    as the baseline, the plain observer without bias or noise."""
+    out = []
+    for sc in scenarios:
+        base = run(configure(sc, "composite", "plain"), 0.0)
+        out.append(base | {"observer": "plain, no bias, no noise (baseline)"})
+        out += [run(configure(sc, "composite", variant, MEMS_GYRO_STD), GOAL_BIAS,
+                    MEMS_BIAS_WALK) for variant in variants]
+    return out
+
+
+def goal_met(r: dict) -> bool:
+    return bool(r.get("completed") and abs(r["final_e2"]) < GOAL_TOL
+                and abs(r["final_a_L_error"]) < GOAL_TOL and abs(r["final_a_R_error"]) < GOAL_TOL
+                and abs(r["final_bias_error"]) < GOAL_TOL)
+
+
+def _g(x, spec=".2e"):
+    return "-" if x is None else format(x, spec)
+
+
+def offset_markdown(rows) -> str:
+    out = ["| scenario | law | observer | bias (rad/s) | final e2 (m) | final ahat_L - a_L | "
+           "final ahat_R - a_R | heading error (rad) | closed form atan(b/(L v_o)) | "
+           "bias estimate error (rad/s) |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        cf = r.get("closed_form_heading_offset") if r["observer"] == "plain" else 0.0
+        if r["observer"] == "plain":  # no estimate: the error is -bias
+            r = dict(r, final_bias_error=None)
+        out.append(f"| {r['scenario']} | {r['law']} | {r['observer']} | {r['bias']:g} | "
+                   f"{_g(r.get('final_e2'))} | {_g(r.get('final_a_L_error'))} | "
+                   f"{_g(r.get('final_a_R_error'))} | {_g(r.get('mean_heading_error_last_10s'))} "
+                   f"| {_g(cf)} | {_g(r.get('final_bias_error'))} |")
+    return "\n".join(out)
+
+
+def goal_markdown(rows) -> str:
+    out = ["| scenario | observer | final e2 (m) | final ahat_L - a_L | final ahat_R - a_R | "
+           "bias estimate error (rad/s) | goal (< 1e-3 each) |", "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        met = "met" if goal_met(r) else "not met"
+        if r["observer"] != "bias":
+            r = dict(r, final_bias_error=None)
+        out.append(f"| {r['scenario']} | {r['observer']} | {_g(r.get('final_e2'))} | "
+                   f"{_g(r.get('final_a_L_error'))} | {_g(r.get('final_a_R_error'))} | "
+                   f"{_g(r.get('final_bias_error'))} | {met} |")
+    return "\n".join(out)
+
+
+PAPER_SCENARIOS = ("paper_line", "paper_circle", "paper_s_curve")
+
+
+def report_section(scenarios) -> list[str]:
+    """The report's gyro-bias section: the offset table and the goal runs."""
+    table = offset_table([sc for sc in scenarios if sc.name in ("paper_line", "paper_circle")])
+    goal = goal_runs(scenarios)
+    return ["## Gyro bias (issue 11)", "",
+            "Gyro-fed observer; the gyro reads the true yaw rate plus a constant bias. "
+            "`plain` is (23) as in the paper, `bias` the bias-estimating variant "
+            "(`[observer] variant = \"bias\"`, rho_b from the gains). Final values at the end "
+            "of the run; the heading error is averaged over the last 10 s; the closed form "
+            "is `bias.observer.heading_offset` with the commanded speed v_o the observer is "
+            "fed (the sampled step adds the Euler lag omega Ts/2).", "",
+            offset_markdown(table), "",
+            f"Goal: bias {GOAL_BIAS} rad/s plus MEMS noise (white {MEMS_GYRO_STD} rad/s per "
+            f"sample, bias random walk {MEMS_BIAS_WALK} rad/s/sqrt(s)), composite law:", "",
+            goal_markdown(goal), ""]

@@ -1,0 +1,105 @@
+"""Issue 11 in the closed loop (the generated C step in the C loop, gyro
+bias added to the simulated gyro): the plain composite design keeps an
+offset that matches the closed form of bias.observer.heading_offset, the
+bias-estimating variant removes it and finds the bias."""
+
+import math
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from wmrslip.harness import bias as HB
+from wmrslip.harness.scenario import load_scenario
+from wmrslip.harness.sim import run_c
+
+SCEN = Path(__file__).resolve().parent.parent / "scenarios"
+
+
+@pytest.fixture(scope="module")
+def circle():
+    return load_scenario(SCEN / "paper_circle.toml")
+
+
+@pytest.fixture(scope="module")
+def line():
+    return load_scenario(SCEN / "paper_line.toml")
+
+
+def test_plain_keeps_an_offset_the_bias_variant_removes(circle):
+    plain = HB.run(HB.configure(circle, "composite", "plain"), 0.02)
+    est = HB.run(HB.configure(circle, "composite", "bias"), 0.02)
+    assert plain["completed"] and est["completed"]
+    # the plain design settles off: e2 of centimetres, slip estimate off by 0.045
+    assert abs(plain["final_e2"]) > 0.02 and abs(plain["final_a_L_error"]) > 0.02
+    # the bias variant: e2, estimates and the bias estimate below 1e-3
+    for k in ("final_e2", "final_a_L_error", "final_a_R_error", "final_bias_error"):
+        assert abs(est[k]) < 1e-3, (k, est[k])
+    assert est["final_bias_estimate"] == pytest.approx(0.02, abs=1e-3)
+
+
+@pytest.mark.parametrize("bias", [0.005, 0.05])
+def test_plain_heading_offset_against_the_closed_form(line, circle, bias):
+    """Straight line (omega = 0): the settled offset equals atan(b/(L v_o))
+    to 1e-4 of itself; on the circle the sampled step adds its Euler lag
+    omega Ts / 2 (first order in Ts; the terms of higher order in Ts and
+    b/(L v) stay within 20 % of it here)."""
+    r = HB.run(HB.configure(line, "composite", "plain"), bias)
+    assert r["mean_heading_error_last_10s"] == pytest.approx(r["closed_form_heading_offset"],
+                                                             rel=1e-4)
+    c = HB.run(HB.configure(circle, "composite", "plain"), bias)
+    lag = circle.reference["omega_r"] * circle.gains.Ts / 2
+    assert c["mean_heading_error_last_10s"] == pytest.approx(
+        c["closed_form_heading_offset"] + lag, abs=0.2 * lag)
+
+
+def test_offset_grows_linearly_with_the_bias(circle):
+    """What the issue measured: e2 and the slip-estimate error scale with the
+    bias for the plain design (ratios within 10 % of the bias ratio)."""
+    rows = [HB.run(HB.configure(circle, "composite", "plain"), b) for b in (0.005, 0.02)]
+    for k in ("final_e2", "final_a_L_error"):
+        assert rows[1][k] / rows[0][k] == pytest.approx(4.0, rel=0.1), k
+
+
+def test_bias_estimate_is_read_back_exactly(circle):
+    """The trace identity behind bias_estimate: zero for the plain variant
+    (to rounding), the constant bias for a converged bias variant."""
+    sc = HB.configure(circle, "composite", "plain").with_run(duration=5.0)
+    res = run_c(sc, "double", HB.biased_arrays(sc, 0.03))
+    assert np.max(np.abs(HB.bias_estimate(res))) < 1e-14
+
+
+def test_bias_random_walk_is_tracked(circle):
+    """A random walk on top of the constant bias: the estimate follows it
+    (within 1e-3 rad/s at the end) while the bias wandered by 5e-3 and more."""
+    walk = 1e-3
+    sc = HB.configure(circle, "composite", "bias")
+    truth = HB.bias_series(sc.samples, sc.gains.Ts, 0.02, walk)
+    assert np.max(np.abs(truth - 0.02)) > 5e-3
+    r = HB.run(sc, 0.02, walk)
+    assert abs(r["final_bias_error"]) < 1e-3
+    assert math.isfinite(r["final_e2"]) and abs(r["final_e2"]) < 1e-2
+
+
+def test_c_loop_matches_python_loop_with_the_bias_variant(circle):
+    """The crosscheck's C-vs-Python loop comparison, on the bias variant's
+    build, gyro-fed (its b_hat moves: the gyro lags the true omega by one
+    sample, which the estimate absorbs)."""
+    from wmrslip.harness import cmd_crosscheck
+
+    sc = HB.configure(circle, "composite", "bias").with_run(duration=3.0)
+    r = cmd_crosscheck.c_vs_python(sc)
+    assert r["ok"] and r["same_stop"] and r["observer"] == "bias", r
+
+
+def test_ctypes_structs_of_the_bias_variant_are_the_headers():
+    from wmrslip.codegen.build import source_dir
+    from wmrslip.codegen.ctypes_api import structs
+
+    text = (source_dir("composite", "bias", "double") / "wmr.h").read_text()
+    header = {name: re.findall(r"^\s*\w+ (\w+);", body, re.M)
+              for body, name in re.findall(r"typedef struct \{\n(.*?)\} (\w+);", text, re.S)}
+    for key, cls in structs("composite", "bias", "double").items():
+        assert header[f"wmr_{key}"] == [n for n, _ in cls._fields_], key
+    assert "b_hat" in text and "rho_b" in text
