@@ -2,23 +2,24 @@
 bias estimate and heading error read back from the trace, the table of
 offset against bias for each law and observer variant, and the goal runs.
 
-The simulated gyro reads the true omega of the previous period plus
-`gyro_bias` (rad/s) plus a random walk (`gyro_bias_walk`, rad/s/sqrt(s))
-plus the scenario's white noise (`harness.sim`). The bias-estimating
-variant's estimate is not a step output; it is recovered exactly from the
-trace: the step's prediction error is omega_gyro - b_hat - omega_prev, and
-omega_prev is the previous sample's applied omega.
+The simulated gyro (the batch engine, csrc/batch.c) reads the true omega of
+the previous period plus the scenario's `[noise] gyro_bias` (rad/s), its
+random walk (`gyro_bias_walk`, rad/s/sqrt(s)) and white noise (`gyro_std`).
+The true bias per sample is the engine's gyro offset with the white noise
+off (its streams are counter-based: the walk does not depend on gyro_std).
+The bias-estimating variant's estimate is not a step output; it is
+recovered exactly from the trace: the step's prediction error is
+omega_gyro - b_hat - omega_prev, and omega_prev is the previous sample's
+applied omega.
 """
 
 import math
-from dataclasses import replace
-
 import numpy as np
 
 
-from . import metrics
+from . import batch, clib, metrics
 from .scenario import Scenario
-from .sim import loop_arrays, run_c
+from .sim import build_of, run_c
 
 # A MEMS gyro as calibrated firmware sees it (choice; README "Gyro bias"):
 # white noise of 5e-3 rad/s per 1 ms sample (noise density 1.6e-4
@@ -29,25 +30,19 @@ MEMS_BIAS_WALK = 5e-5
 BIASES = (0.0, 0.005, 0.02, 0.05)
 GOAL_BIAS = 0.05
 GOAL_TOL = 1e-3
-WALK_SEED = 11
+SEED = 11
 
 
-def bias_series(n: int, Ts: float, bias: float, walk: float, seed: int = WALK_SEED) -> np.ndarray:
-    """The gyro bias at each sample: constant plus a Gaussian random walk."""
-    if walk == 0.0:
-        return np.full(n, float(bias))
-    steps = np.random.default_rng(seed).normal(0.0, walk * math.sqrt(Ts), n)
-    return bias + np.concatenate(([0.0], np.cumsum(steps[:-1])))
+def with_bias(sc: Scenario, bias: float, walk: float = 0.0) -> Scenario:
+    """The scenario with its gyro biased: `[noise] gyro_bias`, `gyro_bias_walk`."""
+    return sc.with_noise(gyro_bias=bias, gyro_bias_walk=walk)
 
 
-def biased_arrays(sc: Scenario, bias: float, walk: float = 0.0) -> dict:
-    """The loop's arrays with the bias added to the gyro noise column;
-    arrays["bias"] holds the true bias per sample."""
-    arrays = loop_arrays(sc)
-    b = bias_series(arrays["n"], sc.gains.Ts, bias, walk)
-    arrays["noise"] = dict(arrays["noise"], gyro=arrays["noise"]["gyro"] + b)
-    arrays["bias"] = b
-    return arrays
+def bias_series(sc: Scenario, real: str = "double") -> np.ndarray:
+    """The true gyro bias at each sample of `sc`'s run (constant plus walk)."""
+    quiet = sc.with_noise(gyro_std=0.0, xy_std=0.0)
+    return batch.noise_arrays(clib.load(*build_of(quiet), real), batch.run_of(quiet),
+                              sc.gains.Ts, sc.samples)["gyro"]
 
 
 def bias_estimate(res) -> np.ndarray:
@@ -64,17 +59,18 @@ def heading_error(res) -> np.ndarray:
 
 
 def configure(sc: Scenario, law: str, variant: str, gyro_std: float = 0.0,
-              seed: int = 0) -> Scenario:
+              seed: int = SEED) -> Scenario:
     """The scenario with the composite law (or `law`), the gyro-fed observer
     of `variant`, and white gyro noise of `gyro_std`."""
     sc = sc.with_run(law=law, omega_source="gyro").with_gains(variant=variant)
-    return replace(sc, noise=dict(sc.noise, gyro_std=gyro_std, seed=seed))
+    return sc.with_noise(gyro_std=gyro_std, seed=seed)
 
 
 def run(sc: Scenario, bias: float, walk: float = 0.0, real: str = "double") -> dict:
     """One run with a biased gyro; its figures at the end of the run."""
-    arrays = biased_arrays(sc, bias, walk)
-    res = run_c(sc, real, arrays)
+    sc = with_bias(sc, bias, walk)
+    res = run_c(sc, real)
+    truth = bias_series(sc, real)
     m = metrics.compute(res)
     n = len(res.t)
     out = {"scenario": sc.name, "law": sc.gains.law, "observer": sc.gains.variant,
@@ -93,7 +89,7 @@ def run(sc: Scenario, bias: float, walk: float = 0.0, real: str = "double") -> d
         "final_heading_error": float(head[-1]),
         "mean_heading_error_last_10s": float(np.mean(head[tail])),
         "final_bias_estimate": float(b_hat[-1]),
-        "final_bias_error": float(b_hat[-1] - arrays["bias"][n - 1]),
+        "final_bias_error": float(b_hat[-1] - truth[n - 1]),
         "max_abs_e2_last_10s": float(np.max(np.abs(
             metrics.tracking_errors(res.col("x_ref"), res.col("y_ref"), res.col("theta_ref"),
                                     res.col("X"), res.col("Y"), res.col("theta"))[1][tail]))),

@@ -1,7 +1,8 @@
-"""Issue 11 in the closed loop (the generated C step in the C loop, gyro
-bias added to the simulated gyro): the plain composite design keeps an
-offset that matches the closed form of bias.observer.heading_offset, the
-bias-estimating variant removes it and finds the bias."""
+"""Issue 11 in the closed loop (the generated C step in the batch engine,
+whose simulated gyro has the scenario's `[noise] gyro_bias` and
+`gyro_bias_walk`): the plain composite design keeps an offset that matches
+the closed form of bias.observer.heading_offset, the bias-estimating variant
+removes it and finds the bias."""
 
 import math
 import re
@@ -65,9 +66,12 @@ def test_offset_grows_linearly_with_the_bias(circle):
 def test_bias_estimate_is_read_back_exactly(circle):
     """The trace identity behind bias_estimate: zero for the plain variant
     (to rounding), the constant bias for a converged bias variant."""
-    sc = HB.configure(circle, "composite", "plain").with_run(duration=5.0)
-    res = run_c(sc, "double", HB.biased_arrays(sc, 0.03))
+    sc = HB.with_bias(HB.configure(circle, "composite", "plain").with_run(duration=5.0), 0.03)
+    res = run_c(sc, "double")
     assert np.max(np.abs(HB.bias_estimate(res))) < 1e-14
+    # and the engine's gyro really is biased: gyro - true omega of the last period
+    offset = res.col("omega_gyro")[1:] - res.col("omega_true")[:-1]
+    assert np.allclose(offset, 0.03, atol=1e-12)
 
 
 def test_bias_random_walk_is_tracked(circle):
@@ -75,7 +79,7 @@ def test_bias_random_walk_is_tracked(circle):
     (within 1e-3 rad/s at the end) while the bias wandered by 5e-3 and more."""
     walk = 1e-3
     sc = HB.configure(circle, "composite", "bias")
-    truth = HB.bias_series(sc.samples, sc.gains.Ts, 0.02, walk)
+    truth = HB.bias_series(HB.with_bias(sc, 0.02, walk))
     assert np.max(np.abs(truth - 0.02)) > 5e-3
     r = HB.run(sc, 0.02, walk)
     assert abs(r["final_bias_error"]) < 1e-3
