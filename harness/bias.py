@@ -176,3 +176,64 @@ def report_section(scenarios) -> list[str]:
             f"Goal: bias {GOAL_BIAS} rad/s plus MEMS noise (white {MEMS_GYRO_STD} rad/s per "
             f"sample, bias random walk {MEMS_BIAS_WALK} rad/s/sqrt(s)), composite law:", "",
             goal_markdown(goal), ""]
+
+
+# -- the sweep (issue 10's engine) with a bias distribution -----------------------
+
+SWEEP_CASES = (("plain", "no bias", (0.0, 0.0), (0.0, 0.0)),
+               ("plain", "calibrated", (-0.005, 0.005), (0.0, 1e-4)),
+               ("plain", "uncalibrated", (-0.05, 0.05), (0.0, 1e-4)),
+               ("bias", "no bias", (0.0, 0.0), (0.0, 0.0)),
+               ("bias", "calibrated", (-0.005, 0.005), (0.0, 1e-4)),
+               ("bias", "uncalibrated", (-0.05, 0.05), (0.0, 1e-4)))
+
+
+def sweep_shares(spec_path, runs: int | None = None, workers: int = 1,
+                 cases=SWEEP_CASES) -> list[dict]:
+    """Share of converged runs of a sweep spec (composite law, gyro) per
+    observer variant and gyro-bias distribution (uniform bias, random walk);
+    every other distribution as the spec draws it, the same runs for each case."""
+    from . import sweep
+    from .sweep_spec import load_sweep_spec
+
+    spec, base = load_sweep_spec(spec_path)
+    out = []
+    for variant, label, bias, walk in cases:
+        s = spec.model_copy(update={
+            "laws": ["composite"], "omega_sources": ["gyro"], "runs": runs or spec.runs,
+            "noise": spec.noise.model_copy(update={"gyro_bias": list(bias),
+                                                   "gyro_bias_walk": list(walk)})})
+        jobs = sweep.jobs_for(s, base, {"variant": variant})
+        results, _ = sweep.execute(jobs, workers=workers, progress=False)
+        (row,) = sweep.summarise(s, jobs, results)
+        ts = row["percentiles"].get("settling_time", {})
+        out.append({"observer": variant, "bias": label, "gyro_bias": list(bias),
+                    "gyro_bias_walk": list(walk), "runs": row["runs"],
+                    "share_converged": row["share_converged"],
+                    "share_bounded": row["share_bounded"], "share_diverged": row["share_diverged"],
+                    "settling_time_p50": ts.get("p50")})
+    return out
+
+
+def main(argv=None) -> int:
+    """`python -m wmrslip.harness.bias [SPEC] [--runs N] [--workers N]`: the
+    sweep shares as key=value lines."""
+    import argparse
+    from pathlib import Path
+
+    ap = argparse.ArgumentParser(prog="python -m wmrslip.harness.bias", description=main.__doc__)
+    ap.add_argument("spec", nargs="?", type=Path,
+                    default=Path(__file__).resolve().parent.parent / "scenarios"
+                    / "sweep_paper.toml")
+    ap.add_argument("--runs", type=int, default=None)
+    ap.add_argument("--workers", type=int, default=1)
+    args = ap.parse_args(argv)
+    for r in sweep_shares(args.spec, args.runs, args.workers):
+        key = f"{r['observer']}_{r['bias'].replace(' ', '_')}"
+        print(f"share_converged_{key}={r['share_converged']:.3f} "
+              f"settling_time_p50_{key}={r['settling_time_p50']:.3f} runs={r['runs']}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -107,3 +107,15 @@ def test_ctypes_structs_of_the_bias_variant_are_the_headers():
     for key, cls in structs("composite", "bias", "double").items():
         assert header[f"wmr_{key}"] == [n for n, _ in cls._fields_], key
     assert "b_hat" in text and "rho_b" in text
+
+
+def test_sweep_shares_with_a_bias_distribution():
+    """Over the shipped sweep (a few runs of it): an uncalibrated bias costs
+    the plain design converged runs; the bias variant's share does not
+    depend on the bias."""
+    cases = [c for c in HB.SWEEP_CASES if c[1] in ("no bias", "uncalibrated")]
+    rows = {(r["observer"], r["bias"]): r["share_converged"]
+            for r in HB.sweep_shares(SCEN / "sweep_paper.toml", runs=60, cases=cases)}
+    assert rows["plain", "uncalibrated"] < rows["plain", "no bias"] - 0.2
+    assert abs(rows["bias", "uncalibrated"] - rows["bias", "no bias"]) <= 2 / 60
+    assert rows["bias", "uncalibrated"] > rows["plain", "uncalibrated"]
