@@ -17,7 +17,7 @@ from typing import Any, Literal
 from pydantic import model_validator
 
 from . import ranges
-from .step import LAWS, OMEGA_SOURCES, PARAMS
+from .step import LAWS, OBSERVERS, OMEGA_SOURCES, params_of
 from .validation import ConfigError, Number, Pair, StrictModel, load_model, read_toml
 
 PAPER_GAINS = Path(__file__).resolve().parent.parent / "scenarios" / "gains_paper.toml"
@@ -71,6 +71,10 @@ class Adaptation(StrictModel):  # (17), (20)
 
 class Observer(StrictModel):  # (23)
     L: Number("observer gain L of (23)", **GAIN)
+    # Issue 11; optional, so that gains files written before it still load.
+    variant: Literal[tuple(OBSERVERS)] = "plain"  # type: ignore[valid-type]
+    rho_b: Number("gyro-bias update gain of the observer variant bias (issue 11), "
+                  "rad/(s m); sign condition derived by verify", **GAIN) = 0.5
     omega_source: Literal[tuple(OMEGA_SOURCES)]  # type: ignore[valid-type]
     epsilon: Number("degeneracy threshold on |zhat|: epsilon^2 a normal float, below |zhat| ~ 1",
                     ge=EPSILON_MIN, lt=EPSILON_MAX)
@@ -148,6 +152,8 @@ class Gains:
     a_min: float
     a_max: float
     L: float
+    variant: str
+    rho_b: float
     omega_source: str
     epsilon: float
     v_min: float
@@ -161,12 +167,14 @@ class Gains:
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
 
-    def step_params(self) -> dict[str, float | int]:
-        """The step's parameters (design.step.PARAMS, in order) from these
-        gains; the selectors as their integer codes."""
+    def step_params(self, observer: str | None = None) -> dict[str, float | int]:
+        """The step's parameters (design.step.params_of(observer), in order;
+        the gains' own variant by default) from these gains; the selectors as
+        their integer codes."""
         codes = {"law": LAWS, "omega_source": OMEGA_SOURCES}
         return {s.name: codes[s.name][getattr(self, s.name)] if s.is_integer
-                else float(getattr(self, s.name)) for s in PARAMS}
+                else float(getattr(self, s.name))
+                for s in params_of(self.variant if observer is None else observer)}
 
     def replace(self, **changes) -> "Gains":
         d = self.as_dict()

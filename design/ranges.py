@@ -221,7 +221,7 @@ def envelope_boxes(step, gains) -> dict:
     pos = _iv(*gains.position)
     vmax, wmax = gains.v_max, gains.omega_max
     z = _iv(-ZHAT_MAX, ZHAT_MAX)
-    params = gains.step_params()
+    params = gains.step_params(step.observer or None)
     boxes = {"X": pos, "Y": pos, "x_ref": pos, "y_ref": pos,
              "cos_theta_ref": _iv(-1, 1), "sin_theta_ref": _iv(-1, 1),
              "v_ref": _iv(*gains.reference_speed), "omega_ref": _iv(-wmax, wmax),
@@ -229,7 +229,10 @@ def envelope_boxes(step, gains) -> dict:
              "a_hat_L": _iv(gains.a_min, gains.a_max), "a_hat_R": _iv(gains.a_min, gains.a_max),
              # alpha = zhat_3 - L X, beta = zhat_4 - L Y  (23)
              "alpha": z - _iv(params["L"]) * pos, "beta": z - _iv(params["L"]) * pos,
-             "v_prev": _iv(-vmax, vmax), "omega_prev": _iv(-wmax, wmax)}
+             "v_prev": _iv(-vmax, vmax), "omega_prev": _iv(-wmax, wmax),
+             # observer "bias": the bias estimate within the gyro's range, the
+             # previous position in the position box
+             "b_hat": _iv(-wmax, wmax), "X_prev": pos, "Y_prev": pos}
     boxes.update({k: _iv(mpmath.mpf(v)) for k, v in params.items()})
     missing = [s.name for s in (*step.inputs, *step.state, *step.params) if s.name not in boxes]
     if missing:

@@ -8,13 +8,14 @@ does not fail the run. Claims of origin "design" are the toolkit's own
 design; any failure makes `ok` false.
 """
 
+import math
 from dataclasses import dataclass
 from functools import cache
 from itertools import product
 
 import sympy as sp
 
-from . import invariant, model, observer, paper, ranges
+from . import bias_observer, invariant, model, observer, paper, ranges
 from .algebra import residual
 from .config import GAINS_SECTIONS, ConfigError, Gains
 from .control import (
@@ -272,6 +273,118 @@ def observer_claims() -> list[Claim]:
     return out
 
 
+def bias_claims() -> list[Claim]:
+    """Issue 11: the gyro bias in (23), and the bias-estimating observer.
+
+    Ids under `bias.`; each has an unbiased counterpart named after it
+    (bias.observer.mismatch <-> observer.mismatch, ...)."""
+    B = bias_observer
+    out = []
+    zt = B._truth()
+    stated25 = [-L * v * z3_til - w * z4_til, w * z3_til - L * v * z4_til]
+    forcing = B.bias_forcing()
+    out.append(_identity("bias.observer.error", "(25)", "design",
+                         "(23) fed a gyro reading omega + beta_g: ztilde-dot = (25) + beta_g "
+                         "(zhat_4, -zhat_3)", sp.Matrix(B.biased_error_dynamics()),
+                         sp.Matrix([a + f for a, f in zip(stated25, forcing, strict=True)])))
+    (p1, p2), rates = B.heading_frame_dynamics()
+    bg = B.beta_g
+    out.append(_identity("bias.observer.heading_frame", "(25)", "design",
+                         "in the robot's frame, p = R(theta)^T zhat obeys p1-dot = L v (1 - p1) "
+                         "- beta_g p2, p2-dot = beta_g p1 - L v p2: free of theta and omega",
+                         sp.Matrix(rates), sp.Matrix([L * v * (1 - p1) - bg * p2,
+                                                      bg * p1 - L * v * p2])))
+    off = B.heading_offset()
+    fed = B.heading_offset(v_obs)
+    (f1, f2) = fed.p
+    s = sp.Symbol("s")
+    den = L**2 * v**2 + bg**2
+    den_o = L**2 * v_obs**2 + bg**2
+    out.append(_identity("bias.observer.heading_offset", None, "design",
+                         "with constant v and bias the plain observer settles at p = (L^2 v^2, "
+                         "L v beta_g)/(L^2 v^2 + beta_g^2): heading-estimate offset "
+                         "thetahat - theta = atan(beta_g/(L v)), |zhat| = L v/sqrt(L^2 v^2 + "
+                         "beta_g^2), for any omega; eigenvalues -L v +- i beta_g (stable for "
+                         "L v > 0). Fed the commanded v_o while moving at v (slip): p = "
+                         "(L^2 v v_o, L v beta_g)/(L^2 v_o^2 + beta_g^2), offset "
+                         "atan(beta_g/(L v_o))",
+                         sp.Matrix([off.equilibrium[p1], off.equilibrium[p2], off.tan_offset,
+                                    off.charpoly, fed.equilibrium[f1], fed.equilibrium[f2],
+                                    fed.tan_offset]),
+                         sp.Matrix([L**2 * v**2 / den, L * v * bg / den, bg / (L * v),
+                                    (s + L * v) ** 2 + bg**2, L**2 * v * v_obs / den_o,
+                                    L * v * bg / den_o, bg / (L * v_obs)])))
+    upd = B.update_law()
+    out.append(_identity("bias.update.measurable", None, "design",
+                         f"the bias update d(betahat_g)/dt = {upd} (position rates, i.e. "
+                         "per-sample increments over Ts) equals rho_b v (ztilde_3 zhat_4 - "
+                         "ztilde_4 zhat_3) along (3): the unmeasured cross term, weighted by v",
+                         upd.subs(zt), (B.rho_b * v * (z3_til * B.zh4 - z4_til * B.zh3)).subs(zt)))
+    ws = B.find_weight()
+    out.append(_fact("bias.lyapunov_weight", None, "design",
+                     "V_o = P |ztilde|^2/2 + btilde^2/(2 rho_b): the btilde-linear part of "
+                     f"V_o-dot vanishes iff P = {ws.weight}; a constant weight (P = 1) leaves "
+                     f"V_o-dot + L v |ztilde|^2 = {ws.constant_residual}, so no time-invariant "
+                     "V_o of this form has a certificate; V_o uses P = v (> 0 while moving)",
+                     ws.weight == v, f"weight found: {ws.weight}"))
+    res = B.certificate_residual()
+    out.append(_fact("bias.observer.certificate", "(27)", "design",
+                     "V_o = v |ztilde|^2/2 + btilde^2/(2 rho_b) along the bias-estimating "
+                     "observer: V_o-dot = -(L v^2 - vdot/2) |ztilde|^2 exactly; V_o > 0 and "
+                     "V_o-dot <= 0 when v > 0 and vdot < 2 L v^2 (counterpart of (27))",
+                     res == 0, str(res)))
+    sos, sols = B.invariant_set()
+    standing = sp.expand(upd.subs(zt).subs(v, 0))
+    out.append(_fact("bias.observer.invariant_set", "Theorem 1", "design",
+                     "largest invariant set in {V_o-dot = 0}: staying at ztilde = 0 needs "
+                     f"|ztilde-dot|^2 = {sos} = 0, so {{ztilde = 0, btilde = 0}} only, while "
+                     "v > 0 and vdot < 2 L v^2; at v = 0 the update is identically 0 (no "
+                     "heading information in the positions: the bias is unobservable)",
+                     sos == B.b_til**2 and sols == [0] and standing == 0,
+                     f"sum of squares {sos}, solutions {sols}, update at v = 0: {standing}"))
+    dv, extra = B.mismatch()
+    (q1, q2), fed_rates = B.heading_frame_dynamics(v_obs, 0)
+    at_rest = [r.subs({q1: v / v_obs, q2: 0}) for r in fed_rates]
+    out.append(_identity("bias.observer.mismatch", "(27)", "design",
+                         "fed the commanded v_o = v + delta_v under slip (the update uses "
+                         "measured increments), V_o-dot = certificate + L v delta_v (ztilde_3 "
+                         "zhat_3 + ztilde_4 zhat_4), sign-indefinite as for (23), but radial: "
+                         "with the bias matched the heading-frame estimate rests at "
+                         "p = (v/v_o, 0), heading exact",
+                         sp.Matrix([extra, *at_rest]),
+                         sp.Matrix([(L * v * dv * (z3_til * B.zh3 + z4_til * B.zh4)).subs(zt),
+                                    0, 0])))
+    eb = B.euler_bound()
+    Ts_, (c_, s_), M = B.discrete_map()
+    _, _, J = B.linearised_heading_frame()
+    line = {c_: 1, s_: 0, w: 0}
+    out.append(_identity("bias.observer.euler_bound", None, "design",
+                         "straight line (omega = 0): the step's Euler map, linearised in the "
+                         "heading frame (radial, lateral, btilde), is I + T_s J with "
+                         "eigenvalue 1 - L v T_s and the block [[1 - L v T_s, -T_s], "
+                         "[rho_b v T_s, 1]]; Jury's conditions: "
+                         + "; ".join(f"{lab} = {sp.factor(st)}" for lab, _, st in eb.jury)
+                         + f" > 0, i.e. a contraction iff 0 < T_s < {eb.bound}. With omega != 0 "
+                         "the map's eigenvalues depend on cos, sin of omega T_s (no closed "
+                         "form); the gains check evaluates them",
+                         sp.Matrix([*[e for _, e, _ in eb.jury], *(M.subs(line) - sp.eye(3))]),
+                         sp.Matrix([*[st for _, _, st in eb.jury], *(Ts_ * J.subs(w, 0))])))
+    for cid, err, what, consequence in (
+            ("bias.composite.raw_gyro", bg, "the raw gyro (bias beta_g)",
+             "at e1 = sin e3 = 0, V-dot = -gamma epsilon (epsilon + beta_g) > 0 while epsilon "
+             "lies between 0 and -beta_g: the estimates are pushed off the truth"),
+            ("bias.composite.certificate", B.b_til, "the bias-corrected gyro (error btilde)",
+             "the excess gamma btilde^2/4 vanishes as the bias estimate converges")):
+        vd, _ = B.composite_vdot_with_gyro_error(err)
+        first, second = B.composite_stated(err)
+        out.append(_identity(cid, "(21)", "design",
+                             f"[composite] prediction error from {what}: V-dot = certificate - "
+                             f"gamma epsilon {err} = -k1 e1^2 - (k3/k2) sin^2 e3 - gamma "
+                             f"(epsilon + {err}/2)^2 + gamma {err}^2/4: {consequence}",
+                             sp.Matrix([vd, vd]), sp.Matrix([first, second])))
+    return out
+
+
 # -- numbers: gains against the derived conditions --------------------------------
 
 _KEY = {name: f"[{sec}] {name}" for sec, keys in GAINS_SECTIONS.items() for name in keys}
@@ -287,6 +400,8 @@ def check_gains(gains: Gains) -> list[str]:
     errors = []
     conds = list(selected_derivation(gains).conditions())
     conds.append(("observer: L v_min > 0 for (27)-(29)", L * sp.Symbol("v_min", positive=True)))
+    if gains.variant == "bias":
+        conds.append(("bias observer: V_o weight of btilde^2", 1 / (2 * bias_observer.rho_b)))
     # Exact binary value of each float (nsimplify would round 1e-40 to 0).
     values = {s: sp.Rational(getattr(gains, n)) for n, s in GAIN_SYMBOLS.items()}
     for label, cond in conds:
@@ -348,8 +463,41 @@ def gains_claims(gains: Gains, source: str) -> list[Claim]:
                      f"observer over v in [{gains.v_min}, {gains.v_max}], |omega| <= "
                      f"{gains.omega_max}: {worst:.6g} s", gains.Ts < worst,
                      f"T_s = {gains.Ts} >= {worst:.6g} ([sampling] Ts)"))
+    out.append(bias_sample_period_claim(gains, worst))
     return out
 
+
+def bias_sample_period_claim(gains: Gains, plain_bound: float, grid: int = 25) -> Claim:
+    """The bias observer's Euler map (bias_observer.discrete_map) at the
+    gains: Jury's conditions on its characteristic polynomial
+    (bias_observer.discrete_jury) must hold on a grid of the speed box
+    (v in [v_min, v_max], |omega| <= omega_max), and T_s must lie below the
+    straight-line bound; with omega != 0 there is no closed form."""
+    Ts_, (c_, s_), _ = bias_observer.discrete_map()
+    eb = bias_observer.euler_bound()
+    at = {L: gains.L, bias_observer.rho_b: gains.rho_b, Ts_: gains.Ts}
+    jury = [(lab, sp.lambdify([v, w, c_, s_], e.subs(at), "math"))
+            for lab, e in bias_observer.discrete_jury()]
+    failed = []
+    for i in range(grid):
+        vv = gains.v_min + (gains.v_max - gains.v_min) * i / (grid - 1)
+        for j in range(2 * grid + 1):
+            ww = gains.omega_max * (j - grid) / grid
+            args = (vv, ww, math.cos(ww * gains.Ts), math.sin(ww * gains.Ts))
+            failed += [f"{lab} at v = {vv:.3g}, omega = {ww:.3g}" for lab, fn in jury
+                       if not fn(*args) > 0]
+    line = min(float(eb.bound.subs({L: gains.L, bias_observer.rho_b: gains.rho_b, v: vv}))
+               for vv in (gains.v_min, gains.v_max))
+    used = " (the variant in use)" if gains.variant == "bias" else ""
+    ok = not failed and gains.Ts < min(line, plain_bound)
+    return _fact("bias.gains.sample_period", None, "design",
+                 f"T_s = {gains.Ts} s, rho_b = {gains.rho_b}{used}: the bias observer's "
+                 "linearised Euler map is a contraction (Jury's conditions on its "
+                 f"characteristic polynomial) on a {grid} x {2 * grid + 1} grid of v in "
+                 f"[{gains.v_min}, {gains.v_max}], |omega| <= {gains.omega_max}; straight-line "
+                 f"bound min(2/(L v), L/rho_b) = {line:.6g} s, bound of (25) {plain_bound:.6g} s",
+                 ok, "; ".join(failed[:3]) or f"T_s = {gains.Ts} >= {min(line, plain_bound):.6g}"
+                 " ([sampling] Ts, [observer] rho_b)")
 
 def theorem2_claim(plain: Derivation) -> Claim:
     sets = {ref: invariant.largest_invariant_set(plain, ref) for ref in invariant.REFERENCES}
@@ -367,12 +515,13 @@ def _symbolic_claims():
     comp = derive(composite_design())
     claims = paper_claims(plain) + [theorem2_claim(plain)]
     claims += design_claims(plain, "derived") + design_claims(comp, "composite")
-    claims += observer_claims()
+    claims += observer_claims() + bias_claims()
     return tuple(claims)
 
 
 def run_verification(gains: Gains, source: str = "gains") -> dict:
-    analysis = ranges.analyse(build_step(gains.law), gains)  # the law the build compiles in
+    # the law and observer variant the build compiles in
+    analysis = ranges.analyse(build_step(gains.law, gains.variant), gains)
     claims = list(_symbolic_claims()) + gains_claims(gains, source)
     claims += range_claims(gains, source, analysis)
     ok = all(c.holds for c in claims if c.origin == "design")

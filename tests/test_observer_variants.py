@@ -39,7 +39,8 @@ def toy(monkeypatch):
     monkeypatch.setitem(step_mod.OBSERVERS, "toy_bias", ToyBias())
     # a variant's gains come from the gains file (here: added for the test)
     plain = Gains.step_params
-    monkeypatch.setattr(Gains, "step_params", lambda g: {**plain(g), "gamma_b": 0.25})
+    monkeypatch.setattr(Gains, "step_params",
+                        lambda g, observer=None: {**plain(g, "plain"), "gamma_b": 0.25})
     yield "toy_bias"
 
 

@@ -7,6 +7,7 @@ import ctypes
 import math
 
 import numpy as np
+import pytest
 import sympy as sp
 
 from wmrslip.codegen.ctypes_api import plant_structs, to_dict
@@ -16,15 +17,22 @@ from wmrslip.design.step import OBSERVERS, SHIFT_ARGS, STATUS, build_step
 from wmrslip.harness import clib
 
 
-def test_shift_keeps_the_estimate_exactly():
-    step = build_step("composite")
+@pytest.mark.parametrize("observer", list(OBSERVERS))
+def test_shift_keeps_the_estimate_exactly(observer):
+    step = build_step("composite", observer)
     S = {s.name: s for s in (*step.inputs, *step.state, *step.params)}
     dX, dY = SHIFT_ARGS
-    before = OBSERVERS["plain"].estimate(S)
+    before = OBSERVERS[observer].estimate(S)
     shifted = {**S, **{n: e for n, e in step.shift}, "X": S["X"] - dX, "Y": S["Y"] - dY}
-    after = OBSERVERS["plain"].estimate(shifted)
+    after = OBSERVERS[observer].estimate(shifted)
     assert all(is_zero(sp.expand(a - b)) for a, b in zip(after, before, strict=True))
-    assert {n for n, _ in step.shift} == {"alpha", "beta"}  # estimates, v_prev untouched
+    moved = {"plain": {"alpha", "beta"},  # estimates; v_prev untouched
+             "bias": {"alpha", "beta", "X_prev", "Y_prev"}}[observer]  # and the last position
+    assert {n for n, _ in step.shift} == moved
+    # the bias update sees the same increments after the shift
+    nxt = {sym.name: e for sym, e in step.assignments}.get("b_hat_next")
+    if nxt is not None:
+        assert is_zero(nxt.xreplace({S[k]: v for k, v in shifted.items() if k in S}) - nxt)
 
 
 def _loop(lib, config, n, shift_at=None, d=(0.0, 0.0)):
@@ -56,8 +64,9 @@ def _loop(lib, config, n, shift_at=None, d=(0.0, 0.0)):
     return np.array(rows)
 
 
-def test_closed_loop_shifted_mid_way_matches_to_1e_12():
-    lib = clib.load("composite", "plain", "double")
+@pytest.mark.parametrize("observer", list(OBSERVERS))
+def test_closed_loop_shifted_mid_way_matches_to_1e_12(observer):
+    lib = clib.load("composite", observer, "double")
     p = lib.params_default()
     _, config = lib.configure(p)
     plain = _loop(lib, config, 20_000)
@@ -66,11 +75,12 @@ def test_closed_loop_shifted_mid_way_matches_to_1e_12():
     assert np.max(np.abs(plain[:10_000] - shifted[:10_000])) == 0.0
 
 
-def test_c_and_python_shift_agree_and_reject_non_finite():
-    lib = clib.load("composite", "plain", "double")
+@pytest.mark.parametrize("observer", list(OBSERVERS))
+def test_c_and_python_shift_agree_and_reject_non_finite(observer):
+    lib = clib.load("composite", observer, "double")
     _, config = lib.configure(lib.params_default())
     _, s = lib.init(config, 1000.0, -250.0, 0.4)
-    ref = compiled_step("composite")
+    ref = compiled_step("composite", observer)
     before = to_dict(s)
     assert lib.shift_origin(config, 999.5, -250.25, s) == 0
     status, expected = ref.shift_origin(to_dict(config), before, 999.5, -250.25)
