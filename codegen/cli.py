@@ -9,7 +9,7 @@ from wmrslip.design.step import LAWS, OBSERVERS
 from wmrslip.design.validation import check_output
 from wmrslip.design.verify import require_valid_gains
 
-from .render import differences, render_all, write
+from .render import differences, previous_files, render_all, write
 
 
 def add_arguments(parser) -> None:
@@ -28,6 +28,8 @@ def add_arguments(parser) -> None:
 
 def run(args) -> int:
     check_output(args.out, "--out", directory=True)
+    if args.out is not None:
+        previous_files(args.out)  # a folder of someone else's files: refused before any work
     gains = load_gains(args.gains)
     # sign conditions and the observer's sample-period bound: generate refuses
     require_valid_gains(gains, str(args.gains or PAPER_GAINS))

@@ -2,10 +2,12 @@
 them, or compare them with a committed copy."""
 
 import difflib
+import json
 from pathlib import Path
 
 import jinja2
 from wmrslip.design.config import Gains, load_gains
+from wmrslip.design.validation import ConfigError
 
 from .build import STRICT_WARNINGS
 from .context import OBSERVER_DEFAULT, canonical_json, render_context, sha256_text
@@ -89,19 +91,40 @@ def _present(out: Path) -> set[str]:
             if p.is_file() and p.relative_to(out).parts[0] not in IGNORED}
 
 
+def previous_files(out: Path) -> set[str]:
+    """The paths DIR's manifest.json says an earlier `generate` wrote (the
+    only files `write` may remove); an empty or missing DIR has none. A
+    non-empty DIR without a readable manifest is refused: its files are
+    someone else's."""
+    if not out.is_dir() or not any(out.iterdir()):
+        return set()
+    manifest = out / "manifest.json"
+    try:
+        listed = json.loads(manifest.read_text())["files"]
+    except (OSError, ValueError, KeyError, TypeError):
+        raise ConfigError(f"{out}: not empty and has no generated manifest.json; "
+                          "refusing to write into it (use an empty or new folder)") from None
+    # only plain relative paths inside DIR, whatever the manifest says
+    return {rel for rel in listed if isinstance(rel, str) and not Path(rel).is_absolute()
+            and ".." not in Path(rel).parts} | {"manifest.json"}
+
+
 def write(files: dict[str, str], out: Path) -> list[str]:
-    """Write `files` under `out` and remove the files it no longer holds;
-    returns the removed paths."""
+    """Write `files` under `out` and remove the files an earlier `generate`
+    wrote there (its manifest.json) that it no longer holds; returns the
+    removed paths. Files the manifest does not list are never touched."""
+    earlier = previous_files(out)
     for rel, text in sorted(files.items()):
         path = out / rel
         path.parent.mkdir(parents=True, exist_ok=True)
         if not path.exists() or path.read_text() != text:
             path.write_text(text)
-    stale = sorted(_present(out) - set(files))
+    stale = sorted(rel for rel in earlier - set(files) if (out / rel).is_file())
     for rel in stale:
         (out / rel).unlink()
-    for d in sorted({p for p in out.rglob("*") if p.is_dir()}, reverse=True):
-        if not any(d.iterdir()):
+        for d in (out / rel).parents:  # folders the removal emptied, up to DIR
+            if d == out or any(d.iterdir()):
+                break
             d.rmdir()
     return stale
 

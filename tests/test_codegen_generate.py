@@ -56,21 +56,50 @@ def test_check_fails_on_a_changed_or_missing_file(tmp_path):
     assert proc.returncode == 1 and "missing: double/wmr.c" in proc.stderr
 
 
-def test_check_fails_on_a_stale_or_extra_file_and_out_removes_it(tmp_path):
+def test_check_reports_extra_files_and_out_removes_only_what_it_wrote(tmp_path):
     out = tmp_path / "gen"
     shutil.copytree(GENERATED, out)
-    (out / "double" / "wmr_old.c").write_text("/* from an earlier layout */\n")
+    # a file an earlier generate wrote (its manifest lists it) that is no longer generated
+    (out / "old").mkdir()
+    (out / "old" / "wmr_old.c").write_text("/* from an earlier layout */\n")
+    manifest = json.loads((out / "manifest.json").read_text())
+    manifest["files"]["old/wmr_old.c"] = "0" * 64
+    (out / "manifest.json").write_text(json.dumps(manifest))
+    # the user's own files, which the manifest does not list
     (out / "notes.txt").write_text("x\n")
+    (out / "sub").mkdir()
+    (out / "sub" / "mine.c").write_text("int mine;\n")
     proc = cli("--check", str(out))
     assert proc.returncode == 1
-    assert "extra: double/wmr_old.c" in proc.stderr and "extra: notes.txt" in proc.stderr
-    # build products the generated .gitignore names are neither
-    (out / "example_double").write_text("binary\n")
+    assert "extra: old/wmr_old.c" in proc.stderr and "extra: notes.txt" in proc.stderr
+    (out / "example_double").write_text("binary\n")  # a build product the .gitignore names
     proc = cli("--out", str(out))
-    assert proc.returncode == 0 and "removed 2 stale" in proc.stdout
-    assert not (out / "double" / "wmr_old.c").exists() and not (out / "notes.txt").exists()
+    assert proc.returncode == 0 and "removed 1 stale: old/wmr_old.c" in proc.stdout
+    assert not (out / "old").exists()
+    assert (out / "notes.txt").read_text() == "x\n"
+    assert (out / "sub" / "mine.c").read_text() == "int mine;\n"
     assert (out / "example_double").exists()
+    (out / "notes.txt").unlink()
+    shutil.rmtree(out / "sub")
     assert cli("--check", str(out)).returncode == 0
+
+
+def test_out_refuses_a_non_empty_folder_without_a_manifest(tmp_path):
+    out = tmp_path / "mine"
+    out.mkdir()
+    (out / "notes.txt").write_text("x\n")
+    proc = cli("--out", str(out))
+    assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1
+    assert "no generated manifest.json" in proc.stderr
+    assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
+    # a manifest that is not one is no manifest either
+    (out / "manifest.json").write_text("not json\n")
+    assert cli("--out", str(out)).returncode == 2
+    assert (out / "notes.txt").exists()
+    # an empty folder is fine
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert cli("--out", str(empty)).returncode == 0
 
 
 def test_one_law_per_build_and_paper_printed_only_by_name(tmp_path):
