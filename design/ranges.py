@@ -2,8 +2,9 @@
 
 Given the gains (parameters as points) and the operating envelope (the
 gains file's speed box [observer] v_min..v_max, omega_max, plus
-[envelope] position and reference_speed), every assignment of the
-straight-line step program (`design.step.Step`) is bounded node by node by
+[envelope] position and reference_speed), every value of the
+program the C evaluates (`design.split.Configured`: the derived constants
+of wmr_configure, then the step's statements) is bounded node by node by
 interval arithmetic (mpmath's `iv`: outward-rounded, arbitrary exponent
 range, so the analysis itself never overflows). The bounds are sound: every
 value the exact step computes inside the envelope lies inside them. For each
@@ -241,9 +242,25 @@ def _fmt(x) -> float:
     return float(x) if abs(x) < 1e308 else float("inf")
 
 
-def analyse(step, gains) -> dict:
-    """Bounds of every assignment, output and next state of `step` over the
-    envelope of `gains`; problems per real type (empty lists: none)."""
+def analyse(configured, gains) -> dict:
+    """Bounds of every value the generated C computes over the envelope of
+    `gains`, from `configured` (a `design.split.Configured`: the program the
+    C evaluates): the derived configuration constants wmr_configure
+    computes, then the step's statements, outputs and next state; problems
+    per real type (empty lists: none)."""
+    step = configured.step
+    # a derived constant (d5 = Ts*rho_L/(2*k2)) is computed, and rounded, on its own
+    # (a flag such as d3 = wheel_limit > 0 is read as its condition)
+    flags = {f.symbol: f.expr for f in configured.config if f.is_int and f.symbol != f.expr}
+
+    def unflag(pairs):
+        return tuple((n, sp.sympify(e).xreplace(flags)) for n, e in pairs)
+
+    fields = unflag((f.symbol, f.expr) for f in configured.config
+                    if f.symbol != f.expr and f.symbol not in flags)
+    statements, outputs = unflag(configured.statements), unflag(configured.outputs)
+    next_state = unflag(configured.next_state)
+    labels = {s.name: f"configuration constant {s.name} = {e}" for s, e in fields}
     env = envelope_boxes(step, gains)
     unit = (-1 - UNIT_SLACK, 1 + UNIT_SLACK)
     pins = {"z3_hat": (-ZHAT_MAX, ZHAT_MAX), "z4_hat": (-ZHAT_MAX, ZHAT_MAX),
@@ -252,7 +269,7 @@ def analyse(step, gains) -> dict:
     worst: dict[str, object] = {}   # assignment -> largest |node| inside it
     tiny: dict[str, object] = {}    # assignment -> smallest |node| of nodes excluding 0
     bounds = {}
-    for sym, expr in step.assignments:
+    for sym, expr in (*fields, *statements):
         ev.seen, ev.current = [], sym.name
         x = ev(expr)
         if sym.name in pins:
@@ -266,17 +283,18 @@ def analyse(step, gains) -> dict:
         nz = [_mig(v) for _, v in ev.seen if _mig(v) > 0]
         tiny[sym.name] = min(nz) if nz else None
     out_bounds = {}
-    for name, expr in (*step.outputs, *((f"next_{n}", e) for n, e in step.next_state)):
+    for name, expr in (*outputs, *((f"next_{n}", e) for n, e in next_state)):
         ev.seen, ev.current = [], name
         out_bounds[name] = ev(sp.sympify(expr))
     problems = {n: [] for n in REAL_TYPES}
     for tname, t in REAL_TYPES.items():
         for name in bounds:
+            label = labels.get(name, name)
             if worst[name] * (1 + ROUNDING_MARGIN) >= t.max:
-                problems[tname].append(f"{name} can reach {_fmt(worst[name]):.3g}, beyond the "
+                problems[tname].append(f"{label} can reach {_fmt(worst[name]):.3g}, beyond the "
                                        f"largest {tname} {t.max:.3g} (overflow)")
             if tiny[name] is not None and tiny[name] < t.min_subnormal / 2:
-                problems[tname].append(f"a nonzero term of {name} can be {_fmt(tiny[name]):.3g}"
+                problems[tname].append(f"a nonzero term of {label} can be {_fmt(tiny[name]):.3g}"
                                        f", which rounds to 0 in {tname}")
         for tn, where, term, p, rest in ev.absorbed:
             if tn == tname:

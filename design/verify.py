@@ -27,6 +27,7 @@ from .control import (
     vdot_nominal_form,
     vdot_under_laws,
 )
+from .split import configure
 from .step import build_step
 from .symbols import (
     GAIN_SYMBOLS,
@@ -372,7 +373,8 @@ def _symbolic_claims():
 
 
 def run_verification(gains: Gains, source: str = "gains") -> dict:
-    analysis = ranges.analyse(build_step(gains.law), gains)  # the law the build compiles in
+    # the program the C evaluates: the law the build compiles in, after the split
+    analysis = ranges.analyse(configure(build_step(gains.law)), gains)
     claims = list(_symbolic_claims()) + gains_claims(gains, source)
     claims += range_claims(gains, source, analysis)
     ok = all(c.holds for c in claims if c.origin == "design")

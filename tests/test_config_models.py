@@ -12,6 +12,7 @@ import pytest
 from wmrslip.design import ranges
 from wmrslip.design.config import EPSILON_MIN, PAPER_GAINS, load_gains
 from wmrslip.design.evaluate import compiled_step
+from wmrslip.design.split import configure
 from wmrslip.design.step import build_step
 from wmrslip.design.validation import ConfigError, dumps, strict_json
 from wmrslip.design.verify import check_gains, run_verification, sample_period_bound
@@ -138,7 +139,7 @@ def test_verify_json_is_strict(capsys):
 # -- range analysis -------------------------------------------------------------
 
 def test_range_analysis_passes_the_papers_gains():
-    res = ranges.analyse(build_step(load_gains().law), load_gains())
+    res = ranges.analyse(configure(build_step(load_gains().law)), load_gains())
     assert res["problems"] == {"float": [], "double": []}
     for name, out in res["outputs"].items():
         assert math.isfinite(out["max_abs"]), name
@@ -149,11 +150,29 @@ def test_range_analysis_flags_a_configuration_built_to_overflow():
     # k2 = 1e36 is outside the gains model's bounds (which keep every valid
     # file below FLT_MAX); the analysis itself must still see the overflow.
     g = dataclasses.replace(load_gains(), k2=1e36)
-    res = ranges.analyse(build_step(g.law), g)
+    res = ranges.analyse(configure(build_step(g.law)), g)
     assert any("overflow" in p and "omega_cmd" in p for p in res["problems"]["float"])
     assert res["problems"]["double"] == []
     g = dataclasses.replace(load_gains(), k2=1e306)
-    assert any("overflow" in p for p in ranges.analyse(build_step(g.law), g)["problems"]["double"])
+    res = ranges.analyse(configure(build_step(g.law)), g)
+    assert any("overflow" in p for p in res["problems"]["double"])
+
+
+def test_range_analysis_checks_the_configured_constants_the_c_computes():
+    # The C's wmr_configure computes d5 = Ts*rho_L/(2*k2) on its own, in the
+    # real type: here 5e-47, below half float's smallest subnormal, so float
+    # stores 0. No node of the unsplit step is that small (Ts, rho_L and 1/k2
+    # are multiplied with the state in between), so only an analysis of the
+    # configured program sees it.
+    g = dataclasses.replace(load_gains(), Ts=1e-30, rho_L=1e-10, k2=1e6)
+    fields = {f.symbol.name: f.expr for f in configure(build_step(g.law)).config}
+    assert str(fields["d5"]) == "Ts*rho_L/(2*k2)"
+    res = ranges.analyse(configure(build_step(g.law)), g)
+    assert any("constant d5 = Ts*rho_L/(2*k2)" in p and "rounds to 0 in float" in p
+               for p in res["problems"]["float"])
+    assert not any("rounds to 0" in p for p in res["problems"]["double"])
+    claims = {c["id"]: c for c in run_verification(g, "g")["claims"]}
+    assert "constant d5" in claims["gains.range_float"]["residual"]
 
 
 def test_verify_fails_a_valid_file_that_loses_the_adaptation(tmp_path, capsys):
@@ -179,7 +198,7 @@ def test_range_bounds_contain_sampled_steps():
     """Independent check: the step evaluated at random points of the
     envelope stays inside the analysed bounds."""
     g = load_gains()
-    res = ranges.analyse(build_step(g.law), g)
+    res = ranges.analyse(configure(build_step(g.law)), g)
     step, params = compiled_step(g.law), g.step_params()
     rng = np.random.default_rng(0)
     lo, hi = g.position
