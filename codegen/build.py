@@ -48,6 +48,7 @@ def source_dir(law: str, observer: str = "plain", real: str = "double",
     return folder
 
 
+@functools.cache  # one `cc --version` per process, not one per cache lookup
 def _compiler_id(cc: str) -> str:
     out = subprocess.run([cc, "--version"], capture_output=True, text=True, check=True)
     return out.stdout.splitlines()[0] if out.stdout else cc
