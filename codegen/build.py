@@ -7,6 +7,7 @@ renames, so concurrent builds of the same key are safe."""
 import functools
 import hashlib
 import os
+import shutil
 import subprocess
 import tempfile
 from collections.abc import Sequence
@@ -67,25 +68,39 @@ def cache_key(sources: Sequence[Path], include_dirs: Sequence[Path], cc: str,
     return h.hexdigest()
 
 
+def build_executable(sources: Sequence[Path], include_dirs: Sequence[Path] = (),
+                     name: str = "a.out", cc: str = "gcc", flags: Sequence[str] = BASE_FLAGS,
+                     ldflags: Sequence[str] = ("-lm",), cache: Path = CACHE,
+                     depends: Sequence[Path] = ()) -> Path:
+    """Path of the program `name` built from `sources` (a shared library
+    when `flags` has -shared), cached under the key of everything it is
+    built from (`depends`: other files it reads, e.g. a linker script).
+    Written in a fresh temporary folder and renamed into place, so
+    concurrent builds of the same key are safe."""
+    sources = [Path(s).resolve() for s in sources]
+    include_dirs = [Path(d).resolve() for d in include_dirs]
+    key = cache_key([*sources, *depends], include_dirs, cc, [*flags, *ldflags])
+    folder = cache / key
+    out = folder / name
+    if out.is_file():
+        return out
+    folder.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(dir=folder))
+    try:
+        cmd = [cc, *flags, *(f"-I{d}" for d in include_dirs), "-o", str(tmp / name),
+               *map(str, sources), *ldflags]
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+        if proc.returncode != 0:
+            raise RuntimeError(f"{cc} failed ({proc.returncode}):\n{proc.stderr}")
+        os.replace(tmp / name, out)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return out
+
+
 def build_shared(sources: Sequence[Path], include_dirs: Sequence[Path] = (), name: str = "lib",
                  cc: str = "gcc", flags: Sequence[str] = BASE_FLAGS,
                  ldflags: Sequence[str] = ("-lm",), cache: Path = CACHE) -> Path:
     """Path of the shared library built from `sources` (cached)."""
-    sources = [Path(s).resolve() for s in sources]
-    include_dirs = [Path(d).resolve() for d in include_dirs]
-    key = cache_key(sources, include_dirs, cc, [*flags, *ldflags])
-    folder = cache / key
-    lib = folder / f"lib{name}.so"
-    if lib.is_file():
-        return lib
-    folder.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(suffix=".so", dir=folder)
-    os.close(fd)
-    cmd = [cc, *flags, "-shared", *(f"-I{d}" for d in include_dirs), "-o", tmp,
-           *map(str, sources), *ldflags]
-    proc = subprocess.run(cmd, capture_output=True, text=True)
-    if proc.returncode != 0:
-        os.unlink(tmp)
-        raise RuntimeError(f"{cc} failed ({proc.returncode}):\n{proc.stderr}")
-    os.replace(tmp, lib)
-    return lib
+    return build_executable(sources, include_dirs, f"lib{name}.so", cc, (*flags, "-shared"),
+                            ldflags, cache)

@@ -12,7 +12,7 @@ from pathlib import Path
 
 from wmrslip.design.step import LAWS
 
-from .build import CACHE, cache_key, source_dir
+from .build import CACHE, build_executable, source_dir
 
 TARGET = Path(__file__).resolve().parent / "fuzz_target.c"
 FLAGS = ("-std=c99", "-g", "-O1", "-fsanitize=fuzzer,address,undefined",
@@ -22,14 +22,8 @@ FLAGS = ("-std=c99", "-g", "-O1", "-fsanitize=fuzzer,address,undefined",
 def build(law: str, real: str, cc: str = "clang", src: Path | None = None) -> Path:
     """The fuzzer of one build (`src`: a folder with wmr.h/wmr.c instead)."""
     src = src if src is not None else source_dir(law, "plain", real)
-    sources = [TARGET, src / "wmr.c"]
-    key = cache_key(sources, [src], cc, FLAGS)
-    exe = CACHE / key / f"wmr_fuzz_{law}_{real}"
-    if not exe.is_file():
-        exe.parent.mkdir(parents=True, exist_ok=True)
-        subprocess.run([cc, *FLAGS, f"-I{src}", "-o", str(exe), *map(str, sources), "-lm"],
-                       check=True)
-    return exe
+    return build_executable([TARGET, src / "wmr.c"], [src], f"wmr_fuzz_{law}_{real}", cc,
+                            FLAGS)
 
 
 def run(law: str, real: str, runs: int, max_time: int, seed: int = 1,

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .build import BASE_FLAGS, CACHE, STRICT_WARNINGS, cache_key, source_dir
+from .build import BASE_FLAGS, STRICT_WARNINGS, build_executable, source_dir
 from .ctypes_api import structs
 
 HERE = Path(__file__).resolve().parent / "pil_c"
@@ -56,15 +56,8 @@ def _build(kind: str, src: Path, extra_flags=()) -> Path:
         cc, flags = TARGET_CC, (*TARGET_FLAGS, *extra_flags)
         extra = ["-nostartfiles", "--specs=nano.specs", f"-T{HERE / 'link.ld'}",
                  "-Wl,--gc-sections", "-lm", "-lc", "-lgcc"]
-    key = cache_key([*sources, HERE / "link.ld"], [src, HERE], cc, [*flags, *extra])
-    exe = CACHE / key / f"pil_{kind}"
-    if not exe.is_file():
-        exe.parent.mkdir(parents=True, exist_ok=True)
-        proc = subprocess.run([cc, *flags, f"-I{src}", f"-I{HERE}", "-o", str(exe),
-                               *map(str, sources), *extra], capture_output=True, text=True)
-        if proc.returncode != 0:
-            raise RuntimeError(f"{cc} failed:\n{proc.stderr}")
-    return exe
+    return build_executable(sources, [src, HERE], f"pil_{kind}", cc, flags, extra,
+                            depends=[HERE / "link.ld"])
 
 
 @dataclass

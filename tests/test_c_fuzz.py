@@ -24,7 +24,7 @@ def _broken(tmp_path, old, new):
     shutil.copytree(source_dir("composite", "plain", "double"), src)
     wmr_c = src / "wmr.c"
     text = wmr_c.read_text()
-    assert old in text
+    assert text.count(old) == 1  # one mutation that compiles: a build error is no catch
     wmr_c.write_text(text.replace(old, new))
     return src
 
@@ -38,6 +38,7 @@ def test_fuzz_target_catches_nonzero_error_outputs(tmp_path):
 def test_fuzz_target_catches_an_unreported_non_finite_input(tmp_path):
     # Without its input check the cold path would call a NaN input an
     # observer or output error.
-    src = _broken(tmp_path, "        status = WMR_ERR_INPUT;\n", "        status = otherwise;\n")
+    check = "        status = WMR_ERR_INPUT;\n    } else if (!isfinite(state_residue)) {\n"
+    src = _broken(tmp_path, check, check.replace("WMR_ERR_INPUT", "otherwise"))
     with pytest.raises(subprocess.CalledProcessError):
         fuzz.run("composite", "double", runs=30_000, max_time=20, src=src)
