@@ -20,16 +20,16 @@ from pathlib import Path
 
 import numpy as np
 
-from .build import BASE_FLAGS, STRICT_WARNINGS, build_executable, source_dir
+from .build import BASE_FLAGS, build_executable, source_dir
 from .ctypes_api import structs
+from .size import CC as TARGET_CC
+from .size import M4F, NO_ERRNO
+from .size import TARGET_FLAGS as SIZE_FLAGS
 
 HERE = Path(__file__).resolve().parent / "pil_c"
 QEMU = "qemu-system-arm"
 MACHINE = "mps2-an386"
-TARGET_CC = "arm-none-eabi-gcc"
-M4F = ("-mcpu=cortex-m4", "-mthumb", "-mfloat-abi=hard", "-mfpu=fpv4-sp-d16")
-TARGET_FLAGS = ("-std=c99", *M4F, "-Os", "-fno-math-errno", "-ffunction-sections",
-                "-fdata-sections", *STRICT_WARNINGS)
+TARGET_FLAGS = (*SIZE_FLAGS, NO_ERRNO)
 HOST_FLAGS = tuple(f for f in BASE_FLAGS if f != "-fPIC")
 # The Debian packages the target build and run need.
 PACKAGES = {TARGET_CC: "gcc-arm-none-eabi", QEMU: "qemu-system-arm"}

@@ -17,8 +17,10 @@ from .build import STRICT_WARNINGS, source_dir
 
 CC = "arm-none-eabi-gcc"
 M4F = ("-mcpu=cortex-m4", "-mthumb", "-mfloat-abi=hard", "-mfpu=fpv4-sp-d16")
-FLAGS = ("-std=c99", *M4F, "-Os", "-ffunction-sections", "-fdata-sections", "-fstack-usage",
-         *STRICT_WARNINGS)
+# The Cortex-M4F build of the step (the PIL's target build too).
+TARGET_FLAGS = ("-std=c99", *M4F, "-Os", "-ffunction-sections", "-fdata-sections",
+                *STRICT_WARNINGS)
+FLAGS = (*TARGET_FLAGS, "-fstack-usage")
 NO_ERRNO = "-fno-math-errno"
 FUNCTIONS = ("wmr_step", "wmr_configure", "wmr_init", "wmr_error", "wmr_params_default",
              "wmr_heading", "wmr_e3")

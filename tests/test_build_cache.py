@@ -39,7 +39,8 @@ def test_build_executable_is_cached_and_never_leaves_a_partial_program(tmp_path)
     # name must not exist afterwards (else the next lookup returns a broken
     # program), and nothing else is left in the cache folder.
     cc = tmp_path / "badcc"
-    cc.write_text('#!/bin/sh\n[ "$1" = --version ] && { echo badcc 1; exit 0; }\nwhile [ "$1" != "-o" ]; do shift; done\n'
+    cc.write_text('#!/bin/sh\n[ "$1" = --version ] && { echo badcc 1; exit 0; }\n'
+                  'while [ "$1" != "-o" ]; do shift; done\n'
                   'echo partial > "$2"\necho "badcc: broken" >&2\nexit 1\n')
     cc.chmod(0o755)
     build._compiler_id.cache_clear()
