@@ -14,11 +14,12 @@ guard block computes only what the guard needs.
 
 import hashlib
 import json
+from functools import cache
 
 import sympy as sp
 from wmrslip.design.config import Gains
 from wmrslip.design.plant import build_plant
-from wmrslip.design.split import configure, factored, finite_checks
+from wmrslip.design.split import configured, factored, finite_checks
 from wmrslip.design.step import OMEGA_SOURCES, STATUS, build_step
 
 from .printer import printer
@@ -183,20 +184,26 @@ def _flag_macro(name: str) -> str:
     return {"limit_active": "WMR_FLAG_LIMITED", "projection_active": "WMR_FLAG_PROJECTED"}[name]
 
 
+@cache
+def _lowered(law: str, observer: str):
+    """The real-type-independent part of a build: the split step and its
+    statements after CSE (computed once, printed per real type)."""
+    c = configured(law, observer)
+    _, minimal = finite_checks(c)
+    return c, lower(c.statements, c.guard_count, c.outputs, c.next_state, extra=minimal,
+                    guard_roots=list(c.guard_ok.free_symbols))
+
+
 def step_context(law: str, observer: str, real_c: str, gains: Gains) -> dict:
     """Everything one (law, observer, real) build's wmr.h and wmr.c need."""
-    step = build_step(law, observer)
-    c = configure(step)
+    c, (guard, body, outputs, next_state, checks) = _lowered(law, observer)
+    step = c.step
     cfg_syms = {f.symbol.name for f in c.config}
     names = {s.name: f"in->{s.name}" for s in step.inputs}
     names.update({s.name: f"s->{s.name}" for s in step.state})
     names.update({n: f"c->{n}" for n in cfg_syms})
     pr = printer(real_c, names)
     zero = _exact_literal(real_c, 0.0)
-    _, minimal = finite_checks(c)
-    guard, body, outputs, next_state, checks = lower(
-        c.statements, c.guard_count, c.outputs, c.next_state, extra=minimal,
-        guard_roots=list(c.guard_ok.free_symbols))
     flags = set(step.flags)
     value = pr.doprint
 
@@ -311,6 +318,7 @@ def plant_context() -> dict:
     }
 
 
+@cache
 def design_hash(law: str, observer: str = OBSERVER_DEFAULT) -> str:
     """Hash of the design's expressions (this build's step, and the plant)."""
     parts = []
@@ -326,8 +334,10 @@ def gains_hash(gains: Gains) -> str:
 
 
 def render_context(gains: Gains, law: str, observer: str = OBSERVER_DEFAULT,
-                   reals=REALS) -> dict:
-    return {
+                   reals=REALS, whole: bool = True) -> dict:
+    """The context of every generated file; `whole=False`: of wmr.h and
+    wmr.c only (no plant), what one build of the cache needs."""
+    ctx = {
         "prefix": PREFIX,
         "version": list(API_VERSION),
         "law": law,
@@ -338,5 +348,7 @@ def render_context(gains: Gains, law: str, observer: str = OBSERVER_DEFAULT,
         "omega_sources": [{"macro": f"WMR_OMEGA_{k.upper()}", "value": v}
                           for k, v in OMEGA_SOURCES.items()],
         "variants": {real: step_context(law, observer, real, gains) for real in reals},
-        "plant": plant_context(),
     }
+    if whole:
+        ctx["plant"] = plant_context()
+    return ctx

@@ -10,7 +10,7 @@ from functools import cache
 from pathlib import Path
 
 from wmrslip.design.plant import PLANT_INPUTS, PLANT_OUTPUT_NAMES, PLANT_PARAMS, PLANT_STATE
-from wmrslip.design.split import configure
+from wmrslip.design.split import configured
 from wmrslip.design.step import build_step
 
 from .build import GENERATED, build_shared, source_dir
@@ -33,7 +33,7 @@ def structs(law: str = "composite", observer: str = "plain",
         "params": _make("wmr_params", [(s.name, ctypes.c_int32 if s.is_integer else c_real)
                                        for s in step.params]),
         "config": _make("wmr_config", [(f.symbol.name, ctypes.c_int32 if f.is_int else c_real)
-                                       for f in configure(step).config]),
+                                       for f in configured(law, observer).config]),
         "inputs": _make("wmr_inputs", [(s.name, c_real) for s in step.inputs]),
         "state": _make("wmr_state", [(s.name, c_real) for s in step.state]),
         "outputs": _make("wmr_outputs", [(n, c_real) for n, _ in step.outputs if n not in flags]

@@ -43,7 +43,7 @@ def environment() -> jinja2.Environment:
 def render_variant(law: str, observer: str, real: str, gains: Gains | None = None) -> dict:
     """{"wmr.h": text, "wmr.c": text} of one build (the build cache's input)."""
     gains = gains if gains is not None else load_gains()
-    ctx = render_context(gains, law, observer, reals=(real,))
+    ctx = render_context(gains, law, observer, reals=(real,), whole=False)
     env = environment()
     out = {}
     for template, path, variant in FILES:

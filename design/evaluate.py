@@ -11,8 +11,8 @@ from functools import cache
 
 import sympy as sp
 
-from .split import Configured, configure, finite_checks
-from .step import REAL_MAX, STATUS, Step, build_step
+from .split import Configured, configured, finite_checks
+from .step import REAL_MAX, STATUS, Step
 
 
 def _lambdify(args, expr):
@@ -178,7 +178,7 @@ class CompiledStep:
 
 @cache
 def compiled_step(law: str = "composite", observer: str = "plain") -> CompiledStep:
-    return CompiledStep(configure(build_step(law, observer)))
+    return CompiledStep(configured(law, observer))
 
 
 @cache

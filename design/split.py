@@ -24,10 +24,11 @@ not already implied by another (x non-finite makes x*y + z non-finite).
 """
 
 from dataclasses import dataclass
+from functools import cache
 
 import sympy as sp
 
-from .step import Step
+from .step import Step, build_step
 
 
 @dataclass(frozen=True)
@@ -169,6 +170,14 @@ def configure(step: Step) -> Configured:
     divisors = tuple(p for p in step.params if p in divides)
     return Configured(step, bare + tuple(split.derived), tuple(statements), guard_count,
                       guard_ok, outputs, next_state, init, shift, divisors)
+
+
+@cache
+def configured(law: str = "composite", observer: str = "plain") -> Configured:
+    """The split of one build's step, computed once per process (the C
+    rendering of each real type, the Python reference, the ctypes structs
+    and the range analysis all read it)."""
+    return configure(build_step(law, observer))
 
 
 # -- which values the step checks for finiteness -------------------------------

@@ -27,8 +27,7 @@ from .control import (
     vdot_nominal_form,
     vdot_under_laws,
 )
-from .split import configure
-from .step import build_step
+from .split import configured
 from .symbols import (
     GAIN_SYMBOLS,
     L,
@@ -374,7 +373,7 @@ def _symbolic_claims():
 
 def run_verification(gains: Gains, source: str = "gains") -> dict:
     # the program the C evaluates: the law the build compiles in, after the split
-    analysis = ranges.analyse(configure(build_step(gains.law)), gains)
+    analysis = ranges.analyse(configured(gains.law), gains)
     claims = list(_symbolic_claims()) + gains_claims(gains, source)
     claims += range_claims(gains, source, analysis)
     ok = all(c.holds for c in claims if c.origin == "design")

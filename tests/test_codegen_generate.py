@@ -193,3 +193,23 @@ def test_templates_are_strict():
     for t in (REPO / "codegen" / "templates").glob("*.j2"):
         tags = re.findall(r"{%-?\s*(\w+)", t.read_text())
         assert set(tags) <= {"for", "endfor", "include"}, t.name  # no logic beyond loops
+
+
+def test_the_split_runs_once_per_build_not_per_real_type(monkeypatch):
+    from wmrslip.codegen import context
+    from wmrslip.codegen.ctypes_api import structs
+    from wmrslip.design import split
+    from wmrslip.design.evaluate import compiled_step
+
+    calls = []
+    real_configure = split.configure
+    monkeypatch.setattr(split, "configure", lambda step: calls.append(step.law)
+                        or real_configure(step))
+    for cached in (split.configured, context._lowered, compiled_step, structs):
+        cached.cache_clear()
+    ctx = context.render_context(load_gains(), "derived")
+    assert set(ctx["variants"]) == {"double", "float"}
+    compiled_step("derived")
+    structs("derived", "plain", "double")
+    structs("derived", "plain", "float")
+    assert calls == ["derived"]
