@@ -21,8 +21,8 @@ SCENARIOS := paper_line paper_circle paper_s_curve
 .PHONY: all setup system-packages verify generate check-generated schemas build test lint \
         size fuzz bench pil misra crosscheck simulate report clean
 
-all: setup verify generate build crosscheck simulate
-	@$(CLI) report --out $(OUT)/report --crosscheck $(OUT)/crosscheck.json
+all: setup verify generate build crosscheck simulate pil
+	@$(CLI) report --out $(OUT)/report --crosscheck $(OUT)/crosscheck.json --pil $(OUT)/pil.json
 	@echo "main job done; report: $(OUT)/report/report.md"
 
 setup: system-packages $(STAMP)
@@ -79,7 +79,7 @@ fuzz: setup
 	$(PY) -m wmrslip.codegen.fuzz
 
 pil: setup
-	$(PY) -m wmrslip.harness.pil
+	$(PY) -m wmrslip.harness.pil --save $(OUT)/pil.json
 
 misra: setup
 	$(PY) -m wmrslip.codegen.misra
@@ -95,7 +95,7 @@ simulate: setup
 	@for s in $(SCENARIOS); do $(CLI) simulate scenarios/$$s.toml --out $(OUT)/$$s || exit 1; done
 
 report: setup
-	$(CLI) report --out $(OUT)/report
+	$(CLI) report --out $(OUT)/report $(if $(wildcard $(OUT)/pil.json),--pil $(OUT)/pil.json)
 
 clean:
 	rm -rf $(OUT) build .pytest_cache

@@ -37,6 +37,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--crosscheck", type=Path, default=None, metavar="FILE",
                    help="use the results `wmrslip crosscheck --save FILE` wrote instead of "
                         "running the crosscheck again")
+    p.add_argument("--pil", type=Path, default=None, metavar="FILE",
+                   help="the PIL result `python -m wmrslip.harness.pil --save FILE` wrote "
+                        "(`make pil`); without it the report has no PIL table")
 
 
 def verification_section() -> list[str]:
@@ -151,7 +154,7 @@ def run(args) -> int:
         cc = crosscheck(duration=args.crosscheck_duration)
     parts += ["## Cross-check (`wmrslip crosscheck`)", "",
               f"Overall: **{'PASS' if cc['ok'] else 'FAIL'}**.", "", crosscheck_markdown(cc), ""]
-    parts += pil_report_section()
+    parts += pil_report_section(args.pil)
     parts += [f"_Report built in {time.perf_counter() - t0:.1f} s._", ""]
     path = out / "report.md"
     path.write_text("\n".join(parts))

@@ -6,17 +6,21 @@ on the host and on an emulated Cortex-M4F and compares every output and
 state field, bit for bit. The host replay must also reproduce the closed
 loop's own outputs (so the sequence was captured exactly). Prints key=value
 lines; exits 1 on a mismatch; skips, naming the Debian package, where a
-tool is missing."""
+tool is missing. `--save FILE` writes the result as JSON, which `wmrslip
+report --pil FILE` reads (the report never re-runs the emulator)."""
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
 import numpy as np
 
 from wmrslip.codegen import pil
+from wmrslip.codegen.build import source_dir
 from wmrslip.codegen.ctypes_api import to_dict
 from wmrslip.design.step import INPUTS
+from wmrslip.design.validation import ConfigError, check_output, dumps, read_text
 
 from . import clib
 from .scenario import load_scenario
@@ -63,36 +67,71 @@ def replay(law: str, duration: float | None = None, target_flags=()) -> dict:
             "init_identical": r.init_identical, "loop_differs": loop_differs}
 
 
-def report_section() -> list[str]:
-    """The report's processor-in-the-loop lines (or why it was skipped)."""
+def sources() -> dict[str, str]:
+    """What a PIL result was measured on: the content-keyed folder of each
+    law's float build (a changed step is a new folder)."""
+    return {law: source_dir(law, "plain", "float").name for law in LAWS}
+
+
+def report_section(saved: Path | None = None) -> list[str]:
+    """The report's processor-in-the-loop lines, from the result `make pil`
+    saved (`saved`), or why there are none."""
     lines = ["## Processor in the loop (`make pil`)", ""]
-    gone = pil.missing()
-    if gone:
-        return lines + [f"Skipped: missing Debian package(s) {' '.join(gone)}.", ""]
-    runs = [replay(law) for law in LAWS]
+    how = ("`python -m wmrslip.harness.pil --save FILE` (as `make` does), then "
+           "`wmrslip report --pil FILE`")
+    if saved is None:
+        return lines + [f"Not measured for this report: {how}.", ""]
+    try:
+        doc = json.loads(read_text(saved, 1 << 20))
+        runs, skipped, measured = doc["runs"], doc["skipped"], doc["sources"]
+    except (ValueError, KeyError, TypeError) as exc:
+        raise ConfigError(f"{saved}: cannot read PIL results: {exc}") from None
+    if skipped:
+        return lines + [f"Skipped: missing Debian package(s) {' '.join(skipped)}.", ""]
+    if measured != sources():
+        return lines + [f"Not shown: {saved} was measured on other sources than this "
+                        f"build's; run {how} again.", ""]
     lines += ["| target | law | steps replayed | mismatches (bits, every output and state "
               "field) | wmr_step text / stack on the target |", "|---|---|---|---|---|"]
     for r in runs:
-        size = pil.target_size(r["law"])
         lines.append(f"| Cortex-M4F, qemu-system-arm -M {pil.MACHINE} | {r['law']} | "
-                     f"{r['steps']} | {r['mismatches']} | {size['text']} B / {size['stack']} B "
+                     f"{r['steps']} | {r['mismatches']} | {r['text']} B / {r['stack']} B "
                      "(float, -Os) |")
     return lines + ["", "The host float build and the target build of the same step, fed the "
                     "input sequence of a host closed-loop run of paper_s_curve.", ""]
 
 
+def _save(path: Path | None, doc: dict) -> None:
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(dumps(doc, indent=1) + "\n")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m wmrslip.harness.pil", description=__doc__)
     ap.add_argument("--duration", type=float, help="shorter runs (default: the scenario's)")
+    ap.add_argument("--save", type=Path, metavar="FILE",
+                    help="write the result as JSON (for `wmrslip report --pil FILE`)")
     args = ap.parse_args(argv)
+    try:
+        check_output(args.save, "--save")
+    except ConfigError as exc:
+        print(f"pil: {exc}", file=sys.stderr)
+        return 2
     gone = pil.missing()
+    saved = {"sources": sources(), "skipped": gone, "duration": args.duration, "runs": []}
     if gone:
         print(f"pil: skipped, missing Debian package(s): {' '.join(gone)} "
               "(make setup installs them as root)")
+        _save(args.save, saved)
         return 0
     total, bad, ok = 0, 0, True
     for law in LAWS:
         r = replay(law, args.duration)
+        size = pil.target_size(law)
+        saved["runs"].append({k: r[k] for k in ("law", "steps", "mismatches", "fields",
+                                                 "init_identical", "loop_differs")}
+                             | {"text": size["text"], "stack": size["stack"]})
         total += r["steps"]
         bad += r["mismatches"]
         print(f"pil_{law}_steps={r['steps']} pil_{law}_mismatches={r['mismatches']} "
@@ -105,6 +144,7 @@ def main(argv=None) -> int:
     print(f"pil_target=cortex-m4f(qemu-system-arm -M {pil.MACHINE}) pil_steps={total} "
           f"pil_mismatches={bad} m4f_step_text_bytes={size['text']} "
           f"m4f_step_stack_bytes={size['stack']}")
+    _save(args.save, dict(saved, ok=ok))
     return 0 if ok else 1
 
 
