@@ -24,7 +24,7 @@ from wmrslip.design.validation import ConfigError, check_output, dumps, read_tex
 
 from . import clib
 from .scenario import load_scenario
-from .sim import STEP_TO_TRACE, init_args, loop_arrays, run_c, step_params
+from .sim import STEP_TO_TRACE, init_args, run_c, step_params
 
 SCENARIO = Path(__file__).resolve().parent.parent / "scenarios" / "paper_s_curve.toml"
 LAWS = ("composite", "derived")
@@ -38,15 +38,14 @@ def closed_loop_inputs(law: str, duration: float | None = None):
     sc = load_scenario(SCENARIO).with_run(law=law)
     if duration is not None:
         sc = sc.with_run(duration=duration)
-    arrays = loop_arrays(sc)
-    res = run_c(sc, "float", arrays)
+    res = run_c(sc, "float")  # the reference only: no noise arrays, no double build
     n = res.stop_index
     cols = []
     for s in INPUTS:
         if s.name in TRACE_OF_INPUT:
             cols.append(res.col(TRACE_OF_INPUT[s.name])[:n])
         else:
-            cols.append(arrays["ref"][s.name][:n])
+            cols.append(res.ref[s.name][:n])
     inputs = np.column_stack(cols).astype(np.float32)
     return sc, step_params(sc), init_args(sc), inputs, res
 

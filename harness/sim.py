@@ -97,14 +97,22 @@ def reference_step(sc: Scenario):
     return compiled_step(*build_of(sc))
 
 
-def initial_state(sc: Scenario) -> dict:
-    """The state wmr_init starts from (in the Python evaluation; the C loop
-    calls wmr_init itself): the observer state of (23) solved for the heading
-    guess at the initial position, the estimates as given."""
+def reference_config(sc: Scenario) -> dict:
+    """wmr_configure of the scenario's gains, in the Python evaluation."""
     step = reference_step(sc)
     status, config = step.configure(step_params(sc))
     if status:
         raise ValueError(f"{sc.name}: invalid parameter {step.step.params[status - 1].name}")
+    return config
+
+
+def initial_state(sc: Scenario, config: dict | None = None) -> dict:
+    """The state wmr_init starts from (in the Python evaluation; the C loop
+    calls wmr_init itself): the observer state of (23) solved for the heading
+    guess at the initial position, the estimates as given. `config`: the
+    scenario's reference_config, when the caller has it already."""
+    step = reference_step(sc)
+    config = reference_config(sc) if config is None else config
     status, state = step.init(config, *init_args(sc))
     if status:
         raise ValueError(f"{sc.name}: wmr_init failed ({status})")
@@ -158,9 +166,9 @@ def run_python(sc: Scenario, arrays: dict | None = None) -> SimResult:
     ref = {k: v.tolist() for k, v in arrays["ref"].items()}
     noise = {k: v.tolist() for k, v in arrays["noise"].items()}
     slip = _Slip(arrays["run"], sc.gains.Ts)
-    _, config = step.configure(step_params(sc))
+    config = reference_config(sc)  # configured once: initial_state reuses it
     pparams = plant_params(sc)
-    state = initial_state(sc)
+    state = initial_state(sc, config)
     x = {"X": sc.initial["X"], "Y": sc.initial["Y"], "theta": sc.initial["theta"],
          "distance": 0.0}
     trace = np.zeros((n, len(TRACE_COLUMNS)))
