@@ -22,10 +22,6 @@ STRICT_WARNINGS = ("-pedantic", "-Wall", "-Wextra", "-Werror", "-Wconversion", "
 BASE_FLAGS = ("-std=c99", "-O2", "-fPIC", *STRICT_WARNINGS)
 
 
-def variant_dir(real: str) -> Path:
-    return GENERATED / real
-
-
 @functools.cache
 def source_dir(law: str, observer: str = "plain", real: str = "double",
                cache: Path = CACHE) -> Path:

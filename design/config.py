@@ -163,9 +163,9 @@ class Gains:
 
     def step_params(self) -> dict[str, float | int]:
         """The step's parameters (design.step.PARAMS, in order) from these
-        gains; the selectors as their integer codes."""
-        codes = {"law": LAWS, "omega_source": OMEGA_SOURCES}
-        return {s.name: codes[s.name][getattr(self, s.name)] if s.is_integer
+        gains; the selector as its integer code (the law is chosen per build,
+        not a parameter)."""
+        return {s.name: OMEGA_SOURCES[getattr(self, s.name)] if s.is_integer
                 else float(getattr(self, s.name)) for s in PARAMS}
 
     def replace(self, **changes) -> "Gains":

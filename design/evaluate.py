@@ -169,7 +169,8 @@ class CompiledStep:
         return status, outputs, nxt
 
     def run(self, inputs: dict, state: dict, params: dict):
-        """configure then one step; a configuration error gives (-1 * index, ...)."""
+        """configure then one step; a configuration error raises ValueError
+        naming the parameter."""
         status, config = self.configure(params)
         if status:
             raise ValueError(f"invalid parameter {self.step.params[status - 1].name}")

@@ -24,7 +24,7 @@ from wmrslip.design.validation import ConfigError, check_output, dumps, read_tex
 
 from . import clib
 from .scenario import load_scenario
-from .sim import STEP_TO_TRACE, init_args, run_c, step_params
+from .sim import STEP_TO_TRACE, init_args, run_c
 
 SCENARIO = Path(__file__).resolve().parent.parent / "scenarios" / "paper_s_curve.toml"
 LAWS = ("composite", "derived")
@@ -47,7 +47,7 @@ def closed_loop_inputs(law: str, duration: float | None = None):
         else:
             cols.append(res.ref[s.name][:n])
     inputs = np.column_stack(cols).astype(np.float32)
-    return sc, step_params(sc), init_args(sc), inputs, res
+    return sc, sc.gains.step_params(), init_args(sc), inputs, res
 
 
 def replay(law: str, duration: float | None = None, target_flags=()) -> dict:

@@ -68,11 +68,6 @@ class SimResult:
         return self.ref["t"][: len(self.trace)]
 
 
-def step_params(sc: Scenario) -> dict:
-    """The C step's parameter struct from the scenario's gains."""
-    return sc.gains.step_params()
-
-
 def plant_params(sc: Scenario) -> dict:
     """The simulated robot's parameters: the controller's geometry and period."""
     return {"b": sc.gains.b, "r": sc.gains.r, "h": sc.gains.Ts}
@@ -100,7 +95,7 @@ def reference_step(sc: Scenario):
 def reference_config(sc: Scenario) -> dict:
     """wmr_configure of the scenario's gains, in the Python evaluation."""
     step = reference_step(sc)
-    status, config = step.configure(step_params(sc))
+    status, config = step.configure(sc.gains.step_params())
     if status:
         raise ValueError(f"{sc.name}: invalid parameter {step.step.params[status - 1].name}")
     return config
