@@ -21,7 +21,8 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from pydantic import Field, model_validator
 
-from wmrslip.design.config import SLIP_MAX, SPEED_MAX, YAW_RATE_MAX, Gains, load_gains
+from wmrslip.design.config import (SLIP_MAX, SPEED_MAX, TS_MAX, WHEEL_MAX, YAW_RATE_MAX, Gains,
+                                   load_gains)
 from wmrslip.design.step import LAWS, OMEGA_SOURCES
 from wmrslip.design.validation import (
     ConfigError,
@@ -174,8 +175,8 @@ class GainsRef(StrictModel):
 
 class Run(StrictModel):
     duration: Number("duration in s", gt=0, le=MAX_DURATION)
-    Ts: Number("sample period in s", gt=0, le=1.0)
-    wheel_limit: Number("wheel-speed limit in rad/s (0: none)", ge=0, le=1e4)
+    Ts: Number("sample period in s", gt=0, le=TS_MAX)
+    wheel_limit: Number("wheel-speed limit in rad/s (0: none)", ge=0, le=WHEEL_MAX)
     omega_source: Literal[tuple(OMEGA_SOURCES)]  # type: ignore[valid-type]
     law: Literal[tuple(LAWS)]  # type: ignore[valid-type]
     divergence_bound: Number("distance from the reference in m beyond which a run counts "
