@@ -18,7 +18,7 @@ from pydantic import model_validator
 
 from . import ranges
 from .step import LAWS, OMEGA_SOURCES, PARAMS
-from .validation import ConfigError, Number, Pair, StrictModel, load_model, read_toml
+from .validation import ConfigError, Interval, Number, StrictModel, load_model, ordered, read_toml
 
 PAPER_GAINS = Path(__file__).resolve().parent.parent / "scenarios" / "gains_paper.toml"
 
@@ -62,11 +62,7 @@ class Adaptation(StrictModel):  # (17), (20)
     a_min: Number("lower bound on a_k = 1/(1 - i_k) (a_k >= 1 physically)", gt=0, le=SLIP_MAX)
     a_max: Number("upper bound on a_k", gt=0, le=SLIP_MAX)
 
-    @model_validator(mode="after")
-    def _order(self):
-        if self.a_min > self.a_max:
-            raise ValueError(f"a_min {self.a_min} exceeds a_max {self.a_max}")
-        return self
+    _order = ordered("a_min", "a_max")
 
 
 class Observer(StrictModel):  # (23)
@@ -78,11 +74,7 @@ class Observer(StrictModel):  # (23)
     v_max: Number("maximum forward speed in m/s", gt=0, le=SPEED_MAX)
     omega_max: Number("maximum |omega| in rad/s", ge=0, le=YAW_RATE_MAX)
 
-    @model_validator(mode="after")
-    def _order(self):
-        if self.v_min > self.v_max:
-            raise ValueError(f"v_min {self.v_min} exceeds v_max {self.v_max}")
-        return self
+    _order = ordered("v_min", "v_max")
 
 
 class Sampling(StrictModel):
@@ -94,20 +86,10 @@ class Envelope(StrictModel):
     """The operating envelope the range analysis of the step covers (with
     [observer] v_min..v_max, omega_max)."""
 
-    position: Pair("[low, high] of X, Y and the reference position, in m")
-    reference_speed: Pair("[low, high] of the reference speed v_r in m/s")
-
-    @model_validator(mode="after")
-    def _ranges(self):
-        lo, hi = self.position
-        if not -POSITION_MAX <= lo < hi <= POSITION_MAX:
-            raise ValueError(f"position: need -{POSITION_MAX:g} <= low < high <= "
-                             f"{POSITION_MAX:g}, got {self.position}")
-        lo, hi = self.reference_speed
-        if not 0 < lo <= hi <= SPEED_MAX:
-            raise ValueError(f"reference_speed: need 0 < low <= high <= {SPEED_MAX:g}, "
-                             f"got {self.reference_speed}")
-        return self
+    position: Interval("[low, high] of X, Y and the reference position, in m", strict=True,
+                       ge=-POSITION_MAX, le=POSITION_MAX)
+    reference_speed: Interval("[low, high] of the reference speed v_r in m/s", gt=0,
+                              le=SPEED_MAX)
 
 
 class GainsFile(StrictModel):

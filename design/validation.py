@@ -20,7 +20,7 @@ import typing
 from pathlib import Path
 from typing import Annotated, Any
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 # -- limits (README "Limits") ---------------------------------------------------
 MAX_CONFIG_BYTES = 1 << 20       # a configuration file is at most 1 MiB
@@ -65,6 +65,33 @@ def Pair(description: str) -> Any:  # noqa: N802
     """[low, high] of finite floats (TOML arrays are lists; strict mode
     would refuse a list for a tuple)."""
     return Annotated[list[float], Field(description=description, min_length=2, max_length=2)]
+
+
+def Interval(description: str, strict: bool = False, **bounds) -> Any:  # noqa: N802
+    """[low, high] of finite floats, each within `bounds` (gt, ge, lt, le),
+    low <= high (low < high when `strict`): the one interval type of the
+    configuration files."""
+    def ordered(v: list[float]) -> list[float]:
+        lo, hi = v
+        if lo > hi or (strict and lo == hi):
+            raise ValueError(f"need low {'<' if strict else '<='} high, got {v}")
+        return v
+
+    item = Annotated[float, Field(**bounds)]
+    return Annotated[list[item], Field(description=description, min_length=2, max_length=2),
+                     AfterValidator(ordered)]
+
+
+def ordered(low: str, high: str) -> Any:
+    """A model validator: field `low` is not above field `high` (an interval
+    written as two keys, like a_min and a_max)."""
+    def check(self):
+        lo, hi = getattr(self, low), getattr(self, high)
+        if lo > hi:
+            raise ValueError(f"{low} {lo} exceeds {high} {hi}")
+        return self
+
+    return model_validator(mode="after")(check)
 
 
 # -- reading -----------------------------------------------------------------------

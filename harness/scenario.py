@@ -20,9 +20,15 @@ from typing import Annotated, Any, Literal
 
 import numpy as np
 from pydantic import Field, model_validator
-
-from wmrslip.design.config import (SLIP_MAX, SPEED_MAX, TS_MAX, WHEEL_MAX, YAW_RATE_MAX, Gains,
-                                   load_gains)
+from wmrslip.design.config import (
+    SLIP_MAX,
+    SPEED_MAX,
+    TS_MAX,
+    WHEEL_MAX,
+    YAW_RATE_MAX,
+    Gains,
+    load_gains,
+)
 from wmrslip.design.step import LAWS, OMEGA_SOURCES
 from wmrslip.design.validation import (
     ConfigError,
@@ -31,6 +37,7 @@ from wmrslip.design.validation import (
     StrictModel,
     Text,
     load_model,
+    ordered,
     read_toml,
 )
 from wmrslip.design.verify import require_valid_gains
@@ -49,8 +56,8 @@ RUN_KEYS = ("Ts", "wheel_limit", "omega_source", "law")
 
 Slip = Annotated[float, Field(description="a_k = 1/(1 - i_k) >= 1 (14), Assumption 1",
                               ge=1, le=SLIP_MAX)]
-Pair = Annotated[list[Annotated[float, Field(ge=0)]], Field(min_length=2, max_length=2)]
-Schedule = Annotated[list[Pair], Field(
+TimePoint = Annotated[list[Annotated[float, Field(ge=0)]], Field(min_length=2, max_length=2)]
+Schedule = Annotated[list[TimePoint], Field(
     description="[[time, a_k], ...]: times from 0, increasing; a_k >= 1", min_length=1,
     max_length=MAX_SCHEDULE)]
 
@@ -134,11 +141,7 @@ class RandomSlip(StrictModel):
     low: Slip
     high: Slip
 
-    @model_validator(mode="after")
-    def _order(self):
-        if self.high < self.low:
-            raise ValueError(f"high {self.high} is below low {self.low}")
-        return self
+    _order = ordered("low", "high")
 
 
 SLIP_KINDS = ("time", "distance", "position", "random")
