@@ -14,6 +14,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Literal
 
+import tomli_w
 from pydantic import model_validator
 
 from . import ranges
@@ -173,16 +174,11 @@ def validate_gains(data: Any, source: str) -> Gains:
 
 def dump_gains(gains: Gains, header: str = "") -> str:
     """`gains` as a gains TOML file (the inverse of `load_gains`)."""
-    lines = [f"# {line}" for line in header.splitlines()]
     flat = gains.as_dict()
-    for sec, keys in GAINS_SECTIONS.items():
-        lines += ["", f"[{sec}]"]
-        for key in keys:
-            val = flat[key]
-            text = (f'"{val}"' if isinstance(val, str) else
-                    f"[{val[0]!r}, {val[1]!r}]" if isinstance(val, tuple) else repr(val))
-            lines.append(f"{key} = {text}")
-    return "\n".join(lines).lstrip("\n") + "\n"
+    doc = {sec: {key: list(flat[key]) if isinstance(flat[key], tuple) else flat[key]
+                 for key in keys} for sec, keys in GAINS_SECTIONS.items()}
+    comment = "".join(f"# {line}\n" for line in header.splitlines())
+    return comment + ("\n" if comment else "") + tomli_w.dumps(doc)
 
 
 def load_gains(path: str | Path | None = None) -> Gains:

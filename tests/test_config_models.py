@@ -222,3 +222,13 @@ def test_range_bounds_contain_sampled_steps():
         for name, b in res["outputs"].items():
             tol = 1e-9 * max(1.0, abs(b["max_abs"]))
             assert b["low"] - tol <= values[name] <= b["high"] + tol, name
+
+
+def test_dump_gains_round_trips(tmp_path):
+    from wmrslip.design.config import dump_gains
+
+    g = dataclasses.replace(load_gains(), k1=1e-40, law="composite", position=(-3.5, 7.25))
+    path = tmp_path / "g.toml"
+    path.write_text(dump_gains(g, "line one\nline two"))
+    assert path.read_text().startswith("# line one\n# line two\n\n[robot]\n")
+    assert load_gains(path) == g
