@@ -10,7 +10,8 @@ every intermediate of the step over the `[envelope]` by `design.ranges`.
 """
 
 import math
-from dataclasses import asdict, dataclass
+import typing
+from dataclasses import asdict, make_dataclass
 from pathlib import Path
 from typing import Any, Literal
 
@@ -117,29 +118,15 @@ GAINS_SECTIONS: dict[str, tuple[str, ...]] = {
     sec: tuple(info.annotation.model_fields) for sec, info in GainsFile.model_fields.items()}
 
 
-@dataclass(frozen=True)
-class Gains:
-    b: float
-    r: float
-    k1: float
-    k2: float
-    k3: float
-    law: str
-    rho_L: float
-    rho_R: float
-    gamma: float
-    a_min: float
-    a_max: float
-    L: float
-    omega_source: str
-    epsilon: float
-    v_min: float
-    v_max: float
-    omega_max: float
-    Ts: float
-    wheel_limit: float
-    position: tuple[float, float]
-    reference_speed: tuple[float, float]
+def _flat_type(annotation) -> type:
+    """The Gains field type of a gains-file key: a selector is its name, an
+    [low, high] interval a tuple, a number a float."""
+    origin = typing.get_origin(annotation)
+    return str if origin is Literal else tuple if origin is list else float
+
+
+class _GainsMethods:
+    """The methods of Gains (its fields come from GainsFile)."""
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -165,6 +152,15 @@ def _nest(flat: dict[str, Any]) -> dict[str, dict[str, Any]]:
             for sec, keys in GAINS_SECTIONS.items()}
 
 
+# The flat, frozen view of a gains file: one field per key of GAINS_SECTIONS.
+Gains = make_dataclass(
+    "Gains", [(key, _flat_type(GainsFile.model_fields[sec].annotation.model_fields[key]
+                               .annotation)) for sec, keys in GAINS_SECTIONS.items()
+              for key in keys],
+    bases=(_GainsMethods,), frozen=True)
+Gains.__module__ = __name__  # (make_dataclass's module= is Python 3.12+)
+
+
 def validate_gains(data: Any, source: str) -> Gains:
     model = load_model(GainsFile, data, source)
     flat = {k: tuple(v) if isinstance(v, list) else v
@@ -174,11 +170,8 @@ def validate_gains(data: Any, source: str) -> Gains:
 
 def dump_gains(gains: Gains, header: str = "") -> str:
     """`gains` as a gains TOML file (the inverse of `load_gains`)."""
-    flat = gains.as_dict()
-    doc = {sec: {key: list(flat[key]) if isinstance(flat[key], tuple) else flat[key]
-                 for key in keys} for sec, keys in GAINS_SECTIONS.items()}
     comment = "".join(f"# {line}\n" for line in header.splitlines())
-    return comment + ("\n" if comment else "") + tomli_w.dumps(doc)
+    return comment + ("\n" if comment else "") + tomli_w.dumps(_nest(gains.as_dict()))
 
 
 def load_gains(path: str | Path | None = None) -> Gains:
