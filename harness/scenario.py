@@ -207,11 +207,8 @@ class ScenarioFile(StrictModel):
     noise: Noise = Noise()
     gains: GainsRef
     run: Run
-
-    @model_validator(mode="after")
-    def _density(self):
-        _check_density(self.slip.model_dump(), self.run.duration)
-        return self
+    # (the random slip's switch density is checked in _assemble, on load and
+    # on every with_* change)
 
 
 def _check_density(slip: dict, duration: float) -> None:
