@@ -86,6 +86,7 @@ class _Splitter:
         self.consts = set(params)
         self.fields: dict[sp.Basic, sp.Symbol] = {}
         self.derived: list[ConstantField] = []
+        self.inlined: dict[sp.Symbol, sp.Basic] = {}  # derived field -> its parameter expression
         self.used_params: set[sp.Symbol] = set()
 
     def constant(self, expr) -> sp.Symbol:
@@ -97,7 +98,7 @@ class _Splitter:
             name = f"d{len(self.derived)}"
             is_int = _is_boolean(expr)
             sym = sp.Symbol(name) if is_int else sp.Symbol(name, real=True)
-            inlined = expr.xreplace({f.symbol: f.expr for f in self.derived})
+            inlined = self.inlined[sym] = sp.sympify(expr).xreplace(self.inlined)
             blame = next(p for p in self.params if p in inlined.free_symbols)
             self.derived.append(ConstantField(sym, expr, blame, is_int))
             self.fields[expr] = sym
@@ -159,14 +160,8 @@ def configure(step: Step) -> Configured:
     # A parameter the constants divide by must have a finite reciprocal
     # (k2 = 1e-310 is positive and finite, 1/k2 is not): checked first, so
     # the error names it rather than another factor of the same constant.
-    inlined: dict = {}
-    divides = set()
-    for f in split.derived:
-        e = sp.sympify(f.expr).xreplace(inlined)
-        inlined[f.symbol] = e
-        divides |= {node.base for node in sp.preorder_traversal(e)
-                    if isinstance(node, sp.Pow) and node.exp.is_negative
-                    and node.base in step.params}
+    divides = {node.base for e in split.inlined.values() for node in sp.preorder_traversal(e)
+               if isinstance(node, sp.Pow) and node.exp.is_negative and node.base in step.params}
     divisors = tuple(p for p in step.params if p in divides)
     return Configured(step, bare + tuple(split.derived), tuple(statements), guard_count,
                       guard_ok, outputs, next_state, init, shift, divisors)
