@@ -33,7 +33,16 @@ def units() -> list[tuple[Path, list[Path]]]:
         for real in ("double", "float"):
             src = source_dir(law, "plain", real)
             out.append((src / "wmr.c", [src]))
-    return out
+    # a build identical to one already listed (generated/ is the gains
+    # file's law) is checked once
+    seen, unique = set(), []
+    for source, includes in out:
+        key = (source.read_bytes(), *(h.read_bytes() for d in includes
+                                      for h in sorted(d.glob("*.h"))))
+        if key not in seen:
+            seen.add(key)
+            unique.append((source, includes))
+    return unique
 
 
 def check(source: Path, includes) -> list[tuple[str, int, str]]:

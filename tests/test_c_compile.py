@@ -12,9 +12,10 @@ from wmrslip.codegen.build import STRICT_WARNINGS
 
 GENERATED = Path(__file__).resolve().parent.parent / "generated"
 FLAGS = ["-std=c99", "-O2", *STRICT_WARNINGS]
-# (source, include dirs): the example is compiled against both variants.
-UNITS = [("double/wmr.c", ["double"]), ("float/wmr.c", ["float"]), ("wmr_plant.c", ["."]),
-         ("main.c", ["double", "."]), ("main.c", ["float", "."])]
+# (source, include dirs): the example is compiled against both variants. The
+# step itself (double/wmr.c, float/wmr.c) is one of the builds test_builds
+# compiles and checks for every law (test_committed_step_is_a_checked_build).
+UNITS = [("wmr_plant.c", ["."]), ("main.c", ["double", "."]), ("main.c", ["float", "."])]
 COMPILERS = [pytest.param(cc, marks=pytest.mark.skipif(shutil.which(cc) is None,
                                                         reason=f"{cc} not installed"))
              for cc in ("gcc", "clang")]
@@ -44,19 +45,29 @@ def test_compiles_clean(cc, src, includes, tmp_path):
 
 
 @pytest.mark.parametrize("cc", COMPILERS)
-@pytest.mark.parametrize("src,includes", UNITS[:3], ids=[s for s, _ in UNITS[:3]])
+@pytest.mark.parametrize("src,includes", UNITS[:1], ids=[s for s, _ in UNITS[:1]])
 def test_only_libm_and_no_writable_data(cc, src, includes, tmp_path):
     obj = tmp_path / "x.o"
     compile_unit(cc, src, includes, obj)
     rows = [line.split() for line in subprocess.run(
         ["nm", str(obj)], capture_output=True, text=True, check=True).stdout.splitlines()]
     undefined = {r[1] for r in rows if len(r) == 2 and r[0] == "U"}
-    assert undefined, "expected at least sqrt/cos from libm"
+    assert undefined, "expected at least sin/cos from libm"
     assert undefined <= libm_symbols(), undefined - libm_symbols()
     writable = [r for r in rows if len(r) == 3 and r[1] in "DdBbCGgSsVv"]
     assert not writable, writable
     exported = {r[2] for r in rows if len(r) == 3 and r[1] == "T"}
     assert all(name.startswith("wmr_") for name in exported), exported
+
+
+@pytest.mark.parametrize("real", ["double", "float"])
+def test_committed_step_is_a_checked_build(real):
+    from wmrslip.codegen.build import source_dir
+    from wmrslip.design.config import load_gains
+
+    src = source_dir(load_gains().law, "plain", real)
+    for name in ("wmr.h", "wmr.c"):
+        assert (GENERATED / real / name).read_bytes() == (src / name).read_bytes(), name
 
 
 def test_example_builds_and_runs(tmp_path):
