@@ -23,8 +23,8 @@ TUNED := paper_line_tuned paper_circle_tuned paper_s_curve_tuned
 .PHONY: all setup system-packages verify generate check-generated schemas build test lint \
         size fuzz bench pil misra crosscheck simulate report sweep sweep-tuned tune clean
 
-all: setup verify generate build crosscheck simulate sweep sweep-tuned
-	@$(CLI) report --out $(OUT)/report --crosscheck $(OUT)/crosscheck.json
+all: setup verify generate build crosscheck simulate sweep sweep-tuned pil
+	@$(CLI) report --out $(OUT)/report --crosscheck $(OUT)/crosscheck.json --pil $(OUT)/pil.json
 	@echo "main job done; report: $(OUT)/report/report.md"
 
 setup: system-packages $(STAMP)
@@ -81,7 +81,7 @@ fuzz: setup
 	$(PY) -m wmrslip.codegen.fuzz
 
 pil: setup
-	$(PY) -m wmrslip.harness.pil
+	$(PY) -m wmrslip.harness.pil --save $(OUT)/pil.json
 
 misra: setup
 	$(PY) -m wmrslip.codegen.misra
@@ -111,7 +111,7 @@ tune: setup
 	  --gains-out $(OUT)/tune/gains_tuned/gains.toml --generate $(OUT)/tuned
 
 report: setup
-	$(CLI) report --out $(OUT)/report
+	$(CLI) report --out $(OUT)/report $(if $(wildcard $(OUT)/pil.json),--pil $(OUT)/pil.json)
 
 clean:
 	rm -rf $(OUT) build .pytest_cache

@@ -20,16 +20,16 @@ from pathlib import Path
 
 import numpy as np
 
-from .build import BASE_FLAGS, CACHE, STRICT_WARNINGS, cache_key, source_dir
+from .build import BASE_FLAGS, build_executable, source_dir
 from .ctypes_api import structs
+from .size import CC as TARGET_CC
+from .size import M4F, NO_ERRNO
+from .size import TARGET_FLAGS as SIZE_FLAGS
 
 HERE = Path(__file__).resolve().parent / "pil_c"
 QEMU = "qemu-system-arm"
 MACHINE = "mps2-an386"
-TARGET_CC = "arm-none-eabi-gcc"
-M4F = ("-mcpu=cortex-m4", "-mthumb", "-mfloat-abi=hard", "-mfpu=fpv4-sp-d16")
-TARGET_FLAGS = ("-std=c99", *M4F, "-Os", "-fno-math-errno", "-ffunction-sections",
-                "-fdata-sections", *STRICT_WARNINGS)
+TARGET_FLAGS = (*SIZE_FLAGS, NO_ERRNO)
 HOST_FLAGS = tuple(f for f in BASE_FLAGS if f != "-fPIC")
 # The Debian packages the target build and run need.
 PACKAGES = {TARGET_CC: "gcc-arm-none-eabi", QEMU: "qemu-system-arm"}
@@ -56,15 +56,8 @@ def _build(kind: str, src: Path, extra_flags=()) -> Path:
         cc, flags = TARGET_CC, (*TARGET_FLAGS, *extra_flags)
         extra = ["-nostartfiles", "--specs=nano.specs", f"-T{HERE / 'link.ld'}",
                  "-Wl,--gc-sections", "-lm", "-lc", "-lgcc"]
-    key = cache_key([*sources, HERE / "link.ld"], [src, HERE], cc, [*flags, *extra])
-    exe = CACHE / key / f"pil_{kind}"
-    if not exe.is_file():
-        exe.parent.mkdir(parents=True, exist_ok=True)
-        proc = subprocess.run([cc, *flags, f"-I{src}", f"-I{HERE}", "-o", str(exe),
-                               *map(str, sources), *extra], capture_output=True, text=True)
-        if proc.returncode != 0:
-            raise RuntimeError(f"{cc} failed:\n{proc.stderr}")
-    return exe
+    return build_executable(sources, [src, HERE], f"pil_{kind}", cc, flags, extra,
+                            depends=[HERE / "link.ld"])
 
 
 @dataclass

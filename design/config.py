@@ -10,15 +10,17 @@ every intermediate of the step over the `[envelope]` by `design.ranges`.
 """
 
 import math
-from dataclasses import asdict, dataclass
+import typing
+from dataclasses import asdict, make_dataclass
 from pathlib import Path
 from typing import Any, Literal
 
+import tomli_w
 from pydantic import model_validator
 
 from . import ranges
 from .step import LAWS, OBSERVERS, OMEGA_SOURCES, params_of
-from .validation import ConfigError, Number, Pair, StrictModel, load_model, read_toml
+from .validation import ConfigError, Interval, Number, StrictModel, load_model, ordered, read_toml
 
 PAPER_GAINS = Path(__file__).resolve().parent.parent / "scenarios" / "gains_paper.toml"
 
@@ -62,11 +64,7 @@ class Adaptation(StrictModel):  # (17), (20)
     a_min: Number("lower bound on a_k = 1/(1 - i_k) (a_k >= 1 physically)", gt=0, le=SLIP_MAX)
     a_max: Number("upper bound on a_k", gt=0, le=SLIP_MAX)
 
-    @model_validator(mode="after")
-    def _order(self):
-        if self.a_min > self.a_max:
-            raise ValueError(f"a_min {self.a_min} exceeds a_max {self.a_max}")
-        return self
+    _order = ordered("a_min", "a_max")
 
 
 class Observer(StrictModel):  # (23)
@@ -82,11 +80,7 @@ class Observer(StrictModel):  # (23)
     v_max: Number("maximum forward speed in m/s", gt=0, le=SPEED_MAX)
     omega_max: Number("maximum |omega| in rad/s", ge=0, le=YAW_RATE_MAX)
 
-    @model_validator(mode="after")
-    def _order(self):
-        if self.v_min > self.v_max:
-            raise ValueError(f"v_min {self.v_min} exceeds v_max {self.v_max}")
-        return self
+    _order = ordered("v_min", "v_max")
 
 
 class Sampling(StrictModel):
@@ -98,20 +92,10 @@ class Envelope(StrictModel):
     """The operating envelope the range analysis of the step covers (with
     [observer] v_min..v_max, omega_max)."""
 
-    position: Pair("[low, high] of X, Y and the reference position, in m")
-    reference_speed: Pair("[low, high] of the reference speed v_r in m/s")
-
-    @model_validator(mode="after")
-    def _ranges(self):
-        lo, hi = self.position
-        if not -POSITION_MAX <= lo < hi <= POSITION_MAX:
-            raise ValueError(f"position: need -{POSITION_MAX:g} <= low < high <= "
-                             f"{POSITION_MAX:g}, got {self.position}")
-        lo, hi = self.reference_speed
-        if not 0 < lo <= hi <= SPEED_MAX:
-            raise ValueError(f"reference_speed: need 0 < low <= high <= {SPEED_MAX:g}, "
-                             f"got {self.reference_speed}")
-        return self
+    position: Interval("[low, high] of X, Y and the reference position, in m", strict=True,
+                       ge=-POSITION_MAX, le=POSITION_MAX)
+    reference_speed: Interval("[low, high] of the reference speed v_r in m/s", gt=0,
+                              le=SPEED_MAX)
 
 
 class GainsFile(StrictModel):
@@ -138,41 +122,24 @@ GAINS_SECTIONS: dict[str, tuple[str, ...]] = {
     sec: tuple(info.annotation.model_fields) for sec, info in GainsFile.model_fields.items()}
 
 
-@dataclass(frozen=True)
-class Gains:
-    b: float
-    r: float
-    k1: float
-    k2: float
-    k3: float
-    law: str
-    rho_L: float
-    rho_R: float
-    gamma: float
-    a_min: float
-    a_max: float
-    L: float
-    variant: str
-    rho_b: float
-    omega_source: str
-    epsilon: float
-    v_min: float
-    v_max: float
-    omega_max: float
-    Ts: float
-    wheel_limit: float
-    position: tuple[float, float]
-    reference_speed: tuple[float, float]
+def _flat_type(annotation) -> type:
+    """The Gains field type of a gains-file key: a selector is its name, an
+    [low, high] interval a tuple, a number a float."""
+    origin = typing.get_origin(annotation)
+    return str if origin is Literal else tuple if origin is list else float
+
+
+class _GainsMethods:
+    """The methods of Gains (its fields come from GainsFile)."""
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
 
     def step_params(self, observer: str | None = None) -> dict[str, float | int]:
         """The step's parameters (design.step.params_of(observer), in order;
-        the gains' own variant by default) from these gains; the selectors as
-        their integer codes."""
-        codes = {"law": LAWS, "omega_source": OMEGA_SOURCES}
-        return {s.name: codes[s.name][getattr(self, s.name)] if s.is_integer
+        the gains' own variant by default) from these gains; the selector as
+        its integer code (the law is chosen per build, not a parameter)."""
+        return {s.name: OMEGA_SOURCES[getattr(self, s.name)] if s.is_integer
                 else float(getattr(self, s.name))
                 for s in params_of(self.variant if observer is None else observer)}
 
@@ -190,6 +157,15 @@ def _nest(flat: dict[str, Any]) -> dict[str, dict[str, Any]]:
             for sec, keys in GAINS_SECTIONS.items()}
 
 
+# The flat, frozen view of a gains file: one field per key of GAINS_SECTIONS.
+Gains = make_dataclass(
+    "Gains", [(key, _flat_type(GainsFile.model_fields[sec].annotation.model_fields[key]
+                               .annotation)) for sec, keys in GAINS_SECTIONS.items()
+              for key in keys],
+    bases=(_GainsMethods,), frozen=True)
+Gains.__module__ = __name__  # (make_dataclass's module= is Python 3.12+)
+
+
 def validate_gains(data: Any, source: str) -> Gains:
     model = load_model(GainsFile, data, source)
     flat = {k: tuple(v) if isinstance(v, list) else v
@@ -199,16 +175,8 @@ def validate_gains(data: Any, source: str) -> Gains:
 
 def dump_gains(gains: Gains, header: str = "") -> str:
     """`gains` as a gains TOML file (the inverse of `load_gains`)."""
-    lines = [f"# {line}" for line in header.splitlines()]
-    flat = gains.as_dict()
-    for sec, keys in GAINS_SECTIONS.items():
-        lines += ["", f"[{sec}]"]
-        for key in keys:
-            val = flat[key]
-            text = (f'"{val}"' if isinstance(val, str) else
-                    f"[{val[0]!r}, {val[1]!r}]" if isinstance(val, tuple) else repr(val))
-            lines.append(f"{key} = {text}")
-    return "\n".join(lines).lstrip("\n") + "\n"
+    comment = "".join(f"# {line}\n" for line in header.splitlines())
+    return comment + ("\n" if comment else "") + tomli_w.dumps(_nest(gains.as_dict()))
 
 
 def load_gains(path: str | Path | None = None) -> Gains:

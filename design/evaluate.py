@@ -11,8 +11,8 @@ from functools import cache
 
 import sympy as sp
 
-from .split import Configured, configure, finite_checks
-from .step import REAL_MAX, STATUS, Step, build_step
+from .split import Configured, configured, finite_checks
+from .step import REAL_MAX, STATUS, Step
 
 
 def _lambdify(args, expr):
@@ -169,7 +169,8 @@ class CompiledStep:
         return status, outputs, nxt
 
     def run(self, inputs: dict, state: dict, params: dict):
-        """configure then one step; a configuration error gives (-1 * index, ...)."""
+        """configure then one step; a configuration error raises ValueError
+        naming the parameter."""
         status, config = self.configure(params)
         if status:
             raise ValueError(f"invalid parameter {self.step.params[status - 1].name}")
@@ -178,7 +179,7 @@ class CompiledStep:
 
 @cache
 def compiled_step(law: str = "composite", observer: str = "plain") -> CompiledStep:
-    return CompiledStep(configure(build_step(law, observer)))
+    return CompiledStep(configured(law, observer))
 
 
 @cache

@@ -28,7 +28,7 @@ from .control import (
     vdot_nominal_form,
     vdot_under_laws,
 )
-from .step import build_step
+from .split import configured
 from .symbols import (
     GAIN_SYMBOLS,
     L,
@@ -520,8 +520,8 @@ def _symbolic_claims():
 
 
 def run_verification(gains: Gains, source: str = "gains") -> dict:
-    # the law and observer variant the build compiles in
-    analysis = ranges.analyse(build_step(gains.law, gains.variant), gains)
+    # the program the C evaluates: the build's law and observer variant, after the split
+    analysis = ranges.analyse(configured(gains.law, gains.variant), gains)
     claims = list(_symbolic_claims()) + gains_claims(gains, source)
     claims += range_claims(gains, source, analysis)
     ok = all(c.holds for c in claims if c.origin == "design")

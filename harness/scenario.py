@@ -20,8 +20,15 @@ from typing import Annotated, Any, Literal
 
 import numpy as np
 from pydantic import Field, model_validator
-
-from wmrslip.design.config import SLIP_MAX, SPEED_MAX, YAW_RATE_MAX, Gains, load_gains
+from wmrslip.design.config import (
+    SLIP_MAX,
+    SPEED_MAX,
+    TS_MAX,
+    WHEEL_MAX,
+    YAW_RATE_MAX,
+    Gains,
+    load_gains,
+)
 from wmrslip.design.step import LAWS, OMEGA_SOURCES
 from wmrslip.design.validation import (
     ConfigError,
@@ -30,6 +37,7 @@ from wmrslip.design.validation import (
     StrictModel,
     Text,
     load_model,
+    ordered,
     read_toml,
 )
 from wmrslip.design.verify import require_valid_gains
@@ -48,8 +56,8 @@ RUN_KEYS = ("Ts", "wheel_limit", "omega_source", "law")
 
 Slip = Annotated[float, Field(description="a_k = 1/(1 - i_k) >= 1 (14), Assumption 1",
                               ge=1, le=SLIP_MAX)]
-Pair = Annotated[list[Annotated[float, Field(ge=0)]], Field(min_length=2, max_length=2)]
-Schedule = Annotated[list[Pair], Field(
+TimePoint = Annotated[list[Annotated[float, Field(ge=0)]], Field(min_length=2, max_length=2)]
+Schedule = Annotated[list[TimePoint], Field(
     description="[[time, a_k], ...]: times from 0, increasing; a_k >= 1", min_length=1,
     max_length=MAX_SCHEDULE)]
 
@@ -133,11 +141,7 @@ class RandomSlip(StrictModel):
     low: Slip
     high: Slip
 
-    @model_validator(mode="after")
-    def _order(self):
-        if self.high < self.low:
-            raise ValueError(f"high {self.high} is below low {self.low}")
-        return self
+    _order = ordered("low", "high")
 
 
 SLIP_KINDS = ("time", "distance", "position", "random")
@@ -174,8 +178,8 @@ class GainsRef(StrictModel):
 
 class Run(StrictModel):
     duration: Number("duration in s", gt=0, le=MAX_DURATION)
-    Ts: Number("sample period in s", gt=0, le=1.0)
-    wheel_limit: Number("wheel-speed limit in rad/s (0: none)", ge=0, le=1e4)
+    Ts: Number("sample period in s", gt=0, le=TS_MAX)
+    wheel_limit: Number("wheel-speed limit in rad/s (0: none)", ge=0, le=WHEEL_MAX)
     omega_source: Literal[tuple(OMEGA_SOURCES)]  # type: ignore[valid-type]
     law: Literal[tuple(LAWS)]  # type: ignore[valid-type]
     divergence_bound: Number("distance from the reference in m beyond which a run counts "
@@ -203,11 +207,8 @@ class ScenarioFile(StrictModel):
     noise: Noise = Noise()
     gains: GainsRef
     run: Run
-
-    @model_validator(mode="after")
-    def _density(self):
-        _check_density(self.slip.model_dump(), self.run.duration)
-        return self
+    # (the random slip's switch density is checked in _assemble, on load and
+    # on every with_* change)
 
 
 def _check_density(slip: dict, duration: float) -> None:
