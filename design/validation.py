@@ -300,3 +300,15 @@ def strict_json(doc: Any) -> Any:
 def dumps(doc: Any, **kwargs) -> str:
     """Strict JSON text (raises if anything non-finite were left)."""
     return json.dumps(strict_json(doc), allow_nan=False, **kwargs)
+
+
+# -- names used as file names ------------------------------------------------------
+
+# A name that becomes part of a file name (a study, a sweep's worst-run files):
+# letters, digits, _ . - only, so it can never hold a path separator or "..".
+NAME_PATTERN = r"^[A-Za-z0-9_.-]{1,64}$"
+
+
+def Name(description: str) -> Any:  # noqa: N802 (a type factory)
+    return Annotated[str, Field(pattern=NAME_PATTERN,
+                                description=f"{description} (letters, digits, _ . -)")]

@@ -14,7 +14,7 @@ from typing import Annotated, Any, Literal
 from pydantic import AfterValidator, Field, WithJsonSchema
 
 from wmrslip.design.step import LAWS, OMEGA_SOURCES
-from wmrslip.design.validation import StrictModel, load_model, read_toml
+from wmrslip.design.validation import Name, StrictModel, Text, load_model, read_toml
 
 MAX_RUNS = 1_000_000       # runs per law and omega source
 MAX_SWITCHES = 100         # slip switches per wheel and run
@@ -111,14 +111,16 @@ class ReportSpec(_Model):
 
 
 class SweepSpec(_Model):
-    name: str
-    description: str = ""
-    scenarios: Annotated[list[str], Field(min_length=1, max_length=100)]
+    name: Name("sweep name, part of the worst-run file names")
+    description: Text("one line about the sweep", max_length=2000) = ""
+    scenarios: Annotated[list[Text("a base scenario file, relative to the spec")],
+                         Field(min_length=1, max_length=100)]
     runs: Annotated[int, Field(ge=1, le=MAX_RUNS)] = 1000
     seed: Annotated[int, Field(ge=0, lt=2**63)] = 0
-    laws: Annotated[list[Literal[tuple(LAWS)]], Field(min_length=1)] = ["composite"]
-    omega_sources: Annotated[list[Literal[tuple(OMEGA_SOURCES)]], Field(min_length=1)] = [
-        "gyro"]
+    laws: Annotated[list[Literal[tuple(LAWS)]], Field(min_length=1, max_length=len(LAWS))] = [
+        "composite"]
+    omega_sources: Annotated[list[Literal[tuple(OMEGA_SOURCES)]],
+                             Field(min_length=1, max_length=len(OMEGA_SOURCES))] = ["gyro"]
     initial: InitialDist = InitialDist()
     slip: SlipDist = SlipDist()
     noise: NoiseDist = NoiseDist()

@@ -166,12 +166,19 @@ def test_a_sweep_without_variation_repeats_the_scenario(tmp_path, capsys):
     (("switches = [0, 2]", "switches = [0, 1000]"), "[slip].switches"),
     (("xy_std = [0.0, 0.002]", "xy_std = [-1.0, 0.002]"), "[noise].xy_std"),
     (("wheel_limit = [25.0, 35.0]", "wheel_limit = inf"), "[run].wheel_limit"),
+    # the name becomes part of the worst-run file names: no path in it
+    (('name = "small"', 'name = "../../x"'), "name"),
+    (('description = "test sweep"', f'description = "{"x" * 2001}"'), "description"),
+    (('laws = ["composite", "derived"]', "laws = [" + ", ".join(['"fixed"'] * 9) + "]"), "laws"),
 ])
-def test_invalid_spec_is_one_line_naming_the_key(tmp_path, capsys, edit, key):
+def test_invalid_spec_is_one_line_naming_the_key(tmp_path, capsys, monkeypatch, edit, key):
     bad = tmp_path / "bad.toml"
     assert edit[0] in SPEC
     bad.write_text(SPEC.replace(*edit))
-    assert main(["sweep", str(bad), "--no-progress"]) == 2
+    ran = []
+    monkeypatch.setattr(sweep, "run_job", lambda job: ran.append(job))
+    assert main(["sweep", str(bad), "--no-progress", "--out", str(tmp_path / "out")]) == 2
+    assert not ran and not (tmp_path / "out").exists()  # refused before any run
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and f"bad.toml: {key}" in err, err
 
