@@ -14,7 +14,6 @@ from pathlib import Path
 from wmrslip.design.config import ConfigError
 
 from . import sweep
-from .scenario import load_scenario
 from .sweep_spec import MAX_RUNS, load_sweep_spec
 
 
@@ -45,8 +44,7 @@ def _prepare(args):
     if args.workers is not None and args.workers < 1:
         raise ConfigError(f"--workers: expected at least 1, got {args.workers}")
     spec = spec.model_copy(update=update)
-    for f in spec.scenarios:  # every base scenario loads (errors before any work)
-        load_scenario(base_dir / f)
+    sweep.check_spec(spec, base_dir, Path(args.spec).name)  # errors before any work
     if args.out is not None:
         try:
             args.out.mkdir(parents=True, exist_ok=True)

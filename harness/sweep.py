@@ -24,6 +24,9 @@ from pathlib import Path
 import numpy as np
 
 from . import batch, clib
+from wmrslip.design.validation import ConfigError
+from wmrslip.design.verify import require_valid_gains
+
 from .scenario import load_scenario, reference_arrays
 from .sim import build_of
 from .sweep_spec import SweepSpec
@@ -64,7 +67,7 @@ def _schedule(g, s) -> tuple:
     switches at sorted uniform `at` with a_k = 1/(1 - i_k) (14)."""
     m = int(g.integers(s.switches[0], s.switches[1], endpoint=True))
     at = np.sort(g.uniform(s.at[0], s.at[1], m))
-    a = 1.0 / (1.0 - g.uniform(s.i[0], s.i[1], m))
+    a = 1.0 / (1.0 - np.clip(g.uniform(s.i[0], s.i[1], m), s.i[0], s.i[1]))
     pairs, last = [(0.0, 1.0)], 0.0
     for t, v in zip(at.tolist(), a.tolist(), strict=True):
         if t > last:  # strictly increasing from 0 (a tie has probability 0)
@@ -79,7 +82,9 @@ def draw_run(spec: SweepSpec, index: int, base_dir: str, law: str, omega_source:
     file = spec.scenarios[index % len(spec.scenarios)]
     sc, base = _base(base_dir, file, law, omega_source, gains)
     g = np.random.Generator(np.random.Philox(key=(spec.seed << 64) | index))
-    u = lambda r: float(g.uniform(r[0], r[1]))  # noqa: E731  (lo == hi gives lo)
+    # lo == hi gives lo; the clip keeps a draw that rounds past hi inside [lo, hi]
+    # (what check_spec checked)
+    u = lambda r: min(max(float(g.uniform(r[0], r[1])), r[0]), r[1])  # noqa: E731
     ini, nz, sl = spec.initial, spec.noise, spec.slip
     changes = {"X0": base.X0 + u(ini.dX), "Y0": base.Y0 + u(ini.dY),
                "theta0": base.theta0 + u(ini.dtheta),
@@ -96,6 +101,33 @@ def draw_run(spec: SweepSpec, index: int, base_dir: str, law: str, omega_source:
         changes["params"] = dict(base.params, wheel_limit=wl)
     tag = {"index": index, "scenario": file, "schedules": schedules}
     return replace(base, **changes, tag=tag)
+
+
+INITIAL_KEYS = {"dX": "X", "dY": "Y", "dtheta": "theta", "heading_guess_error": "heading_guess"}
+
+
+def check_spec(spec: SweepSpec, base_dir: Path, source: str) -> None:
+    """Before any run: every base scenario loads, its gains pass for every
+    law and omega source of the spec, and both ends of each initial offset
+    keep it a valid scenario (inside the gains' envelope and the model's
+    bounds), so every drawn run is a scenario file `simulate` loads (the
+    spec's absolute ranges are bounded by the scenario model in sweep_spec).
+    The constraints are per quantity, so the ends of each range suffice."""
+    for file in spec.scenarios:
+        sc = load_scenario(base_dir / file)
+        for law in spec.laws:
+            for src in spec.omega_sources:
+                require_valid_gains(sc.with_run(law=law, omega_source=src).gains,
+                                    f"{source}: {file} with law {law}, omega source {src}")
+        base = {"X": sc.initial["X"], "Y": sc.initial["Y"], "theta": sc.initial["theta"],
+                "heading_guess": sc.heading_guess}
+        for key, field in INITIAL_KEYS.items():
+            for v in getattr(spec.initial, key):
+                try:
+                    sc.with_initial(**{field: base[field] + v})
+                except ConfigError as exc:
+                    raise ConfigError(f"{source}: [initial].{key}: an offset of {v:g} makes "
+                                      f"an invalid run of {file}: {exc}") from None
 
 
 def classify(res: batch.BatchResult, bound: float) -> str:

@@ -11,10 +11,12 @@ import math
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import AfterValidator, Field, WithJsonSchema
+from pydantic import AfterValidator, Field, TypeAdapter, ValidationError, WithJsonSchema
 
 from wmrslip.design.step import LAWS, OMEGA_SOURCES
 from wmrslip.design.validation import Name, StrictModel, Text, load_model, read_toml
+
+from . import scenario
 
 MAX_RUNS = 1_000_000       # runs per law and omega source
 MAX_SWITCHES = 100         # slip switches per wheel and run
@@ -42,6 +44,24 @@ def _within(lo: float, hi: float, what: str, hi_open: bool = False):
         if r[0] < lo or not top_ok:
             raise ValueError(f"{what}: expected values in [{lo:g}, {hi:g}"
                              f"{')' if hi_open else ']'}, got [{r[0]:g}, {r[1]:g}]")
+        return r
+    return AfterValidator(check)
+
+
+def _scenario_bounds(model, key: str):
+    """Both ends of the range obey the scenario model's own
+    field `key` (a drawn run is a scenario file `simulate` loads: the worst
+    runs written replay). The field's bounds, not a copy of them."""
+    adapter = TypeAdapter(Annotated[float, *model.model_fields[key].metadata])
+
+    def check(r: tuple[float, float]) -> tuple[float, float]:
+        for v in r:
+            try:
+                adapter.validate_python(v, strict=True)
+            except ValidationError as exc:
+                raise ValueError(f"{exc.errors()[0]['msg']} (a scenario's "
+                                 f"[{model.__name__.lower()}].{key}), got [{r[0]:g}, {r[1]:g}]"
+                                 ) from None
         return r
     return AfterValidator(check)
 
@@ -80,6 +100,20 @@ class InitialDist(_Model):
     heading_guess_error: Offset = 0.0
 
 
+_SLIP = TypeAdapter(scenario.Slip)
+
+
+def _slip_bound(r: tuple[float, float]) -> tuple[float, float]:
+    """a_k = 1/(1 - i_k) (14) as the draw computes it, inside a scenario's
+    slip bound (Slip: 1 <= a_k <= SLIP_MAX)."""
+    try:
+        _SLIP.validate_python(1.0 / (1.0 - r[1]), strict=True)
+    except ValidationError as exc:
+        raise ValueError(f"a_k = 1/(1 - i_k) = {1.0 / (1.0 - r[1]):.6g}: "
+                         f"{exc.errors()[0]['msg']}, got i up to {r[1]:g}") from None
+    return r
+
+
 class SlipDist(_Model):
     """Per wheel: a number of switches, their times (s) or travelled
     distances (m), and the slip ratio i_k after each (a_k = 1/(1 - i_k), (14));
@@ -90,19 +124,20 @@ class SlipDist(_Model):
         "anyOf": [{"type": "integer"}, {"type": "array", "items": {"type": "integer"},
                                         "minItems": 2, "maxItems": 2}]})] = [0, 3]
     at: NonNeg = [10.0, 90.0]
-    i: Annotated[Range, _within(0.0, 1.0, "slip ratios i_k (Assumption 1)", hi_open=True)] = [
-        0.0, 0.6]
+    i: Annotated[Range, _within(0.0, 1.0, "slip ratios i_k (Assumption 1)", hi_open=True),
+                 AfterValidator(_slip_bound)] = [0.0, 0.6]
 
 
 class NoiseDist(_Model):
-    xy_std: NonNeg = 0.0
-    gyro_std: NonNeg = 0.0
-    gyro_bias: Range = 0.0
-    gyro_bias_walk: NonNeg = 0.0
+    xy_std: Annotated[NonNeg, _scenario_bounds(scenario.Noise, "xy_std")] = 0.0
+    gyro_std: Annotated[NonNeg, _scenario_bounds(scenario.Noise, "gyro_std")] = 0.0
+    gyro_bias: Annotated[Range, _scenario_bounds(scenario.Noise, "gyro_bias")] = 0.0
+    gyro_bias_walk: Annotated[NonNeg, _scenario_bounds(scenario.Noise, "gyro_bias_walk")] = 0.0
 
 
 class RunDist(_Model):
-    wheel_limit: NonNeg | None = None  # None: the base scenario's
+    wheel_limit: Annotated[NonNeg, _scenario_bounds(scenario.Run, "wheel_limit")] | None = (
+        None)  # None: the base scenario's
 
 
 class ReportSpec(_Model):

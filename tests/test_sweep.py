@@ -168,6 +168,14 @@ def test_a_sweep_without_variation_repeats_the_scenario(tmp_path, capsys):
     (("wheel_limit = [25.0, 35.0]", "wheel_limit = inf"), "[run].wheel_limit"),
     # the name becomes part of the worst-run file names: no path in it
     (('name = "small"', 'name = "../../x"'), "name"),
+    # ranges beyond a scenario's bounds: the worst-run files would not load
+    (("wheel_limit = [25.0, 35.0]", "wheel_limit = 5e4"), "[run].wheel_limit"),
+    (("xy_std = [0.0, 0.002]", "xy_std = [0.0, 2e3]"), "[noise].xy_std"),
+    (("gyro_bias = [-0.01, 0.01]", "gyro_bias = [-2e3, 0.0]"), "[noise].gyro_bias"),
+    (("i = [0.0, 0.6]", "i = [0.0, 0.995]"), "[slip].i"),  # a_k = 200 > SLIP_MAX
+    (("dX = [-0.2, 0.2]", "dX = [-0.2, 150.0]"), "[initial].dX"),  # outside the envelope
+    (("heading_guess_error = [-0.2, 0.2]", "heading_guess_error = [-2e3, 0.2]"),
+     "[initial].heading_guess_error"),
     (('description = "test sweep"', f'description = "{"x" * 2001}"'), "description"),
     (('laws = ["composite", "derived"]', "laws = [" + ", ".join(['"fixed"'] * 9) + "]"), "laws"),
 ])
@@ -181,6 +189,22 @@ def test_invalid_spec_is_one_line_naming_the_key(tmp_path, capsys, monkeypatch, 
     assert not ran and not (tmp_path / "out").exists()  # refused before any run
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and f"bad.toml: {key}" in err, err
+
+
+def test_worst_runs_at_the_bounds_replay(tmp_path, capsys):
+    """Ranges up to what a scenario admits: every worst-run file loads."""
+    spec = tmp_path / "edge.toml"
+    spec.write_text(f'name = "edge"\nscenarios = ["{SCEN / "paper_line.toml"}"]\nruns = 3\n'
+                    '[initial]\ndX = [-0.2, 98.0]\n[slip]\nswitches = 2\nat = [0.0, 5.0]\n'
+                    'i = [0.0, 0.98]\n[noise]\nxy_std = [999.0, 1000.0]\n'
+                    '[run]\nwheel_limit = [9999.0, 1e4]\n[report]\nworst = 3\n')
+    out = tmp_path / "out"
+    assert main(["sweep", str(spec), "--workers", "1", "--out", str(out), "--no-progress"]) == 0
+    files = sorted((out / "worst").glob("*.toml"))
+    assert len(files) == 3
+    for f in files:
+        assert main(["simulate", str(f), "--json", "--no-compare"]) == 0, capsys.readouterr()
+    capsys.readouterr()
 
 
 @pytest.mark.parametrize("args,key", [(["--runs", "0"], "--runs"),
