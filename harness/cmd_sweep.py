@@ -7,11 +7,11 @@ worst runs as replayable scenario files. `--json` is byte-identical for a
 spec and seed whatever the worker count."""
 
 import argparse
-import json
 import time
 from pathlib import Path
 
 from wmrslip.design.config import ConfigError
+from wmrslip.design.validation import dumps
 
 from . import sweep
 from .sweep_spec import MAX_RUNS, load_sweep_spec
@@ -118,7 +118,7 @@ def sweep_command(args) -> tuple[dict, float]:
         figures = sweep_figures(summary, args.out, f"sweep {spec.name}")
     doc = document(spec, summary)
     if args.out is not None:
-        (args.out / "sweep.json").write_text(json.dumps(doc, indent=2) + "\n")
+        (args.out / "sweep.json").write_text(dumps(doc, indent=2) + "\n")
         (args.out / "summary.md").write_text(markdown(doc, figures) + "\n")
     return doc, wall
 
@@ -126,7 +126,7 @@ def sweep_command(args) -> tuple[dict, float]:
 def run(args) -> int:
     doc, wall = sweep_command(args)
     if args.json:
-        print(json.dumps(doc, indent=2))
+        print(dumps(doc, indent=2))
         return 0
     total = doc["runs"] * len(doc["combinations"])
     print(f"sweep {doc['name']}: {total} runs in {wall:.1f} s wall "

@@ -2,6 +2,7 @@
 worst runs that replay, the spec's validation, the report files."""
 
 import json
+import math
 from dataclasses import asdict
 from pathlib import Path
 
@@ -189,6 +190,29 @@ def test_invalid_spec_is_one_line_naming_the_key(tmp_path, capsys, monkeypatch, 
     assert not ran and not (tmp_path / "out").exists()  # refused before any run
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and f"bad.toml: {key}" in err, err
+
+
+def test_json_is_strict(spec_file, tmp_path, capsys, monkeypatch):
+    """A non-finite number (a metric of a run that blew up) is null plus a
+    `_nonfinite` note, never the non-JSON `Infinity`, on stdout and in sweep.json."""
+    real = sweep.summarise
+
+    def summarise(*a):
+        out = real(*a)
+        out[0]["worst"][0]["rms_over_run"] = math.inf
+        return out
+
+    monkeypatch.setattr(sweep, "summarise", summarise)
+
+    def strict(text):
+        return json.loads(text, parse_constant=lambda c: pytest.fail(f"non-JSON {c}"))
+
+    out = tmp_path / "out"
+    assert main(["sweep", str(spec_file), "--workers", "1", "--json", "--no-progress",
+                 "--out", str(out), "--runs", "2"]) == 0
+    for doc in (strict(capsys.readouterr().out), strict((out / "sweep.json").read_text())):
+        w = doc["combinations"][0]["worst"][0]
+        assert w["rms_over_run"] is None and w["rms_over_run_nonfinite"] == "inf"
 
 
 def test_worst_runs_at_the_bounds_replay(tmp_path, capsys):
