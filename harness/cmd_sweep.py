@@ -11,7 +11,7 @@ import time
 from pathlib import Path
 
 from wmrslip.design.config import ConfigError
-from wmrslip.design.validation import dumps
+from wmrslip.design.validation import check_output, dumps
 
 from . import sweep
 from .sweep_spec import MAX_RUNS, load_sweep_spec
@@ -45,14 +45,7 @@ def _prepare(args):
         raise ConfigError(f"--workers: expected at least 1, got {args.workers}")
     spec = spec.model_copy(update=update)
     sweep.check_spec(spec, base_dir, Path(args.spec).name)  # errors before any work
-    if args.out is not None:
-        try:
-            args.out.mkdir(parents=True, exist_ok=True)
-            probe = args.out / ".wmrslip-write-test"
-            probe.write_text("")
-            probe.unlink()
-        except OSError as exc:
-            raise ConfigError(f"--out {args.out}: not a writable folder ({exc.strerror})") from None
+    check_output(args.out, "--out", directory=True)
     return spec, base_dir
 
 

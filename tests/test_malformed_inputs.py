@@ -123,6 +123,8 @@ def test_file_above_the_size_limit(tmp_path, capsys):
     (["tune", str(SCEN / "tune_composite.toml"), "--gains-out", "{dir}"], "--gains-out"),
     (["tune", str(SCEN / "tune_composite.toml"), "--generate", "{file}"], "--generate"),
     (["tune", str(SCEN / "tune_composite.toml"), "--gains-out", "{ro}/g.toml"], "--gains-out"),
+    (["sweep", str(SCEN / "sweep_nominal.toml"), "--out", "{file}"], "--out"),
+    (["sweep", str(SCEN / "sweep_nominal.toml"), "--out", "{ro}/o"], "--out"),
 ])
 def test_unwritable_output_refused_before_work(argv, option, tmp_path, capsys):
     (tmp_path / "a_file").write_text("x")
