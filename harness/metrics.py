@@ -146,15 +146,23 @@ def compute(res, spec: SettleSpec = SettleSpec()) -> dict:
     return out
 
 
+def converged(m: dict, bound: float) -> bool:
+    """A completed run converged: it settled (t_s exists) and its final
+    ||e|| <= `bound` (the one rule of `verdict` and of the sweep classes)."""
+    return m["settling_time"] is not None and m["error_norm_final"] <= bound
+
+
 def verdict(res, m: dict, bounded: float = 0.05) -> str:
     """Plain label for the comparison tables: diverged (stopped early);
     converged (t_s exists and the final ||e|| <= `bounded`); converged, then
     lost; bounded but not settled within the settling window; never converged."""
     if not res.completed:
         return f"diverged at t = {res.stop_index * res.scenario.gains.Ts:.3f} s"
+    if converged(m, bounded):
+        return "converged"
     final_ok = m["error_norm_final"] <= bounded
     if m["settling_time"] is not None:
-        return "converged" if final_ok else f"converged, then lost (final ‖e‖ > {bounded:g})"
+        return f"converged, then lost (final ‖e‖ > {bounded:g})"
     if final_ok:
         return f"bounded (final ‖e‖ <= {bounded:g}), not settled in the window"
     return "never converged"

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import batch, clib
+from . import batch, clib, metrics
 from wmrslip.design.validation import ConfigError
 from wmrslip.design.verify import require_valid_gains
 
@@ -131,12 +131,9 @@ def check_spec(spec: SweepSpec, base_dir: Path, source: str) -> None:
 
 
 def classify(res: batch.BatchResult, bound: float) -> str:
-    m = res.metrics
     if res.stop_reason != 0:
         return "diverged"
-    if m["settling_time"] is not None and m["error_norm_final"] <= bound:
-        return "converged"
-    return "bounded"
+    return "converged" if metrics.converged(res.metrics, bound) else "bounded"
 
 
 def record(res: batch.BatchResult, bound: float, Ts: float) -> dict:

@@ -53,3 +53,22 @@ def test_reentry_and_switches():
     assert abs(r - np.log(0.5 / 0.03)) < 0.011
     assert reentry_time(t, est + 1, true, 0.02) is None
     assert switch_indices([1, 1, 1.5, 1.5, 1], [1, 1, 1, 2, 2]) == [2, 3, 4]
+
+
+def test_sweep_classes_follow_the_verdict_rule():
+    """One rule (metrics.converged) for the verdict and the sweep classes:
+    settled and final ||e|| <= bound; an unsettled or lost run is not."""
+    from types import SimpleNamespace
+
+    from wmrslip.harness import metrics, sweep
+
+    for ts, final, want in ((3.0, 0.01, True), (3.0, 0.2, False), (None, 0.01, False),
+                            (3.0, 0.05, True)):
+        m = {"settling_time": ts, "error_norm_final": final}
+        assert metrics.converged(m, 0.05) is want
+        ok = SimpleNamespace(completed=True, stop_reason=0, metrics=m)
+        assert (metrics.verdict(ok, m, 0.05) == "converged") is want
+        assert sweep.classify(ok, 0.05) == ("converged" if want else "bounded")
+    stopped = SimpleNamespace(stop_reason=1, metrics={"settling_time": 3.0,
+                                                      "error_norm_final": 0.0})
+    assert sweep.classify(stopped, 0.05) == "diverged"
