@@ -19,6 +19,8 @@ from hypothesis import strategies as st
 from wmrslip.design.config import PAPER_GAINS, load_gains
 from wmrslip.design.validation import ConfigError, read_toml
 from wmrslip.harness.scenario import load_scenario
+from wmrslip.harness.sweep import check_spec
+from wmrslip.harness.sweep_spec import load_sweep_spec
 from wmrslip.harness.tune import load_spec
 
 SCEN = Path(__file__).resolve().parent.parent / "scenarios"
@@ -123,9 +125,23 @@ def _base_tune():
     return doc
 
 
+def _base_sweep():
+    doc = read_toml(SCEN / "sweep_paper.toml")
+    doc["scenarios"] = [str(SCEN / f) for f in doc["scenarios"]]
+    return doc
+
+
+def _load_sweep(path: Path) -> None:
+    """What `wmrslip sweep` checks before any run: the spec, then its base
+    scenarios and its ranges against them."""
+    spec, base = load_sweep_spec(path)
+    check_spec(spec, base, path.name)
+
+
 KINDS = {"gains": (read_toml(PAPER_GAINS), load_gains),
          "scenario": (_base_scenario(), load_scenario),
-         "tune": (_base_tune(), load_spec)}
+         "tune": (_base_tune(), load_spec),
+         "sweep": (_base_sweep(), _load_sweep)}
 # Warm the caches (the derivation) so the deadline measures only loading.
 for _, (_doc, _load) in KINDS.items():
     path = WORK / "warm.toml"
@@ -164,6 +180,12 @@ def test_scenario_documents(data):
 @given(st.data())
 def test_tune_documents(data):
     _check("tune", dumps_toml(data.draw(mutated(KINDS["tune"][0]))).encode())
+
+
+@FUZZ
+@given(st.data())
+def test_sweep_documents(data):
+    _check("sweep", dumps_toml(data.draw(mutated(KINDS["sweep"][0]))).encode())
 
 
 @FUZZ

@@ -35,10 +35,16 @@ def _scenario_using(tmp_path, gains: Path) -> Path:
     return p
 
 
-def _spec_using(tmp_path, scenario: Path) -> Path:
-    """A tune spec whose sweep runs `scenario`."""
+def _sweep_using(tmp_path, scenario: Path) -> Path:
+    """A sweep spec that runs `scenario`."""
     sw = tmp_path / "uses_scenario_sweep.toml"
     sw.write_text(f'name = "s"\nscenarios = ["{scenario}"]\nruns = 1\n[slip]\nby = "scenario"\n')
+    return sw
+
+
+def _spec_using(tmp_path, scenario: Path) -> Path:
+    """A tune spec whose sweep runs `scenario`."""
+    sw = _sweep_using(tmp_path, scenario)
     p = tmp_path / "uses_scenario.toml"
     p.write_text(f'name = "t"\ngains = "{SCEN / "gains_paper.toml"}"\ntrials = 1\n'
                  f'[sweeps]\nnominal = "{sw}"\n[parameters]\ngamma = [0.2, 5.0]\n'
@@ -59,9 +65,13 @@ COMMANDS = {
         "simulate": lambda t, f: ["simulate", str(f), "--no-compare"],
         "crosscheck": lambda t, f: ["crosscheck", "--scenarios", str(f)],
         "tune": lambda t, f: ["tune", str(_spec_using(t, f))],
+        "sweep": lambda t, f: ["sweep", str(_sweep_using(t, f)), "--no-progress"],
     },
     "tune": {
         "tune": lambda t, f: ["tune", str(f)],
+    },
+    "sweep": {
+        "sweep": lambda t, f: ["sweep", str(f), "--no-progress"],
     },
 }
 CASES = [pytest.param(kind, cmd, f, id=f"{kind}/{f.stem}/{cmd}")

@@ -1,4 +1,4 @@
-"""Writes the malformed-input corpus (tests/corpus/{gains,scenario,tune}) from
+"""Writes the malformed-input corpus (tests/corpus/{gains,scenario,tune,sweep}) from
 the shipped files, one edit per file; each file's header says what is wrong
 (`# key:` must appear in the error, `# file:` names the file blamed if not
 the corpus file itself). Run it after a change of the file formats:
@@ -28,6 +28,34 @@ gamma = [0.2, 5.0]
 sweep = "nominal"
 metric = "rms_over_run.max"
 direction = "minimize"
+'''
+SWEEP = '''name = "s"
+description = "corpus"
+scenarios = ["../../../scenarios/paper_line.toml"]
+runs = 2
+seed = 1
+laws = ["composite"]
+omega_sources = ["gyro"]
+
+[initial]
+dX = [-0.1, 0.1]
+heading_guess_error = [-0.1, 0.1]
+
+[slip]
+by = "time"
+switches = [0, 2]
+at = [10.0, 90.0]
+i = [0.0, 0.6]
+
+[noise]
+xy_std = [0.0, 0.002]
+gyro_bias = [-0.005, 0.005]
+
+[run]
+wheel_limit = 30.0
+
+[report]
+worst = 2
 '''
 
 
@@ -154,7 +182,52 @@ tune = [
 for row in tune:
     write("tune", *row[:4], *row[4:])
 
+w = lambda pat, rep: sub(SWEEP, pat, rep)  # noqa: E731
+sweep = [
+    ("name_path", "name", w(r"^name = .*$", 'name = "../../x"'), "a sweep name with a path in it (it names files)"),
+    ("name_empty", "name", w(r"^name = .*$", 'name = ""'), "an empty sweep name"),
+    ("name_missing", "'name'", w(r"^name = .*\n", ""), "a missing key"),
+    ("description_long", "description", w(r"^description = .*$", 'description = "' + "x" * 3000 + '"'), "a description above the length limit"),
+    ("runs_zero", "runs", w(r"^runs = .*$", "runs = 0"), "zero runs"),
+    ("runs_huge", "runs", w(r"^runs = .*$", "runs = 1000000000"), "a billion runs"),
+    ("runs_float", "runs", w(r"^runs = .*$", "runs = 2.0"), "a float for a count"),
+    ("huge_integer", "seed", w(r"^seed = .*$", "seed = 1" + "0" * 400), "an integer beyond 2^63"),
+    ("integer_digits", "malformed TOML", w(r"^seed = .*$", "seed = 1" + "0" * 5000), "an integer beyond Python's digit limit"),
+    ("seed_negative", "seed", w(r"^seed = .*$", "seed = -1"), "a negative seed"),
+    ("scenarios_empty", "scenarios", w(r"^scenarios = .*$", "scenarios = []"), "no base scenario"),
+    ("scenario_missing", "no such file", w(r"^scenarios = .*$", 'scenarios = ["no_such_scenario.toml"]'), "a base scenario that does not exist", "no_such_scenario.toml"),
+    ("scenario_directory", "not a regular file", w(r"^scenarios = .*$", 'scenarios = ["."]'), "a directory as a base scenario", "corpus/sweep"),
+    ("scenario_bad", "[initial].X", w(r"^scenarios = .*$", 'scenarios = ["../scenario/outside_position.toml"]'), "a malformed base scenario", "outside_position.toml"),
+    ("laws_unknown", "[laws][0]", w(r"^laws = .*$", 'laws = ["magic"]'), "an unknown law"),
+    ("laws_empty", "laws", w(r"^laws = .*$", "laws = []"), "no law"),
+    ("laws_long", "laws", w(r"^laws = .*$", "laws = [" + ", ".join(['"fixed"'] * 9) + "]"), "more laws than there are"),
+    ("omega_unknown", "[omega_sources][0]", w(r"^omega_sources = .*$", 'omega_sources = ["compass"]'), "an unknown omega source"),
+    ("dx_reversed", "[initial].dX", w(r"^dX = .*$", "dX = [0.1, -0.1]"), "a reversed range"),
+    ("dx_string", "[initial].dX", w(r"^dX = .*$", 'dX = "wide"'), "a string for a range"),
+    ("dx_three", "[initial].dX", w(r"^dX = .*$", "dX = [-0.1, 0.0, 0.1]"), "three numbers for a range"),
+    ("dx_envelope", "[initial].dX", w(r"^dX = .*$", "dX = [-0.1, 150.0]"), "initial positions outside the gains' envelope"),
+    ("heading_huge", "[initial].heading_guess_error", w(r"^heading_guess_error = .*$", "heading_guess_error = [-0.1, 5e3]"), "heading guesses beyond a scenario's angle bound"),
+    ("slip_ratio_one", "[slip].i", w(r"^i = .*$", "i = [0.0, 1.0]"), "a slip ratio of 1 (a_k infinite)"),
+    ("slip_above_max", "[slip].i", w(r"^i = .*$", "i = [0.0, 0.995]"), "a_k = 200, above SLIP_MAX"),
+    ("switches_huge", "[slip].switches", w(r"^switches = .*$", "switches = [0, 1000]"), "too many switches"),
+    ("switches_float", "[slip].switches", w(r"^switches = .*$", "switches = 2.5"), "a float for a count"),
+    ("slip_by", "[slip].by", w(r'^by = .*$', 'by = "mood"'), "an unknown slip mode"),
+    ("noise_negative", "[noise].xy_std", w(r"^xy_std = .*$", "xy_std = [-1.0, 0.0]"), "a negative noise std"),
+    ("noise_huge", "[noise].gyro_bias", w(r"^gyro_bias = .*$", "gyro_bias = [-5e3, 0.0]"), "a gyro bias beyond a scenario's bound"),
+    ("wheel_huge", "[run].wheel_limit", w(r"^wheel_limit = .*$", "wheel_limit = 5e4"), "a wheel limit beyond a scenario's bound"),
+    ("wheel_nan", "[run].wheel_limit", w(r"^wheel_limit = .*$", "wheel_limit = nan"), "nan"),
+    ("worst_huge", "[report].worst", w(r"^worst = .*$", "worst = 1000"), "too many worst runs"),
+    ("unknown_key", "[report]: unknown key 'worse'", w(r"^worst = .*$", "worst = 2\nworse = 3"), "an unknown key"),
+    ("unknown_section", "[extra]", SWEEP + "\n[extra]\nx = 1\n", "an unknown section"),
+    ("not_utf8", "UTF-8", SWEEP.encode().replace(b'name = "s"', b'name = "\xff"'), "non-UTF-8 bytes"),
+    ("nested_deep", "nested too deeply", w(r"^dX = .*$", "dX = " + "[" * 3000 + "]" * 3000), "an array nested 3000 deep"),
+    ("malformed", "malformed TOML", "[slip\nby = 1\n", "malformed TOML"),
+]
+(C / "sweep").mkdir(exist_ok=True)
+for row in sweep:
+    write("sweep", *row[:4], *row[4:])
+
 neg = sub(GAINS, r"^k1 = .*$", "k1 = -2.0")
 (C / "support" / "bad_sweep.toml").write_text("# A sweep spec with a slip ratio of 1 (a_k infinite), referenced by the tune corpus.\n" + (ROOT / "scenarios" / "sweep_nominal.toml").read_text().replace('by = "scenario"', 'by = "time"\ni = [0.0, 1.0]').replace('"paper_', '"../../../scenarios/paper_'))
 (C / "support" / "negative_k1.toml").write_text("# A valid file with a sign error (k1 < 0), referenced by the scenario corpus.\n" + neg)
-print(len(gains), len(scenario), len(tune))
+print(len(gains), len(scenario), len(tune), len(sweep))
