@@ -76,6 +76,9 @@ def _schedule(g, s) -> tuple:
     return tuple(pairs)
 
 
+NOISE_KEYS = ("xy_std", "gyro_std", "gyro_bias", "gyro_bias_walk")
+
+
 def draw_run(spec: SweepSpec, index: int, base_dir: str, law: str, omega_source: str,
              gains: tuple[tuple[str, float], ...] = ()):
     """Run `index` of the sweep for one law and omega source (and gains)."""
@@ -88,9 +91,11 @@ def draw_run(spec: SweepSpec, index: int, base_dir: str, law: str, omega_source:
     ini, nz, sl = spec.initial, spec.noise, spec.slip
     changes = {"X0": base.X0 + u(ini.dX), "Y0": base.Y0 + u(ini.dY),
                "theta0": base.theta0 + u(ini.dtheta),
-               "heading_guess": base.heading_guess + u(ini.heading_guess_error),
-               "xy_std": u(nz.xy_std), "gyro_std": u(nz.gyro_std), "gyro_bias": u(nz.gyro_bias),
-               "gyro_bias_walk": u(nz.gyro_bias_walk)}
+               "heading_guess": base.heading_guess + u(ini.heading_guess_error)}
+    for k in NOISE_KEYS:  # not given: the base scenario's (drawn anyway: the same stream)
+        r = getattr(nz, k)
+        v = u(r if r is not None else (0.0, 0.0))
+        changes[k] = v if r is not None else getattr(base, k)
     wl = u(spec.run.wheel_limit) if spec.run.wheel_limit is not None else None
     changes["noise_seed"] = int(g.integers(0, 2**53))
     schedules = None

@@ -129,10 +129,13 @@ class SlipDist(_Model):
 
 
 class NoiseDist(_Model):
-    xy_std: Annotated[NonNeg, _scenario_bounds(scenario.Noise, "xy_std")] = 0.0
-    gyro_std: Annotated[NonNeg, _scenario_bounds(scenario.Noise, "gyro_std")] = 0.0
-    gyro_bias: Annotated[Range, _scenario_bounds(scenario.Noise, "gyro_bias")] = 0.0
-    gyro_bias_walk: Annotated[NonNeg, _scenario_bounds(scenario.Noise, "gyro_bias_walk")] = 0.0
+    """Each quantity drawn from its range; None (not given): the base
+    scenario's (as slip by = "scenario"). Every run draws its noise seed."""
+    xy_std: Annotated[NonNeg, _scenario_bounds(scenario.Noise, "xy_std")] | None = None
+    gyro_std: Annotated[NonNeg, _scenario_bounds(scenario.Noise, "gyro_std")] | None = None
+    gyro_bias: Annotated[Range, _scenario_bounds(scenario.Noise, "gyro_bias")] | None = None
+    gyro_bias_walk: Annotated[NonNeg, _scenario_bounds(scenario.Noise,
+                                                       "gyro_bias_walk")] | None = None
 
 
 class RunDist(_Model):

@@ -129,6 +129,22 @@ def test_worst_runs_replay_their_metrics(spec_file, tmp_path, capsys):
     assert "| composite | gyro |" in md and "worst/" in md
 
 
+def test_noise_not_given_is_the_base_scenarios(tmp_path):
+    """[noise] keys the spec leaves out keep the base scenario's values (as
+    slip by = "scenario"); the keys it gives are drawn."""
+    text = (SCEN / "paper_line.toml").read_text().replace(
+        'file = "gains_paper.toml"', f'file = "{SCEN / "gains_paper.toml"}"')
+    (tmp_path / "noisy.toml").write_text(
+        text + "\n[noise]\nxy_std = 0.01\ngyro_std = 0.004\ngyro_bias = 0.002\n"
+        "gyro_bias_walk = 1e-5\nseed = 3\n")
+    (tmp_path / "spec.toml").write_text('name = "n"\nscenarios = ["noisy.toml"]\nruns = 2\n'
+                                        '[slip]\nby = "scenario"\n[noise]\ngyro_std = 0.0\n')
+    spec, base = load_sweep_spec(tmp_path / "spec.toml")
+    run = sweep.draw_run(spec, 1, str(base), "composite", "gyro")
+    assert (run.xy_std, run.gyro_std, run.gyro_bias, run.gyro_bias_walk) == (
+        0.01, 0.0, 0.002, 1e-5)
+
+
 def test_worst_runs_are_the_worst(serial):
     spec, jobs, results = serial
     summary = sweep.summarise(spec, jobs, results)
