@@ -53,7 +53,9 @@ def document(spec, summary) -> dict:
     return {"name": spec.name, "description": spec.description, "runs": spec.runs,
             "seed": spec.seed, "scenarios": list(spec.scenarios),
             "converged_bound": spec.report.converged_bound,
-            "combinations": [{k: v for k, v in c.items() if k != "_records"} for c in summary]}
+            "combinations": [{**{k: v for k, v in c.items() if k not in ("_records", "worst")},
+                              "worst": [{k: v for k, v in r.items() if k != "_metrics"}
+                                        for r in c["worst"]]} for c in summary]}
 
 
 def _fmt(x, spec=".4g"):

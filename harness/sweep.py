@@ -159,10 +159,12 @@ def record(res: batch.BatchResult, bound: float, Ts: float) -> dict:
 def run_job(job: Job) -> tuple[list[dict], float]:
     """A worker's task: the job's runs through the batch engine, grouped by
     base scenario (one reference per call). Returns the records and the
-    CPU seconds the worker spent on them."""
+    CPU seconds the worker spent on them. The job's own `worst` records keep
+    the run's full metrics (`_metrics`): the sweep's worst runs are among
+    them (the same total order), and write_worst need not run them again."""
     cpu0 = time.process_time()
     lib = None
-    out = {}
+    out, full = {}, {}
     by_file: dict[str, list] = {}
     for i in job.indices:
         run = draw_run(job.spec, i, job.base_dir, job.law, job.omega_source, job.gains)
@@ -174,7 +176,11 @@ def run_job(job: Job) -> tuple[list[dict], float]:
         ref, Ts = _reference(job.base_dir, file)
         for res in batch.run_batch(lib, ref, Ts, runs):
             out[res.run.tag["index"]] = record(res, job.spec.report.converged_bound, Ts)
-    return [out[i] for i in job.indices], time.process_time() - cpu0
+            full[res.run.tag["index"]] = res.metrics
+    recs = [out[i] for i in job.indices]
+    for r in sorted(recs, key=_severity)[: job.spec.report.worst]:
+        r["_metrics"] = full[r["index"]]
+    return recs, time.process_time() - cpu0
 
 
 def jobs_for(spec: SweepSpec, base_dir: Path, gains: dict | None = None) -> list[Job]:
@@ -280,6 +286,10 @@ def summarise(spec: SweepSpec, jobs: list[Job], results: list[list[dict]]) -> li
         n = len(recs)
         counts = {c: sum(r["class"] == c for r in recs) for c in CLASSES}
         worst = sorted(recs, key=_severity)[: spec.report.worst]
+        chosen = {r["index"] for r in worst}
+        for r in recs:
+            if r["index"] not in chosen:
+                r.pop("_metrics", None)
         out.append({"law": law, "omega_source": src, "runs": n, **counts,
                     **{f"share_{c}": counts[c] / n for c in CLASSES},
                     "percentiles": {k: _percentiles(r[k] for r in recs)
@@ -322,8 +332,8 @@ def scenario_document(spec: SweepSpec, base_dir: Path, run: batch.Run, law: str,
 
 def write_worst(spec: SweepSpec, base_dir: Path, summary: list[dict], out_dir: Path) -> None:
     """Each combination's worst runs as scenario files under out_dir/worst;
-    their full metrics (re-run here: the same engine on the same run) go
-    into the summary."""
+    their full metrics (the sweep's own, kept by run_job) go into the
+    summary."""
     import tomli_w
 
     folder = out_dir / "worst"
@@ -332,9 +342,6 @@ def write_worst(spec: SweepSpec, base_dir: Path, summary: list[dict], out_dir: P
         law, src = combo["law"], combo["omega_source"]
         for rank, rec in enumerate(combo["worst"], 1):
             run = draw_run(spec, rec["index"], str(base_dir), law, src)
-            ref, Ts = _reference(str(base_dir), run.tag["scenario"])
-            sc = _base(str(base_dir), run.tag["scenario"], law, src)[0]
-            (res,) = batch.run_batch(clib.load(*build_of(sc), "double"), ref, Ts, [run])
             title = (f"Worst run {rank} of sweep {spec.name} ({law} law, observer omega {src}): "
                      f"run {rec['index']}, seed {spec.seed}, {rec['class']}. Replay: wmrslip "
                      "simulate FILE")
@@ -342,4 +349,4 @@ def write_worst(spec: SweepSpec, base_dir: Path, summary: list[dict], out_dir: P
             path = folder / f"{doc['name']}.toml"
             path.write_text(f"# {title}\n" + tomli_w.dumps(doc))
             rec["file"] = str(Path("worst") / path.name)
-            rec["metrics"] = res.metrics
+            rec["metrics"] = rec.pop("_metrics")

@@ -98,9 +98,17 @@ def test_runs_depend_on_seed_and_index_only(serial):
         k: v for k, v in asdict(d).items() if k != "params"}
 
 
-def test_worst_runs_replay_their_metrics(spec_file, tmp_path, capsys):
+def test_worst_runs_replay_their_metrics(spec_file, tmp_path, capsys, monkeypatch):
+    real_write = sweep.write_worst
+
+    def write_worst(*a):  # the metrics written are the sweep's own: nothing runs again
+        with monkeypatch.context() as m:
+            m.setattr(sweep.batch, "run_batch", lambda *a: pytest.fail("worst run re-run"))
+            return real_write(*a)
+
+    monkeypatch.setattr(sweep, "write_worst", write_worst)
     out = tmp_path / "out"
-    assert main(["sweep", str(spec_file), "--workers", "1", "--out", str(out),
+    assert main(["sweep", str(spec_file), "--workers", "2", "--out", str(out),
                  "--no-progress"]) == 0
     capsys.readouterr()
     doc = json.loads((out / "sweep.json").read_text())
@@ -114,12 +122,16 @@ def test_worst_runs_replay_their_metrics(spec_file, tmp_path, capsys):
             run = sweep.draw_run(spec, rec["index"], str(base), combo["law"],
                                  combo["omega_source"])
             assert run_of(load_scenario(path)) == run
-            # ... and `simulate` on it prints the sweep's metrics, every digit
+            # ... and `simulate` on it prints the metrics the sweep's own run (on a
+            # worker process) gave, every digit, and the record's summary of them
             assert main(["simulate", str(path), "--json", "--no-compare"]) == 0
             sim = json.loads(capsys.readouterr().out)
-            assert json.dumps(sim["metrics"]) == json.dumps(rec["metrics"])
-            assert sim["metrics"]["rms_over_run"] == rec["rms_over_run"]
-            assert sim["metrics"]["settling_time"] == rec["settling_time"]
+            m = sim["metrics"]
+            assert json.dumps(m) == json.dumps(rec["metrics"])
+            assert (m["rms_over_run"], m["settling_time"], m["error_norm_final"],
+                    m["wheel"]["peak"]) == (rec["rms_over_run"], rec["settling_time"],
+                                            rec["error_norm_final"], rec["wheel_peak"])
+            assert sim["run"]["completed"] == (rec["class"] != "diverged")
             checked += 1
     assert checked == 4
     for f in ("summary.md", "sweep_hist.png", "sweep_ecdf.png"):
