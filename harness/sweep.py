@@ -22,11 +22,10 @@ from functools import cache, lru_cache
 from pathlib import Path
 
 import numpy as np
-
-from . import batch, clib, metrics
 from wmrslip.design.validation import ConfigError
 from wmrslip.design.verify import require_valid_gains
 
+from . import batch, clib, metrics
 from .scenario import load_scenario, reference_arrays
 from .sim import build_of
 from .sweep_spec import SweepSpec

@@ -12,7 +12,6 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 from pydantic import AfterValidator, Field, TypeAdapter, ValidationError, WithJsonSchema
-
 from wmrslip.design.step import LAWS, OMEGA_SOURCES
 from wmrslip.design.validation import Name, StrictModel, Text, load_model, read_toml
 
