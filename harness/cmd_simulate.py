@@ -13,6 +13,8 @@ from wmrslip.design.validation import check_output, dumps
 from . import metrics
 from .scenario import load_scenario
 from .sim import STOP_REASONS, run_c
+from .tables import fmt as _fmt
+from .tables import markdown_table
 
 # Comparison rows: (label, law); each with both omega sources.
 COMPARISON_LAWS = (("derived adaptive law", "derived"),
@@ -69,20 +71,14 @@ def comparison(sc, real="double") -> list[dict]:
     return rows
 
 
-def _fmt(x, spec=".4g"):
-    return "-" if x is None else format(x, spec)
-
-
 def comparison_markdown(rows) -> str:
-    lines = ["| law | observer omega | result | RMS ‖e‖ | t_s (s) | final ‖e‖ | final e2 (m) "
-             "| final ahat_L - a_L | final ahat_R - a_R |",
-             "|---|---|---|---|---|---|---|---|---|"]
-    for r in rows:
-        lines.append(f"| {r['label']} | {r['omega_source']} | {r['verdict']} | "
-                     f"{_fmt(r['rms_over_run'])} | {_fmt(r['settling_time'])} | "
-                     f"{_fmt(r['error_norm_final'])} | {_fmt(r['final_e2'])} | "
-                     f"{_fmt(r['final_estimate_error_L'])} | {_fmt(r['final_estimate_error_R'])} |")
-    return "\n".join(lines)
+    header = ["law", "observer omega", "result", "RMS ‖e‖", "t_s (s)", "final ‖e‖",
+              "final e2 (m)", "final ahat_L - a_L", "final ahat_R - a_R"]
+    return "\n".join(markdown_table(header, [
+        [r["label"], r["omega_source"], r["verdict"]]
+        + [_fmt(r[k]) for k in ("rms_over_run", "settling_time", "error_norm_final", "final_e2",
+                                "final_estimate_error_L", "final_estimate_error_R")]
+        for r in rows]))
 
 
 TRACE_CSV_COLUMNS = ("t", "X", "Y", "theta", "x_ref", "y_ref", "theta_ref", "cos_theta_hat",

@@ -15,6 +15,8 @@ from wmrslip.design.validation import check_output, dumps
 
 from . import sweep
 from .sweep_spec import MAX_RUNS, load_sweep_spec
+from .tables import fmt as _fmt
+from .tables import markdown_table
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -58,42 +60,38 @@ def document(spec, summary) -> dict:
                                         for r in c["worst"]]} for c in summary]}
 
 
-def _fmt(x, spec=".4g"):
-    return "-" if x is None else format(x, spec)
-
-
 def markdown(doc, figures=()) -> str:
     lines = [f"# Sweep {doc['name']}", "", doc["description"], "",
              f"{doc['runs']} runs per law and omega source, seed {doc['seed']}, base scenarios "
              f"{', '.join(doc['scenarios'])}. Converged: settled before the first slip switch and "
              f"final ‖e‖ <= {doc['converged_bound']:g}; bounded: completed otherwise; diverged: "
-             "left the divergence bound or a step error.", "",
-             "| law | observer omega | converged | bounded | diverged | t_s p50 / p95 / max (s) "
-             "| RMS ‖e‖ p50 / p95 / max | peak wheel p50 / p95 / max (rad/s) | estimate re-entry "
-             "p50 / p95 / max (s) | switches never re-entered |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+             "left the divergence bound or a step error.", ""]
+    rows = []
     for c in doc["combinations"]:
         pc = c["percentiles"]
         trio = lambda k, pc=pc: " / ".join(_fmt(pc[k][q]) for q in ("p50", "p95", "max"))  # noqa: E731
-        lines.append(f"| {c['law']} | {c['omega_source']} | {c['share_converged']:.1%} | "
-                     f"{c['share_bounded']:.1%} | {c['share_diverged']:.1%} | "
-                     f"{trio('settling_time')} | {trio('rms_over_run')} | {trio('wheel_peak')} | "
-                     f"{trio('reentry_max')} | {c['reentry_never']} of {c['switches']} |")
-    lines += [""]
+        rows.append([c["law"], c["omega_source"]]
+                    + [f"{c[f'share_{k}']:.1%}" for k in ("converged", "bounded", "diverged")]
+                    + [trio(k) for k in ("settling_time", "rms_over_run", "wheel_peak",
+                                         "reentry_max")]
+                    + [f"{c['reentry_never']} of {c['switches']}"])
+    lines += markdown_table(["law", "observer omega", "converged", "bounded", "diverged",
+                             "t_s p50 / p95 / max (s)", "RMS ‖e‖ p50 / p95 / max",
+                             "peak wheel p50 / p95 / max (rad/s)",
+                             "estimate re-entry p50 / p95 / max (s)",
+                             "switches never re-entered"], rows) + [""]
     for f in figures:
         lines += [f"![{Path(f).stem}]({Path(f).name})", ""]
     for c in doc["combinations"]:
         if not c["worst"]:
             continue
-        lines += [f"## Worst runs: {c['law']} law, observer omega {c['omega_source']}", "",
-                  "| run | base | class | t_s (s) | RMS ‖e‖ | final ‖e‖ | peak wheel | file |",
-                  "|---|---|---|---|---|---|---|---|"]
-        for r in c["worst"]:
-            lines.append(f"| {r['index']} | {r['scenario']} | {r['class']} | "
-                         f"{_fmt(r['settling_time'])} | {_fmt(r['rms_over_run'])} | "
-                         f"{_fmt(r['error_norm_final'])} | {_fmt(r['wheel_peak'])} | "
-                         f"{r.get('file', '-')} |")
-        lines.append("")
+        lines += [f"## Worst runs: {c['law']} law, observer omega {c['omega_source']}", ""]
+        lines += markdown_table(
+            ["run", "base", "class", "t_s (s)", "RMS ‖e‖", "final ‖e‖", "peak wheel", "file"],
+            [[r["index"], r["scenario"], r["class"]]
+             + [_fmt(r[k]) for k in ("settling_time", "rms_over_run", "error_norm_final",
+                                     "wheel_peak")] + [r.get("file", "-")]
+             for r in c["worst"]]) + [""]
     return "\n".join(lines)
 
 
