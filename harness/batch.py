@@ -62,6 +62,32 @@ class MetricsStruct(ctypes.Structure):
                 + [("segments", ctypes.c_int64)])
 
 
+class LayoutField(ctypes.Structure):
+    """csrc/batch.c's wmr_batch_field: a struct member's name, offset, size."""
+    _fields_ = [("name", ctypes.c_char_p), ("offset", ctypes.c_int32), ("size", ctypes.c_int32)]
+
+
+# wmr_batch_layout(i) describes LAYOUT[i].
+LAYOUT = (Config, RunStruct, MetricsStruct)
+
+
+def layout_mismatch(c, which: int, cls: type[ctypes.Structure]) -> str | None:
+    """Where C's table `which` and the ctypes mirror `cls` first disagree
+    (name, offset or size of a field, or the field count), else None."""
+    p, ours = c.wmr_batch_layout(which), [(n, getattr(cls, n).offset, getattr(cls, n).size)
+                                            for n, _ in cls._fields_]
+    theirs, i = [], 0
+    while p[i].name is not None:
+        theirs.append((p[i].name.decode(), p[i].offset, p[i].size))
+        i += 1
+    for k, (a, b) in enumerate(zip(theirs, ours, strict=False)):  # then the count
+        if a != b:
+            return f"{cls.__name__} field {k}: C has {a}, Python {b}"
+    if len(theirs) != len(ours):
+        return f"{cls.__name__}: C has {len(theirs)} fields, Python {len(ours)}"
+    return None
+
+
 @dataclass(frozen=True)
 class Run:
     """One closed-loop run besides the shared reference. `slip` is a tuple

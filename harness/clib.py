@@ -2,8 +2,9 @@
 builds one build of the step (rendered into the hash-keyed cache by
 `codegen.build.source_dir`), the generated plant and the batch engine
 (csrc/batch.c) into one shared library and binds it. The batch engine's
-structs are declared once, in harness/batch.py; their sizes are checked
-against C's on load."""
+structs are declared once, in harness/batch.py; their sizes and every
+field's name, offset and size (batch.c's offsetof tables), and the trace
+column names, are checked against C's on load."""
 
 import ctypes
 from functools import cache
@@ -21,7 +22,8 @@ CSRC = Path(__file__).resolve().parent / "csrc"
 def load(law: str = "composite", observer: str = "plain", real: str = "double") -> StepLibrary:
     """The step of (law, observer, real) with the plant and the batch engine;
     the engine's functions are on `.lib`."""
-    from .batch import Config, MetricsStruct, RunStruct
+    from .batch import LAYOUT, Config, LayoutField, MetricsStruct, RunStruct, layout_mismatch
+    from .sim import TRACE_COLUMNS
 
     lib = load_step_library(law, observer, real, extra_sources=[CSRC / "batch.c"],
                             with_plant=True, name="wmrbatch")
@@ -44,6 +46,17 @@ def load(law: str = "composite", observer: str = "plain", real: str = "double") 
     for name, size in sizes.items():
         if getattr(c, name)() != size:
             raise RuntimeError(f"csrc/batch.c and harness/batch.py disagree: {name}")
+    # field by field (offsetof tables in batch.c), and the trace columns by name
+    c.wmr_batch_layout.restype = ctypes.POINTER(LayoutField)
+    c.wmr_batch_layout.argtypes = [ctypes.c_int32]
+    c.wmr_batch_column.restype = ctypes.c_char_p
+    c.wmr_batch_column.argtypes = [ctypes.c_int32]
+    for which, cls in enumerate(LAYOUT):
+        if (why := layout_mismatch(c, which, cls)) is not None:
+            raise RuntimeError(f"csrc/batch.c and harness/batch.py disagree: {why}")
+    columns = tuple(c.wmr_batch_column(i).decode() for i in range(c.wmr_batch_columns()))
+    if columns != TRACE_COLUMNS:
+        raise RuntimeError(f"csrc/batch.c and sim.TRACE_COLUMNS disagree: {columns}")
     return lib
 
 

@@ -25,7 +25,7 @@ from .scenario import Scenario, reference_arrays
 
 # Columns the loop writes for each sample k (row k: the state at t_k, what the
 # step computed from it, and the true slip/velocities over [t_k, t_k + Ts)).
-# csrc/batch.c writes the same columns in the same order (checked on load).
+# csrc/batch.c writes the same columns in the same order (checked by name on load).
 TRACE_COLUMNS = (
     "X", "Y", "theta", "distance", "X_meas", "Y_meas", "omega_gyro", "a_L", "a_R",
     "omega_L", "omega_R", "v_cmd", "omega_cmd", "e1_hat", "e2_hat", "sin_e3_hat", "cos_e3_hat",
@@ -204,9 +204,7 @@ def run_c(sc: Scenario, real: str = "double", arrays: dict | None = None,
     C, metrics computed in C): the path of `simulate`, sweeps and tuning."""
     from . import clib
 
-    lib = clib.load(*build_of(sc), real)
-    if lib.lib.wmr_batch_columns() != len(TRACE_COLUMNS):
-        raise RuntimeError("csrc/batch.c and TRACE_COLUMNS disagree")
+    lib = clib.load(*build_of(sc), real)  # checks batch.c's columns against TRACE_COLUMNS
     ref = arrays["ref"] if arrays else reference_arrays(sc)
     (res,) = batch.run_batch(lib, batch.reference_matrix(ref), sc.gains.Ts, [batch.run_of(sc)],
                              trace=trace)

@@ -173,3 +173,24 @@ def test_gyro_bias_enters_the_loop():
     e2 = {k: abs(r.metrics["final_errors"]["e2"]) for k, r in (("clean", clean),
                                                                ("biased", biased))}
     assert e2["biased"] > 10 * e2["clean"], e2
+
+
+def test_batch_structs_match_c_field_by_field():
+    """batch.c's offsetof tables against the ctypes mirrors, and its trace
+    column names against sim.TRACE_COLUMNS: a swap of two same-size fields
+    keeps every size equal but is caught."""
+    import ctypes
+
+    from wmrslip.harness.sim import TRACE_COLUMNS
+
+    c = clib.load("composite").lib
+    for which, cls in enumerate(batch.LAYOUT):
+        assert batch.layout_mismatch(c, which, cls) is None
+    f = list(batch.RunStruct._fields_)
+    f[0], f[1] = f[1], f[0]
+    swapped = type("RunStruct", (ctypes.Structure,), {"_fields_": f})
+    assert ctypes.sizeof(swapped) == ctypes.sizeof(batch.RunStruct)
+    assert "RunStruct field 0" in batch.layout_mismatch(c, 1, swapped)
+    assert tuple(c.wmr_batch_column(i).decode()
+                 for i in range(c.wmr_batch_columns())) == TRACE_COLUMNS
+    assert c.wmr_batch_layout(3).__bool__() is False and c.wmr_batch_column(99) is None

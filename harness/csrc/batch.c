@@ -14,6 +14,7 @@
  * (seed, j, k), so run i of a sweep is the same on any worker, in any order.
  * The caller owns all memory. */
 #include <math.h>
+#include <stddef.h>
 #include <stdint.h>
 #include <string.h>
 
@@ -68,6 +69,115 @@ typedef struct {
     double heading_initial, heading_max, heading_final, heading_rms;
     int64_t segments;         /* slip segments (may exceed seg_capacity) */
 } wmr_batch_metrics;
+
+/* The layout, field by field (name, offsetof, sizeof), of the structs above
+ * and the trace column names by their enum values: harness/batch.py and
+ * harness/sim.py check their mirrors against these on load, so a field
+ * reordered, retyped or renamed on one side is an error, never shifted data. */
+typedef struct { const char *name; int32_t offset, size; } wmr_batch_field;
+#define FIELD(T, m) { #m, (int32_t)offsetof(T, m), (int32_t)sizeof(((T *)0)->m) }
+static const wmr_batch_field config_fields[] = {
+    FIELD(wmr_batch_config, n),
+    FIELD(wmr_batch_config, Ts),
+    FIELD(wmr_batch_config, settle_rel),
+    FIELD(wmr_batch_config, settle_floor),
+    FIELD(wmr_batch_config, estimate_band),
+    FIELD(wmr_batch_config, seg_capacity),
+    {NULL, 0, 0}
+};
+static const wmr_batch_field run_fields[] = {
+    FIELD(wmr_batch_run, X0),
+    FIELD(wmr_batch_run, Y0),
+    FIELD(wmr_batch_run, theta0),
+    FIELD(wmr_batch_run, heading_guess),
+    FIELD(wmr_batch_run, a_hat_L0),
+    FIELD(wmr_batch_run, a_hat_R0),
+    FIELD(wmr_batch_run, divergence_bound),
+    FIELD(wmr_batch_run, xy_std),
+    FIELD(wmr_batch_run, gyro_std),
+    FIELD(wmr_batch_run, gyro_bias),
+    FIELD(wmr_batch_run, gyro_bias_walk),
+    FIELD(wmr_batch_run, noise_seed),
+    FIELD(wmr_batch_run, slip_mode),
+    FIELD(wmr_batch_run, slip_count),
+    FIELD(wmr_batch_run, slip_first),
+    FIELD(wmr_batch_run, sand_spacing),
+    FIELD(wmr_batch_run, sand_length),
+    FIELD(wmr_batch_run, sand_offset),
+    FIELD(wmr_batch_run, sand_a_L),
+    FIELD(wmr_batch_run, sand_a_R),
+    {NULL, 0, 0}
+};
+static const wmr_batch_field metrics_fields[] = {
+    FIELD(wmr_batch_metrics, stop_reason),
+    FIELD(wmr_batch_metrics, last_status),
+    FIELD(wmr_batch_metrics, samples),
+    FIELD(wmr_batch_metrics, error_norm_initial),
+    FIELD(wmr_batch_metrics, error_norm_final),
+    FIELD(wmr_batch_metrics, error_norm_max),
+    FIELD(wmr_batch_metrics, rms_over_run),
+    FIELD(wmr_batch_metrics, rms_last_10pct),
+    FIELD(wmr_batch_metrics, settling_time),
+    FIELD(wmr_batch_metrics, settling_window_end),
+    FIELD(wmr_batch_metrics, e1_final),
+    FIELD(wmr_batch_metrics, e2_final),
+    FIELD(wmr_batch_metrics, e3_final),
+    FIELD(wmr_batch_metrics, a_L_error_final),
+    FIELD(wmr_batch_metrics, a_R_error_final),
+    FIELD(wmr_batch_metrics, wheel_peak),
+    FIELD(wmr_batch_metrics, time_at_limit),
+    FIELD(wmr_batch_metrics, heading_initial),
+    FIELD(wmr_batch_metrics, heading_max),
+    FIELD(wmr_batch_metrics, heading_final),
+    FIELD(wmr_batch_metrics, heading_rms),
+    FIELD(wmr_batch_metrics, segments),
+    {NULL, 0, 0}
+};
+#undef FIELD
+
+/* which: 0 wmr_batch_config, 1 wmr_batch_run, 2 wmr_batch_metrics; NULL-terminated. */
+const wmr_batch_field *wmr_batch_layout(int32_t which)
+{
+    const wmr_batch_field *table = NULL;
+    if (which == 0) {
+        table = config_fields;
+    } else if (which == 1) {
+        table = run_fields;
+    } else if (which == 2) {
+        table = metrics_fields;
+    }
+    return table;
+}
+
+static const char *const column_names[N_COLUMNS] = {
+    [C_X] = "X",
+    [C_Y] = "Y",
+    [C_THETA] = "theta",
+    [C_DISTANCE] = "distance",
+    [C_X_MEAS] = "X_meas",
+    [C_Y_MEAS] = "Y_meas",
+    [C_OMEGA_GYRO] = "omega_gyro",
+    [C_A_L] = "a_L",
+    [C_A_R] = "a_R",
+    [C_OMEGA_L] = "omega_L",
+    [C_OMEGA_R] = "omega_R",
+    [C_V_CMD] = "v_cmd",
+    [C_OMEGA_CMD] = "omega_cmd",
+    [C_E1] = "e1_hat",
+    [C_E2] = "e2_hat",
+    [C_SIN_E3] = "sin_e3_hat",
+    [C_COS_E3] = "cos_e3_hat",
+    [C_COS_THETA_HAT] = "cos_theta_hat",
+    [C_SIN_THETA_HAT] = "sin_theta_hat",
+    [C_A_HAT_L] = "a_hat_L",
+    [C_A_HAT_R] = "a_hat_R",
+    [C_PRED_ERR] = "prediction_error",
+    [C_V_TRUE] = "v_true",
+    [C_OMEGA_TRUE] = "omega_true",
+    [C_STATUS] = "status"
+};
+
+const char *wmr_batch_column(int32_t i) { return i >= 0 && i < N_COLUMNS ? column_names[i] : NULL; }
 
 int32_t wmr_batch_columns(void) { return N_COLUMNS; }
 int32_t wmr_batch_real_size(void) { return (int32_t)sizeof(wmr_real); }
