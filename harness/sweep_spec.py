@@ -13,7 +13,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import AfterValidator, Field, TypeAdapter, ValidationError, WithJsonSchema
 from wmrslip.design.step import LAWS, OMEGA_SOURCES
-from wmrslip.design.validation import Name, StrictModel, Text, load_model, read_toml
+from wmrslip.design.validation import Name, StrictModel, Text, load_model, read_toml, short
 
 from . import scenario
 
@@ -30,10 +30,13 @@ def _range(x: Any) -> tuple[float, float]:
     elif isinstance(x, list) and len(x) == 2 and all(num(v) for v in x):
         lo, hi = x
     else:
-        raise ValueError(f"expected a number or [low, high], got {x!r}")
-    lo, hi = float(lo), float(hi)
+        raise ValueError(f"expected a number or [low, high], got {short(x)}")
+    try:
+        lo, hi = float(lo), float(hi)
+    except OverflowError:  # an integer beyond the range of a float
+        raise ValueError(f"expected finite [low, high], got {short(x)}") from None
     if not (math.isfinite(lo) and math.isfinite(hi)) or lo > hi:
-        raise ValueError(f"expected finite [low, high] with low <= high, got {x!r}")
+        raise ValueError(f"expected finite [low, high] with low <= high, got {short(x)}")
     return lo, hi
 
 
@@ -81,9 +84,9 @@ def _int_range(x: Any) -> tuple[int, int]:
     elif ok(x):
         lo = hi = x
     else:
-        raise ValueError(f"expected a whole number or [low, high] of whole numbers, got {x!r}")
+        raise ValueError(f"expected a whole number or [low, high] of whole numbers, got {short(x)}")
     if not 0 <= lo <= hi <= MAX_SWITCHES:
-        raise ValueError(f"expected counts in [0, {MAX_SWITCHES}], got {x!r}")
+        raise ValueError(f"expected counts in [0, {MAX_SWITCHES}], got {short(x)}")
     return lo, hi
 
 

@@ -205,6 +205,8 @@ sweep = [
     ("dx_reversed", "[initial].dX", w(r"^dX = .*$", "dX = [0.1, -0.1]"), "a reversed range"),
     ("dx_string", "[initial].dX", w(r"^dX = .*$", 'dX = "wide"'), "a string for a range"),
     ("dx_three", "[initial].dX", w(r"^dX = .*$", "dX = [-0.1, 0.0, 0.1]"), "three numbers for a range"),
+    ("dx_huge_integer", "[initial].dX", w(r"^dX = .*$", "dX = [0, 1" + "0" * 400 + "]"), "an integer beyond the float range in a range"),
+    ("switches_huge_integer", "[slip].switches", w(r"^switches = .*$", "switches = [0, 1" + "0" * 400 + "]"), "an integer beyond 2^64 for a count"),
     ("dx_envelope", "[initial].dX", w(r"^dX = .*$", "dX = [-0.1, 150.0]"), "initial positions outside the gains' envelope"),
     ("heading_huge", "[initial].heading_guess_error", w(r"^heading_guess_error = .*$", "heading_guess_error = [-0.1, 5e3]"), "heading guesses beyond a scenario's angle bound"),
     ("slip_ratio_one", "[slip].i", w(r"^i = .*$", "i = [0.0, 1.0]"), "a slip ratio of 1 (a_k infinite)"),
