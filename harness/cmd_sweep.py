@@ -7,15 +7,16 @@ worst runs as replayable scenario files. `--json` is byte-identical for a
 spec and seed whatever the worker count."""
 
 import argparse
-import json
 import time
 from pathlib import Path
 
 from wmrslip.design.config import ConfigError
+from wmrslip.design.validation import check_output, dumps
 
 from . import sweep
-from .scenario import load_scenario
 from .sweep_spec import MAX_RUNS, load_sweep_spec
+from .tables import fmt as _fmt
+from .tables import markdown_table
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -45,16 +46,8 @@ def _prepare(args):
     if args.workers is not None and args.workers < 1:
         raise ConfigError(f"--workers: expected at least 1, got {args.workers}")
     spec = spec.model_copy(update=update)
-    for f in spec.scenarios:  # every base scenario loads (errors before any work)
-        load_scenario(base_dir / f)
-    if args.out is not None:
-        try:
-            args.out.mkdir(parents=True, exist_ok=True)
-            probe = args.out / ".wmrslip-write-test"
-            probe.write_text("")
-            probe.unlink()
-        except OSError as exc:
-            raise ConfigError(f"--out {args.out}: not a writable folder ({exc.strerror})") from None
+    sweep.check_spec(spec, base_dir, Path(args.spec).name)  # errors before any work
+    check_output(args.out, "--out", directory=True)
     return spec, base_dir
 
 
@@ -62,11 +55,9 @@ def document(spec, summary) -> dict:
     return {"name": spec.name, "description": spec.description, "runs": spec.runs,
             "seed": spec.seed, "scenarios": list(spec.scenarios),
             "converged_bound": spec.report.converged_bound,
-            "combinations": [{k: v for k, v in c.items() if k != "_records"} for c in summary]}
-
-
-def _fmt(x, spec=".4g"):
-    return "-" if x is None else format(x, spec)
+            "combinations": [{**{k: v for k, v in c.items() if k not in ("_records", "worst")},
+                              "worst": [{k: v for k, v in r.items() if k != "_metrics"}
+                                        for r in c["worst"]]} for c in summary]}
 
 
 def markdown(doc, figures=()) -> str:
@@ -74,33 +65,33 @@ def markdown(doc, figures=()) -> str:
              f"{doc['runs']} runs per law and omega source, seed {doc['seed']}, base scenarios "
              f"{', '.join(doc['scenarios'])}. Converged: settled before the first slip switch and "
              f"final ‖e‖ <= {doc['converged_bound']:g}; bounded: completed otherwise; diverged: "
-             "left the divergence bound or a step error.", "",
-             "| law | observer omega | converged | bounded | diverged | t_s p50 / p95 / max (s) "
-             "| RMS ‖e‖ p50 / p95 / max | peak wheel p50 / p95 / max (rad/s) | estimate re-entry "
-             "p50 / p95 / max (s) | switches never re-entered |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+             "left the divergence bound or a step error.", ""]
+    rows = []
     for c in doc["combinations"]:
         pc = c["percentiles"]
         trio = lambda k, pc=pc: " / ".join(_fmt(pc[k][q]) for q in ("p50", "p95", "max"))  # noqa: E731
-        lines.append(f"| {c['law']} | {c['omega_source']} | {c['share_converged']:.1%} | "
-                     f"{c['share_bounded']:.1%} | {c['share_diverged']:.1%} | "
-                     f"{trio('settling_time')} | {trio('rms_over_run')} | {trio('wheel_peak')} | "
-                     f"{trio('reentry_max')} | {c['reentry_never']} of {c['switches']} |")
-    lines += [""]
+        rows.append([c["law"], c["omega_source"]]
+                    + [f"{c[f'share_{k}']:.1%}" for k in ("converged", "bounded", "diverged")]
+                    + [trio(k) for k in ("settling_time", "rms_over_run", "wheel_peak",
+                                         "reentry_max")]
+                    + [f"{c['reentry_never']} of {c['switches']}"])
+    lines += markdown_table(["law", "observer omega", "converged", "bounded", "diverged",
+                             "t_s p50 / p95 / max (s)", "RMS ‖e‖ p50 / p95 / max",
+                             "peak wheel p50 / p95 / max (rad/s)",
+                             "estimate re-entry p50 / p95 / max (s)",
+                             "switches never re-entered"], rows) + [""]
     for f in figures:
         lines += [f"![{Path(f).stem}]({Path(f).name})", ""]
     for c in doc["combinations"]:
         if not c["worst"]:
             continue
-        lines += [f"## Worst runs: {c['law']} law, observer omega {c['omega_source']}", "",
-                  "| run | base | class | t_s (s) | RMS ‖e‖ | final ‖e‖ | peak wheel | file |",
-                  "|---|---|---|---|---|---|---|---|"]
-        for r in c["worst"]:
-            lines.append(f"| {r['index']} | {r['scenario']} | {r['class']} | "
-                         f"{_fmt(r['settling_time'])} | {_fmt(r['rms_over_run'])} | "
-                         f"{_fmt(r['error_norm_final'])} | {_fmt(r['wheel_peak'])} | "
-                         f"{r.get('file', '-')} |")
-        lines.append("")
+        lines += [f"## Worst runs: {c['law']} law, observer omega {c['omega_source']}", ""]
+        lines += markdown_table(
+            ["run", "base", "class", "t_s (s)", "RMS ‖e‖", "final ‖e‖", "peak wheel", "file"],
+            [[r["index"], r["scenario"], r["class"]]
+             + [_fmt(r[k]) for k in ("settling_time", "rms_over_run", "error_norm_final",
+                                     "wheel_peak")] + [r.get("file", "-")]
+             for r in c["worst"]]) + [""]
     return "\n".join(lines)
 
 
@@ -120,7 +111,7 @@ def sweep_command(args) -> tuple[dict, float]:
         figures = sweep_figures(summary, args.out, f"sweep {spec.name}")
     doc = document(spec, summary)
     if args.out is not None:
-        (args.out / "sweep.json").write_text(json.dumps(doc, indent=2) + "\n")
+        (args.out / "sweep.json").write_text(dumps(doc, indent=2) + "\n")
         (args.out / "summary.md").write_text(markdown(doc, figures) + "\n")
     return doc, wall
 
@@ -128,7 +119,7 @@ def sweep_command(args) -> tuple[dict, float]:
 def run(args) -> int:
     doc, wall = sweep_command(args)
     if args.json:
-        print(json.dumps(doc, indent=2))
+        print(dumps(doc, indent=2))
         return 0
     total = doc["runs"] * len(doc["combinations"])
     print(f"sweep {doc['name']}: {total} runs in {wall:.1f} s wall "

@@ -22,8 +22,10 @@ from functools import cache, lru_cache
 from pathlib import Path
 
 import numpy as np
+from wmrslip.design.validation import ConfigError
+from wmrslip.design.verify import require_valid_gains
 
-from . import batch, clib
+from . import batch, clib, metrics
 from .scenario import load_scenario, reference_arrays
 from .sim import build_of
 from .sweep_spec import SweepSpec
@@ -64,7 +66,7 @@ def _schedule(g, s) -> tuple:
     switches at sorted uniform `at` with a_k = 1/(1 - i_k) (14)."""
     m = int(g.integers(s.switches[0], s.switches[1], endpoint=True))
     at = np.sort(g.uniform(s.at[0], s.at[1], m))
-    a = 1.0 / (1.0 - g.uniform(s.i[0], s.i[1], m))
+    a = 1.0 / (1.0 - np.clip(g.uniform(s.i[0], s.i[1], m), s.i[0], s.i[1]))
     pairs, last = [(0.0, 1.0)], 0.0
     for t, v in zip(at.tolist(), a.tolist(), strict=True):
         if t > last:  # strictly increasing from 0 (a tie has probability 0)
@@ -73,19 +75,26 @@ def _schedule(g, s) -> tuple:
     return tuple(pairs)
 
 
+NOISE_KEYS = ("xy_std", "gyro_std", "gyro_bias", "gyro_bias_walk")
+
+
 def draw_run(spec: SweepSpec, index: int, base_dir: str, law: str, omega_source: str,
              gains: tuple[tuple[str, float], ...] = ()):
     """Run `index` of the sweep for one law and omega source (and gains)."""
     file = spec.scenarios[index % len(spec.scenarios)]
     sc, base = _base(base_dir, file, law, omega_source, gains)
     g = np.random.Generator(np.random.Philox(key=(spec.seed << 64) | index))
-    u = lambda r: float(g.uniform(r[0], r[1]))  # noqa: E731  (lo == hi gives lo)
+    # lo == hi gives lo; the clip keeps a draw that rounds past hi inside [lo, hi]
+    # (what check_spec checked)
+    u = lambda r: min(max(float(g.uniform(r[0], r[1])), r[0]), r[1])  # noqa: E731
     ini, nz, sl = spec.initial, spec.noise, spec.slip
     changes = {"X0": base.X0 + u(ini.dX), "Y0": base.Y0 + u(ini.dY),
                "theta0": base.theta0 + u(ini.dtheta),
-               "heading_guess": base.heading_guess + u(ini.heading_guess_error),
-               "xy_std": u(nz.xy_std), "gyro_std": u(nz.gyro_std), "gyro_bias": u(nz.gyro_bias),
-               "gyro_bias_walk": u(nz.gyro_bias_walk)}
+               "heading_guess": base.heading_guess + u(ini.heading_guess_error)}
+    for k in NOISE_KEYS:  # not given: the base scenario's (drawn anyway: the same stream)
+        r = getattr(nz, k)
+        v = u(r if r is not None else (0.0, 0.0))
+        changes[k] = v if r is not None else getattr(base, k)
     wl = u(spec.run.wheel_limit) if spec.run.wheel_limit is not None else None
     changes["noise_seed"] = int(g.integers(0, 2**53))
     schedules = None
@@ -98,13 +107,37 @@ def draw_run(spec: SweepSpec, index: int, base_dir: str, law: str, omega_source:
     return replace(base, **changes, tag=tag)
 
 
+INITIAL_KEYS = {"dX": "X", "dY": "Y", "dtheta": "theta", "heading_guess_error": "heading_guess"}
+
+
+def check_spec(spec: SweepSpec, base_dir: Path, source: str) -> None:
+    """Before any run: every base scenario loads, its gains pass for every
+    law and omega source of the spec, and both ends of each initial offset
+    keep it a valid scenario (inside the gains' envelope and the model's
+    bounds), so every drawn run is a scenario file `simulate` loads (the
+    spec's absolute ranges are bounded by the scenario model in sweep_spec).
+    The constraints are per quantity, so the ends of each range suffice."""
+    for file in spec.scenarios:
+        sc = load_scenario(base_dir / file)
+        for law in spec.laws:
+            for src in spec.omega_sources:
+                require_valid_gains(sc.with_run(law=law, omega_source=src).gains,
+                                    f"{source}: {file} with law {law}, omega source {src}")
+        base = {"X": sc.initial["X"], "Y": sc.initial["Y"], "theta": sc.initial["theta"],
+                "heading_guess": sc.heading_guess}
+        for key, field in INITIAL_KEYS.items():
+            for v in getattr(spec.initial, key):
+                try:
+                    sc.with_initial(**{field: base[field] + v})
+                except ConfigError as exc:
+                    raise ConfigError(f"{source}: [initial].{key}: an offset of {v:g} makes "
+                                      f"an invalid run of {file}: {exc}") from None
+
+
 def classify(res: batch.BatchResult, bound: float) -> str:
-    m = res.metrics
     if res.stop_reason != 0:
         return "diverged"
-    if m["settling_time"] is not None and m["error_norm_final"] <= bound:
-        return "converged"
-    return "bounded"
+    return "converged" if metrics.converged(res.metrics, bound) else "bounded"
 
 
 def record(res: batch.BatchResult, bound: float, Ts: float) -> dict:
@@ -125,10 +158,12 @@ def record(res: batch.BatchResult, bound: float, Ts: float) -> dict:
 def run_job(job: Job) -> tuple[list[dict], float]:
     """A worker's task: the job's runs through the batch engine, grouped by
     base scenario (one reference per call). Returns the records and the
-    CPU seconds the worker spent on them."""
+    CPU seconds the worker spent on them. The job's own `worst` records keep
+    the run's full metrics (`_metrics`): the sweep's worst runs are among
+    them (the same total order), and write_worst need not run them again."""
     cpu0 = time.process_time()
     lib = None
-    out = {}
+    out, full = {}, {}
     by_file: dict[str, list] = {}
     for i in job.indices:
         run = draw_run(job.spec, i, job.base_dir, job.law, job.omega_source, job.gains)
@@ -140,7 +175,11 @@ def run_job(job: Job) -> tuple[list[dict], float]:
         ref, Ts = _reference(job.base_dir, file)
         for res in batch.run_batch(lib, ref, Ts, runs):
             out[res.run.tag["index"]] = record(res, job.spec.report.converged_bound, Ts)
-    return [out[i] for i in job.indices], time.process_time() - cpu0
+            full[res.run.tag["index"]] = res.metrics
+    recs = [out[i] for i in job.indices]
+    for r in sorted(recs, key=_severity)[: job.spec.report.worst]:
+        r["_metrics"] = full[r["index"]]
+    return recs, time.process_time() - cpu0
 
 
 def jobs_for(spec: SweepSpec, base_dir: Path, gains: dict | None = None) -> list[Job]:
@@ -246,6 +285,10 @@ def summarise(spec: SweepSpec, jobs: list[Job], results: list[list[dict]]) -> li
         n = len(recs)
         counts = {c: sum(r["class"] == c for r in recs) for c in CLASSES}
         worst = sorted(recs, key=_severity)[: spec.report.worst]
+        chosen = {r["index"] for r in worst}
+        for r in recs:
+            if r["index"] not in chosen:
+                r.pop("_metrics", None)
         out.append({"law": law, "omega_source": src, "runs": n, **counts,
                     **{f"share_{c}": counts[c] / n for c in CLASSES},
                     "percentiles": {k: _percentiles(r[k] for r in recs)
@@ -288,8 +331,8 @@ def scenario_document(spec: SweepSpec, base_dir: Path, run: batch.Run, law: str,
 
 def write_worst(spec: SweepSpec, base_dir: Path, summary: list[dict], out_dir: Path) -> None:
     """Each combination's worst runs as scenario files under out_dir/worst;
-    their full metrics (re-run here: the same engine on the same run) go
-    into the summary."""
+    their full metrics (the sweep's own, kept by run_job) go into the
+    summary."""
     import tomli_w
 
     folder = out_dir / "worst"
@@ -298,9 +341,6 @@ def write_worst(spec: SweepSpec, base_dir: Path, summary: list[dict], out_dir: P
         law, src = combo["law"], combo["omega_source"]
         for rank, rec in enumerate(combo["worst"], 1):
             run = draw_run(spec, rec["index"], str(base_dir), law, src)
-            ref, Ts = _reference(str(base_dir), run.tag["scenario"])
-            sc = _base(str(base_dir), run.tag["scenario"], law, src)[0]
-            (res,) = batch.run_batch(clib.load(*build_of(sc), "double"), ref, Ts, [run])
             title = (f"Worst run {rank} of sweep {spec.name} ({law} law, observer omega {src}): "
                      f"run {rec['index']}, seed {spec.seed}, {rec['class']}. Replay: wmrslip "
                      "simulate FILE")
@@ -308,4 +348,4 @@ def write_worst(spec: SweepSpec, base_dir: Path, summary: list[dict], out_dir: P
             path = folder / f"{doc['name']}.toml"
             path.write_text(f"# {title}\n" + tomli_w.dumps(doc))
             rec["file"] = str(Path("worst") / path.name)
-            rec["metrics"] = res.metrics
+            rec["metrics"] = rec.pop("_metrics")

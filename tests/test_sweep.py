@@ -2,6 +2,7 @@
 worst runs that replay, the spec's validation, the report files."""
 
 import json
+import math
 from dataclasses import asdict
 from pathlib import Path
 
@@ -97,9 +98,17 @@ def test_runs_depend_on_seed_and_index_only(serial):
         k: v for k, v in asdict(d).items() if k != "params"}
 
 
-def test_worst_runs_replay_their_metrics(spec_file, tmp_path, capsys):
+def test_worst_runs_replay_their_metrics(spec_file, tmp_path, capsys, monkeypatch):
+    real_write = sweep.write_worst
+
+    def write_worst(*a):  # the metrics written are the sweep's own: nothing runs again
+        with monkeypatch.context() as m:
+            m.setattr(sweep.batch, "run_batch", lambda *a: pytest.fail("worst run re-run"))
+            return real_write(*a)
+
+    monkeypatch.setattr(sweep, "write_worst", write_worst)
     out = tmp_path / "out"
-    assert main(["sweep", str(spec_file), "--workers", "1", "--out", str(out),
+    assert main(["sweep", str(spec_file), "--workers", "2", "--out", str(out),
                  "--no-progress"]) == 0
     capsys.readouterr()
     doc = json.loads((out / "sweep.json").read_text())
@@ -113,12 +122,16 @@ def test_worst_runs_replay_their_metrics(spec_file, tmp_path, capsys):
             run = sweep.draw_run(spec, rec["index"], str(base), combo["law"],
                                  combo["omega_source"])
             assert run_of(load_scenario(path)) == run
-            # ... and `simulate` on it prints the sweep's metrics, every digit
+            # ... and `simulate` on it prints the metrics the sweep's own run (on a
+            # worker process) gave, every digit, and the record's summary of them
             assert main(["simulate", str(path), "--json", "--no-compare"]) == 0
             sim = json.loads(capsys.readouterr().out)
-            assert json.dumps(sim["metrics"]) == json.dumps(rec["metrics"])
-            assert sim["metrics"]["rms_over_run"] == rec["rms_over_run"]
-            assert sim["metrics"]["settling_time"] == rec["settling_time"]
+            m = sim["metrics"]
+            assert json.dumps(m) == json.dumps(rec["metrics"])
+            assert (m["rms_over_run"], m["settling_time"], m["error_norm_final"],
+                    m["wheel"]["peak"]) == (rec["rms_over_run"], rec["settling_time"],
+                                            rec["error_norm_final"], rec["wheel_peak"])
+            assert sim["run"]["completed"] == (rec["class"] != "diverged")
             checked += 1
     assert checked == 4
     for f in ("summary.md", "sweep_hist.png", "sweep_ecdf.png"):
@@ -126,6 +139,22 @@ def test_worst_runs_replay_their_metrics(spec_file, tmp_path, capsys):
     assert (out / "sweep_hist.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     md = (out / "summary.md").read_text()
     assert "| composite | gyro |" in md and "worst/" in md
+
+
+def test_noise_not_given_is_the_base_scenarios(tmp_path):
+    """[noise] keys the spec leaves out keep the base scenario's values (as
+    slip by = "scenario"); the keys it gives are drawn."""
+    text = (SCEN / "paper_line.toml").read_text().replace(
+        'file = "gains_paper.toml"', f'file = "{SCEN / "gains_paper.toml"}"')
+    (tmp_path / "noisy.toml").write_text(
+        text + "\n[noise]\nxy_std = 0.01\ngyro_std = 0.004\ngyro_bias = 0.002\n"
+        "gyro_bias_walk = 1e-5\nseed = 3\n")
+    (tmp_path / "spec.toml").write_text('name = "n"\nscenarios = ["noisy.toml"]\nruns = 2\n'
+                                        '[slip]\nby = "scenario"\n[noise]\ngyro_std = 0.0\n')
+    spec, base = load_sweep_spec(tmp_path / "spec.toml")
+    run = sweep.draw_run(spec, 1, str(base), "composite", "gyro")
+    assert (run.xy_std, run.gyro_std, run.gyro_bias, run.gyro_bias_walk) == (
+        0.01, 0.0, 0.002, 1e-5)
 
 
 def test_worst_runs_are_the_worst(serial):
@@ -166,14 +195,68 @@ def test_a_sweep_without_variation_repeats_the_scenario(tmp_path, capsys):
     (("switches = [0, 2]", "switches = [0, 1000]"), "[slip].switches"),
     (("xy_std = [0.0, 0.002]", "xy_std = [-1.0, 0.002]"), "[noise].xy_std"),
     (("wheel_limit = [25.0, 35.0]", "wheel_limit = inf"), "[run].wheel_limit"),
+    # the name becomes part of the worst-run file names: no path in it
+    (('name = "small"', 'name = "../../x"'), "name"),
+    # ranges beyond a scenario's bounds: the worst-run files would not load
+    (("wheel_limit = [25.0, 35.0]", "wheel_limit = 5e4"), "[run].wheel_limit"),
+    (("xy_std = [0.0, 0.002]", "xy_std = [0.0, 2e3]"), "[noise].xy_std"),
+    (("gyro_bias = [-0.01, 0.01]", "gyro_bias = [-2e3, 0.0]"), "[noise].gyro_bias"),
+    (("i = [0.0, 0.6]", "i = [0.0, 0.995]"), "[slip].i"),  # a_k = 200 > SLIP_MAX
+    (("dX = [-0.2, 0.2]", "dX = [-0.2, 150.0]"), "[initial].dX"),  # outside the envelope
+    (("heading_guess_error = [-0.2, 0.2]", "heading_guess_error = [-2e3, 0.2]"),
+     "[initial].heading_guess_error"),
+    (('description = "test sweep"', f'description = "{"x" * 2001}"'), "description"),
+    (('laws = ["composite", "derived"]', "laws = [" + ", ".join(['"fixed"'] * 9) + "]"), "laws"),
 ])
-def test_invalid_spec_is_one_line_naming_the_key(tmp_path, capsys, edit, key):
+def test_invalid_spec_is_one_line_naming_the_key(tmp_path, capsys, monkeypatch, edit, key):
     bad = tmp_path / "bad.toml"
     assert edit[0] in SPEC
     bad.write_text(SPEC.replace(*edit))
-    assert main(["sweep", str(bad), "--no-progress"]) == 2
+    ran = []
+    monkeypatch.setattr(sweep, "run_job", lambda job: ran.append(job))
+    assert main(["sweep", str(bad), "--no-progress", "--out", str(tmp_path / "out")]) == 2
+    assert not ran and not (tmp_path / "out").exists()  # refused before any run
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and f"bad.toml: {key}" in err, err
+
+
+def test_json_is_strict(spec_file, tmp_path, capsys, monkeypatch):
+    """A non-finite number (a metric of a run that blew up) is null plus a
+    `_nonfinite` note, never the non-JSON `Infinity`, on stdout and in sweep.json."""
+    real = sweep.summarise
+
+    def summarise(*a):
+        out = real(*a)
+        out[0]["worst"][0]["rms_over_run"] = math.inf
+        return out
+
+    monkeypatch.setattr(sweep, "summarise", summarise)
+
+    def strict(text):
+        return json.loads(text, parse_constant=lambda c: pytest.fail(f"non-JSON {c}"))
+
+    out = tmp_path / "out"
+    assert main(["sweep", str(spec_file), "--workers", "1", "--json", "--no-progress",
+                 "--out", str(out), "--runs", "2"]) == 0
+    for doc in (strict(capsys.readouterr().out), strict((out / "sweep.json").read_text())):
+        w = doc["combinations"][0]["worst"][0]
+        assert w["rms_over_run"] is None and w["rms_over_run_nonfinite"] == "inf"
+
+
+def test_worst_runs_at_the_bounds_replay(tmp_path, capsys):
+    """Ranges up to what a scenario admits: every worst-run file loads."""
+    spec = tmp_path / "edge.toml"
+    spec.write_text(f'name = "edge"\nscenarios = ["{SCEN / "paper_line.toml"}"]\nruns = 3\n'
+                    '[initial]\ndX = [-0.2, 98.0]\n[slip]\nswitches = 2\nat = [0.0, 5.0]\n'
+                    'i = [0.0, 0.98]\n[noise]\nxy_std = [999.0, 1000.0]\n'
+                    '[run]\nwheel_limit = [9999.0, 1e4]\n[report]\nworst = 3\n')
+    out = tmp_path / "out"
+    assert main(["sweep", str(spec), "--workers", "1", "--out", str(out), "--no-progress"]) == 0
+    files = sorted((out / "worst").glob("*.toml"))
+    assert len(files) == 3
+    for f in files:
+        assert main(["simulate", str(f), "--json", "--no-compare"]) == 0, capsys.readouterr()
+    capsys.readouterr()
 
 
 @pytest.mark.parametrize("args,key", [(["--runs", "0"], "--runs"),

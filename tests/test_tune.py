@@ -2,9 +2,11 @@
 SQLite storage with resume after an interrupt, two processes on one study,
 determinism for a seed, the regenerated C of `--generate`."""
 
+import contextlib
 import json
 import os
 import signal
+import sqlite3
 import subprocess
 import sys
 import textwrap
@@ -12,7 +14,6 @@ import time
 from pathlib import Path
 
 import optuna
-import sqlalchemy.exc
 import pytest
 
 from wmrslip.design.config import ConfigError
@@ -154,11 +155,16 @@ SCRIPT = textwrap.dedent("""
 
 
 def _finished(db) -> int:
+    """Finished trials in the study file, read without Optuna: opening an
+    RDBStorage runs its schema set-up, which writes and would contend for the
+    lock with the worker being watched."""
     try:
-        s = optuna.load_study(study_name="t1", storage=tuning.storage_for(_storage(db)))
-    except (KeyError, sqlalchemy.exc.OperationalError):  # file there, schema or study not yet
+        with contextlib.closing(sqlite3.connect(f"file:{db}?mode=ro", uri=True)) as con:
+            (n,) = con.execute(
+                "SELECT count(*) FROM trials WHERE state IN ('COMPLETE', 'PRUNED')").fetchone()
+    except sqlite3.OperationalError:  # file there, schema not yet
         return 0
-    return tuning.finished(s)
+    return n
 
 
 def test_interrupted_study_resumes(tmp_path):
