@@ -68,7 +68,7 @@ schemas: setup
 build: setup
 	$(MAKE) -s -C generated
 
-test: setup
+test: setup lint
 	$(PY) -m pytest -q
 
 lint: setup

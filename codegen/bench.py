@@ -26,7 +26,6 @@ from pathlib import Path
 
 import casadi as ca
 import numpy as np
-
 from wmrslip.design.step import INPUTS, PARAMS, STATE, build_step
 
 from .build import BASE_FLAGS, source_dir

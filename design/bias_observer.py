@@ -354,7 +354,8 @@ def composite_stated(error):
 
 __all__ = ["HeadingOffset", "WeightSearch", "b_til", "beta_g", "bias_forcing",
            "biased_error_dynamics", "certificate_residual", "composite_stated",
-           "composite_vdot_with_gyro_error", "discrete_jury", "discrete_map", "estimating_error_dynamics",
+           "composite_vdot_with_gyro_error", "discrete_jury", "discrete_map",
+           "estimating_error_dynamics",
            "euler_bound", "find_weight", "heading_frame_dynamics", "heading_offset",
            "invariant_set", "linearised_heading_frame", "lyapunov_candidate", "mismatch",
            "rho_b", "update_law", "v_dot", "vdot_candidate"]

@@ -14,8 +14,8 @@ applied omega.
 """
 
 import math
-import numpy as np
 
+import numpy as np
 
 from . import batch, clib, metrics
 from .scenario import Scenario

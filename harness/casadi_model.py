@@ -15,7 +15,6 @@ from functools import cache
 import casadi as ca
 import numpy as np
 import sympy as sp
-
 from wmrslip.codegen.to_casadi import to_casadi
 from wmrslip.design import model, observer, paper
 from wmrslip.design.control import composite_design, derive, paper_design

@@ -10,7 +10,8 @@ import importlib
 import sys
 
 SUBCOMMANDS = {
-    "verify": ("wmrslip.harness.cmd_verify", "verify the stability derivation exactly, report errata"),
+    "verify": ("wmrslip.harness.cmd_verify",
+               "verify the stability derivation exactly, report errata"),
     "generate": ("wmrslip.codegen.cli", "regenerate the embedded C into generated/ (or check it)"),
     "simulate": ("wmrslip.harness.cmd_simulate", "simulate a scenario with the C step in the loop"),
     "crosscheck": ("wmrslip.harness.cmd_crosscheck", "cross-check the C step against the design"),

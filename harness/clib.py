@@ -11,7 +11,6 @@ from functools import cache
 from pathlib import Path
 
 import numpy as np
-
 from wmrslip.codegen.build import GENERATED, build_shared, source_dir
 from wmrslip.codegen.ctypes_api import CTYPES_REAL, StepLibrary, declare_plant, load_step_library
 

@@ -13,12 +13,10 @@ Exit status 1 if any check fails.
 """
 
 import argparse
-import json
 import math
 from pathlib import Path
 
 import numpy as np
-
 from wmrslip.design.validation import check_output, dumps
 
 from .scenario import MAX_DURATION, load_scenario, slip_time_schedule

@@ -13,14 +13,13 @@ import time
 from pathlib import Path
 
 import numpy as np
-
 from wmrslip.design.config import ConfigError
 
 from . import metrics
 from .cmd_crosscheck import crosscheck, seconds
 from .cmd_crosscheck import markdown as crosscheck_markdown
-from .pil import report_section as pil_report_section
 from .cmd_simulate import _fmt, comparison, comparison_markdown, timed_run
+from .pil import report_section as pil_report_section
 from .plots import compare_figure, run_figure
 from .scenario import load_scenario
 

@@ -26,7 +26,6 @@ from functools import cache
 
 import numpy as np
 import sympy as sp
-
 from wmrslip.design.model import tracking_error_definition
 from wmrslip.design.step import STATUS
 from wmrslip.design.symbols import X, X_r, Y, Y_r, theta, theta_r

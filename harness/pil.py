@@ -15,7 +15,6 @@ import sys
 from pathlib import Path
 
 import numpy as np
-
 from wmrslip.codegen import pil
 from wmrslip.codegen.build import source_dir
 from wmrslip.codegen.ctypes_api import to_dict

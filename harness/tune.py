@@ -17,7 +17,6 @@ from pathlib import Path
 from typing import Annotated, Literal
 
 from pydantic import Field, model_validator
-
 from wmrslip.design.config import Gains, load_gains
 from wmrslip.design.step import LAWS, OMEGA_SOURCES
 from wmrslip.design.validation import (

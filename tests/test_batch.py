@@ -9,7 +9,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from wmrslip.harness import batch, clib, metrics
 from wmrslip.harness.cli import main
 from wmrslip.harness.scenario import load_scenario, reference_arrays

@@ -10,7 +10,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from wmrslip.harness import bias as HB
 from wmrslip.harness.scenario import load_scenario
 from wmrslip.harness.sim import run_c

@@ -9,14 +9,12 @@ import subprocess
 from pathlib import Path
 
 import pytest
-
+from test_c_compile import libm_symbols
 from wmrslip.codegen.build import STRICT_WARNINGS, source_dir
 from wmrslip.codegen.ctypes_api import structs
 from wmrslip.design.step import LAWS
 from wmrslip.harness import cmd_crosscheck
 from wmrslip.harness.scenario import load_scenario
-
-from test_c_compile import libm_symbols
 
 SCEN = Path(__file__).resolve().parent.parent / "scenarios"
 BUILDS = [(law, real) for law in LAWS for real in ("double", "float")]

@@ -9,7 +9,6 @@ from functools import cache
 from pathlib import Path
 
 import pytest
-
 from wmrslip.codegen.build import STRICT_WARNINGS
 from wmrslip.codegen.render import render_all, write
 from wmrslip.design.config import load_gains

@@ -5,7 +5,6 @@ import shutil
 import subprocess
 
 import pytest
-
 from wmrslip.codegen import fuzz
 from wmrslip.codegen.build import source_dir
 from wmrslip.design.step import LAWS, OBSERVERS

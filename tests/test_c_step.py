@@ -19,7 +19,6 @@ import sys
 import numpy as np
 import pytest
 import sympy as sp
-
 from wmrslip.codegen.ctypes_api import load_plant_library, to_dict, to_struct
 from wmrslip.design.evaluate import compiled_plant, compiled_step
 from wmrslip.design.step import (

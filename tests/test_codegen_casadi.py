@@ -5,7 +5,6 @@ import casadi as ca
 import numpy as np
 import pytest
 import sympy as sp
-
 from wmrslip.codegen.to_casadi import step_function, to_casadi
 from wmrslip.design.evaluate import compiled_step
 from wmrslip.design.step import INPUTS, LAWS, OBSERVERS, build_step

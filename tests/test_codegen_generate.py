@@ -10,7 +10,6 @@ from pathlib import Path
 
 import jinja2
 import pytest
-
 from wmrslip.codegen.context import design_hash
 from wmrslip.codegen.render import FILES, environment, render_all
 from wmrslip.design.config import load_gains

@@ -15,7 +15,6 @@ from pathlib import Path
 
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-
 from wmrslip.design.config import PAPER_GAINS, load_gains
 from wmrslip.design.validation import ConfigError, read_toml
 from wmrslip.harness.scenario import load_scenario

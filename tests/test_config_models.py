@@ -8,7 +8,6 @@ import math
 
 import numpy as np
 import pytest
-
 from wmrslip.design import ranges
 from wmrslip.design.config import EPSILON_MIN, PAPER_GAINS, load_gains
 from wmrslip.design.evaluate import compiled_step

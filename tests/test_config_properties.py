@@ -6,8 +6,13 @@ import math
 
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
-from wmrslip.design.config import GAINS_SECTIONS, PAPER_GAINS, ConfigError, read_toml, validate_gains
+from wmrslip.design.config import (
+    GAINS_SECTIONS,
+    PAPER_GAINS,
+    ConfigError,
+    read_toml,
+    validate_gains,
+)
 
 KEYS = [(sec, key) for sec, keys in GAINS_SECTIONS.items() for key in keys]
 VALUES = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-10**6, 10**6),

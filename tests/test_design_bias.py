@@ -10,7 +10,6 @@ import math
 import numpy as np
 import pytest
 import sympy as sp
-
 from wmrslip.design import bias_observer as B
 from wmrslip.design.algebra import canonical
 from wmrslip.design.control import composite_design, derive, prediction_error

@@ -2,7 +2,6 @@
 our own hand derivation of the paper (independent of the verifier's code)."""
 
 import pytest
-
 from wmrslip.design.config import load_gains
 from wmrslip.design.verify import run_verification
 

@@ -4,7 +4,6 @@ between the step's expressions and the design's."""
 import math
 
 import sympy as sp
-
 from wmrslip.design import model
 from wmrslip.design.algebra import is_zero
 from wmrslip.design.control import derive, paper_design

@@ -5,7 +5,6 @@ configuration error naming the key (one line, exit 2)."""
 from pathlib import Path
 
 import pytest
-
 from wmrslip.design.config import PAPER_GAINS
 from wmrslip.harness.cli import main
 

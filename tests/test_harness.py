@@ -7,7 +7,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from wmrslip.harness import cli, cmd_crosscheck, metrics
 from wmrslip.harness.cmd_simulate import simulate
 from wmrslip.harness.scenario import load_scenario

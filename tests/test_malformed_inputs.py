@@ -9,7 +9,6 @@ import os
 from pathlib import Path
 
 import pytest
-
 from wmrslip.harness import cli
 
 HERE = Path(__file__).resolve().parent

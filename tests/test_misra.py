@@ -5,7 +5,6 @@ and the check does fail on a violation."""
 import shutil
 
 import pytest
-
 from wmrslip.codegen import misra
 from wmrslip.codegen.build import source_dir
 

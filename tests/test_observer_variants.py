@@ -8,7 +8,6 @@ import math
 
 import pytest
 import sympy as sp
-
 from wmrslip.codegen.ctypes_api import load_step_library, to_dict
 from wmrslip.design import step as step_mod
 from wmrslip.design.config import Gains

@@ -9,7 +9,6 @@ import math
 import numpy as np
 import pytest
 import sympy as sp
-
 from wmrslip.codegen.ctypes_api import plant_structs, to_dict
 from wmrslip.design.algebra import is_zero
 from wmrslip.design.evaluate import compiled_step

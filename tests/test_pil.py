@@ -4,7 +4,6 @@ input sequence of a host closed-loop run, 10^5 steps per law; and the
 comparison does see a difference where there is one."""
 
 import pytest
-
 from wmrslip.codegen import pil
 from wmrslip.harness.pil import LAWS, MIN_STEPS, replay
 

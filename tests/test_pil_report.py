@@ -4,7 +4,6 @@ from a new emulator run, and refuses a result measured on other sources."""
 import json
 
 import pytest
-
 from wmrslip.design.validation import ConfigError
 from wmrslip.harness import pil as hpil
 

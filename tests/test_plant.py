@@ -8,7 +8,6 @@ import math
 import mpmath
 import pytest
 import sympy as sp
-
 from wmrslip.codegen.ctypes_api import load_plant_library
 from wmrslip.design import plant
 

@@ -5,7 +5,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from wmrslip.design.config import ConfigError, read_toml
 from wmrslip.harness.scenario import (
     load_scenario,

@@ -7,7 +7,6 @@ from dataclasses import asdict
 from pathlib import Path
 
 import pytest
-
 from wmrslip.harness import sweep
 from wmrslip.harness.batch import run_of
 from wmrslip.harness.cli import main

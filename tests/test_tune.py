@@ -15,7 +15,6 @@ from pathlib import Path
 
 import optuna
 import pytest
-
 from wmrslip.design.config import ConfigError
 from wmrslip.harness import sweep
 from wmrslip.harness import tune as tuning

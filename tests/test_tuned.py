@@ -8,7 +8,6 @@ sweep-tuned`)."""
 from pathlib import Path
 
 import pytest
-
 from wmrslip.design.config import load_gains
 from wmrslip.design.verify import check_gains, gains_claims
 from wmrslip.harness import sweep

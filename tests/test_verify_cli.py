@@ -4,7 +4,6 @@ import json
 from pathlib import Path
 
 import pytest
-
 from wmrslip.design.config import PAPER_GAINS
 from wmrslip.harness.cli import main
 

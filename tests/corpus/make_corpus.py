@@ -9,9 +9,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[2]
 C = ROOT / "tests" / "corpus"
 GAINS = (ROOT / "scenarios" / "gains_paper.toml").read_text()
-GAINS = "\n".join(l for l in GAINS.splitlines() if not l.startswith("#:schema")) + "\n"
+GAINS = "\n".join(ln for ln in GAINS.splitlines() if not ln.startswith("#:schema")) + "\n"
 SCEN = (ROOT / "scenarios" / "paper_line.toml").read_text()
-SCEN = "\n".join(l for l in SCEN.splitlines() if not l.startswith("#"))
+SCEN = "\n".join(ln for ln in SCEN.splitlines() if not ln.startswith("#"))
 SCEN = SCEN.replace('file = "gains_paper.toml"', 'file = "../../../scenarios/gains_paper.toml"') + "\n"
 TUNE = '''name = "t"
 gains = "../../../scenarios/gains_paper.toml"
