@@ -20,6 +20,7 @@ import numpy as np
 from . import batch, clib, metrics
 from .scenario import Scenario
 from .sim import build_of, run_c
+from .tables import fmt, markdown_table
 
 # A MEMS gyro as calibrated firmware sees it (choice; README "Gyro bias"):
 # white noise of 5e-3 rad/s per 1 ms sample (noise density 1.6e-4
@@ -126,36 +127,38 @@ def goal_met(r: dict) -> bool:
                 and abs(r["final_bias_error"]) < GOAL_TOL)
 
 
-def _g(x, spec=".2e"):
-    return "-" if x is None else format(x, spec)
+def _g(x):
+    return fmt(x, ".2e")
 
 
 def offset_markdown(rows) -> str:
-    out = ["| scenario | law | observer | bias (rad/s) | final e2 (m) | final ahat_L - a_L | "
-           "final ahat_R - a_R | heading error (rad) | closed form atan(b/(L v_o)) | "
-           "bias estimate error (rad/s) |", "|---|---|---|---|---|---|---|---|---|---|"]
+    header = ["scenario", "law", "observer", "bias (rad/s)", "final e2 (m)",
+              "final ahat_L - a_L", "final ahat_R - a_R", "heading error (rad)",
+              "closed form atan(b/(L v_o))", "bias estimate error (rad/s)"]
+    body = []
     for r in rows:
         cf = r.get("closed_form_heading_offset") if r["observer"] == "plain" else 0.0
         if r["observer"] == "plain":  # no estimate: the error is -bias
             r = dict(r, final_bias_error=None)
-        out.append(f"| {r['scenario']} | {r['law']} | {r['observer']} | {r['bias']:g} | "
-                   f"{_g(r.get('final_e2'))} | {_g(r.get('final_a_L_error'))} | "
-                   f"{_g(r.get('final_a_R_error'))} | {_g(r.get('mean_heading_error_last_10s'))} "
-                   f"| {_g(cf)} | {_g(r.get('final_bias_error'))} |")
-    return "\n".join(out)
+        body.append([r["scenario"], r["law"], r["observer"], f"{r['bias']:g}",
+                     *(_g(r.get(k)) for k in ("final_e2", "final_a_L_error", "final_a_R_error",
+                                             "mean_heading_error_last_10s")),
+                     _g(cf), _g(r.get("final_bias_error"))])
+    return "\n".join(markdown_table(header, body))
 
 
 def goal_markdown(rows) -> str:
-    out = ["| scenario | observer | final e2 (m) | final ahat_L - a_L | final ahat_R - a_R | "
-           "bias estimate error (rad/s) | goal (< 1e-3 each) |", "|---|---|---|---|---|---|---|"]
+    header = ["scenario", "observer", "final e2 (m)", "final ahat_L - a_L",
+              "final ahat_R - a_R", "bias estimate error (rad/s)", "goal (< 1e-3 each)"]
+    body = []
     for r in rows:
         met = "met" if goal_met(r) else "not met"
         if r["observer"] != "bias":
             r = dict(r, final_bias_error=None)
-        out.append(f"| {r['scenario']} | {r['observer']} | {_g(r.get('final_e2'))} | "
-                   f"{_g(r.get('final_a_L_error'))} | {_g(r.get('final_a_R_error'))} | "
-                   f"{_g(r.get('final_bias_error'))} | {met} |")
-    return "\n".join(out)
+        body.append([r["scenario"], r["observer"],
+                     *(_g(r.get(k)) for k in ("final_e2", "final_a_L_error", "final_a_R_error",
+                                             "final_bias_error")), met])
+    return "\n".join(markdown_table(header, body))
 
 
 PAPER_SCENARIOS = ("paper_line", "paper_circle", "paper_s_curve")

@@ -11,6 +11,8 @@ from pathlib import Path
 
 from wmrslip.design.validation import ConfigError, check_output, dumps
 
+from .tables import fmt, markdown_table
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("spec", type=Path, help="tuning spec TOML")
@@ -29,20 +31,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
-def _fmt(x, spec=".4g"):
-    return "-" if x is None else format(x, spec)
-
-
 def table(rows) -> str:
-    lines = ["| scenario | gains | completed | t_s (s) | RMS ‖e‖ | slowest re-entry (s) "
-             "| switches never re-entered | peak wheel (rad/s) |",
-             "|---|---|---|---|---|---|---|---|"]
-    for r in rows:
-        lines.append(f"| {r['scenario']} | {r['gains']} | {r['completed']} | "
-                     f"{_fmt(r['settling_time'])} | {_fmt(r['rms_over_run'])} | "
-                     f"{_fmt(r['reentry_max'])} | {r['reentry_never']} | "
-                     f"{_fmt(r['wheel_peak'])} |")
-    return "\n".join(lines)
+    header = ["scenario", "gains", "completed", "t_s (s)", "RMS ‖e‖", "slowest re-entry (s)",
+              "switches never re-entered", "peak wheel (rad/s)"]
+    return "\n".join(markdown_table(header, [
+        [r["scenario"], r["gains"], r["completed"], fmt(r["settling_time"]),
+         fmt(r["rms_over_run"]), fmt(r["reentry_max"]), r["reentry_never"], fmt(r["wheel_peak"])]
+        for r in rows]))
 
 
 def run(args) -> int:
