@@ -144,8 +144,13 @@ def test_resume_keeps_finished_trials(tmp_path):
     assert [(tr.number, tr.params, tr.values) for tr in again.trials[:2]] == kept
 
 
+# The worker stands for `wmrslip tune` in a terminal, where Ctrl-C raises
+# KeyboardInterrupt. A shell without job control starts background commands
+# with SIGINT ignored, and Python then installs no handler: restore it.
 SCRIPT = textwrap.dedent("""
+    import signal
     import sys
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     from wmrslip.harness import sweep, tune
     t = tune.load_spec(sys.argv[1])
     with sweep.engine(1) as where:
