@@ -240,27 +240,11 @@ def feasible(t: Tuning, trial) -> bool:
         else True
 
 
-# Seconds a SQLite connection waits for another worker's write lock before
-# failing: several processes share one study file, and Python's sqlite3
-# default (5 s) is shorter than one trial's write under load.
-SQLITE_BUSY_TIMEOUT_S = 120
-
-
-def storage_for(url: str):
-    """Optuna storage for a URL; SQLite files wait for each other's locks."""
-    import optuna
-
-    if url.startswith("sqlite:"):
-        return optuna.storages.RDBStorage(
-            url, engine_kwargs={"connect_args": {"timeout": SQLITE_BUSY_TIMEOUT_S}})
-    return url
-
-
 def open_study(t: Tuning, storage: str):
     import optuna
 
     directions = [o.direction for o in t.spec.objectives]
-    return optuna.create_study(study_name=t.spec.name, storage=storage_for(storage),
+    return optuna.create_study(study_name=t.spec.name, storage=storage,
                                sampler=_sampler(t), directions=directions, load_if_exists=True)
 
 

@@ -184,7 +184,7 @@ def test_interrupted_study_resumes(tmp_path):
     done = _finished(db)
     assert 2 <= done < 1000
     before = {tr.number: tr.params for tr in optuna.load_study(
-        study_name="t1", storage=tuning.storage_for(_storage(db))).trials if tr.state.is_finished()}
+        study_name="t1", storage=_storage(db)).trials if tr.state.is_finished()}
     _, study = _tune(spec, db, trials=done + 2)
     assert tuning.finished(study) == done + 2
     for tr in study.trials:
@@ -201,7 +201,7 @@ def test_two_processes_share_one_sqlite_study(tmp_path):
              for _ in range(2)]
     for p in procs:
         assert p.wait(timeout=300) == 0, p.stderr.read().decode()
-    study = optuna.load_study(study_name="t1", storage=tuning.storage_for(_storage(db)))
+    study = optuna.load_study(study_name="t1", storage=_storage(db))
     states = [tr.state for tr in study.trials]
     assert optuna.trial.TrialState.FAIL not in states
     assert tuning.finished(study) >= 8
