@@ -203,10 +203,11 @@ def sweep_shares(spec_path, runs: int | None = None, workers: int = 1,
     out = []
     for variant, label, bias, walk in cases:
         s = spec.model_copy(update={
-            "laws": ["composite"], "omega_sources": ["gyro"], "runs": runs or spec.runs,
+            "laws": ["composite"], "omega_sources": ["gyro"], "observers": [variant],
+            "runs": runs or spec.runs,
             "noise": spec.noise.model_copy(update={"gyro_bias": list(bias),
                                                    "gyro_bias_walk": list(walk)})})
-        jobs = sweep.jobs_for(s, base, {"variant": variant})
+        jobs = sweep.jobs_for(s, base)
         results, _ = sweep.execute(jobs, workers=workers, progress=False)
         (row,) = sweep.summarise(s, jobs, results)
         ts = row["percentiles"].get("settling_time", {})

@@ -62,7 +62,8 @@ def document(spec, summary) -> dict:
 
 def markdown(doc, figures=()) -> str:
     lines = [f"# Sweep {doc['name']}", "", doc["description"], "",
-             f"{doc['runs']} runs per law and omega source, seed {doc['seed']}, base scenarios "
+             f"{doc['runs']} runs per law, omega source and observer, seed {doc['seed']}, "
+             "base scenarios "
              f"{', '.join(doc['scenarios'])}. Converged: settled before the first slip switch and "
              f"final ‖e‖ <= {doc['converged_bound']:g}; bounded: completed otherwise; diverged: "
              "left the divergence bound or a step error.", ""]
@@ -70,12 +71,13 @@ def markdown(doc, figures=()) -> str:
     for c in doc["combinations"]:
         pc = c["percentiles"]
         trio = lambda k, pc=pc: " / ".join(_fmt(pc[k][q]) for q in ("p50", "p95", "max"))  # noqa: E731
-        rows.append([c["law"], c["omega_source"]]
+        rows.append([c["law"], c["omega_source"], c["observer"]]
                     + [f"{c[f'share_{k}']:.1%}" for k in ("converged", "bounded", "diverged")]
                     + [trio(k) for k in ("settling_time", "rms_over_run", "wheel_peak",
                                          "reentry_max")]
                     + [f"{c['reentry_never']} of {c['switches']}"])
-    lines += markdown_table(["law", "observer omega", "converged", "bounded", "diverged",
+    lines += markdown_table(["law", "observer omega", "observer", "converged", "bounded",
+                             "diverged",
                              "t_s p50 / p95 / max (s)", "RMS ‖e‖ p50 / p95 / max",
                              "peak wheel p50 / p95 / max (rad/s)",
                              "estimate re-entry p50 / p95 / max (s)",
@@ -85,7 +87,8 @@ def markdown(doc, figures=()) -> str:
     for c in doc["combinations"]:
         if not c["worst"]:
             continue
-        lines += [f"## Worst runs: {c['law']} law, observer omega {c['omega_source']}", ""]
+        lines += [f"## Worst runs: {c['law']} law, observer {c['observer']} fed omega "
+                  f"{c['omega_source']}", ""]
         lines += markdown_table(
             ["run", "base", "class", "t_s (s)", "RMS ‖e‖", "final ‖e‖", "peak wheel", "file"],
             [[r["index"], r["scenario"], r["class"]]

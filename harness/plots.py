@@ -95,15 +95,16 @@ def _sweep_values(combo, key):
 
 
 def sweep_figures(summary, out: Path, title: str) -> list[Path]:
-    """Histograms and ECDFs of the per-run metrics, one line per law and
-    omega source (runs where a metric does not exist are left out)."""
+    """Histograms and ECDFs of the per-run metrics, one line per law, omega
+    source and observer (runs where a metric does not exist are left out)."""
     paths = []
     for kind in ("hist", "ecdf"):
         fig, axes = plt.subplots(2, 2, figsize=(11, 7))
         for ax, (key, label, log) in zip(axes.ravel(), SWEEP_PANELS, strict=True):
             for combo in summary:
                 x = _sweep_values(combo, key)
-                name = f"{combo['law']}, {combo['omega_source']} (n = {len(x)})"
+                name = (f"{combo['law']}, {combo['omega_source']}, {combo['observer']} "
+                        f"(n = {len(x)})")
                 if len(x) == 0:
                     continue
                 if log:

@@ -5,7 +5,8 @@ Run i of a sweep draws everything it varies from its own generator, NumPy's
 Philox keyed by (seed, i), and its noise from the engine's counter-based
 generator with a seed drawn there: run i is the same on any worker, in any
 order, so the summary does not depend on how the work was split. Every
-(law, omega source) pair runs the same scenarios (paired comparison).
+(law, omega source, observer variant) combination runs the same scenarios
+(paired comparison).
 
 Classes: converged (`metrics.verdict`'s "converged": settled in the window
 before the first switch and final ||e|| <= converged_bound), bounded
@@ -43,7 +44,8 @@ class Job:
     law: str
     omega_source: str
     indices: tuple[int, ...]
-    gains: tuple[tuple[str, float], ...] = ()  # gain overrides (a tuning candidate)
+    gains: tuple[tuple[str, float], ...] = ()  # gain overrides (a tuning candidate,
+    #                                             the spec's observer variant)
 
 
 @lru_cache(maxsize=256)
@@ -116,13 +118,21 @@ def check_spec(spec: SweepSpec, base_dir: Path, source: str) -> None:
     keep it a valid scenario (inside the gains' envelope and the model's
     bounds), so every drawn run is a scenario file `simulate` loads (the
     spec's absolute ranges are bounded by the scenario model in sweep_spec).
-    The constraints are per quantity, so the ends of each range suffice."""
+    The constraints are per quantity, so the ends of each range suffice.
+    Without `observers` the base scenarios must share one observer variant
+    (a summary row is one variant)."""
+    own = {load_scenario(base_dir / f).gains.variant for f in spec.scenarios}
+    if spec.observers is None and len(own) > 1:
+        raise ConfigError(f"{source}: observers: the base scenarios use the observer variants "
+                          f"{', '.join(sorted(own))}; name the variants to compare in observers")
     for file in spec.scenarios:
         sc = load_scenario(base_dir / file)
         for law in spec.laws:
             for src in spec.omega_sources:
-                require_valid_gains(sc.with_run(law=law, omega_source=src).gains,
-                                    f"{source}: {file} with law {law}, omega source {src}")
+                for obs in spec.observers or [sc.gains.variant]:
+                    require_valid_gains(
+                        sc.with_run(law=law, omega_source=src).with_gains(variant=obs).gains,
+                        f"{source}: {file} with law {law}, omega source {src}, observer {obs}")
         base = {"X": sc.initial["X"], "Y": sc.initial["Y"], "theta": sc.initial["theta"],
                 "heading_guess": sc.heading_guess}
         for key, field in INITIAL_KEYS.items():
@@ -182,11 +192,24 @@ def run_job(job: Job) -> tuple[list[dict], float]:
     return recs, time.process_time() - cpu0
 
 
+def overrides(spec: SweepSpec, gains: dict | None = None) -> list[tuple]:
+    """The gains overrides of each observer variant the spec compares (one
+    entry, `gains` alone, when it names none: the base scenarios' own)."""
+    variants = spec.observers or [None]
+    return [tuple(sorted({**(gains or {}), **({"variant": v} if v else {})}.items()))
+            for v in variants]
+
+
 def jobs_for(spec: SweepSpec, base_dir: Path, gains: dict | None = None) -> list[Job]:
-    g = tuple(sorted((gains or {}).items()))
     return [Job(spec, str(base_dir), law, src, tuple(range(lo, min(lo + CHUNK, spec.runs))), g)
-            for law in spec.laws for src in spec.omega_sources
+            for law in spec.laws for src in spec.omega_sources for g in overrides(spec, gains)
             for lo in range(0, spec.runs, CHUNK)]
+
+
+def observer_of(job: Job) -> str:
+    """The observer variant a job's runs use (all its base scenarios': check_spec)."""
+    return _base(job.base_dir, job.spec.scenarios[0], job.law, job.omega_source,
+                 job.gains)[0].gains.variant
 
 
 def default_workers() -> int:
@@ -275,12 +298,12 @@ def _severity(r: dict):
 
 
 def summarise(spec: SweepSpec, jobs: list[Job], results: list[list[dict]]) -> list[dict]:
-    """Per (law, omega source): shares, percentiles, worst runs (records)."""
-    groups: dict[tuple[str, str], list[dict]] = {}
+    """Per (law, omega source, observer): shares, percentiles, worst runs (records)."""
+    groups: dict[tuple[str, str, str], list[dict]] = {}
     for job, recs in zip(jobs, results, strict=True):
-        groups.setdefault((job.law, job.omega_source), []).extend(recs)
+        groups.setdefault((job.law, job.omega_source, observer_of(job)), []).extend(recs)
     out = []
-    for (law, src), recs in groups.items():
+    for (law, src, obs), recs in groups.items():
         recs.sort(key=lambda r: r["index"])
         n = len(recs)
         counts = {c: sum(r["class"] == c for r in recs) for c in CLASSES}
@@ -289,7 +312,7 @@ def summarise(spec: SweepSpec, jobs: list[Job], results: list[list[dict]]) -> li
         for r in recs:
             if r["index"] not in chosen:
                 r.pop("_metrics", None)
-        out.append({"law": law, "omega_source": src, "runs": n, **counts,
+        out.append({"law": law, "omega_source": src, "observer": obs, "runs": n, **counts,
                     **{f"share_{c}": counts[c] / n for c in CLASSES},
                     "percentiles": {k: _percentiles(r[k] for r in recs)
                                     for k in PERCENTILE_KEYS},
@@ -302,7 +325,7 @@ def summarise(spec: SweepSpec, jobs: list[Job], results: list[list[dict]]) -> li
 # -- replayable worst runs -------------------------------------------------------
 
 def scenario_document(spec: SweepSpec, base_dir: Path, run: batch.Run, law: str,
-                      omega_source: str, out_dir: Path, title: str) -> dict:
+                      omega_source: str, observer: str, out_dir: Path, title: str) -> dict:
     """The run as a scenario file's content (base scenario's file with the
     run's draws filled in); `simulate` on it replays the run exactly."""
     from wmrslip.design.config import read_toml
@@ -310,7 +333,8 @@ def scenario_document(spec: SweepSpec, base_dir: Path, run: batch.Run, law: str,
     file = run.tag["scenario"]
     raw = read_toml(Path(base_dir) / file)
     doc = {k: v for k, v in raw.items()}
-    doc["name"] = f"{spec.name}_{law}_{omega_source}_run{run.tag['index']}"
+    variant = f"_{observer}" if spec.observers else ""  # the spec compares variants
+    doc["name"] = f"{spec.name}_{law}_{omega_source}{variant}_run{run.tag['index']}"
     doc["description"] = title
     doc["initial"] = {**raw["initial"], "X": run.X0, "Y": run.Y0, "theta": run.theta0,
                       "heading_guess": run.heading_guess, "a_hat_L": run.a_hat_L0,
@@ -324,6 +348,8 @@ def scenario_document(spec: SweepSpec, base_dir: Path, run: batch.Run, law: str,
     gains_file = (Path(base_dir) / file).parent / raw["gains"]["file"]
     doc["gains"] = {**raw["gains"], "file": os.path.relpath(gains_file.resolve(),
                                                             out_dir.resolve())}
+    if spec.observers:
+        doc["gains"]["overrides"] = {**raw["gains"].get("overrides", {}), "variant": observer}
     doc["run"] = {**raw["run"], "law": law, "omega_source": omega_source,
                   "wheel_limit": float(run.params["wheel_limit"])}
     return doc
@@ -338,13 +364,14 @@ def write_worst(spec: SweepSpec, base_dir: Path, summary: list[dict], out_dir: P
     folder = out_dir / "worst"
     folder.mkdir(parents=True, exist_ok=True)
     for combo in summary:
-        law, src = combo["law"], combo["omega_source"]
+        law, src, obs = combo["law"], combo["omega_source"], combo["observer"]
+        gains = (("variant", obs),) if spec.observers else ()
         for rank, rec in enumerate(combo["worst"], 1):
-            run = draw_run(spec, rec["index"], str(base_dir), law, src)
-            title = (f"Worst run {rank} of sweep {spec.name} ({law} law, observer omega {src}): "
-                     f"run {rec['index']}, seed {spec.seed}, {rec['class']}. Replay: wmrslip "
-                     "simulate FILE")
-            doc = scenario_document(spec, base_dir, run, law, src, folder, title)
+            run = draw_run(spec, rec["index"], str(base_dir), law, src, gains)
+            title = (f"Worst run {rank} of sweep {spec.name} ({law} law, observer {obs} fed "
+                     f"omega {src}): run {rec['index']}, seed {spec.seed}, {rec['class']}. "
+                     "Replay: wmrslip simulate FILE")
+            doc = scenario_document(spec, base_dir, run, law, src, obs, folder, title)
             path = folder / f"{doc['name']}.toml"
             path.write_text(f"# {title}\n" + tomli_w.dumps(doc))
             rec["file"] = str(Path("worst") / path.name)

@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 from pydantic import AfterValidator, Field, TypeAdapter, ValidationError, WithJsonSchema
-from wmrslip.design.step import LAWS, OMEGA_SOURCES
+from wmrslip.design.step import LAWS, OBSERVERS, OMEGA_SOURCES
 from wmrslip.design.validation import Name, StrictModel, Text, load_model, read_toml, short
 
 from . import scenario
@@ -161,6 +161,11 @@ class SweepSpec(_Model):
         "composite"]
     omega_sources: Annotated[list[Literal[tuple(OMEGA_SOURCES)]],
                              Field(min_length=1, max_length=len(OMEGA_SOURCES))] = ["gyro"]
+    # None: each base scenario's own (its gains file's [observer] variant)
+    observers: Annotated[list[Literal[tuple(OBSERVERS)]], Field(  # type: ignore[valid-type]
+        min_length=1, max_length=len(OBSERVERS),
+        description="heading-observer variants to compare (default: the base scenarios' "
+        "own)")] | None = None
     initial: InitialDist = InitialDist()
     slip: SlipDist = SlipDist()
     noise: NoiseDist = NoiseDist()

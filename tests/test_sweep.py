@@ -97,6 +97,48 @@ def test_runs_depend_on_seed_and_index_only(serial):
         k: v for k, v in asdict(d).items() if k != "params"}
 
 
+def test_observer_variants_compared_on_the_same_runs(tmp_path, capsys):
+    """observers = [...]: one row per variant on the same draws; a worst run
+    of the bias variant's row is a scenario file that runs that variant and
+    replays its metrics. Under a 0.05 rad/s gyro bias the bias-estimating
+    observer ends closer to the reference than the plain one (issue 11)."""
+    spec_path = tmp_path / "obs.toml"
+    spec_path.write_text(SPEC.replace('laws = ["composite", "derived"]', 'laws = ["composite"]\n'
+                                      'observers = ["plain", "bias"]')
+                         .replace("gyro_bias = [-0.01, 0.01]", "gyro_bias = 0.05")
+                         .replace("runs = 8", "runs = 4"))
+    out = tmp_path / "out"
+    assert main(["sweep", str(spec_path), "--out", str(out), "--no-progress"]) == 0
+    capsys.readouterr()
+    doc = json.loads((out / "sweep.json").read_text())
+    assert [c["observer"] for c in doc["combinations"]] == ["plain", "bias"]
+    plain, bias = doc["combinations"]
+    assert bias["percentiles"]["rms_over_run"]["p50"] < plain["percentiles"]["rms_over_run"]["p50"]
+    spec, base = load_sweep_spec(spec_path)
+    rec = bias["worst"][0]
+    sc = load_scenario(out / rec["file"])
+    assert sc.gains.variant == "bias" and "_bias_run" in rec["file"]
+    assert run_of(sc) == sweep.draw_run(spec, rec["index"], str(base), "composite", "gyro",
+                                        (("variant", "bias"),))
+    assert main(["simulate", str(out / rec["file"]), "--json", "--no-compare"]) == 0
+    assert json.dumps(json.loads(capsys.readouterr().out)["metrics"]) == json.dumps(
+        rec["metrics"])
+
+
+def test_mixed_observer_variants_need_observers(tmp_path, capsys):
+    """A summary row is one variant: base scenarios of two variants must name
+    the variants to compare."""
+    (tmp_path / "bias_line.toml").write_text(
+        (SCEN / "paper_line.toml").read_text().replace(
+            'file = "gains_paper.toml"',
+            f'file = "{SCEN / "gains_paper.toml"}"\noverrides = {{ variant = "bias" }}'))
+    spec_path = tmp_path / "mixed.toml"
+    spec_path.write_text(SPEC.replace(f'"{SCEN / "paper_line.toml"}"', '"bias_line.toml"'))
+    assert main(["sweep", str(spec_path), "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "observers" in err[0] and "bias, plain" in err[0], err
+
+
 def test_worst_runs_replay_their_metrics(spec_file, tmp_path, capsys, monkeypatch):
     real_write = sweep.write_worst
 
