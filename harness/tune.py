@@ -17,8 +17,8 @@ from pathlib import Path
 from typing import Annotated, Literal
 
 from pydantic import Field, model_validator
-from wmrslip.design.config import Gains, load_gains
-from wmrslip.design.step import LAWS, OMEGA_SOURCES
+from wmrslip.design.config import WHEEL_MAX, Gains, load_gains
+from wmrslip.design.step import LAWS, OBSERVERS, OMEGA_SOURCES
 from wmrslip.design.validation import (
     ConfigError,
     Count,
@@ -35,9 +35,11 @@ from .scenario import load_scenario
 from .sweep_spec import SweepSpec, load_sweep_spec
 
 # The gains a candidate can change. Not: Ts, wheel_limit, law, omega_source
-# (run settings), the geometry b, r (measured, not tuned), the bounds a_min,
-# a_max, the speed box, epsilon and the envelope (declarations, not gains).
-TUNABLE = ("k1", "k2", "k3", "rho_L", "rho_R", "gamma", "L")
+# (run settings), the observer variant (a design choice the spec fixes), the
+# geometry b, r (measured, not tuned), the bounds a_min, a_max, the speed
+# box, epsilon and the envelope (declarations, not gains). rho_b acts only
+# in the bias-estimating observer (issue 11).
+TUNABLE = ("k1", "k2", "k3", "rho_L", "rho_R", "gamma", "L", "rho_b")
 SHARE_METRICS = tuple(f"share_{c}" for c in sweep.CLASSES)
 STAT_METRICS = tuple(f"{k}.{q}" for k in sweep.PERCENTILE_KEYS for q in ("p50", "p95", "max"))
 # reentry_never: switches after which an estimate never re-entered the 2 % band
@@ -61,6 +63,7 @@ class Parameters(StrictModel):
     rho_R: Pair("[low, high] of rho_R") | None = _range("rho_R")
     gamma: Pair("[low, high] of gamma") | None = _range("gamma")
     L: Pair("[low, high] of L") | None = _range("L")
+    rho_b: Pair("[low, high] of rho_b") | None = _range("rho_b")
 
     @model_validator(mode="before")
     @classmethod
@@ -124,8 +127,11 @@ class TuneSpecFile(StrictModel):
     gains: Text("the gains file the candidates change, relative to the spec")
     law: Literal[tuple(LAWS)] = "composite"  # type: ignore[valid-type]
     omega_source: Literal[tuple(OMEGA_SOURCES)] = "gyro"  # type: ignore[valid-type]
+    observer: Literal[tuple(OBSERVERS)] = Field(  # type: ignore[valid-type]
+        default="plain", description="heading-observer variant the candidates run and the "
+        "tuned gains file names ([observer] variant)")
     wheel_limit: Number("wheel-speed limit written into the tuned gains (rad/s, 0: none)",
-                        ge=0, le=1e4) | None = None
+                        ge=0, le=WHEEL_MAX) | None = None
     sweeps: Annotated[dict[str, Text("a sweep spec file, relative to the spec")],
                       Field(min_length=1, max_length=8, description="name = sweep spec file")]
     runs: Annotated[dict[str, Count("runs per trial", ge=1, le=MAX_TUNE_RUNS)], Field(
@@ -147,6 +153,9 @@ class TuneSpecFile(StrictModel):
                 if o.sweep not in self.sweeps:
                     raise ValueError(f"{kind}[{i}].sweep: '{o.sweep}' is not one of the "
                                      f"[sweeps] ({', '.join(self.sweeps)})")
+        if self.parameters.rho_b is not None and self.observer != "bias":
+            raise ValueError(f"parameters.rho_b: acts only in observer = \"bias\" "
+                             f"(this spec's observer is \"{self.observer}\")")
         if self.sampler == "cmaes" and len(self.objectives) > 1:
             raise ValueError("sampler: cmaes takes one objective (nsga2: several)")
         if self.sampler == "nsga2" and len(self.objectives) == 1:
@@ -162,12 +171,18 @@ class Tuning:
     gains: Gains                       # the starting gains, law etc. set
     sweeps: dict[str, tuple[SweepSpec, Path]]
 
+    def overrides(self, values: dict[str, float]) -> dict:
+        """What a candidate changes in every scenario's gains: its values and
+        the spec's observer variant."""
+        return {**values, "variant": self.spec.observer}
+
 
 def load_spec(path: str | Path) -> Tuning:
     """The spec, its gains and its sweeps (each loaded and checked)."""
     path = Path(path)
     spec = load_model(TuneSpecFile, read_toml(path), path.name)
-    gains = load_gains(path.parent / spec.gains).replace(**run_settings(spec))
+    gains = load_gains(path.parent / spec.gains).replace(**run_settings(spec),
+                                                         variant=spec.observer)
     sweeps = {}
     for key, file in spec.sweeps.items():
         s, base = load_sweep_spec(path.parent / file)
@@ -179,9 +194,9 @@ def load_spec(path: str | Path) -> Tuning:
                 {**s.run.model_dump(), "wheel_limit": spec.wheel_limit})
         if key in spec.runs:
             update["runs"] = spec.runs[key]
-        for f in s.scenarios:  # every base scenario loads (errors before any work)
-            load_scenario(base / f)
-        sweeps[key] = (s.model_copy(update=update), base)
+        s = s.model_copy(update=update)
+        sweep.check_spec(s, base, f"{path.name}: sweeps.{key} ({file})")  # before any work
+        sweeps[key] = (s, base)
     return Tuning(spec, path.name, path.parent, gains, sweeps)
 
 
@@ -213,7 +228,7 @@ def evaluate(t: Tuning, values: dict[str, float], where) -> dict:
     """The sweeps of the spec with `values` applied: {sweep: summary combo}."""
     out = {}
     for key, (s, base) in t.sweeps.items():
-        jobs = sweep.jobs_for(s, base, gains=values)
+        jobs = sweep.jobs_for(s, base, gains=t.overrides(values))
         results, _ = sweep.execute(jobs, progress=False, where=where)
         (combo,) = sweep.summarise(s, jobs, results)
         out[key] = {k: v for k, v in combo.items() if k not in ("_records", "worst")}
@@ -411,8 +426,8 @@ def scenario_table(t: Tuning, gains_by_label: dict[str, Gains]) -> list[dict]:
     for name in PAPER_SCENARIOS:
         sc = load_scenario_for(t, name)
         for label, g in gains_by_label.items():
-            res = run_c(sc.with_gains(**{k: getattr(g, k) for k in t.spec.parameters.ranges()}),
-                        trace=False)
+            values = {k: getattr(g, k) for k in t.spec.parameters.ranges()}
+            res = run_c(sc.with_gains(**t.overrides(values)), trace=False)
             m = res.metrics
             delays = [s["estimate_reentry_delay"] for s in m.get("switches", [])[1:]]
             rows.append({"scenario": name, "gains": label, "completed": res.completed,

@@ -12,6 +12,7 @@ import sys
 import textwrap
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import optuna
 import pytest
@@ -77,6 +78,26 @@ def test_spec_run_settings_win_over_the_sweeps(tmp_path):
     assert t.gains.wheel_limit == 12.5
 
 
+def test_spec_observer_reaches_the_scoring_sweeps_and_the_gains(tmp_path):
+    """observer = "bias": candidates are scored with the bias-estimating
+    observer and the tuned gains file names it. Under a 0.05 rad/s gyro bias
+    the plain observer keeps an e2 offset of centimetres (issue 11) and the
+    bias variant removes it, so the two specs score the same gains apart."""
+    biased = SWEEP.replace("[run]", "[noise]\ngyro_bias = 0.05\n[run]")
+    values = {"k1": 1.0, "gamma": 1.0}
+    scored = {}
+    for observer in ("plain", "bias"):
+        spec = _files(tmp_path, SPEC.replace("seed = 1", f'seed = 1\nobserver = "{observer}"'))
+        (tmp_path / "sw.toml").write_text(biased)
+        t = tuning.load_spec(spec)
+        assert t.gains.variant == observer
+        assert tuning.tuned_gains(t, SimpleNamespace(params=values)).variant == observer
+        with sweep.engine(1) as where:
+            scored[observer] = tuning.evaluate(t, values, where)["nominal"]
+    rms = {o: scored[o]["percentiles"]["rms_over_run"]["max"] for o in scored}
+    assert rms["bias"] < rms["plain"], rms
+
+
 @pytest.mark.parametrize("edit,key", [
     (("trials = 4", "trials = 0"), "trials"),
     (("k1 = [0.5, 20.0]", "k1 = [0.0, 20.0]"), "k1"),
@@ -85,6 +106,8 @@ def test_spec_run_settings_win_over_the_sweeps(tmp_path):
     (('sweep = "nominal"', 'sweep = "robust"'), "objectives[0].sweep"),
     (("seed = 1", "seed = 1\nseeds = 2"), "seeds"),
     (('nominal = "sw.toml"', 'nominal = "missing.toml"'), "missing.toml"),
+    (("k1 = [0.5, 20.0]", "rho_b = [0.1, 1.0]"), "parameters.rho_b: acts only in observer"),
+    (("seed = 1", 'seed = 1\nobserver = "kalman"'), "observer"),
 ])
 def test_invalid_spec_is_one_line_naming_the_key(tmp_path, capsys, edit, key):
     assert edit[0] in SPEC
