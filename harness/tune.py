@@ -188,7 +188,8 @@ def load_spec(path: str | Path) -> Tuning:
         s, base = load_sweep_spec(path.parent / file)
         # The spec's run settings win over the sweep's: candidates are scored
         # as the gains file they become will run.
-        update = {"laws": [spec.law], "omega_sources": [spec.omega_source]}
+        update = {"laws": [spec.law], "omega_sources": [spec.omega_source],
+                  "observers": [spec.observer]}
         if spec.wheel_limit is not None:
             update["run"] = type(s.run).model_validate(
                 {**s.run.model_dump(), "wheel_limit": spec.wheel_limit})
