@@ -70,8 +70,9 @@ def test_spec_run_settings_win_over_the_sweeps(tmp_path):
     """Candidates are scored as the tuned gains file will run: the spec's
     wheel limit, law, omega source and observer replace the sweep's own."""
     spec = _files(tmp_path, SPEC.replace("wheel_limit = 30.0", "wheel_limit = 12.5"))
+    both = 'runs = 2\nobservers = ["plain", "bias"]'
     (tmp_path / "sw.toml").write_text(SWEEP.replace("wheel_limit = 30.0", "wheel_limit = 0.0")
-                                      .replace("runs = 2", 'runs = 2\nobservers = ["plain", "bias"]'))
+                                      .replace("runs = 2", both))
     t = tuning.load_spec(spec)
     (s, _), = t.sweeps.values()
     assert s.run.wheel_limit == (12.5, 12.5)  # a range of one value
