@@ -9,8 +9,8 @@ import subprocess
 from pathlib import Path
 
 import pytest
-from test_c_compile import libm_symbols
-from wmrslip.codegen.build import STRICT_WARNINGS, source_dir
+from wmrslip.codegen import checks
+from wmrslip.codegen.build import source_dir
 from wmrslip.codegen.ctypes_api import structs
 from wmrslip.design.step import LAWS
 from wmrslip.harness import cmd_crosscheck
@@ -29,14 +29,10 @@ COMPILERS = [pytest.param(cc, marks=pytest.mark.skipif(shutil.which(cc) is None,
 def test_strict_compile_and_symbols(cc, law, real, tmp_path):
     src = source_dir(law, "plain", real)
     obj = tmp_path / "wmr.o"
-    proc = subprocess.run([cc, "-std=c99", "-O2", *STRICT_WARNINGS, f"-I{src}", "-c",
-                           str(src / "wmr.c"), "-o", str(obj)], capture_output=True, text=True)
-    assert proc.returncode == 0 and proc.stderr == "", proc.stderr
+    assert checks.compile_strict(cc, src / "wmr.c", [src], obj) == ""
+    assert checks.symbol_findings(obj) == []
     rows = [line.split() for line in subprocess.run(
         ["nm", str(obj)], capture_output=True, text=True, check=True).stdout.splitlines()]
-    undefined = {r[1] for r in rows if len(r) == 2 and r[0] == "U"}
-    assert undefined <= libm_symbols(), undefined - libm_symbols()
-    assert not [r for r in rows if len(r) == 3 and r[1] in "DdBbCGgSsVv"]
     exported = {r[2] for r in rows if len(r) == 3 and r[1] == "T"}
     assert exported == {"wmr_params_default", "wmr_configure", "wmr_init", "wmr_shift_origin",
                         "wmr_step", "wmr_heading", "wmr_e3"}

@@ -5,17 +5,15 @@ generated/ and, rendered the same way, the bias-estimating observer's build
 
 import shutil
 import subprocess
-from functools import cache
 from pathlib import Path
 
 import pytest
-from wmrslip.codegen.build import STRICT_WARNINGS
+from wmrslip.codegen import checks
 from wmrslip.codegen.render import render_all, write
 from wmrslip.design.config import load_gains
 
 GENERATED = Path(__file__).resolve().parent.parent / "generated"
 TREES = ("generated", "bias")
-FLAGS = ["-std=c99", "-O2", *STRICT_WARNINGS]
 # (source, include dirs), compiled in both trees. test_builds checks every
 # law's plain-observer build; the step is compiled here too so that the bias
 # variant's wmr.c gets the strict flags and the nm check.
@@ -38,20 +36,7 @@ def tree(request, tmp_path_factory):
 
 
 def compile_unit(cc, src, includes, obj, tree=GENERATED):
-    cmd = [cc, *FLAGS, *(f"-I{tree / i}" for i in includes), "-c", str(tree / src),
-           "-o", str(obj)]
-    proc = subprocess.run(cmd, capture_output=True, text=True)
-    assert proc.returncode == 0, proc.stderr
-    assert proc.stderr == ""
-
-
-@cache
-def libm_symbols() -> frozenset:
-    path = subprocess.run(["gcc", "-print-file-name=libm.so.6"], capture_output=True,
-                          text=True).stdout.strip()
-    out = subprocess.run(["nm", "-D", "--defined-only", path], capture_output=True,
-                         text=True, check=True).stdout
-    return frozenset(line.split()[-1].split("@")[0] for line in out.splitlines() if line)
+    assert checks.compile_strict(cc, tree / src, [tree / i for i in includes], obj) == ""
 
 
 @pytest.mark.parametrize("cc", COMPILERS)
@@ -65,15 +50,36 @@ def test_compiles_clean(cc, src, includes, tmp_path, tree):
 def test_only_libm_and_no_writable_data(cc, src, includes, tmp_path, tree):
     obj = tmp_path / "x.o"
     compile_unit(cc, src, includes, obj, tree)
-    rows = [line.split() for line in subprocess.run(
-        ["nm", str(obj)], capture_output=True, text=True, check=True).stdout.splitlines()]
-    undefined = {r[1] for r in rows if len(r) == 2 and r[0] == "U"}
-    assert undefined, "expected at least sin/cos from libm"
-    assert undefined <= libm_symbols(), undefined - libm_symbols()
-    writable = [r for r in rows if len(r) == 3 and r[1] in "DdBbCGgSsVv"]
-    assert not writable, writable
-    exported = {r[2] for r in rows if len(r) == 3 and r[1] == "T"}
-    assert all(name.startswith("wmr_") for name in exported), exported
+    out = subprocess.run(["nm", "-u", str(obj)], capture_output=True, text=True, check=True)
+    assert out.stdout.split(), "expected at least sin/cos from libm"
+    assert checks.symbol_findings(obj) == []
+
+
+def test_symbol_check_catches_writable_data_and_foreign_symbols(tmp_path):
+    """The nm rules do fail: a static counter (writable data), a call outside
+    libm and an export without the wmr_ prefix are each named."""
+    src = tmp_path / "bad.c"
+    src.write_text("#include <stdio.h>\nstatic int calls;\n"
+                   "int wmr_count(void) { calls++; return puts(\"x\") + calls; }\n"
+                   "int helper(void) { return 1; }\n")
+    obj = tmp_path / "bad.o"
+    subprocess.run(["gcc", "-c", str(src), "-o", str(obj)], check=True)
+    found = " | ".join(checks.symbol_findings(obj))
+    assert "writable data calls" in found and "undefined symbol puts" in found
+    assert "exported helper" in found and "wmr_count" not in found
+
+
+def test_step_findings_of_a_clean_and_a_broken_folder(tmp_path):
+    """step_findings (what tune --generate runs) passes the committed step
+    and names the unit and the compiler of a warning."""
+    assert checks.step_findings(GENERATED) == []
+    out = tmp_path / "gen"
+    shutil.copytree(GENERATED, out, ignore=shutil.ignore_patterns("example_*"))
+    c = out / "double" / "wmr.c"
+    c.write_text(c.read_text() + "\nint wmr_unused_fn(int x) { int y; return x; }\n")
+    found = checks.step_findings(out)
+    assert found and all(f.startswith("double/wmr.c") for f in found), found
+    assert any(", gcc: " in f for f in found)
 
 
 @pytest.mark.parametrize("real", ["double", "float"])
