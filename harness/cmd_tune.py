@@ -87,7 +87,7 @@ def run(args) -> int:
         doc["generate"] = tune.generate_and_check(t, gains, args.generate, t.gains)
     if args.json:
         print(dumps(doc, indent=2))
-        return 0
+        return 0 if args.generate is None else generate_status(doc["generate"])
     tr = doc["trials"]
     print(f"tune {t.spec.name}: {tr['complete']} trials complete, {tr['pruned']} pruned "
           f"(rejected candidates), {tr['fail']} failed; study {storage}")
@@ -98,8 +98,16 @@ def run(args) -> int:
     print(f"  tuned gains: {gains_out}")
     if args.generate is not None:
         g = doc["generate"]
-        print(f"  regenerated and compiled: {g['generated']}; verify "
-              f"{'ok' if g['verify_ok'] else 'FAILED'}; crosscheck "
+        print(f"  regenerated and compiled: {g['generated']}; codegen checks "
+              f"{'ok' if not g['codegen_failed'] else 'FAILED: ' + '; '.join(g['codegen_failed'])}"
+              f"; verify {'ok' if g['verify_ok'] else 'FAILED'}; crosscheck "
               f"{'ok' if g['crosscheck_ok'] else 'FAILED: ' + '; '.join(g['crosscheck_failed'])}")
         print(table(g["scenarios"]))
-    return 0
+    return 0 if args.generate is None else generate_status(doc["generate"])
+
+
+def generate_status(g: dict) -> int:
+    """1 when the regenerated C is not firmware-ready: a codegen check, the
+    example's build, verify or the crosscheck failed."""
+    return int(bool(g["codegen_failed"]) or g["example_built"] is False or not g["verify_ok"]
+               or not g["crosscheck_ok"])

@@ -454,14 +454,16 @@ def load_scenario_for(t: Tuning, name: str):
 
 def generate_and_check(t: Tuning, gains: Gains, out: Path, start: Gains,
                        crosscheck_durations: tuple[float | None, float] = (None, 45.0)) -> dict:
-    """--generate: the C regenerated with `gains` as wmr_params_default,
-    compiled with the strict flags (both real types, and the example through
-    its Makefile), `verify` and the crosscheck re-run with them, and the
-    paper's scenarios before / after."""
+    """--generate: the C regenerated with `gains` as wmr_params_default and
+    held to every codegen check (codegen.checks: strict gcc and clang, nm,
+    MISRA; both real types), the example built through its Makefile,
+    `verify` and the crosscheck re-run with them, and the paper's scenarios
+    before / after."""
     import shutil
     import subprocess
 
     from wmrslip.codegen.build import build_shared
+    from wmrslip.codegen.checks import step_findings
     from wmrslip.codegen.render import render_all, write
     from wmrslip.design.verify import run_verification
 
@@ -470,6 +472,7 @@ def generate_and_check(t: Tuning, gains: Gains, out: Path, start: Gains,
     write(render_all(gains), out)
     for real in ("double", "float"):
         build_shared([out / real / "wmr.c"], [out / real], name=f"wmr_{real}")
+    codegen_failed = step_findings(out)
     example = None
     if shutil.which("make"):
         proc = subprocess.run(["make", "-s", "-C", str(out)], capture_output=True, text=True)
@@ -482,7 +485,7 @@ def generate_and_check(t: Tuning, gains: Gains, out: Path, start: Gains,
         "c_vs_python", "float_vs_double", "convergence") for r in cc[kind] if not r["ok"]]
     if not cc["plant"]["ok"]:
         failed.append("plant")
-    return {"generated": str(out), "example_built": example,
+    return {"generated": str(out), "codegen_failed": codegen_failed, "example_built": example,
             "verify_ok": verification["ok"], "crosscheck_ok": cc["ok"],
             "crosscheck_failed": failed,
             "scenarios": scenario_table(t, {"start": start, "tuned": gains})}

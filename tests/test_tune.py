@@ -251,6 +251,7 @@ def test_generate_carries_the_tuned_gains(tmp_path):
     assert "p->wheel_limit = 30.0;" in text
     assert differences(render_all(gains), out) == []  # regeneration is byte-identical
     assert rep["verify_ok"] and rep["example_built"] is not False
+    assert rep["codegen_failed"] == []  # strict gcc/clang, nm, MISRA (codegen.checks)
     # C against the design's evaluation with the tuned gains (the short
     # continuous-time comparison used here does not resolve the circle's
     # transient, so only these are required in this test)
