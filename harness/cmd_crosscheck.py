@@ -196,8 +196,9 @@ def plant_check(cases: int = 50, seed: int = 0) -> dict:
 
 
 def crosscheck(names=CHECK_SCENARIOS, duration=None, ct_duration=45.0,
-               gains: dict | None = None) -> dict:
-    """Every check; `gains` overrides the scenarios' gains (a tuned set)."""
+               gains: dict | None = None, laws=LAWS_CHECKED) -> dict:
+    """Every check of `laws`; `gains` overrides the scenarios' gains (a
+    tuned set, checked with the law it was tuned for)."""
     scs = [_load(n) for n in names]
     if gains:
         scs = [sc.with_gains(**gains) for sc in scs]
@@ -205,13 +206,13 @@ def crosscheck(names=CHECK_SCENARIOS, duration=None, ct_duration=45.0,
     # the laws with the plain observer; the composite law with the gyro-fed
     # bias-estimating observer too (issue 11; the continuous-time model has
     # the plain observer only)
-    builds = [sc.with_run(law=law) for sc in short for law in LAWS_CHECKED]
+    builds = [sc.with_run(law=law) for sc in short for law in laws]
     builds += [sc.with_run(law="composite", omega_source="gyro").with_gains(variant="bias")
-               for sc in short]
+               for sc in short if "composite" in laws]
     doc = {"c_vs_python": [c_vs_python(sc) for sc in builds],
            "float_vs_double": [float_vs_double(sc) for sc in builds],
            "convergence": [convergence(sc.with_run(law=law), ct_duration) for sc in scs
-                           for law in LAWS_CHECKED],
+                           for law in laws],
            "plant": plant_check()}
     doc["ok"] = bool(all(r["ok"] for k in ("c_vs_python", "float_vs_double", "convergence")
                          for r in doc[k]) and doc["plant"]["ok"])

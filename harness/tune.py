@@ -479,8 +479,10 @@ def generate_and_check(t: Tuning, gains: Gains, out: Path, start: Gains,
         example = proc.returncode == 0
     verification = run_verification(gains, t.source)
     tuned = {g: getattr(gains, g) for g in t.spec.parameters.ranges()}
+    # the build the gains were tuned for (other laws with these gains are not
+    # a design anyone flashes)
     cc = crosscheck(duration=crosscheck_durations[0], ct_duration=crosscheck_durations[1],
-                    gains=tuned)
+                    gains=tuned, laws=(t.spec.law,))
     failed = [f"{kind}: {r['scenario']}, {r['law']}" for kind in (
         "c_vs_python", "float_vs_double", "convergence") for r in cc[kind] if not r["ok"]]
     if not cc["plant"]["ok"]:
