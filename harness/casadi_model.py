@@ -88,10 +88,10 @@ def closed_loop_rhs(law: str, omega_source: str):
 
 
 
-def integrate(sc, t_out: np.ndarray, segments, x0, rtol=1e-12, atol=1e-12):
-    """Integrate the closed loop of scenario `sc` through `t_out` (increasing,
-    t_out[0] = 0), piecewise over `segments` [(t_start, a_L, a_R), ...] so
-    that no slip switch falls inside one integrator call. Returns (len(t_out), 10)."""
+def _closed_loop_ode(sc):
+    """The closed loop of scenario `sc` as CasADi SX: (x, t, p = (a_L, a_R),
+    ode, ode without the projection). The second is the field the sampled
+    step's Euler update evaluates before it clamps."""
     g = sc.gains
     S, t, (vr_s, wr_s), rhs = closed_loop_rhs(g.law, g.omega_source)
     sub = {sym: getattr(g, name) for name, sym in GAIN_SYMBOLS.items()}
@@ -105,14 +105,43 @@ def integrate(sc, t_out: np.ndarray, segments, x0, rtol=1e-12, atol=1e-12):
         wr = wr + ref["omega_amplitude"] * ca.sin(2 * np.pi * ts / ref["omega_period"])
     values = {**{sym: xs[i] for i, sym in enumerate(S)}, aLs: pa[0], aRs: pa[1],
               vr_s: ca.SX(ref["v_r"]), wr_s: ca.SX(wr)}
-    ode = ca.vertcat(*_sx(rhs, values))
+    raw = ca.vertcat(*_sx(rhs, values))
+    ode = ca.SX(raw)
     # Projection onto [a_min, a_max] (continuous form of the step's clamp).
     for i in (6, 7):
         out = ca.logic_or(ca.logic_and(xs[i] <= g.a_min, ode[i] < 0),
                           ca.logic_and(xs[i] >= g.a_max, ode[i] > 0))
         ode[i] = ca.if_else(out, 0, ode[i]) if g.law != "fixed" else 0
+    return xs, ts, pa, ode, raw
+
+
+def _slip_at(segments, t: float):
+    return [s for s in segments if s[0] <= t][-1][1:]
+
+
+def fastest_rate(sc, t_out: np.ndarray, states: np.ndarray, segments) -> tuple[float, float]:
+    """(max |eigenvalue| of the closed loop's Jacobian, the t where it is
+    largest) along `states` (rows at `t_out`, as `integrate` returns them).
+
+    The Jacobian is the one of the field without the projection: the sampled
+    step takes its Euler step on that field and clamps afterwards, so an
+    estimate held at a bound by an outward rate still has the rate's
+    stiffness in the sampled loop. Only sampled at `t_out`: a lower bound."""
+    xs, ts, pa, _, raw = _closed_loop_ode(sc)
+    jac = ca.Function("J", [ts, xs, pa], [ca.jacobian(raw, xs)])
+    rates = [float(np.max(np.abs(np.linalg.eigvals(np.array(jac(t, x, _slip_at(segments, t)))))))
+             for t, x in zip(t_out, states, strict=True)]
+    i = int(np.argmax(rates))
+    return rates[i], float(t_out[i])
+
+
+def integrate(sc, t_out: np.ndarray, segments, x0, rtol=1e-12, atol=1e-12):
+    """Integrate the closed loop of scenario `sc` through `t_out` (increasing,
+    t_out[0] = 0), piecewise over `segments` [(t_start, a_L, a_R), ...] so
+    that no slip switch falls inside one integrator call. Returns (len(t_out), 10)."""
+    xs, ts, pa, ode, _ = _closed_loop_ode(sc)
     dae = {"x": xs, "t": ts, "p": pa, "ode": ode}
-    result = np.zeros((len(t_out), len(S)))
+    result = np.zeros((len(t_out), xs.numel()))
     result[0] = x0
     x = np.asarray(x0, float)
     bounds = [s[0] for s in segments] + [float(t_out[-1]) + 1.0]
