@@ -7,7 +7,8 @@
 2. The sampled loop (Euler update + ZOH, closed-form plant) converges to the
    continuous-time closed loop integrated by CasADi/CVODES (tight
    tolerance, piecewise over slip switches) as Ts shrinks: errors for
-   Ts = 10, 5, 2, 1 ms and the observed order (expected ~1).
+   Ts = 10, 5, 2, 1 ms and the observed order (expected ~1), taken where
+   Ts resolves the loop's fastest rate (see RESOLVED).
 3. The closed-form plant step (generated C) against CVODES on (4), one period.
 Exit status 1 if any check fails.
 """
@@ -34,6 +35,24 @@ FLOAT_TOL = 1e-3
 # transient (3 m off the path, wheel speeds of hundreds of rad/s) is not
 # resolved above 1 ms; the observed order is the one between the last two.
 TS_LIST = (0.01, 0.005, 0.002, 0.001, 0.0005, 0.00025)
+# Euler's premise. The sampled loop is a first-order approximation of the
+# continuous one only where Ts |lambda| is small for the loop's fastest rate
+# lambda (largest |eigenvalue| of the Jacobian along the continuous
+# trajectory). The composite law's prediction-error term is such a rate:
+# its gain grows as v^2, 2e4 /s in the tuned gains' initial transient
+# (v = 19 m/s with no wheel-speed limit); and the step pairs it with the gyro
+# error of the previous period, so x' = -lambda x becomes
+# x+ = x - lambda Ts x-, stable only for lambda Ts < 1. Above that the
+# estimates chatter between a_min and a_max (the error is a_max - a_min at
+# every such Ts) and the order says nothing about the discretisation. The
+# order is therefore taken from the last two Ts only when both resolve
+# lambda (lambda Ts <= RESOLVED); if TS_LIST's do not, Ts is halved until
+# they do, if the run then stays within MAX_CONVERGENCE_SAMPLES samples;
+# if not, the order over the run is reported, not required, and required
+# instead over the longest start of the run within that budget (when the
+# fastest rate lies in it), with the reason.
+RESOLVED = 1.0
+MAX_CONVERGENCE_SAMPLES = 400_000
 # Conditioning probe: a loop that grows a PROBE m change of X(0) beyond
 # PROBE_LIMIT amplifies rounding the same way; there, agreement is required
 # only up to the effect of that perturbation (and the order check is
@@ -131,7 +150,8 @@ def _segments(sc):
     return [(t, value(sched[0], t), value(sched[1], t)) for t in times]
 
 
-def convergence(sc, duration: float) -> dict:
+def convergence(sc, duration: float, ts_list=TS_LIST,
+                max_samples: int = MAX_CONVERGENCE_SAMPLES) -> dict:
     from . import casadi_model
 
     sc = sc.with_run(duration=duration)
@@ -141,29 +161,72 @@ def convergence(sc, duration: float) -> dict:
           st["alpha"], st["beta"]]
     # Compare on a grid common to every Ts (multiples of 10 ms), strictly inside the run.
     t_out = np.arange(0, int(round(duration / 0.01))) * 0.01
-    ct = casadi_model.integrate(sc, t_out, _segments(sc), x0)
+    segments = _segments(sc)
+    ct = casadi_model.integrate(sc, t_out, segments, x0)
+    rate, rate_t = casadi_model.fastest_rate(sc, t_out, ct, segments)
+    ts, finer = list(ts_list), list(ts_list)
+    while math.isfinite(rate) and rate * finer[-2] > RESOLVED:
+        finer.append(finer[-1] / 2)  # still a divisor of the 10 ms grid
+    if duration / finer[-1] <= max_samples:
+        ts = finer
+    resolved = rate * ts[-2] <= RESOLVED
     cols = {"X": 0, "Y": 1, "theta": 2, "a_hat_L": 6, "a_hat_R": 7}
-    errors = []
-    for Ts in TS_LIST:
+    errors, worst = [], []
+    for Ts in ts:
         res = run_c(sc.with_run(Ts=Ts))
         k = np.round(t_out / Ts).astype(int)
         if len(res.t) <= k[-1]:
             errors.append(math.inf)
+            worst.append(None)
             continue
-        errors.append(float(max(np.max(np.abs(res.col(c)[k] - ct[:, i]))
-                                for c, i in cols.items())))
-    orders = [math.log(errors[i] / errors[i + 1]) / math.log(TS_LIST[i] / TS_LIST[i + 1])
+        err = {c: float(np.max(np.abs(res.col(c)[k] - ct[:, i]))) for c, i in cols.items()}
+        worst.append(max(err, key=err.get))  # m, rad and dimensionless estimates
+        errors.append(err[worst[-1]])
+    orders = [math.log(errors[i] / errors[i + 1]) / math.log(ts[i] / ts[i + 1])
               if 0 < errors[i] < math.inf and 0 < errors[i + 1] < math.inf else None
               for i in range(len(errors) - 1)]
     last = orders[-1]
     in_range = last is not None and ORDER_RANGE[0] <= last <= ORDER_RANGE[1]
     amplification = sensitivity(sc.with_run(Ts=0.001)) / PROBE
     conditioned = amplification <= ORDER_AMPLIFICATION_LIMIT
+    reasons, prefix = [], None
+    if not conditioned:
+        reasons.append(f"ill-conditioned: X(0) perturbations amplified {amplification:.1e}x "
+                       f"(> {ORDER_AMPLIFICATION_LIMIT:.0e})")
+    if not resolved:
+        reasons.append(
+            f"Ts not resolved over {duration:g} s: the loop's fastest rate |lambda| = "
+            f"{rate:.3g} /s (t = {rate_t:g} s) needs Ts <= {RESOLVED:g}/|lambda| = "
+            f"{RESOLVED / rate * 1e3:.3g} ms (Euler with the previous period's gyro error is "
+            f"unstable above; Ts |lambda| = {rate * ts[-2]:.3g} at {ts[-2] * 1e3:g} ms), and "
+            f"{finer[-1] * 1e3:g} ms would take {duration / finer[-1]:.3g} samples "
+            f"(more than {max_samples})")
+        # The order is then required over the longest start of the run that
+        # the budget affords at the resolving Ts, if it holds the fastest
+        # rate: the convergence through the stiff transient is checked, only
+        # the run's rest is not compared at a Ts that resolves it.
+        span = math.floor(max_samples * finer[-1] / 0.01) * 0.01
+        if rate_t < span < duration:
+            sub = convergence(sc, span, finer, max_samples)
+            prefix = {k: sub[k] for k in ("duration", "Ts", "errors", "worst_columns", "orders",
+                                          "observed_order", "fastest_rate", "resolved",
+                                          "well_conditioned", "required", "ok")}
+            reasons.append(f"required over the first {span:g} s instead (Ts down to "
+                           f"{finer[-1] * 1e3:g} ms, |lambda| = {sub['fastest_rate']:.3g} /s): "
+                           + ("-" if sub["observed_order"] is None
+                              else f"order {sub['observed_order']:.2f}"))
+    if prefix is not None and conditioned:
+        required, ok = prefix["required"], prefix["ok"]
+    else:
+        required = conditioned and resolved
+        ok = in_range or not required
     return {"scenario": sc.name, "law": sc.gains.law, "omega_source": sc.gains.omega_source,
-            "duration": duration, "Ts": list(TS_LIST), "errors": errors, "orders": orders,
-            "observed_order": last, "expected_order_range": list(ORDER_RANGE),
+            "duration": duration, "Ts": ts, "errors": errors, "worst_columns": worst,
+            "orders": orders, "observed_order": last, "expected_order_range": list(ORDER_RANGE),
             "amplification": amplification, "well_conditioned": conditioned,
-            "required": conditioned, "ok": bool(in_range or not conditioned)}
+            "fastest_rate": rate, "fastest_rate_t": rate_t, "resolved": bool(resolved),
+            "prefix": prefix, "required": bool(required), "reason": "; ".join(reasons) or None,
+            "ok": bool(ok)}
 
 
 def plant_check(cases: int = 50, seed: int = 0) -> dict:
@@ -235,15 +298,17 @@ def markdown(doc) -> str:
                    f"{r['max_diff']:.2e}{cond(r)} | {r['tolerance']:g}"
                    f"{'' if r['required'] else ' (not required)'} | {r['ok']} |")
     for r in doc["convergence"]:
+        worst = r.get("worst_columns") or [None] * len(r["Ts"])  # absent in older files
         errs = ", ".join(f"{t * 1e3:g} ms: " + ("diverged" if e is None or not math.isfinite(e)
-                                                  else f"{e:.3e}")
-                         for t, e in zip(r["Ts"], r["errors"],
-                                                                     strict=True))
+                                                  else f"{e:.3e}" + (f" ({c})" if c else ""))
+                         for t, e, c in zip(r["Ts"], r["errors"], worst, strict=True))
         ords = ", ".join("-" if o is None else f"{o:.2f}" for o in r["orders"])
+        why = "" if r["required"] else f" (not required: {r.get('reason') or 'ill-conditioned'})"
+        rate = (f"; fastest rate {r['fastest_rate']:.3g} /s" if "fastest_rate" in r else "")
         out.append(f"| sampled vs continuous loop ({r['law']}, {r['duration']:g} s) | "
                    f"{r['scenario']} | {errs}; orders {ords} | order in "
-                   f"{r['expected_order_range']}{'' if r['required'] else ' (not required)'}"
-                   f"; X(0) perturbations amplified {r['amplification']:.1e}x{cond(r)} | "
+                   f"{r['expected_order_range']}{why}"
+                   f"; X(0) perturbations amplified {r['amplification']:.1e}x{cond(r)}{rate} | "
                    f"{r['ok']} |")
     p = doc["plant"]
     diffs = ", ".join(f"h = {h * 1e3:g} ms: {d:.2e}" for h, d in zip(p["h"], p["max_abs_diff"],
