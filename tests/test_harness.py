@@ -38,6 +38,56 @@ def test_sampled_loop_converges_to_continuous_loop():
     assert 0.8 <= r["observed_order"] <= 1.3 and r["ok"], r
 
 
+def _tuned_line_composite():
+    # The tuned gains with no wheel-speed limit (as the crosscheck runs them):
+    # 19 m/s in the initial transient, where the composite law's
+    # prediction-error term contracts at ~2e4 /s.
+    from wmrslip.design.config import load_gains
+
+    g = load_gains(SCEN / "gains_tuned.toml")
+    tuned = {k: getattr(g, k) for k in ("k1", "k2", "k3", "rho_L", "rho_R", "gamma", "L")}
+    return _sc("paper_line").with_gains(**tuned).with_run(law="composite")
+
+
+def test_convergence_order_is_taken_where_ts_resolves_the_fastest_rate():
+    # Above Ts = 1/|lambda| the sampled loop's estimates chatter between
+    # a_min and a_max; the order is measured only at Ts that resolve lambda
+    # (before, the listed Ts alone gave order 0 and the check failed).
+    r = cmd_crosscheck.convergence(_tuned_line_composite(), 1.0)
+    assert r["ok"] and r["required"], r
+    rate, ts, errs = r["fastest_rate"], r["Ts"], r["errors"]
+    assert rate * cmd_crosscheck.TS_LIST[-1] > 1  # the listed Ts do not resolve it
+    assert ts[: len(cmd_crosscheck.TS_LIST)] == list(cmd_crosscheck.TS_LIST)
+    assert rate * ts[-2] <= cmd_crosscheck.RESOLVED < rate * ts[-3]
+    a_span = 5.0 - 1.0  # a_max - a_min
+    # the finest Ts still twice too coarse: chatter, not a discretisation error
+    assert errs[ts.index(min(t for t in ts if rate * t > 2))] > a_span / 2
+    assert errs[-1] < 1e-3 and errs[-1] < errs[-2]
+    assert r["required"] and r["resolved"] and r["reason"] is None
+    assert 0.8 <= r["observed_order"] <= 1.3 and r["ok"], r
+
+
+def test_unresolved_order_is_checked_over_the_run_start_or_reported():
+    sc = _tuned_line_composite()
+    # The budget affords the resolving Ts over the first 0.62 s only: the
+    # order is required there, and said so.
+    r = cmd_crosscheck.convergence(sc, 1.0, max_samples=40_000)
+    assert not r["resolved"] and r["observed_order"] is not None
+    assert not 0.7 <= r["observed_order"] <= 1.6  # over the run, at the listed Ts
+    pre = r["prefix"]
+    assert pre["duration"] < 1.0 and pre["resolved"] and pre["required"] and pre["ok"]
+    assert 0.8 <= pre["observed_order"] <= 1.3
+    assert r["required"] and r["ok"] and "Ts not resolved" in r["reason"]
+    # Too small a budget for any start that holds the fastest rate (t = 0):
+    # not required, and the row says why instead of failing.
+    r = cmd_crosscheck.convergence(sc, 1.0, max_samples=500)
+    assert r["prefix"] is None and not r["required"] and r["ok"]
+    assert f"{1e3 / r['fastest_rate']:.3g} ms" in r["reason"]
+    doc = {"c_vs_python": [], "float_vs_double": [], "convergence": [r],
+           "plant": {"cases": 0, "h": [], "max_abs_diff": [], "tolerance": [], "ok": True}}
+    assert "(not required: Ts not resolved over 1 s" in cmd_crosscheck.markdown(doc)
+
+
 def test_plant_against_cvodes():
     assert cmd_crosscheck.plant_check(cases=10)["ok"]
 
