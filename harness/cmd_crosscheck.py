@@ -303,7 +303,9 @@ def markdown(doc) -> str:
                                                   else f"{e:.3e}" + (f" ({c})" if c else ""))
                          for t, e, c in zip(r["Ts"], r["errors"], worst, strict=True))
         ords = ", ".join("-" if o is None else f"{o:.2f}" for o in r["orders"])
-        why = "" if r["required"] else f" (not required: {r.get('reason') or 'ill-conditioned'})"
+        reason = r.get("reason")  # also when required: over the run's start only
+        why = (f" (not required: {reason or 'ill-conditioned'})" if not r["required"]
+               else f" ({reason})" if reason else "")
         rate = (f"; fastest rate {r['fastest_rate']:.3g} /s" if "fastest_rate" in r else "")
         out.append(f"| sampled vs continuous loop ({r['law']}, {r['duration']:g} s) | "
                    f"{r['scenario']} | {errs}; orders {ords} | order in "
