@@ -78,14 +78,20 @@ def test_unresolved_order_is_checked_over_the_run_start_or_reported():
     assert pre["duration"] < 1.0 and pre["resolved"] and pre["required"] and pre["ok"]
     assert 0.8 <= pre["observed_order"] <= 1.3
     assert r["required"] and r["ok"] and "Ts not resolved" in r["reason"]
+    assert "required over the first 0.62 s instead" in _convergence_row(r)
     # Too small a budget for any start that holds the fastest rate (t = 0):
     # not required, and the row says why instead of failing.
     r = cmd_crosscheck.convergence(sc, 1.0, max_samples=500)
     assert r["prefix"] is None and not r["required"] and r["ok"]
     assert f"{1e3 / r['fastest_rate']:.3g} ms" in r["reason"]
+    assert "(not required: Ts not resolved over 1 s" in _convergence_row(r)
+
+
+def _convergence_row(r):
     doc = {"c_vs_python": [], "float_vs_double": [], "convergence": [r],
            "plant": {"cases": 0, "h": [], "max_abs_diff": [], "tolerance": [], "ok": True}}
-    assert "(not required: Ts not resolved over 1 s" in cmd_crosscheck.markdown(doc)
+    (row,) = [x for x in cmd_crosscheck.markdown(doc).splitlines() if "continuous" in x]
+    return row
 
 
 def test_plant_against_cvodes():
