@@ -258,3 +258,56 @@ def closed_loop_vector_field(design: Design, laws) -> dict[sp.Symbol, sp.Expr]:
     field_[a_til_L] = sp.sympify(laws[0]).subs(pred_err, eps)
     field_[a_til_R] = sp.sympify(laws[1]).subs(pred_err, eps)
     return {x: sp.expand(substitute_velocity_law(f, design)) for x, f in field_.items()}
+
+
+# -- the composite term in discrete time -------------------------------------
+
+@dataclass(frozen=True)
+class PredictionRate:
+    """How fast the composite term alone moves the estimates, and what that
+    asks of the sample period.
+
+    With atilde-dot = W eps and eps = c . atilde (prediction_error is linear
+    in atilde), the term is the rank-one map W c^T: its one non-zero
+    eigenvalue is `rate` = c . W = -gamma (rho_L (v - b w/2)^2 / a_L +
+    rho_R (v + b w/2)^2 / a_R) / b^2 <= 0 (`stated`). The step pairs the
+    gyro error of the period just ended with the command that produced it,
+    so along that direction x_{k+1} = x_k - mu x_{k-1}, mu = -Ts rate:
+    z^2 - z + mu, whose roots are in the unit disc iff `jury` (0 < mu < 1).
+    Beyond mu = 1 the estimates chatter between a_min and a_max. In the
+    applied wheel speeds (15) (v -/+ b w/2 = r omega_k / ahat_k) the rate is
+    `in_wheels`, largest in size at the wheel limit with a_k = ahat_k = a_min."""
+
+    matrix: sp.Matrix                        # W c^T
+    rate: sp.Expr                            # c . W, in (v, omega) applied
+    stated: sp.Expr                          # the closed form above
+    in_wheels: sp.Expr                       # rate in (omega_L, omega_R, ahat_k)
+    stated_in_wheels: sp.Expr
+    mu: sp.Symbol
+    jury: tuple[tuple[str, sp.Expr], ...]    # each > 0 iff |roots| < 1
+
+
+@cache
+def prediction_rate() -> PredictionRate:
+    from .model import wheel_speeds
+    from .symbols import a_hat_L, a_hat_R, b, r
+
+    comp = derive(composite_design())
+    eps = prediction_error()
+    c = sp.Matrix([[sp.diff(eps, a) for a in ESTIMATION_ERRORS]])
+    W = sp.Matrix(comp.prediction_weights)
+    rate = sp.factor((c * W)[0])
+    stated = -gamma * (rho_L * (v - b * w / 2) ** 2 / a_L
+                       + rho_R * (v + b * w / 2) ** 2 / a_R) / b**2
+    wl, wr = sp.symbols("omega_L omega_R", real=True)
+    # (v, omega) that the wheel speeds (wl, wr) realise through (15) with ahat
+    sol = sp.solve(list(wheel_speeds(v, w, a_hat_L, a_hat_R) - sp.Matrix([wl, wr])), [v, w],
+                   dict=True)[0]
+    in_wheels = sp.factor(rate.subs(sol))
+    stated_in_wheels = -gamma * r**2 * (rho_L * wl**2 / (a_L * a_hat_L**2)
+                                        + rho_R * wr**2 / (a_R * a_hat_R**2)) / b**2
+    mu, z = sp.symbols("mu z", real=True)
+    a2, a1, a0 = sp.Poly(z**2 - z + mu, z).all_coeffs()
+    jury = (("p(1)", sp.factor(a2 + a1 + a0)), ("p(-1)", sp.factor(a2 - a1 + a0)),
+            ("1 - a0^2", sp.factor(a2**2 - a0**2)))
+    return PredictionRate(W * c, rate, stated, in_wheels, stated_in_wheels, mu, jury)

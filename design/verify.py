@@ -24,6 +24,7 @@ from .control import (
     derive,
     paper_design,
     prediction_error,
+    prediction_rate,
     substitute_velocity_law,
     vdot_nominal_form,
     vdot_under_laws,
@@ -464,7 +465,50 @@ def gains_claims(gains: Gains, source: str) -> list[Claim]:
                      f"{gains.omega_max}: {worst:.6g} s", gains.Ts < worst,
                      f"T_s = {gains.Ts} >= {worst:.6g} ([sampling] Ts)"))
     out.append(bias_sample_period_claim(gains, worst))
+    out.append(adaptation_sample_period_claim(gains))
     return out
+
+
+def adaptation_period_load(gains: Gains) -> tuple[float, str]:
+    """mu = Ts |rate| of control.prediction_rate at its largest over what
+    the gains admit: the applied wheel speeds at the wheel limit with a_k =
+    ahat_k = a_min (each term of the rate in wheel speeds is increasing in
+    omega_k^2 and decreasing in a_k, ahat_k); without a limit, the speed
+    box's corners (v in {v_min, v_max}, omega = +-omega_max) with a_k = a_min."""
+    from .symbols import a_hat_L, a_hat_R, a_L, a_R, b, gamma, r, rho_L, rho_R
+
+    p = prediction_rate()
+    at = {gamma: gains.gamma, rho_L: gains.rho_L, rho_R: gains.rho_R, b: gains.b, r: gains.r,
+          a_L: gains.a_min, a_R: gains.a_min, a_hat_L: gains.a_min, a_hat_R: gains.a_min}
+    if gains.wheel_limit > 0:
+        wl, wr = sorted(p.in_wheels.free_symbols - set(at), key=str)
+        rate = float(p.in_wheels.subs(at).subs({wl: gains.wheel_limit, wr: gains.wheel_limit}))
+        where = f"both wheels at the {gains.wheel_limit:g} rad/s limit, a_k = ahat_k = a_min"
+    else:
+        rate = min(float(p.rate.subs(at).subs({v: vv, w: ww}))
+                   for vv in (gains.v_min, gains.v_max)
+                   for ww in (-gains.omega_max, gains.omega_max))
+        where = (f"the speed box's corners (v <= {gains.v_max:g} m/s, |omega| <= "
+                 f"{gains.omega_max:g} rad/s; no wheel limit), a_k = a_min")
+    return gains.Ts * -rate, where
+
+
+def adaptation_sample_period_claim(gains: Gains) -> Claim:
+    """The composite term's discrete contraction (control.prediction_rate):
+    mu < 1 wherever the gains let the robot go."""
+    if gains.law != "composite":
+        return _fact("gains.adaptation_sample_period", None, "design",
+                     f"the {gains.law} law has no prediction-error term: no condition on T_s "
+                     "from the adaptation", True, "")
+    mu, where = adaptation_period_load(gains)
+    return _fact("gains.adaptation_sample_period", None, "design",
+                 f"T_s = {gains.Ts} s: the composite term's discrete update (the gyro error "
+                 "of the period just ended, x_(k+1) = x_k - mu x_(k-1)) contracts, mu = T_s "
+                 f"gamma r^2 sum rho_k omega_k^2 / (a_k ahat_k^2 b^2) = {mu:.4g} < 1 at its "
+                 f"largest ({where})", mu < 1,
+                 f"mu = {mu:.4g} >= 1: the estimates chatter between a_min and a_max whenever "
+                 "the wheels run that fast; lower Ts, gamma, rho_L, rho_R or [sampling] "
+                 "wheel_limit")
 
 
 def bias_sample_period_claim(gains: Gains, plain_bound: float, grid: int = 25) -> Claim:
@@ -515,8 +559,31 @@ def _symbolic_claims():
     comp = derive(composite_design())
     claims = paper_claims(plain) + [theorem2_claim(plain)]
     claims += design_claims(plain, "derived") + design_claims(comp, "composite")
-    claims += observer_claims() + bias_claims()
+    claims += observer_claims() + bias_claims() + prediction_rate_claims()
     return tuple(claims)
+
+
+def prediction_rate_claims() -> list[Claim]:
+    """control.prediction_rate: the composite term's eigenvalue in closed
+    form, and the discrete condition it sets (Jury)."""
+    p = prediction_rate()
+    out = [_identity("composite.prediction_rate", None, "design",
+                     "[composite] the prediction-error term W eps = W c^T atilde has rank one "
+                     "(det 0) and eigenvalue c . W = -gamma (rho_L (v - b omega/2)^2 / a_L + "
+                     "rho_R (v + b omega/2)^2 / a_R) / b^2 <= 0; in the applied wheel speeds "
+                     "(15) -gamma r^2 (rho_L omega_L^2 / (a_L ahat_L^2) + rho_R omega_R^2 / "
+                     "(a_R ahat_R^2)) / b^2",
+                     sp.Matrix([p.matrix.trace(), p.matrix.det(), p.rate, p.in_wheels]),
+                     sp.Matrix([p.rate, 0, p.stated, p.stated_in_wheels]))]
+    region = sp.reduce_inequalities([e > 0 for _, e in p.jury] + [p.mu > 0], p.mu)
+    want = sp.And(p.mu > 0, p.mu < 1)
+    out.append(_fact("composite.discrete_condition", None, "design",
+                     "[composite] the step pairs the gyro error of the period just ended with "
+                     "the command that produced it: x_(k+1) = x_k - mu x_(k-1), mu = -T_s c . W "
+                     "> 0; Jury's conditions on z^2 - z + mu (" + ", ".join(
+                         f"{lab} = {e}" for lab, e in p.jury) + ") hold iff 0 < mu < 1",
+                     sp.simplify(sp.Equivalent(region, want)) == sp.true, str(region)))
+    return out
 
 
 def run_verification(gains: Gains, source: str = "gains") -> dict:

@@ -203,15 +203,20 @@ def load_spec(path: str | Path) -> Tuning:
 
 def rejection(gains: Gains) -> str | None:
     """Why a candidate is refused (None: accepted): the derived sign
-    conditions, then the observer's Euler contraction bound on Ts."""
+    conditions, then the discrete-time bounds on Ts (the observer's Euler
+    contraction, the bias observer's when it is the variant tuned, the
+    composite term's contraction at the wheel limit)."""
     from wmrslip.design.verify import check_gains, gains_claims
 
     errors = check_gains(gains)
     if errors:
         return errors[0]
+    required = {"gains.sample_period", "gains.adaptation_sample_period"}
+    if gains.variant == "bias":
+        required.add("bias.gains.sample_period")
     for c in gains_claims(gains, "candidate"):
-        if c.id == "gains.sample_period" and not c.holds:
-            return c.residual
+        if c.id in required and not c.holds:
+            return f"{c.id}: {c.residual}"
     return None
 
 

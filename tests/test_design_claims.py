@@ -70,3 +70,61 @@ def test_theorem2_names_the_equilibria(claims):
 
 def test_errata_do_not_fail_the_run():
     assert run_verification(load_gains())["ok"] is True
+
+
+def _recursion_peak(mu, steps=400):
+    """|x| after `steps` of x_(k+1) = x_k - mu x_(k-1), from x_0 = x_1 = 1."""
+    x0, x1 = 1.0, 1.0
+    for _ in range(steps):
+        x0, x1 = x1, x1 - mu * x0
+    return max(abs(x0), abs(x1))
+
+
+@pytest.mark.parametrize("mu,decays", [(0.2, True), (0.9, True), (1.1, False), (3.0, False)])
+def test_discrete_condition_matches_the_recursion(claims, mu, decays):
+    """composite.discrete_condition (Jury, exact) against the recursion it
+    is about, iterated: it decays for mu < 1 and grows beyond."""
+    assert claims["composite.discrete_condition"]["holds"]
+    assert (_recursion_peak(mu) < 1e-6) == decays
+
+
+def test_prediction_rate_at_random_points():
+    """The eigenvalue of control.prediction_rate, evaluated from its pieces
+    (W from the derivation, c from the prediction error) at random points,
+    against the closed form typed here from the README."""
+    import random
+
+    import sympy as sp
+    from wmrslip.design.control import prediction_rate
+    from wmrslip.design.symbols import a_L, a_R, b, gamma, rho_L, rho_R, v, w
+
+    p = prediction_rate()
+    rnd = random.Random(5)
+    for _ in range(20):
+        at = {gamma: rnd.uniform(0.01, 5), rho_L: rnd.uniform(0.1, 100),
+              rho_R: rnd.uniform(0.1, 100), a_L: rnd.uniform(1, 5), a_R: rnd.uniform(1, 5),
+              b: rnd.uniform(0.1, 1), v: rnd.uniform(-3, 3), w: rnd.uniform(-10, 10)}
+        eig = sorted(complex(e).real for e in sp.Matrix(p.matrix.subs(at)).evalf().eigenvals(
+            multiple=True))
+        g, rl, rr, aL, aR, bb, vv, ww = (at[s] for s in (gamma, rho_L, rho_R, a_L, a_R, b, v, w))
+        closed = -g * (rl * (vv - bb * ww / 2) ** 2 / aL
+                       + rr * (vv + bb * ww / 2) ** 2 / aR) / bb**2
+        assert eig[0] == pytest.approx(closed, rel=1e-9) and abs(eig[1]) < 1e-9 * abs(closed)
+
+
+@pytest.mark.parametrize("mu", [0.99, 1.01])
+def test_adaptation_sample_period_claim_at_its_threshold(mu):
+    """gains.adaptation_sample_period holds just below mu = 1 and fails just
+    above, with mu = Ts gamma r^2 w_lim^2 (rho_L + rho_R) / (b^2 a_min^3)
+    (both wheels at the limit, a_k = ahat_k = a_min), and names the keys."""
+    import dataclasses
+
+    g = dataclasses.replace(load_gains(), law="composite", wheel_limit=30.0)
+    unit = g.Ts * g.r**2 * 30.0**2 * (g.rho_L + g.rho_R) / (g.b**2 * g.a_min**3)
+    g = dataclasses.replace(g, gamma=mu / unit)
+    (c,) = [c for c in run_verification(g, "g")["claims"]
+            if c["id"] == "gains.adaptation_sample_period"]
+    assert c["holds"] == (mu < 1), c
+    assert f"{mu:.4g}" in (c["statement"] if mu < 1 else c["residual"])
+    if mu > 1:
+        assert "gamma" in c["residual"] and "wheel_limit" in c["residual"]
