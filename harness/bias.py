@@ -83,6 +83,17 @@ def run(sc: Scenario, bias: float, walk: float = 0.0, real: str = "double") -> d
     head = heading_error(res)
     fe, fa = m.get("final_errors", {}), m.get("final_estimate_errors", {})
     tail = res.t >= res.t[-1] - 10.0
+    # The S-curve's sand switches the slip every 2-4 s, and its run ends
+    # 0.18 s after a switch: the estimates at the end of the last complete
+    # slip interval (the sample before the last switch) say whether they
+    # converge between switches, which the final value cannot.
+    a_true = {k: res.col(f"a_{k}") for k in "LR"}
+    switches = metrics.switch_indices(a_true["L"], a_true["R"])
+    if switches:
+        i = switches[-1] - 1
+        out.update({"since_last_switch": float(res.t[-1] - res.t[switches[-1]]),
+                    **{f"last_interval_a_{k}_error": float(res.col(f"a_hat_{k}")[i]
+                                                           - a_true[k][i]) for k in "LR"}})
     v_fed = float(np.mean(res.col("v_cmd")[tail]))
     out.update({
         "final_e2": fe.get("e2"), "final_a_L_error": fa.get("a_L"),
@@ -147,27 +158,44 @@ def offset_markdown(rows) -> str:
     return "\n".join(markdown_table(header, body))
 
 
+def last_interval_met(r: dict) -> bool | None:
+    """The slip estimates within GOAL_TOL at the end of the last complete
+    slip interval (None: the run has no switch)."""
+    if "last_interval_a_L_error" not in r:
+        return None
+    return bool(abs(r["last_interval_a_L_error"]) < GOAL_TOL
+                and abs(r["last_interval_a_R_error"]) < GOAL_TOL)
+
+
 def goal_markdown(rows) -> str:
     header = ["scenario", "observer", "final e2 (m)", "final ahat_L - a_L",
-              "final ahat_R - a_R", "bias estimate error (rad/s)", "goal (< 1e-3 each)"]
+              "final ahat_R - a_R", "bias estimate error (rad/s)", "goal (< 1e-3 each)",
+              "last switch before the end (s)", "ahat - a at the end of the last full "
+              "slip interval (L / R)"]
     body = []
     for r in rows:
         met = "met" if goal_met(r) else "not met"
         if r["observer"] != "bias":
             r = dict(r, final_bias_error=None)
+        last = last_interval_met(r)
         body.append([r["scenario"], r["observer"],
                      *(_g(r.get(k)) for k in ("final_e2", "final_a_L_error", "final_a_R_error",
-                                             "final_bias_error")), met])
+                                             "final_bias_error")), met,
+                     fmt(r.get("since_last_switch"), ".3g"),
+                     "-" if last is None else
+                     f"{_g(r['last_interval_a_L_error'])} / {_g(r['last_interval_a_R_error'])}"
+                     f" ({'< 1e-3' if last else '>= 1e-3'})"])
     return "\n".join(markdown_table(header, body))
 
 
 PAPER_SCENARIOS = ("paper_line", "paper_circle", "paper_s_curve")
 
 
-def report_section(scenarios) -> list[str]:
-    """The report's gyro-bias section: the offset table and the goal runs."""
+def report_section(scenarios, tuned=()) -> list[str]:
+    """The report's gyro-bias section: the offset table (paper's gains) and
+    the goal runs with the paper's gains and with the `tuned` design."""
     table = offset_table([sc for sc in scenarios if sc.name in ("paper_line", "paper_circle")])
-    goal = goal_runs(scenarios)
+    goal = goal_runs([*scenarios, *tuned])
     return ["## Gyro bias (issue 11)", "",
             "Gyro-fed observer; the gyro reads the true yaw rate plus a constant bias. "
             "`plain` is (23) as in the paper, `bias` the bias-estimating variant "
@@ -177,7 +205,11 @@ def report_section(scenarios) -> list[str]:
             "fed (the sampled step adds the Euler lag omega Ts/2).", "",
             offset_markdown(table), "",
             f"Goal: bias {GOAL_BIAS} rad/s plus MEMS noise (white {MEMS_GYRO_STD} rad/s per "
-            f"sample, bias random walk {MEMS_BIAS_WALK} rad/s/sqrt(s)), composite law:", "",
+            f"sample, bias random walk {MEMS_BIAS_WALK} rad/s/sqrt(s)), composite law, "
+            "the paper's gains and (`_tuned`) the tuned design. The S-curve's sand switches "
+            "the slip every 2-4 s and its run ends shortly after a switch, so its final "
+            "estimates have had no time to converge; the last two columns compare the "
+            "estimates at the end of the last complete slip interval instead.", "",
             goal_markdown(goal), ""]
 
 

@@ -209,8 +209,10 @@ def run(args) -> int:
     parts += curved_section(out)
     from . import bias
 
-    parts += bias.report_section([load_scenario(SCEN / f"{n}.toml")
-                                  for n in bias.PAPER_SCENARIOS])
+    parts += bias.report_section(
+        [load_scenario(SCEN / f"{n}.toml") for n in bias.PAPER_SCENARIOS],
+        [load_scenario(p) for n in bias.PAPER_SCENARIOS
+         if (p := SCEN / f"{n}_tuned.toml").is_file()])
     if args.crosscheck is not None:
         try:
             cc = json.loads(read_text(args.crosscheck, 64 << 20))

@@ -118,3 +118,20 @@ def test_sweep_shares_with_a_bias_distribution():
     assert rows["plain", "uncalibrated"] < rows["plain", "no bias"] - 0.2
     assert abs(rows["bias", "uncalibrated"] - rows["bias", "no bias"]) <= 2 / 60
     assert rows["bias", "uncalibrated"] > rows["plain", "uncalibrated"]
+
+
+def test_last_interval_estimates_are_those_before_the_last_switch():
+    """bias.run's end-of-last-interval figures: the S-curve's sand switches
+    the slip by position, so the times are not known in advance; they are
+    found from the true slip in the trace, and the estimate errors are the
+    trace's at the sample before the last switch."""
+    sc = HB.configure(load_scenario(SCEN / "paper_s_curve.toml").with_run(duration=12.0),
+                      "composite", "bias")
+    r = HB.run(sc, 0.0)
+    res = run_c(sc)
+    aL = res.col("a_L")
+    last = int(np.nonzero(np.diff(aL) != 0)[0][-1]) + 1  # first sample of the last interval
+    assert r["since_last_switch"] == pytest.approx(res.t[-1] - res.t[last], abs=1e-12)
+    assert r["last_interval_a_L_error"] == res.col("a_hat_L")[last - 1] - aL[last - 1]
+    assert HB.last_interval_met(r) == (abs(r["last_interval_a_L_error"]) < HB.GOAL_TOL
+                                       and abs(r["last_interval_a_R_error"]) < HB.GOAL_TOL)
