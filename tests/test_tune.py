@@ -41,7 +41,7 @@ seed = 1
 nominal = "sw.toml"
 [parameters]
 k1 = [0.5, 20.0]
-gamma = [0.1, 10.0]
+gamma = [0.05, 0.4]
 [[objectives]]
 sweep = "nominal"
 metric = "settling_time.max"
@@ -143,13 +143,24 @@ def test_cli_writes_valid_gains_and_resumes(tmp_path, capsys):
 
 def test_rejected_candidates_are_pruned_trials(tmp_path):
     # L this large breaks the observer's Euler contraction bound at Ts = 1 ms
-    spec = SPEC.replace("gamma = [0.1, 10.0]", "L = [2000.0, 5000.0]")
+    spec = SPEC.replace("gamma = [0.05, 0.4]", "L = [2000.0, 5000.0]")
     t, study = _tune(_files(tmp_path, spec), tmp_path / "s.db")
     states = [tr.state for tr in study.trials]
     assert states == [optuna.trial.TrialState.PRUNED] * 4
     assert all("T_s" in tr.user_attrs["rejected"] or "Ts" in tr.user_attrs["rejected"]
                for tr in study.trials)
     assert tuning.best_trials(t, study) == []
+
+
+def test_candidates_whose_composite_term_chatters_are_pruned(tmp_path):
+    # at 30 rad/s the paper's rho_L = rho_R = 20 give mu = 2.25 gamma
+    # (gains.adaptation_sample_period): gamma >= 1/2.25 breaks it; SPEC's
+    # gamma range [0.05, 0.4] stays below
+    spec = SPEC.replace("gamma = [0.05, 0.4]", "gamma = [0.5, 5.0]")
+    _, study = _tune(_files(tmp_path, spec), tmp_path / "s.db")
+    assert [tr.state for tr in study.trials] == [optuna.trial.TrialState.PRUNED] * 4
+    assert all(tr.user_attrs["rejected"].startswith("gains.adaptation_sample_period: mu = ")
+               for tr in study.trials)
 
 
 def test_deterministic_for_a_seed(tmp_path):
@@ -261,12 +272,17 @@ def test_generate_carries_the_tuned_gains(tmp_path):
 
 
 def test_constraints_rank_infeasible_trials_behind(tmp_path):
-    # a bound the paper's line meets only with some k1: the kept trial meets it
+    # a bound between the trials' own settling times (the median of the same
+    # seed's study without it; the sampler does not see constraints, so the
+    # trials repeat): the kept trial meets it
+    _, free = _tune(_files(tmp_path), tmp_path / "free.db", trials=6)
+    bound = sorted(tr.values[0] for tr in free.trials)[2] + 1e-9
     spec = SPEC + ('[[constraints]]\nsweep = "nominal"\nmetric = "settling_time.max"\n'
-                   "at_most = 12.0\n")
+                   f"at_most = {bound!r}\n")
     t, study = _tune(_files(tmp_path, spec), tmp_path / "s.db", trials=6)
+    assert [tr.params for tr in study.trials] == [tr.params for tr in free.trials]
     cons = [tr.user_attrs["constraints"][0] for tr in study.trials]
-    assert cons == [tr.values[0] - 12.0 for tr in study.trials]
+    assert cons == [tr.values[0] - bound for tr in study.trials]
     assert any(c <= 0 for c in cons) and any(c > 0 for c in cons)  # both kinds occur
     best = tuning.chosen(t, tuning.best_trials(t, study))
     assert best.user_attrs["constraints"][0] <= 0
