@@ -139,6 +139,9 @@ class TuneSpecFile(StrictModel):
     trials: Count("finished trials the study is run to", ge=1, le=MAX_TRIALS) = 100
     seed: Count("sampler seed", ge=0, lt=2**32) = 0
     sampler: Literal["tpe", "cmaes", "nsga2"] | None = None
+    enqueue: Annotated[list[Text("a gains file, relative to the spec")], Field(
+        max_length=16, description="gains files whose tuned values are the study's first "
+        "trials (a warm start: the current design is a candidate)")] = []
     parameters: Parameters
     objectives: Annotated[list[Objective], Field(min_length=1, max_length=4)]
     constraints: Annotated[list[Constraint], Field(max_length=8)] = []
@@ -198,6 +201,13 @@ def load_spec(path: str | Path) -> Tuning:
         s = s.model_copy(update=update)
         sweep.check_spec(s, base, f"{path.name}: sweeps.{key} ({file})")  # before any work
         sweeps[key] = (s, base)
+    for i, file in enumerate(spec.enqueue):  # each loads, inside the ranges
+        start = load_gains(path.parent / file)
+        for k, (lo, hi) in spec.parameters.ranges().items():
+            if not lo <= getattr(start, k) <= hi:
+                raise ConfigError(f"{path.name}: enqueue[{i}]: {file}: {k} = "
+                                  f"{getattr(start, k)} is outside parameters.{k} = "
+                                  f"[{lo:g}, {hi:g}]")
     return Tuning(spec, path.name, path.parent, gains, sweeps)
 
 
@@ -341,6 +351,10 @@ def tune(t: Tuning, storage: str, where, progress: bool = True, trials: int | No
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     study = open_study(t, storage)
+    if t.spec.enqueue and not study.get_trials(deepcopy=False):  # a new study only
+        for file in t.spec.enqueue:
+            start = load_gains(t.base_dir / file)
+            study.enqueue_trial({k: getattr(start, k) for k in t.spec.parameters.ranges()})
     total = trials or t.spec.trials
     remaining = max(0, total - finished(study))
     bar = tqdm(total=remaining, unit="trial", desc=f"tune {t.spec.name}",

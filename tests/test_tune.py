@@ -163,6 +163,26 @@ def test_candidates_whose_composite_term_chatters_are_pruned(tmp_path):
                for tr in study.trials)
 
 
+def test_enqueued_gains_are_the_first_trial(tmp_path):
+    """enqueue = [gains file]: a warm start; the new study's trial 0 runs
+    exactly the file's tuned values (here the paper's k1 = 2, gamma = 0.5
+    would break the adaptation bound: gamma is taken inside the range)."""
+    g = (SCEN / "gains_paper.toml").read_text().replace("gamma = 0.5 ", "gamma = 0.25")
+    (tmp_path / "start.toml").write_text(g)
+    spec = SPEC.replace("seed = 1", 'seed = 1\nenqueue = ["start.toml"]')
+    _, study = _tune(_files(tmp_path, spec), tmp_path / "s.db", trials=2)
+    assert study.trials[0].params == {"k1": 2.0, "gamma": 0.25}
+    assert study.trials[1].params != study.trials[0].params
+
+
+def test_enqueued_gains_outside_the_ranges_are_refused(tmp_path, capsys):
+    spec = _files(tmp_path, SPEC.replace("seed = 1", f'seed = 1\nenqueue = '
+                                         f'["{SCEN / "gains_paper.toml"}"]'))
+    assert main(["tune", str(spec), "--out", str(tmp_path / "o"), "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "enqueue[0]" in err[0] and "gamma = 0.5" in err[0], err
+
+
 def test_deterministic_for_a_seed(tmp_path):
     spec = _files(tmp_path)
     _, a = _tune(spec, tmp_path / "a.db")
