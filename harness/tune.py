@@ -408,28 +408,43 @@ def document(t: Tuning, study) -> dict:
 
 
 def pareto_figure(t: Tuning, study, path: Path) -> Path | None:
-    """Every completed trial and the Pareto front, first two objectives."""
+    """Every completed trial and the Pareto front, one panel per pair of
+    objectives; trials that break a constraint are marked apart, so a
+    trade-off against the constraints shows too. A value that does not
+    exist (inf: e.g. no settling in the window) is left out of its panel."""
     if len(t.spec.objectives) < 2:
         return None
+    from itertools import combinations
+
     import optuna
 
     from .plots import _save, plt
 
     done = [tr for tr in study.get_trials(deepcopy=False)
             if tr.state == optuna.trial.TrialState.COMPLETE]
-    front = best_trials(t, study)
-    fig, ax = plt.subplots(figsize=(6.5, 5))
-    o1, o2 = t.spec.objectives[:2]
+    front = {tr.number for tr in best_trials(t, study)}
+    pairs = list(combinations(range(len(t.spec.objectives)), 2))
+    cols = min(3, len(pairs))
+    rows = -(-len(pairs) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(5.2 * cols, 4.3 * rows), squeeze=False)
     clip = lambda v: v if math.isfinite(v) else math.nan  # noqa: E731
-    ax.scatter([clip(tr.values[0]) for tr in done], [clip(tr.values[1]) for tr in done], s=10,
-               color="0.6", label="trials")
-    pts = sorted((tr.values[0], tr.values[1]) for tr in front)
-    ax.plot([clip(p[0]) for p in pts], [clip(p[1]) for p in pts], "o-", color="C3",
-            label="Pareto front")
-    ax.set(xlabel=f"{o1.sweep}: {o1.metric} ({o1.direction})",
-           ylabel=f"{o2.sweep}: {o2.metric} ({o2.direction})")
-    ax.grid(alpha=0.3)
-    ax.legend()
+    groups = (("constraint broken", [tr for tr in done if not feasible(t, tr)],
+               dict(marker="x", color="0.6")),
+              ("feasible", [tr for tr in done if feasible(t, tr) and tr.number not in front],
+               dict(marker="o", color="C0")),
+              ("Pareto front", [tr for tr in done if tr.number in front],
+               dict(marker="o", color="C3")))
+    for ax, (i, j) in zip(axes.ravel(), pairs, strict=False):  # spare panels stay empty
+        for label, trs, style in groups:
+            ax.scatter([clip(tr.values[i]) for tr in trs], [clip(tr.values[j]) for tr in trs],
+                       s=12, label=f"{label} ({len(trs)})", **style)
+        oi, oj = t.spec.objectives[i], t.spec.objectives[j]
+        ax.set(xlabel=f"{oi.sweep}: {oi.metric} ({oi.direction})",
+               ylabel=f"{oj.sweep}: {oj.metric} ({oj.direction})")
+        ax.grid(alpha=0.3)
+    for ax in axes.ravel()[len(pairs):]:
+        ax.axis("off")
+    axes.ravel()[0].legend(fontsize=7)
     return _save(fig, path, f"tune {t.spec.name}: {len(done)} trials")
 
 

@@ -306,3 +306,17 @@ def test_constraints_rank_infeasible_trials_behind(tmp_path):
     assert any(c <= 0 for c in cons) and any(c > 0 for c in cons)  # both kinds occur
     best = tuning.chosen(t, tuning.best_trials(t, study))
     assert best.user_attrs["constraints"][0] <= 0
+
+
+def test_pareto_figure_has_a_panel_per_pair_of_objectives(tmp_path):
+    """Three objectives: three pairs, one row of three panels (PNG size)."""
+    import struct
+
+    extra = "".join(f'[[objectives]]\nsweep = "nominal"\nmetric = "{m}"\ndirection = "minimize"\n'
+                    for m in ("rms_over_run.max", "wheel_peak.max"))
+    spec = _files(tmp_path, SPEC.replace("seed = 1", 'seed = 1\nsampler = "nsga2"') + extra)
+    t, study = _tune(spec, tmp_path / "s.db", trials=3)
+    png = tuning.pareto_figure(t, study, tmp_path / "p.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    width, height = struct.unpack(">II", png[16:24])
+    assert (width, height) == (round(3 * 5.2 * 90), round(4.3 * 90))
