@@ -94,6 +94,17 @@ def _sweep_values(combo, key):
     return x[np.isfinite(x)]
 
 
+def _hist_bins(x: np.ndarray, log: bool, n: int = 40):
+    """n bins over the data (log-spaced on a log axis); one narrow bin when
+    the values agree to 1e-9 (e.g. every run's peak wheel speed at the
+    limit): numpy cannot split a range that small into n bins."""
+    lo, hi = float(x.min()), float(x.max())
+    if hi - lo <= 1e-9 * max(abs(hi), 1e-300):
+        half = max(abs(hi) * 1e-3, 1e-12)
+        return [hi - half, hi + half] if not log else [hi / 1.001, hi * 1.001]
+    return np.geomspace(lo, hi * 1.0001, n) if log else n
+
+
 def sweep_figures(summary, out: Path, title: str) -> list[Path]:
     """Histograms and ECDFs of the per-run metrics, one line per law, omega
     source and observer (runs where a metric does not exist are left out)."""
@@ -110,8 +121,7 @@ def sweep_figures(summary, out: Path, title: str) -> list[Path]:
                 if log:
                     x = np.maximum(x, 1e-12)
                 if kind == "hist":
-                    bins = (np.geomspace(x.min(), x.max() * 1.0001, 40)
-                            if log and x.max() > x.min() else 40)
+                    bins = _hist_bins(x, log)
                     ax.hist(x, bins=bins, histtype="step", lw=1.2, label=name)
                 else:
                     xs = np.sort(x)

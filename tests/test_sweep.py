@@ -6,6 +6,7 @@ import math
 from dataclasses import asdict
 from pathlib import Path
 
+import numpy as np
 import pytest
 from wmrslip.harness import sweep
 from wmrslip.harness.batch import run_of
@@ -319,3 +320,28 @@ def test_shipped_paper_sweep_loads():
     assert spec.runs >= 1000 and spec.slip.i[1] == 0.6 and spec.run.wheel_limit == (30.0, 30.0)
     for f in spec.scenarios:
         load_scenario(base / f)
+
+
+@pytest.mark.parametrize("log", [False, True])
+@pytest.mark.parametrize("x", [[30.0, 30.000000000000004], [30.0] * 3, [1e-3, 2e-3, 5.0]])
+def test_histogram_bins_hold_every_run(x, log):
+    """Peak wheel speeds all at the limit differ in the last bit: numpy
+    cannot cut that range into 40 bins (the sweep of the tuned design
+    crashed on it); the bins used hold every value."""
+    from wmrslip.harness.plots import _hist_bins
+
+    x = np.array(x)
+    counts, edges = np.histogram(x, bins=_hist_bins(x, log))
+    assert counts.sum() == len(x) and np.all(np.diff(edges) > 0)
+
+
+def test_sweep_figures_with_every_peak_at_the_limit(tmp_path):
+    from wmrslip.harness import plots
+
+    recs = [{"settling_time": 1.0 + i, "rms_over_run": 0.1 * (i + 1), "reentry_max": None,
+             "wheel_peak": 30.0 + (4e-15 if i % 2 else 0.0), "error_norm_final": 1e-4}
+            for i in range(6)]
+    combo = {"law": "composite", "omega_source": "gyro", "observer": "bias", "_records": recs}
+    paths = plots.sweep_figures([combo], tmp_path, "t")
+    assert [p.name for p in paths] == ["sweep_hist.png", "sweep_ecdf.png"]
+    assert all(p.stat().st_size > 0 for p in paths)
