@@ -121,12 +121,12 @@ def check_spec(spec: SweepSpec, base_dir: Path, source: str) -> None:
     The constraints are per quantity, so the ends of each range suffice.
     Without `observers` the base scenarios must share one observer variant
     (a summary row is one variant)."""
-    own = {load_scenario(base_dir / f).gains.variant for f in spec.scenarios}
+    scenarios = {file: load_scenario(base_dir / file) for file in spec.scenarios}
+    own = {sc.gains.variant for sc in scenarios.values()}
     if spec.observers is None and len(own) > 1:
         raise ConfigError(f"{source}: observers: the base scenarios use the observer variants "
                           f"{', '.join(sorted(own))}; name the variants to compare in observers")
-    for file in spec.scenarios:
-        sc = load_scenario(base_dir / file)
+    for file, sc in scenarios.items():
         for law in spec.laws:
             for src in spec.omega_sources:
                 for obs in spec.observers or [sc.gains.variant]:

@@ -244,7 +244,7 @@ def evaluate(t: Tuning, values: dict[str, float], where) -> dict:
     """The sweeps of the spec with `values` applied: {sweep: summary combo}."""
     out = {}
     for key, (s, base) in t.sweeps.items():
-        jobs = sweep.jobs_for(s, base, gains=t.overrides(values))
+        jobs = sweep.jobs_for(s, base, gains=values)  # (the sweep's observers: the spec's)
         results, _ = sweep.execute(jobs, progress=False, where=where)
         (combo,) = sweep.summarise(s, jobs, results)
         out[key] = {k: v for k, v in combo.items() if k not in ("_records", "worst")}
