@@ -20,11 +20,16 @@ TABLE_1 = {"paper_line": 2.234, "paper_circle": 4.132}  # s, the paper's settlin
 
 
 def test_tuned_gains_pass_the_design_conditions():
+    """The final design: composite law, the gyro-fed bias-estimating
+    observer (issue 11), 30 rad/s; every sample-period claim holds."""
     g = load_gains(SCEN / "gains_tuned.toml")
-    assert (g.law, g.omega_source, g.wheel_limit) == ("composite", "gyro", 30.0)
+    assert (g.law, g.omega_source, g.variant, g.wheel_limit) == (
+        "composite", "gyro", "bias", 30.0)
     assert check_gains(g) == []
-    (ts,) = [c for c in gains_claims(g, "gains_tuned.toml") if c.id == "gains.sample_period"]
-    assert ts.holds
+    claims = {c.id: c for c in gains_claims(g, "gains_tuned.toml")}
+    for cid in ("gains.sample_period", "bias.gains.sample_period",
+                "gains.adaptation_sample_period"):
+        assert claims[cid].holds, (cid, claims[cid].residual)
 
 
 @pytest.mark.parametrize("name", sorted(TABLE_1))
@@ -52,3 +57,28 @@ def test_tuned_sweep_sample_converges():
     jobs = sweep.jobs_for(spec, base)
     (combo,) = sweep.summarise(spec, jobs, sweep.execute(jobs, progress=False)[0])
     assert combo["share_converged"] >= 0.99, combo["share_converged"]
+
+
+@pytest.mark.parametrize("name", sorted(TABLE_1))
+def test_tuned_meets_the_bias_goal(name):
+    """Issue 11's goal with the tuned design: a 0.05 rad/s gyro bias plus
+    MEMS noise; final e2 and slip-estimate errors below 1e-3, the bias
+    estimate within 1e-3 rad/s of the truth."""
+    from wmrslip.harness import bias as HB
+
+    sc = HB.configure(load_scenario(SCEN / f"{name}_tuned.toml"), "composite", "bias",
+                      HB.MEMS_GYRO_STD)
+    r = HB.run(sc, HB.GOAL_BIAS, HB.MEMS_BIAS_WALK)
+    assert HB.goal_met(r), r
+
+
+def test_tuned_bias_variant_keeps_the_share_under_an_uncalibrated_bias():
+    """Issue 11's sweep goal on a sample of sweep_paper_tuned: the bias
+    variant under a bias of up to 0.05 rad/s converges no less often than
+    the plain observer without bias (the same draws)."""
+    from wmrslip.harness import bias as HB
+
+    cases = [c for c in HB.SWEEP_CASES if (c[0], c[1]) in (("plain", "no bias"),
+                                                             ("bias", "uncalibrated"))]
+    plain, biased = HB.sweep_shares(SCEN / "sweep_paper_tuned.toml", runs=150, cases=cases)
+    assert biased["share_converged"] >= plain["share_converged"], (plain, biased)
