@@ -38,15 +38,17 @@ def test_sampled_loop_converges_to_continuous_loop():
     assert 0.8 <= r["observed_order"] <= 1.3 and r["ok"], r
 
 
-def _tuned_line_composite():
-    # The tuned gains with no wheel-speed limit (as the crosscheck runs them):
-    # 19 m/s in the initial transient, where the composite law's
-    # prediction-error term contracts at ~2e4 /s.
-    from wmrslip.design.config import load_gains
+# Gains of an earlier tuning study (fixed here, not the shipped file, so the
+# figures below stay what they were measured for): with no wheel-speed limit
+# (as the crosscheck runs them) 19 m/s in the initial transient, where the
+# composite law's prediction-error term contracts at ~2e4 /s.
+LARGE_GAINS = {"k1": 6.476725132770117, "k2": 52.543765103197195, "k3": 0.9856210691064754,
+               "rho_L": 165.4369244684095, "rho_R": 84.39423158955599,
+               "gamma": 0.06670884815865565, "L": 5.52273924884798}
 
-    g = load_gains(SCEN / "gains_tuned.toml")
-    tuned = {k: getattr(g, k) for k in ("k1", "k2", "k3", "rho_L", "rho_R", "gamma", "L")}
-    return _sc("paper_line").with_gains(**tuned).with_run(law="composite")
+
+def _tuned_line_composite():
+    return _sc("paper_line").with_gains(**LARGE_GAINS).with_run(law="composite")
 
 
 def test_convergence_order_is_taken_where_ts_resolves_the_fastest_rate():
