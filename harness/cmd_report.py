@@ -48,7 +48,7 @@ DESIGNS = (("paper's design as printed ((20), observer fed the commanded omega)"
            ("derived law (paper's gains, as configured)", "", {"law": "derived"}),
            ("composite law, paper's gains (gyro, 30 rad/s)", "",
             {"law": "composite", "omega_source": "gyro", "wheel_limit": 30.0}),
-           ("composite law, tuned gains (gyro, 30 rad/s)", "_tuned", {}))
+           ("composite law, tuned gains (gyro-fed bias observer, 30 rad/s)", "_tuned", {}))
 # Sweeps the report shows if `make sweep` / `make sweep-tuned` wrote them:
 # every law and omega source with the paper's gains, then the tuned design.
 SWEEPS = ("sweep_paper", "sweep_paper_tuned")
@@ -61,9 +61,14 @@ def summary_section() -> list[str]:
     lines = ["## Summary", "",
              "Settling time t_s of ||e|| (README: first time after which ||e|| stays below "
              "max(3 % of ||e||(0), 1e-3) until the first slip switch; the S-curve reaches its "
-             "first sand patch after 1.8-2 s, which ends its window: its t_s is not the paper's "
-             "Table 2 'convergence time', which the paper does not define) and the run's "
-             "verdict, beside the paper's Table 1 (line, circle) and Table 2 (S-curve).", "",
+             "first sand patch after 1.8-2 s, which ends its window) and the run's verdict, "
+             "beside the paper's Table 1 (line, circle) and Table 2 (S-curve). What the S-curve "
+             "column compares: the paper gives neither the S-curve's equation nor its initial "
+             "pose, nor defines its 'convergence time'; ours starts 0.50 in ||e|| from the "
+             "reference (position (-0.5, -0.3) m against (0, 0), heading 0 against -0.64 rad, "
+             "the observer's guess the reference heading), and t_s is the time it enters and "
+             "stays in 3 % of that before the first patch. The tuning study's trade-off for it "
+             "is in 'Tuning' below.", "",
              head,
              "|---|" + "---|" * len(PAPER_TABLE)]
     for label, suffix, changes in DESIGNS:
@@ -97,8 +102,12 @@ def sweep_section(out: Path) -> list[str]:
     pareto = Path(out).parent / "tune" / "gains_tuned" / "pareto.png"
     if pareto.is_file():  # `make tune` wrote the study of the tuned gains
         lines += ["## Tuning (`make tune`)", "", "Trials of scenarios/tune_paper.toml and its "
-                  "Pareto front (first two objectives; README 'Findings' for the S-curve's "
-                  "trade-off).", "", "![pareto](../tune/gains_tuned/pareto.png)", ""]
+                  "Pareto front, a panel per pair of objectives, the trials that break a "
+                  "constraint marked. The S-curve's Table 2 figure (0.613 s) is not met: the "
+                  "trials that settle it faster break a goal constraint (an estimate that "
+                  "never re-enters 2 % after a line or circle switch, or under 99 % of the "
+                  "robust sweep converged); README 'Findings' has the figures.", "",
+                  "![pareto](../tune/gains_tuned/pareto.png)", ""]
     return lines
 
 
