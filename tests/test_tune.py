@@ -320,3 +320,17 @@ def test_pareto_figure_has_a_panel_per_pair_of_objectives(tmp_path):
     assert png[:8] == b"\x89PNG\r\n\x1a\n"
     width, height = struct.unpack(">II", png[16:24])
     assert (width, height) == (round(3 * 5.2 * 90), round(4.3 * 90))
+
+
+@pytest.mark.parametrize("broken", [None, "codegen_failed", "example_built", "verify_ok",
+                                    "crosscheck_ok"])
+def test_generate_exit_status_names_firmware_readiness(broken):
+    """`tune --generate` exits 1 when any of its checks fails, 0 when all pass
+    (an example that could not be built for want of make is not a failure)."""
+    from wmrslip.harness.cmd_tune import generate_status
+
+    ok = {"codegen_failed": [], "example_built": None, "verify_ok": True, "crosscheck_ok": True}
+    bad = {"codegen_failed": ["double/wmr.c, gcc: warning"], "example_built": False,
+           "verify_ok": False, "crosscheck_ok": False}
+    g = ok if broken is None else {**ok, broken: bad[broken]}
+    assert generate_status(g) == (0 if broken is None else 1)
