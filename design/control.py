@@ -282,6 +282,7 @@ class PredictionRate:
     rate: sp.Expr                            # c . W, in (v, omega) applied
     stated: sp.Expr                          # the closed form above
     in_wheels: sp.Expr                       # rate in (omega_L, omega_R, ahat_k)
+    wheels: tuple[sp.Symbol, sp.Symbol]      # the omega_L, omega_R of in_wheels
     stated_in_wheels: sp.Expr
     mu: sp.Symbol
     jury: tuple[tuple[str, sp.Expr], ...]    # each > 0 iff |roots| < 1
@@ -310,4 +311,4 @@ def prediction_rate() -> PredictionRate:
     a2, a1, a0 = sp.Poly(z**2 - z + mu, z).all_coeffs()
     jury = (("p(1)", sp.factor(a2 + a1 + a0)), ("p(-1)", sp.factor(a2 - a1 + a0)),
             ("1 - a0^2", sp.factor(a2**2 - a0**2)))
-    return PredictionRate(W * c, rate, stated, in_wheels, stated_in_wheels, mu, jury)
+    return PredictionRate(W * c, rate, stated, in_wheels, (wl, wr), stated_in_wheels, mu, jury)

@@ -481,8 +481,7 @@ def adaptation_period_load(gains: Gains) -> tuple[float, str]:
     at = {gamma: gains.gamma, rho_L: gains.rho_L, rho_R: gains.rho_R, b: gains.b, r: gains.r,
           a_L: gains.a_min, a_R: gains.a_min, a_hat_L: gains.a_min, a_hat_R: gains.a_min}
     if gains.wheel_limit > 0:
-        wl, wr = sorted(p.in_wheels.free_symbols - set(at), key=str)
-        rate = float(p.in_wheels.subs(at).subs({wl: gains.wheel_limit, wr: gains.wheel_limit}))
+        rate = float(p.in_wheels.subs(at).subs({wk: gains.wheel_limit for wk in p.wheels}))
         where = f"both wheels at the {gains.wheel_limit:g} rad/s limit, a_k = ahat_k = a_min"
     else:
         rate = min(float(p.rate.subs(at).subs({v: vv, w: ww}))

@@ -84,9 +84,10 @@ def run(sc: Scenario, bias: float, walk: float = 0.0, real: str = "double") -> d
     fe, fa = m.get("final_errors", {}), m.get("final_estimate_errors", {})
     tail = res.t >= res.t[-1] - 10.0
     # The S-curve's sand switches the slip every 2-4 s, and its run ends
-    # 0.18 s after a switch: the estimates at the end of the last complete
-    # slip interval (the sample before the last switch) say whether they
-    # converge between switches, which the final value cannot.
+    # shortly after a switch (13 ms to 0.18 s, depending on the gains): the
+    # estimates at the end of the last complete slip interval (the sample
+    # before the last switch) say whether they converge between switches,
+    # which the final value cannot.
     a_true = {k: res.col(f"a_{k}") for k in "LR"}
     switches = metrics.switch_indices(a_true["L"], a_true["R"])
     if switches:
@@ -169,7 +170,7 @@ def last_interval_met(r: dict) -> bool | None:
 
 def goal_markdown(rows) -> str:
     header = ["scenario", "observer", "final e2 (m)", "final ahat_L - a_L",
-              "final ahat_R - a_R", "bias estimate error (rad/s)", "goal (< 1e-3 each)",
+              "final ahat_R - a_R", "bias estimate error (rad/s)", f"goal (< {GOAL_TOL:g} each)",
               "last switch before the end (s)", "ahat - a at the end of the last full "
               "slip interval (L / R)"]
     body = []
@@ -184,7 +185,7 @@ def goal_markdown(rows) -> str:
                      fmt(r.get("since_last_switch"), ".3g"),
                      "-" if last is None else
                      f"{_g(r['last_interval_a_L_error'])} / {_g(r['last_interval_a_R_error'])}"
-                     f" ({'< 1e-3' if last else '>= 1e-3'})"])
+                     f" ({'<' if last else '>='} {GOAL_TOL:g})"])
     return "\n".join(markdown_table(header, body))
 
 
