@@ -31,7 +31,8 @@ OBSERVER_DEFAULT = "plain"
 # Units of the user's parameters (header comments).
 UNITS = {"b": "m, wheel separation", "r": "m, wheel radius", "k1": "1/s, (10)",
          "k2": "1/m^2, (10)", "k3": "1/s, (10)", "rho_L": "adaptation gain, (20)",
-         "rho_R": "adaptation gain, (20)", "gamma": "composite-law weight",
+         "rho_R": "adaptation gain, (20)", "gamma": "composite-law weight, gyro error",
+         "gamma_v": "s^2/m^2, composite-law weight, speed error",
          "L": "1/m, observer gain (23)", "a_min": "lower bound of a_hat (1: no slip)",
          "a_max": "upper bound of a_hat", "wheel_limit": "rad/s, 0: none",
          "Ts": "s, sample period", "epsilon": "threshold on |z_hat|, (30)",

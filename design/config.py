@@ -60,7 +60,10 @@ class Adaptation(StrictModel):  # (17), (20)
     law: Literal[tuple(LAWS)]  # type: ignore[valid-type]
     rho_L: Number("adaptation gain rho_1 of (17)", **GAIN)
     rho_R: Number("adaptation gain rho_2 of (17)", **GAIN)
-    gamma: Number("composite-law weight (issue 5)", **GAIN)
+    gamma: Number("composite-law weight of the gyro prediction error (issue 5)", **GAIN)
+    # Optional, so that gains files written before it still load (0: the
+    # yaw-rate error alone).
+    gamma_v: Number("composite-law weight of the speed prediction error, s^2/m^2", **GAIN) = 0.0
     a_min: Number("lower bound on a_k = 1/(1 - i_k) (a_k >= 1 physically)", gt=0, le=SLIP_MAX)
     a_max: Number("upper bound on a_k", gt=0, le=SLIP_MAX)
 

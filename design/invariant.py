@@ -11,7 +11,7 @@ vanishes on it), which makes it invariant, so the set is exactly that family.
 """
 
 from dataclasses import dataclass
-from functools import cache
+from functools import cache, reduce
 from itertools import combinations
 
 import sympy as sp
@@ -86,8 +86,9 @@ def largest_invariant_set(derivation: Derivation, reference: str) -> InvariantSe
 
 def degeneracy_conditions(derivation: Derivation, reference: str = "circle"):
     """Factors whose vanishing lets the trivial solution lose isolation: the
-    determinant of the linearised invariance equations at e = 0, atilde = 0
-    (the combinations of v_r, omega_r, b that make the regressor vanish)."""
+    gcd of the maximal minors of the linearised invariance equations at
+    e = 0, atilde = 0 (the combinations of v_r, omega_r, b at which they
+    lose rank: the regressor vanishes)."""
     inv = largest_invariant_set(derivation, reference)
     unknowns = [x for x in STATES if x not in (e1, e3)]
     eqs = [sp.fraction(sp.together(c))[0] for c in inv.constraints]
@@ -97,9 +98,10 @@ def degeneracy_conditions(derivation: Derivation, reference: str = "circle"):
     rows = J.rank()
     if rows < len(unknowns):
         return None
-    # Any square minor of full rank: take the first full-rank selection of rows.
-    for idx in combinations(range(J.rows), len(unknowns)):
-        det = sp.factor(J.extract(list(idx), list(range(J.cols))).det())
-        if det != 0:
-            return det
-    return None
+    # The rank drops where every maximal minor vanishes: their gcd.
+    minors = [J.extract(list(idx), list(range(J.cols))).det()
+              for idx in combinations(range(J.rows), len(unknowns))]
+    minors = [sp.factor(m) for m in minors if sp.expand(m) != 0]
+    if not minors:
+        return None
+    return sp.factor(reduce(sp.gcd, minors))

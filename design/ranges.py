@@ -231,9 +231,9 @@ def envelope_boxes(step, gains) -> dict:
              # alpha = zhat_3 - L X, beta = zhat_4 - L Y  (23)
              "alpha": z - _iv(params["L"]) * pos, "beta": z - _iv(params["L"]) * pos,
              "v_prev": _iv(-vmax, vmax), "omega_prev": _iv(-wmax, wmax),
-             # observer "bias": the bias estimate within the gyro's range, the
-             # previous position in the position box
-             "b_hat": _iv(-wmax, wmax), "X_prev": pos, "Y_prev": pos}
+             # the previous position in the position box; observer "bias":
+             # the bias estimate within the gyro's range
+             "X_prev": pos, "Y_prev": pos, "b_hat": _iv(-wmax, wmax)}
     boxes.update({k: _iv(mpmath.mpf(v)) for k, v in params.items()})
     missing = [s.name for s in (*step.inputs, *step.state, *step.params) if s.name not in boxes]
     if missing:

@@ -48,12 +48,31 @@ import sympy as sp
 
 from . import bias_observer, model, observer, paper
 from .control import composite_design, derive, paper_design
-from .symbols import L, b, e1, e2, e3, k1, k2, k3, r, rho_L, rho_R, v, v_r, w, w_r
+from .symbols import (
+    L,
+    b,
+    e1,
+    e2,
+    e3,
+    k1,
+    k2,
+    k3,
+    pred_err,
+    pred_err_v,
+    r,
+    rho_L,
+    rho_R,
+    v,
+    v_r,
+    w,
+    w_r,
+)
 from .symbols import X as X_t
 from .symbols import X_r as X_r_t
 from .symbols import Y as Y_t
 from .symbols import Y_r as Y_r_t
 from .symbols import gamma as gamma_s
+from .symbols import gamma_v as gamma_v_s
 from .symbols import theta as theta_t
 from .symbols import theta_r as theta_r_t
 
@@ -67,11 +86,12 @@ def _reals(names):
 
 
 INPUTS = _reals("X Y x_ref y_ref cos_theta_ref sin_theta_ref v_ref omega_ref omega_gyro")
-REAL_PARAMS = _reals("b r k1 k2 k3 rho_L rho_R gamma L a_min a_max wheel_limit Ts epsilon")
+REAL_PARAMS = _reals("b r k1 k2 k3 rho_L rho_R gamma gamma_v L a_min a_max wheel_limit Ts "
+                     "epsilon")
 INT_PARAMS = (sp.Symbol("omega_source", integer=True),)
 OUTPUT_NAMES = ("omega_L", "omega_R", "v", "omega", "e1", "e2", "sin_e3", "cos_e3",
                 "cos_theta_hat", "sin_theta_hat", "a_hat_L", "a_hat_R", "prediction_error",
-                "limit_active", "projection_active")
+                "speed_prediction_error", "limit_active", "projection_active")
 # Outputs that are 0/1 flags; the C step turns them into status bits.
 FLAG_OUTPUTS = ("limit_active", "projection_active")
 # Arguments of wmr_init besides the configuration.
@@ -81,7 +101,7 @@ SHIFT_ARGS = _reals("dX dY")
 
 # The design's symbols, renamed to the step's C-facing names.
 _DESIGN_NAMES = {b: "b", r: "r", k1: "k1", k2: "k2", k3: "k3", rho_L: "rho_L", rho_R: "rho_R",
-                 gamma_s: "gamma", L: "L"}
+                 gamma_s: "gamma", gamma_v_s: "gamma_v", L: "L"}
 
 
 def real(name: str) -> sp.Symbol:
@@ -129,7 +149,7 @@ class BiasObserver(PlainObserver):
     Y - Y_prev)), whose certificate the verifier checks (bias.*)."""
 
     name = "bias"
-    state = _reals("alpha beta b_hat X_prev Y_prev")
+    state = _reals("alpha beta b_hat")
     real_params = _reals("rho_b")
 
     def param_conditions(self, S):
@@ -145,12 +165,11 @@ class BiasObserver(PlainObserver):
         inc = {bias_observer.X_dot: S["X"] - S["X_prev"], bias_observer.Y_dot: S["Y"] - S["Y_prev"],
                bias_observer.zh3: z3h, bias_observer.zh4: z4h, bias_observer.rho_b: S["rho_b"]}
         out["b_hat"] = P.let("b_hat_next", S["b_hat"] + bias_observer.update_law().xreplace(inc))
-        out["X_prev"], out["Y_prev"] = S["X"], S["Y"]
         return out
 
     def init(self, S, A):
-        # No bias known at start; the first increment is zero.
-        return {**super().init(S, A), "b_hat": sp.Integer(0), "X_prev": A["X0"], "Y_prev": A["Y0"]}
+        # No bias known at start.
+        return {**super().init(S, A), "b_hat": sp.Integer(0)}
 
 
 OBSERVERS = {"plain": PlainObserver(), "bias": BiasObserver()}
@@ -163,8 +182,10 @@ def _observer(name: str):
 
 
 def state_of(observer_name: str = "plain") -> tuple[sp.Symbol, ...]:
+    # X_prev, Y_prev: the last measured position, for the increments that
+    # the speed prediction error and the bias observer read.
     return (*_reals("a_hat_L a_hat_R"), *_observer(observer_name).state,
-            *_reals("v_prev omega_prev"))
+            *_reals("X_prev Y_prev v_prev omega_prev"))
 
 
 def params_of(observer_name: str = "plain") -> tuple[sp.Symbol, ...]:
@@ -299,8 +320,13 @@ def build_step(law: str = "composite", observer: str = "plain") -> Step:
     # the gyro error measured now with the command that produced it, which
     # was held over the previous period (v_prev, omega_prev).
     applied = {sp.sin(e3): sin_e3, e1: e1_k, e2: e2_k, v: v_app, w: w_app}
+    # The speed error reads the position increment along the heading
+    # estimate: the chord of the period's arc, which differs from v_prev Ts
+    # by O((omega Ts)^2) when the estimates are exact.
     gyro = obs.gyro(S)
     eps = P.let("prediction_error", gyro - S["omega_prev"])
+    step_along = (S["X"] - S["X_prev"]) * c_hat + (S["Y"] - S["Y_prev"]) * s_hat
+    eps_v = P.let("speed_prediction_error", step_along / S["Ts"] - S["v_prev"])
     prev = {v: S["v_prev"], w: S["omega_prev"]}
     next_a, proj_flags = [], []
     for k, side in enumerate("LR"):
@@ -313,7 +339,8 @@ def build_step(law: str = "composite", observer: str = "plain") -> Step:
         else:
             rate = plain.laws[k].xreplace(applied)
             if law == "composite":
-                rate += comp.prediction_weights[k].xreplace(prev) * eps
+                rate += (comp.weights[pred_err][k].xreplace(prev) * eps
+                         + comp.weights[pred_err_v][k].xreplace(prev) * eps_v)
         euler = P.let(f"a_hat_{side}_euler", a_hat + S["Ts"] * to_step(rate, S))
         next_a.append(P.let(f"a_hat_{side}_next", sp.Min(sp.Max(euler, S["a_min"]),
                                                           S["a_max"])))
@@ -331,17 +358,19 @@ def build_step(law: str = "composite", observer: str = "plain") -> Step:
         "e1": e1_k, "e2": e2_k, "sin_e3": sin_e3, "cos_e3": cos_e3,
         "cos_theta_hat": c_hat, "sin_theta_hat": s_hat,
         "a_hat_L": S["a_hat_L"], "a_hat_R": S["a_hat_R"], "prediction_error": eps,
-        "limit_active": limit_flag, "projection_active": proj_flag,
+        "speed_prediction_error": eps_v, "limit_active": limit_flag, "projection_active": proj_flag,
     }
     next_state = {"a_hat_L": next_a[0], "a_hat_R": next_a[1], **obs_next,
-                  "v_prev": v_app, "omega_prev": w_app}
+                  "X_prev": S["X"], "Y_prev": S["Y"], "v_prev": v_app, "omega_prev": w_app}
     assert tuple(outputs) == OUTPUT_NAMES and tuple(next_state) == tuple(x.name for x in state)
     P.check_declared(inputs + state + params)
 
     # wmr_init: the estimates as given, the observer's state from the heading guess.
     A = {a.name: a for a in INIT_ARGS}
+    # The first increment is zero: X_prev = X0 and v_prev = 0.
     init = {"a_hat_L": A["a_hat_L0"], "a_hat_R": A["a_hat_R0"], **obs.init(S, A),
-            "v_prev": sp.Integer(0), "omega_prev": sp.Integer(0)}
+            "X_prev": A["X0"], "Y_prev": A["Y0"], "v_prev": sp.Integer(0),
+            "omega_prev": sp.Integer(0)}
     assert tuple(init) == tuple(x.name for x in state)
     shift = origin_shift(obs, S)
     return Step("step", inputs, state, params, tuple(P.assignments), guard_count, norm_sq,
@@ -353,10 +382,10 @@ def build_step(law: str = "composite", observer: str = "plain") -> Step:
 
 
 def origin_shift(obs, S) -> tuple[tuple[str, sp.Expr], ...]:
-    """The observer state in a local origin moved by (dX, dY): solved so
-    that the heading estimate is the same after the shift as before it
-    (positions X' = X - dX, Y' = Y - dY), for the state fields the estimate
-    depends on; the rest of the state is unchanged by a shift."""
+    """The state in a local origin moved by (dX, dY): the observer's fields
+    solved so that the heading estimate is the same after the shift as
+    before it (positions X' = X - dX, Y' = Y - dY), and the last position
+    moved; the rest of the state is unchanged by a shift."""
     dX, dY = SHIFT_ARGS
     before = obs.estimate(S)
     moved = [x for x in obs.state if any(e.has(x) for e in before)]
@@ -366,12 +395,9 @@ def origin_shift(obs, S) -> tuple[tuple[str, sp.Expr], ...]:
     (sol,) = sp.solve([a - b for a, b in zip(after, before, strict=True)], list(new.values()),
                       dict=True)
     out = tuple((x.name, sp.expand(sol[new[x]])) for x in moved)
-    # A field the update sets to the measured X or Y (the bias variant's
-    # X_prev, Y_prev) holds a position: it moves with the origin, so that
-    # position increments are unchanged by a shift.
-    probe = obs.update(Program(), S, *(sp.Dummy(n, real=True) for n in ("z3", "z4", "v", "w")))
-    coords = {S["X"]: dX, S["Y"]: dY}
-    out += tuple((name, S[name] - coords[e]) for name, e in probe.items() if e in coords)
+    # X_prev, Y_prev hold the last measured position: they move with the
+    # origin, so that the position increments are unchanged by a shift.
+    out += (("X_prev", S["X_prev"] - dX), ("Y_prev", S["Y_prev"] - dY))
     for _, e in out:
         assert not e.has(S["X"], S["Y"]), "the shift must not depend on the measurement"
     return out
@@ -402,7 +428,7 @@ def param_conditions(observer_name: str = "plain"):
 
     Every real parameter must be finite. The gain conditions are those the
     verifier derives (k1 > 0, k3/k2 > 0, k2 > 0, rho_k > 0 for V and V-dot;
-    gamma >= 0 for the composite law; L > 0 for (27)); the rest are physical.
+    gamma, gamma_v >= 0 for the composite law; L > 0 for (27)); the rest are physical.
     wmr_configure returns the 1-based index of the first parameter whose
     condition fails (or whose derived constant is not finite), 0 if none."""
     obs = _observer(observer_name)
@@ -411,7 +437,7 @@ def param_conditions(observer_name: str = "plain"):
         (S["b"], S["b"] > 0), (S["r"], S["r"] > 0),
         (S["k1"], S["k1"] > 0), (S["k2"], S["k2"] > 0), (S["k3"], S["k3"] > 0),
         (S["rho_L"], S["rho_L"] > 0), (S["rho_R"], S["rho_R"] > 0),
-        (S["gamma"], S["gamma"] >= 0), (S["L"], S["L"] > 0),
+        (S["gamma"], S["gamma"] >= 0), (S["gamma_v"], S["gamma_v"] >= 0), (S["L"], S["L"] > 0),
         (S["a_min"], S["a_min"] > 0), (S["a_max"], S["a_max"] >= S["a_min"]),
         (S["wheel_limit"], S["wheel_limit"] >= 0), (S["Ts"], S["Ts"] > 0),
         (S["epsilon"], S["epsilon"] > 0),

@@ -13,11 +13,13 @@ t = sp.Symbol("t", real=True)
 # Geometry (Section II): wheel separation b, wheel radius r.
 b, r = sp.symbols("b r", positive=True)
 
-# Gains: (10) k1..k3, (17) rho_1, rho_2, (23) L, composite law gamma.
+# Gains: (10) k1..k3, (17) rho_1, rho_2, (23) L, composite law gamma (gyro
+# prediction error) and gamma_v (speed prediction error).
 k1, k2, k3 = sp.symbols("k1 k2 k3", positive=True)
 rho_L, rho_R = sp.symbols("rho_L rho_R", positive=True)
 L = sp.Symbol("L", positive=True)
 gamma = sp.Symbol("gamma", positive=True)
+gamma_v = sp.Symbol("gamma_v", positive=True)
 
 # Slip: ratios (2), parameters (14), estimates, estimation errors.
 i_L, i_R = sp.symbols("i_L i_R", nonnegative=True)
@@ -38,6 +40,9 @@ e1, e2, e3 = sp.symbols("e1 e2 e3", real=True)
 
 # Measured yaw-rate prediction error of the composite law (issue 5).
 pred_err = sp.Symbol("epsilon_omega", real=True)
+# Measured speed prediction error: odometric speed (position increments
+# projected on the heading estimate) minus the commanded speed.
+pred_err_v = sp.Symbol("epsilon_v", real=True)
 
 # Observer (22)-(23): states, estimates, and estimation errors.
 alpha, beta = sp.symbols("alpha beta", real=True)
@@ -58,7 +63,7 @@ v_dot = sp.Symbol("vdot", real=True)
 
 # Gains-file keys (design.config) of the geometry and gain symbols.
 GAIN_SYMBOLS = {"b": b, "r": r, "k1": k1, "k2": k2, "k3": k3, "rho_L": rho_L, "rho_R": rho_R,
-                "gamma": gamma, "L": L, "rho_b": rho_b}
+                "gamma": gamma, "gamma_v": gamma_v, "L": L, "rho_b": rho_b}
 
 # Pose and reference as functions of time, for differentiating (8).
 X, Y, theta = (sp.Function(n, real=True)(t) for n in ("X", "Y", "theta"))

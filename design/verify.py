@@ -22,8 +22,8 @@ from .control import (
     Derivation,
     composite_design,
     derive,
+    measured_errors,
     paper_design,
-    prediction_error,
     prediction_rate,
     substitute_velocity_law,
     vdot_nominal_form,
@@ -37,6 +37,7 @@ from .symbols import (
     a_R,
     a_til_L,
     a_til_R,
+    b,
     e1,
     e2,
     e3,
@@ -188,11 +189,13 @@ def design_claims(der: Derivation, label: str) -> list[Claim]:
                      f"[{label}] V-dot = {form} exactly under the derived laws",
                      cert.found and cert.remainder == 0,
                      str(cert.remainder)))
-    conds = der.conditions()
-    symbolic = all(sp.sympify(c).is_positive for _, c in conds)
+    conds, nonneg = der.conditions(), der.weight_conditions()
+    symbolic = (all(sp.sympify(c).is_positive for _, c in conds)
+                and all(sp.sympify(c).is_nonnegative for _, c in nonneg))
     out.append(_fact(f"{label}.sign_conditions", None, "design",
                      f"[{label}] V > 0 and V-dot <= 0 when " +
-                     ", ".join(f"{sp.factor(c)} > 0" for _, c in conds)
+                     ", ".join([f"{sp.factor(c)} > 0" for _, c in conds]
+                               + [f"{sp.factor(c)} >= 0" for _, c in nonneg])
                      + " (true under the assumptions gains > 0, a_k > 0)",
                      symbolic, "not implied by the symbol assumptions"))
     out += projection_claims(der, label)
@@ -202,12 +205,36 @@ def design_claims(der: Derivation, label: str) -> list[Claim]:
                          f"[{label}] largest invariant set in {{V-dot = 0}}, {ref} reference: "
                          f"{inv.describe()}", inv.equilibria,
                          "family found is not made of equilibria; LaSalle not resolved"))
-    if der.design.prediction_error_weight is not None:
-        det = invariant.degeneracy_conditions(der)
-        out.append(_fact(f"{label}.regressor_conditions", None, "design",
+    if der.design.prediction_errors:
+        out += regressor_claims(label)
+    return out
+
+
+def regressor_claims(label: str) -> list[Claim]:
+    """Where the trivial invariant set loses isolation (invariant.
+    degeneracy_conditions), with both prediction errors and with the yaw
+    rate's alone (gamma_v = 0): the factors in (v_r, omega_r) must be the
+    stated ones. The speed error removes v_r = 0 (turning on the spot, both
+    wheels move) from the list."""
+    vr, wr = sp.Symbol("v_r", positive=True), sp.Symbol("omega_r", real=True)
+    wheels = [sp.expand(b * wr - 2 * vr), sp.expand(b * wr + 2 * vr)]
+    out = []
+    for cid, with_speed, stated, text in (
+            ("regressor_conditions", True, wheels,
+             "b omega_r = +-2 v_r (a wheel's reference speed is 0)"),
+            ("regressor_conditions_yaw_only", False, [vr, *wheels],
+             "v_r = 0 or b omega_r = +-2 v_r (gamma_v = 0: the yaw rate alone sees only the "
+             "estimates' difference)")):
+        det = invariant.degeneracy_conditions(derive(composite_design(with_speed)))
+        factors = [] if det is None else [
+            f for f, _ in sp.factor_list(det.subs(sp.Symbol("v_r", real=True), vr))[1]
+            if f.has(vr) or f.has(wr)]
+        same = det is not None and (
+            {sp.expand(f) for f in factors} | {sp.expand(-f) for f in factors}
+            >= set(stated) and len(factors) == len(stated))
+        out.append(_fact(f"{label}.{cid}", None, "design",
                          f"[{label}] the trivial invariant set is isolated unless {det} = 0, "
-                         "i.e. v_r = 0 or b omega_r = +-2 v_r (a wheel's reference speed is 0)",
-                         det is not None, "no full-rank minor"))
+                         f"i.e. {text}", same, f"factors {factors}, stated {stated}"))
     return out
 
 
@@ -221,9 +248,7 @@ def projection_claims(der: Derivation, label: str) -> list[Claim]:
     then the sign of each extra term under its case's sign assumptions."""
     out = []
     cert = der.certificate.form()
-    eps = prediction_error()
-    true_laws = [sp.sympify(u).subs(sp.Symbol("epsilon_omega", real=True), eps)
-                 for u in der.laws]
+    true_laws = [sp.sympify(u).subs(measured_errors()) for u in der.laws]
     rhos, aks, atil = (rho_L, rho_R), (a_L, a_R), (a_til_L, a_til_R)
     vdot_cache = {}
     for cases in product(("interior", "lower", "upper"), repeat=2):
@@ -380,8 +405,9 @@ def bias_claims() -> list[Claim]:
         first, second = B.composite_stated(err)
         out.append(_identity(cid, "(21)", "design",
                              f"[composite] prediction error from {what}: V-dot = certificate - "
-                             f"gamma epsilon {err} = -k1 e1^2 - (k3/k2) sin^2 e3 - gamma "
-                             f"(epsilon + {err}/2)^2 + gamma {err}^2/4: {consequence}",
+                             f"gamma epsilon {err} = -k1 e1^2 - (k3/k2) sin^2 e3 - gamma_v "
+                             f"epsilon_v^2 - gamma (epsilon + {err}/2)^2 + gamma {err}^2/4: "
+                             f"{consequence}",
                              sp.Matrix([vd, vd]), sp.Matrix([first, second])))
     return out
 
@@ -405,12 +431,15 @@ def check_gains(gains: Gains) -> list[str]:
         conds.append(("bias observer: V_o weight of btilde^2", 1 / (2 * bias_observer.rho_b)))
     # Exact binary value of each float (nsimplify would round 1e-40 to 0).
     values = {s: sp.Rational(getattr(gains, n)) for n, s in GAIN_SYMBOLS.items()}
-    for label, cond in conds:
+    strict = [(lab, c, True) for lab, c in conds]
+    strict += [(lab, c, False) for lab, c in selected_derivation(gains).weight_conditions()]
+    for label, cond, positive in strict:
         free = sorted(str(s) for s in sp.sympify(cond).free_symbols if str(s) in GAIN_SYMBOLS)
         val = sp.sympify(cond).subs(values)
-        if val.is_positive is not True:
+        if (val.is_positive if positive else val.is_nonnegative) is not True:
             keys = ", ".join(f"{_KEY[k]} = {getattr(gains, k)}" for k in free)
-            errors.append(f"{keys}: violates {sp.factor(cond)} > 0 ({label})")
+            errors.append(f"{keys}: violates {sp.factor(cond)} {'>' if positive else '>='} 0 "
+                          f"({label})")
     return errors
 
 
@@ -475,10 +504,11 @@ def adaptation_period_load(gains: Gains) -> tuple[float, str]:
     ahat_k = a_min (each term of the rate in wheel speeds is increasing in
     omega_k^2 and decreasing in a_k, ahat_k); without a limit, the speed
     box's corners (v in {v_min, v_max}, omega = +-omega_max) with a_k = a_min."""
-    from .symbols import a_hat_L, a_hat_R, a_L, a_R, b, gamma, r, rho_L, rho_R
+    from .symbols import a_hat_L, a_hat_R, a_L, a_R, b, gamma, gamma_v, r, rho_L, rho_R
 
     p = prediction_rate()
-    at = {gamma: gains.gamma, rho_L: gains.rho_L, rho_R: gains.rho_R, b: gains.b, r: gains.r,
+    at = {gamma: gains.gamma, gamma_v: gains.gamma_v, rho_L: gains.rho_L, rho_R: gains.rho_R,
+          b: gains.b, r: gains.r,
           a_L: gains.a_min, a_R: gains.a_min, a_hat_L: gains.a_min, a_hat_R: gains.a_min}
     if gains.wheel_limit > 0:
         rate = float(p.in_wheels.subs(at).subs({wk: gains.wheel_limit for wk in p.wheels}))
@@ -501,13 +531,13 @@ def adaptation_sample_period_claim(gains: Gains) -> Claim:
                      "from the adaptation", True, "")
     mu, where = adaptation_period_load(gains)
     return _fact("gains.adaptation_sample_period", None, "design",
-                 f"T_s = {gains.Ts} s: the composite term's discrete update (the gyro error "
-                 "of the period just ended, x_(k+1) = x_k - mu x_(k-1)) contracts, mu = T_s "
-                 f"gamma r^2 sum rho_k omega_k^2 / (a_k ahat_k^2 b^2) = {mu:.4g} < 1 at its "
-                 f"largest ({where})", mu < 1,
+                 f"T_s = {gains.Ts} s: the composite terms' discrete update (the errors "
+                 "of the period just ended, x_(k+1) = x_k - mu_i x_(k-1)) contracts, mu = T_s "
+                 "(gamma / b^2 + gamma_v / 4) r^2 sum rho_k omega_k^2 / (a_k ahat_k^2) = "
+                 f"{mu:.4g} < 1 at its largest ({where})", mu < 1,
                  f"mu = {mu:.4g} >= 1: the estimates chatter between a_min and a_max whenever "
-                 "the wheels run that fast; lower Ts, gamma, rho_L, rho_R or [sampling] "
-                 "wheel_limit")
+                 "the wheels run that fast; lower Ts, gamma, gamma_v, rho_L, rho_R or "
+                 "[sampling] wheel_limit")
 
 
 def bias_sample_period_claim(gains: Gains, plain_bound: float, grid: int = 25) -> Claim:
@@ -563,26 +593,64 @@ def _symbolic_claims():
 
 
 def prediction_rate_claims() -> list[Claim]:
-    """control.prediction_rate: the composite term's eigenvalue in closed
-    form, and the discrete condition it sets (Jury)."""
+    """control.prediction_rate: the composite terms' eigenvalues (real, <= 0,
+    their sum in closed form), and the discrete condition they set (Jury)."""
+    from .symbols import a_L, a_R, gamma_v, rho_L, rho_R
+
     p = prediction_rate()
+    P = sp.diag(rho_L * a_L, rho_R * a_R)
     out = [_identity("composite.prediction_rate", None, "design",
-                     "[composite] the prediction-error term W eps = W c^T atilde has rank one "
-                     "(det 0) and eigenvalue c . W = -gamma (rho_L (v - b omega/2)^2 / a_L + "
-                     "rho_R (v + b omega/2)^2 / a_R) / b^2 <= 0; in the applied wheel speeds "
-                     "(15) -gamma r^2 (rho_L omega_L^2 / (a_L ahat_L^2) + rho_R omega_R^2 / "
-                     "(a_R ahat_R^2)) / b^2",
-                     sp.Matrix([p.matrix.trace(), p.matrix.det(), p.rate, p.in_wheels]),
-                     sp.Matrix([p.rate, 0, p.stated, p.stated_in_wheels]))]
+                     "[composite] the prediction-error terms sum_j W_j eps_j = M atilde with "
+                     "M = -diag(rho_k a_k) G, G = sum_j gamma_j c_j c_j^T >= 0 (so M's "
+                     "eigenvalues are real and <= 0); trace M = -(gamma / b^2 + gamma_v / 4) "
+                     "(rho_L (v - b omega/2)^2 / a_L + rho_R (v + b omega/2)^2 / a_R), in the "
+                     "applied wheel speeds (15) -(gamma / b^2 + gamma_v / 4) r^2 (rho_L "
+                     "omega_L^2 / (a_L ahat_L^2) + rho_R omega_R^2 / (a_R ahat_R^2)); with "
+                     "gamma_v = 0, rank one (det M = 0)",
+                     sp.Matrix([*(p.matrix + P * p.gram), p.gram[0, 1] - p.gram[1, 0],
+                                p.rate, p.in_wheels, p.matrix.det().subs(gamma_v, 0)]),
+                     sp.Matrix([0, 0, 0, 0, 0, p.stated, p.stated_in_wheels, 0]))]
+    out.append(speed_measurement_claim())
     region = sp.reduce_inequalities([e > 0 for _, e in p.jury] + [p.mu > 0], p.mu)
     want = sp.And(p.mu > 0, p.mu < 1)
     out.append(_fact("composite.discrete_condition", None, "design",
-                     "[composite] the step pairs the gyro error of the period just ended with "
-                     "the command that produced it: x_(k+1) = x_k - mu x_(k-1), mu = -T_s c . W "
-                     "> 0; Jury's conditions on z^2 - z + mu (" + ", ".join(
+                     "[composite] the step pairs the errors of the period just ended with "
+                     "the command that produced them: along each eigenvector of M, x_(k+1) = "
+                     "x_k - mu x_(k-1), mu = -T_s (eigenvalue) > 0; Jury's conditions on z^2 - z "
+                     "+ mu (" + ", ".join(
                          f"{lab} = {e}" for lab, e in p.jury) + ") hold iff 0 < mu < 1",
                      sp.simplify(sp.Equivalent(region, want)) == sp.true, str(region)))
     return out
+
+
+def speed_measurement_claim() -> Claim:
+    """What the step's speed error reads: the increment of (3) over one
+    period with (v, omega) held (plant.closed_form_increment), projected on
+    the heading estimate at the period's end (theta_1 + thetatilde), over
+    T_s. Exactly v sinc(omega T_s/2) cos(omega T_s/2 + thetatilde): with an
+    exact heading estimate v sin(omega T_s)/(omega T_s), a relative bias of
+    (omega T_s)^2/6 to leading order (1.7e-5 at 10 rad/s, 1 ms)."""
+    from .plant import closed_form_increment
+
+    vv, ww, th0, h, th_err = sp.symbols("v omega theta0 T_s thetatilde", real=True)
+    dX, dY = closed_form_increment(vv, ww, th0, h)
+    heading = th0 + ww * h + th_err
+    measured = (dX * sp.cos(heading) + dY * sp.sin(heading)) / h
+    half = ww * h / 2
+    stated = vv * sp.sin(half) / half * sp.cos(half + th_err)
+    x, u = sp.symbols("x u", real=True)
+    bias = sp.series(1 - sp.sin(x) / x, x, 0, 4).removeO()
+    # omega = 2 u / T_s, so that the canonical form sees one angle u (as
+    # plant.exact_flow_residuals does)
+    one_angle = {ww: 2 * u / h}
+    return _identity("composite.speed_measurement", None, "design",
+                     "[composite] the speed error's measurement, the position increment of "
+                     "the period along the heading estimate over T_s, is v sinc(omega T_s/2) "
+                     "cos(omega T_s/2 + thetatilde) exactly; with thetatilde = 0, v sin(omega "
+                     "T_s)/(omega T_s), relative bias (omega T_s)^2/6 + O((omega T_s)^4)",
+                     sp.Matrix([measured, measured.subs(th_err, 0), bias]).subs(one_angle),
+                     sp.Matrix([stated, vv * sp.sin(2 * half) / (2 * half), x**2 / 6]
+                               ).subs(one_angle))
 
 
 def run_verification(gains: Gains, source: str = "gains") -> dict:

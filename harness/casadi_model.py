@@ -29,6 +29,7 @@ from wmrslip.design.symbols import (
     e2,
     e3,
     pred_err,
+    pred_err_v,
     r,
     v,
     v_r,
@@ -73,7 +74,11 @@ def closed_loop_rhs(law: str, omega_source: str):
     vc, wc = (x.xreplace(errs) for x in plain.design.velocity_law)
     wheels = model.wheel_speeds(vc, wc, ahL, ahR)
     vb, wb = model.body_velocity_a(wheels[0], wheels[1], a_L, a_R)
-    applied = {sp.sin(e3): S3, e1: E1, e2: E2, v: vc, w: wc, pred_err: wb - wc}
+    # The step's speed error reads the position increment along the heading
+    # estimate; its continuous-time limit is v_body cos(thetahat - theta).
+    v_along = vb * (c * sp.cos(th) + s * sp.sin(th))
+    applied = {sp.sin(e3): S3, e1: E1, e2: E2, v: vc, w: wc, pred_err: wb - wc,
+               pred_err_v: v_along - vc}
     laws = {"derived": plain.laws, "composite": derive(composite_design()).laws,
             "paper_printed": paper.update_law_20(), "fixed": (0, 0)}[law]
     rates = [sp.sympify(x).xreplace(applied) for x in laws]

@@ -63,12 +63,13 @@ def random_points(n, seed=3, observer="plain"):
         "beta": u(-8, 8, n), "v_prev": u(-3, 3, n), "omega_prev": u(-3, 3, n),
         "b": u(0.2, 1, n), "r": u(0.05, 0.3, n), "k1": u(0.1, 10, n), "k2": u(0.1, 10, n),
         "k3": u(0.1, 10, n), "rho_L": u(0.1, 50, n), "rho_R": u(0.1, 50, n),
-        "gamma": u(0, 2, n), "L": u(0.1, 3, n), "a_min": a_min, "a_max": a_min + u(0, 5, n),
+        "gamma": u(0, 2, n), "gamma_v": u(0, 2, n), "L": u(0.1, 3, n), "a_min": a_min,
+        "a_max": a_min + u(0, 5, n),
         "wheel_limit": np.where(g.random(n) < 0.5, 0.0, u(1, 100, n)),
         "Ts": u(1e-4, 1e-2, n), "epsilon": np.full(n, 1e-6),
         "omega_source": g.integers(0, len(OMEGA_SOURCES), n),
     }
-    # observer "bias": the estimate, the previous position, the gain
+    # the previous position; observer "bias": the estimate, the gain
     cols.update({"b_hat": u(-0.2, 0.2, n), "X_prev": cols["X"] + u(-0.05, 0.05, n),
                  "Y_prev": cols["Y"] + u(-0.05, 0.05, n), "rho_b": u(0.01, 5, n)})
     for i in range(n):
@@ -162,6 +163,8 @@ def edge_cases():
     cases["limit inactive"] = ({}, {}, {"wheel_limit": 1e6})
     cases["observer norm 2 epsilon"] = ({"X": 0.0, "Y": 0.0}, {"alpha": 2e-6, "beta": 0.0}, {})
     cases["gamma = 0"] = ({}, {}, {"gamma": 0.0})
+    # the speed error: moved since the last sample (X_prev = X0), its weight on
+    cases["moved, gamma_v = 1"] = ({"X": -1.9, "Y": -2.05}, {}, {"gamma_v": 1.0})
     # observer "bias" (ignored by "plain"): moved since the last sample, a bias estimate
     cases["moved, bias estimate"] = ({"X": -1.9, "Y": -2.05}, {"b_hat": 0.03}, {})
     return cases
@@ -226,7 +229,8 @@ def test_non_finite_variant_state(bad):
 
 
 INVALID = {"b": [0.0, -1.0], "r": [0.0], "k1": [0.0, -2.0], "k2": [0.0], "k3": [-1.0],
-           "rho_L": [0.0], "rho_R": [-5.0], "gamma": [-0.1], "L": [0.0], "a_min": [0.0],
+           "rho_L": [0.0], "rho_R": [-5.0], "gamma": [-0.1],
+           "gamma_v": [-0.1], "L": [0.0], "a_min": [0.0],
            "a_max": [0.5], "wheel_limit": [-1.0], "Ts": [0.0], "epsilon": [0.0],
            "omega_source": [-1, 2], "rho_b": [0.0, -1.0]}
 ALL_PARAMS = list(dict.fromkeys(s for obs in OBSERVERS for s in params_of(obs)))

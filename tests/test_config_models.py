@@ -158,20 +158,20 @@ def test_range_analysis_flags_a_configuration_built_to_overflow():
 
 
 def test_range_analysis_checks_the_configured_constants_the_c_computes():
-    # The C's wmr_configure computes d5 = Ts*rho_L/(2*k2) on its own, in the
+    # The C's wmr_configure computes Ts*rho_L/(2*k2) on its own, in the
     # real type: here 5e-47, below half float's smallest subnormal, so float
     # stores 0. No node of the unsplit step is that small (Ts, rho_L and 1/k2
     # are multiplied with the state in between), so only an analysis of the
     # configured program sees it.
     g = dataclasses.replace(load_gains(), Ts=1e-30, rho_L=1e-10, k2=1e6)
-    fields = {f.symbol.name: f.expr for f in configure(build_step(g.law)).config}
-    assert str(fields["d5"]) == "Ts*rho_L/(2*k2)"
+    fields = {str(f.expr): f.symbol.name for f in configure(build_step(g.law)).config}
+    d = fields["Ts*rho_L/(2*k2)"]
     res = ranges.analyse(configure(build_step(g.law)), g)
-    assert any("constant d5 = Ts*rho_L/(2*k2)" in p and "rounds to 0 in float" in p
+    assert any(f"constant {d} = Ts*rho_L/(2*k2)" in p and "rounds to 0 in float" in p
                for p in res["problems"]["float"])
     assert not any("rounds to 0" in p for p in res["problems"]["double"])
     claims = {c["id"]: c for c in run_verification(g, "g")["claims"]}
-    assert "constant d5" in claims["gains.range_float"]["residual"]
+    assert f"constant {d}" in claims["gains.range_float"]["residual"]
 
 
 def test_verify_fails_a_valid_file_that_loses_the_adaptation(tmp_path, capsys):
@@ -213,6 +213,7 @@ def test_range_bounds_contain_sampled_steps():
                   "omega_gyro": rng.uniform(-g.omega_max, g.omega_max)}
         state = {"a_hat_L": rng.uniform(g.a_min, g.a_max), "a_hat_R": rng.uniform(g.a_min, g.a_max),
                  "alpha": z3 - g.L * X, "beta": z4 - g.L * Y,
+                 "X_prev": rng.uniform(lo, hi), "Y_prev": rng.uniform(lo, hi),
                  "v_prev": rng.uniform(-g.v_max, g.v_max),
                  "omega_prev": rng.uniform(-g.omega_max, g.omega_max)}
         status, outs, nxt = step.run(inputs, state, params)

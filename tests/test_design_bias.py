@@ -24,6 +24,7 @@ from wmrslip.design.symbols import (
     e2,
     e3,
     gamma,
+    gamma_v,
     k1,
     k2,
     k3,
@@ -94,8 +95,9 @@ def test_composite_with_corrected_gyro_at_random_points():
     assert np.max(np.abs(fn(*pts))) < 1e-9
     # and the raw biased gyro really leaves V-dot > 0 at e1 = sin e3 = 0
     raw, _ = B.composite_vdot_with_gyro_error(B.beta_g)
+    # gamma_v = 0: the yaw-rate term alone (the speed term adds -gamma_v eps_v^2)
     vals = {b: 0.5, k1: 2.0, k2: 6.0, k3: 3.0, rho_L: 20.0, rho_R: 20.0, gamma: 0.5,
-            a_L: 1.5, a_R: 2.0, v_r: 0.5, w_r: 0.25, e1: 0.0, e2: 0.1, e3: 0.0,
+            gamma_v: 0.0, a_L: 1.5, a_R: 2.0, v_r: 0.5, w_r: 0.25, e1: 0.0, e2: 0.1, e3: 0.0,
             v: 0.5, w: 0.25, B.beta_g: 0.05}
     eps_num = float(eps.subs(vals).subs({a_til_L: 0.0, a_til_R: 0.0}))
     assert eps_num == 0.0

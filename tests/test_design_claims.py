@@ -89,27 +89,34 @@ def test_discrete_condition_matches_the_recursion(claims, mu, decays):
 
 
 def test_prediction_rate_at_random_points():
-    """The eigenvalue of control.prediction_rate, evaluated from its pieces
-    (W from the derivation, c from the prediction error) at random points,
-    against the closed form typed here from the README."""
+    """The eigenvalues of control.prediction_rate's M, evaluated from its
+    pieces (W from the derivation, c from the prediction errors) at random
+    points, against the closed forms typed here from the README: real and
+    <= 0, summing to -(gamma/b^2 + gamma_v/4) (rho_L (v - b w/2)^2 / a_L +
+    rho_R (v + b w/2)^2 / a_R); one of them 0 when gamma_v = 0."""
     import random
 
-    import sympy as sp
+    import numpy as np
     from wmrslip.design.control import prediction_rate
-    from wmrslip.design.symbols import a_L, a_R, b, gamma, rho_L, rho_R, v, w
+    from wmrslip.design.symbols import a_L, a_R, b, gamma, gamma_v, rho_L, rho_R, v, w
 
     p = prediction_rate()
     rnd = random.Random(5)
-    for _ in range(20):
-        at = {gamma: rnd.uniform(0.01, 5), rho_L: rnd.uniform(0.1, 100),
-              rho_R: rnd.uniform(0.1, 100), a_L: rnd.uniform(1, 5), a_R: rnd.uniform(1, 5),
+    for i in range(40):
+        at = {gamma: rnd.uniform(0.01, 5), gamma_v: 0.0 if i % 2 else rnd.uniform(0.01, 5),
+              rho_L: rnd.uniform(0.1, 100), rho_R: rnd.uniform(0.1, 100),
+              a_L: rnd.uniform(1, 5), a_R: rnd.uniform(1, 5),
               b: rnd.uniform(0.1, 1), v: rnd.uniform(-3, 3), w: rnd.uniform(-10, 10)}
-        eig = sorted(complex(e).real for e in sp.Matrix(p.matrix.subs(at)).evalf().eigenvals(
-            multiple=True))
-        g, rl, rr, aL, aR, bb, vv, ww = (at[s] for s in (gamma, rho_L, rho_R, a_L, a_R, b, v, w))
-        closed = -g * (rl * (vv - bb * ww / 2) ** 2 / aL
-                       + rr * (vv + bb * ww / 2) ** 2 / aR) / bb**2
-        assert eig[0] == pytest.approx(closed, rel=1e-9) and abs(eig[1]) < 1e-9 * abs(closed)
+        eig = np.linalg.eigvals(np.array(p.matrix.subs(at).evalf(), dtype=float))
+        g, gv, rl, rr, aL, aR, bb, vv, ww = (at[s] for s in (gamma, gamma_v, rho_L, rho_R,
+                                                             a_L, a_R, b, v, w))
+        trace = -(g / bb**2 + gv / 4) * (rl * (vv - bb * ww / 2) ** 2 / aL
+                                          + rr * (vv + bb * ww / 2) ** 2 / aR)
+        scale = abs(trace)
+        assert np.all(np.abs(eig.imag) < 1e-9 * scale) and np.all(eig.real < 1e-9 * scale)
+        assert eig.real.sum() == pytest.approx(trace, rel=1e-9)
+        if gv == 0.0:
+            assert min(abs(eig.real)) < 1e-9 * scale
 
 
 @pytest.mark.parametrize("mu", [0.99, 1.01])

@@ -1,6 +1,7 @@
 """The update-law derivation reacts to the design: wrong laws are caught, a
 changed control law changes the certificate, the composite law adds -gamma eps^2."""
 
+import pytest
 import sympy as sp
 from wmrslip.design import invariant
 from wmrslip.design.algebra import canonical, is_zero
@@ -9,10 +10,26 @@ from wmrslip.design.control import (
     derive,
     paper_design,
     prediction_error,
+    speed_prediction_error,
     vdot_under_laws,
 )
 from wmrslip.design.paper import eq21, update_law_20
-from wmrslip.design.symbols import a_L, a_R, a_til_L, a_til_R, b, e1, e3, gamma, k1, k2, k3, v, w
+from wmrslip.design.symbols import (
+    a_L,
+    a_R,
+    a_til_L,
+    a_til_R,
+    b,
+    e1,
+    e3,
+    gamma,
+    gamma_v,
+    k1,
+    k2,
+    k3,
+    v,
+    w,
+)
 
 
 def test_derived_laws_give_exact_certificate():
@@ -55,12 +72,18 @@ def test_dropping_k3_changes_the_certificate():
 
 def test_composite_certificate_adds_minus_gamma_eps_squared():
     der = derive(composite_design())
-    eps = prediction_error()
-    target = eq21() - gamma * eps**2
+    eps, eps_v = prediction_error(), speed_prediction_error()
+    target = eq21() - gamma * eps**2 - gamma_v * eps_v**2
     assert is_zero(vdot_under_laws(der.design, der.laws) - target)
-    # eps is linear in the estimation errors and vanishes with them.
-    assert is_zero(eps.subs({a_til_L: 0, a_til_R: 0}))
-    assert sp.Poly(eps, a_til_L, a_til_R).total_degree() == 1
+    yaw = derive(composite_design(with_speed=False))
+    assert is_zero(vdot_under_laws(yaw.design, yaw.laws) - (eq21() - gamma * eps**2))
+    # each eps is linear in the estimation errors and vanishes with them
+    for e in (eps, eps_v):
+        assert is_zero(e.subs({a_til_L: 0, a_til_R: 0}))
+        assert sp.Poly(e, a_til_L, a_til_R).total_degree() == 1
+    # and together they see each estimate: their coefficient rows are independent
+    rows = sp.Matrix([[sp.diff(e, a) for a in (a_til_L, a_til_R)] for e in (eps, eps_v)])
+    assert sp.factor(rows.det()) != 0
 
 
 def test_composite_invariant_set_trivial_where_paper_law_is_not():
@@ -89,11 +112,15 @@ def test_paper_law_equilibrium_family_is_an_equilibrium_numerically():
         assert abs(float(num)) < 1e-12
 
 
-def test_regressor_conditions_for_composite():
-    det = invariant.degeneracy_conditions(derive(composite_design()))
-    v_r = sp.Symbol("v_r", positive=True)
+@pytest.mark.parametrize("with_speed", [True, False])
+def test_regressor_conditions_for_composite(with_speed):
+    det = invariant.degeneracy_conditions(derive(composite_design(with_speed)))
+    v_r = sp.Symbol("v_r", real=True)
     w_r = sp.Symbol("omega_r", real=True)
-    assert det.subs(v_r, 0) == 0 or det.subs(sp.Symbol("v_r", real=True), 0) == 0
+    det = det.subs(sp.Symbol("v_r", positive=True), v_r)
+    # turning on the spot (v_r = 0, omega_r != 0) is degenerate only for the
+    # yaw rate alone: it sees the estimates' difference, not each one
+    assert (sp.simplify(det.subs({v_r: 0, w_r: 0.25, b: 0.5})) == 0) is (not with_speed)
     assert sp.simplify(det.subs(w_r, 2 * v_r / b)) == 0
     assert sp.simplify(det.subs(w_r, -2 * v_r / b)) == 0
     assert sp.simplify(det.subs({w_r: 0.25, v_r: 0.5, b: 0.5})) != 0

@@ -24,6 +24,7 @@ from wmrslip.design.symbols import (
     e2,
     e3,
     gamma,
+    gamma_v,
     k1,
     k2,
     k3,
@@ -37,7 +38,7 @@ from wmrslip.design.symbols import (
     z4_til,
 )
 
-NUM = {b: 0.5, k1: 2.0, k2: 6.0, k3: 3.0, rho_L: 20.0, rho_R: 20.0, gamma: 0.5,
+NUM = {b: 0.5, k1: 2.0, k2: 6.0, k3: 3.0, rho_L: 20.0, rho_R: 20.0, gamma: 0.5, gamma_v: 0.3,
        a_L: 1.5, a_R: 2.0, v_r: 0.5, w_r: 0.25}
 STATE = (e1, e2, e3, a_til_L, a_til_R)
 

@@ -64,10 +64,11 @@ def test_one_law_per_build():
     derived, _ = _euler_rate("derived")
     composite, raw = _euler_rate("composite")
     printed, _ = _euler_rate("paper_printed")
-    # composite = derived + the prediction-error term, which only it has
-    eps = SYM["prediction_error"]
-    assert eps not in derived.free_symbols and eps in composite.free_symbols
-    assert is_zero(composite.subs(eps, 0) - derived)
+    # composite = derived + the prediction-error terms, which only it has
+    errors = {SYM["prediction_error"]: 0, SYM["speed_prediction_error"]: 0}
+    for eps in errors:
+        assert eps not in derived.free_symbols and eps in composite.free_symbols
+    assert is_zero(composite.subs(errors) - derived)
     # the paper's (20) as printed is not the derived law (the verifier says why)
     assert not is_zero(printed - derived)
     for law in ("fixed", "derived", "composite", "paper_printed"):
@@ -75,11 +76,12 @@ def test_one_law_per_build():
 
 
 def _paper_point():
-    p = dict(b=0.5, r=0.125, k1=2.0, k2=6.0, k3=3.0, rho_L=20.0, rho_R=20.0, gamma=0.5, L=1.2,
-             a_min=1.0, a_max=5.0, wheel_limit=0.0, Ts=1e-3, epsilon=1e-6, omega_source=0)
+    p = dict(b=0.5, r=0.125, k1=2.0, k2=6.0, k3=3.0, rho_L=20.0, rho_R=20.0, gamma=0.5,
+             gamma_v=0.0, L=1.2, a_min=1.0, a_max=5.0, wheel_limit=0.0, Ts=1e-3, epsilon=1e-6,
+             omega_source=0)
     th = math.pi / 4
     st = dict(a_hat_L=1.0, a_hat_R=1.0, alpha=math.cos(th) + 1.2 * 2, beta=math.sin(th) + 1.2 * 2,
-              v_prev=0.0, omega_prev=0.0)
+              X_prev=-2.0, Y_prev=-2.0, v_prev=0.0, omega_prev=0.0)
     inp = dict(X=-2.0, Y=-2.0, x_ref=0.0, y_ref=0.0, cos_theta_ref=math.cos(th),
                sin_theta_ref=math.sin(th), v_ref=0.5, omega_ref=0.0, omega_gyro=0.0)
     return inp, st, p

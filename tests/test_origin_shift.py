@@ -25,13 +25,18 @@ def test_shift_keeps_the_estimate_exactly(observer):
     shifted = {**S, **{n: e for n, e in step.shift}, "X": S["X"] - dX, "Y": S["Y"] - dY}
     after = OBSERVERS[observer].estimate(shifted)
     assert all(is_zero(sp.expand(a - b)) for a, b in zip(after, before, strict=True))
-    moved = {"plain": {"alpha", "beta"},  # estimates; v_prev untouched
-             "bias": {"alpha", "beta", "X_prev", "Y_prev"}}[observer]  # and the last position
+    # the estimate's fields and the last position; v_prev, b_hat untouched
+    moved = {"alpha", "beta", "X_prev", "Y_prev"}
     assert {n for n, _ in step.shift} == moved
-    # the bias update sees the same increments after the shift
-    nxt = {sym.name: e for sym, e in step.assignments}.get("b_hat_next")
-    if nxt is not None:
-        assert is_zero(nxt.xreplace({S[k]: v for k, v in shifted.items() if k in S}) - nxt)
+    # the speed prediction error and the bias update see the same increments
+    # after the shift (each assignment in terms of inputs, state and params)
+    full = {}
+    for sym, e in step.assignments:
+        full[sym] = e.xreplace(full)
+    by_name = {sym.name: e for sym, e in full.items()}
+    for name in ["speed_prediction_error"] + (["b_hat_next"] if observer == "bias" else []):
+        moved_e = by_name[name].xreplace({S[k]: v for k, v in shifted.items() if k in S})
+        assert is_zero(moved_e - by_name[name]), name
 
 
 def _loop(lib, config, n, shift_at=None, d=(0.0, 0.0)):
