@@ -39,7 +39,7 @@ from .sweep_spec import SweepSpec, load_sweep_spec
 # geometry b, r (measured, not tuned), the bounds a_min, a_max, the speed
 # box, epsilon and the envelope (declarations, not gains). rho_b acts only
 # in the bias-estimating observer (issue 11).
-TUNABLE = ("k1", "k2", "k3", "rho_L", "rho_R", "gamma", "L", "rho_b")
+TUNABLE = ("k1", "k2", "k3", "rho_L", "rho_R", "gamma", "gamma_v", "L", "rho_b")
 SHARE_METRICS = tuple(f"share_{c}" for c in sweep.CLASSES)
 STAT_METRICS = tuple(f"{k}.{q}" for k in sweep.PERCENTILE_KEYS for q in ("p50", "p95", "max"))
 # reentry_never: switches after which an estimate never re-entered the 2 % band
@@ -62,6 +62,7 @@ class Parameters(StrictModel):
     rho_L: Pair("[low, high] of rho_L") | None = _range("rho_L")
     rho_R: Pair("[low, high] of rho_R") | None = _range("rho_R")
     gamma: Pair("[low, high] of gamma") | None = _range("gamma")
+    gamma_v: Pair("[low, high] of gamma_v") | None = _range("gamma_v")
     L: Pair("[low, high] of L") | None = _range("L")
     rho_b: Pair("[low, high] of rho_b") | None = _range("rho_b")
 
@@ -159,6 +160,9 @@ class TuneSpecFile(StrictModel):
         if self.parameters.rho_b is not None and self.observer != "bias":
             raise ValueError(f"parameters.rho_b: acts only in observer = \"bias\" "
                              f"(this spec's observer is \"{self.observer}\")")
+        if self.parameters.gamma_v is not None and self.law != "composite":
+            raise ValueError(f"parameters.gamma_v: acts only in law = \"composite\" "
+                             f"(this spec's law is \"{self.law}\")")
         if self.sampler == "cmaes" and len(self.objectives) > 1:
             raise ValueError("sampler: cmaes takes one objective (nsga2: several)")
         if self.sampler == "nsga2" and len(self.objectives) == 1:
