@@ -53,7 +53,7 @@ TS_LIST = (0.01, 0.005, 0.002, 0.001, 0.0005, 0.00025)
 # fastest rate lies in it), with the reason.
 RESOLVED = 1.0
 MAX_CONVERGENCE_SAMPLES = 400_000
-# Conditioning probe: a loop that grows a PROBE m change of X(0) beyond
+# Conditioning probe: a loop that grows a PROBE m change of X(0) or Y(0) beyond
 # PROBE_LIMIT amplifies rounding the same way; there, agreement is required
 # only up to the effect of that perturbation (and the order check is
 # reported, not required).
@@ -104,11 +104,15 @@ def _max_diff(a, b, cols):
 
 
 def sensitivity(sc, arrays=None) -> float:
-    """Max trajectory change of the C loop when X(0) moves by PROBE metres."""
+    """Max trajectory change of the C loop when X(0) or Y(0) moves by
+    +-PROBE metres (the largest of the four: one direction alone can miss
+    an amplification by a factor of a few)."""
     arrays = arrays or loop_arrays(sc)
-    sc2 = sc.with_initial(X=sc.initial["X"] + PROBE)
-    return max(_max_diff(run_c(sc, "double", arrays), run_c(sc2, "double", arrays),
-                         TRAJECTORY).values())
+    base = run_c(sc, "double", arrays)
+    moved = [sc.with_initial(**{k: sc.initial[k] + d}) for k in ("X", "Y")
+             for d in (PROBE, -PROBE)]
+    return max(max(_max_diff(base, run_c(m, "double", arrays), TRAJECTORY).values())
+               for m in moved)
 
 
 def c_vs_python(sc) -> dict:
