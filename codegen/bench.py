@@ -116,7 +116,11 @@ def build(folder: Path, laws=BENCH_LAWS, cc: str = "gcc",
           sources: dict | None = None) -> Path:
     """The benchmark executable; `sources` maps (law, real) to a folder with
     wmr.h/wmr.c (default: the rendered build of the design)."""
-    flags = [*BASE_FLAGS, "-D_POSIX_C_SOURCE=199309L"]
+    step = build_step(HEADLINE)
+    sizes = [f"-DBENCH_N_{k}={len(v)}" for k, v in (
+        ("INPUTS", step.inputs), ("STATE", step.state), ("PARAMS", step.params),
+        ("OUTPUTS", step.outputs))]
+    flags = [*BASE_FLAGS, "-D_POSIX_C_SOURCE=199309L", *sizes]
     objs = []
 
     def compile_(src, out, extra):
@@ -125,7 +129,7 @@ def build(folder: Path, laws=BENCH_LAWS, cc: str = "gcc",
 
     # CasADi's output is not -Wextra -Werror clean (unused arguments): same
     # -std/-O2/-fPIC, its warnings not enforced.
-    loose = ["-std=c99", "-O2", "-fPIC", "-D_POSIX_C_SOURCE=199309L"]
+    loose = ["-std=c99", "-O2", "-fPIC", "-D_POSIX_C_SOURCE=199309L", *sizes]
     entries = []
     for law in laws:
         paper, same = casadi_functions(law)

@@ -1,6 +1,7 @@
 /* Tight loops over the CasADi-generated functions of one law in
- * casadi_<law>.c: paper_form_<law>(inputs8, state6, params15) and
- * same_form_<law>(inputs9, state6, params15), each -> (outputs15, next_state6).
+ * casadi_<law>.c: paper_form_<law>(inputs - 1, state, params) (the reference
+ * heading as one angle) and same_form_<law>(inputs, state, params), each ->
+ * (outputs, next_state); the sizes are BENCH_N_* (timing.h).
  * Compiled once per law with -DLAW=<law>. */
 #include <math.h>
 #include <string.h>
@@ -17,7 +18,8 @@ typedef double casadi_real;
 int PAPER(const casadi_real **arg, casadi_real **res, casadi_int *iw, casadi_real *w, int mem);
 int SAME(const casadi_real **arg, casadi_real **res, casadi_int *iw, casadi_real *w, int mem);
 
-static double ins_paper[BENCH_TABLE][8], ins_same[BENCH_TABLE][9], sts[BENCH_TABLE][6];
+static double ins_paper[BENCH_TABLE][BENCH_N_INPUTS - 1], ins_same[BENCH_TABLE][BENCH_N_INPUTS],
+    sts[BENCH_TABLE][BENCH_N_STATE];
 static volatile double bench_sink_casadi;
 
 typedef int (*casadi_fn)(const casadi_real **arg, casadi_real **res, casadi_int *iw,
@@ -38,13 +40,14 @@ static void load(const double *tab)
         ins_paper[i][5] = row[6];
         ins_paper[i][6] = row[7];
         ins_paper[i][7] = row[8];
-        memcpy(sts[i], row + 9, sizeof sts[i]);
+        memcpy(sts[i], row + BENCH_N_INPUTS, sizeof sts[i]);
     }
 }
 
 static double run(casadi_fn f, const double *ins, size_t n_in, const double *params, long n)
 {
-    double out[15], next[6], s[6], w[4096], acc = 0.0, t0, t1;
+    double out[BENCH_N_OUTPUTS], next[BENCH_N_STATE], s[BENCH_N_STATE], w[4096], acc = 0.0, t0,
+        t1;
     casadi_int iw[64];
     const casadi_real *arg[3];
     casadi_real *res[2];
@@ -69,11 +72,11 @@ static double run(casadi_fn f, const double *ins, size_t n_in, const double *par
 double CAT(bench_casadi_paper_, LAW)(const double *tab, long n)
 {
     load(tab);
-    return run(PAPER, &ins_paper[0][0], 8, tab + 15, n);
+    return run(PAPER, &ins_paper[0][0], BENCH_N_INPUTS - 1, tab + BENCH_N_INPUTS + BENCH_N_STATE, n);
 }
 
 double CAT(bench_casadi_same_, LAW)(const double *tab, long n)
 {
     load(tab);
-    return run(SAME, &ins_same[0][0], 9, tab + 15, n);
+    return run(SAME, &ins_same[0][0], BENCH_N_INPUTS, tab + BENCH_N_INPUTS + BENCH_N_STATE, n);
 }

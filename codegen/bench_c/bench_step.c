@@ -21,9 +21,9 @@ double BENCH_FN(const double *tab, long n)
     long k;
     size_t i, j;
     for (j = 0; j < (size_t)WMR_N_PARAMS - 1; ++j) {
-        pr[j] = (wmr_real)tab[15 + j];
+        pr[j] = (wmr_real)tab[WMR_N_INPUTS + WMR_N_STATE + j];
     }
-    p.omega_source = (int32_t)tab[15 + WMR_N_PARAMS - 1];
+    p.omega_source = (int32_t)tab[WMR_N_INPUTS + WMR_N_STATE + WMR_N_PARAMS - 1];
     if (wmr_configure(&p, &c) != WMR_OK) {
         abort();
     }

@@ -8,8 +8,10 @@
 #include <time.h>
 
 #define BENCH_TABLE 1024 /* rows cycled through; a power of two */
-#define BENCH_COLS 30    /* inputs 9, state 6, params 15 (ints as doubles) */
-#define BENCH_PARAMS 15
+/* The step's sizes come from bench.py (-DBENCH_N_INPUTS=... etc.), which
+ * reads them from the design: a row is inputs, state, params (ints as
+ * doubles). */
+#define BENCH_COLS (BENCH_N_INPUTS + BENCH_N_STATE + BENCH_N_PARAMS)
 
 static inline double bench_now_ns(void)
 {
