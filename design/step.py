@@ -91,7 +91,7 @@ REAL_PARAMS = _reals("b r k1 k2 k3 rho_L rho_R gamma gamma_v L a_min a_max wheel
 INT_PARAMS = (sp.Symbol("omega_source", integer=True),)
 OUTPUT_NAMES = ("omega_L", "omega_R", "v", "omega", "e1", "e2", "sin_e3", "cos_e3",
                 "cos_theta_hat", "sin_theta_hat", "a_hat_L", "a_hat_R", "prediction_error",
-                "speed_prediction_error", "limit_active", "projection_active")
+                "limit_active", "projection_active")
 # Outputs that are 0/1 flags; the C step turns them into status bits.
 FLAG_OUTPUTS = ("limit_active", "projection_active")
 # Arguments of wmr_init besides the configuration.
@@ -322,7 +322,8 @@ def build_step(law: str = "composite", observer: str = "plain") -> Step:
     applied = {sp.sin(e3): sin_e3, e1: e1_k, e2: e2_k, v: v_app, w: w_app}
     # The speed error reads the position increment along the heading
     # estimate: the chord of the period's arc, which differs from v_prev Ts
-    # by O((omega Ts)^2) when the estimates are exact.
+    # by O((omega Ts)^2) when the estimates are exact. Not an output: as
+    # one, it would cost the step 10 instructions (make bench).
     gyro = obs.gyro(S)
     eps = P.let("prediction_error", gyro - S["omega_prev"])
     step_along = (S["X"] - S["X_prev"]) * c_hat + (S["Y"] - S["Y_prev"]) * s_hat
@@ -339,8 +340,14 @@ def build_step(law: str = "composite", observer: str = "plain") -> Step:
         else:
             rate = plain.laws[k].xreplace(applied)
             if law == "composite":
-                rate += (comp.weights[pred_err][k].xreplace(prev) * eps
-                         + comp.weights[pred_err_v][k].xreplace(prev) * eps_v)
+                # Both weights share the wheel's rim speed of the previous
+                # period, rho_k (2 v_prev -/+ b omega_prev) (their gcd):
+                # written q (W/q eps + U/q eps_v), fewer operations.
+                W, U = (sp.factor(comp.weights[e][k].xreplace(prev))
+                        for e in (pred_err, pred_err_v))
+                q = sp.factor(sp.gcd(sp.fraction(W)[0], sp.fraction(U)[0]))
+                rate += sp.Mul(q, sp.factor(W / q) * eps + sp.factor(U / q) * eps_v,
+                               evaluate=False)
         euler = P.let(f"a_hat_{side}_euler", a_hat + S["Ts"] * to_step(rate, S))
         next_a.append(P.let(f"a_hat_{side}_next", sp.Min(sp.Max(euler, S["a_min"]),
                                                           S["a_max"])))
@@ -358,7 +365,7 @@ def build_step(law: str = "composite", observer: str = "plain") -> Step:
         "e1": e1_k, "e2": e2_k, "sin_e3": sin_e3, "cos_e3": cos_e3,
         "cos_theta_hat": c_hat, "sin_theta_hat": s_hat,
         "a_hat_L": S["a_hat_L"], "a_hat_R": S["a_hat_R"], "prediction_error": eps,
-        "speed_prediction_error": eps_v, "limit_active": limit_flag, "projection_active": proj_flag,
+        "limit_active": limit_flag, "projection_active": proj_flag,
     }
     next_state = {"a_hat_L": next_a[0], "a_hat_R": next_a[1], **obs_next,
                   "X_prev": S["X"], "Y_prev": S["Y"], "v_prev": v_app, "omega_prev": w_app}
