@@ -342,7 +342,14 @@ static double max2(double a, double b) { return a > b ? a : b; }
  * there (up to its rounding): the trigonometry only runs outside. */
 static double wrap(double a)
 {
-    const double pi = 3.141592653589793;
+    const double pi = 3.141592653589793, two_pi = 6.283185307179586;
+    if (a <= pi && a > -pi) {
+        return a;
+    }
+    /* Whole turns off first (the true heading grows by a turn every 25 s
+     * on the circle): one rounding of a, ~1e-15 rad, instead of a sin,
+     * cos and atan2 on every sample; atan2 settles the last half-turn. */
+    a -= two_pi * nearbyint(a / two_pi);
     return (a <= pi && a > -pi) ? a : atan2(sin(a), cos(a));
 }
 
