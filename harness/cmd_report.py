@@ -103,10 +103,8 @@ def sweep_section(out: Path) -> list[str]:
     if pareto.is_file():  # `make tune` wrote the study of the tuned gains
         lines += ["## Tuning (`make tune`)", "", "Trials of scenarios/tune_paper.toml and its "
                   "Pareto front, a panel per pair of objectives, the trials that break a "
-                  "constraint marked. The S-curve's Table 2 figure (0.613 s) is not met: the "
-                  "trials that settle it faster break a goal constraint (an estimate that "
-                  "never re-enters 2 % after a line or circle switch, or under 99 % of the "
-                  "robust sweep converged); README 'Findings' has the figures.", "",
+                  "constraint marked; the gains written are the front's best in the "
+                  "objectives' order. README 'Findings' has the figures.", "",
                   "![pareto](../tune/gains_tuned/pareto.png)", ""]
     return lines
 

@@ -1,9 +1,9 @@
 """The shipped tuned design (scenarios/gains_tuned.toml, from
 scenarios/tune_paper.toml) against issue 10's goal: composite law, gyro-fed
 observer, 30 rad/s wheel limit; settling no worse than the paper's Table 1
-on the line and circle, estimates back within 2 % within 10 s of every
-switch; a sample of sweep_paper_tuned converges (the full 1,000 runs: `make
-sweep-tuned`)."""
+on the line and circle and Table 2 on the S-curve, estimates back within
+2 % within 10 s of every switch; a sample of sweep_paper_tuned converges
+(the full 1,000 runs: `make sweep-tuned`)."""
 
 from pathlib import Path
 
@@ -17,6 +17,7 @@ from wmrslip.harness.sweep_spec import load_sweep_spec
 
 SCEN = Path(__file__).resolve().parent.parent / "scenarios"
 TABLE_1 = {"paper_line": 2.234, "paper_circle": 4.132}  # s, the paper's settling times
+TABLE_2 = 0.613  # s, the S-curve's convergence time (experiment)
 
 
 def test_tuned_gains_pass_the_design_conditions():
@@ -46,9 +47,33 @@ def test_tuned_meets_table_1(name):
     assert m["wheel"]["peak"] <= 30.0 + 1e-9
 
 
-def test_tuned_s_curve_stays_bounded():
+def test_tuned_s_curve_converges_and_its_estimates_follow_the_sand():
+    """The S-curve settles within Table 2's time, and the slip estimates re-enter 2 % after every
+    sand switch but at most one (the tune spec's constraint: the first
+    patch meets the initial transient, the last can come too close to the
+    run's end): the speed prediction error sees what the yaw rate alone
+    does not (the design before it: 34 of 34 never re-entered)."""
     res = run_c(load_scenario(SCEN / "paper_s_curve_tuned.toml"), trace=False)
-    assert res.completed and res.metrics["error_norm_final"] <= 0.05
+    m = res.metrics
+    assert res.completed and m["settling_time"] is not None
+    assert m["settling_time"] <= TABLE_2
+    delays = [s["estimate_reentry_delay"] for s in m["switches"][1:]]
+    assert len(delays) > 20 and sum(d is None for d in delays) <= 1, delays
+
+
+def test_tuned_s_curve_meets_the_bias_goal_between_switches():
+    """Issue 11's goal on the S-curve with the tuned design: final e2 and
+    the bias estimate within 1e-3, and the slip estimates within 1e-3 at the
+    end of the last complete slip interval (their final value is the phase
+    of the last sand patch, which starts about 2 s before the end)."""
+    from wmrslip.harness import bias as HB
+
+    sc = HB.configure(load_scenario(SCEN / "paper_s_curve_tuned.toml"), "composite", "bias",
+                      HB.MEMS_GYRO_STD)
+    r = HB.run(sc, HB.GOAL_BIAS, HB.MEMS_BIAS_WALK)
+    assert r["completed"] and abs(r["final_e2"]) < HB.GOAL_TOL, r
+    assert abs(r["final_bias_error"]) < HB.GOAL_TOL, r
+    assert HB.last_interval_met(r), r
 
 
 def test_tuned_sweep_sample_converges():
