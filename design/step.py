@@ -17,7 +17,10 @@ One step at sample k (Euler, wheel speeds held over [k Ts, (k+1) Ts)):
   4. Optional wheel-speed limit: both wheels scaled by one factor, so the
      commanded curvature is kept; v, omega below are the applied ones.
   5. The update law of the build (fixed / derived / composite / paper (20)
-     as printed), Euler step, projection onto [a_min, a_max].
+     as printed), Euler step, projection onto [a_min, a_max]. The composite
+     law's prediction errors pair what was measured over the period just
+     ended (the gyro; the position increment along the heading estimate)
+     with the command that produced it (v_prev, omega_prev).
   6. The observer variant's update: for "plain", (23) by Euler with v
      applied and omega applied or the gyro's; for "bias" (issue 11), (23)
      fed the bias-corrected gyro and the bias estimate's update from the
@@ -36,7 +39,7 @@ generation names a missing one); the generator (`wmrslip generate
 real)`), the Python evaluation (`compiled_step(law, NAME)`), the ctypes
 binding and the harness loader (`harness.clib.load(law, NAME, real)`)
 follow from the lists it declares; its state is placed after the plain
-observer's and before v_prev, its gains before omega_source. The origin
+observer's and before X_prev, its gains before omega_source. The origin
 shift is derived for it (`origin_shift`). tests/test_observer_variants.py
 runs a toy variant through all of it.
 """
