@@ -323,14 +323,16 @@ def build_step(law: str = "composite", observer: str = "plain") -> Step:
     # the gyro error measured now with the command that produced it, which
     # was held over the previous period (v_prev, omega_prev).
     applied = {sp.sin(e3): sin_e3, e1: e1_k, e2: e2_k, v: v_app, w: w_app}
-    # The speed error reads the position increment along the heading
-    # estimate: the chord of the period's arc, which differs from v_prev Ts
-    # by O((omega Ts)^2) when the estimates are exact. Not an output: as
-    # one, it would cost the step 10 instructions (make bench).
     gyro = obs.gyro(S)
     eps = P.let("prediction_error", gyro - S["omega_prev"])
-    step_along = (S["X"] - S["X_prev"]) * c_hat + (S["Y"] - S["Y_prev"]) * s_hat
-    eps_v = P.let("speed_prediction_error", step_along / S["Ts"] - S["v_prev"])
+    if law == "composite":
+        # The speed error reads the position increment along the heading
+        # estimate: the chord of the period's arc, which differs from v_prev
+        # Ts by O((omega Ts)^2) when the estimates are exact. Only the
+        # composite law reads it, and it is not an output: as one, it would
+        # cost the step 10 instructions (make bench).
+        step_along = (S["X"] - S["X_prev"]) * c_hat + (S["Y"] - S["Y_prev"]) * s_hat
+        eps_v = P.let("speed_prediction_error", step_along / S["Ts"] - S["v_prev"])
     prev = {v: S["v_prev"], w: S["omega_prev"]}
     next_a, proj_flags = [], []
     for k, side in enumerate("LR"):

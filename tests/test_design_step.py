@@ -65,7 +65,10 @@ def test_one_law_per_build():
     composite, raw = _euler_rate("composite")
     printed, _ = _euler_rate("paper_printed")
     # composite = derived + the prediction-error terms, which only it has
-    errors = {SYM["prediction_error"]: 0, SYM["speed_prediction_error"]: 0}
+    # (the derived build does not even form the speed error)
+    comp_sym = {sym.name: sym for sym, _ in build_step("composite").assignments}
+    assert "speed_prediction_error" not in SYM
+    errors = {comp_sym["prediction_error"]: 0, comp_sym["speed_prediction_error"]: 0}
     for eps in errors:
         assert eps not in derived.free_symbols and eps in composite.free_symbols
     assert is_zero(composite.subs(errors) - derived)
