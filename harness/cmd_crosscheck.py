@@ -103,12 +103,13 @@ def _max_diff(a, b, cols):
     return {c: float(np.max(np.abs(a.col(c)[:n] - b.col(c)[:n]))) if n else 0.0 for c in cols}
 
 
-def sensitivity(sc, arrays=None) -> float:
+def sensitivity(sc, arrays=None, base=None) -> float:
     """Max trajectory change of the C loop when X(0) or Y(0) moves by
     +-PROBE metres (the largest of the four: one direction alone can miss
-    an amplification by a factor of a few)."""
+    an amplification by a factor of a few). `base`: the unmoved double run
+    of `sc` on `arrays`, if the caller has it."""
     arrays = arrays or loop_arrays(sc)
-    base = run_c(sc, "double", arrays)
+    base = base if base is not None else run_c(sc, "double", arrays)
     moved = [sc.with_initial(**{k: sc.initial[k] + d}) for k in ("X", "Y")
              for d in (PROBE, -PROBE)]
     return max(max(_max_diff(base, run_c(m, "double", arrays), TRAJECTORY).values())
@@ -121,7 +122,7 @@ def c_vs_python(sc) -> dict:
     diff = _max_diff(rc, rp, TRAJECTORY)
     worst = max(diff.values())
     same_stop = rc.stop_index == rp.stop_index
-    probe = sensitivity(sc, arrays)
+    probe = sensitivity(sc, arrays, base=rc)
     conditioned = probe <= PROBE_LIMIT
     tol = C_VS_PYTHON_TOL if conditioned else max(C_VS_PYTHON_TOL, probe)
     return {"scenario": sc.name, "law": sc.gains.law, "observer": sc.gains.variant,
@@ -137,7 +138,7 @@ def float_vs_double(sc) -> dict:
     rd, rf = run_c(sc, "double", arrays), run_c(sc, "float", arrays)
     d = _max_diff(rd, rf, ("X", "Y", "a_hat_L", "a_hat_R"))
     worst = max(d.values())
-    conditioned = sensitivity(sc, arrays) <= PROBE_LIMIT
+    conditioned = sensitivity(sc, arrays, base=rd) <= PROBE_LIMIT
     ok = rd.stop_index == rf.stop_index and worst <= FLOAT_TOL
     return {"scenario": sc.name, "law": sc.gains.law, "observer": sc.gains.variant,
             "max_abs_diff": d, "max_diff": worst,
