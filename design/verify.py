@@ -425,15 +425,17 @@ def check_gains(gains: Gains) -> list[str]:
     """Each derived sign condition evaluated at the gains; returns one message
     per violated condition, naming the key(s). a_k stay symbolic (positive)."""
     errors = []
-    conds = list(selected_derivation(gains).conditions())
+    der = selected_derivation(gains)
+    conds = list(der.conditions())
     conds.append(("observer: L v_min > 0 for (27)-(29)", L * sp.Symbol("v_min", positive=True)))
     if gains.variant == "bias":
         conds.append(("bias observer: V_o weight of btilde^2", 1 / (2 * bias_observer.rho_b)))
     # Exact binary value of each float (nsimplify would round 1e-40 to 0).
     values = {s: sp.Rational(getattr(gains, n)) for n, s in GAIN_SYMBOLS.items()}
-    strict = [(lab, c, True) for lab, c in conds]
-    strict += [(lab, c, False) for lab, c in selected_derivation(gains).weight_conditions()]
-    for label, cond, positive in strict:
+    # (label, expression, strict): > 0, or >= 0 for a prediction error's weight
+    checks = [(lab, c, True) for lab, c in conds]
+    checks += [(lab, c, False) for lab, c in der.weight_conditions()]
+    for label, cond, positive in checks:
         free = sorted(str(s) for s in sp.sympify(cond).free_symbols if str(s) in GAIN_SYMBOLS)
         val = sp.sympify(cond).subs(values)
         if (val.is_positive if positive else val.is_nonnegative) is not True:
@@ -504,7 +506,7 @@ def adaptation_period_load(gains: Gains) -> tuple[float, str]:
     ahat_k = a_min (each term of the rate in wheel speeds is increasing in
     omega_k^2 and decreasing in a_k, ahat_k); without a limit, the speed
     box's corners (v in {v_min, v_max}, omega = +-omega_max) with a_k = a_min."""
-    from .symbols import a_hat_L, a_hat_R, a_L, a_R, b, gamma, gamma_v, r, rho_L, rho_R
+    from .symbols import a_hat_L, a_hat_R, gamma, gamma_v, r
 
     p = prediction_rate()
     at = {gamma: gains.gamma, gamma_v: gains.gamma_v, rho_L: gains.rho_L, rho_R: gains.rho_R,
@@ -595,7 +597,7 @@ def _symbolic_claims():
 def prediction_rate_claims() -> list[Claim]:
     """control.prediction_rate: the composite terms' eigenvalues (real, <= 0,
     their sum in closed form), and the discrete condition they set (Jury)."""
-    from .symbols import a_L, a_R, gamma_v, rho_L, rho_R
+    from .symbols import gamma_v
 
     p = prediction_rate()
     P = sp.diag(rho_L * a_L, rho_R * a_R)
