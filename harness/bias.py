@@ -83,8 +83,8 @@ def run(sc: Scenario, bias: float, walk: float = 0.0, real: str = "double") -> d
     head = heading_error(res)
     fe, fa = m.get("final_errors", {}), m.get("final_estimate_errors", {})
     tail = res.t >= res.t[-1] - 10.0
-    # The S-curve's sand switches the slip every 2-4 s, and its run ends
-    # shortly after a switch (13 ms to 0.18 s, depending on the gains): the
+    # The S-curve's sand switches the slip every 2-4 s, and its run ends at
+    # most 2 s after a switch (1 ms to 2 s, depending on the gains): the
     # estimates at the end of the last complete slip interval (the sample
     # before the last switch) say whether they converge between switches,
     # which the final value cannot.
@@ -208,8 +208,8 @@ def report_section(scenarios, tuned=()) -> list[str]:
             f"Goal: bias {GOAL_BIAS} rad/s plus MEMS noise (white {MEMS_GYRO_STD} rad/s per "
             f"sample, bias random walk {MEMS_BIAS_WALK} rad/s/sqrt(s)), composite law, "
             "the paper's gains and (`_tuned`) the tuned design. The S-curve's sand switches "
-            "the slip every 2-4 s and its run ends shortly after a switch, so its final "
-            "estimates have had no time to converge; the last two columns compare the "
+            "the slip every 2-4 s and its run ends at most 2 s after a switch, so its final "
+            "estimates have had little time to converge; the last two columns compare the "
             "estimates at the end of the last complete slip interval instead.", "",
             goal_markdown(goal), ""]
 
