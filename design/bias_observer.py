@@ -125,6 +125,16 @@ def update_law():
     return rho_b * (X_dot * zh4 - Y_dot * zh3)
 
 
+def period_midpoint(z3h, z4h, half_turn):
+    """zhat rotated back by half the period's turn (half_turn = omega Ts/2),
+    to first order: the heading estimate at the middle of the period that a
+    position increment spans. The step's zhat belongs to the period's end,
+    ahead of the increment's mean direction by omega Ts/2; paired with it,
+    the update settles where the heading estimate lags by as much, a
+    bias-estimate offset of L v omega Ts/2 (claim bias.update.pairing)."""
+    return z3h + half_turn * z4h, z4h - half_turn * z3h
+
+
 @cache
 def estimating_error_dynamics(update=None, v_fed=v):
     """d/dt (ztilde_3, ztilde_4, btilde) for (23) fed (v_fed, omega_gyro -
@@ -358,4 +368,4 @@ __all__ = ["HeadingOffset", "WeightSearch", "b_til", "beta_g", "bias_forcing",
            "estimating_error_dynamics",
            "euler_bound", "find_weight", "heading_frame_dynamics", "heading_offset",
            "invariant_set", "linearised_heading_frame", "lyapunov_candidate", "mismatch",
-           "rho_b", "update_law", "v_dot", "vdot_candidate"]
+           "period_midpoint", "rho_b", "update_law", "v_dot", "vdot_candidate"]

@@ -164,9 +164,12 @@ class BiasObserver(PlainObserver):
 
     def update(self, P, S, z3h, z4h, v_app, w_obs):
         out = super().update(P, S, z3h, z4h, v_app, w_obs)
-        # Euler: b_hat + Ts rho_b (Xdot zhat_4 - Ydot zhat_3), Xdot Ts = X - X_prev.
+        # Euler: b_hat + Ts rho_b (Xdot zhat_4 - Ydot zhat_3), Xdot Ts = X - X_prev,
+        # zhat taken at the middle of the period the increment spans (w_obs is
+        # that period's yaw rate).
+        mid3, mid4 = bias_observer.period_midpoint(z3h, z4h, S["Ts"] * w_obs / 2)
         inc = {bias_observer.X_dot: S["X"] - S["X_prev"], bias_observer.Y_dot: S["Y"] - S["Y_prev"],
-               bias_observer.zh3: z3h, bias_observer.zh4: z4h, bias_observer.rho_b: S["rho_b"]}
+               bias_observer.zh3: mid3, bias_observer.zh4: mid4, bias_observer.rho_b: S["rho_b"]}
         out["b_hat"] = P.let("b_hat_next", S["b_hat"] + bias_observer.update_law().xreplace(inc))
         return out
 

@@ -346,6 +346,7 @@ def bias_claims() -> list[Claim]:
                          "per-sample increments over Ts) equals rho_b v (ztilde_3 zhat_4 - "
                          "ztilde_4 zhat_3) along (3): the unmeasured cross term, weighted by v",
                          upd.subs(zt), (B.rho_b * v * (z3_til * B.zh4 - z4_til * B.zh3)).subs(zt)))
+    out.append(pairing_claim())
     ws = B.find_weight()
     out.append(_fact("bias.lyapunov_weight", None, "design",
                      "V_o = P |ztilde|^2/2 + btilde^2/(2 rho_b): the btilde-linear part of "
@@ -653,6 +654,37 @@ def speed_measurement_claim() -> Claim:
                      sp.Matrix([measured, measured.subs(th_err, 0), bias]).subs(one_angle),
                      sp.Matrix([stated, vv * sp.sin(2 * half) / (2 * half), x**2 / 6]
                                ).subs(one_angle))
+
+
+def pairing_claim() -> Claim:
+    """What the step's bias update reads: the increment of (3) over one
+    period with (v, omega) held (plant.closed_form_increment), crossed with
+    zhat = (cos, sin)(theta_1 + thetatilde) at the period's end rotated back
+    by u = omega T_s/2 to first order (bias_observer.period_midpoint), over
+    T_s. Exactly v sinc(u) (sin(thetatilde + u) - u cos(thetatilde + u)): it
+    vanishes at thetatilde = atan(u) - u = -u^3/3 + O(u^5), where zhat at the
+    end alone would settle at thetatilde = -u."""
+    from .plant import closed_form_increment
+
+    vv, ww, th0, h, th_err = sp.symbols("v omega theta0 T_s thetatilde", real=True)
+    x, u = sp.symbols("x u", real=True)
+    dX, dY = closed_form_increment(vv, ww, th0, h)
+    heading = th0 + ww * h + th_err
+    m3, m4 = bias_observer.period_midpoint(sp.cos(heading), sp.sin(heading), ww * h / 2)
+    measured = (dX * m4 - dY * m3) / h
+    stated = vv * sp.sin(u) / u * (sp.sin(th_err + u) - u * sp.cos(th_err + u))
+    rest = sp.series(sp.atan(x) - x, x, 0, 5).removeO()
+    one_angle = {ww: 2 * u / h}
+    return _identity("bias.update.pairing", None, "design",
+                     "the bias update's measurement, the position increment of the period "
+                     "crossed with zhat rotated back by u = omega T_s/2 (the period's middle), "
+                     "over T_s, is v sinc(u) (sin(thetatilde + u) - u cos(thetatilde + u)) "
+                     "exactly: zero at thetatilde = atan(u) - u = -u^3/3 + O(u^5) (with zhat "
+                     "at the period's end, at thetatilde = -u: a bias-estimate offset of "
+                     "L v omega T_s/2)",
+                     sp.Matrix([measured.subs(one_angle), stated.subs(th_err, sp.atan(u) - u),
+                                rest]),
+                     sp.Matrix([stated, 0, -x**3 / 3]))
 
 
 def run_verification(gains: Gains, source: str = "gains") -> dict:

@@ -74,13 +74,14 @@ def markdown(doc, figures=()) -> str:
         rows.append([c["law"], c["omega_source"], c["observer"]]
                     + [f"{c[f'share_{k}']:.1%}" for k in ("converged", "bounded", "diverged")]
                     + [trio(k) for k in ("settling_time", "rms_over_run", "wheel_peak",
-                                         "reentry_max")]
+                                         "reentry_max", "estimate_error_final")]
                     + [f"{c['reentry_never']} of {c['switches']}"])
     lines += markdown_table(["law", "observer omega", "observer", "converged", "bounded",
                              "diverged",
                              "t_s p50 / p95 / max (s)", "RMS ‖e‖ p50 / p95 / max",
                              "peak wheel p50 / p95 / max (rad/s)",
                              "estimate re-entry p50 / p95 / max (s)",
+                             "final slip-estimate error p50 / p95 / max",
                              "switches never re-entered"], rows) + [""]
     for f in figures:
         lines += [f"![{Path(f).stem}]({Path(f).name})", ""]
