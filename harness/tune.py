@@ -145,7 +145,7 @@ class TuneSpecFile(StrictModel):
         "trials (a warm start: the current design is a candidate)")] = []
     parameters: Parameters
     objectives: Annotated[list[Objective], Field(min_length=1, max_length=4)]
-    constraints: Annotated[list[Constraint], Field(max_length=8)] = []
+    constraints: Annotated[list[Constraint], Field(max_length=16)] = []
 
     @model_validator(mode="after")
     def _consistent(self):
