@@ -54,6 +54,20 @@ def test_plain_heading_offset_against_the_closed_form(line, circle, bias):
         c["closed_form_heading_offset"] + lag, abs=0.2 * lag)
 
 
+def test_bias_update_reads_the_heading_at_the_period_middle(circle):
+    """Noise-free circle, constant bias: with the increment paired with zhat
+    at the period's middle (bias.update.pairing) the heading estimate settles
+    on the truth (paired with zhat at the period's end it lagged by
+    omega Ts/2). What the bias estimate keeps, L v omega Ts/2, is the Euler
+    lag of (23)'s own correction term, which pairs the period's increment
+    with zhat at its start, taken up by the estimate."""
+    r = HB.run(HB.configure(circle, "composite", "bias"), 0.05)
+    half = circle.reference["omega_r"] * circle.gains.Ts / 2
+    assert abs(r["mean_heading_error_last_10s"]) < 1e-3 * half
+    assert r["final_bias_error"] == pytest.approx(circle.gains.L * r["v_fed_last_10s"] * half,
+                                                  rel=1e-2)
+
+
 def test_offset_grows_linearly_with_the_bias(circle):
     """What the issue measured: e2 and the slip-estimate error scale with the
     bias for the plain design (ratios within 10 % of the bias ratio)."""

@@ -340,13 +340,43 @@ def test_step_of_the_bias_variant():
     S = {s.name: s for s in (*st.inputs, *st.state, *st.params)}
     a = {sym.name: e for sym, e in st.assignments}
     nxt = dict(st.next_state)
-    z3h, z4h = (sp.Symbol(n, real=True) for n in ("z3_hat", "z4_hat"))
+    z3h, z4h, w_obs = (sp.Symbol(n, real=True) for n in ("z3_hat", "z4_hat", "omega_observer"))
+    # zhat rotated back by half the period's turn (claim bias.update.pairing)
+    half = S["Ts"] * w_obs / 2
     expect = S["b_hat"] + B.update_law().xreplace({
-        B.X_dot: S["X"] - S["X_prev"], B.Y_dot: S["Y"] - S["Y_prev"], B.zh3: z3h, B.zh4: z4h,
-        B.rho_b: S["rho_b"]})
+        B.X_dot: S["X"] - S["X_prev"], B.Y_dot: S["Y"] - S["Y_prev"],
+        B.zh3: z3h + half * z4h, B.zh4: z4h - half * z3h, B.rho_b: S["rho_b"]})
     assert is_zero(a[nxt["b_hat"].name] - expect)
     assert nxt["X_prev"] == S["X"] and nxt["Y_prev"] == S["Y"]
     assert is_zero(a["prediction_error"] - (S["omega_gyro"] - S["b_hat"] - S["omega_prev"]))
     plain = build_step("composite", "plain")
     for sym, e in plain.assignments:
         assert a[sym.name].subs(S["b_hat"], 0) == e, sym.name
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_increment_pairing_at_random_points(seed):
+    """bias.update.pairing with NumPy: the increment of the unicycle over one
+    period (exact for v, omega held), crossed with the end-of-period
+    estimate rotated back by u = omega Ts/2 to first order, over Ts, is
+    v sinc(u)(sin(thetatilde + u) - u cos(thetatilde + u)); it vanishes at
+    thetatilde = atan(u) - u, where the unrotated estimate leaves v sinc(u)
+    sin(u)."""
+    rng = np.random.default_rng(seed)
+    vv, ww, th0 = rng.uniform(0.1, 2.0), rng.uniform(-10, 10), rng.uniform(-np.pi, np.pi)
+    Ts, err = 1e-3 * rng.uniform(0.5, 20), rng.uniform(-0.3, 0.3)
+    u = ww * Ts / 2
+    # exact flow of (3): theta = th0 + omega t
+    dX = vv / ww * (math.sin(th0 + ww * Ts) - math.sin(th0))
+    dY = -vv / ww * (math.cos(th0 + ww * Ts) - math.cos(th0))
+
+    def cross(thetatilde, rotate):
+        z3, z4 = math.cos(th0 + ww * Ts + thetatilde), math.sin(th0 + ww * Ts + thetatilde)
+        m3, m4 = B.period_midpoint(z3, z4, u if rotate else 0.0)
+        return (dX * m4 - dY * m3) / Ts
+
+    sinc = math.sin(u) / u
+    assert cross(err, True) == pytest.approx(
+        vv * sinc * (math.sin(err + u) - u * math.cos(err + u)), rel=1e-9, abs=1e-12)
+    assert abs(cross(math.atan(u) - u, True)) < 1e-12 * vv
+    assert cross(0.0, False) == pytest.approx(vv * sinc * math.sin(u), rel=1e-9)
