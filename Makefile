@@ -106,13 +106,10 @@ sweep-tuned: setup
 
 # The shipped tuning spec end to end: the study (resumes if interrupted), the
 # tuned gains, the regenerated C, verify, crosscheck, before/after table.
-# In two runs, as the shipped gains were made: 400 trials, then resumed to
-# the spec's 800. A resumed study starts its sampler afresh (Optuna keeps
-# trials, not the sampler's random state), so its later trials differ from
-# an uninterrupted study's; the first run does nothing once 400 are done.
+# The shipped gains come from one uninterrupted run. An interrupted study
+# resumes with its sampler started afresh (Optuna keeps trials, not the
+# sampler's random state), so its later trials differ from those.
 tune: setup
-	$(CLI) tune scenarios/tune_paper.toml --trials 400 --out $(OUT)/tune/gains_tuned \
-	  --gains-out $(OUT)/tune/gains_tuned/gains.toml
 	$(CLI) tune scenarios/tune_paper.toml --out $(OUT)/tune/gains_tuned \
 	  --gains-out $(OUT)/tune/gains_tuned/gains.toml --generate $(OUT)/tuned
 
