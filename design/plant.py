@@ -84,8 +84,15 @@ def build_plant() -> Step:
     vel = body_velocity_a(S["omega_L"], S["omega_R"], a_L, a_R)
     vel = vel.subs({a_L: S["a_L"], a_R: S["a_R"], b: S["b"], r: S["r"]})
     P = Program()
-    v = P.let("v_body", sp.factor(vel[0]))
-    w = P.let("omega_body", sp.factor(vel[1]))
+    # Each velocity as (its factor free of the wheel speeds) x (the rest):
+    # the factor's divisions (by a_L a_R, b) then do not wait for the
+    # controller's wheel speeds. A closed loop is one chain, step -> plant ->
+    # step, and a division on it costs its whole latency (10 % of a batch run).
+    speeds = (S["omega_L"], S["omega_R"])
+    gain_v, rest_v = sp.factor(vel[0]).as_independent(*speeds, as_Add=False)
+    gain_w, rest_w = sp.factor(vel[1]).as_independent(*speeds, as_Add=False)
+    v = P.let("v_body", P.let("v_gain", gain_v) * rest_v)
+    w = P.let("omega_body", P.let("omega_gain", gain_w) * rest_w)
     h = S["h"]
     half = P.let("half_turn", w * h / 2)
     # v h sinc(omega h / 2): the chord length of the arc driven in one period.
