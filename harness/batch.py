@@ -37,7 +37,7 @@ DEFAULT_SPEC = SettleSpec()
 class Config(ctypes.Structure):
     _fields_ = [("n", ctypes.c_int64), ("Ts", ctypes.c_double), ("settle_rel", ctypes.c_double),
                 ("settle_floor", ctypes.c_double), ("estimate_band", ctypes.c_double),
-                ("seg_capacity", ctypes.c_int64)]
+                ("seg_capacity", ctypes.c_int64), ("heading_metrics", ctypes.c_int64)]
 
 
 class RunStruct(ctypes.Structure):
@@ -157,7 +157,8 @@ def _opt(x: float):
     return None if math.isnan(x) else float(x)
 
 
-def metrics_dict(m: MetricsStruct, seg: np.ndarray, wheel_limit: float) -> dict:
+def metrics_dict(m: MetricsStruct, seg: np.ndarray, wheel_limit: float,
+                 heading: bool = True) -> dict:
     """The C metrics in the layout of `metrics.compute`."""
     out = {"completed": m.stop_reason == 0, "samples": int(m.samples)}
     if m.samples == 0:
@@ -178,8 +179,9 @@ def metrics_dict(m: MetricsStruct, seg: np.ndarray, wheel_limit: float) -> dict:
         out["switches_total"] = int(m.segments)
     out["wheel"] = {"peak": m.wheel_peak, "limit": float(wheel_limit),
                     "time_at_limit": m.time_at_limit}
-    out["heading_error"] = {"initial": m.heading_initial, "max": m.heading_max,
-                            "final": m.heading_final, "rms": m.heading_rms}
+    if heading:
+        out["heading_error"] = {"initial": m.heading_initial, "max": m.heading_max,
+                                "final": m.heading_final, "rms": m.heading_rms}
     return out
 
 
@@ -209,13 +211,16 @@ def _seg_capacity(runs, n: int) -> int:
 
 
 def run_batch(lib, ref: np.ndarray, Ts: float, runs: list[Run], trace: bool = False,
-              spec: SettleSpec = DEFAULT_SPEC) -> list[BatchResult]:
+              spec: SettleSpec = DEFAULT_SPEC, heading: bool = True) -> list[BatchResult]:
     """Run `runs` on the reference matrix `ref` (n, len(REF_COLUMNS)) with
-    the loaded build `lib` (`clib.load(law, observer, real)`)."""
+    the loaded build `lib` (`clib.load(law, observer, real)`). `heading`
+    False skips the heading-estimate error metrics (an atan2 per sample,
+    13 % of a run): the metrics then have no "heading_error"."""
     n, count = len(ref), len(runs)
     cap = _seg_capacity(runs, n)
     cfg = Config(n=n, Ts=Ts, settle_rel=spec.rel, settle_floor=spec.floor,
-                 estimate_band=spec.estimate_band, seg_capacity=cap)
+                 estimate_band=spec.estimate_band, seg_capacity=cap,
+                 heading_metrics=int(heading))
     from . import clib
 
     P = (lib.Params * count)()
@@ -240,7 +245,7 @@ def run_batch(lib, ref: np.ndarray, Ts: float, runs: list[Run], trace: bool = Fa
     for i, run in enumerate(runs):
         m = M[i]
         out.append(BatchResult(run, int(m.stop_reason), int(m.samples), int(m.last_status),
-                               metrics_dict(m, seg[i], run.params["wheel_limit"]),
+                               metrics_dict(m, seg[i], run.params["wheel_limit"], heading),
                                None if tr is None else tr[i, : m.samples]))
     return out
 

@@ -6,6 +6,10 @@ of the batch engine and the cost of one run.
   core, started and warmed up before the clock starts), over the paper's
   three scenarios as configured except the recommended design (composite
   law, gyro-fed observer); target >= 10,000 on a 2-core machine.
+  Their metrics are a sweep's: every figure but the heading-estimate error,
+  which no sweep record reads (sweep.Job.heading_metrics);
+  batch_runs_per_min_all_metrics is the same runs with it (an atan2 per
+  sample), side by side.
 - batch_runs_per_min_sweep_paper: the same over scenarios/sweep_paper.toml's
   distribution (slip switches, initial errors, noise, gyro bias, wheel limit).
 - one run through `simulate`'s path (trace kept) and the Python loop with
@@ -14,6 +18,7 @@ of the batch engine and the cost of one run.
 
 import statistics
 import time
+from dataclasses import replace
 from pathlib import Path
 
 from . import sweep
@@ -26,9 +31,9 @@ PAPER_RUNS = 4000
 SWEEP_RUNS = 1000  # per law and omega source; one pair
 
 
-def _rate(spec, base_dir, where) -> tuple[float, float, int]:
+def _rate(spec, base_dir, where, heading: bool = False) -> tuple[float, float, int]:
     """(runs per minute of wall time, CPU ms per run in the workers, runs)."""
-    jobs = sweep.jobs_for(spec, base_dir)
+    jobs = [replace(j, heading_metrics=heading) for j in sweep.jobs_for(spec, base_dir)]
     t0 = time.perf_counter()
     _, cpu = sweep.execute(jobs, progress=False, where=where)
     wall = time.perf_counter() - t0
@@ -49,6 +54,7 @@ def main() -> None:
         sweep.execute(sweep.jobs_for(paper.model_copy(update={"runs": 4 * sweep.CHUNK}),
                                      base_dir), progress=False, where=where)  # warm up
         paper_rate, paper_cpu, n_paper = _rate(paper, base_dir, where)
+        all_rate, all_cpu, _ = _rate(paper, base_dir, where, heading=True)
         dist_rate, dist_cpu, n_dist = _rate(dist, base_dir, where)
     print(f"bench_sim: batch engine on {workers} worker processes; runs of 100 s at Ts = 1 ms")
     print(f"batch_runs_per_min={paper_rate:.0f}")
@@ -56,6 +62,8 @@ def main() -> None:
     # What the cores would do if this benchmark had them to itself (the
     # wall-time figure above drops when other work shares the machine).
     print(f"batch_runs_per_min_cpu_bound={workers * 60e3 / paper_cpu:.0f}")
+    print(f"batch_runs_per_min_all_metrics={all_rate:.0f}")
+    print(f"batch_cpu_ms_per_run_all_metrics={all_cpu:.2f}")
     print(f"batch_runs_per_min_sweep_paper={dist_rate:.0f}")
     print(f"batch_cpu_ms_per_run_sweep_paper={dist_cpu:.2f}")
     print(f"batch_target_met={int(paper_rate >= 10_000)}")

@@ -47,6 +47,9 @@ class Job:
     indices: tuple[int, ...]
     gains: tuple[tuple[str, float], ...] = ()  # gain overrides (a tuning candidate,
     #                                             the spec's observer variant)
+    # The heading-estimate error metrics (13 % of a run): no record reads
+    # them; write_worst replays the worst runs, which have them.
+    heading_metrics: bool = False
 
 
 @lru_cache(maxsize=256)
@@ -173,8 +176,8 @@ def run_job(job: Job) -> tuple[list[dict], float]:
     """A worker's task: the job's runs through the batch engine, grouped by
     base scenario (one reference per call). Returns the records and the
     CPU seconds the worker spent on them. The job's own `worst` records keep
-    the run's full metrics (`_metrics`): the sweep's worst runs are among
-    them (the same total order), and write_worst need not run them again."""
+    the run's metrics (`_metrics`): the sweep's worst runs are among them
+    (the same total order), and write_worst checks its replays against them."""
     cpu0 = time.process_time()
     lib = None
     out, full = {}, {}
@@ -187,7 +190,7 @@ def run_job(job: Job) -> tuple[list[dict], float]:
             lib = clib.load(*build_of(_base(job.base_dir, file, job.law, job.omega_source,
                                             job.gains)[0]), "double")
         ref, Ts = _reference(job.base_dir, file)
-        for res in batch.run_batch(lib, ref, Ts, runs):
+        for res in batch.run_batch(lib, ref, Ts, runs, heading=job.heading_metrics):
             out[res.run.tag["index"]] = record(res, job.spec.report.converged_bound, Ts)
             full[res.run.tag["index"]] = res.metrics
     recs = [out[i] for i in job.indices]
@@ -360,9 +363,11 @@ def scenario_document(spec: SweepSpec, base_dir: Path, run: batch.Run, law: str,
 
 
 def write_worst(spec: SweepSpec, base_dir: Path, summary: list[dict], out_dir: Path) -> None:
-    """Each combination's worst runs as scenario files under out_dir/worst;
-    their full metrics (the sweep's own, kept by run_job) go into the
-    summary."""
+    """Each combination's worst runs as scenario files under out_dir/worst,
+    each replayed as `simulate` runs it: its metrics (the heading error's
+    too) go into the summary, and every figure the sweep's own run gave
+    (kept by run_job) must come out again, or the sweep fails."""
+    from .sim import run_c
     import tomli_w
 
     folder = out_dir / "worst"
@@ -379,4 +384,8 @@ def write_worst(spec: SweepSpec, base_dir: Path, summary: list[dict], out_dir: P
             path = folder / f"{doc['name']}.toml"
             path.write_text(f"# {title}\n" + tomli_w.dumps(doc))
             rec["file"] = str(Path("worst") / path.name)
-            rec["metrics"] = rec.pop("_metrics")
+            own, replayed = rec.pop("_metrics"), run_c(load_scenario(path), trace=False).metrics
+            if any(replayed.get(k) != v for k, v in own.items()):
+                raise RuntimeError(f"worst run {rec['index']} of sweep {spec.name} does not "
+                                   f"replay from {path.name}")
+            rec["metrics"] = replayed

@@ -193,3 +193,19 @@ def test_batch_structs_match_c_field_by_field():
     assert tuple(c.wmr_batch_column(i).decode()
                  for i in range(c.wmr_batch_columns())) == TRACE_COLUMNS
     assert c.wmr_batch_layout(3).__bool__() is False and c.wmr_batch_column(99) is None
+
+
+def test_heading_metrics_off_changes_nothing_else():
+    """A sweep's runs skip the heading-estimate error (batch.run_batch
+    heading=False): every other metric is the same, to the last bit, and
+    the heading error is absent rather than made up."""
+    sc = _sc("paper_circle", law="composite", omega_source="gyro", duration=20.0)
+    lib = clib.load("composite", "plain", "double")
+    ref = batch.reference_matrix(reference_arrays(sc))
+    run = replace(batch.run_of(sc), xy_std=1e-3, gyro_std=1e-3, noise_seed=3)
+    (full,) = batch.run_batch(lib, ref, sc.gains.Ts, [run])
+    (lean,) = batch.run_batch(lib, ref, sc.gains.Ts, [run], heading=False)
+    assert "heading_error" not in lean.metrics
+    assert full.metrics["heading_error"]["max"] > 0
+    assert json.dumps(lean.metrics) == json.dumps(
+        {k: v for k, v in full.metrics.items() if k != "heading_error"})

@@ -140,15 +140,7 @@ def test_mixed_observer_variants_need_observers(tmp_path, capsys):
     assert len(err) == 1 and "observers" in err[0] and "bias, plain" in err[0], err
 
 
-def test_worst_runs_replay_their_metrics(spec_file, tmp_path, capsys, monkeypatch):
-    real_write = sweep.write_worst
-
-    def write_worst(*a):  # the metrics written are the sweep's own: nothing runs again
-        with monkeypatch.context() as m:
-            m.setattr(sweep.batch, "run_batch", lambda *a: pytest.fail("worst run re-run"))
-            return real_write(*a)
-
-    monkeypatch.setattr(sweep, "write_worst", write_worst)
+def test_worst_runs_replay_their_metrics(spec_file, tmp_path, capsys):
     out = tmp_path / "out"
     assert main(["sweep", str(spec_file), "--workers", "2", "--out", str(out),
                  "--no-progress"]) == 0
@@ -164,8 +156,9 @@ def test_worst_runs_replay_their_metrics(spec_file, tmp_path, capsys, monkeypatc
             run = sweep.draw_run(spec, rec["index"], str(base), combo["law"],
                                  combo["omega_source"])
             assert run_of(load_scenario(path)) == run
-            # ... and `simulate` on it prints the metrics the sweep's own run (on a
-            # worker process) gave, every digit, and the record's summary of them
+            # ... and `simulate` on it prints the metrics written (write_worst's
+            # replay, checked there against the sweep's own run on a worker),
+            # every digit, and the record's summary of the sweep's own run
             assert main(["simulate", str(path), "--json", "--no-compare"]) == 0
             sim = json.loads(capsys.readouterr().out)
             m = sim["metrics"]
@@ -181,6 +174,27 @@ def test_worst_runs_replay_their_metrics(spec_file, tmp_path, capsys, monkeypatc
     assert (out / "sweep_hist.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     md = (out / "summary.md").read_text()
     assert "| composite | gyro |" in md and "worst/" in md
+
+
+def test_a_worst_run_that_does_not_replay_fails_the_sweep(spec_file, tmp_path, monkeypatch):
+    """write_worst compares each replay with the sweep's own run: one figure
+    off (here the final error) and the sweep stops, naming the run."""
+    from wmrslip.harness import sim
+
+    real = sim.run_c
+
+    def off_by_one_ulp(sc, *a, **k):
+        res = real(sc, *a, **k)
+        res.metrics["error_norm_final"] = math.nextafter(res.metrics["error_norm_final"], 1.0)
+        return res
+
+    monkeypatch.setattr(sim, "run_c", off_by_one_ulp)
+    spec, base = load_sweep_spec(spec_file)
+    jobs = sweep.jobs_for(spec, base)
+    results, _ = sweep.execute(jobs, progress=False)
+    summary = sweep.summarise(spec, jobs, results)
+    with pytest.raises(RuntimeError, match=r"worst run \d+ of sweep .* does not replay"):
+        sweep.write_worst(spec, base, summary, tmp_path)
 
 
 def test_noise_not_given_is_the_base_scenarios(tmp_path):

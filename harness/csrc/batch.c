@@ -39,6 +39,8 @@ typedef struct {
     double Ts;                /* sample period of the reference grid, s */
     double settle_rel, settle_floor, estimate_band; /* metrics.SettleSpec */
     int64_t seg_capacity;     /* rows of the per-run segment table */
+    int64_t heading_metrics;  /* 0: skip the heading-estimate error (an atan2 per
+                               * sample, 13 % of a run; no sweep reads it) */
 } wmr_batch_config;
 
 typedef struct {
@@ -83,6 +85,7 @@ static const wmr_batch_field config_fields[] = {
     FIELD(wmr_batch_config, settle_floor),
     FIELD(wmr_batch_config, estimate_band),
     FIELD(wmr_batch_config, seg_capacity),
+    FIELD(wmr_batch_config, heading_metrics),
     {NULL, 0, 0}
 };
 static const wmr_batch_field run_fields[] = {
@@ -523,14 +526,18 @@ static void run_one(const wmr_batch_config *c, const wmr_params *p, const wmr_ba
         last_dX = dX;
         last_dY = dY;
         last_theta = x.theta;
-        ch = (double)out.cos_theta_hat;
-        sh = (double)out.sin_theta_hat;
-        he = fabs(wrap(atan2(sh, ch) - x.theta));
+        if (c->heading_metrics) {
+            ch = (double)out.cos_theta_hat;
+            sh = (double)out.sin_theta_hat;
+            he = fabs(wrap(atan2(sh, ch) - x.theta));
+            m.he_max = max2(m.he_max, he);
+            m.sum_he2 += he * he;
+        }
         ahL = (double)out.a_hat_L;
         ahR = (double)out.a_hat_R;
         if (k == 0) {
             res->error_norm_initial = en;
-            res->heading_initial = he;
+            res->heading_initial = c->heading_metrics ? he : (double)NAN;
             m.band = max2(c->settle_rel * en, c->settle_floor);
             seg_open(&m, 0, Ts, aL, aR);
         } else if (aL != m.prev_aL || aR != m.prev_aR) {
@@ -545,10 +552,8 @@ static void run_one(const wmr_batch_config *c, const wmr_params *p, const wmr_ba
               && fabs(ahR - aR) <= c->estimate_band * fabs(aR))) m.seg_last_out = k;
         m.seg_peak = max2(m.seg_peak, en);
         m.en_max = max2(m.en_max, en);
-        m.he_max = max2(m.he_max, he);
         scratch[k] = en * en;
         m.sum_en2 += en * en;
-        m.sum_he2 += he * he;
         m.wheel_peak = max2(m.wheel_peak, max2(fabs((double)out.omega_L),
                                                fabs((double)out.omega_R)));
         if (status & WMR_FLAG_LIMITED) m.limited++;
@@ -607,9 +612,13 @@ static void run_one(const wmr_batch_config *c, const wmr_params *p, const wmr_ba
     res->a_R_error_final = ahR - aR;
     res->wheel_peak = m.wheel_peak;
     res->time_at_limit = (double)m.limited * Ts;
-    res->heading_max = m.he_max;
-    res->heading_final = he;
-    res->heading_rms = sqrt(m.sum_he2 / (double)n_done);
+    if (c->heading_metrics) {
+        res->heading_max = m.he_max;
+        res->heading_final = he;
+        res->heading_rms = sqrt(m.sum_he2 / (double)n_done);
+    } else {
+        res->heading_max = res->heading_final = res->heading_rms = (double)NAN;
+    }
     res->segments = m.nseg;
 }
 
