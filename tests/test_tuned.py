@@ -61,18 +61,19 @@ def test_tuned_s_curve_converges_and_its_estimates_follow_the_sand():
     assert len(delays) > 20 and sum(d is None for d in delays) <= 1, delays
 
 
-def test_tuned_s_curve_meets_the_bias_goal_between_switches():
-    """Issue 11's goal on the S-curve with the tuned design: final e2 and
-    the bias estimate within 1e-3, and the slip estimates within 1e-3 at the
-    end of the last complete slip interval (their final value is the phase
-    of the last sand patch, which starts about 2 s before the end)."""
+def test_tuned_s_curve_meets_the_bias_goal_two_seconds_after_a_switch():
+    """Issue 11's goal on the S-curve with the tuned design, whose last sand
+    patch begins 2 s before the run ends: the slip estimates are within
+    1e-3 at the end of the run (and at the end of the last complete slip
+    interval), e2 and the bias estimate too. The design before (trial 676)
+    ended 9.7e-3 / 5.9e-3 off."""
     from wmrslip.harness import bias as HB
 
     sc = HB.configure(load_scenario(SCEN / "paper_s_curve_tuned.toml"), "composite", "bias",
                       HB.MEMS_GYRO_STD)
     r = HB.run(sc, HB.GOAL_BIAS, HB.MEMS_BIAS_WALK)
-    assert r["completed"] and abs(r["final_e2"]) < HB.GOAL_TOL, r
-    assert abs(r["final_bias_error"]) < HB.GOAL_TOL, r
+    assert 1.5 < r["since_last_switch"] < 2.5, r
+    assert HB.goal_met(r), r
     assert HB.last_interval_met(r), r
 
 
@@ -107,3 +108,18 @@ def test_tuned_bias_variant_keeps_the_share_under_an_uncalibrated_bias():
                                                              ("bias", "uncalibrated"))]
     plain, biased = HB.sweep_shares(SCEN / "sweep_paper_tuned.toml", runs=150, cases=cases)
     assert biased["share_converged"] >= plain["share_converged"], (plain, biased)
+
+
+def test_tuned_gains_meet_every_constraint_of_their_spec():
+    """scenarios/gains_tuned.toml against scenarios/tune_paper.toml as a
+    trial sees it: every constraint (Table 1 and 2, re-entry after the
+    switches, the robust share, issue 11's goal over sweep_goal) holds."""
+    from wmrslip.harness import tune
+
+    t = tune.load_spec(SCEN / "tune_paper.toml")
+    g = load_gains(SCEN / "gains_tuned.toml")
+    summary = tune.evaluate(t, {k: getattr(g, k) for k in t.spec.parameters.ranges()}, None)
+    assert any(c.sweep == "goal" for c in t.spec.constraints)
+    for c in t.spec.constraints:
+        value = tune.metric_value(summary[c.sweep], c.metric)
+        assert c.violation(value) <= 0, (c, value)
