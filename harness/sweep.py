@@ -28,7 +28,7 @@ from wmrslip.design.verify import require_valid_gains
 
 from . import batch, clib, metrics
 from .scenario import load_scenario, reference_arrays
-from .sim import build_of
+from .sim import build_of, run_c
 from .sweep_spec import SweepSpec
 
 CHUNK = 25  # runs per task: a few tenths of a second of work each
@@ -367,7 +367,6 @@ def write_worst(spec: SweepSpec, base_dir: Path, summary: list[dict], out_dir: P
     each replayed as `simulate` runs it: its metrics (the heading error's
     too) go into the summary, and every figure the sweep's own run gave
     (kept by run_job) must come out again, or the sweep fails."""
-    from .sim import run_c
     import tomli_w
 
     folder = out_dir / "worst"

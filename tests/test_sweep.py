@@ -179,16 +179,14 @@ def test_worst_runs_replay_their_metrics(spec_file, tmp_path, capsys):
 def test_a_worst_run_that_does_not_replay_fails_the_sweep(spec_file, tmp_path, monkeypatch):
     """write_worst compares each replay with the sweep's own run: one figure
     off (here the final error) and the sweep stops, naming the run."""
-    from wmrslip.harness import sim
-
-    real = sim.run_c
+    real = sweep.run_c
 
     def off_by_one_ulp(sc, *a, **k):
         res = real(sc, *a, **k)
         res.metrics["error_norm_final"] = math.nextafter(res.metrics["error_norm_final"], 1.0)
         return res
 
-    monkeypatch.setattr(sim, "run_c", off_by_one_ulp)
+    monkeypatch.setattr(sweep, "run_c", off_by_one_ulp)
     spec, base = load_sweep_spec(spec_file)
     jobs = sweep.jobs_for(spec, base)
     results, _ = sweep.execute(jobs, progress=False)
