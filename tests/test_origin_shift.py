@@ -29,10 +29,12 @@ def test_shift_keeps_the_estimate_exactly(observer):
     moved = {"alpha", "beta", "X_prev", "Y_prev"}
     assert {n for n, _ in step.shift} == moved
     # the speed prediction error and the bias update see the same increments
-    # after the shift (each assignment in terms of inputs, state and params)
+    # after the shift (each assignment in terms of inputs, state and params,
+    # but the observer's omega, the gyro's or the applied one, kept a symbol:
+    # it reads the tracking errors, which the closed-loop test below shifts)
     full = {}
     for sym, e in step.assignments:
-        full[sym] = e.xreplace(full)
+        full[sym] = sym if sym.name == "omega_observer" else e.xreplace(full)
     by_name = {sym.name: e for sym, e in full.items()}
     for name in ["speed_prediction_error"] + (["b_hat_next"] if observer == "bias" else []):
         moved_e = by_name[name].xreplace({S[k]: v for k, v in shifted.items() if k in S})
