@@ -208,9 +208,12 @@ def report_section(scenarios, tuned=()) -> list[str]:
             f"Goal: bias {GOAL_BIAS} rad/s plus MEMS noise (white {MEMS_GYRO_STD} rad/s per "
             f"sample, bias random walk {MEMS_BIAS_WALK} rad/s/sqrt(s)), composite law, "
             "the paper's gains and (`_tuned`) the tuned design. The S-curve's sand switches "
-            "the slip every 2-4 s and its run ends at most 2 s after a switch, so its final "
-            "estimates have had little time to converge; the last two columns compare the "
-            "estimates at the end of the last complete slip interval instead.", "",
+            "the slip every 2-4 s, and where its run ends, 1 ms to 2 s after a switch, "
+            "depends on how far the robot has travelled (50.5 m is the last patch's end: "
+            "the tuned design's robot stops 1.5 mm short of it, 2.0 s after entering it), "
+            "so its final estimates may have had no time to converge; the last two columns "
+            "compare the estimates at the end of the last complete slip interval, which do "
+            "not depend on where the run ends.", "",
             goal_markdown(goal), ""]
 
 
