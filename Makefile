@@ -72,23 +72,22 @@ test: setup lint
 	$(PY) -m pytest -q
 
 lint: setup
-	$(VENV)/bin/ruff check design codegen harness tests
+	$(VENV)/bin/ruff check src tests
 
 size: setup
-	$(PY) -m wmrslip.codegen.size
+	$(CLI) check size
 
 fuzz: setup
-	$(PY) -m wmrslip.codegen.fuzz
+	$(CLI) check fuzz
 
 pil: setup
-	$(PY) -m wmrslip.harness.pil --save $(OUT)/pil.json
+	$(CLI) check pil --save $(OUT)/pil.json
 
 misra: setup
-	$(PY) -m wmrslip.codegen.misra
+	$(CLI) check misra
 
 bench: setup
-	$(PY) -m wmrslip.codegen.bench
-	$(PY) -m wmrslip.harness.bench_sim
+	$(CLI) bench
 
 crosscheck: setup
 	$(CLI) crosscheck --save $(OUT)/crosscheck.json

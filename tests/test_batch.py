@@ -5,16 +5,17 @@ distance, counter-based noise, several runs per call equal to one each."""
 import json
 import math
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 import pytest
-from wmrslip.harness import batch, clib, metrics
-from wmrslip.harness.cli import main
-from wmrslip.harness.scenario import load_scenario, reference_arrays
-from wmrslip.harness.sim import COL, run_c, run_python
 
-SCEN = Path(__file__).resolve().parent.parent / "scenarios"
+from wmrslip.cli.main import main
+from wmrslip.config.scenario import load_scenario, reference_arrays
+from wmrslip.harness import batch, clib, metrics
+from wmrslip.harness.sim import COL, run_c, run_python
+from wmrslip.paths import SCENARIOS
+
+SCEN = SCENARIOS
 # Sums (RMS) are accumulated in order in C and pairwise by NumPy: they agree
 # to rounding; every time, peak, final value and count agrees exactly.
 SUM_KEYS = {"rms_over_run", "rms_last_10pct", "rms"}

@@ -6,15 +6,16 @@ removes it and finds the bias."""
 
 import math
 import re
-from pathlib import Path
 
 import numpy as np
 import pytest
-from wmrslip.harness import bias as HB
-from wmrslip.harness.scenario import load_scenario
-from wmrslip.harness.sim import run_c
 
-SCEN = Path(__file__).resolve().parent.parent / "scenarios"
+from wmrslip.config.scenario import load_scenario
+from wmrslip.harness import bias as HB
+from wmrslip.harness.sim import run_c
+from wmrslip.paths import SCENARIOS
+
+SCEN = SCENARIOS
 
 
 @pytest.fixture(scope="module")
@@ -103,16 +104,16 @@ def test_c_loop_matches_python_loop_with_the_bias_variant(circle):
     """The crosscheck's C-vs-Python loop comparison, on the bias variant's
     build, gyro-fed (its b_hat moves: the gyro lags the true omega by one
     sample, which the estimate absorbs)."""
-    from wmrslip.harness import cmd_crosscheck
+    from wmrslip.harness import crosscheck
 
     sc = HB.configure(circle, "composite", "bias").with_run(duration=3.0)
-    r = cmd_crosscheck.c_vs_python(sc)
+    r = crosscheck.c_vs_python(sc)
     assert r["ok"] and r["same_stop"] and r["observer"] == "bias", r
 
 
 def test_ctypes_structs_of_the_bias_variant_are_the_headers():
-    from wmrslip.codegen.build import source_dir
     from wmrslip.codegen.ctypes_api import structs
+    from wmrslip.codegen.render import source_dir
 
     text = (source_dir("composite", "bias", "double") / "wmr.h").read_text()
     header = {name: re.findall(r"^\s*\w+ (\w+);", body, re.M)

@@ -3,8 +3,11 @@ the compiler."""
 
 import subprocess
 
-from wmrslip.codegen import build
-from wmrslip.codegen.build import GENERATED, cache_key
+from wmrslip.codegen import build, flags
+from wmrslip.codegen.build import cache_key
+from wmrslip.paths import generated
+
+GENERATED = generated()
 
 
 def test_cache_key_asks_the_compiler_its_version_once(monkeypatch):
@@ -18,7 +21,7 @@ def test_cache_key_asks_the_compiler_its_version_once(monkeypatch):
     monkeypatch.setattr(build.subprocess, "run", run)
     build._compiler_id.cache_clear()
     src = [GENERATED / "double" / "wmr.c"]
-    keys = {cache_key(src, [GENERATED / "double"], "gcc", build.BASE_FLAGS) for _ in range(3)}
+    keys = {cache_key(src, [GENERATED / "double"], "gcc", flags.BASE_FLAGS) for _ in range(3)}
     assert len(keys) == 1
     assert calls == [["gcc", "--version"]]
 

@@ -6,17 +6,18 @@ structs are the header's, field by field."""
 import re
 import shutil
 import subprocess
-from pathlib import Path
 
 import pytest
-from wmrslip.codegen import checks
-from wmrslip.codegen.build import source_dir
-from wmrslip.codegen.ctypes_api import structs
-from wmrslip.design.step import LAWS
-from wmrslip.harness import cmd_crosscheck
-from wmrslip.harness.scenario import load_scenario
 
-SCEN = Path(__file__).resolve().parent.parent / "scenarios"
+from wmrslip.checks import strict as checks
+from wmrslip.codegen.ctypes_api import structs
+from wmrslip.codegen.render import source_dir
+from wmrslip.config.scenario import load_scenario
+from wmrslip.harness import crosscheck
+from wmrslip.paths import SCENARIOS
+from wmrslip.program.step import LAWS
+
+SCEN = SCENARIOS
 BUILDS = [(law, real) for law in LAWS for real in ("double", "float")]
 IDS = [f"{a}-{b}" for a, b in BUILDS]
 COMPILERS = [pytest.param(cc, marks=pytest.mark.skipif(shutil.which(cc) is None,
@@ -41,7 +42,7 @@ def test_strict_compile_and_symbols(cc, law, real, tmp_path):
 @pytest.mark.parametrize("law", list(LAWS))
 def test_c_loop_matches_python_loop(law):
     sc = load_scenario(SCEN / "paper_circle.toml").with_run(duration=2.0, law=law)
-    r = cmd_crosscheck.c_vs_python(sc)
+    r = crosscheck.c_vs_python(sc)
     assert r["ok"] and r["same_stop"], r
 
 

@@ -5,14 +5,15 @@ generated/ and, rendered the same way, the bias-estimating observer's build
 
 import shutil
 import subprocess
-from pathlib import Path
 
 import pytest
-from wmrslip.codegen import checks
-from wmrslip.codegen.render import render_all, write
-from wmrslip.design.config import load_gains
 
-GENERATED = Path(__file__).resolve().parent.parent / "generated"
+from wmrslip.checks import strict as checks
+from wmrslip.codegen.render import render_all, write
+from wmrslip.config.gains import load_gains
+from wmrslip.paths import generated
+
+GENERATED = generated()
 TREES = ("generated", "bias")
 # (source, include dirs), compiled in both trees. test_builds checks every
 # law's plain-observer build; the step is compiled here too so that the bias
@@ -84,7 +85,7 @@ def test_step_findings_of_a_clean_and_a_broken_folder(tmp_path):
 
 @pytest.mark.parametrize("real", ["double", "float"])
 def test_committed_step_is_a_checked_build(real):
-    from wmrslip.codegen.build import source_dir
+    from wmrslip.codegen.render import source_dir
 
     src = source_dir(load_gains().law, "plain", real)
     for name in ("wmr.h", "wmr.c"):
@@ -108,7 +109,7 @@ def test_example_builds_and_runs(tmp_path, tree):
 @pytest.mark.skipif(shutil.which("arm-none-eabi-gcc") is None,
                     reason="arm-none-eabi-gcc not installed")
 def test_cortex_m4f_build_has_no_data_or_bss():
-    from wmrslip.codegen.size import measure
+    from wmrslip.checks.size import measure
 
     for law, observer in (("derived", "plain"), ("composite", "plain"), ("composite", "bias")):
         m = measure("float", law, observer=observer)

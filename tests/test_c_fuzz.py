@@ -5,9 +5,10 @@ import shutil
 import subprocess
 
 import pytest
-from wmrslip.codegen import fuzz
-from wmrslip.codegen.build import source_dir
-from wmrslip.design.step import LAWS, OBSERVERS
+
+from wmrslip.checks import fuzz
+from wmrslip.codegen.render import source_dir
+from wmrslip.program.step import LAWS, OBSERVERS
 
 pytestmark = pytest.mark.skipif(shutil.which("clang") is None, reason="clang not installed")
 

@@ -19,9 +19,11 @@ import sys
 import numpy as np
 import pytest
 import sympy as sp
+
 from wmrslip.codegen.ctypes_api import load_plant_library, to_dict, to_struct
-from wmrslip.design.evaluate import compiled_plant, compiled_step
-from wmrslip.design.step import (
+from wmrslip.harness import clib
+from wmrslip.program.evaluate import compiled_plant, compiled_step
+from wmrslip.program.step import (
     INPUTS,
     LAWS,
     OBSERVERS,
@@ -31,7 +33,6 @@ from wmrslip.design.step import (
     params_of,
     state_of,
 )
-from wmrslip.harness import clib
 
 TOL = {"double": 1e-12, "float": 1e-5}
 N_RANDOM = 10_000
@@ -329,7 +330,7 @@ def test_k2_denormal_is_no_longer_a_projected_step():
 
 
 def test_header_macros_match_design():
-    from wmrslip.codegen.build import source_dir
+    from wmrslip.codegen.render import source_dir
 
     header = (source_dir("composite", "plain", "double") / "wmr.h").read_text()
     for i, s in enumerate(PARAMS, start=1):

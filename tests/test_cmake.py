@@ -4,11 +4,12 @@ on its own (top level) it builds the examples."""
 
 import shutil
 import subprocess
-from pathlib import Path
 
 import pytest
 
-GENERATED = Path(__file__).resolve().parent.parent / "generated"
+from wmrslip.paths import generated
+
+GENERATED = generated()
 pytestmark = pytest.mark.skipif(shutil.which("cmake") is None,
                                 reason="cmake not installed (Debian package cmake)")
 

@@ -5,9 +5,10 @@ import casadi as ca
 import numpy as np
 import pytest
 import sympy as sp
+
 from wmrslip.codegen.to_casadi import step_function, to_casadi
-from wmrslip.design.evaluate import compiled_step
-from wmrslip.design.step import INPUTS, LAWS, OBSERVERS, build_step
+from wmrslip.program.evaluate import compiled_step
+from wmrslip.program.step import INPUTS, LAWS, OBSERVERS, build_step
 
 x, y = sp.symbols("x y", real=True)
 n = sp.Symbol("n", integer=True)

@@ -10,9 +10,10 @@ from pathlib import Path
 
 import jinja2
 import pytest
+
 from wmrslip.codegen.context import design_hash
 from wmrslip.codegen.render import FILES, environment, render_all
-from wmrslip.design.config import load_gains
+from wmrslip.config.gains import load_gains
 
 REPO = Path(__file__).resolve().parent.parent
 GENERATED = REPO / "generated"
@@ -197,8 +198,8 @@ def test_templates_are_strict():
 def test_the_split_runs_once_per_build_not_per_real_type(monkeypatch):
     from wmrslip.codegen import context
     from wmrslip.codegen.ctypes_api import structs
-    from wmrslip.design import split
-    from wmrslip.design.evaluate import compiled_step
+    from wmrslip.program import hoist as split
+    from wmrslip.program.evaluate import compiled_step
 
     calls = []
     real_configure = split.configure

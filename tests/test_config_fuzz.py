@@ -15,14 +15,16 @@ from pathlib import Path
 
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from wmrslip.design.config import PAPER_GAINS, load_gains
-from wmrslip.design.validation import ConfigError, read_toml
-from wmrslip.harness.scenario import load_scenario
-from wmrslip.harness.sweep import check_spec
-from wmrslip.harness.sweep_spec import load_sweep_spec
-from wmrslip.harness.tune import load_spec
 
-SCEN = Path(__file__).resolve().parent.parent / "scenarios"
+from wmrslip.config.base import ConfigError, read_toml
+from wmrslip.config.gains import load_gains
+from wmrslip.config.scenario import load_scenario
+from wmrslip.config.sweep import load_sweep_spec
+from wmrslip.harness.sweep import check_spec
+from wmrslip.harness.tune import load_spec
+from wmrslip.paths import PAPER_GAINS, SCENARIOS
+
+SCEN = SCENARIOS
 WORK = Path(tempfile.mkdtemp(prefix="wmrslip-fuzz-"))
 
 

@@ -8,19 +8,22 @@ import math
 
 import numpy as np
 import pytest
-from wmrslip.design import ranges
-from wmrslip.design.config import EPSILON_MIN, PAPER_GAINS, load_gains
-from wmrslip.design.evaluate import compiled_step
-from wmrslip.design.split import configure
-from wmrslip.design.step import build_step
-from wmrslip.design.validation import ConfigError, dumps, strict_json
-from wmrslip.design.verify import check_gains, run_verification, sample_period_bound
-from wmrslip.harness import cli
-from wmrslip.harness.cmd_schema import KINDS, schema_text
-from wmrslip.harness.scenario import MAX_SAMPLES, load_scenario
 
-ROOT = PAPER_GAINS.parent.parent
-SCEN = ROOT / "scenarios"
+from wmrslip.cli import main as cli
+from wmrslip.cli.schema import KINDS, schema_text
+from wmrslip.config.base import ConfigError, dumps, strict_json
+from wmrslip.config.conditions import check_gains, sample_period_bound
+from wmrslip.config.gains import EPSILON_MIN, load_gains
+from wmrslip.config.scenario import MAX_SAMPLES, load_scenario
+from wmrslip.paths import PAPER_GAINS, SCENARIOS, checkout
+from wmrslip.program import ranges
+from wmrslip.program.evaluate import compiled_step
+from wmrslip.program.hoist import configure
+from wmrslip.program.step import build_step
+from wmrslip.verification import run_verification
+
+ROOT = checkout()
+SCEN = SCENARIOS
 PAPER = PAPER_GAINS.read_text()
 
 
@@ -225,7 +228,7 @@ def test_range_bounds_contain_sampled_steps():
 
 
 def test_dump_gains_round_trips(tmp_path):
-    from wmrslip.design.config import dump_gains
+    from wmrslip.config.gains import dump_gains
 
     g = dataclasses.replace(load_gains(), k1=1e-40, law="composite", position=(-3.5, 7.25))
     path = tmp_path / "g.toml"

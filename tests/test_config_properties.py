@@ -6,7 +6,8 @@ import math
 
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from wmrslip.design.config import (
+
+from wmrslip.config.gains import (
     GAINS_SECTIONS,
     PAPER_GAINS,
     ConfigError,

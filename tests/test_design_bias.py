@@ -10,6 +10,7 @@ import math
 import numpy as np
 import pytest
 import sympy as sp
+
 from wmrslip.design import bias_observer as B
 from wmrslip.design.algebra import canonical
 from wmrslip.design.control import composite_design, derive, prediction_error
@@ -314,8 +315,9 @@ def test_discrete_jury_agrees_with_the_spectral_radius():
 
 
 def test_gains_check_of_the_bias_variant():
-    from wmrslip.design.config import load_gains
-    from wmrslip.design.verify import check_gains, gains_claims
+    from wmrslip.config.conditions import check_gains
+    from wmrslip.config.gains import load_gains
+    from wmrslip.verification import gains_claims
 
     g = load_gains().replace(variant="bias")
     assert check_gains(g) == []
@@ -334,7 +336,7 @@ def test_step_of_the_bias_variant():
     composite prediction error) is the corrected one; with b_hat = 0 every
     other statement is the plain variant's."""
     from wmrslip.design.algebra import is_zero
-    from wmrslip.design.step import build_step
+    from wmrslip.program.step import build_step
 
     st = build_step("composite", "bias")
     S = {s.name: s for s in (*st.inputs, *st.state, *st.params)}

@@ -2,8 +2,9 @@
 our own hand derivation of the paper (independent of the verifier's code)."""
 
 import pytest
-from wmrslip.design.config import load_gains
-from wmrslip.design.verify import run_verification
+
+from wmrslip.config.gains import load_gains
+from wmrslip.verification import run_verification
 
 
 @pytest.fixture(scope="module")
@@ -97,6 +98,7 @@ def test_prediction_rate_at_random_points():
     import random
 
     import numpy as np
+
     from wmrslip.design.control import prediction_rate
     from wmrslip.design.symbols import a_L, a_R, b, gamma, gamma_v, rho_L, rho_R, v, w
 

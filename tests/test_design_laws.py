@@ -3,6 +3,7 @@ changed control law changes the certificate, the composite law adds -gamma eps^2
 
 import pytest
 import sympy as sp
+
 from wmrslip.design import invariant
 from wmrslip.design.algebra import canonical, is_zero
 from wmrslip.design.control import (

@@ -5,6 +5,7 @@ derivative of V along the trajectory; evaluate identities at random points."""
 import numpy as np
 import pytest
 import sympy as sp
+
 from wmrslip.design import observer
 from wmrslip.design.control import (
     closed_loop_vector_field,

@@ -4,11 +4,12 @@ between the step's expressions and the design's."""
 import math
 
 import sympy as sp
+
 from wmrslip.design import model
 from wmrslip.design.algebra import is_zero
 from wmrslip.design.control import derive, paper_design
-from wmrslip.design.evaluate import compiled_step
-from wmrslip.design.step import STATUS, build_step
+from wmrslip.program.evaluate import compiled_step
+from wmrslip.program.step import STATUS, build_step
 
 STEP = build_step("derived")
 # Each assignment as written (in earlier assignment symbols), and inlined for

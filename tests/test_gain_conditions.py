@@ -2,13 +2,13 @@
 generating C from, or simulating with, gains that violate them is a
 configuration error naming the key (one line, exit 2)."""
 
-from pathlib import Path
 
 import pytest
-from wmrslip.design.config import PAPER_GAINS
-from wmrslip.harness.cli import main
 
-SCENARIO = Path(__file__).resolve().parent.parent / "scenarios" / "paper_line.toml"
+from wmrslip.cli.main import main
+from wmrslip.paths import PAPER_GAINS, SCENARIOS
+
+SCENARIO = SCENARIOS / "paper_line.toml"
 
 
 @pytest.mark.parametrize("edit, key", [(("k3 = 3.0", "k3 = -3.0"), "[control] k3"),

@@ -7,12 +7,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from wmrslip.harness import cli, cmd_crosscheck, metrics
-from wmrslip.harness.cmd_simulate import simulate
-from wmrslip.harness.scenario import load_scenario
-from wmrslip.harness.sim import run_c, run_python
 
-SCEN = Path(__file__).resolve().parent.parent / "scenarios"
+from wmrslip.cli import main as cli
+from wmrslip.config.scenario import load_scenario
+from wmrslip.harness import crosscheck, metrics
+from wmrslip.harness.sim import run_c, run_python
+from wmrslip.harness.simulate import simulate
+from wmrslip.paths import SCENARIOS
+
+SCEN = SCENARIOS
 
 
 def _sc(name, **run):
@@ -22,17 +25,17 @@ def _sc(name, **run):
 
 @pytest.mark.parametrize("name", ["paper_line", "paper_s_curve"])
 def test_c_loop_matches_python_loop(name):
-    r = cmd_crosscheck.c_vs_python(_sc(name, duration=2.0))
+    r = crosscheck.c_vs_python(_sc(name, duration=2.0))
     assert r["ok"] and r["max_trajectory_diff"] <= 1e-9, r
 
 
 def test_float_close_to_double():
-    r = cmd_crosscheck.float_vs_double(_sc("paper_circle", duration=5.0, law="composite"))
+    r = crosscheck.float_vs_double(_sc("paper_circle", duration=5.0, law="composite"))
     assert r["ok"] and r["max_diff"] < 1e-3, r
 
 
 def test_sampled_loop_converges_to_continuous_loop():
-    r = cmd_crosscheck.convergence(_sc("paper_line"), 3.0)
+    r = crosscheck.convergence(_sc("paper_line"), 3.0)
     errs = r["errors"]
     assert all(a > b for a, b in zip(errs, errs[1:], strict=False)), errs
     assert 0.8 <= r["observed_order"] <= 1.3 and r["ok"], r
@@ -55,12 +58,12 @@ def test_convergence_order_is_taken_where_ts_resolves_the_fastest_rate():
     # Above Ts = 1/|lambda| the sampled loop's estimates chatter between
     # a_min and a_max; the order is measured only at Ts that resolve lambda
     # (before, the listed Ts alone gave order 0 and the check failed).
-    r = cmd_crosscheck.convergence(_tuned_line_composite(), 1.0)
+    r = crosscheck.convergence(_tuned_line_composite(), 1.0)
     assert r["ok"] and r["required"], r
     rate, ts, errs = r["fastest_rate"], r["Ts"], r["errors"]
-    assert rate * cmd_crosscheck.TS_LIST[-1] > 1  # the listed Ts do not resolve it
-    assert ts[: len(cmd_crosscheck.TS_LIST)] == list(cmd_crosscheck.TS_LIST)
-    assert rate * ts[-2] <= cmd_crosscheck.RESOLVED < rate * ts[-3]
+    assert rate * crosscheck.TS_LIST[-1] > 1  # the listed Ts do not resolve it
+    assert ts[: len(crosscheck.TS_LIST)] == list(crosscheck.TS_LIST)
+    assert rate * ts[-2] <= crosscheck.RESOLVED < rate * ts[-3]
     a_span = 5.0 - 1.0  # a_max - a_min
     # the finest Ts still twice too coarse: chatter, not a discretisation error
     assert errs[ts.index(min(t for t in ts if rate * t > 2))] > a_span / 2
@@ -73,7 +76,7 @@ def test_unresolved_order_is_checked_over_the_run_start_or_reported():
     sc = _tuned_line_composite()
     # The budget affords the resolving Ts over the first 0.62 s only: the
     # order is required there, and said so.
-    r = cmd_crosscheck.convergence(sc, 1.0, max_samples=40_000)
+    r = crosscheck.convergence(sc, 1.0, max_samples=40_000)
     assert not r["resolved"] and r["observed_order"] is not None
     assert not 0.7 <= r["observed_order"] <= 1.6  # over the run, at the listed Ts
     pre = r["prefix"]
@@ -83,7 +86,7 @@ def test_unresolved_order_is_checked_over_the_run_start_or_reported():
     assert "required over the first 0.62 s instead" in _convergence_row(r)
     # Too small a budget for any start that holds the fastest rate (t = 0):
     # not required, and the row says why instead of failing.
-    r = cmd_crosscheck.convergence(sc, 1.0, max_samples=500)
+    r = crosscheck.convergence(sc, 1.0, max_samples=500)
     assert r["prefix"] is None and not r["required"] and r["ok"]
     assert f"{1e3 / r['fastest_rate']:.3g} ms" in r["reason"]
     assert "(not required: Ts not resolved over 1 s" in _convergence_row(r)
@@ -92,21 +95,21 @@ def test_unresolved_order_is_checked_over_the_run_start_or_reported():
 def _convergence_row(r):
     doc = {"c_vs_python": [], "float_vs_double": [], "convergence": [r],
            "plant": {"cases": 0, "h": [], "max_abs_diff": [], "tolerance": [], "ok": True}}
-    (row,) = [x for x in cmd_crosscheck.markdown(doc).splitlines() if "continuous" in x]
+    (row,) = [x for x in crosscheck.markdown(doc).splitlines() if "continuous" in x]
     return row
 
 
 def test_plant_against_cvodes():
-    assert cmd_crosscheck.plant_check(cases=10)["ok"]
+    assert crosscheck.plant_check(cases=10)["ok"]
 
 
 def test_diverging_run_is_a_result():
     # The paper's (20) as printed on the circle leaves the 50 m bound (see report).
-    doc = simulate(SCEN / "paper_circle.toml", law="paper_printed", compare=False)
+    doc = simulate(SCEN / "paper_circle.toml", law="paper_printed", compare=False).doc
     assert doc["run"]["completed"] is False
     assert doc["run"]["stop_reason"] == "left the divergence bound"
     assert doc["verdict"].startswith("diverged")
-    json.dumps({k: v for k, v in doc.items() if k != "_result"})
+    json.dumps(doc)
 
 
 def test_step_error_stops_the_run():
@@ -120,7 +123,7 @@ def test_step_error_stops_the_run():
 
 
 def test_figures_are_png(tmp_path):
-    doc = simulate(SCEN / "paper_line.toml", out=tmp_path, compare=False)
+    doc = simulate(SCEN / "paper_line.toml", out=tmp_path, compare=False).doc
     (png,) = doc["plots"]
     data = Path(png).read_bytes()
     assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000

@@ -9,7 +9,8 @@ import os
 from pathlib import Path
 
 import pytest
-from wmrslip.harness import cli
+
+from wmrslip.cli import main as cli
 
 HERE = Path(__file__).resolve().parent
 CORPUS = HERE / "corpus"

@@ -1,6 +1,7 @@
 """Metrics on synthetic signals with known answers."""
 
 import numpy as np
+
 from wmrslip.harness.metrics import (
     SettleSpec,
     error_norm,

@@ -5,8 +5,9 @@ and the check does fail on a violation."""
 import shutil
 
 import pytest
-from wmrslip.codegen import misra
-from wmrslip.codegen.build import source_dir
+
+from wmrslip.checks import misra
+from wmrslip.codegen.render import source_dir
 
 pytestmark = pytest.mark.skipif(shutil.which("cppcheck") is None,
                                 reason="cppcheck not installed (Debian package cppcheck)")

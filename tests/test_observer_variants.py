@@ -8,10 +8,11 @@ import math
 
 import pytest
 import sympy as sp
+
 from wmrslip.codegen.ctypes_api import load_step_library, to_dict
-from wmrslip.design import step as step_mod
-from wmrslip.design.config import Gains
-from wmrslip.design.evaluate import compiled_step
+from wmrslip.config.gains import Gains
+from wmrslip.program import step as step_mod
+from wmrslip.program.evaluate import compiled_step
 
 
 class ToyBias(step_mod.PlainObserver):

@@ -9,11 +9,12 @@ import math
 import numpy as np
 import pytest
 import sympy as sp
+
 from wmrslip.codegen.ctypes_api import plant_structs, to_dict
 from wmrslip.design.algebra import is_zero
-from wmrslip.design.evaluate import compiled_step
-from wmrslip.design.step import OBSERVERS, SHIFT_ARGS, STATUS, build_step
 from wmrslip.harness import clib
+from wmrslip.program.evaluate import compiled_step
+from wmrslip.program.step import OBSERVERS, SHIFT_ARGS, STATUS, build_step
 
 
 @pytest.mark.parametrize("observer", list(OBSERVERS))

@@ -4,8 +4,9 @@ input sequence of a host closed-loop run, 10^5 steps per law; and the
 comparison does see a difference where there is one."""
 
 import pytest
-from wmrslip.codegen import pil
-from wmrslip.harness.pil import LAWS, MIN_STEPS, replay
+from wmrslip.harness.pil_replay import LAWS, MIN_STEPS, replay
+
+from wmrslip.checks import pil_target as pil
 
 MISSING = pil.missing()
 pytestmark = pytest.mark.skipif(

@@ -4,8 +4,9 @@ from a new emulator run, and refuses a result measured on other sources."""
 import json
 
 import pytest
-from wmrslip.design.validation import ConfigError
-from wmrslip.harness import pil as hpil
+
+from wmrslip.harness import pil_replay as hpil
+from wmrslip.config.base import ConfigError
 
 
 @pytest.fixture

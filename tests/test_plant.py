@@ -8,8 +8,9 @@ import math
 import mpmath
 import pytest
 import sympy as sp
+
 from wmrslip.codegen.ctypes_api import load_plant_library
-from wmrslip.design import plant
+from wmrslip.program import plant
 
 
 def test_closed_form_solves_the_unicycle_exactly():

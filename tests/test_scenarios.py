@@ -1,19 +1,20 @@
 """Scenario files: the paper's load; malformed ones are ConfigErrors naming the key."""
 
 import copy
-from pathlib import Path
 
 import numpy as np
 import pytest
-from wmrslip.design.config import ConfigError, read_toml
-from wmrslip.harness.scenario import (
+
+from wmrslip.config.gains import ConfigError, read_toml
+from wmrslip.config.scenario import (
     load_scenario,
     reference_arrays,
     slip_time_schedule,
     validate_scenario,
 )
+from wmrslip.paths import SCENARIOS
 
-SCEN = Path(__file__).resolve().parent.parent / "scenarios"
+SCEN = SCENARIOS
 NAMES = ("paper_line", "paper_circle", "paper_s_curve", "circle_constant_slip")
 
 

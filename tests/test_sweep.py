@@ -8,13 +8,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
+from wmrslip.cli.main import main
+from wmrslip.config.scenario import load_scenario
+from wmrslip.config.sweep import load_sweep_spec
 from wmrslip.harness import sweep
 from wmrslip.harness.batch import run_of
-from wmrslip.harness.cli import main
-from wmrslip.harness.scenario import load_scenario
-from wmrslip.harness.sweep_spec import load_sweep_spec
+from wmrslip.paths import SCENARIOS
 
-SCEN = Path(__file__).resolve().parent.parent / "scenarios"
+SCEN = SCENARIOS
 
 SPEC = f'''name = "small"
 description = "test sweep"

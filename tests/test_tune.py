@@ -16,12 +16,14 @@ from types import SimpleNamespace
 
 import optuna
 import pytest
-from wmrslip.design.config import ConfigError
+
+from wmrslip.cli.main import main
+from wmrslip.config.gains import ConfigError
 from wmrslip.harness import sweep
 from wmrslip.harness import tune as tuning
-from wmrslip.harness.cli import main
+from wmrslip.paths import SCENARIOS
 
-SCEN = Path(__file__).resolve().parent.parent / "scenarios"
+SCEN = SCENARIOS
 
 SWEEP = f'''name = "nominal"
 scenarios = ["{SCEN / "paper_line.toml"}", "{SCEN / "paper_circle.toml"}"]
@@ -124,8 +126,8 @@ def test_invalid_spec_is_one_line_naming_the_key(tmp_path, capsys, edit, key):
 
 
 def test_cli_writes_valid_gains_and_resumes(tmp_path, capsys):
-    from wmrslip.design.config import load_gains
-    from wmrslip.design.verify import check_gains
+    from wmrslip.config.conditions import check_gains
+    from wmrslip.config.gains import load_gains
 
     spec, out = _files(tmp_path), tmp_path / "o"
     argv = ["tune", str(spec), "--out", str(out), "--workers", "1", "--no-progress", "--json"]
@@ -327,7 +329,7 @@ def test_pareto_figure_has_a_panel_per_pair_of_objectives(tmp_path):
 def test_generate_exit_status_names_firmware_readiness(broken):
     """`tune --generate` exits 1 when any of its checks fails, 0 when all pass
     (an example that could not be built for want of make is not a failure)."""
-    from wmrslip.harness.cmd_tune import generate_status
+    from wmrslip.cli.tune import generate_status
 
     ok = {"codegen_failed": [], "example_built": None, "verify_ok": True, "crosscheck_ok": True}
     bad = {"codegen_failed": ["double/wmr.c, gcc: warning"], "example_built": False,

@@ -5,17 +5,19 @@ on the line and circle and Table 2 on the S-curve, estimates back within
 2 % within 10 s of every switch; a sample of sweep_paper_tuned converges
 (the full 1,000 runs: `make sweep-tuned`)."""
 
-from pathlib import Path
 
 import pytest
-from wmrslip.design.config import load_gains
-from wmrslip.design.verify import check_gains, gains_claims
-from wmrslip.harness import sweep
-from wmrslip.harness.scenario import load_scenario
-from wmrslip.harness.sim import run_c
-from wmrslip.harness.sweep_spec import load_sweep_spec
 
-SCEN = Path(__file__).resolve().parent.parent / "scenarios"
+from wmrslip.config.conditions import check_gains
+from wmrslip.config.gains import load_gains
+from wmrslip.config.scenario import load_scenario
+from wmrslip.config.sweep import load_sweep_spec
+from wmrslip.harness import sweep
+from wmrslip.harness.sim import run_c
+from wmrslip.paths import SCENARIOS
+from wmrslip.verification import gains_claims
+
+SCEN = SCENARIOS
 TABLE_1 = {"paper_line": 2.234, "paper_circle": 4.132}  # s, the paper's settling times
 TABLE_2 = 0.613  # s, the S-curve's convergence time (experiment)
 

@@ -4,8 +4,9 @@ import json
 from pathlib import Path
 
 import pytest
-from wmrslip.design.config import PAPER_GAINS
-from wmrslip.harness.cli import main
+
+from wmrslip.cli.main import main
+from wmrslip.paths import PAPER_GAINS
 
 PAPER = PAPER_GAINS.read_text()
 

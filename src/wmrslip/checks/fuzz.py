@@ -1,0 +1,63 @@
+"""`make fuzz`: a bounded libFuzzer run of wmr_configure + wmr_step, each
+update law and observer variant in double and float, under AddressSanitizer +
+UndefinedBehaviorSanitizer (any UB aborts). The target,
+codegen/fuzz_target.c, states the contract it checks."""
+
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+from wmrslip import paths
+from wmrslip.codegen.build import CACHE, build_executable
+from wmrslip.codegen.render import source_dir
+from wmrslip.program.step import LAWS, OBSERVERS
+
+TARGET = paths.FUZZ_TARGET
+FLAGS = ("-std=c99", "-g", "-O1", "-fsanitize=fuzzer,address,undefined",
+         "-fno-sanitize-recover=all", "-fsanitize=float-cast-overflow")
+
+
+def build(law: str, real: str, cc: str = "clang", src: Path | None = None,
+          observer: str = "plain") -> Path:
+    """The fuzzer of one build (`src`: a folder with wmr.h/wmr.c instead)."""
+    src = src if src is not None else source_dir(law, observer, real)
+    return build_executable([TARGET, src / "wmr.c"], [src], f"wmr_fuzz_{law}_{observer}_{real}",
+                            cc, FLAGS)
+
+
+def run(law: str, real: str, runs: int, max_time: int, seed: int = 1,
+        src: Path | None = None, observer: str = "plain") -> int:
+    """Executions run; raises CalledProcessError on a crash or contract failure."""
+    exe = build(law, real, src=src, observer=observer)
+    artifacts = CACHE / "fuzz-artifacts"  # crash inputs land here, not in the cwd
+    artifacts.mkdir(parents=True, exist_ok=True)
+    cmd = [str(exe), f"-runs={runs}", f"-max_total_time={max_time}", f"-seed={seed}",
+           "-max_len=512", "-print_final_stats=1", f"-artifact_prefix={artifacts}/"]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    if proc.returncode != 0:
+        sys.stderr.write(proc.stderr[-4000:])
+        raise subprocess.CalledProcessError(proc.returncode, cmd)
+    m = re.search(r"stat::number_of_executed_units:\s*(\d+)", proc.stderr)
+    return int(m.group(1)) if m else -1
+
+
+def report(runs: int = 1_000_000, max_time: int = 30, reals=None, laws=None,
+           observers=None) -> int:
+    """Fuzz every build asked for (default: all); one line per build."""
+    if shutil.which("clang") is None:
+        print("fuzz: skipped, clang (with libFuzzer) is not installed")
+        return 0
+    for obs in observers or list(OBSERVERS):
+        for law in laws or list(LAWS):
+            for real in reals or ["double", "float"]:
+                name = f"{law} {real}" + ("" if obs == "plain" else f" observer {obs}")
+                try:
+                    n = run(law, real, runs, max_time, observer=obs)
+                except subprocess.CalledProcessError:
+                    print(f"fuzz {name}: FAILED (see the sanitizer report above)")
+                    return 1
+                print(f"fuzz {name}: executions={n} crashes=0 (ASan+UBSan, contract checks)")
+    return 0
+

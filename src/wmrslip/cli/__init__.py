@@ -1,0 +1,1 @@
+"""`wmrslip`: one command, one thin module per subcommand (`main` dispatches)."""

@@ -1,0 +1,69 @@
+"""Gains against the design's derived conditions: the sign conditions of
+the Lyapunov derivative (derived by SymPy from the selected law, evaluated
+exactly at the gains' binary values) and the observer's sample-period bound
+(observer.euler_bound). `generate`, `simulate`, `sweep` and `tune` refuse
+gains that fail them; `verify` reports them as claims."""
+
+import sympy as sp
+
+from wmrslip.config.base import ConfigError
+from wmrslip.config.gains import GAINS_SECTIONS, Gains
+from wmrslip.design import bias_observer, observer
+from wmrslip.design.control import Derivation, composite_design, derive, paper_design
+from wmrslip.design.symbols import GAIN_SYMBOLS, L, v, w
+
+_KEY = {name: f"[{sec}] {name}" for sec, keys in GAINS_SECTIONS.items() for name in keys}
+
+
+def selected_derivation(gains: Gains) -> Derivation:
+    return derive(composite_design() if gains.law == "composite" else paper_design())
+
+
+def check_gains(gains: Gains) -> list[str]:
+    """Each derived sign condition evaluated at the gains; returns one message
+    per violated condition, naming the key(s). a_k stay symbolic (positive)."""
+    errors = []
+    der = selected_derivation(gains)
+    conds = list(der.conditions())
+    conds.append(("observer: L v_min > 0 for (27)-(29)", L * sp.Symbol("v_min", positive=True)))
+    if gains.variant == "bias":
+        conds.append(("bias observer: V_o weight of btilde^2", 1 / (2 * bias_observer.rho_b)))
+    # Exact binary value of each float (nsimplify would round 1e-40 to 0).
+    values = {s: sp.Rational(getattr(gains, n)) for n, s in GAIN_SYMBOLS.items()}
+    # (label, expression, strict): > 0, or >= 0 for a prediction error's weight
+    checks = [(lab, c, True) for lab, c in conds]
+    checks += [(lab, c, False) for lab, c in der.weight_conditions()]
+    for label, cond, positive in checks:
+        free = sorted(str(s) for s in sp.sympify(cond).free_symbols if str(s) in GAIN_SYMBOLS)
+        val = sp.sympify(cond).subs(values)
+        if (val.is_positive if positive else val.is_nonnegative) is not True:
+            keys = ", ".join(f"{_KEY[k]} = {getattr(gains, k)}" for k in free)
+            errors.append(f"{keys}: violates {sp.factor(cond)} {'>' if positive else '>='} 0 "
+                          f"({label})")
+    return errors
+
+
+def sample_period_bound(gains: Gains) -> float:
+    """The largest Ts for which the observer's Euler map contracts over the
+    speed box v in [v_min, v_max], |omega| <= omega_max (observer.euler_bound)."""
+    _, _, _, bound = observer.euler_contraction_bound()
+    vals = {L: gains.L, w: gains.omega_max}
+    return min(float(bound.subs({**vals, v: gains.v_min})),
+               float(bound.subs({**vals, v: gains.v_max})))
+
+
+def require_valid_gains(gains: Gains, source: str, sample_period: bool = True) -> Gains:
+    """`gains` if they satisfy the derived sign conditions and (unless
+    `sample_period` is False) the observer's sample-period bound, else a
+    ConfigError naming the first offending key (for generate, simulate, tune)."""
+    errors = check_gains(gains)
+    if errors:
+        raise ConfigError(f"{source}: {errors[0]}")
+    if sample_period:
+        bound = sample_period_bound(gains)
+        if not gains.Ts < bound:
+            raise ConfigError(f"{source}: [sampling] Ts = {gains.Ts} is not below the "
+                              f"observer's Euler contraction bound {bound:.6g} s")
+    return gains
+
+

@@ -1,0 +1,261 @@
+"""The batch engine (csrc/batch.c): many closed-loop runs per call, in C.
+
+A batch is one reference (the base scenario's, sampled on its grid) and a
+list of `Run`s, each with its own gains, initial pose, heading guess,
+initial estimates, slip schedule and noise. The C code runs them one after
+the other and returns, per run, the metrics of `harness/metrics.py`
+computed as the run goes (and, if asked, the trace). `wmrslip simulate`
+is a batch of one run (`harness/sim.py:run_c`); sweeps and tuning send
+chunks of runs to worker processes (`harness/sweep.py`).
+
+Noise is counter-based (splitmix64 of (seed, stream, sample)): a run's
+noise depends on its seed only, never on which worker runs it or in which
+order. Slip is a list of switch points by time (from a scenario's time or
+random schedule) or by travelled distance, or periodic patches.
+"""
+
+import ctypes
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from wmrslip.config.scenario import Scenario, slip_time_schedule
+from wmrslip.harness.metrics import SettleSpec
+
+# Reference columns passed to C, in batch.c's R_* order.
+REF_COLUMNS = ("x_ref", "y_ref", "cos_theta_ref", "sin_theta_ref", "v_ref", "omega_ref",
+               "theta_ref")
+SLIP_MODES = {"time": 0, "distance": 1, "patches": 2}
+SEG_COLUMNS = ("time", "a_L", "a_R", "peak_error_norm", "estimate_reentry_delay")
+# Segment rows kept per run of a sweep when the schedule does not bound them
+# (periodic patches): the rest are counted, not stored.
+PATCH_SEGMENTS = 4096
+DEFAULT_SPEC = SettleSpec()
+
+
+class Config(ctypes.Structure):
+    _fields_ = [("n", ctypes.c_int64), ("Ts", ctypes.c_double), ("settle_rel", ctypes.c_double),
+                ("settle_floor", ctypes.c_double), ("estimate_band", ctypes.c_double),
+                ("seg_capacity", ctypes.c_int64), ("heading_metrics", ctypes.c_int64)]
+
+
+class RunStruct(ctypes.Structure):
+    _fields_ = ([(n, ctypes.c_double) for n in (
+        "X0", "Y0", "theta0", "heading_guess", "a_hat_L0", "a_hat_R0", "divergence_bound",
+        "xy_std", "gyro_std", "gyro_bias", "gyro_bias_walk")]
+        + [("noise_seed", ctypes.c_uint64), ("slip_mode", ctypes.c_int32),
+           ("slip_count", ctypes.c_int32), ("slip_first", ctypes.c_int64)]
+        + [(n, ctypes.c_double) for n in (
+            "sand_spacing", "sand_length", "sand_offset", "sand_a_L", "sand_a_R")])
+
+
+class MetricsStruct(ctypes.Structure):
+    _fields_ = ([("stop_reason", ctypes.c_int32), ("last_status", ctypes.c_int32),
+                 ("samples", ctypes.c_int64)]
+                + [(n, ctypes.c_double) for n in (
+                    "error_norm_initial", "error_norm_final", "error_norm_max", "rms_over_run",
+                    "rms_last_10pct", "settling_time", "settling_window_end", "e1_final",
+                    "e2_final", "e3_final", "a_L_error_final", "a_R_error_final", "wheel_peak",
+                    "time_at_limit", "heading_initial", "heading_max", "heading_final",
+                    "heading_rms")]
+                + [("segments", ctypes.c_int64)])
+
+
+class LayoutField(ctypes.Structure):
+    """csrc/batch.c's wmr_batch_field: a struct member's name, offset, size."""
+    _fields_ = [("name", ctypes.c_char_p), ("offset", ctypes.c_int32), ("size", ctypes.c_int32)]
+
+
+# wmr_batch_layout(i) describes LAYOUT[i].
+LAYOUT = (Config, RunStruct, MetricsStruct)
+
+
+def layout_mismatch(c, which: int, cls: type[ctypes.Structure]) -> str | None:
+    """Where C's table `which` and the ctypes mirror `cls` first disagree
+    (name, offset or size of a field, or the field count), else None."""
+    p, ours = c.wmr_batch_layout(which), [(n, getattr(cls, n).offset, getattr(cls, n).size)
+                                            for n, _ in cls._fields_]
+    theirs, i = [], 0
+    while p[i].name is not None:
+        theirs.append((p[i].name.decode(), p[i].offset, p[i].size))
+        i += 1
+    for k, (a, b) in enumerate(zip(theirs, ours, strict=False)):  # then the count
+        if a != b:
+            return f"{cls.__name__} field {k}: C has {a}, Python {b}"
+    if len(theirs) != len(ours):
+        return f"{cls.__name__}: C has {len(theirs)} fields, Python {len(ours)}"
+    return None
+
+
+@dataclass(frozen=True)
+class Run:
+    """One closed-loop run besides the shared reference. `slip` is a tuple
+    of (at, a_L, a_R) switch points (at: time in s or distance in m, from 0,
+    increasing) for the modes time and distance, or the patch table
+    (spacing, length, offset, a_L, a_R) for mode patches."""
+    params: dict
+    X0: float
+    Y0: float
+    theta0: float
+    heading_guess: float
+    a_hat_L0: float
+    a_hat_R0: float
+    divergence_bound: float
+    slip_mode: str
+    slip: tuple
+    xy_std: float = 0.0
+    gyro_std: float = 0.0
+    gyro_bias: float = 0.0
+    gyro_bias_walk: float = 0.0
+    noise_seed: int = 0
+    tag: dict = field(default_factory=dict, compare=False)  # the caller's bookkeeping
+
+
+def merge_schedules(sched_L, sched_R) -> tuple:
+    """((t, a_L, a_R), ...) at the union of two [(t, a), ...] schedules' times."""
+    times = sorted({t for t, _ in sched_L} | {t for t, _ in sched_R})
+    value = lambda pairs, t: [a for ts, a in pairs if ts <= t][-1]  # noqa: E731
+    return tuple((float(t), float(value(sched_L, t)), float(value(sched_R, t))) for t in times)
+
+
+def run_of(sc: Scenario) -> Run:
+    """The run a scenario describes."""
+    s = sc.slip
+    if s["kind"] == "position":
+        mode, slip = "patches", (s["spacing"], s["length"], s["offset"], s["a_L"], s["a_R"])
+    elif s["kind"] == "distance":
+        mode, slip = "distance", merge_schedules(s["a_L"], s["a_R"])
+    else:
+        mode, slip = "time", merge_schedules(*slip_time_schedule(sc))
+    nz = sc.noise
+    return Run(params=sc.gains.step_params(), X0=sc.initial["X"], Y0=sc.initial["Y"],
+               theta0=sc.initial["theta"], heading_guess=sc.heading_guess,
+               a_hat_L0=sc.initial["a_hat_L"], a_hat_R0=sc.initial["a_hat_R"],
+               divergence_bound=sc.run["divergence_bound"], slip_mode=mode, slip=slip,
+               xy_std=nz["xy_std"], gyro_std=nz["gyro_std"],
+               gyro_bias=nz.get("gyro_bias", 0.0), gyro_bias_walk=nz.get("gyro_bias_walk", 0.0),
+               noise_seed=int(nz["seed"]))
+
+
+def _run_struct(run: Run, first: int) -> RunStruct:
+    st = RunStruct(X0=run.X0, Y0=run.Y0, theta0=run.theta0, heading_guess=run.heading_guess,
+                   a_hat_L0=run.a_hat_L0, a_hat_R0=run.a_hat_R0,
+                   divergence_bound=run.divergence_bound, xy_std=run.xy_std,
+                   gyro_std=run.gyro_std, gyro_bias=run.gyro_bias,
+                   gyro_bias_walk=run.gyro_bias_walk, noise_seed=run.noise_seed,
+                   slip_mode=SLIP_MODES[run.slip_mode], slip_first=first)
+    if run.slip_mode == "patches":
+        (st.sand_spacing, st.sand_length, st.sand_offset, st.sand_a_L,
+         st.sand_a_R) = run.slip
+    else:
+        st.slip_count = len(run.slip)
+    return st
+
+
+def _opt(x: float):
+    return None if math.isnan(x) else float(x)
+
+
+def metrics_dict(m: MetricsStruct, seg: np.ndarray, wheel_limit: float,
+                 heading: bool = True) -> dict:
+    """The C metrics in the layout of `metrics.compute`."""
+    out = {"completed": m.stop_reason == 0, "samples": int(m.samples)}
+    if m.samples == 0:
+        return out | {"rms_over_run": None, "settling_time": None}
+    out.update({
+        "error_norm_initial": m.error_norm_initial, "error_norm_final": m.error_norm_final,
+        "error_norm_max": m.error_norm_max, "rms_over_run": m.rms_over_run,
+        "rms_last_10pct": m.rms_last_10pct, "settling_time": _opt(m.settling_time),
+        "settling_window_end": m.settling_window_end,
+        "final_errors": {"e1": m.e1_final, "e2": m.e2_final, "e3": m.e3_final},
+        "final_estimate_errors": {"a_L": m.a_L_error_final, "a_R": m.a_R_error_final},
+    })
+    kept = min(int(m.segments), len(seg))
+    out["switches"] = [{"time": float(r[0]), "a_L": float(r[1]), "a_R": float(r[2]),
+                        "peak_error_norm": float(r[3]), "estimate_reentry_delay": _opt(r[4])}
+                       for r in seg[:kept]]
+    if kept < m.segments:
+        out["switches_total"] = int(m.segments)
+    out["wheel"] = {"peak": m.wheel_peak, "limit": float(wheel_limit),
+                    "time_at_limit": m.time_at_limit}
+    if heading:
+        out["heading_error"] = {"initial": m.heading_initial, "max": m.heading_max,
+                                "final": m.heading_final, "rms": m.heading_rms}
+    return out
+
+
+@dataclass
+class BatchResult:
+    run: Run
+    stop_reason: int
+    stop_index: int
+    last_status: int
+    metrics: dict
+    trace: np.ndarray | None = None
+
+
+def reference_matrix(ref: dict) -> np.ndarray:
+    return np.ascontiguousarray(np.column_stack([ref[c] for c in REF_COLUMNS]), dtype=float)
+
+
+def _seg_capacity(runs, n: int) -> int:
+    """Segments a run can have: one per schedule point plus the start (a
+    switch point changes the slip once at most); patches are counted up to
+    n (or PATCH_SEGMENTS in a batch of several runs)."""
+    cap = 1
+    for r in runs:
+        cap = max(cap, len(r.slip) + 1 if r.slip_mode != "patches"
+                  else (n if len(runs) == 1 else min(n, PATCH_SEGMENTS)))
+    return cap
+
+
+def run_batch(lib, ref: np.ndarray, Ts: float, runs: list[Run], trace: bool = False,
+              spec: SettleSpec = DEFAULT_SPEC, heading: bool = True) -> list[BatchResult]:
+    """Run `runs` on the reference matrix `ref` (n, len(REF_COLUMNS)) with
+    the loaded build `lib` (`clib.load(law, observer, real)`). `heading`
+    False skips the heading-estimate error metrics (an atan2 per sample,
+    13 % of a run): the metrics then have no "heading_error"."""
+    n, count = len(ref), len(runs)
+    cap = _seg_capacity(runs, n)
+    cfg = Config(n=n, Ts=Ts, settle_rel=spec.rel, settle_floor=spec.floor,
+                 estimate_band=spec.estimate_band, seg_capacity=cap,
+                 heading_metrics=int(heading))
+    from wmrslip.harness import clib
+
+    P = (lib.Params * count)()
+    R = (RunStruct * count)()
+    at, aL, aR = [], [], []
+    for i, run in enumerate(runs):
+        P[i] = lib.Params(**run.params)
+        R[i] = _run_struct(run, len(at))
+        if run.slip_mode != "patches":
+            for p in run.slip:
+                at.append(p[0])
+                aL.append(p[1])
+                aR.append(p[2])
+    arr = lambda x: np.ascontiguousarray(x if len(x) else [0.0], dtype=float)  # noqa: E731
+    M = (MetricsStruct * count)()
+    seg = np.zeros((count, cap, len(SEG_COLUMNS)))
+    tr = np.zeros((count, n, lib.lib.wmr_batch_columns())) if trace else None
+    scratch = np.zeros(max(n, 1))
+    clib.batch_call(lib, ctypes.byref(cfg), count, P, R, np.ascontiguousarray(ref), arr(at),
+                    arr(aL), arr(aR), M, seg, tr, scratch)
+    out = []
+    for i, run in enumerate(runs):
+        m = M[i]
+        out.append(BatchResult(run, int(m.stop_reason), int(m.samples), int(m.last_status),
+                               metrics_dict(m, seg[i], run.params["wheel_limit"], heading),
+                               None if tr is None else tr[i, : m.samples]))
+    return out
+
+
+def noise_arrays(lib, run: Run, Ts: float, n: int) -> dict[str, np.ndarray]:
+    """The noise the engine adds in `run` (X, Y, gyro offset incl. bias)."""
+    out = np.zeros((n, 3))
+    lib.lib.wmr_batch_noise(ctypes.byref(_run_struct(run, 0)), Ts, n, out)
+    return {"X": out[:, 0].copy(), "Y": out[:, 1].copy(), "gyro": out[:, 2].copy()}
+
+
+__all__ = ["BatchResult", "Run", "merge_schedules", "metrics_dict", "noise_arrays",
+           "reference_matrix", "run_batch", "run_of"]

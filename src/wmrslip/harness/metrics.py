@@ -1,0 +1,168 @@
+"""Metrics of one closed-loop run (Section VI-A, Table 1/2), from its trace.
+
+Definitions (also in the README, "Simulation and metrics"):
+- Tracking error e = (e1, e2, e3) is (8) evaluated with the TRUE pose (the
+  plant's theta, not the observer's estimate), e3 wrapped to (-pi, pi].
+- ||e|| = sqrt((e1^2 + e2^2 + e3^2) / 3), the paper's "RMS value".
+- rms_over_run: the root mean square of ||e|| over the whole run.
+- Convergence time t_s: the first time after which ||e|| stays at or below
+  max(rel * ||e||(0), floor) until the end of the settling window. The
+  window ends at the first slip switch (time schedules) or the end of the
+  run; defaults rel = 0.03, floor = 1e-3. The paper's "within +-3 % of the
+  final value" has no meaning when the final value is 0; this is the
+  reading "3 % of the initial error". None if ||e|| never settles.
+- After each slip switch (any sample where a_L or a_R changes): the peak
+  ||e|| until the next switch, and the re-entry time: the first time after
+  which |ahat_k - a_k| <= 2 % of a_k for both wheels until the next switch
+  (None: never within that interval).
+- Wheel speeds: peak |omega_L|, |omega_R|; time at the limit = number of
+  samples whose status carries FLAG_LIMITED times Ts.
+- Heading-estimate error: atan2(sin theta_hat, cos theta_hat) - theta,
+  wrapped; its initial, peak, final and RMS absolute values.
+"""
+
+from dataclasses import dataclass
+from functools import cache
+
+import numpy as np
+import sympy as sp
+
+from wmrslip.design.model import tracking_error_definition
+from wmrslip.design.symbols import X, X_r, Y, Y_r, theta, theta_r
+from wmrslip.program.step import STATUS
+
+
+@dataclass(frozen=True)
+class SettleSpec:
+    rel: float = 0.03      # fraction of the initial ||e||
+    floor: float = 1e-3    # absolute floor of the band
+    estimate_band: float = 0.02  # relative band for the slip estimates
+
+
+def wrap(a):
+    return np.arctan2(np.sin(a), np.cos(a))
+
+
+@cache
+def _error_fn():
+    """(8) as a numpy function of (X_r, Y_r, X, Y, theta); e3 handled by wrap."""
+    args = sp.symbols("xr yr x y th", real=True)
+    e = tracking_error_definition()[:2, 0]
+    e = e.subs({X_r: args[0], Y_r: args[1], X: args[2], Y: args[3], theta: args[4]})
+    e = e.subs(theta_r, 0)  # (8)'s first two rows do not involve theta_r
+    return sp.lambdify(args, list(e), modules="numpy")
+
+
+def tracking_errors(x_ref, y_ref, theta_ref, X_, Y_, theta_):
+    e1, e2 = _error_fn()(x_ref, y_ref, X_, Y_, theta_)
+    return np.asarray(e1, float), np.asarray(e2, float), wrap(np.asarray(theta_ref) - theta_)
+
+
+def error_norm(e1, e2, e3):
+    """The paper's ||e|| (Section VI-A)."""
+    return np.sqrt((e1**2 + e2**2 + e3**2) / 3)
+
+
+def settling_time(t, y, spec: SettleSpec = SettleSpec(), end: float | None = None):
+    """First time after which y <= max(rel * y[0], floor) up to `end`; None if never."""
+    t, y = np.asarray(t), np.asarray(y)
+    if len(t) == 0:
+        return None
+    mask = t < end if end is not None else np.ones_like(t, bool)
+    t, y = t[mask], y[mask]
+    band = max(spec.rel * y[0], spec.floor)
+    outside = np.nonzero(~(y <= band))[0]
+    if len(outside) == 0:
+        return float(t[0])
+    last = outside[-1]
+    return float(t[last + 1]) if last + 1 < len(t) else None
+
+
+def reentry_time(t, est, true, band):
+    """First time after which |est - true| <= band * |true| to the end; None if never."""
+    inside = np.all(np.abs(est - true) <= band * np.abs(true), axis=0)
+    out = np.nonzero(~inside)[0]
+    if len(out) == 0:
+        return float(t[0])
+    return float(t[out[-1] + 1]) if out[-1] + 1 < len(t) else None
+
+
+def switch_indices(a_L, a_R):
+    """Samples at which the true slip changes."""
+    a_L, a_R = np.asarray(a_L), np.asarray(a_R)
+    return [int(i) + 1 for i in np.nonzero((np.diff(a_L) != 0) | (np.diff(a_R) != 0))[0]]
+
+
+def _f(x):
+    return None if x is None else float(x)
+
+
+def compute(res, spec: SettleSpec = SettleSpec()) -> dict:
+    """All metrics of a `harness.sim.SimResult` (the `metrics` object of the JSON)."""
+    sc = res.scenario
+    t = res.t
+    n = len(t)
+    out = {"completed": res.completed, "samples": n}
+    if n == 0:
+        return out | {"rms_over_run": None, "settling_time": None}
+    e1, e2, e3 = tracking_errors(res.col("x_ref"), res.col("y_ref"), res.col("theta_ref"),
+                                 res.col("X"), res.col("Y"), res.col("theta"))
+    en = error_norm(e1, e2, e3)
+    a_L, a_R = res.col("a_L"), res.col("a_R")
+    sw = switch_indices(a_L, a_R)
+    first_switch = float(t[sw[0]]) if sw else None
+    tail = t >= t[-1] - 0.1 * (t[-1] - t[0])  # last 10 % of the run
+    out.update({
+        "error_norm_initial": float(en[0]),
+        "error_norm_final": float(en[-1]),
+        "error_norm_max": float(np.max(en)),
+        "rms_over_run": float(np.sqrt(np.mean(en**2))),
+        "rms_last_10pct": float(np.sqrt(np.mean(en[tail] ** 2))),
+        "settling_time": _f(settling_time(t, en, spec, first_switch)),
+        "settling_window_end": first_switch if first_switch is not None else float(t[-1]),
+        "final_errors": {"e1": float(e1[-1]), "e2": float(e2[-1]), "e3": float(e3[-1])},
+        "final_estimate_errors": {
+            "a_L": float(res.col("a_hat_L")[-1] - a_L[-1]),
+            "a_R": float(res.col("a_hat_R")[-1] - a_R[-1])},
+    })
+    switches = []
+    bounds = [0, *sw, n]  # segment 0: from the start to the first switch
+    est = np.vstack([res.col("a_hat_L"), res.col("a_hat_R")])
+    true = np.vstack([a_L, a_R])
+    for i, j in zip(bounds[:-1], bounds[1:], strict=True):
+        re = reentry_time(t[i:j], est[:, i:j], true[:, i:j], spec.estimate_band)
+        switches.append({"time": float(t[i]), "a_L": float(a_L[i]), "a_R": float(a_R[i]),
+                         "peak_error_norm": float(np.max(en[i:j])),
+                         "estimate_reentry_delay": None if re is None else re - float(t[i])})
+    out["switches"] = switches
+    wheels = np.abs(np.vstack([res.col("omega_L"), res.col("omega_R")]))
+    limited = (res.col("status").astype(int) & STATUS["FLAG_LIMITED"]) != 0
+    out["wheel"] = {"peak": float(np.max(wheels)), "limit": float(sc.gains.wheel_limit),
+                    "time_at_limit": float(np.count_nonzero(limited) * sc.gains.Ts)}
+    he = np.abs(wrap(np.arctan2(res.col("sin_theta_hat"), res.col("cos_theta_hat"))
+                     - res.col("theta")))
+    out["heading_error"] = {"initial": float(he[0]), "max": float(np.max(he)),
+                            "final": float(he[-1]), "rms": float(np.sqrt(np.mean(he**2)))}
+    return out
+
+
+def converged(m: dict, bound: float) -> bool:
+    """A completed run converged: it settled (t_s exists) and its final
+    ||e|| <= `bound` (the one rule of `verdict` and of the sweep classes)."""
+    return m["settling_time"] is not None and m["error_norm_final"] <= bound
+
+
+def verdict(res, m: dict, bounded: float = 0.05) -> str:
+    """Plain label for the comparison tables: diverged (stopped early);
+    converged (t_s exists and the final ||e|| <= `bounded`); converged, then
+    lost; bounded but not settled within the settling window; never converged."""
+    if not res.completed:
+        return f"diverged at t = {res.stop_index * res.scenario.gains.Ts:.3f} s"
+    if converged(m, bounded):
+        return "converged"
+    final_ok = m["error_norm_final"] <= bounded
+    if m["settling_time"] is not None:
+        return f"converged, then lost (final ‖e‖ > {bounded:g})"
+    if final_ok:
+        return f"bounded (final ‖e‖ <= {bounded:g}), not settled in the window"
+    return "never converged"

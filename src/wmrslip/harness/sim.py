@@ -1,0 +1,221 @@
+"""The sampled closed loop: controller step, held wheel speeds, plant step.
+
+One sample k (t_k = k Ts), identically in the C batch engine
+(csrc/batch.c, `run_c`) and in `run_python` (the design's Python evaluation):
+  1. the gyro reads the true omega of the previous period (0 before t = 0:
+     the robot starts at rest), plus its bias and noise;
+  2. the true slip a_L, a_R for [t_k, t_k + Ts): from the switch points by
+     time, by the robot's travelled distance at t_k, or the sand patches;
+  3. the step gets X, Y (+ noise) and the reference at t_k, returns the
+     wheel speeds (15), held over the period (ZOH);
+  4. the plant moves by the closed-form solution of (4) over the period
+     (`design.plant`).
+The run stops early, and says where, if the step returns an error status or
+the robot leaves `divergence_bound` metres around the reference: a diverging
+run is a result, not an exception.
+"""
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from wmrslip.config.scenario import Scenario, reference_arrays
+from wmrslip.harness import batch
+
+# Columns the loop writes for each sample k (row k: the state at t_k, what the
+# step computed from it, and the true slip/velocities over [t_k, t_k + Ts)).
+# csrc/batch.c writes the same columns in the same order (checked by name on load).
+TRACE_COLUMNS = (
+    "X", "Y", "theta", "distance", "X_meas", "Y_meas", "omega_gyro", "a_L", "a_R",
+    "omega_L", "omega_R", "v_cmd", "omega_cmd", "e1_hat", "e2_hat", "sin_e3_hat", "cos_e3_hat",
+    "cos_theta_hat", "sin_theta_hat", "a_hat_L", "a_hat_R", "prediction_error",
+    "v_true", "omega_true", "status",
+)
+COL = {n: i for i, n in enumerate(TRACE_COLUMNS)}
+# Step outputs copied into the trace: (trace column, step output).
+STEP_TO_TRACE = (("omega_L", "omega_L"), ("omega_R", "omega_R"), ("v_cmd", "v"),
+                 ("omega_cmd", "omega"), ("e1_hat", "e1"), ("e2_hat", "e2"),
+                 ("sin_e3_hat", "sin_e3"), ("cos_e3_hat", "cos_e3"),
+                 ("cos_theta_hat", "cos_theta_hat"), ("sin_theta_hat", "sin_theta_hat"),
+                 ("a_hat_L", "a_hat_L"), ("a_hat_R", "a_hat_R"),
+                 ("prediction_error", "prediction_error"))
+STOP_REASONS = {0: "completed", 1: "step error", 2: "left the divergence bound"}
+
+
+@dataclass
+class SimResult:
+    scenario: Scenario
+    ref: dict[str, np.ndarray]  # reference arrays on the full grid
+    trace: np.ndarray            # (n_valid, len(TRACE_COLUMNS))
+    stop_reason: int             # key of STOP_REASONS
+    stop_index: int              # first sample not completed (== samples if completed)
+    last_status: int             # the step's status at stop_index (or at the end)
+    wall_time: float = 0.0
+    metrics: dict | None = None  # computed by the C engine as the run went (run_c)
+
+    @property
+    def completed(self) -> bool:
+        return self.stop_reason == 0
+
+    def col(self, name: str) -> np.ndarray:
+        if name in COL:
+            return self.trace[:, COL[name]]
+        return self.ref[name][: len(self.trace)]
+
+    @property
+    def t(self) -> np.ndarray:
+        return self.ref["t"][: len(self.trace)]
+
+
+def step_params(sc: Scenario) -> dict:
+    """The C step's parameter struct from the scenario's gains."""
+    return sc.gains.step_params(sc.gains.variant)
+
+
+def plant_params(sc: Scenario) -> dict:
+    """The simulated robot's parameters: the controller's geometry and period."""
+    return {"b": sc.gains.b, "r": sc.gains.r, "h": sc.gains.Ts}
+
+
+def init_args(sc: Scenario) -> tuple:
+    """wmr_init's arguments: initial position, heading guess, estimates."""
+    return (sc.initial["X"], sc.initial["Y"], sc.heading_guess, sc.initial["a_hat_L"],
+            sc.initial["a_hat_R"])
+
+
+def build_of(sc: Scenario) -> tuple[str, str]:
+    """(law, observer variant) of the scenario's build (the gains' law and
+    [observer] variant, which the scenario's [run] settings override)."""
+    return sc.gains.law, sc.gains.variant
+
+
+def reference_step(sc: Scenario):
+    """The Python evaluation of the scenario's build."""
+    from wmrslip.program.evaluate import compiled_step
+
+    return compiled_step(*build_of(sc))
+
+
+def reference_config(sc: Scenario) -> dict:
+    """wmr_configure of the scenario's gains, in the Python evaluation."""
+    step = reference_step(sc)
+    status, config = step.configure(sc.gains.step_params())
+    if status:
+        raise ValueError(f"{sc.name}: invalid parameter {step.step.params[status - 1].name}")
+    return config
+
+
+def initial_state(sc: Scenario, config: dict | None = None) -> dict:
+    """The state wmr_init starts from (in the Python evaluation; the C loop
+    calls wmr_init itself): the observer state of (23) solved for the heading
+    guess at the initial position, the estimates as given. `config`: the
+    scenario's reference_config, when the caller has it already."""
+    step = reference_step(sc)
+    config = reference_config(sc) if config is None else config
+    status, state = step.init(config, *init_args(sc))
+    if status:
+        raise ValueError(f"{sc.name}: wmr_init failed ({status})")
+    return state
+
+
+def loop_arrays(sc: Scenario, real: str = "double") -> dict:
+    """Everything the loop reads besides the state: the reference, the run
+    (its slip schedule) and the noise the engine adds (from the C generator)."""
+    from wmrslip.harness import clib
+
+    ref = reference_arrays(sc)
+    n = len(ref["t"])
+    run = batch.run_of(sc)
+    return {"ref": ref, "run": run, "noise": batch.noise_arrays(clib.load(*build_of(sc), real),
+                                                                 run, sc.gains.Ts, n), "n": n}
+
+
+def _off_bound(sc, x, y, ref, k) -> bool:
+    d = math.hypot(x - ref["x_ref"][k], y - ref["y_ref"][k])
+    return not (d <= sc.run["divergence_bound"])  # also catches NaN
+
+
+class _Slip:
+    """The slip of a `batch.Run` sample by sample, as csrc/batch.c applies it."""
+
+    def __init__(self, run: batch.Run, Ts: float):
+        self.run, self.tol, self.Ts, self.next, self.a = run, 1e-9 * Ts, Ts, 0, (1.0, 1.0)
+
+    def at(self, k: int, distance: float) -> tuple[float, float]:
+        r = self.run
+        if r.slip_mode == "patches":
+            spacing, length, offset, aL, aR = r.slip
+            d = distance - offset
+            return (aL, aR) if d >= 0 and math.fmod(d, spacing) < length else (1.0, 1.0)
+        where = k * self.Ts + self.tol if r.slip_mode == "time" else distance
+        while self.next < len(r.slip) and r.slip[self.next][0] <= where:
+            self.a = r.slip[self.next][1:]
+            self.next += 1
+        return self.a
+
+
+def run_python(sc: Scenario, arrays: dict | None = None) -> SimResult:
+    """The loop with `design.evaluate` (slow; the crosscheck's reference)."""
+    from wmrslip.program.evaluate import compiled_plant
+
+    step, plant = reference_step(sc), compiled_plant()
+    arrays = arrays or loop_arrays(sc)
+    n = arrays["n"]
+    # Plain Python floats: numpy scalars make every lambdified call slower.
+    ref = {k: v.tolist() for k, v in arrays["ref"].items()}
+    noise = {k: v.tolist() for k, v in arrays["noise"].items()}
+    slip = _Slip(arrays["run"], sc.gains.Ts)
+    config = reference_config(sc)  # configured once: initial_state reuses it
+    pparams = plant_params(sc)
+    state = initial_state(sc, config)
+    x = {"X": sc.initial["X"], "Y": sc.initial["Y"], "theta": sc.initial["theta"],
+         "distance": 0.0}
+    trace = np.zeros((n, len(TRACE_COLUMNS)))
+    omega_true_prev = 0.0
+    reason, status, k = 0, 0, 0
+    for k in range(n):
+        if _off_bound(sc, x["X"], x["Y"], ref, k):
+            reason = 2
+            break
+        gyro = omega_true_prev + noise["gyro"][k]
+        aL, aR = slip.at(k, x["distance"])
+        inputs = {"X": x["X"] + noise["X"][k], "Y": x["Y"] + noise["Y"][k],
+                  "x_ref": ref["x_ref"][k], "y_ref": ref["y_ref"][k],
+                  "cos_theta_ref": ref["cos_theta_ref"][k],
+                  "sin_theta_ref": ref["sin_theta_ref"][k],
+                  "v_ref": ref["v_ref"][k], "omega_ref": ref["omega_ref"][k], "omega_gyro": gyro}
+        status, out, state = step(inputs, state, config)
+        row = trace[k]
+        for c in ("X", "Y", "theta", "distance"):
+            row[COL[c]] = x[c]
+        row[COL["X_meas"]], row[COL["Y_meas"]] = inputs["X"], inputs["Y"]
+        row[COL["omega_gyro"]], row[COL["a_L"]], row[COL["a_R"]] = gyro, aL, aR
+        for c, o in STEP_TO_TRACE:
+            row[COL[c]] = out[o]
+        row[COL["status"]] = status
+        if status < 0:
+            reason = 1
+            break
+        _, y, x = plant({"omega_L": out["omega_L"], "omega_R": out["omega_R"],
+                         "a_L": aL, "a_R": aR}, x, pparams)
+        row[COL["v_true"]], row[COL["omega_true"]] = y["v"], y["omega"]
+        omega_true_prev = y["omega"]
+    else:
+        k = n
+    return SimResult(sc, arrays["ref"], trace[:k], reason, k, int(status))
+
+
+def run_c(sc: Scenario, real: str = "double", arrays: dict | None = None,
+          trace: bool = True) -> SimResult:
+    """One run through the C batch engine (the generated step and plant in
+    C, metrics computed in C): the path of `simulate`, sweeps and tuning."""
+    from wmrslip.harness import clib
+
+    lib = clib.load(*build_of(sc), real)  # checks batch.c's columns against TRACE_COLUMNS
+    ref = arrays["ref"] if arrays else reference_arrays(sc)
+    (res,) = batch.run_batch(lib, batch.reference_matrix(ref), sc.gains.Ts, [batch.run_of(sc)],
+                             trace=trace)
+    tr = res.trace if trace else np.zeros((0, len(TRACE_COLUMNS)))
+    return SimResult(sc, ref, tr, res.stop_reason, res.stop_index, res.last_status,
+                     metrics=res.metrics)

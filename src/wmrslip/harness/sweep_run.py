@@ -1,0 +1,115 @@
+"""A sweep from spec to summary: the spec and its overrides checked before
+any work, the runs on the batch engine (local cores or a Dask cluster), the
+per-combination summary as a JSON document and as Markdown."""
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from wmrslip.config.base import ConfigError, check_output, dumps
+from wmrslip.config.sweep import MAX_RUNS, load_sweep_spec
+from wmrslip.harness import sweep
+from wmrslip.harness.plots import sweep_figures
+from wmrslip.harness.tables import fmt as _fmt
+from wmrslip.harness.tables import markdown_table
+
+
+@dataclass
+class SweepRun:
+    """What `run_sweep` returns: `doc` is the JSON document `wmrslip sweep
+    --json` prints; `wall_s` the wall time of the runs."""
+    doc: dict
+    wall_s: float
+
+
+def prepare(path, runs=None, seed=None, workers=None, out=None):
+    """The spec with its overrides, every input checked before any work."""
+    spec, base_dir = load_sweep_spec(path)
+    update = {}
+    if runs is not None:
+        if not 1 <= runs <= MAX_RUNS:
+            raise ConfigError(f"--runs: expected 1 to {MAX_RUNS}, got {runs}")
+        update["runs"] = runs
+    if seed is not None:
+        if not 0 <= seed < 2**63:
+            raise ConfigError(f"--seed: expected 0 <= seed < 2^63, got {seed}")
+        update["seed"] = seed
+    if workers is not None and workers < 1:
+        raise ConfigError(f"--workers: expected at least 1, got {workers}")
+    spec = spec.model_copy(update=update)
+    sweep.check_spec(spec, base_dir, Path(path).name)  # errors before any work
+    check_output(out, "--out", directory=True)
+    return spec, base_dir
+
+
+def document(spec, summary) -> dict:
+    return {"name": spec.name, "description": spec.description, "runs": spec.runs,
+            "seed": spec.seed, "scenarios": list(spec.scenarios),
+            "converged_bound": spec.report.converged_bound,
+            "combinations": [{**{k: v for k, v in c.items() if k not in ("_records", "worst")},
+                              "worst": [{k: v for k, v in r.items() if k != "_metrics"}
+                                        for r in c["worst"]]} for c in summary]}
+
+
+def markdown(doc, figures=()) -> str:
+    lines = [f"# Sweep {doc['name']}", "", doc["description"], "",
+             f"{doc['runs']} runs per law, omega source and observer, seed {doc['seed']}, "
+             "base scenarios "
+             f"{', '.join(doc['scenarios'])}. Converged: settled before the first slip switch and "
+             f"final ‖e‖ <= {doc['converged_bound']:g}; bounded: completed otherwise; diverged: "
+             "left the divergence bound or a step error.", ""]
+    rows = []
+    for c in doc["combinations"]:
+        pc = c["percentiles"]
+        trio = lambda k, pc=pc: " / ".join(_fmt(pc[k][q]) for q in ("p50", "p95", "max"))  # noqa: E731
+        rows.append([c["law"], c["omega_source"], c["observer"]]
+                    + [f"{c[f'share_{k}']:.1%}" for k in ("converged", "bounded", "diverged")]
+                    + [trio(k) for k in ("settling_time", "rms_over_run", "wheel_peak",
+                                         "reentry_max", "estimate_error_final")]
+                    + [f"{c['reentry_never']} of {c['switches']}"])
+    lines += markdown_table(["law", "observer omega", "observer", "converged", "bounded",
+                             "diverged",
+                             "t_s p50 / p95 / max (s)", "RMS ‖e‖ p50 / p95 / max",
+                             "peak wheel p50 / p95 / max (rad/s)",
+                             "estimate re-entry p50 / p95 / max (s)",
+                             "final slip-estimate error p50 / p95 / max",
+                             "switches never re-entered"], rows) + [""]
+    for f in figures:
+        lines += [f"![{Path(f).stem}]({Path(f).name})", ""]
+    for c in doc["combinations"]:
+        if not c["worst"]:
+            continue
+        lines += [f"## Worst runs: {c['law']} law, observer {c['observer']} fed omega "
+                  f"{c['omega_source']}", ""]
+        lines += markdown_table(
+            ["run", "base", "class", "t_s (s)", "RMS ‖e‖", "final ‖e‖", "peak wheel", "file"],
+            [[r["index"], r["scenario"], r["class"]]
+             + [_fmt(r[k]) for k in ("settling_time", "rms_over_run", "error_norm_final",
+                                     "wheel_peak")] + [r.get("file", "-")]
+             for r in c["worst"]]) + [""]
+    return "\n".join(lines)
+
+
+def run_sweep(path, runs=None, seed=None, workers=None, scheduler=None, out=None,
+              progress=True) -> SweepRun:
+    """Run a sweep spec (overrides as `wmrslip sweep`'s options); with `out`,
+    write the summary, figures and replayable worst runs there."""
+    spec, base_dir = prepare(path, runs, seed, workers, out)
+    out = Path(out) if out is not None else None
+    jobs = sweep.jobs_for(spec, base_dir)
+    t0 = time.perf_counter()
+    results, _ = sweep.execute(jobs, workers or sweep.default_workers(), scheduler,
+                               progress=progress)
+    wall = time.perf_counter() - t0
+    summary = sweep.summarise(spec, jobs, results)
+    figures = []
+    if out is not None:
+        sweep.write_worst(spec, base_dir, summary, out)
+        figures = sweep_figures(summary, out, f"sweep {spec.name}")
+    doc = document(spec, summary)
+    if out is not None:
+        (out / "sweep.json").write_text(dumps(doc, indent=2) + "\n")
+        (out / "summary.md").write_text(markdown(doc, figures) + "\n")
+    return SweepRun(doc, wall)
+
+

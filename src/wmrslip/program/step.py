@@ -1,0 +1,465 @@
+"""The discrete sample step: what the generated C computes, as expressions.
+
+This is the single description that the code generator prints and that the
+harness evaluates in Python. Inputs, state, parameters and outputs are
+explicit ordered lists (the C structs follow this order; a new symbol never
+reorders anything silently). One step is built per update law and observer
+variant (`build_step(law, observer)`): both are build-time choices, never
+switched per sample.
+
+One step at sample k (Euler, wheel speeds held over [k Ts, (k+1) Ts)):
+  1. (23), (22): zhat = (alpha + L X, beta + L Y); its norm must exceed
+     epsilon (guard), then (cos, sin) of the heading estimate = zhat/|zhat|.
+     This is (30) without atan2: the control law needs only sin e3, cos e3.
+  2. (8): tracking errors with the estimated heading; sin e3, cos e3 from
+     the reference heading given as a unit vector.
+  3. (10): velocity law; (15): wheel speeds with the current estimates.
+  4. Optional wheel-speed limit: both wheels scaled by one factor, so the
+     commanded curvature is kept; v, omega below are the applied ones.
+  5. The update law of the build (fixed / derived / composite / paper (20)
+     as printed), Euler step, projection onto [a_min, a_max]. The composite
+     law's prediction errors pair what was measured over the period just
+     ended (the gyro; the position increment along the heading estimate)
+     with the command that produced it (v_prev, omega_prev).
+  6. The observer variant's update: for "plain", (23) by Euler with v
+     applied and omega applied or the gyro's; for "bias" (issue 11), (23)
+     fed the bias-corrected gyro and the bias estimate's update from the
+     position increments (design.bias_observer).
+
+Observer variants (`OBSERVERS`) plug in as objects with the interface of
+`PlainObserver`: the state fields and gains they add, the conditions on
+those gains, the heading estimate (z3_hat, z4_hat) of (23), the yaw rate
+they read from the gyro (a bias-estimating variant returns the corrected
+omega_gyro - b_hat, which the composite law's prediction error then uses),
+their update (next state of their fields) and their initial state. To add
+one: write such a class, register it in OBSERVERS under its name, and give
+its gains a value in `Gains.step_params()` (wmr_params_default needs them;
+generation names a missing one); the generator (`wmrslip generate
+--observer NAME`), the build cache (`codegen.render.source_dir(law, NAME,
+real)`), the Python evaluation (`compiled_step(law, NAME)`), the ctypes
+binding and the harness loader (`harness.clib.load(law, NAME, real)`)
+follow from the lists it declares; its state is placed after the plain
+observer's and before X_prev, its gains before omega_source. The origin
+shift is derived for it (`origin_shift`). tests/test_observer_variants.py
+runs a toy variant through all of it.
+"""
+
+from dataclasses import dataclass, field
+from functools import cache
+
+import sympy as sp
+
+from wmrslip.design import bias_observer, model, observer, paper
+from wmrslip.design.control import composite_design, derive, paper_design
+from wmrslip.design.symbols import (
+    L,
+    b,
+    e1,
+    e2,
+    e3,
+    k1,
+    k2,
+    k3,
+    pred_err,
+    pred_err_v,
+    r,
+    rho_L,
+    rho_R,
+    v,
+    v_r,
+    w,
+    w_r,
+)
+from wmrslip.design.symbols import X as X_t
+from wmrslip.design.symbols import X_r as X_r_t
+from wmrslip.design.symbols import Y as Y_t
+from wmrslip.design.symbols import Y_r as Y_r_t
+from wmrslip.design.symbols import gamma as gamma_s
+from wmrslip.design.symbols import gamma_v as gamma_v_s
+from wmrslip.design.symbols import theta as theta_t
+from wmrslip.design.symbols import theta_r as theta_r_t
+
+# Update laws (one per build) and the observer's omega source (run-time).
+LAWS = {"fixed": 0, "derived": 1, "composite": 2, "paper_printed": 3}
+OMEGA_SOURCES = {"commanded": 0, "gyro": 1}
+
+
+def _reals(names):
+    return tuple(sp.Symbol(n, real=True) for n in names.split())
+
+
+INPUTS = _reals("X Y x_ref y_ref cos_theta_ref sin_theta_ref v_ref omega_ref omega_gyro")
+REAL_PARAMS = _reals("b r k1 k2 k3 rho_L rho_R gamma gamma_v L a_min a_max wheel_limit Ts "
+                     "epsilon")
+INT_PARAMS = (sp.Symbol("omega_source", integer=True),)
+OUTPUT_NAMES = ("omega_L", "omega_R", "v", "omega", "e1", "e2", "sin_e3", "cos_e3",
+                "cos_theta_hat", "sin_theta_hat", "a_hat_L", "a_hat_R", "prediction_error",
+                "limit_active", "projection_active")
+# Outputs that are 0/1 flags; the C step turns them into status bits.
+FLAG_OUTPUTS = ("limit_active", "projection_active")
+# Arguments of wmr_init besides the configuration.
+INIT_ARGS = _reals("X0 Y0 heading_guess a_hat_L0 a_hat_R0")
+# Arguments of wmr_shift_origin: the new origin in the old coordinates.
+SHIFT_ARGS = _reals("dX dY")
+
+# The design's symbols, renamed to the step's C-facing names.
+_DESIGN_NAMES = {b: "b", r: "r", k1: "k1", k2: "k2", k3: "k3", rho_L: "rho_L", rho_R: "rho_R",
+                 gamma_s: "gamma", gamma_v_s: "gamma_v", L: "L"}
+
+
+def real(name: str) -> sp.Symbol:
+    return sp.Symbol(name, real=True)
+
+
+class PlainObserver:
+    """The paper's heading observer (22)-(23), Euler-discretised, state
+    (alpha, beta), fed v applied and omega applied or the gyro's."""
+
+    name = "plain"
+    state = _reals("alpha beta")
+    real_params: tuple[sp.Symbol, ...] = ()
+
+    def param_conditions(self, S):
+        return ()
+
+    def estimate(self, S):
+        """(23): (z3_hat, z4_hat) from the state and the measured position."""
+        return tuple(to_step(z, S) for z in
+                     observer.observer_estimates(S["alpha"], S["beta"], S["X"], S["Y"]))
+
+    def gyro(self, S):
+        """The yaw rate the design reads from the gyro."""
+        return S["omega_gyro"]
+
+    def update(self, P, S, z3h, z4h, v_app, w_obs):
+        """{state field: next value}: (23) by Euler."""
+        d_alpha, d_beta = (to_step(x, S) for x in observer.observer_rates(z3h, z4h, v_app, w_obs))
+        return {"alpha": P.let("alpha_next", S["alpha"] + S["Ts"] * d_alpha),
+                "beta": P.let("beta_next", S["beta"] + S["Ts"] * d_beta)}
+
+    def init(self, S, A):
+        """{state field: initial value}: (23) solved so that z_hat is the unit
+        vector of the heading guess at the initial position."""
+        z3h, z4h = self.estimate({**S, "X": A["X0"], "Y": A["Y0"]})
+        return {"alpha": sp.solve(sp.Eq(z3h, sp.cos(A["heading_guess"])), S["alpha"])[0],
+                "beta": sp.solve(sp.Eq(z4h, sp.sin(A["heading_guess"])), S["beta"])[0]}
+
+
+class BiasObserver(PlainObserver):
+    """Issue 11: (23) fed the bias-corrected gyro omega_gyro - b_hat, and the
+    bias estimate updated from the position increments of the last period
+    (design.bias_observer.update_law with (Xdot, Ydot) Ts = (X - X_prev,
+    Y - Y_prev)), whose certificate the verifier checks (bias.*)."""
+
+    name = "bias"
+    state = _reals("alpha beta b_hat")
+    real_params = _reals("rho_b")
+
+    def param_conditions(self, S):
+        # V_o = v |ztilde|^2/2 + btilde^2/(2 rho_b): rho_b > 0.
+        return ((S["rho_b"], S["rho_b"] > 0),)
+
+    def gyro(self, S):
+        return S["omega_gyro"] - S["b_hat"]
+
+    def update(self, P, S, z3h, z4h, v_app, w_obs):
+        out = super().update(P, S, z3h, z4h, v_app, w_obs)
+        # Euler: b_hat + Ts rho_b (Xdot zhat_4 - Ydot zhat_3), Xdot Ts = X - X_prev,
+        # zhat taken at the middle of the period the increment spans (w_obs is
+        # that period's yaw rate).
+        mid3, mid4 = bias_observer.period_midpoint(z3h, z4h, S["Ts"] * w_obs / 2)
+        inc = {bias_observer.X_dot: S["X"] - S["X_prev"], bias_observer.Y_dot: S["Y"] - S["Y_prev"],
+               bias_observer.zh3: mid3, bias_observer.zh4: mid4, bias_observer.rho_b: S["rho_b"]}
+        out["b_hat"] = P.let("b_hat_next", S["b_hat"] + bias_observer.update_law().xreplace(inc))
+        return out
+
+    def init(self, S, A):
+        # No bias known at start.
+        return {**super().init(S, A), "b_hat": sp.Integer(0)}
+
+
+OBSERVERS = {"plain": PlainObserver(), "bias": BiasObserver()}
+
+
+def _observer(name: str):
+    if name not in OBSERVERS:
+        raise ValueError(f"unknown observer variant {name!r} (one of {', '.join(OBSERVERS)})")
+    return OBSERVERS[name]
+
+
+def state_of(observer_name: str = "plain") -> tuple[sp.Symbol, ...]:
+    # X_prev, Y_prev: the last measured position, for the increments that
+    # the speed prediction error and the bias observer read.
+    return (*_reals("a_hat_L a_hat_R"), *_observer(observer_name).state,
+            *_reals("X_prev Y_prev v_prev omega_prev"))
+
+
+def params_of(observer_name: str = "plain") -> tuple[sp.Symbol, ...]:
+    return (*REAL_PARAMS, *_observer(observer_name).real_params, *INT_PARAMS)
+
+
+STATE = state_of("plain")
+PARAMS = params_of("plain")
+
+
+def to_step(expr, S):
+    """A design expression in the step's C-facing symbols."""
+    return sp.sympify(expr).xreplace({d: S[n] for d, n in _DESIGN_NAMES.items()})
+
+
+@dataclass(frozen=True)
+class Step:
+    """The step as straight-line code: `assignments` in order, each a fresh
+    symbol bound to an expression of inputs, state, parameters and earlier
+    symbols. The first `guard_count` assignments compute what `guard_ok`
+    (the observer guard |z_hat|^2 >= epsilon^2) needs, checked before the
+    rest. `outputs` and `next_state` name expressions in OUTPUT_NAMES /
+    state order. `init` gives the initial state from `init_args`, and
+    `conditions` the validity condition of each parameter."""
+
+    name: str
+    inputs: tuple[sp.Symbol, ...]
+    state: tuple[sp.Symbol, ...]
+    params: tuple[sp.Symbol, ...]
+    assignments: tuple[tuple[sp.Symbol, sp.Expr], ...]
+    guard_count: int
+    guard: sp.Symbol | None
+    outputs: tuple[tuple[str, sp.Expr], ...]
+    next_state: tuple[tuple[str, sp.Expr], ...]
+    guard_ok: sp.Basic | None = None
+    init_args: tuple[sp.Symbol, ...] = ()
+    init: tuple[tuple[str, sp.Expr], ...] = ()
+    shift_args: tuple[sp.Symbol, ...] = ()
+    shift: tuple[tuple[str, sp.Expr], ...] = ()
+    conditions: tuple[tuple[sp.Symbol, sp.Basic], ...] = ()
+    law: str = ""
+    observer: str = ""
+    flags: tuple[str, ...] = field(default=FLAG_OUTPUTS)
+
+    def inlined(self) -> dict[str, sp.Expr]:
+        """Every output and next state as one expression of the declared symbols."""
+        env: dict[sp.Symbol, sp.Expr] = {}
+        for sym, expr in self.assignments:
+            env[sym] = expr.xreplace(env)
+        out = {n: sp.sympify(e).xreplace(env) for n, e in self.outputs}
+        out.update({f"next_{n}": sp.sympify(e).xreplace(env) for n, e in self.next_state})
+        if self.guard is not None:
+            out[self.guard.name] = env[self.guard]
+        return out
+
+
+class Program:
+    """Builder of straight-line code: `let` binds a fresh symbol."""
+
+    def __init__(self):
+        self.assignments: list[tuple[sp.Symbol, sp.Expr]] = []
+
+    def let(self, name: str, expr) -> sp.Symbol:
+        sym = sp.Symbol(name, real=True)
+        self.assignments.append((sym, sp.sympify(expr)))
+        return sym
+
+    def check_declared(self, declared) -> None:
+        declared = set(declared)
+        for sym, expr in self.assignments:
+            unknown = expr.free_symbols - declared
+            if unknown:
+                raise AssertionError(f"{sym} depends on undeclared {sorted(map(str, unknown))}")
+            declared.add(sym)
+
+
+@cache
+def build_step(law: str = "composite", observer: str = "plain") -> Step:
+    """The sample step with update law `law` (a key of LAWS) and observer
+    variant `observer` (a key of OBSERVERS)."""
+    if law not in LAWS:
+        raise ValueError(f"unknown law {law!r} (one of {', '.join(LAWS)})")
+    obs = _observer(observer)
+    inputs, state, params = INPUTS, state_of(observer), params_of(observer)
+    S = {s.name: s for s in inputs + state + params}
+    P = Program()
+    # 1. Observer estimate (23) and its normalisation (30) without atan2.
+    z3h, z4h = (P.let(n, z) for n, z in zip(("z3_hat", "z4_hat"), obs.estimate(S), strict=True))
+    norm_sq = P.let("observer_norm_sq", z3h**2 + z4h**2)
+    guard_count = len(P.assignments)
+    inv_norm = P.let("inv_norm", 1 / sp.sqrt(norm_sq))
+    c_hat = P.let("cos_theta_hat", z3h * inv_norm)
+    s_hat = P.let("sin_theta_hat", z4h * inv_norm)
+
+    # 2. (8) with the estimated heading; theta_r given as a unit vector.
+    # e1, e2, sin e3, cos e3 are linear in (cos, sin) of the heading, so they
+    # are formed from z_hat and scaled by 1/|z_hat| last (checked below):
+    # the same values, with the sums computed while the square root runs.
+    trig = {sp.cos(theta_t): z3h, sp.sin(theta_t): z4h,
+            sp.cos(theta_r_t): S["cos_theta_ref"], sp.sin(theta_r_t): S["sin_theta_ref"],
+            X_t: S["X"], Y_t: S["Y"], X_r_t: S["x_ref"], Y_r_t: S["y_ref"]}
+    err = model.tracking_error_definition()
+    exprs = {"e1": err[0], "e2": err[1],
+             "sin_e3": sp.expand_trig(sp.sin(theta_r_t - theta_t)),
+             "cos_e3": sp.expand_trig(sp.cos(theta_r_t - theta_t))}
+    k = sp.Symbol("k", positive=True)
+    scaled = {sp.cos(theta_t): k * sp.cos(theta_t), sp.sin(theta_t): k * sp.sin(theta_t)}
+    for name, e in exprs.items():  # homogeneous of degree 1 in (cos, sin)
+        assert sp.expand(e.xreplace(scaled) - k * e) == 0, name
+    e1_k, e2_k, sin_e3, cos_e3 = (P.let(n, inv_norm * e.xreplace(trig)) for n, e in exprs.items())
+    errs = {sp.sin(e3): sin_e3, sp.cos(e3): cos_e3, e1: e1_k, e2: e2_k,
+            v_r: S["v_ref"], w_r: S["omega_ref"]}
+
+    # 3. (10) and (15).
+    plain = derive(paper_design())
+    comp = derive(composite_design())
+    v_cmd, w_cmd = (P.let(n, to_step(x.xreplace(errs), S))
+                    for n, x in zip(("v_cmd", "omega_cmd"), plain.design.velocity_law, strict=True))
+    wheels = [P.let(n, to_step(x, S)) for n, x in zip(
+        ("omega_L_cmd", "omega_R_cmd"),
+        model.wheel_speeds(v_cmd, w_cmd, S["a_hat_L"], S["a_hat_R"]), strict=True)]
+
+    # 4. Wheel-speed limit: one factor for both wheels keeps the curvature.
+    peak = P.let("wheel_peak", sp.Max(sp.Abs(wheels[0]), sp.Abs(wheels[1])))
+    limited = sp.And(S["wheel_limit"] > 0, peak > S["wheel_limit"])
+    limit_flag = P.let("limit_active", sp.Piecewise((1, limited), (0, True)))
+    scale = P.let("wheel_scale", sp.Piecewise((S["wheel_limit"] / peak, limited), (1, True)))
+    v_app = P.let("v_applied", scale * v_cmd)
+    w_app = P.let("omega_applied", scale * w_cmd)
+
+    # 5. The update law in the applied (v, omega). The composite term pairs
+    # the gyro error measured now with the command that produced it, which
+    # was held over the previous period (v_prev, omega_prev).
+    applied = {sp.sin(e3): sin_e3, e1: e1_k, e2: e2_k, v: v_app, w: w_app}
+    gyro = obs.gyro(S)
+    eps = P.let("prediction_error", gyro - S["omega_prev"])
+    if law == "composite":
+        # The speed error reads the position increment along the heading
+        # estimate: the chord of the period's arc, which differs from v_prev
+        # Ts by O((omega Ts)^2) when the estimates are exact. Only the
+        # composite law reads it, and it is not an output: as one, it would
+        # cost the step 10 instructions (make bench).
+        step_along = (S["X"] - S["X_prev"]) * c_hat + (S["Y"] - S["Y_prev"]) * s_hat
+        eps_v = P.let("speed_prediction_error", step_along / S["Ts"] - S["v_prev"])
+    prev = {v: S["v_prev"], w: S["omega_prev"]}
+    next_a, proj_flags = [], []
+    for k, side in enumerate("LR"):
+        a_hat = S[f"a_hat_{side}"]
+        if law == "fixed":
+            next_a.append(a_hat)
+            continue
+        if law == "paper_printed":
+            rate = paper.update_law_20()[k].xreplace(applied)
+        else:
+            rate = plain.laws[k].xreplace(applied)
+            if law == "composite":
+                # Both weights share the wheel's rim speed of the previous
+                # period, rho_k (2 v_prev -/+ b omega_prev) (their gcd):
+                # written q (W/q eps + U/q eps_v), fewer operations.
+                W, U = (sp.factor(comp.weights[e][k].xreplace(prev))
+                        for e in (pred_err, pred_err_v))
+                q = sp.factor(sp.gcd(sp.fraction(W)[0], sp.fraction(U)[0]))
+                rate += sp.Mul(q, sp.factor(W / q) * eps + sp.factor(U / q) * eps_v,
+                               evaluate=False)
+        euler = P.let(f"a_hat_{side}_euler", a_hat + S["Ts"] * to_step(rate, S))
+        next_a.append(P.let(f"a_hat_{side}_next", sp.Min(sp.Max(euler, S["a_min"]),
+                                                          S["a_max"])))
+        proj_flags.append(sp.Or(euler < S["a_min"], euler > S["a_max"]))
+    proj_flag = (P.let("projection_active", sp.Piecewise((1, sp.Or(*proj_flags)), (0, True)))
+                 if proj_flags else sp.Integer(0))
+
+    # 6. The observer variant's update, fed v applied and omega applied or the gyro's.
+    w_obs = P.let("omega_observer", sp.Piecewise(
+        (gyro, sp.Eq(S["omega_source"], OMEGA_SOURCES["gyro"])), (w_app, True)))
+    obs_next = obs.update(P, S, z3h, z4h, v_app, w_obs)
+
+    outputs = {
+        "omega_L": scale * wheels[0], "omega_R": scale * wheels[1], "v": v_app, "omega": w_app,
+        "e1": e1_k, "e2": e2_k, "sin_e3": sin_e3, "cos_e3": cos_e3,
+        "cos_theta_hat": c_hat, "sin_theta_hat": s_hat,
+        "a_hat_L": S["a_hat_L"], "a_hat_R": S["a_hat_R"], "prediction_error": eps,
+        "limit_active": limit_flag, "projection_active": proj_flag,
+    }
+    next_state = {"a_hat_L": next_a[0], "a_hat_R": next_a[1], **obs_next,
+                  "X_prev": S["X"], "Y_prev": S["Y"], "v_prev": v_app, "omega_prev": w_app}
+    assert tuple(outputs) == OUTPUT_NAMES and tuple(next_state) == tuple(x.name for x in state)
+    P.check_declared(inputs + state + params)
+
+    # wmr_init: the estimates as given, the observer's state from the heading guess.
+    A = {a.name: a for a in INIT_ARGS}
+    # The first increment is zero: X_prev = X0 and v_prev = 0.
+    init = {"a_hat_L": A["a_hat_L0"], "a_hat_R": A["a_hat_R0"], **obs.init(S, A),
+            "X_prev": A["X0"], "Y_prev": A["Y0"], "v_prev": sp.Integer(0),
+            "omega_prev": sp.Integer(0)}
+    assert tuple(init) == tuple(x.name for x in state)
+    shift = origin_shift(obs, S)
+    return Step("step", inputs, state, params, tuple(P.assignments), guard_count, norm_sq,
+                tuple(outputs.items()), tuple(next_state.items()),
+                guard_ok=sp.GreaterThan(norm_sq, S["epsilon"] ** 2), init_args=INIT_ARGS,
+                init=tuple(init.items()), shift_args=SHIFT_ARGS, shift=shift,
+                conditions=param_conditions(observer), law=law,
+                observer=observer)
+
+
+def origin_shift(obs, S) -> tuple[tuple[str, sp.Expr], ...]:
+    """The state in a local origin moved by (dX, dY): the observer's fields
+    solved so that the heading estimate is the same after the shift as
+    before it (positions X' = X - dX, Y' = Y - dY), and the last position
+    moved; the rest of the state is unchanged by a shift."""
+    dX, dY = SHIFT_ARGS
+    before = obs.estimate(S)
+    moved = [x for x in obs.state if any(e.has(x) for e in before)]
+    new = {x: sp.Symbol(f"{x.name}_shifted", real=True) for x in moved}
+    after = obs.estimate({**S, **{x.name: new[x] for x in moved},
+                          "X": S["X"] - dX, "Y": S["Y"] - dY})
+    (sol,) = sp.solve([a - b for a, b in zip(after, before, strict=True)], list(new.values()),
+                      dict=True)
+    out = tuple((x.name, sp.expand(sol[new[x]])) for x in moved)
+    # X_prev, Y_prev hold the last measured position: they move with the
+    # origin, so that the position increments are unchanged by a shift.
+    out += (("X_prev", S["X_prev"] - dX), ("Y_prev", S["Y_prev"] - dY))
+    for _, e in out:
+        assert not e.has(S["X"], S["Y"]), "the shift must not depend on the measurement"
+    return out
+
+
+# -- the step's contract beyond its expressions -------------------------------
+# The largest finite real of the C type (DBL_MAX or FLT_MAX): `b > 0` alone
+# admits b = +inf, `b > 0 and b <= REAL_MAX` is exactly "positive and finite"
+# (NaN fails both comparisons, -inf the first).
+REAL_MAX = sp.Symbol("WMR_REAL_MAX", positive=True)
+
+# Status of one step: >= 0 success (bit flags), < 0 error (state untouched).
+# (-1 was "invalid parameters": wmr_configure now validates them once.)
+STATUS = {
+    "OK": 0,
+    "FLAG_LIMITED": 1,       # the wheel-speed limit scaled the command
+    "FLAG_PROJECTED": 2,     # an estimate was projected onto [a_min, a_max]
+    "ERR_INPUT": -2,         # a non-finite input
+    "ERR_STATE": -3,         # a non-finite state
+    "ERR_OBSERVER": -4,      # |zhat| < epsilon: heading estimate undefined
+    "ERR_OUTPUT": -5,        # a non-finite result (overflow)
+}
+
+
+@cache
+def param_conditions(observer_name: str = "plain"):
+    """Validity of each parameter, in params_of(observer) order: (symbol, condition).
+
+    Every real parameter must be finite. The gain conditions are those the
+    verifier derives (k1 > 0, k3/k2 > 0, k2 > 0, rho_k > 0 for V and V-dot;
+    gamma, gamma_v >= 0 for the composite law; L > 0 for (27)); the rest are physical.
+    wmr_configure returns the 1-based index of the first parameter whose
+    condition fails (or whose derived constant is not finite), 0 if none."""
+    obs = _observer(observer_name)
+    S = {s.name: s for s in params_of(observer_name)}
+    conditions = (
+        (S["b"], S["b"] > 0), (S["r"], S["r"] > 0),
+        (S["k1"], S["k1"] > 0), (S["k2"], S["k2"] > 0), (S["k3"], S["k3"] > 0),
+        (S["rho_L"], S["rho_L"] > 0), (S["rho_R"], S["rho_R"] > 0),
+        (S["gamma"], S["gamma"] >= 0), (S["gamma_v"], S["gamma_v"] >= 0), (S["L"], S["L"] > 0),
+        (S["a_min"], S["a_min"] > 0), (S["a_max"], S["a_max"] >= S["a_min"]),
+        (S["wheel_limit"], S["wheel_limit"] >= 0), (S["Ts"], S["Ts"] > 0),
+        (S["epsilon"], S["epsilon"] > 0),
+        *obs.param_conditions(S),
+        (S["omega_source"], sp.And(S["omega_source"] >= 0,
+                                   S["omega_source"] <= max(OMEGA_SOURCES.values()))),
+    )
+    assert tuple(s for s, _ in conditions) == params_of(observer_name)
+    return tuple((sym, sp.And(cond, sym <= REAL_MAX) if not sym.is_integer else cond)
+                 for sym, cond in conditions)

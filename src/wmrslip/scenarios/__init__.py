@@ -1,0 +1,1 @@
+"""The shipped configuration: gains, scenarios, sweeps and tuning specs (TOML)."""
