@@ -9,11 +9,11 @@ from hypothesis import strategies as st
 
 from wmrslip.config.gains import (
     GAINS_SECTIONS,
-    PAPER_GAINS,
     ConfigError,
     read_toml,
     validate_gains,
 )
+from wmrslip.paths import PAPER_GAINS
 
 KEYS = [(sec, key) for sec, keys in GAINS_SECTIONS.items() for key in keys]
 VALUES = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-10**6, 10**6),

@@ -4,9 +4,9 @@ input sequence of a host closed-loop run, 10^5 steps per law; and the
 comparison does see a difference where there is one."""
 
 import pytest
-from wmrslip.harness.pil_replay import LAWS, MIN_STEPS, replay
 
 from wmrslip.checks import pil_target as pil
+from wmrslip.harness.pil_replay import LAWS, MIN_STEPS, replay
 
 MISSING = pil.missing()
 pytestmark = pytest.mark.skipif(

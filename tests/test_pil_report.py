@@ -5,8 +5,8 @@ import json
 
 import pytest
 
-from wmrslip.harness import pil_replay as hpil
 from wmrslip.config.base import ConfigError
+from wmrslip.harness import pil_replay as hpil
 
 
 @pytest.fixture

@@ -301,7 +301,7 @@ def observer_claims() -> list[Claim]:
 
 
 def bias_claims() -> list[Claim]:
-    """Issue 11: the gyro bias in (23), and the bias-estimating observer.
+    """The gyro bias in (23), and the bias-estimating observer.
 
     Ids under `bias.`; each has an unbiased counterpart named after it
     (bias.observer.mismatch <-> observer.mismatch, ...)."""

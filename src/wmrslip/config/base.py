@@ -13,9 +13,9 @@ the CLI prints and exits 2 on. Limits are checked before any work starts.
 import json
 import math
 import os
-import tempfile
 import re
 import stat
+import tempfile
 import tomllib
 import typing
 from pathlib import Path

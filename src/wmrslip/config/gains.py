@@ -67,7 +67,7 @@ class Adaptation(StrictModel):  # (17), (20)
     law: Literal[tuple(LAWS)]  # type: ignore[valid-type]
     rho_L: Number("adaptation gain rho_1 of (17)", **GAIN)
     rho_R: Number("adaptation gain rho_2 of (17)", **GAIN)
-    gamma: Number("composite-law weight of the gyro prediction error (issue 5)", **GAIN)
+    gamma: Number("composite-law weight of the gyro (yaw-rate) prediction error", **GAIN)
     # Optional, so that gains files written before it still load (0: the
     # yaw-rate error alone).
     gamma_v: Number("composite-law weight of the speed prediction error, s^2/m^2", **GAIN) = 0.0
@@ -79,9 +79,9 @@ class Adaptation(StrictModel):  # (17), (20)
 
 class Observer(StrictModel):  # (23)
     L: Number("observer gain L of (23)", **GAIN)
-    # Issue 11; optional, so that gains files written before it still load.
+    # Optional, so that gains files written before the bias variant still load.
     variant: Literal[tuple(OBSERVERS)] = "plain"  # type: ignore[valid-type]
-    rho_b: Number("gyro-bias update gain of the observer variant bias (issue 11), "
+    rho_b: Number("gyro-bias update gain of the observer variant bias, "
                   "rad/(s m); sign condition derived by verify", **GAIN) = 0.5
     omega_source: Literal[tuple(OMEGA_SOURCES)]  # type: ignore[valid-type]
     epsilon: Number("degeneracy threshold on |zhat|: epsilon^2 a normal float, below |zhat| ~ 1",

@@ -157,7 +157,7 @@ class _SlipOnly(StrictModel):
 class Noise(StrictModel):
     xy_std: Number("std of the X, Y noise in m", ge=0, le=1e3) = 0.0
     gyro_std: Number("std of the gyro noise in rad/s", ge=0, le=1e3) = 0.0
-    gyro_bias: Number("constant gyro bias in rad/s (issue 11)", ge=-1e3, le=1e3) = 0.0
+    gyro_bias: Number("constant gyro bias in rad/s", ge=-1e3, le=1e3) = 0.0
     gyro_bias_walk: Number("random walk of the gyro bias in rad/s/sqrt(s)", ge=0,
                            le=1e3) = 0.0
     seed: Count("random seed", ge=0, le=SEED_MAX) = 0

@@ -115,7 +115,7 @@ def paper_design(with_k3: bool = True) -> Design:
 
 
 def composite_design(with_speed: bool = True) -> Design:
-    """Issue 5: the paper's design plus gradient terms in the gyro and the
+    """The composite law: the paper's design plus gradient terms in the gyro and the
     speed prediction errors, weighted so that V-dot gains -gamma eps_omega^2
     - gamma_v eps_v^2. `with_speed=False`: the yaw-rate term alone (what
     gamma_v = 0 runs; the invariant-set analysis needs it as its own design)."""

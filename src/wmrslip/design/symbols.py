@@ -38,7 +38,7 @@ v, w = sp.symbols("v omega", real=True)
 v_r, w_r = sp.symbols("v_r omega_r", real=True)
 e1, e2, e3 = sp.symbols("e1 e2 e3", real=True)
 
-# Measured yaw-rate prediction error of the composite law (issue 5).
+# Measured yaw-rate prediction error of the composite law.
 pred_err = sp.Symbol("epsilon_omega", real=True)
 # Measured speed prediction error: odometric speed (position increments
 # projected on the heading estimate) minus the commanded speed.
@@ -53,7 +53,7 @@ v_obs, w_obs = sp.symbols("v_o omega_o", real=True)
 # Sample period of the discrete step.
 Ts = sp.Symbol("T_s", positive=True)
 
-# Gyro bias (issue 11): the bias, its estimate's error btilde = beta_g -
+# Gyro bias: the bias, its estimate's error btilde = beta_g -
 # betahat_g, the bias update gain, and the time derivative of the true speed
 # (the bias observer's Lyapunov weight is v(t)).
 beta_g = sp.Symbol("beta_g", real=True)

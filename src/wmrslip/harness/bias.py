@@ -1,4 +1,4 @@
-"""Gyro bias in the closed loop (issue 11): runs with a biased gyro, the
+"""Gyro bias in the closed loop: runs with a biased gyro, the
 bias estimate and heading error read back from the trace, the table of
 offset against bias for each law and observer variant, and the goal runs.
 
@@ -122,7 +122,7 @@ def offset_table(scenarios, laws=("derived", "composite"), variants=("plain", "b
 
 
 def goal_runs(scenarios, variants=("plain", "bias")) -> list[dict]:
-    """Issue 11's goal: composite law, bias 0.05 rad/s plus MEMS noise; and,
+    """The gyro-bias goal: composite law, bias 0.05 rad/s plus MEMS noise; and,
     as the baseline, the plain observer without bias or noise."""
     out = []
     for sc in scenarios:
@@ -197,7 +197,7 @@ def report_section(scenarios, tuned=()) -> list[str]:
     the goal runs with the paper's gains and with the `tuned` design."""
     table = offset_table([sc for sc in scenarios if sc.name in ("paper_line", "paper_circle")])
     goal = goal_runs([*scenarios, *tuned])
-    return ["## Gyro bias (issue 11)", "",
+    return ["## Gyro bias", "",
             "Gyro-fed observer; the gyro reads the true yaw rate plus a constant bias. "
             "`plain` is (23) as in the paper, `bias` the bias-estimating variant "
             "(`[observer] variant = \"bias\"`, rho_b from the gains). Final values at the end "
@@ -217,7 +217,7 @@ def report_section(scenarios, tuned=()) -> list[str]:
             goal_markdown(goal), ""]
 
 
-# -- the sweep (issue 10's engine) with a bias distribution -----------------------
+# -- the sweep (the batch engine) with a bias distribution -----------------------
 
 SWEEP_CASES = (("plain", "no bias", (0.0, 0.0), (0.0, 0.0)),
                ("plain", "calibrated", (-0.005, 0.005), (0.0, 1e-4)),

@@ -246,7 +246,7 @@ def crosscheck(names=CHECK_SCENARIOS, duration=None, ct_duration=45.0,
         scs = [sc.with_gains(**gains) for sc in scs]
     short = [sc.with_run(duration=duration) if duration else sc for sc in scs]
     # the laws with the plain observer; the composite law with the gyro-fed
-    # bias-estimating observer too (issue 11; the continuous-time model has
+    # bias-estimating observer too (the continuous-time model has
     # the plain observer only)
     builds = [sc.with_run(law=law) for sc in short for law in laws]
     builds += [sc.with_run(law="composite", omega_source="gyro").with_gains(variant="bias")

@@ -3,8 +3,8 @@
 Sections: the verifier's results with the paper's errata; the three
 scenarios' metrics next to the paper's Table 1/Table 2; the comparison
 tables (laws x observer omega source); the composite law against the
-derived law on a curved reference (issue 5); the gyro bias's offsets per law
-and observer variant and the goal runs (issue 11); the crosscheck; figures.
+derived law on a curved reference; the gyro bias's offsets per law
+and observer variant and the goal runs; the crosscheck; figures.
 Where this toolkit's numbers differ from the paper's, both are shown."""
 
 import json
@@ -159,13 +159,13 @@ def curved_section(out: Path) -> list[str]:
     runs = {"derived, observer omega commanded": timed_run(sc.with_run(law="derived")),
             "derived, observer omega gyro": timed_run(sc.with_run(law="derived",
                                                                   omega_source="gyro")),
-            "composite (issue 5), omega commanded": timed_run(sc.with_run(law="composite"))}
+            "composite, omega commanded": timed_run(sc.with_run(law="composite"))}
     fig = compare_figure(runs, out / f"{CURVED}_compare.png",
                          "circle, constant slip a_L = 1.3, a_R = 1.1")
     figs = [run_figure(r, out / f"{CURVED}_{i}.png", f"{CURVED}: {lab}")
             for i, (lab, r) in enumerate(runs.items())]
     lines = ["## Curved reference: the paper's design keeps an offset, the composite law "
-             "removes it (issue 5)", "", sc.description + f" (gamma = {sc.gains.gamma:g}).", "",
+             "removes it", "", sc.description + f" (gamma = {sc.gains.gamma:g}).", "",
              "| law | mean |e2| over the last half (m) | final e2 (m) | final ahat_L - a_L "
              "| final ahat_R - a_R | e2 and estimate errors below 1e-3 from |",
              "|---|---|---|---|---|---|"]

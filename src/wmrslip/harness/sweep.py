@@ -163,7 +163,7 @@ def record(res: batch.BatchResult, bound: float, Ts: float) -> dict:
             "error_norm_final": m.get("error_norm_final"),
             "wheel_peak": m["wheel"]["peak"] if "wheel" in m else None,
             "switches": len(delays), "reentry_max": max(finite) if finite else None,
-            # issue 11's goal: both slip estimates within 1e-3 by the end of the run
+            # the gyro-bias goal: both slip estimates within 1e-3 by the end of the run
             "estimate_error_final": (max(abs(e) for e in m["final_estimate_errors"].values())
                                      if "final_estimate_errors" in m else None),
             "reentry_never": len(delays) - len(finite)}

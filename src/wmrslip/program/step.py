@@ -22,7 +22,7 @@ One step at sample k (Euler, wheel speeds held over [k Ts, (k+1) Ts)):
      ended (the gyro; the position increment along the heading estimate)
      with the command that produced it (v_prev, omega_prev).
   6. The observer variant's update: for "plain", (23) by Euler with v
-     applied and omega applied or the gyro's; for "bias" (issue 11), (23)
+     applied and omega applied or the gyro's; for "bias", (23)
      fed the bias-corrected gyro and the bias estimate's update from the
      position increments (design.bias_observer).
 
@@ -146,7 +146,7 @@ class PlainObserver:
 
 
 class BiasObserver(PlainObserver):
-    """Issue 11: (23) fed the bias-corrected gyro omega_gyro - b_hat, and the
+    """(23) fed the bias-corrected gyro omega_gyro - b_hat, and the
     bias estimate updated from the position increments of the last period
     (design.bias_observer.update_law with (Xdot, Ydot) Ts = (X - X_prev,
     Y - Y_prev)), whose certificate the verifier checks (bias.*)."""
