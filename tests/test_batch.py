@@ -11,8 +11,9 @@ import pytest
 
 from wmrslip.cli.main import main
 from wmrslip.config.scenario import load_scenario, reference_arrays
-from wmrslip.harness import batch, clib, metrics
-from wmrslip.harness.sim import COL, run_c, run_python
+from wmrslip.harness import batch, clib, engine_abi, metrics
+from wmrslip.harness.engine_abi import COL
+from wmrslip.harness.sim import run_c, run_python
 from wmrslip.paths import SCENARIOS
 
 SCEN = SCENARIOS
@@ -177,20 +178,20 @@ def test_gyro_bias_enters_the_loop():
 
 def test_batch_structs_match_c_field_by_field():
     """batch.c's offsetof tables against the ctypes mirrors, and its trace
-    column names against sim.TRACE_COLUMNS: a swap of two same-size fields
+    column names against engine_abi.TRACE_COLUMNS: a swap of two same-size fields
     keeps every size equal but is caught."""
     import ctypes
 
-    from wmrslip.harness.sim import TRACE_COLUMNS
+    from wmrslip.harness.engine_abi import TRACE_COLUMNS
 
     c = clib.load("composite").lib
-    for which, cls in enumerate(batch.LAYOUT):
-        assert batch.layout_mismatch(c, which, cls) is None
-    f = list(batch.RunStruct._fields_)
+    for which, cls in enumerate(engine_abi.LAYOUT):
+        assert engine_abi.layout_mismatch(c, which, cls) is None
+    f = list(engine_abi.RunStruct._fields_)
     f[0], f[1] = f[1], f[0]
     swapped = type("RunStruct", (ctypes.Structure,), {"_fields_": f})
-    assert ctypes.sizeof(swapped) == ctypes.sizeof(batch.RunStruct)
-    assert "RunStruct field 0" in batch.layout_mismatch(c, 1, swapped)
+    assert ctypes.sizeof(swapped) == ctypes.sizeof(engine_abi.RunStruct)
+    assert "RunStruct field 0" in engine_abi.layout_mismatch(c, 1, swapped)
     assert tuple(c.wmr_batch_column(i).decode()
                  for i in range(c.wmr_batch_columns())) == TRACE_COLUMNS
     assert c.wmr_batch_layout(3).__bool__() is False and c.wmr_batch_column(99) is None

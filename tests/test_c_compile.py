@@ -106,8 +106,7 @@ def test_example_builds_and_runs(tmp_path, tree):
         assert len(csv) == 202
 
 
-@pytest.mark.skipif(shutil.which("arm-none-eabi-gcc") is None,
-                    reason="arm-none-eabi-gcc not installed")
+@pytest.mark.cross
 def test_cortex_m4f_build_has_no_data_or_bss():
     from wmrslip.checks.size import measure
 

@@ -10,7 +10,7 @@ from wmrslip.checks import fuzz
 from wmrslip.codegen.render import source_dir
 from wmrslip.program.step import LAWS, OBSERVERS
 
-pytestmark = pytest.mark.skipif(shutil.which("clang") is None, reason="clang not installed")
+pytestmark = pytest.mark.clang
 
 
 @pytest.mark.parametrize("observer", list(OBSERVERS))

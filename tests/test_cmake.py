@@ -10,8 +10,7 @@ import pytest
 from wmrslip.paths import generated
 
 GENERATED = generated()
-pytestmark = pytest.mark.skipif(shutil.which("cmake") is None,
-                                reason="cmake not installed (Debian package cmake)")
+pytestmark = pytest.mark.cmake
 
 PARENT = """cmake_minimum_required(VERSION 3.13)
 project(robot_firmware C)

@@ -25,7 +25,7 @@ def files():
 
 
 def cli(*args):
-    return subprocess.run([sys.executable, "-m", "wmrslip.harness.cli", "generate", *args],
+    return subprocess.run([sys.executable, "-m", "wmrslip.cli", "generate", *args],
                           capture_output=True, text=True, cwd=REPO)
 
 

@@ -9,8 +9,7 @@ import pytest
 from wmrslip.checks import misra
 from wmrslip.codegen.render import source_dir
 
-pytestmark = pytest.mark.skipif(shutil.which("cppcheck") is None,
-                                reason="cppcheck not installed (Debian package cppcheck)")
+pytestmark = pytest.mark.cppcheck
 
 
 @pytest.mark.parametrize("unit", misra.units(), ids=lambda u: f"{u[0].parent.name}/{u[0].name}")

@@ -5,13 +5,9 @@ comparison does see a difference where there is one."""
 
 import pytest
 
-from wmrslip.checks import pil_target as pil
 from wmrslip.harness.pil_replay import LAWS, MIN_STEPS, replay
 
-MISSING = pil.missing()
-pytestmark = pytest.mark.skipif(
-    bool(MISSING), reason=f"PIL needs the Debian package(s) {' '.join(MISSING)} "
-    "(make setup installs them)")
+pytestmark = pytest.mark.emulator
 
 
 @pytest.mark.parametrize("law", LAWS)

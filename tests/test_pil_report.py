@@ -53,7 +53,7 @@ def test_report_section_refuses_a_malformed_result(tmp_path, no_run):
         hpil.report_section(bad)
 
 
-@pytest.mark.skipif(bool(hpil.pil.missing()), reason="PIL needs qemu and the Arm toolchain")
+@pytest.mark.emulator
 def test_make_pil_save_round_trips_into_the_report(tmp_path, capsys):
     out = tmp_path / "pil.json"
     assert hpil.main(["--duration", "1.0", "--save", str(out)]) == 0

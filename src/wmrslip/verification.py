@@ -32,6 +32,8 @@ from wmrslip.design.control import (
 )
 from wmrslip.design.symbols import (
     L,
+    a_hat_L,
+    a_hat_R,
     a_L,
     a_R,
     a_til_L,
@@ -40,6 +42,9 @@ from wmrslip.design.symbols import (
     e1,
     e2,
     e3,
+    gamma,
+    gamma_v,
+    r,
     rho_L,
     rho_R,
     t,
@@ -53,6 +58,7 @@ from wmrslip.design.symbols import (
 )
 from wmrslip.program import ranges
 from wmrslip.program.hoist import configured
+from wmrslip.program.plant import closed_form_increment
 
 
 @dataclass(frozen=True)
@@ -451,8 +457,6 @@ def adaptation_period_load(gains: Gains) -> tuple[float, str]:
     ahat_k = a_min (each term of the rate in wheel speeds is increasing in
     omega_k^2 and decreasing in a_k, ahat_k); without a limit, the speed
     box's corners (v in {v_min, v_max}, omega = +-omega_max) with a_k = a_min."""
-    from wmrslip.design.symbols import a_hat_L, a_hat_R, gamma, gamma_v, r
-
     p = prediction_rate()
     at = {gamma: gains.gamma, gamma_v: gains.gamma_v, rho_L: gains.rho_L, rho_R: gains.rho_R,
           b: gains.b, r: gains.r,
@@ -542,8 +546,6 @@ def _symbolic_claims():
 def prediction_rate_claims() -> list[Claim]:
     """control.prediction_rate: the composite terms' eigenvalues (real, <= 0,
     their sum in closed form), and the discrete condition they set (Jury)."""
-    from wmrslip.design.symbols import gamma_v
-
     p = prediction_rate()
     P = sp.diag(rho_L * a_L, rho_R * a_R)
     out = [_identity("composite.prediction_rate", None, "design",
@@ -577,8 +579,6 @@ def speed_measurement_claim() -> Claim:
     T_s. Exactly v sinc(omega T_s/2) cos(omega T_s/2 + thetatilde): with an
     exact heading estimate v sin(omega T_s)/(omega T_s), a relative bias of
     (omega T_s)^2/6 to leading order (1.7e-5 at 10 rad/s, 1 ms)."""
-    from wmrslip.program.plant import closed_form_increment
-
     vv, ww, th0, h, th_err = sp.symbols("v omega theta0 T_s thetatilde", real=True)
     dX, dY = closed_form_increment(vv, ww, th0, h)
     heading = th0 + ww * h + th_err
@@ -608,8 +608,6 @@ def pairing_claim() -> Claim:
     T_s. Exactly v sinc(u) (sin(thetatilde + u) - u cos(thetatilde + u)): it
     vanishes at thetatilde = atan(u) - u = -u^3/3 + O(u^5), where zhat at the
     end alone would settle at thetatilde = -u."""
-    from wmrslip.program.plant import closed_form_increment
-
     vv, ww, th0, h, th_err = sp.symbols("v omega theta0 T_s thetatilde", real=True)
     x, u = sp.symbols("x u", real=True)
     dX, dY = closed_form_increment(vv, ww, th0, h)

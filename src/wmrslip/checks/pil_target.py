@@ -22,7 +22,7 @@ import numpy as np
 
 from wmrslip import paths
 from wmrslip.checks.size import CC as TARGET_CC
-from wmrslip.checks.size import M4F, NO_ERRNO
+from wmrslip.checks.size import M4F, NO_ERRNO, measure
 from wmrslip.checks.size import TARGET_FLAGS as SIZE_FLAGS
 from wmrslip.codegen.build import build_executable
 from wmrslip.codegen.ctypes_api import structs
@@ -131,7 +131,5 @@ def run(law: str, params: dict, init: tuple, state0: dict, inputs: np.ndarray,
 
 def target_size(law: str) -> dict:
     """Text and stack of wmr_step in the target build's flags."""
-    from wmrslip.checks.size import measure
-
     m = measure("float", law, errno=False)
     return m["functions"]["wmr_step"]

@@ -15,12 +15,15 @@ from functools import cache
 import sympy as sp
 
 from wmrslip.design.algebra import canonical
-from wmrslip.design.model import actual_body_velocity, closed_loop_error_dynamics
+from wmrslip.design.model import actual_body_velocity, closed_loop_error_dynamics, wheel_speeds
 from wmrslip.design.symbols import (
+    a_hat_L,
+    a_hat_R,
     a_L,
     a_R,
     a_til_L,
     a_til_R,
+    b,
     da_L,
     da_R,
     e1,
@@ -33,6 +36,7 @@ from wmrslip.design.symbols import (
     k3,
     pred_err,
     pred_err_v,
+    r,
     rho_L,
     rho_R,
     v,
@@ -337,9 +341,6 @@ class PredictionRate:
 
 @cache
 def prediction_rate() -> PredictionRate:
-    from wmrslip.design.model import wheel_speeds
-    from wmrslip.design.symbols import a_hat_L, a_hat_R, b, r
-
     comp = derive(composite_design())
     M, G = sp.zeros(2, 2), sp.zeros(2, 2)
     for sym, eps, weight in comp.design.prediction_errors:

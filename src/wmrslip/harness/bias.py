@@ -18,7 +18,8 @@ import math
 import numpy as np
 
 from wmrslip.config.scenario import Scenario
-from wmrslip.harness import batch, clib, metrics
+from wmrslip.config.sweep import load_sweep_spec
+from wmrslip.harness import batch, clib, metrics, sweep
 from wmrslip.harness.sim import build_of, run_c
 from wmrslip.harness.tables import fmt, markdown_table
 
@@ -232,9 +233,6 @@ def sweep_shares(spec_path, runs: int | None = None, workers: int = 1,
     """Share of converged runs of a sweep spec (composite law, gyro) per
     observer variant and gyro-bias distribution (uniform bias, random walk);
     every other distribution as the spec draws it, the same runs for each case."""
-    from wmrslip.config.sweep import load_sweep_spec
-    from wmrslip.harness import sweep
-
     spec, base = load_sweep_spec(spec_path)
     out = []
     for variant, label, bias, walk in cases:

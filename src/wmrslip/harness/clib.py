@@ -2,7 +2,7 @@
 builds one build of the step (rendered into the hash-keyed cache by
 `codegen.render.source_dir`), the generated plant and the batch engine
 (csrc/batch.c) into one shared library and binds it. The batch engine's
-structs are declared once, in harness/batch.py; their sizes and every
+structs are declared once, in harness/engine_abi.py; their sizes and every
 field's name, offset and size (batch.c's offsetof tables), and the trace
 column names, are checked against C's on load."""
 
@@ -15,6 +15,15 @@ from wmrslip import paths
 from wmrslip.codegen.build import build_shared
 from wmrslip.codegen.ctypes_api import CTYPES_REAL, StepLibrary, declare_plant, load_step_library
 from wmrslip.codegen.render import source_dir
+from wmrslip.harness.engine_abi import (
+    LAYOUT,
+    TRACE_COLUMNS,
+    Config,
+    LayoutField,
+    MetricsStruct,
+    RunStruct,
+    layout_mismatch,
+)
 
 CSRC = paths.BATCH_C
 
@@ -23,16 +32,6 @@ CSRC = paths.BATCH_C
 def load(law: str = "composite", observer: str = "plain", real: str = "double") -> StepLibrary:
     """The step of (law, observer, real) with the plant and the batch engine;
     the engine's functions are on `.lib`."""
-    from wmrslip.harness.batch import (
-        LAYOUT,
-        Config,
-        LayoutField,
-        MetricsStruct,
-        RunStruct,
-        layout_mismatch,
-    )
-    from wmrslip.harness.sim import TRACE_COLUMNS
-
     lib = load_step_library(law, observer, real, extra_sources=[CSRC / "batch.c"],
                             with_plant=True, name="wmrbatch")
     c = lib.lib
@@ -53,7 +52,7 @@ def load(law: str = "composite", observer: str = "plain", real: str = "double") 
              "wmr_batch_config_size": ctypes.sizeof(Config)}
     for name, size in sizes.items():
         if getattr(c, name)() != size:
-            raise RuntimeError(f"csrc/batch.c and harness/batch.py disagree: {name}")
+            raise RuntimeError(f"csrc/batch.c and harness/engine_abi.py disagree: {name}")
     # field by field (offsetof tables in batch.c), and the trace columns by name
     c.wmr_batch_layout.restype = ctypes.POINTER(LayoutField)
     c.wmr_batch_layout.argtypes = [ctypes.c_int32]
@@ -61,10 +60,10 @@ def load(law: str = "composite", observer: str = "plain", real: str = "double") 
     c.wmr_batch_column.argtypes = [ctypes.c_int32]
     for which, cls in enumerate(LAYOUT):
         if (why := layout_mismatch(c, which, cls)) is not None:
-            raise RuntimeError(f"csrc/batch.c and harness/batch.py disagree: {why}")
+            raise RuntimeError(f"csrc/batch.c and harness/engine_abi.py disagree: {why}")
     columns = tuple(c.wmr_batch_column(i).decode() for i in range(c.wmr_batch_columns()))
     if columns != TRACE_COLUMNS:
-        raise RuntimeError(f"csrc/batch.c and sim.TRACE_COLUMNS disagree: {columns}")
+        raise RuntimeError(f"csrc/batch.c and engine_abi.TRACE_COLUMNS disagree: {columns}")
     return lib
 
 

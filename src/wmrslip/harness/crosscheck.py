@@ -19,7 +19,10 @@ from pathlib import Path
 import numpy as np
 
 from wmrslip import paths
+from wmrslip.codegen.ctypes_api import load_plant_library
+from wmrslip.config.gains import load_gains
 from wmrslip.config.scenario import load_scenario, slip_time_schedule
+from wmrslip.harness import casadi_model
 from wmrslip.harness.sim import initial_state, loop_arrays, run_c, run_python
 
 SCENARIOS = paths.SCENARIOS
@@ -132,8 +135,6 @@ def _segments(sc):
 
 def convergence(sc, duration: float, ts_list=TS_LIST,
                 max_samples: int = MAX_CONVERGENCE_SAMPLES) -> dict:
-    from wmrslip.harness import casadi_model
-
     sc = sc.with_run(duration=duration)
     st = initial_state(sc)
     x0 = [sc.initial["X"], sc.initial["Y"], sc.initial["theta"], sc.reference["x0"],
@@ -211,10 +212,6 @@ def convergence(sc, duration: float, ts_list=TS_LIST,
 
 def plant_check(cases: int = 50, seed: int = 0) -> dict:
     """The generated closed-form plant (the one in the loop) against CVODES on (4)."""
-    from wmrslip.codegen.ctypes_api import load_plant_library
-    from wmrslip.config.gains import load_gains
-    from wmrslip.harness import casadi_model
-
     plant = load_plant_library()
     g = load_gains()  # the paper's robot: b, r
     rng = np.random.default_rng(seed)

@@ -15,6 +15,7 @@ import numpy as np
 
 from wmrslip import paths
 from wmrslip.config.base import ConfigError, check_output, read_text
+from wmrslip.config.gains import load_gains
 from wmrslip.config.scenario import load_scenario
 from wmrslip.harness import bias, metrics
 from wmrslip.harness.crosscheck import crosscheck
@@ -24,6 +25,7 @@ from wmrslip.harness.plots import compare_figure, run_figure
 from wmrslip.harness.simulate import comparison, comparison_markdown, timed_run
 from wmrslip.harness.sweep_run import markdown as sweep_markdown
 from wmrslip.harness.tables import fmt
+from wmrslip.verification import run_verification
 
 SCEN = paths.SCENARIOS
 # Section VI: Table 1 (simulation) and Table 2 (experiment, this paper's method).
@@ -100,9 +102,6 @@ def sweep_section(out: Path) -> list[str]:
 
 
 def verification_section() -> list[str]:
-    from wmrslip.config.gains import load_gains
-    from wmrslip.verification import run_verification
-
     res = run_verification(load_gains(), "gains_paper.toml")
     lines = ["## Verification (`wmrslip verify`)", "",
              f"Overall: **{'OK' if res['ok'] else 'DESIGN FAILS'}** (design claims must hold; "

@@ -21,18 +21,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from wmrslip.config.scenario import Scenario, reference_arrays
-from wmrslip.harness import batch
+from wmrslip.harness import batch, clib
+from wmrslip.harness.engine_abi import COL, TRACE_COLUMNS
+from wmrslip.program.evaluate import compiled_plant, compiled_step
 
-# Columns the loop writes for each sample k (row k: the state at t_k, what the
-# step computed from it, and the true slip/velocities over [t_k, t_k + Ts)).
-# csrc/batch.c writes the same columns in the same order (checked by name on load).
-TRACE_COLUMNS = (
-    "X", "Y", "theta", "distance", "X_meas", "Y_meas", "omega_gyro", "a_L", "a_R",
-    "omega_L", "omega_R", "v_cmd", "omega_cmd", "e1_hat", "e2_hat", "sin_e3_hat", "cos_e3_hat",
-    "cos_theta_hat", "sin_theta_hat", "a_hat_L", "a_hat_R", "prediction_error",
-    "v_true", "omega_true", "status",
-)
-COL = {n: i for i, n in enumerate(TRACE_COLUMNS)}
 # Step outputs copied into the trace: (trace column, step output).
 STEP_TO_TRACE = (("omega_L", "omega_L"), ("omega_R", "omega_R"), ("v_cmd", "v"),
                  ("omega_cmd", "omega"), ("e1_hat", "e1"), ("e2_hat", "e2"),
@@ -92,8 +84,6 @@ def build_of(sc: Scenario) -> tuple[str, str]:
 
 def reference_step(sc: Scenario):
     """The Python evaluation of the scenario's build."""
-    from wmrslip.program.evaluate import compiled_step
-
     return compiled_step(*build_of(sc))
 
 
@@ -122,8 +112,6 @@ def initial_state(sc: Scenario, config: dict | None = None) -> dict:
 def loop_arrays(sc: Scenario, real: str = "double") -> dict:
     """Everything the loop reads besides the state: the reference, the run
     (its slip schedule) and the noise the engine adds (from the C generator)."""
-    from wmrslip.harness import clib
-
     ref = reference_arrays(sc)
     n = len(ref["t"])
     run = batch.run_of(sc)
@@ -157,8 +145,6 @@ class _Slip:
 
 def run_python(sc: Scenario, arrays: dict | None = None) -> SimResult:
     """The loop with `design.evaluate` (slow; the crosscheck's reference)."""
-    from wmrslip.program.evaluate import compiled_plant
-
     step, plant = reference_step(sc), compiled_plant()
     arrays = arrays or loop_arrays(sc)
     n = arrays["n"]
@@ -210,8 +196,6 @@ def run_c(sc: Scenario, real: str = "double", arrays: dict | None = None,
           trace: bool = True) -> SimResult:
     """One run through the C batch engine (the generated step and plant in
     C, metrics computed in C): the path of `simulate`, sweeps and tuning."""
-    from wmrslip.harness import clib
-
     lib = clib.load(*build_of(sc), real)  # checks batch.c's columns against TRACE_COLUMNS
     ref = arrays["ref"] if arrays else reference_arrays(sc)
     (res,) = batch.run_batch(lib, batch.reference_matrix(ref), sc.gains.Ts, [batch.run_of(sc)],

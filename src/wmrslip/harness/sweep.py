@@ -26,6 +26,7 @@ import numpy as np
 
 from wmrslip.config.base import ConfigError
 from wmrslip.config.conditions import require_valid_gains
+from wmrslip.config.gains import read_toml
 from wmrslip.config.scenario import load_scenario, reference_arrays
 from wmrslip.config.sweep import CLASSES, PERCENTILE_KEYS, SweepSpec
 from wmrslip.harness import batch, clib, metrics
@@ -332,8 +333,6 @@ def scenario_document(spec: SweepSpec, base_dir: Path, run: batch.Run, law: str,
                       omega_source: str, observer: str, out_dir: Path, title: str) -> dict:
     """The run as a scenario file's content (base scenario's file with the
     run's draws filled in); `simulate` on it replays the run exactly."""
-    from wmrslip.config.gains import read_toml
-
     file = run.tag["scenario"]
     raw = read_toml(Path(base_dir) / file)
     doc = {k: v for k, v in raw.items()}

@@ -16,6 +16,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from wmrslip import paths
+from wmrslip.checks.strict import step_findings
+from wmrslip.codegen.build import build_shared
+from wmrslip.codegen.render import render_all, write
 from wmrslip.config.base import ConfigError, check_output, load_model, read_toml
 from wmrslip.config.conditions import check_gains
 from wmrslip.config.gains import Gains, dump_gains, load_gains
@@ -23,7 +26,10 @@ from wmrslip.config.scenario import load_scenario
 from wmrslip.config.sweep import SweepSpec, load_sweep_spec
 from wmrslip.config.tune import MAX_TRIALS, SHARE_METRICS, TuneSpecFile
 from wmrslip.harness import sweep
-from wmrslip.verification import gains_claims
+from wmrslip.harness.crosscheck import crosscheck
+from wmrslip.harness.plots import _save, plt
+from wmrslip.harness.sim import run_c
+from wmrslip.verification import gains_claims, run_verification
 
 
 @dataclass(frozen=True)
@@ -276,7 +282,6 @@ def pareto_figure(t: Tuning, study, path: Path) -> Path | None:
 
     import optuna
 
-    from wmrslip.harness.plots import _save, plt
 
     done = [tr for tr in study.get_trials(deepcopy=False)
             if tr.state == optuna.trial.TrialState.COMPLETE]
@@ -313,8 +318,6 @@ SCEN = paths.SCENARIOS
 def scenario_table(t: Tuning, gains_by_label: dict[str, Gains]) -> list[dict]:
     """The paper's scenarios with the spec's law, omega source and wheel
     limit, for each set of gains: t_s, RMS, slowest re-entry, peak wheel."""
-    from wmrslip.harness.sim import run_c
-
     rows = []
     for name in PAPER_SCENARIOS:
         sc = load_scenario_for(t, name)
@@ -354,11 +357,6 @@ def generate_and_check(t: Tuning, gains: Gains, out: Path, start: Gains,
     import shutil
     import subprocess
 
-    from wmrslip.checks.strict import step_findings
-    from wmrslip.codegen.build import build_shared
-    from wmrslip.codegen.render import render_all, write
-    from wmrslip.harness.crosscheck import crosscheck
-    from wmrslip.verification import run_verification
 
     write(render_all(gains), out)
     for real in ("double", "float"):

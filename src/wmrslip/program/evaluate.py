@@ -12,6 +12,7 @@ from functools import cache
 import sympy as sp
 
 from wmrslip.program.hoist import Configured, configured, finite_checks
+from wmrslip.program.plant import build_plant
 from wmrslip.program.step import REAL_MAX, STATUS, Step
 
 
@@ -184,7 +185,6 @@ def compiled_step(law: str = "composite", observer: str = "plain") -> CompiledSt
 
 @cache
 def compiled_plant() -> CompiledPlant:
-    from wmrslip.program.plant import build_plant
     return CompiledPlant(build_plant())
 
 

@@ -18,7 +18,9 @@ from functools import cache
 
 import sympy as sp
 
+from wmrslip.design.algebra import canonical
 from wmrslip.design.model import body_velocity_a
+from wmrslip.design.symbols import a_L, a_R, b, r
 from wmrslip.program.step import Program, Step
 
 _r = lambda names: tuple(sp.Symbol(n, real=True) for n in names.split())  # noqa: E731
@@ -68,8 +70,6 @@ def exact_flow_residuals() -> tuple[sp.Expr, sp.Expr]:
     at h = 0 in the limit (sinc -> 1), checked by `sp.limit` in the tests.
     omega is written as 2 u / h after differentiating, so that the canonical
     form sees one angle u (and theta0) instead of omega h and omega h / 2."""
-    from wmrslip.design.algebra import canonical
-
     v, w, th, h, u = sp.symbols("v omega theta0 h u", real=True)
     dX, dY = closed_form_increment(v, w, th, h)
     res = (sp.diff(dX, h) - v * sp.cos(th + w * h), sp.diff(dY, h) - v * sp.sin(th + w * h))
@@ -78,8 +78,6 @@ def exact_flow_residuals() -> tuple[sp.Expr, sp.Expr]:
 
 @cache
 def build_plant() -> Step:
-    from wmrslip.design.symbols import a_L, a_R, b, r
-
     S = {s.name: s for s in PLANT_INPUTS + PLANT_STATE + PLANT_PARAMS}
     vel = body_velocity_a(S["omega_L"], S["omega_R"], a_L, a_R)
     vel = vel.subs({a_L: S["a_L"], a_R: S["a_R"], b: S["b"], r: S["r"]})
