@@ -20,7 +20,7 @@ SCENARIOS := paper_line paper_circle paper_s_curve
 # The paper's scenarios with the tuned gains (composite law, gyro, 30 rad/s).
 TUNED := paper_line_tuned paper_circle_tuned paper_s_curve_tuned
 
-.PHONY: all setup system-packages verify generate check-generated schemas build test lint \
+.PHONY: all setup system-packages verify generate check-generated schemas build test lint docs \
         size fuzz bench pil misra crosscheck simulate report sweep sweep-tuned tune clean
 
 all: setup verify generate build crosscheck simulate sweep sweep-tuned pil
@@ -68,11 +68,16 @@ schemas: setup
 build: setup
 	$(MAKE) -s -C generated
 
-test: setup lint
+test: setup lint docs
 	$(PY) -m pytest -q
 
 lint: setup
-	$(VENV)/bin/ruff check src tests
+	$(VENV)/bin/ruff check src tests docs
+
+# The documentation site into build/site; strict: any warning fails the build.
+# Its reference pages and results are made at build time (docs/hooks.py).
+docs: setup
+	@NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build --strict --quiet
 
 size: setup
 	$(CLI) check size

@@ -10,6 +10,9 @@ import importlib
 import json
 import re
 
+from wmrslip.cli.main import SUBCOMMANDS, build_parser
+from wmrslip.cli.schema import schema_text
+
 WIDTH = 88  # help text width: fixed, so the page does not follow the terminal
 
 CONFIG_KINDS = ("gains", "scenario", "sweep", "tune")
@@ -22,8 +25,6 @@ KIND_TITLES = {"gains": "Gains file", "scenario": "Scenario file",
 def subcommand_parsers() -> dict[str, argparse.ArgumentParser]:
     """Every subcommand's parser with its arguments added, as `wmrslip`
     itself adds them when the subcommand runs."""
-    from wmrslip.cli.main import SUBCOMMANDS, build_parser
-
     _, parsers = build_parser()
     for name, (module_name, _) in SUBCOMMANDS.items():
         importlib.import_module(module_name).add_arguments(parsers[name])
@@ -49,8 +50,6 @@ def _fence(text: str) -> list[str]:
 def cli_reference() -> str:
     """The CLI reference page (Markdown): `wmrslip --help`, then each
     subcommand's `--help` (and its own subcommands')."""
-    from wmrslip.cli.main import build_parser
-
     top, _ = build_parser()
     lines = ["# CLI reference", "",
              "Generated from the command's own argument parsers when the site is built: "
@@ -69,8 +68,6 @@ def cli_reference() -> str:
 def schemas() -> dict[str, dict]:
     """The JSON Schema of each configuration file kind, as `wmrslip schema`
     prints it."""
-    from wmrslip.cli.schema import schema_text
-
     return {kind: json.loads(schema_text(kind)) for kind in CONFIG_KINDS}
 
 
