@@ -5,6 +5,7 @@ import json
 
 import pytest
 
+from wmrslip.cli import main as cli
 from wmrslip.config.base import ConfigError
 from wmrslip.harness import pil_replay as hpil
 
@@ -56,7 +57,7 @@ def test_report_section_refuses_a_malformed_result(tmp_path, no_run):
 @pytest.mark.emulator
 def test_make_pil_save_round_trips_into_the_report(tmp_path, capsys):
     out = tmp_path / "pil.json"
-    assert hpil.main(["--duration", "1.0", "--save", str(out)]) == 0
+    assert cli.main(["check", "pil", "--duration", "1.0", "--save", str(out)]) == 0
     doc = json.loads(out.read_text())
     assert doc["ok"] and [r["law"] for r in doc["runs"]] == list(hpil.LAWS)
     assert all(r["steps"] > 0 and r["mismatches"] == 0 for r in doc["runs"])

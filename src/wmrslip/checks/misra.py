@@ -13,7 +13,7 @@ from wmrslip import paths
 from wmrslip.codegen.render import source_dir
 from wmrslip.program.step import LAWS, OBSERVERS
 
-# Advisory rules kept, each with its reason (also in the README).
+# Advisory rules kept, each with its reason (also in docs/checks.md).
 DEVIATIONS = {
     "2.5": "advisory: wmr.h defines macros (status codes, WMR_PARAM_<NAME>, sizes, version) "
            "for the caller that wmr.c itself does not use",

@@ -2,7 +2,7 @@
 Cortex-M4F at -Os, float and double, with and without -fno-math-errno:
 text per function (-ffunction-sections, arm-none-eabi-size -A), the whole
 library's text/data/bss, and each function's stack (-fstack-usage). Prints
-key=value lines; the headline (float, -fno-math-errno as the README
+key=value lines; the headline (float, -fno-math-errno as docs/checks.md
 recommends) as m4f_step_text_bytes= and m4f_step_stack_bytes=. Skipped,
 with exit status 0, when the toolchain is absent."""
 

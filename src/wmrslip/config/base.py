@@ -23,7 +23,7 @@ from typing import Annotated, Any
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-# -- limits (README "Limits") ---------------------------------------------------
+# -- limits (docs/configuration.md, "Limits") ---------------------------------------------------
 MAX_CONFIG_BYTES = 1 << 20       # a configuration file is at most 1 MiB
 MAX_MESSAGE_VALUE = 60           # characters of an offending value quoted in an error
 MAX_MESSAGE = 300                # characters of what is wrong

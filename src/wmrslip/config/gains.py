@@ -34,7 +34,7 @@ from wmrslip.program.step import LAWS, OBSERVERS, OMEGA_SOURCES, params_of
 __all__ = ["ConfigError", "Gains", "GainsFile", "GAINS_SECTIONS", "dump_gains",
            "load_gains", "read_toml", "validate_gains"]
 
-# Explicit physical bounds (README "Limits"). Lengths from a 1 mm toy to a
+# Explicit physical bounds (docs/configuration.md, "Limits"). Lengths from a 1 mm toy to a
 # 100 m vehicle; a_k = 1/(1 - i_k) <= 100 is slip ratio i_k <= 0.99; gains
 # beyond 1e6 (1/s or comparable) make Ts * gain >> 1 at any Ts this accepts.
 LENGTH = {"ge": 1e-3, "le": 100.0}

@@ -8,7 +8,7 @@ run settings (Ts, duration, wheel limit, observer omega source, law).
 
 The file's model is `ScenarioFile` (pydantic, strict; design.validation):
 unknown keys, missing keys, wrong types and out-of-range values are one-line
-`ConfigError`s naming the file and the key. Limits (README "Limits") are
+`ConfigError`s naming the file and the key. Limits (docs/configuration.md, "Limits") are
 checked on load, before any work: the sample count, the density of a random
 slip schedule, initial estimates inside [a_min, a_max], and the sign
 conditions and the sample-period bound of the gains.
@@ -43,7 +43,7 @@ from wmrslip.config.gains import (
 )
 from wmrslip.program.step import LAWS, OMEGA_SOURCES
 
-# Limits (README "Limits"). A run keeps ~35 float64 columns per sample in
+# Limits (docs/configuration.md, "Limits"). A run keeps ~35 float64 columns per sample in
 # memory (trace + reference), 2e6 samples ~ 0.6 GB.
 MAX_SAMPLES = 2_000_000
 MAX_SWITCHES = 100_000           # expected switches of a random slip schedule, per wheel
@@ -177,7 +177,7 @@ class GainsRef(StrictModel):
         return self
 
 
-class Run(StrictModel):
+class RunSettings(StrictModel):
     duration: Number("duration in s", gt=0, le=MAX_DURATION)
     Ts: Number("sample period in s", gt=0, le=TS_MAX)
     wheel_limit: Number("wheel-speed limit in rad/s (0: none)", ge=0, le=WHEEL_MAX)
@@ -207,7 +207,7 @@ class ScenarioFile(StrictModel):
     slip: SlipTable
     noise: Noise = Noise()
     gains: GainsRef
-    run: Run
+    run: RunSettings
     # (the random slip's switch density is checked in _assemble, on load and
     # on every with_* change)
 
@@ -249,7 +249,7 @@ class Scenario:
         for k in changes:
             if k not in self.run:
                 raise ConfigError(f"{self.source}: unknown run setting '{k}'")
-        run = load_model(Run, {**self.run, **changes}, f"{self.source}: [run]")
+        run = load_model(RunSettings, {**self.run, **changes}, f"{self.source}: [run]")
         return _assemble(self, run=run.model_dump())
 
     def with_slip(self, slip: dict) -> "Scenario":

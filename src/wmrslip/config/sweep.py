@@ -145,7 +145,7 @@ class NoiseDist(_Model):
 
 
 class RunDist(_Model):
-    wheel_limit: Annotated[NonNeg, _scenario_bounds(scenario.Run, "wheel_limit")] | None = (
+    wheel_limit: Annotated[NonNeg, _scenario_bounds(scenario.RunSettings, "wheel_limit")] | None = (
         None)  # None: the base scenario's
 
 

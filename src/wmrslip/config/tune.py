@@ -20,7 +20,7 @@ SHARE_METRICS = tuple(f"share_{c}" for c in CLASSES)
 STAT_METRICS = tuple(f"{k}.{q}" for k in PERCENTILE_KEYS for q in ("p50", "p95", "max"))
 # reentry_never: switches after which an estimate never re-entered the 2 % band
 METRICS = SHARE_METRICS + STAT_METRICS + ("reentry_never",)
-MAX_TRIALS = 100_000  # limits (README "Limits")
+MAX_TRIALS = 100_000  # limits (docs/configuration.md, "Limits")
 MAX_TUNE_RUNS = 100_000  # runs per sweep and trial
 
 

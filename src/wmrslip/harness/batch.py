@@ -1,7 +1,7 @@
 """The batch engine (csrc/batch.c): many closed-loop runs per call, in C.
 
 A batch is one reference (the base scenario's, sampled on its grid) and a
-list of `Run`s, each with its own gains, initial pose, heading guess,
+list of `EngineRun`s, each with its own gains, initial pose, heading guess,
 initial estimates, slip schedule and noise. The C code runs them one after
 the other and returns, per run, the metrics of `harness/metrics.py`
 computed as the run goes (and, if asked, the trace). `wmrslip simulate`
@@ -37,7 +37,7 @@ DEFAULT_SPEC = SettleSpec()
 
 
 @dataclass(frozen=True)
-class Run:
+class EngineRun:
     """One closed-loop run besides the shared reference. `slip` is a tuple
     of (at, a_L, a_R) switch points (at: time in s or distance in m, from 0,
     increasing) for the modes time and distance, or the patch table
@@ -67,7 +67,7 @@ def merge_schedules(sched_L, sched_R) -> tuple:
     return tuple((float(t), float(value(sched_L, t)), float(value(sched_R, t))) for t in times)
 
 
-def run_of(sc: Scenario) -> Run:
+def run_of(sc: Scenario) -> EngineRun:
     """The run a scenario describes."""
     s = sc.slip
     if s["kind"] == "position":
@@ -77,7 +77,7 @@ def run_of(sc: Scenario) -> Run:
     else:
         mode, slip = "time", merge_schedules(*slip_time_schedule(sc))
     nz = sc.noise
-    return Run(params=sc.gains.step_params(), X0=sc.initial["X"], Y0=sc.initial["Y"],
+    return EngineRun(params=sc.gains.step_params(), X0=sc.initial["X"], Y0=sc.initial["Y"],
                theta0=sc.initial["theta"], heading_guess=sc.heading_guess,
                a_hat_L0=sc.initial["a_hat_L"], a_hat_R0=sc.initial["a_hat_R"],
                divergence_bound=sc.run["divergence_bound"], slip_mode=mode, slip=slip,
@@ -86,7 +86,7 @@ def run_of(sc: Scenario) -> Run:
                noise_seed=int(nz["seed"]))
 
 
-def _run_struct(run: Run, first: int) -> RunStruct:
+def _run_struct(run: EngineRun, first: int) -> RunStruct:
     st = RunStruct(X0=run.X0, Y0=run.Y0, theta0=run.theta0, heading_guess=run.heading_guess,
                    a_hat_L0=run.a_hat_L0, a_hat_R0=run.a_hat_R0,
                    divergence_bound=run.divergence_bound, xy_std=run.xy_std,
@@ -135,7 +135,7 @@ def metrics_dict(m: MetricsStruct, seg: np.ndarray, wheel_limit: float,
 
 @dataclass
 class BatchResult:
-    run: Run
+    run: EngineRun
     stop_reason: int
     stop_index: int
     last_status: int
@@ -158,7 +158,7 @@ def _seg_capacity(runs, n: int) -> int:
     return cap
 
 
-def run_batch(lib, ref: np.ndarray, Ts: float, runs: list[Run], trace: bool = False,
+def run_batch(lib, ref: np.ndarray, Ts: float, runs: list[EngineRun], trace: bool = False,
               spec: SettleSpec = DEFAULT_SPEC, heading: bool = True) -> list[BatchResult]:
     """Run `runs` on the reference matrix `ref` (n, len(REF_COLUMNS)) with
     the loaded build `lib` (`clib.load(law, observer, real)`). `heading`
@@ -196,12 +196,12 @@ def run_batch(lib, ref: np.ndarray, Ts: float, runs: list[Run], trace: bool = Fa
     return out
 
 
-def noise_arrays(lib, run: Run, Ts: float, n: int) -> dict[str, np.ndarray]:
+def noise_arrays(lib, run: EngineRun, Ts: float, n: int) -> dict[str, np.ndarray]:
     """The noise the engine adds in `run` (X, Y, gyro offset incl. bias)."""
     out = np.zeros((n, 3))
     lib.lib.wmr_batch_noise(ctypes.byref(_run_struct(run, 0)), Ts, n, out)
     return {"X": out[:, 0].copy(), "Y": out[:, 1].copy(), "gyro": out[:, 2].copy()}
 
 
-__all__ = ["BatchResult", "Run", "merge_schedules", "metrics_dict", "noise_arrays",
+__all__ = ["BatchResult", "EngineRun", "merge_schedules", "metrics_dict", "noise_arrays",
            "reference_matrix", "run_batch", "run_of"]

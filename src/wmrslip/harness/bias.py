@@ -23,7 +23,7 @@ from wmrslip.harness import batch, clib, metrics, sweep
 from wmrslip.harness.sim import build_of, run_c
 from wmrslip.harness.tables import fmt, markdown_table
 
-# A MEMS gyro as calibrated firmware sees it (choice; README "Gyro bias"):
+# A MEMS gyro as calibrated firmware sees it (choice; docs/design/gyro-bias.md):
 # white noise of 5e-3 rad/s per 1 ms sample (noise density 1.6e-4
 # rad/s/sqrt(Hz), 0.009 deg/s/sqrt(Hz)) and a bias random walk of 5e-5
 # rad/s/sqrt(s); the bias itself up to 0.05 rad/s (uncalibrated).

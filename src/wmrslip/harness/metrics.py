@@ -1,6 +1,6 @@
 """Metrics of one closed-loop run (Section VI-A, Table 1/2), from its trace.
 
-Definitions (also in the README, "Simulation and metrics"):
+Definitions (also in docs/simulation.md):
 - Tracking error e = (e1, e2, e3) is (8) evaluated with the TRUE pose (the
   plant's theta, not the observer's estimate), e3 wrapped to (-pi, pi].
 - ||e|| = sqrt((e1^2 + e2^2 + e3^2) / 3), the paper's "RMS value".

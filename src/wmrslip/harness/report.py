@@ -51,7 +51,7 @@ def summary_section() -> list[str]:
     head = "| design | " + " | ".join(f"{n} t_s (s) [paper {PAPER_TABLE[n][1]:g}]"
                                      for n in PAPER_TABLE) + " |"
     lines = ["## Summary", "",
-             "Settling time t_s of ||e|| (README: first time after which ||e|| stays below "
+             "Settling time t_s of ||e|| (the first time after which ||e|| stays below "
              "max(3 % of ||e||(0), 1e-3) until the first slip switch; the S-curve reaches its "
              "first sand patch after 1.8-2 s, which ends its window) and the run's verdict, "
              "beside the paper's Table 1 (line, circle) and Table 2 (S-curve). What the S-curve "
@@ -96,7 +96,7 @@ def sweep_section(out: Path) -> list[str]:
         lines += ["## Tuning (`make tune`)", "", "Trials of scenarios/tune_paper.toml and its "
                   "Pareto front, a panel per pair of objectives, the trials that break a "
                   "constraint marked; the gains written are the front's best in the "
-                  "objectives' order. README 'Findings' has the figures.", "",
+                  "objectives' order.", "",
                   "![pareto](../tune/gains_tuned/pareto.png)", ""]
     return lines
 
@@ -121,7 +121,7 @@ def scenario_section(out: Path) -> tuple[list[str], dict]:
              "Metrics of the scenario as configured (derived adaptive law, observer fed the "
              "commanded omega, C step in the loop). RMS ||e|| here is the root mean square of "
              "the paper's ||e|| over the run; t_s is the first time after which ||e|| stays "
-             "below max(3 % of ||e||(0), 1e-3) until the first slip switch (README). The paper "
+             "below max(3 % of ||e||(0), 1e-3) until the first slip switch. The paper "
              "does not say what its single 'RMS value' 0.030 is (it equals its 3 % band).", "",
              "| scenario | result | paper RMS | RMS ‖e‖ over run | RMS last 10 % | final ‖e‖ "
              "| paper t_s (s) | t_s (s) | peak wheel (rad/s) | time at limit (s) | heading err. "

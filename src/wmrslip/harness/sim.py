@@ -125,9 +125,9 @@ def _off_bound(sc, x, y, ref, k) -> bool:
 
 
 class _Slip:
-    """The slip of a `batch.Run` sample by sample, as csrc/batch.c applies it."""
+    """The slip of a `batch.EngineRun` sample by sample, as csrc/batch.c applies it."""
 
-    def __init__(self, run: batch.Run, Ts: float):
+    def __init__(self, run: batch.EngineRun, Ts: float):
         self.run, self.tol, self.Ts, self.next, self.a = run, 1e-9 * Ts, Ts, 0, (1.0, 1.0)
 
     def at(self, k: int, distance: float) -> tuple[float, float]:

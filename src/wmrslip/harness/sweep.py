@@ -329,7 +329,7 @@ def summarise(spec: SweepSpec, jobs: list[Job], results: list[list[dict]]) -> li
 
 # -- replayable worst runs -------------------------------------------------------
 
-def scenario_document(spec: SweepSpec, base_dir: Path, run: batch.Run, law: str,
+def scenario_document(spec: SweepSpec, base_dir: Path, run: batch.EngineRun, law: str,
                       omega_source: str, observer: str, out_dir: Path, title: str) -> dict:
     """The run as a scenario file's content (base scenario's file with the
     run's draws filled in); `simulate` on it replays the run exactly."""
