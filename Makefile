@@ -63,7 +63,7 @@ check-generated: setup
 
 # The JSON Schemas of the configuration files (tests check they are current).
 schemas: setup
-	@for kind in gains scenario tune sweep; do $(CLI) schema $$kind > schemas/$$kind.schema.json; done
+	@for kind in gains scenario tune sweep replay; do $(CLI) schema $$kind > schemas/$$kind.schema.json; done
 
 build: setup
 	$(MAKE) -s -C generated

@@ -15,9 +15,10 @@ from wmrslip.cli.schema import schema_text
 
 WIDTH = 88  # help text width: fixed, so the page does not follow the terminal
 
-CONFIG_KINDS = ("gains", "scenario", "sweep", "tune")
+CONFIG_KINDS = ("gains", "scenario", "sweep", "tune", "replay")
 KIND_TITLES = {"gains": "Gains file", "scenario": "Scenario file",
-               "sweep": "Sweep spec", "tune": "Tuning spec"}
+               "sweep": "Sweep spec", "tune": "Tuning spec",
+               "replay": "Replay configuration"}
 
 
 # --- CLI ------------------------------------------------------------------

@@ -17,6 +17,11 @@ from pathlib import Path
 PACKAGE = Path(str(files("wmrslip")))
 SCENARIOS = PACKAGE / "scenarios"
 PAPER_GAINS = SCENARIOS / "gains_paper.toml"
+# The recorded logs shipped with the package (a Clearpath Husky's first 200 s,
+# data/logs/README.md for its source and licence) and the replay's configuration.
+LOGS = PACKAGE / "data" / "logs"
+HUSKY_LOG = LOGS / "husky_gps_first200s.bag"
+REPLAY_HUSKY = SCENARIOS / "replay_husky.toml"
 TEMPLATES = PACKAGE / "codegen" / "templates"
 BATCH_C = PACKAGE / "harness" / "csrc"
 CHECKS_C = PACKAGE / "checks" / "csrc"

@@ -21,6 +21,7 @@ SUBCOMMANDS = {
     "report": ("wmrslip.cli.report", "write the Markdown report with figures"),
     "check": ("wmrslip.cli.check", "check the generated C: size, misra, fuzz, pil"),
     "bench": ("wmrslip.cli.bench", "benchmark the step and the batch engine (key=value)"),
+    "replay": ("wmrslip.cli.replay", "run an estimator on a recorded log (ROS 1/2 bag, MCAP)"),
     "bias": ("wmrslip.cli.bias", "sweep each observer variant under each gyro-bias case"),
     "schema": ("wmrslip.cli.schema", "print the JSON Schema of a configuration file kind"),
 }

@@ -5,6 +5,7 @@ editors with a TOML language server (a file names it with a first line
 import json
 
 from wmrslip.config.gains import GainsFile
+from wmrslip.config.replay import ReplayFile
 from wmrslip.config.scenario import ScenarioFile
 from wmrslip.config.sweep import SweepSpec
 from wmrslip.config.tune import TuneSpecFile
@@ -12,10 +13,10 @@ from wmrslip.config.tune import TuneSpecFile
 
 def models() -> dict:
     return {"gains": GainsFile, "scenario": ScenarioFile, "tune": TuneSpecFile,
-            "sweep": SweepSpec}
+            "sweep": SweepSpec, "replay": ReplayFile}
 
 
-KINDS = ("gains", "scenario", "tune", "sweep")
+KINDS = ("gains", "scenario", "tune", "sweep", "replay")
 
 
 def schema_text(kind: str) -> str:

@@ -8,7 +8,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from wmrslip.harness import metrics
+from wmrslip.harness import metrics, replay_metrics
 
 
 def _save(fig, path: Path, title: str) -> Path:
@@ -134,4 +134,67 @@ def sweep_figures(summary, out: Path, title: str) -> list[Path]:
             ax.legend(fontsize=7)
         paths.append(_save(fig, Path(out) / f"sweep_{kind}.png", f"{title}: "
                            + ("histograms" if kind == "hist" else "empirical CDFs")))
+    return paths
+
+
+def _offset_free(theta, ref_t, ref_yaw, t):
+    """theta_hat and the reference yaw at t, unwrapped, with the circular
+    mean of their difference removed from the reference (what the heading
+    metric compares)."""
+    yaw = replay_metrics.interp_angle(t, ref_t, ref_yaw)
+    c = np.arctan2(np.mean(np.sin(theta - yaw)), np.mean(np.cos(theta - yaw)))
+    return np.unwrap(theta), np.unwrap(yaw + c)
+
+
+def replay_figures(stream, traces: dict, windows: dict, out: Path) -> list[Path]:
+    """The replay's figures: (1) the estimated tracks over the fixes, (2)
+    each heading estimate against the IMU orientation's yaw (offset-free)
+    and their difference, (3) the slip-factor and gyro-bias estimates."""
+    out = Path(out)
+    ref = stream.ref
+    paths = []
+    fig, ax = plt.subplots(figsize=(7, 7))
+    if "X_fix" in ref:
+        ax.plot(ref["X_fix"], ref["Y_fix"], "k.", ms=3, label="fixes (ENU)")
+    for kind, tr in traces.items():
+        ax.plot(tr["X_hat"], tr["Y_hat"], lw=1, label=kind)
+    ax.set(xlabel="east (m)", ylabel="north (m)", title="track", aspect="equal")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    paths.append(_save(fig, out / "track.png", "estimated tracks over the position fixes"))
+
+    fig, ax = plt.subplots(2, 1, figsize=(11, 7), sharex=True)
+    yaw_drawn = False
+    for kind, tr in traces.items():
+        t = tr["t"]
+        th, yaw = _offset_free(tr["theta_hat"], ref["t_imu"], ref["yaw_imu"], t)
+        if not yaw_drawn:
+            ax[0].plot(t, np.degrees(yaw), "k", lw=1.5, label="IMU orientation yaw "
+                       "(offset removed)")
+            yaw_drawn = True
+        ax[0].plot(t, np.degrees(th - 2 * np.pi * np.round((th[0] - yaw[0]) / (2 * np.pi))),
+                   lw=1, label=kind)
+        ax[1].plot(t, np.degrees(metrics.wrap(th - yaw)), lw=1, label=kind)
+    for name, (lo, hi) in windows.items():
+        ax[1].axvspan(lo, hi, alpha=0.06, color="C7")
+        ax[1].text(lo, 0, f" {name}", fontsize=7, va="bottom")
+    ax[0].set(ylabel="heading (deg)", title="heading estimate and the IMU's yaw")
+    ax[1].set(xlabel="t (s)", ylabel="deg", title="difference (offset over the whole log "
+              "removed)")
+    for a in ax:
+        a.grid(alpha=0.3)
+        a.legend(fontsize=8)
+    paths.append(_save(fig, out / "heading.png", ""))
+
+    fig, ax = plt.subplots(2, 1, figsize=(11, 6), sharex=True)
+    for kind, tr in traces.items():
+        ax[0].plot(tr["t"], tr["a_hat_L"], lw=1, label=f"{kind} a_hat_L")
+        ax[0].plot(tr["t"], tr["a_hat_R"], lw=1, ls="--", label=f"{kind} a_hat_R")
+        ax[1].plot(tr["t"], tr["b_hat"], lw=1, label=kind)
+    ax[0].set(ylabel="slip factor (14)", title="slip-factor estimates")
+    ax[1].set(xlabel="t (s)", ylabel="rad/s", title="gyro-bias estimate")
+    for a in ax:
+        a.grid(alpha=0.3)
+        a.legend(fontsize=8)
+    paths.append(_save(fig, out / "estimates.png", ""))
     return paths

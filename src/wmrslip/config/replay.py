@@ -1,0 +1,180 @@
+"""Replay configuration files (TOML): which topics of a recorded log hold
+which sensor, the robot's track width, how the IMU is mounted, each
+sensor's delay, how fixes become local metric positions, the estimator and
+its sample period, and the windows the metrics score.
+
+The model is `ReplayFile` (strict, like every file kind: unknown keys,
+missing keys, wrong types and out-of-range values are one-line
+`ConfigError`s naming the file and the key). `load_replay(path)` returns the
+checked `Replay`; a gains file it names is read and checked on load too.
+"""
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Annotated, Literal
+
+from pydantic import Field, model_validator
+
+from wmrslip.config.base import (
+    ConfigError,
+    Interval,
+    Number,
+    StrictModel,
+    Text,
+    load_model,
+    read_toml,
+)
+from wmrslip.config.conditions import require_valid_gains
+from wmrslip.config.gains import Gains, load_gains
+
+# The estimators `run_estimator` can run (wmrslip.harness.replay.ESTIMATORS
+# holds their functions). "odometry" and "gyro_odometry" are baselines, not
+# the paper's observer; the generated estimator joins this list when it is
+# built (see docs/replay.md, "Plugging in the generated estimator").
+ESTIMATOR_KINDS = ("odometry", "gyro_odometry")
+MAX_DELAY = 5.0            # s, per sensor
+MAX_WINDOWS = 16
+TOPIC = r"^/[A-Za-z0-9_/~]{0,255}$"
+
+
+def Topic(description: str):  # noqa: N802 (a type factory)
+    return Annotated[str, Field(description=description, pattern=TOPIC)]
+
+
+class Topics(StrictModel):
+    imu: Topic("sensor_msgs/Imu topic: yaw rate (and the orientation's yaw, the heading "
+               "reference)")
+    odometry: Topic("nav_msgs/Odometry topic of the wheel odometry: its twist's v and omega "
+                    "are taken as the commanded rim speeds")
+    fix: Topic("sensor_msgs/NavSatFix topic of the position fixes") | Literal[""] = Field(
+        "", description="sensor_msgs/NavSatFix topic of the position fixes; \"\" when the log "
+        "has none (the slip factors are then unobservable)")
+
+
+class Robot(StrictModel):
+    wheel_speeds: Literal["odometry"] = Field(
+        "odometry", description="where the commanded rim speeds come from: \"odometry\": the "
+        "odometry's own v and omega, u_R, u_L = v +- b omega / 2 (through (11) with factors 1)")
+    b: Number("track width in m of (4) and (11): converts the odometry's omega into the rim "
+              "speed difference", gt=0, le=10)
+    r: Number("wheel radius in m: the trace's wheel angular speeds omega_k = u_k / r",
+              gt=0, le=5)
+
+
+class Imu(StrictModel):
+    yaw_rate: Literal["orientation", "mounting"] = Field(
+        "orientation", description="\"orientation\": the world-z component of the angular "
+        "velocity rotated by the message's orientation quaternion; \"mounting\": the base-z "
+        "component of the angular velocity rotated by mounting_rpy")
+    mounting_rpy: list[Annotated[float, Field(ge=-360, le=360)]] = Field(
+        default_factory=lambda: [0.0, 0.0, 0.0], min_length=3, max_length=3,
+        description="roll, pitch, yaw in degrees of the IMU frame in the robot frame "
+        "(used when yaw_rate = \"mounting\")")
+
+
+class Delays(StrictModel):
+    """How late each sensor's header stamp is against the instant it
+    measured (s): odometry and gyro are placed at stamp - delay, a fix's
+    delay adds to its age."""
+    imu: Number("delay of the IMU's stamps in s", ge=-MAX_DELAY, le=MAX_DELAY) = 0.0
+    odometry: Number("delay of the odometry's stamps in s", ge=-MAX_DELAY, le=MAX_DELAY) = 0.0
+    fix: Number("delay of the fixes' stamps in s (adds to their age)", ge=0,
+                le=MAX_DELAY) = 0.0
+
+
+class Fix(StrictModel):
+    origin: Literal["first"] | list[float] = Field(
+        "first", description="origin of the local ENU frame (pymap3d.geodetic2enu): "
+        "\"first\" (the first valid fix) or [latitude deg, longitude deg, altitude m]")
+    min_status: int = Field(0, ge=-1, le=2, description="NavSatStatus.status a fix needs to "
+                            "count (-1 no fix, 0 fix, 1 SBAS, 2 GBAS)")
+
+    @model_validator(mode="after")
+    def _origin(self):
+        o = self.origin
+        if isinstance(o, list):
+            if len(o) != 3:
+                raise ValueError(f"origin: expected [latitude, longitude, altitude], got {o}")
+            if not (-90 <= o[0] <= 90 and -180 <= o[1] <= 180 and -1e4 <= o[2] <= 1e5):
+                raise ValueError(f"origin: latitude, longitude or altitude out of range: {o}")
+        return self
+
+
+class Estimator(StrictModel):
+    kind: Literal[ESTIMATOR_KINDS] = Field(  # type: ignore[valid-type]
+        description="the estimator whose trace is written: \"odometry\" (baseline: the "
+        "wheel odometry dead-reckoned), \"gyro_odometry\" (baseline: heading from the "
+        "bias-removed gyro, speed from the odometry)")
+    Ts: Number("the estimator's sample period in s (the stream's grid)", gt=0, le=1)
+    gains: Text("gains file of the generated estimator, relative to this file (\"\": "
+                "none; the baselines have no gains)") = ""
+    gyro_bias: Number("gyro bias in rad/s removed by gyro_odometry (b_hat of its trace)",
+                      ge=-1, le=1) = 0.0
+    initial_heading: Literal["fix_alignment"] | Annotated[float, Field(ge=-360, le=360)] = \
+        Field("fix_alignment", description="the baselines' initial heading: degrees "
+              "(ENU, from east, counter-clockwise), or \"fix_alignment\": the rotation "
+              "that best aligns the dead-reckoned track with the fixes over the first "
+              "align_distance metres")
+    position: Literal["fix_reset", "dead_reckoning"] = Field(
+        "fix_reset", description="the baselines' position: \"fix_reset\": each fix, "
+        "propagated by its age, replaces it, dead-reckoned in between; "
+        "\"dead_reckoning\": from the first fix on, never corrected")
+    align_distance: Number("distance in m over which fix_alignment aligns", gt=0,
+                           le=1000) = 10.0
+
+
+class Evaluation(StrictModel):
+    windows: dict[Annotated[str, Field(pattern=r"^[A-Za-z0-9_.-]{1,32}$")],
+                  Interval("[start, end] in s after the log's start", strict=True, ge=0,
+                           le=1e7)] = Field(
+        default_factory=lambda: {"whole": [0.0, 1e7]}, min_length=1, max_length=MAX_WINDOWS,
+        description="named windows [start, end] (s) the metrics score, each clipped to the "
+        "log")
+    baselines: list[Literal[ESTIMATOR_KINDS]] = Field(  # type: ignore[valid-type]
+        default_factory=lambda: ["odometry"], max_length=len(ESTIMATOR_KINDS),
+        description="estimators run beside [estimator].kind and scored the same way")
+
+
+class ReplayFile(StrictModel):
+    """A replay: topics, robot, IMU mounting, delays, fixes, estimator, windows."""
+
+    name: Text("configuration name", max_length=200)
+    description: Text("one line about the log", max_length=2000) = ""
+    topics: Topics
+    robot: Robot
+    imu: Imu = Imu()
+    delays: Delays = Delays()
+    fix: Fix = Fix()
+    estimator: Estimator
+    evaluation: Evaluation = Evaluation()
+
+
+@dataclass(frozen=True)
+class Replay:
+    """A checked replay configuration (`model` holds every value)."""
+    model: ReplayFile
+    source: str
+    gains: Gains | None
+
+    def with_estimator(self, kind: str) -> "Replay":
+        if kind not in ESTIMATOR_KINDS:
+            raise ConfigError(f"{self.source}: [estimator].kind: expected one of "
+                              f"{', '.join(ESTIMATOR_KINDS)}, got {kind!r}")
+        est = self.model.estimator.model_copy(update={"kind": kind})
+        return Replay(self.model.model_copy(update={"estimator": est}), self.source,
+                      self.gains)
+
+
+def validate_replay(data, source: str, base_dir: Path) -> Replay:
+    model = load_model(ReplayFile, data, source)
+    gains = None
+    if model.estimator.gains:
+        path = base_dir / model.estimator.gains
+        gains = load_gains(path)
+        require_valid_gains(gains, str(path), sample_period=False)
+    return Replay(model, source, gains)
+
+
+def load_replay(path: str | Path) -> Replay:
+    path = Path(path)
+    return validate_replay(read_toml(path), path.name, path.parent)

@@ -1,0 +1,504 @@
+"""Replay a recorded robot log through an estimator: the log's messages
+turned into the multi-rate stream a firmware would receive, one function
+`run_estimator(stream, config)` that runs the configured estimator on it,
+the metrics of `replay_metrics` on every window, and the outputs (CSV
+trace, JSON summary, Markdown report with figures, a ROS 2 bag).
+
+The stream (`build_stream`): samples t_k = k Ts (s after the log's start);
+at each, the latest odometry message and the latest IMU message at or
+before t_k (each placed at its header stamp minus its configured delay,
+zero-order held), the odometry's v, omega as the commanded rim speeds u_R,
+u_L = v +- b omega / 2 over the period just ended, and a position fix
+flagged only on the first sample at or after its header stamp, with its age
+t_k - (stamp - fix delay).
+
+Estimators (`ESTIMATORS`): each is `make(stream, config) -> step`, `step`
+called once per sample with the firmware's inputs and returning its outputs
+(`drive`). Two baselines are here, neither the paper's estimator:
+`odometry` (the wheel odometry dead-reckoned, factors 1) and
+`gyro_odometry` (heading from the gyro minus a constant bias, speed from
+the odometry, factors 1). The generated estimator `wmr_estimate` plugs in
+as a third entry (docs/replay.md, "Plugging in the generated estimator").
+"""
+
+import csv
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pymap3d
+
+from wmrslip import paths
+from wmrslip.config.base import ConfigError, check_output, dumps
+from wmrslip.config.replay import ESTIMATOR_KINDS, Replay, load_replay
+from wmrslip.harness import replay_metrics as rm
+from wmrslip.harness.logs import BagSeries, Log, check_bag_output, read_log, write_run_bag
+from wmrslip.harness.plots import replay_figures
+from wmrslip.harness.tables import fmt, markdown_table
+
+# The per-sample contract of an estimator (the generated wmr_estimate's
+# arguments and results, in this order).
+INPUTS = ("u_L", "u_R", "gyro", "X_fix", "Y_fix", "fix_valid", "fix_age")
+OUTPUTS = ("X_hat", "Y_hat", "theta_hat", "a_hat_L", "a_hat_R", "b_hat")
+TRACE_COLUMNS = ("t",) + OUTPUTS + INPUTS
+MAX_SAMPLES = 20_000_000
+UNOBSERVABLE = ("the slip factors a_L, a_R of (14) are unobservable without position "
+                "fixes: the log has none, so only the heading from the gyro and the "
+                "odometry is estimated and scored")
+
+
+@dataclass
+class Stream:
+    """The estimator's inputs on its sample grid, and the reference series
+    the metrics use (not inputs)."""
+    Ts: float
+    b: float
+    r: float
+    t: np.ndarray
+    u_L: np.ndarray
+    u_R: np.ndarray
+    v: np.ndarray
+    omega: np.ndarray
+    gyro: np.ndarray
+    fix_valid: np.ndarray
+    X_fix: np.ndarray
+    Y_fix: np.ndarray
+    fix_age: np.ndarray
+    ref: dict = field(default_factory=dict)
+    counts: dict = field(default_factory=dict)
+
+    @property
+    def has_fixes(self) -> bool:
+        return bool(self.fix_valid.any())
+
+    def inputs(self, k: int) -> tuple:
+        """Sample k's inputs, in the order of INPUTS."""
+        return (self.u_L[k], self.u_R[k], self.gyro[k], self.X_fix[k], self.Y_fix[k],
+                bool(self.fix_valid[k]), self.fix_age[k])
+
+
+# -- the IMU's yaw rate and yaw --------------------------------------------------
+
+def _rotation_row3(qx, qy, qz, qw):
+    """The third row of the rotation matrix of unit quaternions (world-z of each axis)."""
+    return (2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy))
+
+
+def yaw_rate(imu: dict, how: str, mounting_rpy=(0.0, 0.0, 0.0)) -> np.ndarray:
+    """"orientation": the world-z component of the angular velocity rotated
+    by the message's orientation; "mounting": the robot-z component of it
+    rotated by the mounting (roll, pitch, yaw in degrees, R = Rz Ry Rx)."""
+    w = (imu["wx"], imu["wy"], imu["wz"])
+    if how == "orientation":
+        r = _rotation_row3(imu["qx"], imu["qy"], imu["qz"], imu["qw"])
+    else:
+        roll, pitch, _ = np.radians(mounting_rpy)
+        r = (-math.sin(pitch), math.cos(pitch) * math.sin(roll),
+             math.cos(pitch) * math.cos(roll))
+    return r[0] * w[0] + r[1] * w[1] + r[2] * w[2]
+
+
+def orientation_yaw(imu: dict) -> np.ndarray:
+    """The yaw of the orientation: the heading of the IMU's x axis in the
+    world's horizontal plane (the Z-Y-X yaw)."""
+    qx, qy, qz, qw = imu["qx"], imu["qy"], imu["qz"], imu["qw"]
+    return np.arctan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))
+
+
+def enu(fix: dict, origin) -> tuple[np.ndarray, np.ndarray, list[float]]:
+    """Fixes as east, north (m) of the local ENU frame at `origin` ("first":
+    the first fix) through pymap3d.geodetic2enu (WGS 84)."""
+    o = [float(fix["lat"][0]), float(fix["lon"][0]), float(fix["alt"][0])] \
+        if origin == "first" else [float(x) for x in origin]
+    e, n, _ = pymap3d.geodetic2enu(fix["lat"], fix["lon"], fix["alt"], *o)
+    return np.asarray(e, dtype=float), np.asarray(n, dtype=float), o
+
+
+# -- the stream --------------------------------------------------------------------
+
+def _held(times: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Index of the latest time at or before each t (zero-order hold)."""
+    return np.searchsorted(times, t, side="right") - 1
+
+
+def build_stream(log: Log, cfg: Replay) -> Stream:
+    m = cfg.model
+    Ts, b = m.estimator.Ts, m.robot.b
+    t_imu = log.imu["t"] - m.delays.imu
+    t_odo = log.odometry["t"] - m.delays.odometry
+    first, last = max(t_imu[0], t_odo[0]), min(t_imu[-1], t_odo[-1])
+    if last <= first:
+        raise ConfigError(f"{log.path}: the IMU ({t_imu[0]:.3f}-{t_imu[-1]:.3f} s) and the "
+                          f"odometry ({t_odo[0]:.3f}-{t_odo[-1]:.3f} s) do not overlap in time")
+    k0, k1 = math.ceil(first / Ts - 1e-9), math.floor(last / Ts + 1e-9)
+    if k1 - k0 + 1 > MAX_SAMPLES:
+        raise ConfigError(f"{cfg.source}: [estimator].Ts: {k1 - k0 + 1} samples, above the "
+                          f"limit of {MAX_SAMPLES}")
+    if k1 - k0 < 2:
+        raise ConfigError(f"{log.path}: only {k1 - k0 + 1} samples of Ts = {Ts:g} s where "
+                          "the IMU and the odometry overlap")
+    t = np.arange(k0, k1 + 1) * Ts
+    io, ii = _held(t_odo, t), _held(t_imu, t)
+    v, omega = log.odometry["v"][io], log.odometry["omega"][io]
+    rate = yaw_rate(log.imu, m.imu.yaw_rate, m.imu.mounting_rpy)
+    gyro = rate[ii]
+    n = len(t)
+    valid = np.zeros(n, dtype=bool)
+    X = np.zeros(n)
+    Y = np.zeros(n)
+    age = np.zeros(n)
+    ref = {"t_imu": t_imu, "yaw_imu": orientation_yaw(log.imu), "gyro_imu": rate,
+           "t_odo": t_odo, "v_odo": log.odometry["v"], "omega_odo": log.odometry["omega"]}
+    counts = {"samples": n, "fixes_in_log": 0, "fixes_arrived": 0, "fixes_superseded": 0,
+              "fixes_outside_grid": 0, "fixes_unusable": log.fix_dropped}
+    if log.fix is not None:
+        e, nn, origin = enu(log.fix, m.fix.origin)
+        stamp = log.fix["t"]
+        arrive = np.searchsorted(t, stamp - 1e-9, side="left")
+        inside = (arrive < n) & (stamp >= t[0] - 1e-9)
+        counts["fixes_in_log"] = len(stamp)
+        counts["fixes_outside_grid"] = int((~inside).sum())
+        for i in np.flatnonzero(inside):  # later fixes on the same sample win
+            k = arrive[i]
+            counts["fixes_superseded"] += int(valid[k])
+            valid[k] = True
+            X[k], Y[k] = e[i], nn[i]
+            age[k] = t[k] - (stamp[i] - m.delays.fix)
+        counts["fixes_arrived"] = int(valid.sum())
+        # the firmware's registers hold the last fix between arrivals
+        held = np.maximum.accumulate(np.where(valid, np.arange(n), -1))
+        has = held >= 0
+        X = np.where(has, X[np.maximum(held, 0)], 0.0)
+        Y = np.where(has, Y[np.maximum(held, 0)], 0.0)
+        ref.update(t_fix=stamp - m.delays.fix, X_fix=e, Y_fix=nn, origin=origin)
+    return Stream(Ts, b, m.robot.r, t, v - b * omega / 2, v + b * omega / 2, v, omega, gyro,
+                  valid, X, Y, age, ref, counts)
+
+
+# -- estimators --------------------------------------------------------------------
+
+Step = Callable[..., tuple]
+
+
+def drive(step: Step, stream: Stream) -> dict[str, np.ndarray]:
+    """Call `step(*inputs)` once per sample (INPUTS in order) and collect its
+    OUTPUTS into trace columns, with t."""
+    rows = [step(*stream.inputs(k)) for k in range(len(stream.t))]
+    cols = np.asarray(rows, dtype=float).reshape(len(rows), len(OUTPUTS))
+    out = {"t": stream.t.copy()}
+    out.update({name: cols[:, i] for i, name in enumerate(OUTPUTS)})
+    return out
+
+
+def fix_alignment(stream: Stream, rate: np.ndarray, distance: float) -> tuple[float, str]:
+    """The initial heading (rad) that best aligns the track dead-reckoned
+    from the odometry speed and `rate` (the baseline's own heading source,
+    starting at 0) with the fixes, over the fixes until one lies `distance`
+    m from the first: the angle of sum(d x f), sum(d . f) over the
+    displacement pairs from the first fix (2-D Procrustes)."""
+    k_fix = np.flatnonzero(stream.fix_valid)
+    if k_fix.size < 2:
+        return 0.0, "fewer than two fixes: the baselines' heading starts at 0"
+    th = np.cumsum(rate * stream.Ts)
+    mid = th - rate * stream.Ts / 2
+    x = np.cumsum(stream.v * stream.Ts * np.cos(mid))
+    y = np.cumsum(stream.v * stream.Ts * np.sin(mid))
+    fx, fy = stream.X_fix[k_fix] - stream.X_fix[k_fix[0]], stream.Y_fix[k_fix] - \
+        stream.Y_fix[k_fix[0]]
+    far = np.flatnonzero(np.hypot(fx, fy) >= distance)
+    end = far[0] + 1 if far.size else len(k_fix)
+    dx, dy = x[k_fix[:end]] - x[k_fix[0]], y[k_fix[:end]] - y[k_fix[0]]
+    cross, dot = np.sum(dx * fy[:end] - dy * fx[:end]), np.sum(dx * fx[:end] + dy * fy[:end])
+    if cross == 0 and dot == 0:
+        return 0.0, "the robot does not move while the first fixes arrive: heading starts at 0"
+    note = "" if far.size else (f"the fixes never lie {distance:g} m from the first: aligned "
+                                "over all of them")
+    return float(np.arctan2(cross, dot)), note
+
+
+def _initial(stream: Stream, cfg: Replay, rate: np.ndarray) -> tuple[float, float, float, str]:
+    est = cfg.model.estimator
+    k = np.flatnonzero(stream.fix_valid)
+    x0, y0 = (stream.X_fix[k[0]], stream.Y_fix[k[0]]) if k.size else (0.0, 0.0)
+    if est.initial_heading == "fix_alignment":
+        th0, note = fix_alignment(stream, rate, est.align_distance)
+    else:
+        th0, note = math.radians(est.initial_heading), ""
+    return x0, y0, th0, note
+
+
+def _dead_reckoning_step(stream: Stream, cfg: Replay, use_gyro: bool) -> Step:
+    """A baseline as a per-sample step: heading integrated from its rate
+    (odometry omega, or gyro minus the configured bias), position
+    dead-reckoned from the odometry speed along the midpoint heading, reset
+    to each fix (propagated by its age) when [estimator].position is
+    "fix_reset"; slip factors 1."""
+    bias = cfg.model.estimator.gyro_bias if use_gyro else 0.0
+    rate = stream.gyro - bias if use_gyro else stream.omega
+    x0, y0, th0, note = _initial(stream, cfg, rate)
+    stream.counts.setdefault("notes", [])
+    if note:
+        stream.counts["notes"].append(note)
+    reset = cfg.model.estimator.position == "fix_reset"
+    Ts, b = stream.Ts, stream.b
+    state = {"x": x0, "y": y0, "th": th0, "started": False}
+
+    def step(u_L, u_R, gyro, X_fix, Y_fix, fix_valid, fix_age):
+        v = (u_L + u_R) / 2
+        w = gyro - bias if use_gyro else (u_R - u_L) / b
+        s = state
+        if s["started"]:
+            mid = s["th"] + w * Ts / 2
+            s["th"] += w * Ts
+            s["x"] += v * Ts * math.cos(mid)
+            s["y"] += v * Ts * math.sin(mid)
+        s["started"] = True
+        if fix_valid and reset:
+            s["x"] = X_fix + v * fix_age * math.cos(s["th"])
+            s["y"] = Y_fix + v * fix_age * math.sin(s["th"])
+        return (s["x"], s["y"], math.remainder(s["th"], 2 * math.pi), 1.0, 1.0, bias)
+
+    return step
+
+
+def odometry_estimator(stream: Stream, cfg: Replay) -> Step:
+    """Baseline: the raw wheel odometry (heading from the odometry's own
+    omega)."""
+    return _dead_reckoning_step(stream, cfg, use_gyro=False)
+
+
+def gyro_odometry_estimator(stream: Stream, cfg: Replay) -> Step:
+    """Baseline: heading from the gyro minus [estimator].gyro_bias, speed
+    from the odometry."""
+    return _dead_reckoning_step(stream, cfg, use_gyro=True)
+
+
+# kind -> make(stream, config) -> step. The integration point of the
+# generated estimator: add "observer": <make> here (and its name to
+# wmrslip.config.replay.ESTIMATOR_KINDS); see docs/replay.md.
+ESTIMATORS: dict[str, Callable[[Stream, Replay], Step]] = {
+    "odometry": odometry_estimator,
+    "gyro_odometry": gyro_odometry_estimator,
+}
+assert tuple(ESTIMATORS) == ESTIMATOR_KINDS
+
+
+def run_estimator(stream: Stream, config: Replay, kind: str | None = None) -> dict:
+    """The trace columns (t and OUTPUTS) of the configured estimator (or
+    `kind`) on `stream`."""
+    kind = kind or config.model.estimator.kind
+    return drive(ESTIMATORS[kind](stream, config), stream)
+
+
+# -- metrics -------------------------------------------------------------------------
+
+def score(trace: dict, stream: Stream, window) -> dict:
+    """Every metric of `replay_metrics` on one window."""
+    ref = stream.ref
+    out = {"heading": rm.heading_rms(trace["t"], trace["theta_hat"], ref["t_imu"],
+                                     ref["yaw_imu"], ref["t_odo"], ref["v_odo"], window)}
+    if "t_fix" in ref:
+        out["dead_reckoning"] = rm.dead_reckoning(
+            trace, stream.t, stream.u_L, stream.u_R, stream.Ts, stream.b, ref["t_fix"],
+            ref["X_fix"], ref["Y_fix"], window)
+        spread = rm.slip_spread(trace["t"], trace["a_hat_L"], trace["a_hat_R"], window)
+        if spread.get("a_L") and spread.get("a_R"):
+            spread["effective_track_m"] = rm.effective_track(
+                stream.b, spread["a_L"]["mean"], spread["a_R"]["mean"])
+        out["slip"] = spread
+    else:
+        out["dead_reckoning"] = None
+        out["slip"] = None
+    return out
+
+
+# -- the whole replay ----------------------------------------------------------------
+
+@dataclass
+class ReplayRun:
+    """What `replay` returns: `doc` (the JSON summary), the stream, and
+    each estimator's trace (kind -> columns)."""
+    doc: dict
+    stream: Stream
+    traces: dict[str, dict]
+
+
+def replay(log: str | Path, config: str | Path | Replay | None = None, out: Path | None = None,
+           trace: Path | None = None, bag: Path | None = None,
+           estimator: str | None = None) -> ReplayRun:
+    """Read and check the config, the outputs and the log (one-line
+    ConfigErrors before any work), build the stream, run the configured
+    estimator and the baselines, score them on every window, and write
+    what was asked for."""
+    t_start = time.perf_counter()
+    cfg = config if isinstance(config, Replay) else \
+        load_replay(paths.REPLAY_HUSKY if config is None else config)
+    if estimator:
+        cfg = cfg.with_estimator(estimator)
+    check_output(out, "--out", directory=True)
+    check_output(trace, "--trace")
+    check_bag_output(bag, "--bag")
+    m = cfg.model
+    data = read_log(log, m.topics.imu, m.topics.odometry, m.topics.fix, m.fix.min_status,
+                    need_orientation=True)
+    t_read = time.perf_counter()
+    stream = build_stream(data, cfg)
+    t_stream = time.perf_counter()
+    kinds = [m.estimator.kind] + [k for k in m.evaluation.baselines if k != m.estimator.kind]
+    traces = {k: run_estimator(stream, cfg, k) for k in kinds}
+    t_est = time.perf_counter()
+    log_end = float(stream.t[-1])
+    windows = {}
+    for name, (lo, hi) in m.evaluation.windows.items():
+        win = rm.clip_window((lo, hi), (0.0, log_end))
+        if win is None:
+            raise ConfigError(f"{cfg.source}: [evaluation].windows.{name}: [{lo:g}, {hi:g}] "
+                              f"s lies outside the log (0-{log_end:.1f} s)")
+        windows[name] = win
+    metrics = {k: {name: score(tr, stream, win) for name, win in windows.items()}
+               for k, tr in traces.items()}
+    lag = {name: rm.measured_lag(stream.ref["t_imu"] + m.delays.imu, stream.ref["gyro_imu"],
+                                 stream.ref["t_odo"] + m.delays.odometry,
+                                 stream.ref["omega_odo"], win)
+           for name, win in windows.items()}
+    t_metrics = time.perf_counter()
+    doc = {
+        "log": {"path": str(data.path), "kind": data.kind, "duration_s": data.duration,
+                "start_time_ns": data.start_ns,
+                "topics": {t: {"type": ty, "messages": n} for t, (ty, n) in data.topics.items()}},
+        "config": {"name": m.name, "source": cfg.source, "b_m": m.robot.b, "r_m": m.robot.r,
+                   "wheel_speeds": m.robot.wheel_speeds, "Ts_s": m.estimator.Ts,
+                   "delays_s": m.delays.model_dump(), "imu_yaw_rate": m.imu.yaw_rate,
+                   "estimator": m.estimator.kind, "gyro_bias": m.estimator.gyro_bias,
+                   "position": m.estimator.position,
+                   "fix_origin": stream.ref.get("origin")},
+        "stream": {k: v for k, v in stream.counts.items() if k != "notes"},
+        "notes": list(stream.counts.get("notes", [])),
+        "slip_observable": stream.has_fixes,
+        "windows": {k: list(v) for k, v in windows.items()},
+        "measured_odometry_lag_s": lag,
+        "estimators": metrics,
+    }
+    if not stream.has_fixes:
+        doc["notes"].insert(0, UNOBSERVABLE)
+    plots, t_out = [], {}
+    if out is not None:
+        t0 = time.perf_counter()
+        plots = [str(p) for p in replay_figures(stream, traces, windows, Path(out))]
+        t_out["figures"] = time.perf_counter() - t0
+    if trace is not None:
+        t0 = time.perf_counter()
+        write_trace(traces[m.estimator.kind], stream, trace)
+        t_out["trace"] = time.perf_counter() - t0
+    if bag is not None:
+        t0 = time.perf_counter()
+        write_replay_bag(traces[m.estimator.kind], stream, bag, data.start_ns)
+        t_out["bag"] = time.perf_counter() - t0
+    t_end = time.perf_counter()
+    doc["timing_s"] = {"read_log": t_read - t_start, "stream": t_stream - t_read,
+                       "estimators": t_est - t_stream, "metrics": t_metrics - t_est,
+                       "replay": t_metrics - t_start,
+                       "outputs": {k: round(v, 4) for k, v in t_out.items()},
+                       "total": t_end - t_start}
+    doc["plots"] = plots
+    if out is not None:
+        Path(out, "summary.json").write_text(dumps(doc, indent=2) + "\n")
+        Path(out, "report.md").write_text(report_markdown(doc, plots))
+    return ReplayRun(doc, stream, traces)
+
+
+# -- outputs -------------------------------------------------------------------------
+
+def write_trace(trace: dict, stream: Stream, path: Path) -> None:
+    """The CSV trace: t, the estimator's outputs, and its inputs, per sample."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cols = [trace["t"]] + [trace[k] for k in OUTPUTS] + [getattr(stream, k) for k in INPUTS]
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(TRACE_COLUMNS)
+        for row in zip(*cols, strict=True):
+            w.writerow([repr(float(x)) for x in row])
+
+
+def write_replay_bag(trace: dict, stream: Stream, path: Path, start_ns: int) -> Path:
+    """The run as a ROS 2 bag (MCAP): /estimate (nav_msgs/Odometry: pose
+    estimate, the odometry's twist), /fix_enu (the fixes in the local ENU
+    frame as nav_msgs/Odometry, on the sample they arrive) and
+    /slip_estimate (geometry_msgs/Vector3Stamped: a_hat_L, a_hat_R, b_hat)."""
+    series = [BagSeries("/estimate", trace["t"], (trace["X_hat"], trace["Y_hat"],
+                                                  trace["theta_hat"], stream.v, stream.omega)),
+              BagSeries("/slip_estimate", trace["t"], (trace["a_hat_L"], trace["a_hat_R"],
+                                                       trace["b_hat"]), vector=True)]
+    k = np.flatnonzero(stream.fix_valid)
+    if k.size:
+        zero = np.zeros(k.size)
+        series.append(BagSeries("/fix_enu", stream.t[k], (stream.X_fix[k], stream.Y_fix[k],
+                                                          zero, zero, zero), child="gps"))
+    return write_run_bag(path, series, start_ns)
+
+
+def _metric_rows(doc: dict) -> list[list[str]]:
+    rows = []
+    for kind, wins in doc["estimators"].items():
+        for name, mtr in wins.items():
+            h = mtr["heading"]
+            row = [kind, name, fmt(h["value_deg"]), str(h["points"])]
+            dr = mtr["dead_reckoning"]
+            for H in ("10", "30"):
+                if dr is None or dr[H]["estimated"]["n"] == 0:
+                    row += ["-", "-", "0"]
+                    continue
+                e, r = dr[H]["estimated"], dr[H]["raw"]
+                row += [f"{fmt(e['median_m'])} / {fmt(e['p90_m'])}",
+                        f"{fmt(r['median_m'])} / {fmt(r['p90_m'])}", str(e["n"])]
+            s = mtr["slip"]
+            if s and s.get("a_L"):
+                row.append(f"{100 * s['a_L']['spread_rel']:.2f} / "
+                           f"{100 * s['a_R']['spread_rel']:.2f}")
+            else:
+                row.append("-")
+            rows.append(row)
+    return rows
+
+
+def report_markdown(doc: dict, plots: list[str]) -> str:
+    c, s = doc["config"], doc["stream"]
+    lines = [f"# Replay of {Path(doc['log']['path']).name}", "",
+             f"{doc['log']['kind']}, {doc['log']['duration_s']:.1f} s; configuration "
+             f"`{c['source']}` ({c['name']}); estimator `{c['estimator']}`, Ts = "
+             f"{c['Ts_s']:g} s, b = {c['b_m']:g} m (rim speeds u_R, u_L = v +- b omega / 2), "
+             f"delays {c['delays_s']} s.", "",
+             f"Stream: {s['samples']} samples, {s['fixes_arrived']} fixes arrived "
+             f"({s['fixes_superseded']} superseded on the same sample, "
+             f"{s['fixes_outside_grid']} outside the grid, {s['fixes_unusable']} unusable).", ""]
+    lines += [f"- {n}" for n in doc["notes"]]
+    if doc["notes"]:
+        lines.append("")
+    lines += ["The `odometry` and `gyro_odometry` estimators are baselines (dead reckoning "
+              "with slip factors 1), not the observer of (23) with the adaptation of (20).",
+              "", "## Metrics", "",
+              "Heading: RMS of the heading estimate against the IMU orientation's yaw with "
+              "their circular-mean offset removed, on the 0.1 s grid where the odometry speed "
+              "is >= 0.2 m/s. Dead reckoning (DR): from start fixes 1 s apart, (4) integrated "
+              "H s from the estimator's state with the rim speeds divided by its slip "
+              "factors, distance to the fix nearest t + H, median / p90; raw: the same with "
+              "factors 1. Slip spread: (max - min) / mean of a_hat_L / a_hat_R over the "
+              "window's last 60 s.", ""]
+    header = ["estimator", "window", "heading RMS (deg)", "points", "DR 10 s (m)",
+              "raw 10 s (m)", "n", "DR 30 s (m)", "raw 30 s (m)", "n", "slip spread (%)"]
+    lines += markdown_table(header, _metric_rows(doc)) + [""]
+    lag = ", ".join(f"{k}: {fmt(v)} s" for k, v in doc["measured_odometry_lag_s"].items())
+    lines += [f"Measured lag of the odometry's omega behind the gyro (before the configured "
+              f"delays): {lag}.", ""]
+    t = doc["timing_s"]
+    outs = ", ".join(f"{k} {v:.2f} s" for k, v in t["outputs"].items()) or "none"
+    lines += [f"Timing: the replay took {t['replay']:.2f} s ({t['read_log']:.2f} s reading "
+              f"the log, {t['estimators']:.2f} s estimating, {t['metrics']:.2f} s scoring); "
+              f"outputs: {outs}.", ""]
+    for p in plots:
+        lines += [f"![{Path(p).stem}]({Path(p).name})", ""]
+    return "\n".join(lines)
