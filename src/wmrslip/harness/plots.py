@@ -158,7 +158,8 @@ def replay_figures(stream, traces: dict, windows: dict, out: Path) -> list[Path]
         ax.plot(ref["X_fix"], ref["Y_fix"], "k.", ms=3, label="fixes (ENU)")
     for kind, tr in traces.items():
         ax.plot(tr["X_hat"], tr["Y_hat"], lw=1, label=kind)
-    ax.set(xlabel="east (m)", ylabel="north (m)", title="track", aspect="equal")
+    ax.set(xlabel="east (m)", ylabel="north (m)", title="track")
+    ax.set_aspect("equal", adjustable="datalim")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     paths.append(_save(fig, out / "track.png", "estimated tracks over the position fixes"))

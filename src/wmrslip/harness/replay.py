@@ -45,9 +45,14 @@ INPUTS = ("u_L", "u_R", "gyro", "X_fix", "Y_fix", "fix_valid", "fix_age")
 OUTPUTS = ("X_hat", "Y_hat", "theta_hat", "a_hat_L", "a_hat_R", "b_hat")
 TRACE_COLUMNS = ("t",) + OUTPUTS + INPUTS
 MAX_SAMPLES = 20_000_000
+# A message stamped at most this much after a sample counts as at it (stamps
+# are integer nanoseconds, the grid k Ts is a float: exact ties must not
+# depend on rounding).
+TIME_EPS = 1e-6
 UNOBSERVABLE = ("the slip factors a_L, a_R of (14) are unobservable without position "
-                "fixes: the log has none, so only the heading from the gyro and the "
-                "odometry is estimated and scored")
+                "fixes, and the log has none: the gyro sees one combination of them (the yaw "
+                "rate of (4)), nothing sees the speed; only the heading from the gyro and "
+                "from the odometry is estimated and scored")
 
 
 @dataclass
@@ -121,7 +126,7 @@ def enu(fix: dict, origin) -> tuple[np.ndarray, np.ndarray, list[float]]:
 
 def _held(times: np.ndarray, t: np.ndarray) -> np.ndarray:
     """Index of the latest time at or before each t (zero-order hold)."""
-    return np.searchsorted(times, t, side="right") - 1
+    return np.searchsorted(times, t + TIME_EPS, side="right") - 1
 
 
 def build_stream(log: Log, cfg: Replay) -> Stream:
@@ -133,7 +138,7 @@ def build_stream(log: Log, cfg: Replay) -> Stream:
     if last <= first:
         raise ConfigError(f"{log.path}: the IMU ({t_imu[0]:.3f}-{t_imu[-1]:.3f} s) and the "
                           f"odometry ({t_odo[0]:.3f}-{t_odo[-1]:.3f} s) do not overlap in time")
-    k0, k1 = math.ceil(first / Ts - 1e-9), math.floor(last / Ts + 1e-9)
+    k0, k1 = math.ceil((first - TIME_EPS) / Ts), math.floor((last + TIME_EPS) / Ts)
     if k1 - k0 + 1 > MAX_SAMPLES:
         raise ConfigError(f"{cfg.source}: [estimator].Ts: {k1 - k0 + 1} samples, above the "
                           f"limit of {MAX_SAMPLES}")
@@ -157,8 +162,8 @@ def build_stream(log: Log, cfg: Replay) -> Stream:
     if log.fix is not None:
         e, nn, origin = enu(log.fix, m.fix.origin)
         stamp = log.fix["t"]
-        arrive = np.searchsorted(t, stamp - 1e-9, side="left")
-        inside = (arrive < n) & (stamp >= t[0] - 1e-9)
+        arrive = np.searchsorted(t, stamp - TIME_EPS, side="left")
+        inside = (arrive < n) & (stamp >= t[0] - TIME_EPS)
         counts["fixes_in_log"] = len(stamp)
         counts["fixes_outside_grid"] = int((~inside).sum())
         for i in np.flatnonzero(inside):  # later fixes on the same sample win
@@ -219,32 +224,29 @@ def fix_alignment(stream: Stream, rate: np.ndarray, distance: float) -> tuple[fl
     return float(np.arctan2(cross, dot)), note
 
 
-def _initial(stream: Stream, cfg: Replay, rate: np.ndarray) -> tuple[float, float, float, str]:
+def _initial_heading(stream: Stream, cfg: Replay, rate: np.ndarray) -> tuple[float, str]:
     est = cfg.model.estimator
-    k = np.flatnonzero(stream.fix_valid)
-    x0, y0 = (stream.X_fix[k[0]], stream.Y_fix[k[0]]) if k.size else (0.0, 0.0)
     if est.initial_heading == "fix_alignment":
-        th0, note = fix_alignment(stream, rate, est.align_distance)
-    else:
-        th0, note = math.radians(est.initial_heading), ""
-    return x0, y0, th0, note
+        return fix_alignment(stream, rate, est.align_distance)
+    return math.radians(est.initial_heading), ""
 
 
 def _dead_reckoning_step(stream: Stream, cfg: Replay, use_gyro: bool) -> Step:
     """A baseline as a per-sample step: heading integrated from its rate
     (odometry omega, or gyro minus the configured bias), position
-    dead-reckoned from the odometry speed along the midpoint heading, reset
-    to each fix (propagated by its age) when [estimator].position is
-    "fix_reset"; slip factors 1."""
+    dead-reckoned from the odometry speed along the midpoint heading from
+    the ENU origin, set to the first fix when it arrives and to every later
+    one too when [estimator].position is "fix_reset" (each fix propagated by
+    its age along the heading); slip factors 1."""
     bias = cfg.model.estimator.gyro_bias if use_gyro else 0.0
     rate = stream.gyro - bias if use_gyro else stream.omega
-    x0, y0, th0, note = _initial(stream, cfg, rate)
+    th0, note = _initial_heading(stream, cfg, rate)
     stream.counts.setdefault("notes", [])
     if note:
         stream.counts["notes"].append(note)
     reset = cfg.model.estimator.position == "fix_reset"
     Ts, b = stream.Ts, stream.b
-    state = {"x": x0, "y": y0, "th": th0, "started": False}
+    state = {"x": 0.0, "y": 0.0, "th": th0, "started": False, "fixed": False}
 
     def step(u_L, u_R, gyro, X_fix, Y_fix, fix_valid, fix_age):
         v = (u_L + u_R) / 2
@@ -256,7 +258,8 @@ def _dead_reckoning_step(stream: Stream, cfg: Replay, use_gyro: bool) -> Step:
             s["x"] += v * Ts * math.cos(mid)
             s["y"] += v * Ts * math.sin(mid)
         s["started"] = True
-        if fix_valid and reset:
+        if fix_valid and (reset or not s["fixed"]):
+            s["fixed"] = True
             s["x"] = X_fix + v * fix_age * math.cos(s["th"])
             s["y"] = Y_fix + v * fix_age * math.sin(s["th"])
         return (s["x"], s["y"], math.remainder(s["th"], 2 * math.pi), 1.0, 1.0, bias)

@@ -1,0 +1,432 @@
+"""`wmrslip replay`: the log reader and its one-line checks, the multi-rate
+stream as firmware receives it, the baselines behind `run_estimator`, the
+outputs (CSV, JSON, report, ROS 2 bag) and the two real logs. Expected
+values come from the synthetic logs' construction (tests/replay_logs.py),
+not from the program."""
+
+import csv
+import json
+import math
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from replay_logs import Messages, quat_z, straight_drive, unicycle, write_log
+from rosbags.highlevel import AnyReader
+
+from wmrslip import paths
+from wmrslip.cli import main as cli
+from wmrslip.config.base import ConfigError
+from wmrslip.config.replay import load_replay, validate_replay
+from wmrslip.harness import replay as rp
+from wmrslip.harness.logs import read_log
+
+ROOT = Path(__file__).resolve().parent.parent
+JACKAL = ROOT / "data" / "logs" / "jackal_imu_odom.bag"
+
+CONFIG = """
+name = "synthetic"
+[topics]
+imu = "/imu/data"
+odometry = "/odom"
+fix = "{fix}"
+[robot]
+b = 0.5
+r = 0.1
+[imu]
+yaw_rate = "{yaw_rate}"
+mounting_rpy = {rpy}
+[delays]
+imu = 0.0
+odometry = {odo_delay}
+fix = {fix_delay}
+[estimator]
+kind = "{kind}"
+Ts = {Ts}
+initial_heading = {heading}
+position = "{position}"
+[evaluation.windows]
+whole = [0.0, 1000.0]
+"""
+
+
+def config(tmp_path: Path, **kw) -> Path:
+    values = dict(fix="/fix", yaw_rate="orientation", rpy=[0.0, 0.0, 0.0], odo_delay=0.0,
+                  fix_delay=0.0, kind="odometry", Ts=0.02, heading='"fix_alignment"',
+                  position="fix_reset")
+    values.update(kw)
+    path = tmp_path / "replay.toml"
+    path.write_text(CONFIG.format(**values))
+    return path
+
+
+def _cli(capsys, *argv) -> tuple[int, str, str]:
+    rc = cli.main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+# -- the IMU's yaw rate, yaw and the fixes' frame ----------------------------------
+
+def test_yaw_rate_from_the_orientation_of_a_rotated_imu():
+    """IMU rotated +90 deg about x (its y axis up, as on the Husky): a yaw
+    rate w about the world's z reads (0, w, 0) in the IMU's frame."""
+    s = math.sin(math.pi / 4)
+    imu = {"qx": np.array([s]), "qy": np.array([0.0]), "qz": np.array([0.0]),
+           "qw": np.array([s]), "wx": np.array([0.0]), "wy": np.array([0.3]),
+           "wz": np.array([0.0])}
+    assert rp.yaw_rate(imu, "orientation")[0] == pytest.approx(0.3, abs=1e-12)
+    assert rp.yaw_rate(imu, "mounting", (90.0, 0.0, 0.0))[0] == pytest.approx(0.3, abs=1e-12)
+    assert rp.yaw_rate(imu, "mounting", (0.0, 0.0, 0.0))[0] == 0.0  # angular_velocity.z
+
+
+def test_orientation_yaw_and_enu():
+    q = quat_z(2.5)
+    imu = {"qx": np.array([q[0]]), "qy": np.array([q[1]]), "qz": np.array([q[2]]),
+           "qw": np.array([q[3]])}
+    assert rp.orientation_yaw(imu)[0] == pytest.approx(2.5)
+    # WGS 84 radii of curvature at 42 deg: meridian M = a (1 - e^2) / W^3 and
+    # prime vertical N = a / W, W = sqrt(1 - e^2 sin^2 lat); 0.001 deg of arc
+    # each way (the tangent plane differs from the arc by ~1e-9 m here)
+    a, e2 = 6378137.0, 6.69437999014e-3
+    w = math.sqrt(1 - e2 * math.sin(math.radians(42)) ** 2)
+    fix = {"lat": np.array([42.0, 42.001, 42.0]), "lon": np.array([-71.0, -71.0, -70.999]),
+           "alt": np.array([10.0, 10.0, 10.0])}
+    e, n, origin = rp.enu(fix, "first")
+    assert origin == [42.0, -71.0, 10.0]
+    assert (e[0], n[0]) == (0.0, 0.0)
+    assert n[1] == pytest.approx(a * (1 - e2) / w ** 3 * math.radians(0.001), abs=0.005)
+    assert e[2] == pytest.approx(a / w * math.cos(math.radians(42)) * math.radians(0.001),
+                                 abs=0.005)
+
+
+# -- the stream ----------------------------------------------------------------------
+
+def _synthetic(tmp_path, msgs=None, fmt="ros1", **cfg):
+    msgs = msgs or straight_drive(duration=10.0, v=1.0, omega=0.2)
+    log = write_log(tmp_path / ("log.bag" if fmt == "ros1" else "log"), msgs, fmt)
+    cfg_path = config(tmp_path, **cfg)
+    c = load_replay(cfg_path)
+    m = c.model
+    data = read_log(log, m.topics.imu, m.topics.odometry, m.topics.fix)
+    return log, c, data, rp.build_stream(data, c)
+
+
+def test_stream_holds_odometry_and_flags_each_fix_once_with_its_age(tmp_path):
+    msgs = Messages()
+    msgs.imu = [(0.01 * k, quat_z(0.0), (0.0, 0.0, 0.1 * k)) for k in range(300)]
+    msgs.odom = [(0.1 * k + 0.003, 1.0 + k, 0.5) for k in range(30)]
+    msgs.fix = [(0.37, 42.0, -71.0, 10.0, 0), (1.0, 42.00001, -71.0, 10.0, 0),
+                (1.01, 42.00002, -71.0, 10.0, 0), (2.0, 42.0, -71.0, 10.0, -1)]
+    _, _, data, s = _synthetic(tmp_path, msgs, Ts=0.05, fix_delay=0.1)
+    assert data.fix_dropped == 1  # status -1 < [fix].min_status 0
+    # grid: multiples of Ts from the first time both IMU and odometry exist
+    assert s.t[0] == pytest.approx(0.05) and np.allclose(np.diff(s.t), 0.05)
+    assert s.t[-1] == pytest.approx(2.90)
+    # odometry message k (stamped 0.1 k + 0.003) holds on [0.1k + 0.003, 0.1(k+1) + 0.003)
+    k = np.floor((s.t - 0.003) / 0.1 + 1e-9).astype(int)
+    assert np.array_equal(s.v, 1.0 + k)
+    assert np.allclose(s.u_R - s.u_L, 0.5 * 0.5) and np.allclose((s.u_R + s.u_L) / 2, s.v)
+    # the gyro: the latest IMU message at or before t (message j at 0.01 j)
+    j = np.floor(s.t / 0.01 + 1e-9).astype(int)
+    assert np.allclose(s.gyro, 0.1 * j)
+    # fixes: 0.37 arrives at 0.40 (age 0.03 + the 0.1 s delay); 1.0 at 1.0; 1.01
+    # at 1.05; each flagged on that sample only
+    arrived = np.flatnonzero(s.fix_valid)
+    assert s.t[arrived] == pytest.approx([0.40, 1.00, 1.05])
+    assert s.fix_age[arrived] == pytest.approx([0.13, 0.10, 0.14])
+    assert s.counts["fixes_arrived"] == 3 and s.counts["fixes_unusable"] == 1
+    # positions held between arrivals (the first fix is the ENU origin)
+    k1 = int(np.flatnonzero(np.isclose(s.t, 1.00))[0])
+    assert np.all(s.Y_fix[arrived[0]:k1] == 0.0)
+    assert s.Y_fix[k1] == pytest.approx(1.111, abs=0.01)
+    assert np.all(s.Y_fix[k1 + 1:] == s.Y_fix[k1 + 1])  # the last one, held to the end
+    assert s.Y_fix[k1 + 1] == pytest.approx(2 * s.Y_fix[k1], rel=1e-6)
+
+
+def test_delays_shift_odometry_and_imu(tmp_path):
+    msgs = Messages()
+    msgs.imu = [(0.01 * k, quat_z(0.0), (0.0, 0.0, 0.0)) for k in range(400)]
+    msgs.odom = [(0.1 * k, float(k), 0.0) for k in range(40)]
+    msgs.fix = [(1.0, 42.0, -71.0, 10.0, 0)]
+    _, _, _, s = _synthetic(tmp_path, msgs, Ts=0.1, odo_delay=0.4)
+    # message k, stamped 0.1 k, is placed at 0.1 k - 0.4: at t it is message (t + 0.4)/0.1
+    assert s.t[0] == pytest.approx(0.0)
+    assert np.allclose(s.v, np.round((s.t + 0.4) / 0.1))
+    # t is the stamp minus the log's start (its first receive time): 0.25 s later here
+    msgs.receive_lag = 0.25
+    (tmp_path / "late").mkdir()
+    _, _, data, s = _synthetic(tmp_path / "late", msgs, Ts=0.1, odo_delay=0.4)
+    assert data.odometry["t"][0] == pytest.approx(-0.25)
+    assert np.allclose(s.v, np.round((s.t + 0.25 + 0.4) / 0.1))
+
+
+@pytest.mark.parametrize("fmt", ["ros2", "mcap"])
+def test_ros2_bags_and_mcap_read_like_ros1(tmp_path, fmt):
+    msgs = straight_drive(duration=4.0, v=0.8, omega=-0.1)
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    *_, s1 = _synthetic(tmp_path / "a", msgs, "ros1")
+    log2, *_, s2 = _synthetic(tmp_path / "b", msgs, fmt)
+    assert (log2.suffix == ".mcap") == (fmt == "mcap")
+    for name in ("t", "u_L", "u_R", "gyro", "fix_valid", "X_fix", "Y_fix", "fix_age"):
+        assert np.array_equal(getattr(s1, name), getattr(s2, name)), name
+
+
+# -- the baselines behind run_estimator ------------------------------------------------
+
+def test_odometry_baseline_dead_reckons_the_unicycle(tmp_path):
+    """No fixes used (position "dead_reckoning"), initial heading 30 deg:
+    heading theta0 + omega t exactly, position the closed-form arc."""
+    v, omega, th0 = 1.0, 0.2, math.radians(30)
+    _, c, _, s = _synthetic(tmp_path, straight_drive(10.0, v, omega, heading=th0),
+                            heading=30.0, position="dead_reckoning")
+    tr = rp.run_estimator(s, c)
+    assert set(tr) == {"t", *rp.OUTPUTS}
+    el = s.t - s.t[0]
+    assert np.allclose(rp.rm.wrap(tr["theta_hat"] - (th0 + omega * el)), 0, atol=1e-12)
+    x, y = np.array([unicycle(v, omega, th0, t) for t in el]).T
+    assert np.abs(tr["X_hat"] - x).max() < 1e-4 and np.abs(tr["Y_hat"] - y).max() < 1e-4
+    assert np.all(tr["a_hat_L"] == 1) and np.all(tr["a_hat_R"] == 1)
+    assert np.all(tr["b_hat"] == 0)
+
+
+def test_gyro_baseline_removes_its_bias_and_resets_to_fixes(tmp_path):
+    msgs = straight_drive(10.0, 1.0, 0.0)
+    msgs.imu = [(t, q, (0.0, 0.0, 0.05)) for t, q, _ in msgs.imu]  # a 0.05 rad/s bias
+    msgs.fix = [(t, lat, lon + 1e-5, alt, st) for t, lat, lon, alt, st in msgs.fix]
+    _, c, _, s = _synthetic(tmp_path, msgs, kind="gyro_odometry", heading=0.0)
+    c = validate_replay({**c.model.model_dump(),
+                         "estimator": {**c.model.estimator.model_dump(), "gyro_bias": 0.05}},
+                        "x", tmp_path)
+    tr = rp.run_estimator(s, c)
+    assert np.allclose(tr["theta_hat"], 0.0, atol=1e-12) and np.all(tr["b_hat"] == 0.05)
+    # at each arrival: the fix (origin = first fix) plus v * age along the heading
+    k = np.flatnonzero(s.fix_valid)
+    assert np.allclose(tr["X_hat"][k], s.X_fix[k] + 1.0 * s.fix_age[k], atol=1e-12)
+    assert np.allclose(tr["Y_hat"][k], s.Y_fix[k], atol=1e-12)
+
+
+def test_fix_alignment_finds_the_initial_heading(tmp_path):
+    heading = math.radians(-120.0)
+    _, c, _, s = _synthetic(tmp_path, straight_drive(20.0, 1.0, 0.02, heading=heading))
+    th0, note = rp.fix_alignment(s, s.omega, 10.0)
+    assert note == "" and math.degrees(rp.rm.wrap(th0 - heading)) == pytest.approx(0, abs=0.3)
+
+
+def test_drive_is_the_per_sample_contract(tmp_path):
+    """Whatever step is plugged in is called once per sample with INPUTS in
+    order, and its OUTPUTS become the trace's columns."""
+    *_, s = _synthetic(tmp_path)
+    seen = []
+
+    def step(u_L, u_R, gyro, X_fix, Y_fix, fix_valid, fix_age):
+        seen.append((u_L, u_R, gyro, X_fix, Y_fix, fix_valid, fix_age))
+        return (X_fix, Y_fix, gyro, u_L, u_R, float(fix_valid))
+
+    tr = rp.drive(step, s)
+    assert len(seen) == len(s.t) and seen[3] == s.inputs(3)
+    assert np.array_equal(tr["a_hat_L"], s.u_L) and np.array_equal(tr["b_hat"], s.fix_valid)
+    assert np.array_equal(tr["theta_hat"], s.gyro) and np.array_equal(tr["t"], s.t)
+
+
+# -- outputs ----------------------------------------------------------------------------
+
+def test_replay_writes_trace_summary_report_and_bag(tmp_path, capsys):
+    log = write_log(tmp_path / "log.bag", straight_drive(40.0, 1.0, 0.05))
+    cfg = config(tmp_path)
+    out, trace, bag = tmp_path / "out", tmp_path / "trace.csv", tmp_path / "bag"
+    rc, text, err = _cli(capsys, "replay", log, "--config", cfg, "--out", out, "--trace",
+                         trace, "--bag", bag)
+    assert rc == 0, err
+    assert "heading RMS" in text
+    rows = list(csv.DictReader(trace.open()))
+    assert list(rows[0])[:7] == ["t", "X_hat", "Y_hat", "theta_hat", "a_hat_L", "a_hat_R",
+                                 "b_hat"]
+    t = np.array([float(r["t"]) for r in rows])
+    assert np.allclose(np.diff(t), 0.02)
+    doc = json.loads((out / "summary.json").read_text())
+    assert doc["config"]["b_m"] == 0.5 and doc["slip_observable"] is True
+    assert doc["stream"]["samples"] == len(rows)
+    report = (out / "report.md").read_text()
+    for fig in ("track.png", "heading.png", "estimates.png"):
+        assert (out / fig).stat().st_size > 1000 and f"({fig})" in report
+    # the bag: a ROS 2 bag in MCAP storage, one /estimate per sample
+    assert list(bag.glob("*.mcap"))
+    with AnyReader([bag]) as r:
+        counts = {c.topic: c.msgcount for c in r.connections}
+        assert counts["/estimate"] == len(rows) and counts["/slip_estimate"] == len(rows)
+        con = next(c for c in r.connections if c.topic == "/estimate")
+        for i, (_, ts, raw) in enumerate(r.messages(connections=[con])):
+            if i == 100:
+                msg = r.deserialize(raw, con.msgtype)
+                assert msg.pose.pose.position.x == pytest.approx(float(rows[100]["X_hat"]))
+                yaw = 2 * math.atan2(msg.pose.pose.orientation.z, msg.pose.pose.orientation.w)
+                assert rp.rm.wrap(yaw - float(rows[100]["theta_hat"])) == pytest.approx(0)
+                assert ts == pytest.approx(r.start_time + (t[100] - t[0]) * 1e9, abs=2)
+    # --json prints the summary
+    rc, text, _ = _cli(capsys, "replay", log, "--config", cfg, "--json")
+    assert rc == 0 and json.loads(text)["config"]["name"] == "synthetic"
+
+
+# -- bad logs: one line, exit 2, before any work ------------------------------------------
+
+def _bad(capsys, tmp_path, log, cfg=None, expect=""):
+    cfg = cfg or config(tmp_path)
+    out = tmp_path / "never"
+    rc, text, err = _cli(capsys, "replay", log, "--config", cfg, "--out", out)
+    assert rc == 2, (text, err)
+    assert err.count("\n") == 1 and err.startswith("wmrslip replay: "), err
+    assert expect in err, err
+    assert not out.exists()
+    return err
+
+
+def test_missing_topic(tmp_path, capsys):
+    log = write_log(tmp_path / "log.bag", straight_drive(3.0), fix_topic=False)
+    _bad(capsys, tmp_path, log, expect="no topic '/fix' ([topics].fix)")
+
+
+def test_wrong_type(tmp_path, capsys):
+    topics = {"imu": ("/imu/data", "sensor_msgs/msg/Imu"), "odom": ("/odom",
+              "nav_msgs/msg/Odometry"), "fix": ("/fix", "nav_msgs/msg/Odometry")}
+    msgs = straight_drive(3.0)
+    msgs.fix = []
+    log = write_log(tmp_path / "log.bag", msgs, topics=topics)
+    _bad(capsys, tmp_path, log, expect="is nav_msgs/msg/Odometry, expected "
+         "sensor_msgs/msg/NavSatFix")
+
+
+def test_no_fixes(tmp_path, capsys):
+    msgs = straight_drive(3.0)
+    msgs.fix = [(t, lat, lon, alt, -1) for t, lat, lon, alt, _ in msgs.fix]
+    log = write_log(tmp_path / "log.bag", msgs)
+    _bad(capsys, tmp_path, log, expect="no position fixes on '/fix'")
+    msgs.fix = []
+    log = write_log(tmp_path / "empty_fix.bag", msgs)
+    _bad(capsys, tmp_path, log, expect="no position fixes on '/fix'")
+
+
+def test_empty_log(tmp_path, capsys):
+    log = write_log(tmp_path / "log.bag", Messages())
+    _bad(capsys, tmp_path, log, expect="empty ROS 1 bag: no messages")
+    (tmp_path / "zero.bag").write_bytes(b"")
+    _bad(capsys, tmp_path, tmp_path / "zero.bag", expect="empty file")
+
+
+def test_truncated_log(tmp_path, capsys):
+    cut = tmp_path / "cut.bag"
+    cut.write_bytes(paths.HUSKY_LOG.read_bytes()[:400_000])
+    _bad(capsys, tmp_path, cut, cfg=paths.REPLAY_HUSKY, expect="truncated or damaged ROS 1 bag")
+    mcap = write_log(tmp_path / "m", straight_drive(3.0), "mcap")
+    cut2 = tmp_path / "cut.mcap"
+    cut2.write_bytes(mcap.read_bytes()[: mcap.stat().st_size // 2])
+    _bad(capsys, tmp_path, cut2, expect="truncated or damaged MCAP")
+
+
+def test_time_going_backwards(tmp_path, capsys):
+    msgs = straight_drive(3.0)
+    t, q, w = msgs.imu[40]
+    # received in order, stamped before its predecessor
+    msgs.imu[40] = (msgs.imu[38][0], q, w, t)
+    log = write_log(tmp_path / "log.bag", msgs)
+    _bad(capsys, tmp_path, log, expect="time goes backwards on '/imu/data'")
+
+
+def test_not_a_log_and_no_such_file(tmp_path, capsys):
+    (tmp_path / "notes.txt").write_text("hello")
+    _bad(capsys, tmp_path, tmp_path / "notes.txt", expect="not a log")
+    (tmp_path / "junk.bag").write_bytes(b"#ROSBAG V2.0\n" + b"\0" * 64)
+    _bad(capsys, tmp_path, tmp_path / "junk.bag", expect="truncated or damaged ROS 1 bag")
+    _bad(capsys, tmp_path, tmp_path / "missing.bag", expect="no such file")
+
+
+def test_bad_config_and_existing_bag_folder(tmp_path, capsys):
+    log = write_log(tmp_path / "log.bag", straight_drive(3.0))
+    bad = tmp_path / "bad.toml"
+    bad.write_text(config(tmp_path).read_text().replace('kind = "odometry"', 'kind = "ekf"'))
+    _bad(capsys, tmp_path, log, cfg=bad, expect="[estimator].kind")
+    (tmp_path / "taken").mkdir()
+    rc, _, err = _cli(capsys, "replay", log, "--config", config(tmp_path), "--bag",
+                      tmp_path / "taken")
+    assert rc == 2 and "exists" in err
+
+
+def test_window_outside_the_log(tmp_path, capsys):
+    log = write_log(tmp_path / "log.bag", straight_drive(3.0))
+    cfg = config(tmp_path)
+    cfg.write_text(cfg.read_text().replace("whole = [0.0, 1000.0]", "late = [500.0, 600.0]"))
+    _bad(capsys, tmp_path, log, cfg=cfg, expect="[evaluation].windows.late")
+
+
+def test_shipped_configs_load():
+    for name in ("replay_husky", "replay_jackal"):
+        c = load_replay(paths.SCENARIOS / f"{name}.toml")
+        assert c.model.estimator.kind in rp.ESTIMATORS
+    with pytest.raises(ConfigError, match="unknown key"):
+        validate_replay({**load_replay(paths.REPLAY_HUSKY).model.model_dump(), "extra": 1},
+                        "x.toml", paths.SCENARIOS)
+
+
+# -- the real logs ---------------------------------------------------------------------------
+
+def test_the_husky_sample_ships_with_the_package():
+    assert paths.HUSKY_LOG.is_file() and paths.HUSKY_LOG.stat().st_size == 752269
+    assert (paths.LOGS / "README.md").read_text().count("BSD") == 1
+    assert (ROOT / "data" / "logs" / "husky_gps_first200s.bag").resolve() == \
+        paths.HUSKY_LOG.resolve()
+
+
+@pytest.fixture(scope="module")
+def husky():
+    return rp.replay(paths.HUSKY_LOG)
+
+
+def test_husky_replay(husky):
+    doc = husky.doc
+    assert doc["log"]["kind"] == "ROS 1 bag" and doc["slip_observable"]
+    assert doc["stream"]["fixes_arrived"] >= 495  # 500 fixes at 2.5 Hz, none superseded
+    assert set(doc["estimators"]) == {"gyro_odometry", "odometry"}
+    # the configured delay: the lag measured on the tuning window, within 0.05 s
+    assert doc["measured_odometry_lag_s"]["tuning"] == pytest.approx(0.4, abs=0.05)
+    for kind, wins in doc["estimators"].items():
+        for name, m in wins.items():
+            assert 1.0 < m["heading"]["value_deg"] < 15.0, (kind, name)
+            for H in ("10", "30"):
+                d = m["dead_reckoning"][H]
+                assert d["estimated"]["n"] > 10
+                # the baselines' factors are 1: their prediction is the raw odometry's
+                assert d["estimated"] == d["raw"]
+    # factors 1 hold still: spread 0, effective track = b
+    slip = doc["estimators"]["odometry"]["held_out"]["slip"]
+    assert slip["a_L"]["spread_rel"] == 0 and slip["effective_track_m"] == 0.555
+    assert doc["timing_s"]["read_log"] > doc["timing_s"]["estimators"]
+
+
+def test_jackal_says_the_slip_factors_are_unobservable(capsys):
+    rc, text, err = _cli(capsys, "replay", JACKAL, "--config",
+                         paths.SCENARIOS / "replay_jackal.toml", "--json")
+    assert rc == 0, err
+    doc = json.loads(text)
+    assert doc["slip_observable"] is False
+    assert "unobservable without position fixes" in doc["notes"][0]
+    for kind in ("gyro_odometry", "odometry"):
+        m = doc["estimators"][kind]["whole"]
+        assert m["heading"]["value_deg"] is not None and m["heading"]["points"] > 100
+        assert m["dead_reckoning"] is None and m["slip"] is None
+    # the gyro follows the IMU's own orientation far better than the slipping wheels
+    assert doc["estimators"]["gyro_odometry"]["whole"]["heading"]["value_deg"] < 3
+    rc, text, _ = _cli(capsys, "replay", JACKAL, "--config",
+                       paths.SCENARIOS / "replay_jackal.toml")
+    assert "unobservable" in text
+
+
+def test_shutil_copy_of_the_log_keeps_working(tmp_path):
+    """A copy of the shipped log anywhere reads the same (no path is special)."""
+    copy = tmp_path / "h.bag"
+    shutil.copy(paths.HUSKY_LOG, copy)
+    c = load_replay(paths.REPLAY_HUSKY)
+    m = c.model
+    a = read_log(copy, m.topics.imu, m.topics.odometry, m.topics.fix)
+    assert len(a.odometry["t"]) == 1998 and len(a.fix["t"]) == 500
