@@ -159,7 +159,7 @@ def test_delays_shift_odometry_and_imu(tmp_path):
     (tmp_path / "late").mkdir()
     _, _, data, s = _synthetic(tmp_path / "late", msgs, Ts=0.1, odo_delay=0.4)
     assert data.odometry["t"][0] == pytest.approx(-0.25)
-    assert np.allclose(s.v, np.round((s.t + 0.25 + 0.4) / 0.1))
+    assert np.allclose(s.v, np.floor((s.t + 0.25 + 0.4) / 0.1 + 1e-9))
 
 
 @pytest.mark.parametrize("fmt", ["ros2", "mcap"])
