@@ -66,6 +66,8 @@ def test_wheel_has_one_top_level_package_and_its_data(wheel):
                  "wmrslip/codegen/templates/wmr.c.j2", "wmrslip/harness/csrc/batch.c",
                  "wmrslip/checks/csrc/pil/replay.c", "wmrslip/checks/csrc/bench/timing.h",
                  "wmrslip/checks/csrc/fuzz_target.c", "wmrslip/schemas/gains.schema.json",
+                 "wmrslip/schemas/replay.schema.json", "wmrslip/scenarios/replay_husky.toml",
+                 "wmrslip/data/logs/husky_gps_first200s.bag", "wmrslip/data/logs/README.md",
                  "wmrslip/py.typed"):
         assert need in names, need
 
@@ -125,3 +127,19 @@ def test_python_api_outside_the_repo(installed):
                    "samples": doc["samples"]} and doc["samples"] > 1000
     header = (installed["work"] / "api_gen" / "double" / "wmr.h").read_text()
     assert '#define WMR_LAW_NAME "composite"' in header
+
+
+def test_replay_of_the_shipped_log_outside_the_repo(installed):
+    """The Husky sample and its configuration ship with the wheel: replay
+    it with the defaults from an empty folder, through the CLI and the API."""
+    log = _run(installed, installed["py"], "-c",
+               "from wmrslip import paths; print(paths.HUSKY_LOG)").stdout.strip()
+    assert str(REPO) not in log
+    r = _run(installed, installed["cli"], "replay", log, "--json")
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(r.stdout)
+    assert doc["slip_observable"] and doc["config"]["b_m"] == 0.555
+    r = _run(installed, installed["py"], "-c", "import wmrslip; from wmrslip import paths; "
+             "print(wmrslip.replay(paths.HUSKY_LOG).doc['stream']['samples'])")
+    assert r.returncode == 0, r.stderr
+    assert int(r.stdout.strip()) == doc["stream"]["samples"]

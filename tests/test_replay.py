@@ -21,6 +21,8 @@ from wmrslip.config.base import ConfigError
 from wmrslip.config.replay import load_replay, validate_replay
 from wmrslip.harness import replay as rp
 from wmrslip.harness.logs import read_log
+from wmrslip.harness.sim_bag import write_bag
+from wmrslip.harness.simulate import simulate
 
 ROOT = Path(__file__).resolve().parent.parent
 JACKAL = ROOT / "data" / "logs" / "jackal_imu_odom.bag"
@@ -351,6 +353,9 @@ def test_bad_config_and_existing_bag_folder(tmp_path, capsys):
     rc, _, err = _cli(capsys, "replay", log, "--config", config(tmp_path), "--bag",
                       tmp_path / "taken")
     assert rc == 2 and "exists" in err
+    rc, _, err = _cli(capsys, "simulate", paths.SCENARIOS / "paper_line.toml", "--bag",
+                      tmp_path / "taken")
+    assert rc == 2 and "--bag" in err and "exists" in err
 
 
 def test_window_outside_the_log(tmp_path, capsys):
@@ -430,3 +435,36 @@ def test_shutil_copy_of_the_log_keeps_working(tmp_path):
     m = c.model
     a = read_log(copy, m.topics.imu, m.topics.odometry, m.topics.fix)
     assert len(a.odometry["t"]) == 1998 and len(a.fix["t"]) == 500
+
+
+# -- simulate --bag ----------------------------------------------------------------------------
+
+def test_simulate_writes_its_run_as_a_bag(tmp_path, scenario):
+    sim = simulate(scenario("paper_circle", duration=1.0), compare=False)
+    res = sim.result
+    bag = write_bag(res, tmp_path / "run", period=0.01)
+    n = len(res.t)
+    every = int(round(0.01 / res.scenario.gains.Ts))
+    expect = len(range(0, n, every))
+    g = res.scenario.gains
+    with AnyReader([bag]) as r:
+        counts = {c.topic: c.msgcount for c in r.connections}
+        assert counts == {t: expect for t in ("/truth", "/estimate", "/reference",
+                                              "/slip_estimate", "/slip_truth")}
+        by = {c.topic: c for c in r.connections}
+        msgs = list(r.messages(connections=[by["/truth"], by["/estimate"], by["/slip_truth"]]))
+        k = 50
+        truth = [r.deserialize(raw, c.msgtype) for c, _, raw in msgs if c.topic == "/truth"]
+        est = [r.deserialize(raw, c.msgtype) for c, _, raw in msgs if c.topic == "/estimate"]
+        slip = [r.deserialize(raw, c.msgtype) for c, _, raw in msgs if c.topic == "/slip_truth"]
+    i = k * every
+    assert truth[k].header.stamp.nanosec == pytest.approx(res.t[i] * 1e9, abs=1)
+    assert truth[k].pose.pose.position.x == res.col("X")[i]
+    yaw = 2 * math.atan2(truth[k].pose.pose.orientation.z, truth[k].pose.pose.orientation.w)
+    assert rp.rm.wrap(yaw - res.col("theta")[i]) == pytest.approx(0, abs=1e-12)
+    # the estimate's twist: the applied wheel speeds through (11) with a_hat
+    vl = g.r * res.col("omega_L")[i] / res.col("a_hat_L")[i]
+    vr = g.r * res.col("omega_R")[i] / res.col("a_hat_R")[i]
+    assert est[k].twist.twist.linear.x == pytest.approx((vl + vr) / 2, rel=1e-12)
+    assert est[k].twist.twist.angular.z == pytest.approx((vr - vl) / g.b, rel=1e-12)
+    assert slip[k].vector.x == res.col("a_L")[i]

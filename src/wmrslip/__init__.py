@@ -9,7 +9,8 @@ is what the matching CLI subcommand prints with `--json`):
 - `generate(out, gains, variant)`: the embedded C into a folder;
 - `simulate(scenario)`: one closed-loop run with the C step in the loop;
 - `sweep(spec)`: a Monte Carlo sweep on the batch engine;
-- `tune(spec)`: gains tuned by Optuna over sweeps.
+- `tune(spec)`: gains tuned by Optuna over sweeps;
+- `replay(log, config)`: an estimator on a recorded robot log, scored.
 
 `Variant` names one build of the step (update law, observer variant, real
 type); `Gains` is a loaded gains file. The names load on first use, so
@@ -19,12 +20,13 @@ type); `Gains` is a loaded gains file. The names load on first use, so
 import importlib
 
 __version__ = "0.1.0"
-__all__ = ["Gains", "Generated", "Simulation", "SweepRun", "TuneRun", "Variant", "Verification",
-           "generate", "load_gains", "simulate", "sweep", "tune", "verify"]
+__all__ = ["Gains", "Generated", "ReplayRun", "Simulation", "SweepRun", "TuneRun", "Variant",
+           "Verification", "generate", "load_gains", "replay", "simulate", "sweep", "tune",
+           "verify"]
 
 _WHERE = {"Gains": "wmrslip.config.gains", "load_gains": "wmrslip.config.gains",
           "Variant": "wmrslip.program.variant", "Simulation": "wmrslip.harness.simulate",
-          "SweepRun": "wmrslip.harness.sweep_run"}
+          "SweepRun": "wmrslip.harness.sweep_run", "ReplayRun": "wmrslip.harness.replay"}
 
 
 def __getattr__(name: str):

@@ -11,6 +11,8 @@ from wmrslip.codegen.render import previous_files, render_all, write
 from wmrslip.config.base import ConfigError, check_output
 from wmrslip.config.conditions import require_valid_gains
 from wmrslip.config.gains import Gains, load_gains
+from wmrslip.harness.replay import ReplayRun
+from wmrslip.harness.replay import replay as _replay
 from wmrslip.harness.simulate import Simulation
 from wmrslip.harness.simulate import simulate as _simulate
 from wmrslip.harness.sweep_run import SweepRun, run_sweep
@@ -18,8 +20,8 @@ from wmrslip.harness.tune import run_tuning
 from wmrslip.program.variant import Variant
 from wmrslip.verification import format_report, run_verification
 
-__all__ = ["Generated", "Simulation", "SweepRun", "TuneRun", "Variant", "Verification",
-           "generate", "simulate", "sweep", "tune", "verify"]
+__all__ = ["Generated", "ReplayRun", "Simulation", "SweepRun", "TuneRun", "Variant",
+           "Verification", "generate", "replay", "simulate", "sweep", "tune", "verify"]
 
 
 def _gains(gains: Gains | str | Path | None) -> tuple[Gains, str]:
@@ -106,3 +108,11 @@ def tune(spec: str | Path, **overrides) -> TuneRun:
     tune`'s options (trials, storage, out, gains_out, generate, workers,
     scheduler, progress)."""
     return TuneRun(run_tuning(spec, **overrides))
+
+
+def replay(log: str | Path, config: str | Path | None = None, **overrides) -> ReplayRun:
+    """Run an estimator on a recorded log (ROS 1 bag, ROS 2 bag, MCAP) with a
+    replay configuration (default: the shipped Husky one); `overrides` as
+    `wmrslip replay`'s options (out, trace, bag, estimator). The result's
+    `doc` is the JSON summary, `traces` each estimator's columns."""
+    return _replay(log, config, **overrides)

@@ -5,7 +5,10 @@ sources (a diverging combination is a row saying so, not an exception)."""
 import argparse
 from pathlib import Path
 
+from wmrslip.cli.options import seconds
 from wmrslip.config.base import check_output, dumps
+from wmrslip.harness.logs import check_bag_output
+from wmrslip.harness.sim_bag import BAG_PERIOD, write_bag
 from wmrslip.harness.simulate import comparison_markdown, simulate, write_trace
 from wmrslip.harness.tables import fmt
 from wmrslip.program.step import LAWS, OBSERVERS, OMEGA_SOURCES
@@ -16,6 +19,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--out", type=Path, help="write the PNG figures into this folder")
     p.add_argument("--trace", type=Path, help="write the time series to this CSV file")
+    p.add_argument("--bag", type=Path, help="write the run as a ROS 2 bag (MCAP storage) into "
+                   "this new folder: /truth, /estimate, /reference (nav_msgs/Odometry), "
+                   "/slip_estimate, /slip_truth")
+    p.add_argument("--bag-period", type=seconds, default=BAG_PERIOD,
+                   help=f"seconds between the bag's messages (default {BAG_PERIOD:g}; every "
+                   "sample when not above Ts)")
     p.add_argument("--law", choices=tuple(LAWS), help="override the scenario's law")
     p.add_argument("--omega-source", choices=tuple(OMEGA_SOURCES),
                    help="override the observer's omega source")
@@ -31,11 +40,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args) -> int:
     check_output(args.out, "--out", directory=True)
     check_output(args.trace, "--trace")
+    check_bag_output(args.bag, "--bag")
     sim = simulate(args.scenario, args.law, args.omega_source, args.real, args.out,
                    not args.no_compare, args.allow_unstable_ts, args.observer)
     doc = sim.doc
     if args.trace:
         write_trace(sim.result, args.trace)
+    if args.bag:
+        doc["bag"] = str(write_bag(sim.result, args.bag, args.bag_period))
     if args.json:
         print(dumps(doc, indent=2))
         return 0
