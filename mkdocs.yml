@@ -50,6 +50,7 @@ nav:
       - Limits: design/limits.md
   - Simulation: simulation.md
   - Sweeps and tuning: sweeps-and-tuning.md
+  - Replay of recorded logs: replay.md
   - Embedding the C: embedding.md
   - Checks: checks.md
   - Internals: internals.md

@@ -146,12 +146,21 @@ def _offset_free(theta, ref_t, ref_yaw, t):
     return np.unwrap(theta), np.unwrap(yaw + c)
 
 
+REPLAY_POINTS = 4000  # samples drawn per line (every k-th; a figure, not the data)
+
+
+def _thin(tr: dict) -> dict:
+    every = max(1, len(tr["t"]) // REPLAY_POINTS)
+    return {k: v[::every] for k, v in tr.items()}
+
+
 def replay_figures(stream, traces: dict, windows: dict, out: Path) -> list[Path]:
     """The replay's figures: (1) the estimated tracks over the fixes, (2)
     each heading estimate against the IMU orientation's yaw (offset-free)
     and their difference, (3) the slip-factor and gyro-bias estimates."""
     out = Path(out)
     ref = stream.ref
+    traces = {k: _thin(v) for k, v in traces.items()}
     paths = []
     fig, ax = plt.subplots(figsize=(7, 7))
     if "X_fix" in ref:
