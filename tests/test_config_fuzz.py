@@ -18,11 +18,12 @@ from hypothesis import strategies as st
 
 from wmrslip.config.base import ConfigError, read_toml
 from wmrslip.config.gains import load_gains
+from wmrslip.config.replay import load_replay
 from wmrslip.config.scenario import load_scenario
 from wmrslip.config.sweep import load_sweep_spec
 from wmrslip.harness.sweep import check_spec
 from wmrslip.harness.tune import load_spec
-from wmrslip.paths import PAPER_GAINS, SCENARIOS
+from wmrslip.paths import PAPER_GAINS, REPLAY_HUSKY, SCENARIOS
 
 SCEN = SCENARIOS
 WORK = Path(tempfile.mkdtemp(prefix="wmrslip-fuzz-"))
@@ -142,7 +143,8 @@ def _load_sweep(path: Path) -> None:
 KINDS = {"gains": (read_toml(PAPER_GAINS), load_gains),
          "scenario": (_base_scenario(), load_scenario),
          "tune": (_base_tune(), load_spec),
-         "sweep": (_base_sweep(), _load_sweep)}
+         "sweep": (_base_sweep(), _load_sweep),
+         "replay": (read_toml(REPLAY_HUSKY), load_replay)}
 # Warm the caches (the derivation) so the deadline measures only loading.
 for _, (_doc, _load) in KINDS.items():
     path = WORK / "warm.toml"
@@ -187,6 +189,12 @@ def test_tune_documents(data):
 @given(st.data())
 def test_sweep_documents(data):
     _check("sweep", dumps_toml(data.draw(mutated(KINDS["sweep"][0]))).encode())
+
+
+@FUZZ
+@given(st.data())
+def test_replay_documents(data):
+    _check("replay", dumps_toml(data.draw(mutated(KINDS["replay"][0]))).encode())
 
 
 @FUZZ
