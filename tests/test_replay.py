@@ -336,6 +336,20 @@ def test_time_going_backwards(tmp_path, capsys):
     _bad(capsys, tmp_path, log, expect="time goes backwards on '/imu/data'")
 
 
+def test_imu_without_orientation(tmp_path, capsys):
+    msgs = straight_drive(6.0, 1.0, 0.1)
+    msgs.imu = [(t, (0.0, 0.0, 0.0, 0.0), w) for t, _, w in msgs.imu]
+    log = write_log(tmp_path / "log.bag", msgs)
+    _bad(capsys, tmp_path, log, expect="has no orientation (zero quaternion)")
+    # with the mounting given it runs, and says the heading has no reference
+    cfg = config(tmp_path, yaw_rate="mounting")
+    rc, text, err = _cli(capsys, "replay", log, "--config", cfg, "--json")
+    assert rc == 0, err
+    doc = json.loads(text)
+    assert "no orientation" in doc["notes"][0]
+    assert doc["estimators"]["odometry"]["whole"]["heading"]["value_deg"] is None
+
+
 def test_not_a_log_and_no_such_file(tmp_path, capsys):
     (tmp_path / "notes.txt").write_text("hello")
     _bad(capsys, tmp_path, tmp_path / "notes.txt", expect="not a log")

@@ -181,6 +181,7 @@ def _imu(path, topic, msgs, start, need_orientation) -> dict[str, np.ndarray]:
                           "([imu] yaw_rate = \"mounting\")")
     for k in ("qx", "qy", "qz", "qw"):
         cols[k] = cols[k] / np.where(norm > 0, norm, 1.0)
+    cols["oriented"] = norm >= 0.5
     return cols
 
 

@@ -177,6 +177,9 @@ def replay_figures(stream, traces: dict, windows: dict, out: Path) -> list[Path]
     yaw_drawn = False
     for kind, tr in traces.items():
         t = tr["t"]
+        if ref["yaw_imu"] is None:  # no heading reference: the estimates alone
+            ax[0].plot(t, np.degrees(np.unwrap(tr["theta_hat"])), lw=1, label=kind)
+            continue
         th, yaw = _offset_free(tr["theta_hat"], ref["t_imu"], ref["yaw_imu"], t)
         if not yaw_drawn:
             ax[0].plot(t, np.degrees(yaw), "k", lw=1.5, label="IMU orientation yaw "

@@ -49,6 +49,8 @@ MAX_SAMPLES = 20_000_000
 # are integer nanoseconds, the grid k Ts is a float: exact ties must not
 # depend on rounding).
 TIME_EPS = 1e-6
+NO_ORIENTATION = ("the IMU reports no orientation: there is no heading reference, so "
+                  "the heading is not scored")
 UNOBSERVABLE = ("the slip factors a_L, a_R of (14) are unobservable without position "
                 "fixes, and the log has none: the gyro sees one combination of them (the yaw "
                 "rate of (4)), nothing sees the speed; only the heading from the gyro and "
@@ -155,9 +157,11 @@ def build_stream(log: Log, cfg: Replay) -> Stream:
     X = np.zeros(n)
     Y = np.zeros(n)
     age = np.zeros(n)
-    ref = {"t_imu": t_imu, "yaw_imu": orientation_yaw(log.imu), "gyro_imu": rate,
+    yaw = orientation_yaw(log.imu) if log.imu["oriented"].all() else None
+    ref = {"t_imu": t_imu, "yaw_imu": yaw, "gyro_imu": rate,
            "t_odo": t_odo, "v_odo": log.odometry["v"], "omega_odo": log.odometry["omega"]}
-    counts = {"samples": n, "fixes_in_log": 0, "fixes_arrived": 0, "fixes_superseded": 0,
+    counts = {"notes": [] if yaw is not None else [NO_ORIENTATION],
+              "samples": n, "fixes_in_log": 0, "fixes_arrived": 0, "fixes_superseded": 0,
               "fixes_outside_grid": 0, "fixes_unusable": log.fix_dropped}
     if log.fix is not None:
         e, nn, origin = enu(log.fix, m.fix.origin)
@@ -241,8 +245,7 @@ def _dead_reckoning_step(stream: Stream, cfg: Replay, use_gyro: bool) -> Step:
     bias = cfg.model.estimator.gyro_bias if use_gyro else 0.0
     rate = stream.gyro - bias if use_gyro else stream.omega
     th0, note = _initial_heading(stream, cfg, rate)
-    stream.counts.setdefault("notes", [])
-    if note:
+    if note and note not in stream.counts["notes"]:
         stream.counts["notes"].append(note)
     reset = cfg.model.estimator.position == "fix_reset"
     Ts, b = stream.Ts, stream.b
@@ -301,8 +304,11 @@ def run_estimator(stream: Stream, config: Replay, kind: str | None = None) -> di
 def score(trace: dict, stream: Stream, window) -> dict:
     """Every metric of `replay_metrics` on one window."""
     ref = stream.ref
-    out = {"heading": rm.heading_rms(trace["t"], trace["theta_hat"], ref["t_imu"],
-                                     ref["yaw_imu"], ref["t_odo"], ref["v_odo"], window)}
+    if ref["yaw_imu"] is None:
+        out = {"heading": {"value_deg": None, "offset_deg": None, "points": 0, "window": None}}
+    else:
+        out = {"heading": rm.heading_rms(trace["t"], trace["theta_hat"], ref["t_imu"],
+                                         ref["yaw_imu"], ref["t_odo"], ref["v_odo"], window)}
     if "t_fix" in ref:
         out["dead_reckoning"] = rm.dead_reckoning(
             trace, stream.t, stream.u_L, stream.u_R, stream.Ts, stream.b, ref["t_fix"],
@@ -346,7 +352,7 @@ def replay(log: str | Path, config: str | Path | Replay | None = None, out: Path
     check_bag_output(bag, "--bag")
     m = cfg.model
     data = read_log(log, m.topics.imu, m.topics.odometry, m.topics.fix, m.fix.min_status,
-                    need_orientation=True)
+                    need_orientation=m.imu.yaw_rate == "orientation")
     t_read = time.perf_counter()
     stream = build_stream(data, cfg)
     t_stream = time.perf_counter()
