@@ -21,7 +21,7 @@ SCENARIOS := paper_line paper_circle paper_s_curve
 TUNED := paper_line_tuned paper_circle_tuned paper_s_curve_tuned
 
 .PHONY: all setup system-packages verify generate check-generated schemas build test lint docs \
-        size fuzz bench pil misra crosscheck simulate report sweep sweep-tuned tune clean
+        size fuzz bench pil misra crosscheck simulate replay report sweep sweep-tuned tune clean
 
 all: setup verify generate build crosscheck simulate sweep sweep-tuned pil
 	@$(CLI) report --out $(OUT)/report --crosscheck $(OUT)/crosscheck.json --pil $(OUT)/pil.json
@@ -99,6 +99,13 @@ crosscheck: setup
 
 simulate: setup
 	@for s in $(SCENARIOS) $(TUNED); do $(CLI) simulate scenarios/$$s.toml --out $(OUT)/$$s || exit 1; done
+
+# The real logs of data/logs: the Husky (default configuration) and the Jackal.
+replay: setup
+	$(CLI) replay data/logs/husky_gps_first200s.bag --out $(OUT)/replay_husky \
+	  --trace $(OUT)/replay_husky/trace.csv
+	$(CLI) replay data/logs/jackal_imu_odom.bag --config scenarios/replay_jackal.toml \
+	  --out $(OUT)/replay_jackal
 
 # Monte Carlo around the paper's scenarios (scenarios/sweep_paper.toml), all
 # cores; sweep-tuned: the same with the tuned design (the report reads it).
