@@ -25,6 +25,7 @@ class Messages:
     imu: list = field(default_factory=list)    # (t, (qx, qy, qz, qw), (wx, wy, wz)[, log t])
     odom: list = field(default_factory=list)   # (t, v, omega)
     fix: list = field(default_factory=list)    # (t, lat, lon, alt, status)
+    joints: list = field(default_factory=list)  # (t, [names], [velocities])
     receive_lag: float = 0.0                   # log time = stamp + this
 
 
@@ -72,7 +73,16 @@ def fix_msg(store, t, lat, lon, alt, status, ros1):
         altitude=alt, position_covariance=np.zeros(9), position_covariance_type=0)
 
 
+def joint_msg(store, t, names, velocities, ros1):
+    T = store.types
+    n = len(names)
+    return T["sensor_msgs/msg/JointState"](
+        header=_header(T, t, "base_link", ros1), name=list(names), position=np.zeros(n),
+        velocity=np.asarray(velocities, dtype=float), effort=np.zeros(n))
+
+
 TOPICS = {"imu": ("/imu/data", "sensor_msgs/msg/Imu"),
+          "joints": ("/joint_states", "sensor_msgs/msg/JointState"),
           "odom": ("/odom", "nav_msgs/msg/Odometry"),
           "fix": ("/fix", "sensor_msgs/msg/NavSatFix")}
 
@@ -88,8 +98,9 @@ def write_log(path: Path, msgs: Messages, fmt: str = "ros1", fix_topic: bool = T
              for m in msgs.imu]
     items += [(t, "odom", odom_msg(store, t, v, om, ros1)) for t, v, om in msgs.odom]
     items += [(t, "fix", fix_msg(store, *f, ros1)) for f in msgs.fix for t in (f[0],)]
+    items += [(j[0], "joints", joint_msg(store, *j, ros1)) for j in msgs.joints]
     items.sort(key=lambda x: x[0])
-    keys = ["imu", "odom"] + (["fix"] if fix_topic else [])
+    keys = ["imu", "odom"] + (["fix"] if fix_topic else []) + (["joints"] if msgs.joints else [])
     if ros1:
         w = Writer1(path)
         w.open()

@@ -164,6 +164,33 @@ def test_delays_shift_odometry_and_imu(tmp_path):
     assert np.allclose(s.v, np.floor((s.t + 0.25 + 0.4) / 0.1 + 1e-9))
 
 
+def test_rim_speeds_from_the_wheel_joints(tmp_path, capsys):
+    """wheel_speeds = "joint_states": u_k = r x the mean speed of a side's
+    joints (by name, in any order), held like the other streams."""
+    msgs = straight_drive(4.0)
+    names = ["rear_right", "front_left", "front_right", "rear_left"]
+    msgs.joints = [(0.05 * k, names, [10.0 + k, 4.0, 12.0 + k, 6.0]) for k in range(80)]
+    cfg = config(tmp_path)
+    text = cfg.read_text().replace('fix = "/fix"', 'fix = "/fix"\nwheels = "/joint_states"')
+    text = text.replace("r = 0.1", 'r = 0.1\nwheel_speeds = "joint_states"\n'
+                        'left_joints = ["front_left", "rear_left"]\n'
+                        'right_joints = ["front_right", "rear_right"]')
+    cfg.write_text(text)
+    log = write_log(tmp_path / "log.bag", msgs)
+    c = load_replay(cfg)
+    run = rp.replay(log, c)
+    s = run.stream
+    k = np.floor(s.t / 0.05 + 1e-9).astype(int)
+    assert np.allclose(s.u_L, 0.1 * 5.0) and np.allclose(s.u_R, 0.1 * (11.0 + k))
+    assert np.allclose(s.omega, (s.u_R - s.u_L) / 0.5)
+    # a joint the messages lack is one line, exit 2
+    cfg.write_text(text.replace('"rear_left"]', '"middle_left"]'))
+    _bad(capsys, tmp_path, log, cfg=cfg, expect="has no joint 'middle_left' ([robot] left_joints)")
+    # and the topic is required
+    cfg.write_text(text.replace('wheels = "/joint_states"\n', ""))
+    _bad(capsys, tmp_path, log, cfg=cfg, expect="needs [topics] wheels")
+
+
 @pytest.mark.parametrize("fmt", ["ros2", "mcap"])
 def test_ros2_bags_and_mcap_read_like_ros1(tmp_path, fmt):
     msgs = straight_drive(duration=4.0, v=0.8, omega=-0.1)

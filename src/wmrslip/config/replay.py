@@ -49,16 +49,35 @@ class Topics(StrictModel):
     fix: Topic("sensor_msgs/NavSatFix topic of the position fixes") | Literal[""] = Field(
         "", description="sensor_msgs/NavSatFix topic of the position fixes; \"\" when the log "
         "has none (the slip factors are then unobservable)")
+    wheels: Topic("sensor_msgs/JointState topic") | Literal[""] = Field(
+        "", description="sensor_msgs/JointState topic of the wheel joints' speeds (rad/s), "
+        "read when [robot] wheel_speeds = \"joint_states\"")
+
+
+JointNames = Annotated[list[Annotated[str, Field(min_length=1, max_length=256)]],
+                      Field(max_length=16)]
 
 
 class Robot(StrictModel):
-    wheel_speeds: Literal["odometry"] = Field(
+    wheel_speeds: Literal["odometry", "joint_states"] = Field(
         "odometry", description="where the commanded rim speeds come from: \"odometry\": the "
-        "odometry's own v and omega, u_R, u_L = v +- b omega / 2 (through (11) with factors 1)")
+        "odometry's own v and omega, u_R, u_L = v +- b omega / 2 (through (11) with factors "
+        "1); \"joint_states\": u_k = r omega_k, omega_k the mean speed of a side's wheel "
+        "joints on [topics] wheels")
     b: Number("track width in m of (4) and (11): converts the odometry's omega into the rim "
               "speed difference", gt=0, le=10)
-    r: Number("wheel radius in m: the trace's wheel angular speeds omega_k = u_k / r",
-              gt=0, le=5)
+    r: Number("wheel radius in m: rim speed = r x the wheel joints' speed", gt=0, le=5)
+    left_joints: JointNames = Field(default_factory=list, description="names of the left "
+                                    "wheels' joints (joint_states)")
+    right_joints: JointNames = Field(default_factory=list, description="names of the right "
+                                     "wheels' joints (joint_states)")
+
+    @model_validator(mode="after")
+    def _joints(self):
+        if self.wheel_speeds == "joint_states" and not (self.left_joints and self.right_joints):
+            raise ValueError("wheel_speeds = \"joint_states\" needs left_joints and "
+                             "right_joints")
+        return self
 
 
 class Imu(StrictModel):
@@ -80,6 +99,8 @@ class Delays(StrictModel):
     odometry: Number("delay of the odometry's stamps in s", ge=-MAX_DELAY, le=MAX_DELAY) = 0.0
     fix: Number("delay of the fixes' stamps in s (adds to their age)", ge=0,
                 le=MAX_DELAY) = 0.0
+    wheels: Number("delay of the wheel joints' stamps in s", ge=-MAX_DELAY,
+                   le=MAX_DELAY) = 0.0
 
 
 class Fix(StrictModel):
@@ -147,6 +168,12 @@ class ReplayFile(StrictModel):
     fix: Fix = Fix()
     estimator: Estimator
     evaluation: Evaluation = Evaluation()
+
+    @model_validator(mode="after")
+    def _wheels_topic(self):
+        if self.robot.wheel_speeds == "joint_states" and not self.topics.wheels:
+            raise ValueError("[robot] wheel_speeds = \"joint_states\" needs [topics] wheels")
+        return self
 
 
 @dataclass(frozen=True)

@@ -29,6 +29,7 @@ from wmrslip.config.base import ConfigError
 IMU = "sensor_msgs/msg/Imu"
 ODOMETRY = "nav_msgs/msg/Odometry"
 NAVSATFIX = "sensor_msgs/msg/NavSatFix"
+JOINTSTATE = "sensor_msgs/msg/JointState"
 MIN_MESSAGES = 2
 # Logs without embedded definitions (some ROS 2 bags) fall back to these.
 _ROS1 = get_typestore(Stores.ROS1_NOETIC)
@@ -47,6 +48,7 @@ class Log:
     odometry: dict[str, np.ndarray]  # t, v, omega
     fix: dict[str, np.ndarray] | None  # t, lat, lon, alt, status (usable fixes only)
     fix_dropped: int = 0           # fixes below the status threshold or not finite
+    wheels: dict[str, np.ndarray] | None = None  # t, left, right (mean joint speeds, rad/s)
     read_s: float = 0.0
     notes: list[str] = field(default_factory=list)
 
@@ -115,9 +117,11 @@ def _finite(path: Path, topic: str, cols: dict[str, np.ndarray]) -> None:
 
 
 def read_log(path: str | Path, imu_topic: str, odometry_topic: str, fix_topic: str = "",
-             fix_status: int = 0, need_orientation: bool = True) -> Log:
+             fix_status: int = 0, need_orientation: bool = True, wheels_topic: str = "",
+             left_joints=(), right_joints=()) -> Log:
     """The IMU, odometry and fix messages of a log, checked (see the module
-    docstring); `fix_topic` "" reads no fixes."""
+    docstring); `fix_topic` "" reads no fixes; `wheels_topic` (a JointState
+    topic) with the names of each side's wheel joints reads their speeds."""
     path = Path(path)
     t0 = time.perf_counter()
     reader = _open(path)
@@ -129,6 +133,8 @@ def read_log(path: str | Path, imu_topic: str, odometry_topic: str, fix_topic: s
         wanted = {"imu": (imu_topic, IMU), "odometry": (odometry_topic, ODOMETRY)}
         if fix_topic:
             wanted["fix"] = (fix_topic, NAVSATFIX)
+        if wheels_topic:
+            wanted["wheels"] = (wheels_topic, JOINTSTATE)
         conns = {k: _topic(reader, path, t, m, k) for k, (t, m) in wanted.items()}
         by_id = {c.id: k for k, cs in conns.items() for c in cs}
         rows: dict[str, list] = {k: [] for k in wanted}
@@ -159,8 +165,33 @@ def read_log(path: str | Path, imu_topic: str, odometry_topic: str, fix_topic: s
     fix, dropped = (None, 0)
     if fix_topic:
         fix, dropped = _fixes(path, fix_topic, rows["fix"], start, fix_status)
-    return Log(path, kind, start, duration, topics, imu, odo, fix, dropped,
+    wheels = None
+    if wheels_topic:
+        wheels = _wheels(path, wheels_topic, rows["wheels"], start, left_joints, right_joints)
+    return Log(path, kind, start, duration, topics, imu, odo, fix, dropped, wheels,
                time.perf_counter() - t0)
+
+
+def _wheels(path, topic, msgs, start, left, right) -> dict[str, np.ndarray]:
+    """Each side's mean joint speed per message (rad/s), by joint name."""
+    sides = {"left": [], "right": []}
+    for i, m in enumerate(msgs):
+        names = list(m.name)
+        vel = np.asarray(m.velocity, dtype=float)
+        if len(vel) != len(names):
+            raise ConfigError(f"{path}: {topic!r} message {i}: {len(names)} joint names but "
+                              f"{len(vel)} velocities")
+        for side, joints in (("left", left), ("right", right)):
+            missing = [j for j in joints if j not in names]
+            if missing:
+                raise ConfigError(f"{path}: {topic!r} message {i} has no joint {missing[0]!r} "
+                                  f"([robot] {side}_joints); it has {', '.join(names[:8])}")
+            sides[side].append(float(np.mean([vel[names.index(j)] for j in joints])))
+    cols = {"t": np.array([_stamp(m, start) for m in msgs]),
+            "left": np.array(sides["left"]), "right": np.array(sides["right"])}
+    _finite(path, topic, cols)
+    _monotonic(path, topic, cols["t"])
+    return cols
 
 
 def _imu(path, topic, msgs, start, need_orientation) -> dict[str, np.ndarray]:

@@ -8,7 +8,8 @@ The stream (`build_stream`): samples t_k = k Ts (s after the log's start);
 at each, the latest odometry message and the latest IMU message at or
 before t_k (each placed at its header stamp minus its configured delay,
 zero-order held), the odometry's v, omega as the commanded rim speeds u_R,
-u_L = v +- b omega / 2 over the period just ended, and a position fix
+u_L = v +- b omega / 2 over the period just ended (or, from a JointState
+topic, r times each side's mean wheel-joint speed), and a position fix
 flagged only on the first sample at or after its header stamp, with its age
 t_k - (stamp - fix delay).
 
@@ -136,10 +137,16 @@ def build_stream(log: Log, cfg: Replay) -> Stream:
     Ts, b = m.estimator.Ts, m.robot.b
     t_imu = log.imu["t"] - m.delays.imu
     t_odo = log.odometry["t"] - m.delays.odometry
-    first, last = max(t_imu[0], t_odo[0]), min(t_imu[-1], t_odo[-1])
+    spans = {"the IMU": t_imu, "the odometry": t_odo}
+    if log.wheels is not None:
+        t_whl = log.wheels["t"] - m.delays.wheels
+        spans["the wheel joints"] = t_whl
+    first = max(s[0] for s in spans.values())
+    last = min(s[-1] for s in spans.values())
     if last <= first:
-        raise ConfigError(f"{log.path}: the IMU ({t_imu[0]:.3f}-{t_imu[-1]:.3f} s) and the "
-                          f"odometry ({t_odo[0]:.3f}-{t_odo[-1]:.3f} s) do not overlap in time")
+        raise ConfigError(f"{log.path}: " + ", ".join(f"{k} ({s[0]:.3f}-{s[-1]:.3f} s)"
+                                                      for k, s in spans.items())
+                          + " do not overlap in time")
     k0, k1 = math.ceil((first - TIME_EPS) / Ts), math.floor((last + TIME_EPS) / Ts)
     if k1 - k0 + 1 > MAX_SAMPLES:
         raise ConfigError(f"{cfg.source}: [estimator].Ts: {k1 - k0 + 1} samples, above the "
@@ -149,7 +156,13 @@ def build_stream(log: Log, cfg: Replay) -> Stream:
                           "the IMU and the odometry overlap")
     t = np.arange(k0, k1 + 1) * Ts
     io, ii = _held(t_odo, t), _held(t_imu, t)
-    v, omega = log.odometry["v"][io], log.odometry["omega"][io]
+    if log.wheels is not None:  # u_k = r omega_k of the held joint speeds
+        iw = _held(t_whl, t)
+        u_L, u_R = m.robot.r * log.wheels["left"][iw], m.robot.r * log.wheels["right"][iw]
+        v, omega = (u_L + u_R) / 2, (u_R - u_L) / b
+    else:  # the odometry's v, omega as the commanded rim speeds
+        v, omega = log.odometry["v"][io], log.odometry["omega"][io]
+        u_L, u_R = v - b * omega / 2, v + b * omega / 2
     rate = yaw_rate(log.imu, m.imu.yaw_rate, m.imu.mounting_rpy)
     gyro = rate[ii]
     n = len(t)
@@ -183,8 +196,7 @@ def build_stream(log: Log, cfg: Replay) -> Stream:
         X = np.where(has, X[np.maximum(held, 0)], 0.0)
         Y = np.where(has, Y[np.maximum(held, 0)], 0.0)
         ref.update(t_fix=stamp - m.delays.fix, X_fix=e, Y_fix=nn, origin=origin)
-    return Stream(Ts, b, m.robot.r, t, v - b * omega / 2, v + b * omega / 2, v, omega, gyro,
-                  valid, X, Y, age, ref, counts)
+    return Stream(Ts, b, m.robot.r, t, u_L, u_R, v, omega, gyro, valid, X, Y, age, ref, counts)
 
 
 # -- estimators --------------------------------------------------------------------
@@ -351,8 +363,11 @@ def replay(log: str | Path, config: str | Path | Replay | None = None, out: Path
     check_output(trace, "--trace")
     check_bag_output(bag, "--bag")
     m = cfg.model
+    joints = m.robot.wheel_speeds == "joint_states"
     data = read_log(log, m.topics.imu, m.topics.odometry, m.topics.fix, m.fix.min_status,
-                    need_orientation=m.imu.yaw_rate == "orientation")
+                    need_orientation=m.imu.yaw_rate == "orientation",
+                    wheels_topic=m.topics.wheels if joints else "",
+                    left_joints=m.robot.left_joints, right_joints=m.robot.right_joints)
     t_read = time.perf_counter()
     stream = build_stream(data, cfg)
     t_stream = time.perf_counter()
