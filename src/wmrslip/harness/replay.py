@@ -223,10 +223,13 @@ def fix_alignment(stream: Stream, rate: np.ndarray, distance: float) -> tuple[fl
     k_fix = np.flatnonzero(stream.fix_valid)
     if k_fix.size < 2:
         return 0.0, "fewer than two fixes: the baselines' heading starts at 0"
+    # as the baselines' step integrates: nothing over the period before sample 0
+    rate = np.concatenate(([0.0], rate[1:]))
+    v = np.concatenate(([0.0], stream.v[1:]))
     th = np.cumsum(rate * stream.Ts)
     mid = th - rate * stream.Ts / 2
-    x = np.cumsum(stream.v * stream.Ts * np.cos(mid))
-    y = np.cumsum(stream.v * stream.Ts * np.sin(mid))
+    x = np.cumsum(v * stream.Ts * np.cos(mid))
+    y = np.cumsum(v * stream.Ts * np.sin(mid))
     fx, fy = stream.X_fix[k_fix] - stream.X_fix[k_fix[0]], stream.Y_fix[k_fix] - \
         stream.Y_fix[k_fix[0]]
     far = np.flatnonzero(np.hypot(fx, fy) >= distance)
