@@ -13,7 +13,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 from replay_logs import Messages, quat_z, straight_drive, unicycle, write_log
+from rosbags.convert import convert
 from rosbags.highlevel import AnyReader
+from rosbags.typesys import Stores, get_typestore
 
 from wmrslip import paths
 from wmrslip.cli import main as cli
@@ -448,6 +450,21 @@ def test_husky_replay(husky):
     slip = doc["estimators"]["odometry"]["held_out"]["slip"]
     assert slip["a_L"]["spread_rel"] == 0 and slip["effective_track_m"] == 0.555
     assert doc["timing_s"]["read_log"] > doc["timing_s"]["estimators"]
+
+
+def test_the_husky_log_as_a_ros2_mcap_bag_replays_the_same(husky, tmp_path):
+    """rosbags' own converter turns the ROS 1 bag into a ROS 2 bag in MCAP
+    storage: the folder and its bare .mcap file give the same stream and
+    the same metrics as the original."""
+    dst = tmp_path / "husky_ros2"
+    convert([paths.HUSKY_LOG], dst, "mcap", 9, None, "file", None,
+            get_typestore(Stores.ROS2_HUMBLE), [], [], [], [])
+    for log in (dst, next(dst.glob("*.mcap"))):
+        run = rp.replay(log)
+        assert run.doc["log"]["kind"] == ("ROS 2 bag" if log.is_dir() else "MCAP")
+        assert run.doc["estimators"] == husky.doc["estimators"]
+        assert np.array_equal(run.stream.u_L, husky.stream.u_L)
+        assert np.array_equal(run.stream.fix_age, husky.stream.fix_age)
 
 
 def test_jackal_says_the_slip_factors_are_unobservable(capsys):
