@@ -412,9 +412,17 @@ def test_shipped_configs_load():
     for name in ("replay_husky", "replay_jackal"):
         c = load_replay(paths.SCENARIOS / f"{name}.toml")
         assert c.model.estimator.kind in rp.ESTIMATORS
+    doc = load_replay(paths.REPLAY_HUSKY).model.model_dump()
     with pytest.raises(ConfigError, match="unknown key"):
-        validate_replay({**load_replay(paths.REPLAY_HUSKY).model.model_dump(), "extra": 1},
-                        "x.toml", paths.SCENARIOS)
+        validate_replay({**doc, "extra": 1}, "x.toml", paths.SCENARIOS)
+    # a gains file for the generated estimator is read and checked on load
+    est = doc["estimator"]
+    c = validate_replay({**doc, "estimator": {**est, "gains": "gains_paper.toml"}}, "x.toml",
+                        paths.SCENARIOS)
+    assert c.gains is not None and c.gains.b == 0.5
+    with pytest.raises(ConfigError, match="no such file"):
+        validate_replay({**doc, "estimator": {**est, "gains": "nope.toml"}}, "x.toml",
+                        paths.SCENARIOS)
 
 
 # -- the real logs ---------------------------------------------------------------------------
