@@ -484,10 +484,11 @@ def _metric_rows(doc: dict) -> list[list[str]]:
                         f"{fmt(r['median_m'])} / {fmt(r['p90_m'])}", str(e["n"])]
             s = mtr["slip"]
             if s and s.get("a_L"):
-                row.append(f"{100 * s['a_L']['spread_rel']:.2f} / "
-                           f"{100 * s['a_R']['spread_rel']:.2f}")
+                row += [f"{s['a_L']['mean']:.4g} / {s['a_R']['mean']:.4g}",
+                        f"{100 * s['a_L']['spread_rel']:.2f} / "
+                        f"{100 * s['a_R']['spread_rel']:.2f}", fmt(s["effective_track_m"])]
             else:
-                row.append("-")
+                row += ["-", "-", "-"]
             rows.append(row)
     return rows
 
@@ -513,10 +514,12 @@ def report_markdown(doc: dict, plots: list[str]) -> str:
               "is >= 0.2 m/s. Dead reckoning (DR): from start fixes 1 s apart, (4) integrated "
               "H s from the estimator's state with the rim speeds divided by its slip "
               "factors, distance to the fix nearest t + H, median / p90; raw: the same with "
-              "factors 1. Slip spread: (max - min) / mean of a_hat_L / a_hat_R over the "
-              "window's last 60 s.", ""]
+              "factors 1. Slip: the mean of a_hat_L / a_hat_R over the window's last 60 s, "
+              "their spread (max - min) / mean, and the effective track width 2 b / (1/a_L + "
+              "1/a_R) they imply (b = {b:g} m).".format(b=c["b_m"]), ""]
     header = ["estimator", "window", "heading RMS (deg)", "points", "DR 10 s (m)",
-              "raw 10 s (m)", "n", "DR 30 s (m)", "raw 30 s (m)", "n", "slip spread (%)"]
+              "raw 10 s (m)", "n", "DR 30 s (m)", "raw 30 s (m)", "n", "a_L / a_R (last 60 s)",
+              "spread (%)", "b_eff (m)"]
     lines += markdown_table(header, _metric_rows(doc)) + [""]
     lag = ", ".join(f"{k}: {fmt(v)} s" for k, v in doc["measured_odometry_lag_s"].items())
     lines += [f"Measured lag of the odometry's omega behind the gyro (before the configured "
