@@ -20,6 +20,7 @@ semi-definite for any gain, unlike (I - K H) P), evaluated here in NumPy
 from the same expressions (`compiled`).
 """
 
+import math
 from dataclasses import dataclass
 from functools import cache
 
@@ -36,6 +37,28 @@ STATE = _r("X Y theta u_L u_R b_g")
 INPUTS = _r("omega_L omega_R")
 PERIOD = sp.Symbol("h", positive=True)
 GEOMETRY = (b, r)
+# The filter's settings as symbols (the generated C's parameters): process
+# densities and measurement variances (see `Noise`), and the gate on a
+# fix's normalised innovation squared.
+Q_POSE, Q_U, Q_B = sp.symbols("q_pose q_u q_b", nonnegative=True)
+R_FIX, R_GYRO, GATE_FIX = sp.symbols("r_fix r_gyro gate_fix", positive=True)
+
+
+def process_noise(h, q_pose=Q_POSE, q_u=Q_U, q_b=Q_B) -> sp.Matrix:
+    """Q h: white-noise densities on the pose (unmodelled motion), random
+    walks of u_L, u_R and of the gyro bias, integrated over one period h."""
+    return sp.diag(q_pose, q_pose, q_pose, q_u, q_u, q_b) * h
+
+
+def chi2_2dof_quantile(p: float) -> float:
+    """The p-quantile of chi^2 with 2 degrees of freedom, whose CDF is
+    1 - exp(-x/2): a consistent filter's fix NIS exceeds it with probability 1 - p."""
+    return -2.0 * math.log1p(-p)
+
+
+# Fixes whose NIS exceeds the 0.999-quantile are outliers (one good fix in
+# a thousand is rejected).
+FIX_GATE = chi2_2dof_quantile(0.999)
 
 
 def body_velocity_u(omega_L, omega_R, u_L, u_R) -> sp.Matrix:
@@ -66,20 +89,42 @@ class Model:
     H_gyro: sp.Matrix
 
 
-@cache
-def model() -> Model:
+# The intermediates of the process model, as the straight-line programs
+# (program.ekf_program) bind them.
+V, OMEGA, HALF_TURN, SINC_HALF, CHORD, MID_HEADING = _r(
+    "v omega half_turn sinc_half chord mid_heading")
+
+
+def process_statements() -> tuple[tuple[tuple[sp.Symbol, sp.Basic], ...], sp.Matrix, sp.Matrix]:
+    """The model as straight-line statements: ([(symbol, expr)], next state,
+    gyro reading), each expression in the state, the wheel speeds, h and
+    earlier symbols. The exact arc of (3) as the plant computes it
+    (program.plant): chord v h sinc(omega h / 2) along the period's middle
+    heading, u_L, u_R and b_g unchanged; the gyro reads omega + b_g."""
     X, Y, th, uL, uR, bg = STATE
     wL, wR = INPUTS
     v, w = body_velocity_u(wL, wR, uL, uR)
-    # the exact arc of (3) as the plant computes it (program.plant): chord
-    # v h sinc(omega h / 2) along the period's middle heading
-    half = w * PERIOD / 2
-    chord = v * PERIOD * sinc(half)
-    f = sp.Matrix([X + chord * sp.cos(th + half), Y + chord * sp.sin(th + half),
-                   th + w * PERIOD, uL, uR, bg])
+    stmts = ((V, v), (OMEGA, w), (HALF_TURN, OMEGA * PERIOD / 2), (SINC_HALF, sinc(HALF_TURN)),
+             (CHORD, V * PERIOD * SINC_HALF), (MID_HEADING, th + HALF_TURN))
+    f = sp.Matrix([X + CHORD * sp.cos(MID_HEADING), Y + CHORD * sp.sin(MID_HEADING),
+                   th + OMEGA * PERIOD, uL, uR, bg])
+    return stmts, f, sp.Matrix([OMEGA + bg])
+
+
+def inline(stmts, expr):
+    """`expr` with the statements' symbols replaced by their expressions."""
+    for sym, e in reversed(stmts):
+        expr = expr.xreplace({sym: e})
+    return expr
+
+
+@cache
+def model() -> Model:
+    X, Y = STATE[:2]
+    stmts, f, gyro = process_statements()
+    f, gyro = inline(stmts, f), inline(stmts, gyro)
     x = sp.Matrix(STATE)
     fix = sp.Matrix([X, Y])
-    gyro = sp.Matrix([w + bg])
     return Model(f, f.jacobian(x), fix, fix.jacobian(x), gyro, gyro.jacobian(x))
 
 
@@ -96,8 +141,7 @@ class Noise:
     r_gyro: float = 2.5e-5
 
     def Q(self, h: float) -> np.ndarray:  # noqa: N802 (the filter's letter)
-        return np.diag([self.q_pose, self.q_pose, self.q_pose, self.q_u, self.q_u,
-                        self.q_b]) * h
+        return np.array(process_noise(h, self.q_pose, self.q_u, self.q_b), float)
 
 
 @cache
@@ -123,30 +167,74 @@ def joseph_update(x, P, z, z_pred, H, R):
     return x + K @ nu, 0.5 * (P + P.T), float(nu @ np.linalg.solve(S, nu))
 
 
+def predict(fns, x, P, wheels, h, noise: Noise):
+    """The time update: (f(x), F P F^T + Q h); `fns` from `compiled`."""
+    f, F = fns[0], fns[1]
+    args = (*x, *wheels, h)
+    Fk = np.asarray(F(*args), float)
+    return np.asarray(f(*args), float).ravel(), Fk @ P @ Fk.T + noise.Q(h)
+
+
+def update_gyro(fns, x, P, wheels, h, omega_gyro, noise: Noise):
+    """The gyro update: (x+, P+, NIS, innovation)."""
+    g, H_g = fns[3], fns[4]
+    a = (*x, *wheels, h)
+    z_pred = np.asarray(g(*a), float).ravel()
+    x, P, nis = joseph_update(x, P, np.array([omega_gyro]), z_pred, np.asarray(H_g(*a), float),
+                              np.array([[noise.r_gyro]]))
+    return x, P, nis, omega_gyro - z_pred[0]
+
+
+def update_fix(fns, x, P, wheels, h, fix, noise: Noise):
+    """The fix update (ungated): (x+, P+, NIS, innovation)."""
+    H_fix = fns[2]
+    H = np.asarray(H_fix(*x, *wheels, h), float)
+    x_new, P_new, nis = joseph_update(x, P, np.asarray(fix, float), H @ x, H,
+                                      np.eye(2) * noise.r_fix)
+    return x_new, P_new, nis, np.asarray(fix, float) - H @ x
+
+
+@dataclass(frozen=True)
+class Trace:
+    """The filter over a stream: per sample, the state `x` (n, 6) and the
+    covariance `P` (n, 6, 6) after the sample's updates, the gyro update's
+    NIS, the fix's NIS (NaN without a fix) and whether the fix was gated
+    (NIS above the gate: not used)."""
+    x: np.ndarray
+    P: np.ndarray
+    nis_gyro: np.ndarray
+    nis_fix: np.ndarray
+    gated: np.ndarray
+
+
+def trace(geometry, h, wheels, gyro, fixes, x0, P0, noise: Noise = Noise(),
+          gate: float = math.inf) -> Trace:
+    """The filter over a stream: each sample, predict over h (a scalar or
+    one period per sample) with the held wheel speeds, the gyro update, and
+    the fix update where `fixes` has a row without NaN, unless its NIS
+    exceeds `gate`."""
+    fns = compiled(tuple(geometry))
+    x, P = np.asarray(x0, float), np.asarray(P0, float)
+    n = len(gyro)
+    hs = np.broadcast_to(np.asarray(h, float), (n,))
+    xs, Ps = np.zeros((n, 6)), np.zeros((n, 6, 6))
+    nis_g, nis_f, gated = np.zeros(n), np.full(n, np.nan), np.zeros(n, bool)
+    for k in range(n):
+        x, P = predict(fns, x, P, wheels[k], hs[k], noise)
+        x, P, nis_g[k], _ = update_gyro(fns, x, P, wheels[k], hs[k], gyro[k], noise)
+        if not np.isnan(fixes[k, 0]):
+            x_f, P_f, nis_f[k], _ = update_fix(fns, x, P, wheels[k], hs[k], fixes[k], noise)
+            gated[k] = nis_f[k] > gate
+            if not gated[k]:
+                x, P = x_f, P_f
+        xs[k], Ps[k] = x, P
+    return Trace(xs, Ps, nis_g, nis_f, gated)
+
+
 def run(geometry, h, wheels, gyro, fixes, x0, P0, noise: Noise = Noise()):
     """The filter over a stream sampled at h: `wheels` (n, 2) wheel speeds
     held over each period, `gyro` (n,) yaw rates, `fixes` (n, 2) with NaN
     rows where no fix arrived. Returns the states (n, 6), the covariances'
     diagonals (n, 6) and the fixes' normalised innovations squared."""
-    f, F, H_fix, g, H_g = compiled(tuple(geometry))
-    x, P = np.asarray(x0, float), np.asarray(P0, float)
-    Q = noise.Q(h)
-    xs, ds, nis = [], [], []
-    for k in range(len(gyro)):
-        wl, wr = wheels[k]
-        args = (*x, wl, wr, h)
-        x_pred = np.asarray(f(*args), float).ravel()
-        Fk = np.asarray(F(*args), float)
-        P = Fk @ P @ Fk.T + Q
-        x = x_pred
-        a = (*x, wl, wr, h)
-        x, P, _ = joseph_update(x, P, np.array([gyro[k]]), np.asarray(g(*a), float).ravel(),
-                                np.asarray(H_g(*a), float), np.array([[noise.r_gyro]]))
-        if not np.isnan(fixes[k, 0]):
-            a = (*x, wl, wr, h)
-            x, P, e = joseph_update(x, P, fixes[k], x[:2], np.asarray(H_fix(*a), float),
-                                    np.eye(2) * noise.r_fix)
-            nis.append(e)
-        xs.append(x)
-        ds.append(np.diag(P).copy())
-    return np.array(xs), np.array(ds), np.array(nis)
+    t = trace(geometry, h, wheels, gyro, fixes, x0, P0, noise)
+    return t.x, np.diagonal(t.P, axis1=1, axis2=2).copy(), t.nis_fix[~np.isnan(t.nis_fix)]

@@ -1,0 +1,252 @@
+"""The EKF peer (`program.ekf`) as the straight-line programs the generated
+C computes: the prediction over one period and the two measurement
+updates, every entry of every matrix product written out symbolically from
+the model's f, F, h and H, so that SymPy's CSE sees the whole computation
+and the zeros and ones of the Jacobians vanish before printing.
+
+State: x = (X, Y, theta, u_L, u_R, b_g) and the 21 entries P_ij (i <= j) of
+its covariance's upper triangle; the lower triangle is the upper one, so the
+stored covariance is symmetric by construction.
+
+- predict: x+ = f(x, omega_L, omega_R, h), P+ = F P F^T + Q h (the standard
+  EKF time update, Q of `ekf.process_noise`);
+- gyro update (scalar) and fix update (2-D), the standard EKF measurement
+  update with the covariance in Joseph's form:
+      S = H P H^T + R,  K = P H^T S^-1 (S^-1 = adj(S) / det(S)),
+      x+ = x + K nu,    P+ = (I - K H) P (I - K H)^T + K R K^T,
+  each product bound to its own statements, so (I - K H) P (I - K H)^T is
+  computed as written, never expanded into P - K H P (which loses the
+  form's positive semi-definiteness in rounding). The normalised innovation
+  squared nu^T S^-1 nu is an output of each update; a fix whose NIS exceeds
+  the gate is not used.
+
+Each program's guard (what must hold before the rest is computed: h >= 0;
+S positive definite by its diagonal and its determinant) comes first, then
+the rest; `positive` is the condition the updated covariance must meet
+(every diagonal entry > 0) for the state to be replaced.
+"""
+
+from dataclasses import dataclass
+from functools import cache
+
+import sympy as sp
+
+from wmrslip.program import ekf
+from wmrslip.program.step import Program
+
+N = len(ekf.STATE)
+P_INDEX = tuple((i, j) for i in range(N) for j in range(i, N))  # row-major upper triangle
+P_SYMBOLS = tuple(sp.Symbol(f"P{i}{j}", real=True) for i, j in P_INDEX)
+STATE = (*ekf.STATE, *P_SYMBOLS)
+
+OMEGA_GYRO = sp.Symbol("omega_gyro", real=True)
+FIX = (sp.Symbol("X_fix", real=True), sp.Symbol("Y_fix", real=True))
+# Real inputs (C struct order); the fix's valid flag (int32_t) follows them.
+INPUTS = (*ekf.INPUTS, ekf.PERIOD, OMEGA_GYRO, *FIX)
+FIX_VALID = "fix_valid"
+PARAMS = (*ekf.GEOMETRY, ekf.Q_POSE, ekf.Q_U, ekf.Q_B, ekf.R_FIX, ekf.R_GYRO, ekf.GATE_FIX)
+
+STATUS = {
+    "OK": 0,
+    "FLAG_FIX_USED": 1,       # a fix arrived and updated the state
+    "FLAG_FIX_GATED": 2,      # a fix arrived, its NIS exceeded the gate: not used
+    "ERR_INPUT": -2,          # a non-finite input (or h < 0)
+    "ERR_STATE": -3,          # a non-finite state
+    "ERR_INNOVATION": -4,     # S not positive definite
+    "ERR_COVARIANCE": -5,     # an updated variance <= 0
+    "ERR_OUTPUT": -6,         # a non-finite result (overflow)
+}
+
+
+def covariance() -> sp.Matrix:
+    """P as a symmetric matrix of the state's P_ij symbols."""
+    sym = dict(zip(P_INDEX, P_SYMBOLS, strict=True))
+    return sp.Matrix(N, N, lambda i, j: sym[(min(i, j), max(i, j))])
+
+
+@dataclass(frozen=True)
+class FilterProgram:
+    """One function of the filter: `assignments` in order (the first
+    `guard_count` compute what `guard_ok` needs), `reads` the real inputs it
+    uses, `outputs` (name, expr), `next_state` (state name, expr) for all 27
+    fields, `gate_ok` (the fix is used only when it holds; True otherwise)
+    and `positive` (the updated covariance's diagonal > 0)."""
+
+    name: str
+    reads: tuple[sp.Symbol, ...]
+    assignments: tuple[tuple[sp.Symbol, sp.Basic], ...]
+    guard_count: int
+    guard_ok: sp.Basic
+    outputs: tuple[tuple[str, sp.Basic], ...]
+    next_state: tuple[tuple[str, sp.Basic], ...]
+    gate_ok: sp.Basic
+    positive: sp.Basic
+
+
+def _bind(P: Program, name: str, expr) -> sp.Basic:
+    """`expr` as a statement, unless it is a number or a symbol."""
+    expr = sp.sympify(expr)
+    return expr if expr.is_Atom else P.let(name, expr)
+
+
+def _bind_matrix(P: Program, name: str, M: sp.Matrix, symmetric: bool = False) -> sp.Matrix:
+    """Each entry of M bound to a statement `name_ij` (the upper triangle
+    only when `symmetric`, mirrored)."""
+    out = sp.zeros(*M.shape)
+    for i in range(M.rows):
+        for j in range(M.cols):
+            out[i, j] = out[j, i] if symmetric and j < i else _bind(P, f"{name}_{i}{j}", M[i, j])
+    return out
+
+
+def _next_state(x: sp.Matrix, Pn: sp.Matrix) -> tuple[tuple[str, sp.Basic], ...]:
+    return (*((s.name, x[i]) for i, s in enumerate(ekf.STATE)),
+            *((p.name, Pn[i, j]) for (i, j), p in zip(P_INDEX, P_SYMBOLS, strict=True)))
+
+
+def _diagonal_positive(Pn: sp.Matrix) -> sp.Basic:
+    return sp.And(*(Pn[i, i] > 0 for i in range(N)))
+
+
+def _forward_jacobian(P: Program, stmts, wrt) -> dict:
+    """Forward-mode differentiation of straight-line statements: bind each
+    statement, then the nonzero entries of its row of derivatives in `wrt`
+    (chain rule, d s = sum over the operands o of ds/do d o, SymPy's diff
+    per statement). Returns {symbol: row (1 x n Matrix)} for `wrt` and each
+    statement's symbol (the statements are bound under their own names)."""
+    n = len(wrt)
+    rows = {x: sp.Matrix([[1 if j == i else 0 for j in range(n)]]) for i, x in enumerate(wrt)}
+    for sym, expr in stmts:
+        P.assignments.append((sym, expr))
+        row = sp.zeros(1, n)
+        for o in sorted(expr.free_symbols & rows.keys(), key=lambda s: s.name):
+            row += sp.diff(expr, o) * rows[o]
+        rows[sym] = sp.Matrix([[_bind(P, f"d_{sym.name}_{x.name}", row[j])
+                                for j, x in enumerate(wrt)]])
+    return rows
+
+
+@cache
+def predict() -> FilterProgram:
+    """The time update over h with the wheel speeds held: x+ = f, P+ = F P
+    F^T + Q h, f and F = df/dx from `ekf.process_statements` (the same
+    statements `ekf.model` inlines)."""
+    stmts, f, _ = ekf.process_statements()
+    P = Program()
+    h = ekf.PERIOD
+    rows = _forward_jacobian(P, stmts, ekf.STATE)
+    x = sp.Matrix([_bind(P, f"xn_{s.name}", e) for s, e in zip(ekf.STATE, f, strict=True)])
+    F = sp.Matrix.vstack(*(sum((sp.diff(e, o) * rows[o]
+                                for o in sorted(e.free_symbols & rows.keys(),
+                                                key=lambda s: s.name)), sp.zeros(1, N))
+                           for e in f))
+    F = _bind_matrix(P, "F", F)
+    FP = _bind_matrix(P, "FP", F * covariance())
+    Pn = _bind_matrix(P, "Pn", FP * F.T + ekf.process_noise(h), symmetric=True)
+    P.check_declared((*STATE, *INPUTS, *PARAMS))
+    # h as a real input (the model's h is positive by assumption, so h >= 0 would be True)
+    h_in = sp.Symbol(h.name, real=True)
+    return FilterProgram("predict", (*ekf.INPUTS, h), tuple(P.assignments), 0, h_in >= 0, (),
+                         _next_state(x, Pn), sp.true, _diagonal_positive(Pn))
+
+
+def _update(name: str, P: Program, H: sp.Matrix, R: sp.Matrix, z: sp.Matrix,
+            z_pred: sp.Matrix, reads, gate: bool) -> FilterProgram:
+    """The measurement update of z = h(x) + noise(R), H = dh/dx, Joseph form."""
+    x, Pm = sp.Matrix(ekf.STATE), covariance()
+    PHt = _bind_matrix(P, f"{name}_PHt", Pm * H.T)
+    S = _bind_matrix(P, f"{name}_S", H * PHt + R, symmetric=True)
+    det = _bind(P, f"{name}_det", S.det(method="berkowitz"))
+    guard_count = len(P.assignments)
+    # Sylvester's criterion, each diagonal entry too (NaN fails every test)
+    guard_ok = sp.And(*(S[i, i] > 0 for i in range(S.rows)), det > 0)
+    inv_det = _bind(P, f"{name}_inv_det", 1 / det)
+    adj = S.adjugate() if S.rows > 1 else sp.Matrix([[1]])
+    K = _bind_matrix(P, f"{name}_K", PHt * adj * inv_det)
+    nu = _bind_matrix(P, f"{name}_nu", z - z_pred)
+    nis = _bind(P, f"{name}_nis", (nu.T * adj * nu)[0, 0] * inv_det)
+    xn = _bind_matrix(P, f"{name}_x", x + K * nu)
+    M = _bind_matrix(P, f"{name}_M", sp.eye(N) - K * H)
+    MP = _bind_matrix(P, f"{name}_MP", M * Pm)
+    Pn = _bind_matrix(P, f"{name}_Pn", MP * M.T + K * R * K.T, symmetric=True)
+    P.check_declared((*STATE, *INPUTS, *PARAMS))
+    labels = ("X", "Y") if nu.rows == 2 else ("",)
+    outputs = ((f"nis_{name}", nis),
+               *((f"innovation_{name}{'_' + lab if lab else ''}", nu[i])
+                 for i, lab in enumerate(labels)))
+    return FilterProgram(name, tuple(reads), tuple(P.assignments), guard_count, guard_ok,
+                         outputs, _next_state(xn, Pn),
+                         nis <= ekf.GATE_FIX if gate else sp.true, _diagonal_positive(Pn))
+
+
+@cache
+def update_gyro() -> FilterProgram:
+    """The gyro's yaw rate omega(x) + b_g (variance r_gyro), every sample."""
+    stmts, _, gyro = ekf.process_statements()
+    P = Program()
+    rows = _forward_jacobian(P, [(s, e) for s, e in stmts if s == ekf.OMEGA], ekf.STATE)
+    H = sum((sp.diff(gyro[0], o) * rows[o] for o in sorted(gyro[0].free_symbols & rows.keys(),
+                                                           key=lambda s: s.name)), sp.zeros(1, N))
+    return _update("gyro", P, H, sp.Matrix([[ekf.R_GYRO]]), sp.Matrix([OMEGA_GYRO]), gyro,
+                   (*ekf.INPUTS, OMEGA_GYRO), gate=False)
+
+
+@cache
+def update_fix() -> FilterProgram:
+    """A position fix (X, Y) (variance r_fix per axis), gated by its NIS."""
+    m = ekf.model()
+    return _update("fix", Program(), m.H_fix, sp.eye(2) * ekf.R_FIX, sp.Matrix(FIX), m.fix,
+                   FIX, gate=True)
+
+
+def programs() -> tuple[FilterProgram, ...]:
+    return predict(), update_gyro(), update_fix()
+
+
+def output_names() -> tuple[str, ...]:
+    """The real outputs of the filter (C struct order): each update's NIS
+    and innovation."""
+    return tuple(n for p in programs() for n, _ in p.outputs)
+
+
+# wmr_ekf_init: the initial pose, with no slip (u_L = u_R = 1) and no gyro
+# bias, and the initial variances (P diagonal).
+INIT_ARGS = tuple(sp.Symbol(n, real=True) for n in
+                  "X0 Y0 theta0 var_position var_theta var_u var_b".split())
+
+
+def initial_state() -> tuple[tuple[str, sp.Basic], ...]:
+    """{state field: value} of wmr_ekf_init, in state order."""
+    X0, Y0, th0, vp, vt, vu, vb = INIT_ARGS
+    x = (X0, Y0, th0, sp.Integer(1), sp.Integer(1), sp.Integer(0))
+    diag = (vp, vp, vt, vu, vu, vb)
+    P = [diag[i] if i == j else sp.Integer(0) for i, j in P_INDEX]
+    return tuple((s.name, v) for s, v in zip(STATE, (*x, *P), strict=True))
+
+
+@cache
+def _compiled(name: str):
+    prog = {p.name: p for p in programs()}[name]
+    args = (*STATE, *INPUTS, *PARAMS)
+    env: dict = {}
+    for sym, expr in prog.assignments:
+        env[sym] = expr.xreplace(env)
+    exprs = [sp.sympify(e).xreplace(env) for e in (
+        *(e for _, e in prog.outputs), *(e for _, e in prog.next_state), prog.gate_ok,
+        prog.positive)]
+    return (prog, sp.lambdify(args, prog.guard_ok.xreplace(env), "math"),
+            sp.lambdify(args, exprs, "math"))
+
+
+def evaluate(name: str, values: dict) -> dict:
+    """One program evaluated in Python floats (its statements inlined and
+    lambdified): {"guard_ok": bool} when the guard fails, else also
+    {output or state name: value, "gate_ok", "positive": bool}; `values`
+    maps every state, input and parameter name."""
+    prog, guard, fn = _compiled(name)
+    args = [values[s.name] for s in (*STATE, *INPUTS, *PARAMS)]
+    if not guard(*args):
+        return {"guard_ok": False}
+    names = [*(n for n, _ in prog.outputs), *(n for n, _ in prog.next_state), "gate_ok",
+             "positive"]
+    return {"guard_ok": True, **dict(zip(names, fn(*args), strict=True))}
