@@ -1,6 +1,6 @@
 """`make misra`: cppcheck's MISRA C:2012 addon (Debian's cppcheck) on every
-generated C file: generated/ (the default build, the example, the plant) and
-the step of each update law, double and float. Prints one line per finding
+generated C file: generated/ (the default build, the example, the plant,
+the EKF) and the step of each update law and the EKF, double and float. Prints one line per finding
 and a summary; exits 1 on a finding outside DEVIATIONS. Skipped, with exit
 status 0, where cppcheck is missing."""
 
@@ -10,13 +10,14 @@ import subprocess
 from pathlib import Path
 
 from wmrslip import paths
+from wmrslip.codegen import ekf_lib
 from wmrslip.codegen.render import source_dir
 from wmrslip.program.step import LAWS, OBSERVERS
 
 # Advisory rules kept, each with its reason (also in docs/checks.md).
 DEVIATIONS = {
-    "2.5": "advisory: wmr.h defines macros (status codes, WMR_PARAM_<NAME>, sizes, version) "
-           "for the caller that wmr.c itself does not use",
+    "2.5": "advisory: wmr.h and wmr_ekf.h define macros (status codes, WMR_PARAM_<NAME>, "
+           "sizes, version) for the caller that wmr.c / wmr_ekf.c do not use all of",
 }
 FINDING = re.compile(
     r"^(?P<file>[^:\n]+):(?P<line>\d+):\d+: \w+: .*\[misra-c2012-(?P<rule>[\d.]+)\]", re.M)
@@ -29,12 +30,17 @@ def units() -> list[tuple[Path, list[Path]]]:
     out = [] if GENERATED is None else [(GENERATED / "double" / "wmr.c", [GENERATED / "double"]),
            (GENERATED / "float" / "wmr.c", [GENERATED / "float"]),
            (GENERATED / "wmr_plant.c", [GENERATED]),
-           (GENERATED / "main.c", [GENERATED / "float", GENERATED])]
+           (GENERATED / "main.c", [GENERATED / "float", GENERATED]),
+           (GENERATED / "double" / "wmr_ekf.c", [GENERATED / "double"]),
+           (GENERATED / "float" / "wmr_ekf.c", [GENERATED / "float"])]
     for observer in OBSERVERS:
         for law in LAWS:
             for real in ("double", "float"):
                 src = source_dir(law, observer, real)
                 out.append((src / "wmr.c", [src]))
+    for real in ("double", "float"):  # the EKF peer (its rendered build)
+        src = ekf_lib.source_dir(real)
+        out.append((src / "wmr_ekf.c", [src]))
     # a build identical to one already listed (generated/ is the gains
     # file's law) is checked once
     seen, unique = set(), []

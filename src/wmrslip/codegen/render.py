@@ -13,6 +13,7 @@ import jinja2
 
 from wmrslip import paths
 from wmrslip.codegen.context import OBSERVER_DEFAULT, canonical_json, render_context, sha256_text
+from wmrslip.codegen.ekf_context import ekf_variants
 from wmrslip.codegen.flags import STRICT_WARNINGS
 from wmrslip.config.base import ConfigError
 from wmrslip.config.gains import Gains, load_gains
@@ -25,6 +26,10 @@ FILES = (
     ("wmr.c.j2", "double/wmr.c", "double"),
     ("wmr.h.j2", "float/wmr.h", "float"),
     ("wmr.c.j2", "float/wmr.c", "float"),
+    ("wmr_ekf.h.j2", "double/wmr_ekf.h", "ekf_double"),
+    ("wmr_ekf.c.j2", "double/wmr_ekf.c", "ekf_double"),
+    ("wmr_ekf.h.j2", "float/wmr_ekf.h", "ekf_float"),
+    ("wmr_ekf.c.j2", "float/wmr_ekf.c", "ekf_float"),
     ("wmr_plant.h.j2", "wmr_plant.h", None),
     ("wmr_plant.c.j2", "wmr_plant.c", None),
     ("main.c.j2", "main.c", None),
@@ -63,6 +68,7 @@ def render_all(gains: Gains, law: str | None = None,
     """{relative path: text} of every generated file, manifest.json included;
     the law defaults to the gains file's."""
     ctx = render_context(gains, law or gains.law, observer)
+    ctx["variants"].update(ekf_variants(gains))
     ctx["example"] = EXAMPLE
     ctx["warning_flags"] = " ".join(STRICT_WARNINGS)
     env = environment()

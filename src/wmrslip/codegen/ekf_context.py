@@ -1,0 +1,143 @@
+"""The render context of the EKF peer (wmr_ekf.h / wmr_ekf.c): the filter's
+straight-line programs (`program.ekf_program`) lowered and printed as C by
+the step's own machinery (`context.lower`: CSE over each program, each
+temporary emitted before its first use, the guard's statements first;
+`context._statement_data` and the printer), one context per real type."""
+
+from functools import cache
+
+import sympy as sp
+
+from wmrslip.codegen.context import (
+    _exact_literal,
+    _statement_data,
+    finite_residue,
+    lower,
+    sha256_text,
+    total_ops,
+)
+from wmrslip.codegen.printer import printer
+from wmrslip.config.gains import Gains
+from wmrslip.program import ekf
+from wmrslip.program import ekf_program as ep
+
+PREFIX = "wmr_ekf"
+REAL_MAX = {"double": "DBL_MAX", "float": "FLT_MAX"}
+PARAM_UNITS = {"b": "m, wheel separation", "r": "m, wheel radius",
+               "q_pose": "m^2/s and rad^2/s, density of unmodelled motion on X, Y, theta",
+               "q_u": "1/s, density of the random walk of u_L, u_R",
+               "q_b": "(rad/s)^2/s, density of the gyro bias walk",
+               "r_fix": "m^2, variance of a fix per axis",
+               "r_gyro": "(rad/s)^2, variance of a gyro reading",
+               "gate_fix": "a fix whose NIS exceeds it is not used (chi^2, 2 dof)"}
+INPUT_UNITS = {"omega_L": "rad/s, left wheel speed held over the period",
+               "omega_R": "rad/s, right wheel speed held over the period",
+               "h": "s, period since the last step (>= 0)",
+               "omega_gyro": "rad/s, gyro reading at the end of the period",
+               "X_fix": "m, position fix (read when fix_valid != 0)",
+               "Y_fix": "m, position fix (read when fix_valid != 0)"}
+STATE_UNITS = {"X": "m", "Y": "m", "theta": "rad, heading",
+               "u_L": "1/a_L = 1 - i_L of (14)", "u_R": "1/a_R = 1 - i_R of (14)",
+               "b_g": "rad/s, gyro bias"}
+OUTPUT_UNITS = {"nis_gyro": "gyro innovation squared over its variance",
+                "innovation_gyro": "rad/s, gyro minus its prediction",
+                "nis_fix": "fix NIS, chi^2 with 2 dof when consistent (0: no fix)",
+                "innovation_fix_X": "m, fix minus the predicted position",
+                "innovation_fix_Y": "m, fix minus the predicted position"}
+
+
+def _condition(pr, sym: sp.Symbol, ptr: str) -> str:
+    """The validity condition of a parameter or argument from its symbol's
+    assumptions (positive: > 0, nonnegative: >= 0) and finiteness, written
+    so that NaN fails it."""
+    op = ">" if sym.is_positive else ">="
+    zero = pr.doprint(sp.Integer(0))
+    return f"({ptr}{sym.name} {op} {zero}) && ({ptr}{sym.name} <= WMR_EKF_REAL_MAX)"
+
+
+@cache
+def _lowered(name: str):
+    prog = {p.name: p for p in ep.programs()}[name]
+    roots = [*prog.guard_ok.free_symbols, *prog.gate_ok.free_symbols,
+             *prog.positive.free_symbols]
+    return prog, lower(prog.assignments, prog.guard_count, prog.outputs, prog.next_state,
+                       guard_roots=roots)
+
+
+def program_context(name: str, real_c: str) -> dict:
+    prog, (guard, body, outputs, next_state, _) = _lowered(name)
+    names = {s.name: f"in->{s.name}" for s in ep.INPUTS}
+    names.update({s.name: f"s->{s.name}" for s in ep.STATE})
+    names.update({s.name: f"c->{s.name}" for s in ep.PARAMS})
+    pr = printer(real_c, names)
+    zero = _exact_literal(real_c, 0.0)
+    value = pr.doprint
+    return {
+        "name": prog.name,
+        "guard": _statement_data(pr, guard, "wmr_ekf_real"),
+        "guard_check": value(prog.guard_ok),
+        "body": _statement_data(pr, body, "wmr_ekf_real"),
+        "ops": total_ops(guard + body),
+        "outputs": [{"name": n, "value": value(v)} for n, v in outputs],
+        "next_state": [{"name": n, "value": value(v)} for n, v in next_state],
+        "input_residue": finite_residue([names[s.name] for s in prog.reads], zero),
+        "output_residue": finite_residue([value(v) for _, v in outputs], zero),
+        "result_residue": finite_residue([value(v) for _, v in next_state], zero),
+        "gate_check": value(prog.gate_ok),
+        "positive": value(prog.positive),
+    }
+
+
+def variant_context(real_c: str, gains: Gains) -> dict:
+    """Everything wmr_ekf.h and wmr_ekf.c of one real type need."""
+    pr = printer(real_c, {})
+    zero = _exact_literal(real_c, 0.0)
+    noise = ekf.Noise()
+    values = {**{s.name: float(gains.step_params()[s.name]) for s in ekf.GEOMETRY},
+              **{n: float(getattr(noise, n)) for n in ("q_pose", "q_u", "q_b", "r_fix",
+                                                       "r_gyro")},
+              "gate_fix": ekf.FIX_GATE}
+    ipr = printer(real_c, {a.name: a.name for a in ep.INIT_ARGS})
+    variances = [a for a in ep.INIT_ARGS if a.name.startswith("var_")]
+    progs = {p.name: program_context(p.name, real_c) for p in ep.programs()}
+    return {
+        "real": real_c,
+        "real_max": REAL_MAX[real_c],
+        "zero": zero,
+        "ekf_hash": ekf_hash(),
+        "params": [{"name": s.name, "unit": PARAM_UNITS[s.name],
+                    "default": _exact_literal(real_c, values[s.name]),
+                    "macro": f"WMR_EKF_PARAM_{s.name.upper()}",
+                    "cond": _condition(pr, s, "p->")} for s in ep.PARAMS],
+        "inputs": [{"name": s.name, "unit": INPUT_UNITS[s.name]} for s in ep.INPUTS],
+        "fix_valid": ep.FIX_VALID,
+        "state": [{"name": s.name, "unit": STATE_UNITS[s.name]} for s in ekf.STATE]
+        + [{"name": s.name, "unit": f"covariance of ({ekf.STATE[i].name}, {ekf.STATE[j].name})"}
+           for (i, j), s in zip(ep.P_INDEX, ep.P_SYMBOLS, strict=True)],
+        "outputs": [{"name": n, "unit": OUTPUT_UNITS[n]} for n in ep.output_names()],
+        "status": [{"macro": f"WMR_EKF_{k}", "value": v} for k, v in ep.STATUS.items()],
+        "state_residue": finite_residue([f"s->{s.name}" for s in ep.STATE], zero),
+        "init_args": [a.name for a in ep.INIT_ARGS],
+        "init_residue": finite_residue([a.name for a in ep.INIT_ARGS], zero),
+        "init_checks": [{"cond": _condition(pr, sp.Symbol(a.name, positive=True), "")}
+                        for a in variances],
+        "init": [{"name": n, "value": ipr.doprint(v)} for n, v in ep.initial_state()],
+        "predict": progs["predict"],
+        "gyro": progs["gyro"],
+        "fix": progs["fix"],
+        "ops": sum(p["ops"] for p in progs.values()),
+    }
+
+
+@cache
+def ekf_hash() -> str:
+    """Hash of the filter's programs (what wmr_ekf.c computes)."""
+    return sha256_text("\n".join(sp.srepr((p.name, p.reads, p.assignments, p.guard_count,
+                                           p.guard_ok, p.outputs, p.next_state, p.gate_ok,
+                                           p.positive)) for p in ep.programs()))
+
+
+def ekf_variants(gains: Gains, reals=("double", "float")) -> dict:
+    """{"ekf_double": context, "ekf_float": context}: the render.FILES
+    variants of wmr_ekf.h and wmr_ekf.c."""
+    return {f"ekf_{real}": variant_context(real, gains) for real in reals}
