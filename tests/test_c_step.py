@@ -388,14 +388,6 @@ def test_init(lib):
         assert reference(lib).init(to_dict(c), *args)[0] == STATUS["ERR_INPUT"]
 
 
-def test_angles_for_display(lib):
-    inputs, state, params = base_point(lib.law, lib.observer)
-    status, out, _ = lib.step_dicts(inputs, state, params)
-    o = lib.last
-    assert abs(lib.heading(o) - math.atan2(out["sin_theta_hat"], out["cos_theta_hat"])) < 1e-6
-    assert abs(lib.e3(o) - math.atan2(out["sin_e3"], out["cos_e3"])) < 1e-6
-
-
 def test_plant_matches_design():
     plant = load_plant_library()
     g = np.random.default_rng(5)

@@ -213,3 +213,18 @@ def test_the_split_runs_once_per_build_not_per_real_type(monkeypatch):
     structs("derived", "plain", "double")
     structs("derived", "plain", "float")
     assert calls == ["derived"]
+
+
+def test_printer_prints_a_flag_only_when_declared():
+    """A 0/1 flag prints as (x != 0) only when declared one; a symbol that is
+    neither real nor integer is an error (it was printed as a flag, which
+    turned wmr_heading into an atan2 of two 0/1 values)."""
+    import sympy as sp
+
+    from wmrslip.codegen.printer import printer
+
+    pr = printer("double", {"x": "out->x"}, flags={"f"})
+    assert pr.doprint(sp.atan2(sp.Symbol("x", real=True), sp.Symbol("f"))) == \
+        "atan2(out->x, (f != 0))"
+    with pytest.raises(ValueError, match="neither real"):
+        pr.doprint(sp.Symbol("x"))

@@ -381,10 +381,10 @@ int32_t wmr_step(const wmr_config *c, const wmr_inputs *in, wmr_state *s, wmr_ou
 
 wmr_real wmr_heading(const wmr_outputs *out)
 {
-    return atan2((out->sin_theta_hat != 0), (out->cos_theta_hat != 0));
+    return atan2(out->sin_theta_hat, out->cos_theta_hat);
 }
 
 wmr_real wmr_e3(const wmr_outputs *out)
 {
-    return atan2((out->sin_e3 != 0), (out->cos_e3 != 0));
+    return atan2(out->sin_e3, out->cos_e3);
 }

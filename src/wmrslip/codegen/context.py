@@ -144,17 +144,17 @@ def _int_text(pr, e) -> str:
 
 
 def _statement_data(pr, stmts, real_c):
-    """Statements as C; a 0/1 int32_t temporary is used as `(t != 0)` in the
-    conditions after it (an essentially Boolean controlling expression, 14.4)."""
-    ints, flags, out = set(), {}, []
+    """Statements as C; a 0/1 int32_t temporary is declared a flag of the
+    printer, so the conditions after it use it as `(t != 0)` (an essentially
+    Boolean controlling expression, 14.4)."""
+    ints, out = set(), []
     for s, e in stmts:
-        e = e.xreplace(flags)
         is_int = _is_int_valued(e, ints)
-        if is_int:
-            ints.add(s)
-            flags[s] = sp.Symbol(s.name)  # no assumptions: printed as a flag
         out.append({"name": s.name, "type": "int32_t" if is_int else real_c,
                     "expr": _int_text(pr, e) if is_int else pr.doprint(e)})
+        if is_int:
+            ints.add(s)
+            pr.flags.add(s.name)
     return out
 
 
@@ -204,7 +204,9 @@ def step_context(law: str, observer: str, real_c: str, gains: Gains) -> dict:
     names = {s.name: f"in->{s.name}" for s in step.inputs}
     names.update({s.name: f"s->{s.name}" for s in step.state})
     names.update({n: f"c->{n}" for n in cfg_syms})
-    pr = printer(real_c, names)
+    # the 0/1 constants of wmr_configure (d3 = wheel_limit > 0, ...) are flags
+    int_fields = {f.symbol.name for f in c.config if f.is_int and f.symbol not in step.params}
+    pr = printer(real_c, names, flags=int_fields)
     zero = _exact_literal(real_c, 0.0)
     flags = set(step.flags)
     value = pr.doprint
@@ -246,7 +248,11 @@ def step_context(law: str, observer: str, real_c: str, gains: Gains) -> dict:
     defaults = [{"name": x.name, "value": str(values[x.name]) if x.is_integer
                  else _exact_literal(real_c, values[x.name])} for x in step.params]
     real_outputs = [n for n, _ in step.outputs if n not in flags]
+    guard_data = _statement_data(pr, guard, "wmr_real")
     body_data = _statement_data(pr, body, "wmr_real")
+    # wmr_heading, wmr_e3: (30) and e3 of (8) as angles, from the outputs
+    opr = printer(real_c, {n: f"out->{n}" for n in real_outputs})
+    out_sym = {n: sp.Symbol(n, real=True) for n in real_outputs}
     used = " ".join(st["expr"] for st in body_data)
     helpers = [h for h in ({"name": "wmr_min", "py": "min", "word": "smaller", "op": "<"},
                            {"name": "wmr_max", "py": "max", "word": "larger", "op": ">"})
@@ -258,12 +264,12 @@ def step_context(law: str, observer: str, real_c: str, gains: Gains) -> dict:
         "zero": zero,
         "law": law,
         "observer": observer,
-        "guard": _statement_data(pr, guard, "wmr_real"),
+        "guard": guard_data,
         "guard_check": value(c.guard_ok),
         "body": body_data,
         "ops": total_ops(guard + body),
         "outputs": [{"name": n, "value": value(v)} for n, v in outputs if n not in flags],
-        "flags": [{"name": value(v), "macro": _flag_macro(n)} for n, v in outputs
+        "flags": [{"name": v.name, "macro": _flag_macro(n)} for n, v in outputs
                   if n in flags and not (isinstance(v, sp.Number) and v == 0)],
         "next_state": [{"name": n, "value": value(v)} for n, v in next_state],
         "output_residue": finite_residue([value(v) for v in checks], zero),
@@ -283,9 +289,8 @@ def step_context(law: str, observer: str, real_c: str, gains: Gains) -> dict:
         "shift_residue": finite_residue([a.name for a in step.shift_args], zero),
         "shift": [{"name": n, "value": spr.doprint(e)} for n, e in c.shift],
         "shift_result_residue": finite_residue([f"next_{n}" for n, _ in c.shift], zero),
-        "heading": value(sp.atan2(sp.Symbol("out->sin_theta_hat"),
-                                  sp.Symbol("out->cos_theta_hat"))),
-        "e3": value(sp.atan2(sp.Symbol("out->sin_e3"), sp.Symbol("out->cos_e3"))),
+        "heading": opr.doprint(sp.atan2(out_sym["sin_theta_hat"], out_sym["cos_theta_hat"])),
+        "e3": opr.doprint(sp.atan2(out_sym["sin_e3"], out_sym["cos_e3"])),
         "inputs": [{"name": s.name, "unit": INPUT_UNITS.get(s.name, "")} for s in step.inputs],
         "state": [s.name for s in step.state],
         "real_params": [{"name": s.name, "unit": UNITS.get(s.name, "")} for s in step.params

@@ -12,8 +12,11 @@ clean with -Wdouble-promotion. Beyond SymPy's printer:
   no libm call is made;
 - Piecewise is a ternary: only the selected branch runs;
 - integers print as real literals (`2.0`, `0.0F`: no mixed essential types,
-  MISRA C:2012 rule 10.4) except in integer context (`int_mode`); a
-  boolean symbol (a 0/1 int32_t field) prints as `(x != 0)`.
+  MISRA C:2012 rule 10.4) except in integer context (`int_mode`);
+- a 0/1 int32_t value (a flag: a name in `flags`, declared by the caller)
+  prints as `(x != 0)`; every other symbol must say what it is (real or
+  integer): a symbol without assumptions is an error, not a guess, so a
+  real value can never be printed as a flag.
 """
 
 import sympy as sp
@@ -24,18 +27,23 @@ REALS = {"double": "double", "float": "float"}
 
 
 class StepPrinter(C99CodePrinter):
-    def __init__(self, real_type: str = "double", names: dict[str, str] | None = None):
+    def __init__(self, real_type: str = "double", names: dict[str, str] | None = None,
+                 flags=()):
         settings = {"type_aliases": {real: float32}} if real_type == "float" else {}
         super().__init__(settings)
         self.real_type = real_type
         self.names = dict(names or {})
+        self.flags = set(flags)
 
     int_mode = False
 
     def _print_Symbol(self, expr):
         name = self.names.get(expr.name, expr.name)
-        if expr.is_real is None and expr.is_integer is None:  # a 0/1 flag
+        if expr.name in self.flags:
             return f"({name} != 0)"
+        if expr.is_real is None and expr.is_integer is None:
+            raise ValueError(f"symbol {expr.name} ({name}) is neither real, integer nor a "
+                             "declared flag: create it with real=True (or declare the flag)")
         return name
 
     def _print_Integer(self, expr):
@@ -146,7 +154,9 @@ class StepPrinter(C99CodePrinter):
             self.int_mode = False
 
 
-def printer(real_type: str, names: dict[str, str] | None = None) -> StepPrinter:
+def printer(real_type: str, names: dict[str, str] | None = None, flags=()) -> StepPrinter:
+    """A printer for `real_type`; `names`: C name of each symbol; `flags`:
+    the names of the 0/1 int32_t values."""
     if real_type not in REALS:
         raise ValueError(f"real type must be one of {sorted(REALS)}, got {real_type!r}")
-    return StepPrinter(real_type, names)
+    return StepPrinter(real_type, names, flags)
