@@ -232,7 +232,7 @@ def test_non_finite_variant_state(bad):
 INVALID = {"b": [0.0, -1.0], "r": [0.0], "k1": [0.0, -2.0], "k2": [0.0], "k3": [-1.0],
            "rho_L": [0.0], "rho_R": [-5.0], "gamma": [-0.1],
            "gamma_v": [-0.1], "L": [0.0], "a_min": [0.0],
-           "a_max": [0.5], "wheel_limit": [-1.0], "Ts": [0.0], "epsilon": [0.0],
+           "a_max": [0.5], "wheel_limit": [-1.0], "Ts": [0.0], "epsilon": [0.0, 1.0, 1e-160],
            "omega_source": [-1, 2], "rho_b": [0.0, -1.0]}
 ALL_PARAMS = list(dict.fromkeys(s for obs in OBSERVERS for s in params_of(obs)))
 
@@ -258,10 +258,10 @@ def test_configure_rejects_invalid_parameter(lib, name):
         assert reference(lib).configure(bad)[0] == index
 
 
-# Valid parameters whose derived constants may not be finite in double: a
+# Parameters whose derived constants may not be finite in double: a
 # denormal k2 (1/k2 and rho/(b k2) of the update laws overflow), a denormal r
-# (1/r of the wheel map (15)), a huge epsilon (epsilon^2).
-NON_FINITE_CONSTANTS = [("k2", 1e-310), ("r", 1e-310), ("epsilon", 1e200)]
+# (1/r of the wheel map (15)). (epsilon^2 cannot overflow: epsilon < 1.)
+NON_FINITE_CONSTANTS = [("k2", 1e-310), ("r", 1e-310)]
 
 
 def expected_configure_status(law, params, observer="plain") -> int:

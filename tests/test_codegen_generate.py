@@ -14,6 +14,7 @@ import pytest
 from wmrslip.codegen.context import design_hash
 from wmrslip.codegen.render import FILES, environment, render_all
 from wmrslip.config.gains import load_gains
+from wmrslip.program.ranges import admissible
 
 REPO = Path(__file__).resolve().parent.parent
 GENERATED = REPO / "generated"
@@ -162,7 +163,14 @@ def test_total_ops_and_deterministic_temporaries(files):
 
 def test_float_variant_differs_only_in_real_type(files):
     d, f = files["double/wmr.h"], files["float/wmr.h"]
-    # The API differs only in wmr_real and its largest finite value.
+    # The API differs only in wmr_real, its largest finite value and the
+    # parameter ranges derived from it.
+    ranged = {real: admissible(real) for real in ("double", "float")}
+    for name, r in ranged["double"].items():
+        for end, x in (("MIN", r.low), ("MAX", r.high)):
+            fx = getattr(ranged["float"][name], end.replace("MIN", "low").replace("MAX", "high"))
+            d = d.replace(f"#define WMR_{name.upper()}_{end} ({x!r})",
+                          f"#define WMR_{name.upper()}_{end} ({fx!r}F)")
     assert (d.replace("typedef double wmr_real;", "typedef float wmr_real;")
             .replace("#define WMR_REAL_MAX DBL_MAX", "#define WMR_REAL_MAX FLT_MAX")) == f
     # Every intermediate is wmr_real: the sources differ only in literals'

@@ -22,6 +22,7 @@ from wmrslip.codegen.printer import printer
 from wmrslip.config.gains import Gains
 from wmrslip.program.hoist import configured, factored, finite_checks
 from wmrslip.program.plant import build_plant
+from wmrslip.program.ranges import admissible
 from wmrslip.program.step import OMEGA_SOURCES, STATUS, build_step
 
 API_VERSION = (0, 2, 0)
@@ -84,6 +85,24 @@ def _live(statements, roots):
     return live
 
 
+def _cse_keeping_divisions(exprs):
+    """`sympy.cse` (temporaries _tmp0, _tmp1, ... in its canonical order), but
+    a division stays a division: CSE would share 1/x between a/x and b/x,
+    rounding twice instead of once (|a/x| <= 1 for |a| <= |x| holds for the
+    quotient, not for a*(1/x)), and 1/x can overflow where a/x does not. A
+    reciprocal temporary is put back into its uses and the rest renumbered."""
+    tmps, reduced = sp.cse(exprs, symbols=sp.numbered_symbols("_tmp", real=True))
+    recip = {}
+    for t, e in tmps:  # in order: a reciprocal's base may use earlier temporaries
+        e = e.xreplace(recip)
+        if isinstance(e, sp.Pow) and e.exp.is_negative:
+            recip[t] = e
+    kept = [(t, e.xreplace(recip)) for t, e in tmps if t not in recip]
+    rename = {t: sp.Symbol(f"_tmp{i}", real=True) for i, (t, _) in enumerate(kept)}
+    return ([(rename[t], e.xreplace(rename)) for t, e in kept],
+            [e.xreplace(recip).xreplace(rename) for e in reduced])
+
+
 def lower(statements, guard_count, outputs, next_state, extra=(), guard_roots=()):
     """Straight-line statements after CSE, split at the guard.
 
@@ -112,7 +131,7 @@ def lower(statements, guard_count, outputs, next_state, extra=(), guard_roots=()
     live = _live(stmts, roots)
     stmts = [(s, e) for s, e in stmts if s.name in live]
 
-    tmps, reduced = sp.cse([e for _, e in stmts], symbols=sp.numbered_symbols("_tmp", real=True))
+    tmps, reduced = _cse_keeping_divisions([e for _, e in stmts])
     tmp_expr = dict(tmps)
     emitted: set = set()
     guard, body = [], []
@@ -216,10 +235,24 @@ def step_context(law: str, observer: str, real_c: str, gains: Gains) -> dict:
                            **{f.symbol.name: f"t.{f.symbol.name}" for f in c.config
                               if f.symbol not in step.params}})
     param_index = {s: i for i, s in enumerate(step.params, start=1)}
-    checks_p = []
+    one = _exact_literal(real_c, 1.0)
+    # Parameter by parameter: its condition, then (a divisor of the constants)
+    # a finite reciprocal, so the first invalid parameter is the one named.
+    checks_p, ranges_doc = [], []
+    dpr = printer("double", {})  # the header's list of ranges, the same in both builds
     for s, cond in step.conditions:
-        text = ppr.doprint(cond)
-        checks_p.append({"macro": f"WMR_PARAM_{s.name.upper()}", "cond": text})
+        macro = f"WMR_PARAM_{s.name.upper()}"
+        checks_p.append({"macro": macro, "cond": ppr.doprint(cond)})
+        doc = dpr.doprint(cond)
+        if s in c.divisors:
+            checks_p.append({"macro": macro, "cond": f"isfinite({one}/p->{s.name})"})
+            doc += f", 1/{s.name} finite"
+        ranges_doc.append({"name": s.name, "cond": doc})
+    derived_ranges = [{"macro": f"WMR_{name.upper()}_{end}", "value": _exact_literal(real_c, x),
+                       "reason": why}
+                      for name, r in admissible(real_c).items()
+                      for end, x, why in (("MIN", r.low, r.low_reason),
+                                          ("MAX", r.high, r.high_reason))]
     fields = []
     for f in c.config:
         if f.symbol in step.params:
@@ -278,11 +311,11 @@ def step_context(law: str, observer: str, real_c: str, gains: Gains) -> dict:
         "init_residue": finite_residue([a.name for a in step.init_args], zero),
         "init_result_residue": finite_residue([f"next_{n}" for n, _ in c.init], zero),
         "param_checks": checks_p,
+        "param_ranges": ranges_doc,
+        "derived_ranges": derived_ranges,
         "param_defaults": defaults,
         "config": fields,
         "config_checks": [f for f in fields if f["check"]],
-        "reciprocal_checks": [{"name": d.name, "macro": f"WMR_PARAM_{d.name.upper()}",
-                               "one": _exact_literal(real_c, 1.0)} for d in c.divisors],
         "init_args": [a.name for a in step.init_args],
         "init": [{"name": n, "value": ipr.doprint(e)} for n, e in c.init],
         "shift_args": [a.name for a in step.shift_args],

@@ -9,7 +9,6 @@ are derived by the verifier (`design.verify.check_gains`), and the bound on
 every intermediate of the step over the `[envelope]` by `design.ranges`.
 """
 
-import math
 import typing
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -45,11 +44,11 @@ YAW_RATE_MAX = 1000.0      # rad/s
 WHEEL_MAX = 1e4            # rad/s
 TS_MAX = 1.0               # s
 POSITION_MAX = 1e6         # m
-# epsilon: epsilon^2 (the guard compares |zhat|^2 with it) must be a normal
-# number of the narrowest generated real type, or the guard underflows and
-# 1/sqrt(0) is reached; and below the observer's operating |zhat| ~ 1 (27).
-EPSILON_MIN = math.sqrt(max(t.min_normal for t in ranges.REAL_TYPES.values()))
-EPSILON_MAX = 1.0
+# epsilon: the range derived from the generated real types (epsilon^2 a
+# normal number of each, below the observer's operating |zhat| ~ 1 (27)),
+# from the table wmr_configure enforces too.
+EPSILON_MIN = ranges.admissible_all()["epsilon"].low
+EPSILON_MAX = ranges.admissible_all()["epsilon"].high
 
 
 class Robot(StrictModel):

@@ -13,7 +13,8 @@ import sympy as sp
 
 from wmrslip.program.hoist import Configured, configured, finite_checks
 from wmrslip.program.plant import build_plant
-from wmrslip.program.step import REAL_MAX, STATUS, Step
+from wmrslip.program.ranges import admissible
+from wmrslip.program.step import REAL_MAX, STATUS, Step, range_bounds
 
 
 def _lambdify(args, expr):
@@ -50,7 +51,13 @@ class CompiledStep:
         c = self.configured = configured
         step = self.step = c.step
         params = list(step.params)
-        self._conds = [_lambdify([*params, REAL_MAX], cond) for _, cond in step.conditions]
+        # the double build's bounds: WMR_REAL_MAX, the derived ranges' WMR_<NAME>_MIN/_MAX
+        ranged = admissible("double")
+        bounds = [b for name in ranged for b in range_bounds(name)]
+        self._bound_values = [sys.float_info.max] + [x for name in ranged
+                                                     for x in (ranged[name].low, ranged[name].high)]
+        self._conds = [_lambdify([*params, REAL_MAX, *bounds], cond)
+                       for _, cond in step.conditions]
         known = list(params)
         self._fields = []
         for f in c.config:
@@ -76,30 +83,33 @@ class CompiledStep:
         self._next = [(n, _lambdify(known, e)) for n, e in c.next_state]
         self._checks = [_lambdify(known, e) for e in finite_checks(c)[0]]
 
-    def check_params(self, params: dict) -> int:
-        """0, or the 1-based index of the first parameter whose condition fails."""
-        values = [params[s.name] for s in self.step.params] + [sys.float_info.max]
-        for i, cond in enumerate(self._conds, start=1):
+    def check_params(self, params: dict, reciprocals: bool = False) -> int:
+        """0, or the 1-based index of the first parameter whose condition
+        fails (with `reciprocals`: or, for a parameter the constants divide
+        by, whose reciprocal is not finite; each parameter's checks in turn)."""
+        values = [params[s.name] for s in self.step.params] + self._bound_values
+        divisors = set(self.configured.divisors) if reciprocals else set()
+        for i, (sym, cond) in enumerate(zip(self.step.params, self._conds, strict=True), start=1):
             try:
                 ok = bool(cond(*values))
             except (ValueError, ZeroDivisionError):
                 ok = False
+            if ok and sym in divisors:
+                x = params[sym.name]
+                ok = x != 0 and math.isfinite(1.0 / x)
             if not ok:
                 return i
         return 0
 
     def configure(self, params: dict):
         """(status, config): status 0, or the 1-based index of the first
-        invalid parameter (a condition, or a derived constant that is not
-        finite, blamed on the first parameter it depends on)."""
-        bad = self.check_params(params)
+        invalid parameter (its condition, or a reciprocal the constants need),
+        else of the first parameter of the first derived constant that is not
+        finite."""
+        bad = self.check_params(params, reciprocals=True)
         if bad:
             return bad, None
         vals = [params[s.name] for s in self.step.params]
-        for d in self.configured.divisors:
-            x = params[d.name]
-            if x == 0 or not math.isfinite(1.0 / x):
-                return 1 + self.step.params.index(d), None
         config = {}
         for name, fn, is_int, blame, bare in self._fields:
             try:
@@ -130,6 +140,8 @@ class CompiledStep:
         then measured as X - dX, Y - dY): the heading estimate is unchanged."""
         if not all(math.isfinite(a) for a in (dX, dY)):
             return STATUS["ERR_INPUT"], dict(state)
+        if not all(math.isfinite(state[s.name]) for s in self.step.state):
+            return STATUS["ERR_STATE"], dict(state)
         vals = [config[n] for n in self.config_names] + [state[s.name] for s in self.step.state]
         new = dict(state)
         new.update({n: float(fn(*vals, dX, dY)) for n, fn in self._shift})

@@ -29,6 +29,7 @@ projection); v_prev, omega_prev in the speed box; the gyro's omega in
 [-omega_max, omega_max]; the reference heading as a unit vector.
 """
 
+import math
 from dataclasses import dataclass
 
 import mpmath
@@ -50,6 +51,45 @@ REAL_TYPES = {
     "float": RealType("float", (2 - 2.0**-23) * 2.0**127, 2.0**-126, 2.0**-149, 24),
     "double": RealType("double", (2 - 2.0**-52) * 2.0**1023, 2.0**-1022, 2.0**-1074, 53),
 }
+
+
+@dataclass(frozen=True)
+class Admissible:
+    """The range low <= x < high of a parameter, derived from a real type."""
+
+    low: float
+    high: float
+    low_reason: str
+    high_reason: str
+
+
+def admissible(real: str) -> dict[str, Admissible]:
+    """The parameter ranges that follow from the real type `real`: the one
+    table behind wmr_configure of that build (the header's WMR_<NAME>_MIN and
+    WMR_<NAME>_MAX, through the render context; program.step.param_conditions
+    tests them) and behind the gains model (`admissible_all`)."""
+    t = REAL_TYPES[real]
+    return {
+        # The guard (30) compares |z_hat|^2 with epsilon^2. Both must be normal
+        # numbers: a subnormal |z_hat|^2 carries a few bits only, so z_hat/|z_hat|
+        # may be far from a unit vector (and e1, e2, e3 scaled with it), and an
+        # epsilon^2 that rounds to 0 lets z_hat = 0 reach 1/sqrt(0). Then the
+        # heading vector has unit length to a few ulps. epsilon below the
+        # observer's operating |z_hat| ~ 1 (27), or the converged observer fails it.
+        "epsilon": Admissible(math.sqrt(t.min_normal), 1.0,
+                              "square root of the smallest normal: epsilon^2 is normal",
+                              "below the observer's operating |z_hat| ~ 1 (27)"),
+    }
+
+
+def admissible_all() -> dict[str, Admissible]:
+    """The ranges every generated real type admits: what a gains file, which
+    drives the float and the double build alike, must satisfy."""
+    tables = [admissible(name) for name in REAL_TYPES]
+    return {k: Admissible(max(tb[k].low for tb in tables), min(tb[k].high for tb in tables),
+                          tables[0][k].low_reason, tables[0][k].high_reason) for k in tables[0]}
+
+
 ZHAT_MAX = 2.0
 # (cos, sin) of the heading estimate is zhat/|zhat|, a unit vector by
 # construction (30); intervals cannot see that |z3| <= sqrt(z3^2 + z4^2), so

@@ -78,6 +78,7 @@ from wmrslip.design.symbols import gamma as gamma_s
 from wmrslip.design.symbols import gamma_v as gamma_v_s
 from wmrslip.design.symbols import theta as theta_t
 from wmrslip.design.symbols import theta_r as theta_r_t
+from wmrslip.program.ranges import REAL_TYPES, admissible
 
 # Update laws (one per build) and the observer's omega source (run-time).
 LAWS = {"fixed": 0, "derived": 1, "composite": 2, "paper_printed": 3}
@@ -315,12 +316,24 @@ def build_step(law: str = "composite", observer: str = "plain") -> Step:
         model.wheel_speeds(v_cmd, w_cmd, S["a_hat_L"], S["a_hat_R"]), strict=True)]
 
     # 4. Wheel-speed limit: one factor for both wheels keeps the curvature.
+    # Each limited value is wheel_limit * (x / peak), the quotient first:
+    # |omega_k| <= peak, so the rounded quotient of a wheel is at most 1 in
+    # magnitude and the limited wheel at most wheel_limit, bit for bit. (The
+    # factor wheel_limit / peak first can round up, and where it is subnormal
+    # the product exceeds the limit by up to 2x.)
     peak = P.let("wheel_peak", sp.Max(sp.Abs(wheels[0]), sp.Abs(wheels[1])))
     limited = sp.And(S["wheel_limit"] > 0, peak > S["wheel_limit"])
     limit_flag = P.let("limit_active", sp.Piecewise((1, limited), (0, True)))
-    scale = P.let("wheel_scale", sp.Piecewise((S["wheel_limit"] / peak, limited), (1, True)))
-    v_app = P.let("v_applied", scale * v_cmd)
-    w_app = P.let("omega_applied", scale * w_cmd)
+    gain = P.let("wheel_gain", sp.Piecewise((S["wheel_limit"], limited), (1, True)))
+    divisor = P.let("wheel_divisor", sp.Piecewise((peak, limited), (1, True)))
+
+    def per_peak(name, x):
+        return P.let(f"{name}_per_peak", x / divisor)
+
+    v_app = P.let("v_applied", gain * per_peak("v", v_cmd))
+    w_app = P.let("omega_applied", gain * per_peak("omega", w_cmd))
+    wheels_app = [gain * per_peak(n, x) for n, x in zip(("omega_L", "omega_R"), wheels,
+                                                        strict=True)]
 
     # 5. The update law in the applied (v, omega). The composite term pairs
     # the gyro error measured now with the command that produced it, which
@@ -369,7 +382,7 @@ def build_step(law: str = "composite", observer: str = "plain") -> Step:
     obs_next = obs.update(P, S, z3h, z4h, v_app, w_obs)
 
     outputs = {
-        "omega_L": scale * wheels[0], "omega_R": scale * wheels[1], "v": v_app, "omega": w_app,
+        "omega_L": wheels_app[0], "omega_R": wheels_app[1], "v": v_app, "omega": w_app,
         "e1": e1_k, "e2": e2_k, "sin_e3": sin_e3, "cos_e3": cos_e3,
         "cos_theta_hat": c_hat, "sin_theta_hat": s_hat,
         "a_hat_L": S["a_hat_L"], "a_hat_R": S["a_hat_R"], "prediction_error": eps,
@@ -424,6 +437,13 @@ def origin_shift(obs, S) -> tuple[tuple[str, sp.Expr], ...]:
 # (NaN fails both comparisons, -inf the first).
 REAL_MAX = sp.Symbol("WMR_REAL_MAX", positive=True)
 
+
+def range_bounds(name: str) -> tuple[sp.Symbol, sp.Symbol]:
+    """The bounds WMR_<NAME>_MIN <= x < WMR_<NAME>_MAX of a parameter with a
+    range derived from the real type (program.ranges.admissible gives their
+    values per type)."""
+    return tuple(sp.Symbol(f"WMR_{name.upper()}_{end}", positive=True) for end in ("MIN", "MAX"))
+
 # Status of one step: >= 0 success (bit flags), < 0 error (state untouched).
 # (-1 was "invalid parameters": wmr_configure now validates them once.)
 STATUS = {
@@ -444,8 +464,11 @@ def param_conditions(observer_name: str = "plain"):
     Every real parameter must be finite. The gain conditions are those the
     verifier derives (k1 > 0, k3/k2 > 0, k2 > 0, rho_k > 0 for V and V-dot;
     gamma, gamma_v >= 0 for the composite law; L > 0 for (27)); the rest are physical.
-    wmr_configure returns the 1-based index of the first parameter whose
-    condition fails (or whose derived constant is not finite), 0 if none."""
+    A parameter with a range derived from the real type (program.ranges.admissible:
+    epsilon) must lie in it instead. wmr_configure returns the 1-based index of
+    the first invalid parameter (its condition fails, or 1/x is not finite for
+    one the constants divide by), else of the first parameter of the first
+    derived constant that is not finite, 0 if none."""
     obs = _observer(observer_name)
     S = {s.name: s for s in params_of(observer_name)}
     conditions = (
@@ -461,5 +484,16 @@ def param_conditions(observer_name: str = "plain"):
                                    S["omega_source"] <= max(OMEGA_SOURCES.values()))),
     )
     assert tuple(s for s, _ in conditions) == params_of(observer_name)
-    return tuple((sym, sp.And(cond, sym <= REAL_MAX) if not sym.is_integer else cond)
-                 for sym, cond in conditions)
+    ranged = {t: admissible(t) for t in REAL_TYPES}
+
+    def bounded(sym, cond):
+        if sym.is_integer:
+            return cond
+        if sym.name not in ranged["double"]:
+            return sp.And(cond, sym <= REAL_MAX)
+        # the derived range replaces the condition, which it implies
+        assert all(cond.subs(sym, tb[sym.name].low) is sp.true for tb in ranged.values())
+        low, high = range_bounds(sym.name)
+        return sp.And(sym >= low, sym < high)
+
+    return tuple((sym, bounded(sym, cond)) for sym, cond in conditions)
