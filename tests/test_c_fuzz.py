@@ -43,3 +43,20 @@ def test_fuzz_target_catches_an_unreported_non_finite_input(tmp_path):
     src = _broken(tmp_path, check, check.replace("WMR_ERR_INPUT", "otherwise"))
     with pytest.raises(subprocess.CalledProcessError):
         fuzz.run("composite", "double", runs=30_000, max_time=20, src=src)
+
+
+def test_fuzz_target_catches_a_wheel_command_beyond_the_limit(tmp_path):
+    # A limited wheel 1 % beyond wheel_limit (the old factor limit/peak went
+    # up to 2x beyond where it was subnormal): the limit must hold exactly.
+    line = "        const wmr_real out_omega_L = omega_L_per_peak*wheel_gain;\n"
+    src = _broken(tmp_path, line, line.replace("*wheel_gain;", "*wheel_gain*1.01;"))
+    with pytest.raises(subprocess.CalledProcessError):
+        fuzz.run("composite", "double", runs=30_000, max_time=20, src=src)
+
+
+def test_fuzz_target_catches_a_shift_that_misreports_the_state(tmp_path):
+    # wmr_shift_origin calling a non-finite state an overflow (as it did)
+    check = "    } else if (!isfinite(state)) {\n        status = WMR_ERR_STATE;\n"
+    src = _broken(tmp_path, check, check.replace("WMR_ERR_STATE", "WMR_ERR_OUTPUT"))
+    with pytest.raises(subprocess.CalledProcessError):
+        fuzz.run("composite", "double", runs=30_000, max_time=20, src=src)

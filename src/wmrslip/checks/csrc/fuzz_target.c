@@ -11,7 +11,10 @@
  * bit-identical; on a step error the state must be bit-identical and the
  * outputs zero; on success every output and next state is finite, and so
  * were the inputs and the state (the step checks them only on its cold
- * path: a non-finite one must still be reported).
+ * path: a non-finite one must still be reported), the heading estimate
+ * (30) is a unit vector, and a wheel limit holds exactly. wmr_shift_origin
+ * on the same state (dX, dY = the reference position) reports a non-finite
+ * argument or state as such and leaves the state as it was on any error.
  */
 #include <math.h>
 #include <stddef.h>
@@ -36,6 +39,7 @@ static void fold_params(wmr_params *p)
         r[i] = into(r[i], 1e-3, 100.0);
     }
     p->omega_source = (int32_t)((uint32_t)p->omega_source % 2u);
+    p->epsilon = into(p->epsilon, 1e-6, 0.5); /* its range: below 1 (27) */
     if (p->a_max < p->a_min) {
         wmr_real t = p->a_max;
         p->a_max = p->a_min;
@@ -64,6 +68,31 @@ static int all_finite(const wmr_real *x, size_t n)
         }
     }
     return 1;
+}
+
+/* wmr_shift_origin's contract on a copy of *s. */
+static void check_shift(const wmr_config *c, const wmr_inputs *in, const wmr_state *s)
+{
+    wmr_state t = *s;
+    const int args_finite = isfinite(in->x_ref) && isfinite(in->y_ref);
+    const int32_t status = wmr_shift_origin(c, in->x_ref, in->y_ref, &t);
+    if (status < 0 && memcmp(&t, s, sizeof t) != 0) {
+        abort(); /* state changed on error */
+    }
+    if (!args_finite && status != WMR_ERR_INPUT) {
+        abort();
+    }
+    if (args_finite && !all_finite(&s->a_hat_L, (size_t)WMR_N_STATE) &&
+        status != WMR_ERR_STATE) {
+        abort(); /* a non-finite state must be reported as such */
+    }
+    if (status == WMR_OK && !all_finite(&t.a_hat_L, (size_t)WMR_N_STATE)) {
+        abort();
+    }
+    if (status != WMR_OK && status != WMR_ERR_INPUT && status != WMR_ERR_STATE &&
+        status != WMR_ERR_OUTPUT) {
+        abort(); /* not a status the header lists for it */
+    }
 }
 
 int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
@@ -95,6 +124,7 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
         }
         return 0;
     }
+    check_shift(&c, &in, &s);
     status = wmr_step(&c, &in, &s, &out);
     if (status != out.status) {
         abort();
@@ -119,6 +149,22 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
         if (!all_finite(&out.omega_L, (size_t)WMR_N_OUTPUTS) ||
             !all_finite(&s.a_hat_L, (size_t)WMR_N_STATE)) {
             abort(); /* non-finite output for finite, valid arguments */
+        }
+        {
+            const double n2 = ((double)out.cos_theta_hat * (double)out.cos_theta_hat) +
+                              ((double)out.sin_theta_hat * (double)out.sin_theta_hat);
+            const double ulp = (sizeof(wmr_real) == sizeof(float)) ? (double)FLT_EPSILON
+                                                                    : DBL_EPSILON;
+            if (fabs(n2 - 1.0) > 16.0 * ulp) {
+                abort(); /* (30): z_hat / |z_hat| is a unit vector */
+            }
+        }
+        if (p.wheel_limit > 0 &&
+            (fabs(out.omega_L) > p.wheel_limit || fabs(out.omega_R) > p.wheel_limit)) {
+            abort(); /* a wheel command beyond the limit */
+        }
+        if ((status & WMR_FLAG_LIMITED) != 0 && !(p.wheel_limit > 0)) {
+            abort(); /* limited without a limit */
         }
     }
     if (all_finite(&in.X, (size_t)WMR_N_INPUTS) &&
