@@ -1,11 +1,22 @@
 """Processor in the loop: the float step on an emulated Cortex-M4F
 (qemu-system-arm -M mps2-an386) is bit-identical to the host build on the
-input sequence of a host closed-loop run, 10^5 steps per law; and the
-comparison does see a difference where there is one."""
+input sequence of a host closed-loop run, 10^5 steps per law; every
+exported function runs on the target over its domain (the probes) and
+agrees with its meaning in the design; and the comparison does see a
+difference where there is one."""
+
+import math
 
 import pytest
 
-from wmrslip.harness.pil_replay import LAWS, MIN_STEPS, replay
+from wmrslip.harness.pil_replay import (
+    ANGLE_TOLERANCE,
+    LAWS,
+    MIN_STEPS,
+    PROBE_HEADINGS,
+    PROBE_REFERENCES,
+    replay,
+)
 
 pytestmark = pytest.mark.emulator
 
@@ -17,6 +28,22 @@ def test_target_is_bit_identical_to_host(law):
     assert r["steps"] >= MIN_STEPS and r["completed"]
     assert r["loop_differs"] == 0  # the replay is the closed loop's own sequence
     assert r["mismatches"] == 0, r["fields"]
+    # wmr_params_default, and the probes' wmr_init / wmr_shift_origin /
+    # wmr_step / wmr_heading / wmr_e3 on the target against the design
+    assert r["defaults_identical"]
+    assert r["probes"] >= 200 and r["probe_mismatches"] == 0
+    assert r["probe_errors"] == [] and r["host_probe_errors"] == []
+    # the display angles of every replayed step: atan2 of its own outputs
+    assert r["angle_error"] <= ANGLE_TOLERANCE and r["angle_host_target"] <= ANGLE_TOLERANCE
+
+
+def test_probes_span_the_angles():
+    """The probes' estimated headings cover (-pi, pi] (both ends, -2.5 rad)
+    and the reference headings make e3 reach beyond +-pi before wrapping."""
+    assert max(PROBE_HEADINGS) == pytest.approx(math.pi) and min(PROBE_HEADINGS) < -math.pi + 0.01
+    assert -2.5 in PROBE_HEADINGS and len(PROBE_HEADINGS) >= 20
+    spans = [r - h for r in PROBE_REFERENCES for h in PROBE_HEADINGS]
+    assert max(spans) > math.pi and min(spans) < -math.pi
 
 
 def test_fused_multiply_add_breaks_bit_identity():

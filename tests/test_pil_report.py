@@ -56,9 +56,11 @@ def test_report_section_refuses_a_malformed_result(tmp_path, no_run):
 @pytest.mark.emulator
 def test_make_pil_save_round_trips_into_the_report(tmp_path, capsys):
     out = tmp_path / "pil.json"
-    assert hpil.main(["--duration", "1.0", "--save", str(out)]) == 0
+    assert hpil.report(duration=1.0, save=out) == 0
     doc = json.loads(out.read_text())
     assert doc["ok"] and [r["law"] for r in doc["runs"]] == list(hpil.LAWS)
     assert all(r["steps"] > 0 and r["mismatches"] == 0 for r in doc["runs"])
+    assert all(r["probes"] > 0 and r["probe_mismatches"] == 0 and r["probe_errors"] == []
+               for r in doc["runs"])
     text = "\n".join(hpil.report_section(out))
     assert all(f"| {r['law']} | {r['steps']} | 0 |" in text for r in doc["runs"])

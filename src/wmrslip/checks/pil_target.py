@@ -72,43 +72,83 @@ class PilResult:
     host_status: tuple
     target_status: tuple
     init_identical: bool     # wmr_init (cos/sin from each platform's libm) bit-identical
-    host: np.ndarray         # the host replay's records (out, state) per step
+    host: np.ndarray         # the host replay's records (out, state, angles) per step
+    target: np.ndarray       # the target's records
+    defaults_identical: bool  # wmr_params_default bit-identical
+    host_probes: np.ndarray  # the probes' results (PROBE_RESULT) on the host
+    target_probes: np.ndarray
+    probe_mismatches: int    # probes whose statuses, shifted state or step differ in bits
+
+
+def _dtypes(law: str) -> dict[str, np.dtype]:
+    """numpy layouts of the float build's structs (every field 4 bytes: no padding)."""
+    S = structs(law, "plain", "float")
+    out = np.dtype([(n, "<f4" if n != "status" else "<i4") for n, _ in S["outputs"]._fields_])
+    state = np.dtype([(n, "<f4") for n, _ in S["state"]._fields_])
+    inputs = np.dtype([(n, "<f4") for n, _ in S["inputs"]._fields_])
+    params = np.dtype([(n, "<i4" if n == "omega_source" else "<f4")
+                       for n, _ in S["params"]._fields_])
+    return {
+        "params": params, "state": state,
+        # replay.c: one step's record, a probe, a probe's result
+        "record": np.dtype([("out", out), ("state", state), ("angles", "<f4", (2,))]),
+        "probe": np.dtype([("state", state), ("in", inputs), ("shift", "<f4", (2,)),
+                           ("init", "<f4", (3,))]),
+        "probe_result": np.dtype([("status", "<i4", (3,)), ("init", state),
+                                  ("shifted", state), ("out", out), ("stepped", state),
+                                  ("angles", "<f4", (2,))]),
+    }
+
+
+def probe_array(law: str, n: int) -> np.ndarray:
+    """An empty array of n probes (replay.c's layout): fill in state, in,
+    shift (dX, dY) and init (X0, Y0, heading guess)."""
+    return np.zeros(n, dtype=_dtypes(law)["probe"])
 
 
 def write_inputs(path: Path, law: str, params: dict, init: tuple, state0: dict,
-                 inputs: np.ndarray) -> None:
+                 inputs: np.ndarray, probes: np.ndarray | None = None) -> None:
     """The replay's input file: wmr_params, init arguments, the state to
-    start from, n, the inputs (rows in wmr_inputs field order), all as the
-    float build's types."""
+    start from, n, the inputs (rows in wmr_inputs field order), m, the
+    probes, all as the float build's types."""
     S = structs(law, "plain", "float")
+    probes = probe_array(law, 0) if probes is None else probes
     with path.open("wb") as fh:
         fh.write(bytes(S["params"](**params)))
         fh.write(np.asarray(init, dtype=np.float32).tobytes())
         fh.write(bytes(S["state"](**state0)))
         fh.write(np.int32(len(inputs)).tobytes())
         fh.write(np.ascontiguousarray(inputs, dtype=np.float32).tobytes())
+        fh.write(np.int32(len(probes)).tobytes())
+        fh.write(np.ascontiguousarray(probes, dtype=_dtypes(law)["probe"]).tobytes())
 
 
-def _records(law: str, data: bytes):
-    """(statuses, init state bytes, records) of a replay's output file."""
+def _records(law: str, data: bytes, n: int):
+    """(statuses, init state bytes, default params bytes, n step records,
+    probe results) of a replay's output file."""
     S = structs(law, "plain", "float")
-    rec = np.dtype([("out", np.dtype([(n, "<f4" if n != "status" else "<i4")
-                                      for n, _ in S["outputs"]._fields_])),
-                    ("state", np.dtype([(n, "<f4") for n, _ in S["state"]._fields_]))])
-    n_state = ctypes.sizeof(S["state"])
+    t = _dtypes(law)
+    n_state, n_params = ctypes.sizeof(S["state"]), ctypes.sizeof(S["params"])
     head = tuple(np.frombuffer(data[:8], dtype="<i4").tolist())
-    return head, data[8:8 + n_state], np.frombuffer(data[8 + n_state:], dtype=rec)
+    init_state, defaults = data[8:8 + n_state], data[8 + n_state:8 + n_state + n_params]
+    at = 8 + n_state + n_params
+    steps = min(n, (len(data) - at) // t["record"].itemsize)
+    end = at + steps * t["record"].itemsize
+    records = np.frombuffer(data[at:end], dtype=t["record"])
+    probes = np.frombuffer(data[end:], dtype=t["probe_result"])
+    return head, init_state, defaults, records, probes
 
 
 def run(law: str, params: dict, init: tuple, state0: dict, inputs: np.ndarray,
-        timeout: float = 600, target_flags=()) -> PilResult:
-    """Replay `inputs` from `state0` on the host and on the emulated target
-    (built with `target_flags` added); compare."""
+        timeout: float = 600, target_flags=(), probes: np.ndarray | None = None) -> PilResult:
+    """Replay `inputs` from `state0`, then the `probes`, on the host and on
+    the emulated target (built with `target_flags` added); compare."""
     src = source_dir(law, "plain", "float")
     host, target = _build("host", src), _build("target", src, target_flags)
+    probes = probe_array(law, 0) if probes is None else probes
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
-        write_inputs(folder / "pil_in.bin", law, params, init, state0, inputs)
+        write_inputs(folder / "pil_in.bin", law, params, init, state0, inputs, probes)
         subprocess.run([str(host)], cwd=folder, check=True, timeout=timeout)
         host_out = (folder / "pil_out.bin").read_bytes()
         (folder / "pil_out.bin").unlink()
@@ -116,17 +156,28 @@ def run(law: str, params: dict, init: tuple, state0: dict, inputs: np.ndarray,
                         "-semihosting-config", "enable=on,target=native", "-kernel", str(target)],
                        cwd=folder, check=True, timeout=timeout, capture_output=True)
         target_out = (folder / "pil_out.bin").read_bytes()
-    hs, hi, h = _records(law, host_out)
-    ts, ti, t = _records(law, target_out)
+    hs, hi, hd, h, hp = _records(law, host_out, len(inputs))
+    ts, ti, td, t, tp = _records(law, target_out, len(inputs))
     if len(h) != len(inputs) or len(t) != len(inputs):
         raise RuntimeError(f"replay wrote {len(h)} (host) / {len(t)} (target) of {len(inputs)} "
                            "steps")
-    raw_h = h.view(np.uint8).reshape(len(h), -1)
-    raw_t = t.view(np.uint8).reshape(len(t), -1)
-    differ = np.any(raw_h != raw_t, axis=1)
+    if len(hp) != len(probes) or len(tp) != len(probes):
+        raise RuntimeError(f"replay wrote {len(hp)} (host) / {len(tp)} (target) of "
+                           f"{len(probes)} probes")
+
+    def bits(a, groups):
+        """One row of raw bytes per record, of the groups (no libm in them)."""
+        return np.concatenate([np.ascontiguousarray(a[g]).view(np.uint8).reshape(len(a), -1)
+                               for g in groups], axis=1) if len(a) else np.zeros((0, 0))
+
+    # the angles call atan2f, the platform's libm: compared by value, not here
+    differ = np.any(bits(h, ("out", "state")) != bits(t, ("out", "state")), axis=1)
     fields = [f"{g}.{n}" for g in ("out", "state") for n in h.dtype[g].names
               if np.any(h[g][n].view("<u4") != t[g][n].view("<u4"))]
-    return PilResult(law, len(inputs), int(np.count_nonzero(differ)), fields, hs, ts, hi == ti, h)
+    groups = ("status", "shifted", "out", "stepped")
+    probe_differ = np.any(bits(hp, groups) != bits(tp, groups), axis=1) if len(hp) else []
+    return PilResult(law, len(inputs), int(np.count_nonzero(differ)), fields, hs, ts, hi == ti, h,
+                     t, hd == td, hp, tp, int(np.count_nonzero(probe_differ)))
 
 
 def target_size(law: str) -> dict:
