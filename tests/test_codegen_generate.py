@@ -14,6 +14,7 @@ import pytest
 from wmrslip.codegen.context import design_hash
 from wmrslip.codegen.render import FILES, environment, render_all
 from wmrslip.config.gains import load_gains
+from wmrslip.program.ranges import admissible
 
 REPO = Path(__file__).resolve().parent.parent
 GENERATED = REPO / "generated"
@@ -162,7 +163,14 @@ def test_total_ops_and_deterministic_temporaries(files):
 
 def test_float_variant_differs_only_in_real_type(files):
     d, f = files["double/wmr.h"], files["float/wmr.h"]
-    # The API differs only in wmr_real and its largest finite value.
+    # The API differs only in wmr_real, its largest finite value and the
+    # parameter ranges derived from it.
+    ranged = {real: admissible(real) for real in ("double", "float")}
+    for name, r in ranged["double"].items():
+        for end, x in (("MIN", r.low), ("MAX", r.high)):
+            fx = getattr(ranged["float"][name], end.replace("MIN", "low").replace("MAX", "high"))
+            d = d.replace(f"#define WMR_{name.upper()}_{end} ({x!r})",
+                          f"#define WMR_{name.upper()}_{end} ({fx!r}F)")
     assert (d.replace("typedef double wmr_real;", "typedef float wmr_real;")
             .replace("#define WMR_REAL_MAX DBL_MAX", "#define WMR_REAL_MAX FLT_MAX")) == f
     # Every intermediate is wmr_real: the sources differ only in literals'
@@ -213,3 +221,18 @@ def test_the_split_runs_once_per_build_not_per_real_type(monkeypatch):
     structs("derived", "plain", "double")
     structs("derived", "plain", "float")
     assert calls == ["derived"]
+
+
+def test_printer_prints_a_flag_only_when_declared():
+    """A 0/1 flag prints as (x != 0) only when declared one; a symbol that is
+    neither real nor integer is an error (it was printed as a flag, which
+    turned wmr_heading into an atan2 of two 0/1 values)."""
+    import sympy as sp
+
+    from wmrslip.codegen.printer import printer
+
+    pr = printer("double", {"x": "out->x"}, flags={"f"})
+    assert pr.doprint(sp.atan2(sp.Symbol("x", real=True), sp.Symbol("f"))) == \
+        "atan2(out->x, (f != 0))"
+    with pytest.raises(ValueError, match="neither real"):
+        pr.doprint(sp.Symbol("x"))

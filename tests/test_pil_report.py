@@ -61,5 +61,7 @@ def test_make_pil_save_round_trips_into_the_report(tmp_path, capsys):
     doc = json.loads(out.read_text())
     assert doc["ok"] and [r["law"] for r in doc["runs"]] == list(hpil.LAWS)
     assert all(r["steps"] > 0 and r["mismatches"] == 0 for r in doc["runs"])
+    assert all(r["probes"] > 0 and r["probe_mismatches"] == 0 and r["probe_errors"] == []
+               for r in doc["runs"])
     text = "\n".join(hpil.report_section(out))
     assert all(f"| {r['law']} | {r['steps']} | 0 |" in text for r in doc["runs"])

@@ -22,6 +22,7 @@ from wmrslip.codegen.printer import printer
 from wmrslip.config.gains import Gains
 from wmrslip.program.hoist import configured, factored, finite_checks
 from wmrslip.program.plant import build_plant
+from wmrslip.program.ranges import admissible
 from wmrslip.program.step import OMEGA_SOURCES, STATUS, build_step
 
 API_VERSION = (0, 2, 0)
@@ -84,6 +85,24 @@ def _live(statements, roots):
     return live
 
 
+def _cse_keeping_divisions(exprs):
+    """`sympy.cse` (temporaries _tmp0, _tmp1, ... in its canonical order), but
+    a division stays a division: CSE would share 1/x between a/x and b/x,
+    rounding twice instead of once (|a/x| <= 1 for |a| <= |x| holds for the
+    quotient, not for a*(1/x)), and 1/x can overflow where a/x does not. A
+    reciprocal temporary is put back into its uses and the rest renumbered."""
+    tmps, reduced = sp.cse(exprs, symbols=sp.numbered_symbols("_tmp", real=True))
+    recip = {}
+    for t, e in tmps:  # in order: a reciprocal's base may use earlier temporaries
+        e = e.xreplace(recip)
+        if isinstance(e, sp.Pow) and e.exp.is_negative:
+            recip[t] = e
+    kept = [(t, e.xreplace(recip)) for t, e in tmps if t not in recip]
+    rename = {t: sp.Symbol(f"_tmp{i}", real=True) for i, (t, _) in enumerate(kept)}
+    return ([(rename[t], e.xreplace(rename)) for t, e in kept],
+            [e.xreplace(recip).xreplace(rename) for e in reduced])
+
+
 def lower(statements, guard_count, outputs, next_state, extra=(), guard_roots=()):
     """Straight-line statements after CSE, split at the guard.
 
@@ -112,7 +131,7 @@ def lower(statements, guard_count, outputs, next_state, extra=(), guard_roots=()
     live = _live(stmts, roots)
     stmts = [(s, e) for s, e in stmts if s.name in live]
 
-    tmps, reduced = sp.cse([e for _, e in stmts], symbols=sp.numbered_symbols("_tmp", real=True))
+    tmps, reduced = _cse_keeping_divisions([e for _, e in stmts])
     tmp_expr = dict(tmps)
     emitted: set = set()
     guard, body = [], []
@@ -144,17 +163,17 @@ def _int_text(pr, e) -> str:
 
 
 def _statement_data(pr, stmts, real_c):
-    """Statements as C; a 0/1 int32_t temporary is used as `(t != 0)` in the
-    conditions after it (an essentially Boolean controlling expression, 14.4)."""
-    ints, flags, out = set(), {}, []
+    """Statements as C; a 0/1 int32_t temporary is declared a flag of the
+    printer, so the conditions after it use it as `(t != 0)` (an essentially
+    Boolean controlling expression, 14.4)."""
+    ints, out = set(), []
     for s, e in stmts:
-        e = e.xreplace(flags)
         is_int = _is_int_valued(e, ints)
-        if is_int:
-            ints.add(s)
-            flags[s] = sp.Symbol(s.name)  # no assumptions: printed as a flag
         out.append({"name": s.name, "type": "int32_t" if is_int else real_c,
                     "expr": _int_text(pr, e) if is_int else pr.doprint(e)})
+        if is_int:
+            ints.add(s)
+            pr.flags.add(s.name)
     return out
 
 
@@ -204,7 +223,9 @@ def step_context(law: str, observer: str, real_c: str, gains: Gains) -> dict:
     names = {s.name: f"in->{s.name}" for s in step.inputs}
     names.update({s.name: f"s->{s.name}" for s in step.state})
     names.update({n: f"c->{n}" for n in cfg_syms})
-    pr = printer(real_c, names)
+    # the 0/1 constants of wmr_configure (d3 = wheel_limit > 0, ...) are flags
+    int_fields = {f.symbol.name for f in c.config if f.is_int and f.symbol not in step.params}
+    pr = printer(real_c, names, flags=int_fields)
     zero = _exact_literal(real_c, 0.0)
     flags = set(step.flags)
     value = pr.doprint
@@ -214,10 +235,24 @@ def step_context(law: str, observer: str, real_c: str, gains: Gains) -> dict:
                            **{f.symbol.name: f"t.{f.symbol.name}" for f in c.config
                               if f.symbol not in step.params}})
     param_index = {s: i for i, s in enumerate(step.params, start=1)}
-    checks_p = []
+    one = _exact_literal(real_c, 1.0)
+    # Parameter by parameter: its condition, then (a divisor of the constants)
+    # a finite reciprocal, so the first invalid parameter is the one named.
+    checks_p, ranges_doc = [], []
+    dpr = printer("double", {})  # the header's list of ranges, the same in both builds
     for s, cond in step.conditions:
-        text = ppr.doprint(cond)
-        checks_p.append({"macro": f"WMR_PARAM_{s.name.upper()}", "cond": text})
+        macro = f"WMR_PARAM_{s.name.upper()}"
+        checks_p.append({"macro": macro, "cond": ppr.doprint(cond)})
+        doc = dpr.doprint(cond)
+        if s in c.divisors:
+            checks_p.append({"macro": macro, "cond": f"isfinite({one}/p->{s.name})"})
+            doc += f", 1/{s.name} finite"
+        ranges_doc.append({"name": s.name, "cond": doc})
+    derived_ranges = [{"macro": f"WMR_{name.upper()}_{end}", "value": _exact_literal(real_c, x),
+                       "reason": why}
+                      for name, r in admissible(real_c).items()
+                      for end, x, why in (("MIN", r.low, r.low_reason),
+                                          ("MAX", r.high, r.high_reason))]
     fields = []
     for f in c.config:
         if f.symbol in step.params:
@@ -246,7 +281,11 @@ def step_context(law: str, observer: str, real_c: str, gains: Gains) -> dict:
     defaults = [{"name": x.name, "value": str(values[x.name]) if x.is_integer
                  else _exact_literal(real_c, values[x.name])} for x in step.params]
     real_outputs = [n for n, _ in step.outputs if n not in flags]
+    guard_data = _statement_data(pr, guard, "wmr_real")
     body_data = _statement_data(pr, body, "wmr_real")
+    # wmr_heading, wmr_e3: (30) and e3 of (8) as angles, from the outputs
+    opr = printer(real_c, {n: f"out->{n}" for n in real_outputs})
+    out_sym = {n: sp.Symbol(n, real=True) for n in real_outputs}
     used = " ".join(st["expr"] for st in body_data)
     helpers = [h for h in ({"name": "wmr_min", "py": "min", "word": "smaller", "op": "<"},
                            {"name": "wmr_max", "py": "max", "word": "larger", "op": ">"})
@@ -258,12 +297,12 @@ def step_context(law: str, observer: str, real_c: str, gains: Gains) -> dict:
         "zero": zero,
         "law": law,
         "observer": observer,
-        "guard": _statement_data(pr, guard, "wmr_real"),
+        "guard": guard_data,
         "guard_check": value(c.guard_ok),
         "body": body_data,
         "ops": total_ops(guard + body),
         "outputs": [{"name": n, "value": value(v)} for n, v in outputs if n not in flags],
-        "flags": [{"name": value(v), "macro": _flag_macro(n)} for n, v in outputs
+        "flags": [{"name": v.name, "macro": _flag_macro(n)} for n, v in outputs
                   if n in flags and not (isinstance(v, sp.Number) and v == 0)],
         "next_state": [{"name": n, "value": value(v)} for n, v in next_state],
         "output_residue": finite_residue([value(v) for v in checks], zero),
@@ -272,20 +311,19 @@ def step_context(law: str, observer: str, real_c: str, gains: Gains) -> dict:
         "init_residue": finite_residue([a.name for a in step.init_args], zero),
         "init_result_residue": finite_residue([f"next_{n}" for n, _ in c.init], zero),
         "param_checks": checks_p,
+        "param_ranges": ranges_doc,
+        "derived_ranges": derived_ranges,
         "param_defaults": defaults,
         "config": fields,
         "config_checks": [f for f in fields if f["check"]],
-        "reciprocal_checks": [{"name": d.name, "macro": f"WMR_PARAM_{d.name.upper()}",
-                               "one": _exact_literal(real_c, 1.0)} for d in c.divisors],
         "init_args": [a.name for a in step.init_args],
         "init": [{"name": n, "value": ipr.doprint(e)} for n, e in c.init],
         "shift_args": [a.name for a in step.shift_args],
         "shift_residue": finite_residue([a.name for a in step.shift_args], zero),
         "shift": [{"name": n, "value": spr.doprint(e)} for n, e in c.shift],
         "shift_result_residue": finite_residue([f"next_{n}" for n, _ in c.shift], zero),
-        "heading": value(sp.atan2(sp.Symbol("out->sin_theta_hat"),
-                                  sp.Symbol("out->cos_theta_hat"))),
-        "e3": value(sp.atan2(sp.Symbol("out->sin_e3"), sp.Symbol("out->cos_e3"))),
+        "heading": opr.doprint(sp.atan2(out_sym["sin_theta_hat"], out_sym["cos_theta_hat"])),
+        "e3": opr.doprint(sp.atan2(out_sym["sin_e3"], out_sym["cos_e3"])),
         "inputs": [{"name": s.name, "unit": INPUT_UNITS.get(s.name, "")} for s in step.inputs],
         "state": [s.name for s in step.state],
         "real_params": [{"name": s.name, "unit": UNITS.get(s.name, "")} for s in step.params
