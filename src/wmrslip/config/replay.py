@@ -26,12 +26,14 @@ from wmrslip.config.base import (
 )
 from wmrslip.config.conditions import require_valid_gains
 from wmrslip.config.gains import Gains, load_gains
+from wmrslip.program.ekf import FIX_GATE
 
 # The estimators `run_estimator` can run (wmrslip.harness.replay.ESTIMATORS
 # holds their functions). "odometry" and "gyro_odometry" are baselines, not
-# the paper's observer; the generated estimator joins this list when it is
-# built (see docs/replay.md, "Plugging in the generated estimator").
-ESTIMATOR_KINDS = ("odometry", "gyro_odometry")
+# the paper's observer; "ekf" is the generated extended Kalman filter
+# (wmr_ekf.c, tuned by [ekf]); the generated observer joins this list when
+# it is built (see docs/replay.md, "Plugging in the generated estimator").
+ESTIMATOR_KINDS = ("odometry", "gyro_odometry", "ekf")
 MAX_DELAY = 5.0            # s, per sensor
 MAX_WINDOWS = 16
 TOPIC = r"^/[A-Za-z0-9_/~]{0,255}$"
@@ -125,23 +127,57 @@ class Estimator(StrictModel):
     kind: Literal[ESTIMATOR_KINDS] = Field(  # type: ignore[valid-type]
         description="the estimator whose trace is written: \"odometry\" (baseline: the "
         "wheel odometry dead-reckoned), \"gyro_odometry\" (baseline: heading from the "
-        "bias-removed gyro, speed from the odometry)")
+        "bias-removed gyro, speed from the odometry), \"ekf\" (the generated extended "
+        "Kalman filter, tuned by [ekf])")
     Ts: Number("the estimator's sample period in s (the stream's grid)", gt=0, le=1)
     gains: Text("gains file of the generated estimator, relative to this file (\"\": "
                 "none; the baselines have no gains)") = ""
-    gyro_bias: Number("gyro bias in rad/s removed by gyro_odometry (b_hat of its trace)",
-                      ge=-1, le=1) = 0.0
+    gyro_bias: Number("gyro bias in rad/s removed by gyro_odometry (b_hat of its trace); "
+                      "the ekf's initial b_g", ge=-1, le=1) = 0.0
     initial_heading: Literal["fix_alignment"] | Annotated[float, Field(ge=-360, le=360)] = \
         Field("fix_alignment", description="the baselines' initial heading: degrees "
               "(ENU, from east, counter-clockwise), or \"fix_alignment\": the rotation "
               "that best aligns the dead-reckoned track with the fixes over the first "
-              "align_distance metres")
+              "align_distance metres (the ekf's initial theta, from the gyro's track)")
     position: Literal["fix_reset", "dead_reckoning"] = Field(
         "fix_reset", description="the baselines' position: \"fix_reset\": each fix, "
         "propagated by its age, replaces it, dead-reckoned in between; "
         "\"dead_reckoning\": from the first fix on, never corrected")
     align_distance: Number("distance in m over which fix_alignment aligns", gt=0,
                            le=1000) = 10.0
+
+
+class Ekf(StrictModel):
+    """The tuning of the generated extended Kalman filter (wmr_ekf.c): its
+    process densities, measurement variances, fix gate and initial
+    covariance. The state is (X, Y, theta, u_L, u_R, b_g), u_k = 1/a_k of
+    (14)."""
+    real: Literal["double", "float"] = Field(
+        "double", description="the generated C's real type the replay runs")
+    q_pose: Number("m^2/s and rad^2/s: density of unmodelled motion on X, Y, theta", ge=0,
+                   le=100) = 1e-4
+    q_u: Number("1/s: density of the random walk of u_L, u_R (how fast slip may change)",
+                ge=0, le=10) = 1e-3
+    q_b: Number("(rad/s)^2/s: density of the gyro bias walk", ge=0, le=1) = 1e-8
+    r_fix: Literal["navsatfix"] | Annotated[float, Field(gt=0, le=1e4)] = Field(
+        "navsatfix", description="m^2: variance of a fix per axis, or \"navsatfix\": the "
+        "median over the log's fixes of the mean of the east and north diagonal of their "
+        "NavSatFix position_covariance (times r_fix_scale; the log must report one)")
+    r_fix_scale: Number("factor on the NavSatFix variances when r_fix = \"navsatfix\"",
+                        gt=0, le=1e4) = 1.0
+    r_gyro: Number("(rad/s)^2: variance of a gyro reading (one per sample; the held reading "
+                   "of a slower IMU repeats, so larger than the sensor's own)", gt=0,
+                   le=10) = 2.5e-5
+    gate: Number("a fix whose normalised innovation squared exceeds it is not used (chi^2, "
+                 "2 dof; the default is its 0.999-quantile)", gt=0, le=1e6) = FIX_GATE
+    var0_position: Number("m^2: initial variance of X, Y (the state starts at the first fix)",
+                          gt=0, le=1e8) = 4.0
+    var0_theta: Number("rad^2: initial variance of theta (it starts at [estimator] "
+                       "initial_heading)", gt=0, le=100) = 0.05
+    var0_u: Number("initial variance of u_L, u_R (they start at 1: no slip)", gt=0,
+                   le=10) = 0.01
+    var0_b: Number("(rad/s)^2: initial variance of b_g (it starts at [estimator] gyro_bias)",
+                   gt=0, le=1) = 1e-4
 
 
 class Evaluation(StrictModel):
@@ -157,7 +193,8 @@ class Evaluation(StrictModel):
 
 
 class ReplayFile(StrictModel):
-    """A replay: topics, robot, IMU mounting, delays, fixes, estimator, windows."""
+    """A replay: topics, robot, IMU mounting, delays, fixes, estimator, the
+    ekf's tuning, windows."""
 
     name: Text("configuration name", max_length=200)
     description: Text("one line about the log", max_length=2000) = ""
@@ -167,6 +204,7 @@ class ReplayFile(StrictModel):
     delays: Delays = Delays()
     fix: Fix = Fix()
     estimator: Estimator
+    ekf: Ekf = Ekf()
     evaluation: Evaluation = Evaluation()
 
     @model_validator(mode="after")

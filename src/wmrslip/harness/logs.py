@@ -46,7 +46,7 @@ class Log:
     topics: dict[str, tuple[str, int]]
     imu: dict[str, np.ndarray]     # t, qx, qy, qz, qw, wx, wy, wz
     odometry: dict[str, np.ndarray]  # t, v, omega
-    fix: dict[str, np.ndarray] | None  # t, lat, lon, alt, status (usable fixes only)
+    fix: dict[str, np.ndarray] | None  # t, lat, lon, alt, status, var_e, var_n (usable only)
     fix_dropped: int = 0           # fixes below the status threshold or not finite
     wheels: dict[str, np.ndarray] | None = None  # t, left, right (mean joint speeds, rad/s)
     read_s: float = 0.0
@@ -239,8 +239,14 @@ def _fixes(path, topic, msgs, start, min_status):
         raise ConfigError(f"{path}: no position fixes on {topic!r}: none of its {len(msgs)} "
                           f"messages has status >= {min_status} ([fix].min_status) and a "
                           "finite position")
+    # the reported horizontal variances (m^2, ENU east and north; NaN when
+    # position_covariance_type is COVARIANCE_TYPE_UNKNOWN)
+    known = np.array([m.position_covariance_type > 0 for m in msgs])
+    var_e = np.where(known, [float(m.position_covariance[0]) for m in msgs], np.nan)
+    var_n = np.where(known, [float(m.position_covariance[4]) for m in msgs], np.nan)
     return ({"t": t[ok], "lat": lat[ok], "lon": lon[ok], "alt": alt[ok],
-             "status": status[ok]}, int((~ok).sum()))
+             "status": status[ok], "var_e": var_e[ok], "var_n": var_n[ok]},
+            int((~ok).sum()))
 
 
 # -- writing runs as ROS 2 bags (MCAP storage) ------------------------------------

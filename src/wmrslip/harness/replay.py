@@ -33,12 +33,14 @@ import numpy as np
 import pymap3d
 
 from wmrslip import paths
+from wmrslip.codegen import ekf_lib
 from wmrslip.config.base import ConfigError, check_output, dumps
 from wmrslip.config.replay import ESTIMATOR_KINDS, Replay, load_replay
 from wmrslip.harness import replay_metrics as rm
 from wmrslip.harness.logs import BagSeries, Log, check_bag_output, read_log, write_run_bag
 from wmrslip.harness.plots import replay_figures
 from wmrslip.harness.tables import fmt, markdown_table
+from wmrslip.program import ekf_program as ep
 
 # The per-sample contract of an estimator (the generated wmr_estimate's
 # arguments and results, in this order).
@@ -195,7 +197,8 @@ def build_stream(log: Log, cfg: Replay) -> Stream:
         has = held >= 0
         X = np.where(has, X[np.maximum(held, 0)], 0.0)
         Y = np.where(has, Y[np.maximum(held, 0)], 0.0)
-        ref.update(t_fix=stamp - m.delays.fix, X_fix=e, Y_fix=nn, origin=origin)
+        ref.update(t_fix=stamp - m.delays.fix, X_fix=e, Y_fix=nn, origin=origin,
+                   fix_var=(log.fix["var_e"] + log.fix["var_n"]) / 2)
     return Stream(Ts, b, m.robot.r, t, u_L, u_R, v, omega, gyro, valid, X, Y, age, ref, counts)
 
 
@@ -297,12 +300,117 @@ def gyro_odometry_estimator(stream: Stream, cfg: Replay) -> Step:
     return _dead_reckoning_step(stream, cfg, use_gyro=True)
 
 
+def ekf_fix_variance(stream: Stream, cfg: Replay) -> tuple[float, str]:
+    """[ekf] r_fix in m^2 and where it came from: the number, or the median
+    of the fixes' reported NavSatFix variances times r_fix_scale (a
+    ConfigError when the log reports none)."""
+    e = cfg.model.ekf
+    if e.r_fix != "navsatfix":
+        return float(e.r_fix), "[ekf] r_fix"
+    var = stream.ref.get("fix_var")
+    good = var[np.isfinite(var) & (var > 0)] if var is not None else np.zeros(0)
+    if good.size == 0:
+        if not stream.has_fixes:
+            return 1.0, "no fixes (unused)"
+        raise ConfigError(f"{cfg.source}: [ekf].r_fix = \"navsatfix\": the log's fixes report "
+                          "no position_covariance; give r_fix in m^2")
+    return float(np.median(good)) * e.r_fix_scale, \
+        f"NavSatFix median of {good.size} fixes x {e.r_fix_scale:g}"
+
+
+def _check_finite(stream: Stream, source: str) -> None:
+    """The filter's inputs, checked before any work: a non-finite one is a
+    ConfigError naming the input and its sample."""
+    cols = {"u_L": stream.u_L, "u_R": stream.u_R, "gyro": stream.gyro,
+            "fix_age": stream.fix_age,
+            "X_fix": np.where(stream.fix_valid, stream.X_fix, 0.0),
+            "Y_fix": np.where(stream.fix_valid, stream.Y_fix, 0.0)}
+    for name, col in cols.items():
+        bad = np.flatnonzero(~np.isfinite(col))
+        if bad.size:
+            k = int(bad[0])
+            raise ConfigError(f"{source}: the ekf's input {name} is not finite at sample {k} "
+                              f"(t = {stream.t[k]:.3f} s) and {bad.size - 1} more: refused")
+
+
+def ekf_estimator(stream: Stream, cfg: Replay) -> Step:
+    """The generated extended Kalman filter (wmr_ekf.c through
+    codegen.ekf_lib): wheel speeds omega_k = u_k / r from the stream's rim
+    speeds, held over the period; the gyro update every sample; a fix,
+    propagated by its age along the estimated velocity, when one arrives,
+    gated by its NIS. The state starts at the first fix (the origin without
+    fixes), the heading at [estimator] initial_heading (fix_alignment on the
+    gyro's track), b_g at [estimator] gyro_bias, u = 1. Outputs: a_hat_k =
+    1/u_k, b_hat = b_g. A step the C refuses (status < 0: the state is left
+    as it was) is counted in `step.report`, never raised."""
+    m, e = cfg.model, cfg.model.ekf
+    _check_finite(stream, cfg.source)
+    lib = ekf_lib.load(e.real)
+    r_fix, r_fix_from = ekf_fix_variance(stream, cfg)
+    p = lib.params_default()
+    for name, value in (("b", stream.b), ("r", stream.r), ("q_pose", e.q_pose),
+                        ("q_u", e.q_u), ("q_b", e.q_b), ("r_fix", r_fix),
+                        ("r_gyro", e.r_gyro), ("gate_fix", e.gate)):
+        setattr(p, name, value)
+    rc, conf = lib.configure(p)
+    if rc != 0:
+        raise ConfigError(f"{cfg.source}: [ekf]: the generated filter refuses its parameter "
+                          f"{ep.PARAMS[rc - 1].name if 0 < rc <= len(ep.PARAMS) else rc}")
+    bias = m.estimator.gyro_bias
+    th0, note = _initial_heading(stream, cfg, stream.gyro - bias)
+    if note and note not in stream.counts["notes"]:
+        stream.counts["notes"].append(note)
+    k_fix = np.flatnonzero(stream.fix_valid)
+    x0, y0 = (stream.X_fix[k_fix[0]], stream.Y_fix[k_fix[0]]) if k_fix.size else (0.0, 0.0)
+    rc, state = lib.init(x0, y0, th0, e.var0_position, e.var0_theta, e.var0_u, e.var0_b)
+    if rc != 0:
+        raise ConfigError(f"{cfg.source}: [ekf]: wmr_ekf_init refuses the initial state ({rc})")
+    state.b_g = bias
+    inp, out = lib.Inputs(), lib.Outputs()
+    names = {v: k for k, v in ep.STATUS.items()}
+    report = {"real": e.real, "r_fix_m2": r_fix, "r_fix_from": r_fix_from, "steps": 0,
+              "fixes_used": 0, "fixes_gated": 0, "refused": 0,
+              "refused_by_status": {}, "first_refused_sample": None}
+    Ts = stream.Ts
+
+    def step(u_L, u_R, gyro, X_fix, Y_fix, fix_valid, fix_age):
+        k = report["steps"]
+        report["steps"] += 1
+        inp.omega_L, inp.omega_R = u_L / stream.r, u_R / stream.r
+        inp.h = Ts if k else 0.0
+        inp.omega_gyro = gyro
+        inp.fix_valid = int(bool(fix_valid))
+        if fix_valid:  # the fix was measured fix_age ago: carry it forward
+            v = (u_L * state.u_L + u_R * state.u_R) / 2
+            inp.X_fix = X_fix + v * fix_age * math.cos(state.theta)
+            inp.Y_fix = Y_fix + v * fix_age * math.sin(state.theta)
+        else:
+            inp.X_fix, inp.Y_fix = 0.0, 0.0
+        rc = lib.step(conf, inp, state, out)
+        if rc < 0:
+            report["refused"] += 1
+            name = names.get(rc, str(rc))
+            report["refused_by_status"][name] = report["refused_by_status"].get(name, 0) + 1
+            if report["first_refused_sample"] is None:
+                report["first_refused_sample"] = k
+        else:
+            report["fixes_used"] += bool(rc & ep.STATUS["FLAG_FIX_USED"])
+            report["fixes_gated"] += bool(rc & ep.STATUS["FLAG_FIX_GATED"])
+        report["sigma_u_final"] = [math.sqrt(max(state.P33, 0.0)), math.sqrt(max(state.P44, 0.0))]
+        return (state.X, state.Y, math.remainder(state.theta, 2 * math.pi), 1.0 / state.u_L,
+                1.0 / state.u_R, state.b_g)
+
+    step.report = report
+    return step
+
+
 # kind -> make(stream, config) -> step. The integration point of the
 # generated estimator: add "observer": <make> here (and its name to
 # wmrslip.config.replay.ESTIMATOR_KINDS); see docs/replay.md.
 ESTIMATORS: dict[str, Callable[[Stream, Replay], Step]] = {
     "odometry": odometry_estimator,
     "gyro_odometry": gyro_odometry_estimator,
+    "ekf": ekf_estimator,
 }
 assert tuple(ESTIMATORS) == ESTIMATOR_KINDS
 
@@ -375,7 +483,9 @@ def replay(log: str | Path, config: str | Path | Replay | None = None, out: Path
     stream = build_stream(data, cfg)
     t_stream = time.perf_counter()
     kinds = [m.estimator.kind] + [k for k in m.evaluation.baselines if k != m.estimator.kind]
-    traces = {k: run_estimator(stream, cfg, k) for k in kinds}
+    steps = {k: ESTIMATORS[k](stream, cfg) for k in kinds}
+    traces = {k: drive(st, stream) for k, st in steps.items()}
+    reports = {k: st.report for k, st in steps.items() if hasattr(st, "report")}
     t_est = time.perf_counter()
     log_end = float(stream.t[-1])
     windows = {}
@@ -408,6 +518,7 @@ def replay(log: str | Path, config: str | Path | Replay | None = None, out: Path
         "windows": {k: list(v) for k, v in windows.items()},
         "measured_odometry_lag_s": lag,
         "estimators": metrics,
+        "filter_status": reports,
     }
     if not stream.has_fixes:
         doc["notes"].insert(0, UNOBSERVABLE)
