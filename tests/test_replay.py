@@ -390,7 +390,7 @@ def test_not_a_log_and_no_such_file(tmp_path, capsys):
 def test_bad_config_and_existing_bag_folder(tmp_path, capsys):
     log = write_log(tmp_path / "log.bag", straight_drive(3.0))
     bad = tmp_path / "bad.toml"
-    bad.write_text(config(tmp_path).read_text().replace('kind = "odometry"', 'kind = "ekf"'))
+    bad.write_text(config(tmp_path).read_text().replace('kind = "odometry"', 'kind = "observer"'))
     _bad(capsys, tmp_path, log, cfg=bad, expect="[estimator].kind")
     (tmp_path / "taken").mkdir()
     rc, _, err = _cli(capsys, "replay", log, "--config", config(tmp_path), "--bag",
@@ -443,7 +443,7 @@ def test_husky_replay(husky):
     doc = husky.doc
     assert doc["log"]["kind"] == "ROS 1 bag" and doc["slip_observable"]
     assert doc["stream"]["fixes_arrived"] >= 495  # 500 fixes at 2.5 Hz, none superseded
-    assert set(doc["estimators"]) == {"gyro_odometry", "odometry"}
+    assert set(doc["estimators"]) == {"ekf", "gyro_odometry", "odometry"}
     # the configured delay: the lag measured on the tuning window, within 0.05 s
     assert doc["measured_odometry_lag_s"]["tuning"] == pytest.approx(0.4, abs=0.05)
     for kind, wins in doc["estimators"].items():
@@ -453,7 +453,15 @@ def test_husky_replay(husky):
                 d = m["dead_reckoning"][H]
                 assert d["estimated"]["n"] > 10
                 # the baselines' factors are 1: their prediction is the raw odometry's
-                assert d["estimated"] == d["raw"]
+                assert (d["estimated"] == d["raw"]) == (kind != "ekf")
+    # the ekf on the held-out 120-200 s: the heading goal (<= 7.5 deg) and
+    # the dead reckoning with its factors no worse than raw + 0.1 m at 30 s
+    ekf = doc["estimators"]["ekf"]["held_out"]
+    assert ekf["heading"]["value_deg"] <= 7.5
+    d30 = ekf["dead_reckoning"]["30"]
+    assert d30["estimated"]["median_m"] <= d30["raw"]["median_m"] + 0.1
+    assert doc["filter_status"]["ekf"]["refused"] == 0
+    assert doc["filter_status"]["ekf"]["fixes_used"] == doc["stream"]["fixes_arrived"]
     # factors 1 hold still: spread 0, effective track = b
     slip = doc["estimators"]["odometry"]["held_out"]["slip"]
     assert slip["a_L"]["spread_rel"] == 0 and slip["effective_track_m"] == 0.555
@@ -534,3 +542,100 @@ def test_simulate_writes_its_run_as_a_bag(tmp_path, scenario):
     assert est[k].twist.twist.linear.x == pytest.approx((vl + vr) / 2, rel=1e-12)
     assert est[k].twist.twist.angular.z == pytest.approx((vr - vl) / g.b, rel=1e-12)
     assert slip[k].vector.x == res.col("a_L")[i]
+
+
+# -- the generated EKF as a replay estimator --------------------------------------------------
+
+def _slipping_circle(a_L, a_R, v=1.0, omega=0.2, b=0.5, duration=60.0) -> Messages:
+    """The true motion: the unicycle (3) at v, omega (IMU and fixes on it);
+    the odometry reports the commanded rim speeds, each side's true rim
+    speed times its slip factor a_k of (14) (u_k = a_k (v -+ b omega / 2)),
+    as v, omega through (11) with factors 1."""
+    m = straight_drive(duration=duration, v=v, omega=omega)
+    u_L, u_R = a_L * (v - b * omega / 2), a_R * (v + b * omega / 2)
+    m.odom = [(t, (u_L + u_R) / 2, (u_R - u_L) / b) for t, _, _ in m.odom]
+    return m
+
+
+EKF_TABLE = """
+[ekf]
+r_fix = 1e-4
+q_u = 1e-6
+"""
+
+
+def test_ekf_recovers_a_constant_slip_from_exact_fixes(tmp_path):
+    """Constant slip a_L = 1.1, a_R = 1.3 on a circle, the fixes exact (to
+    the ENU round trip's mm): the model is the filter's own, so u_k = 1/a_k
+    is the only consistent value, and the fixes separate the two sides (the
+    speed fixes their sum, the gyro's yaw rate their difference). After
+    30 s the estimates lie within 1 % of the truth and stay there."""
+    msgs = _slipping_circle(1.1, 1.3)
+    log = write_log(tmp_path / "log.bag", msgs)
+    path = config(tmp_path, kind="ekf")
+    path.write_text(path.read_text() + EKF_TABLE)
+    run = rp.replay(log, path)
+    tr, s = run.traces["ekf"], run.stream
+    late = tr["t"] > 30.0
+    assert np.allclose(tr["a_hat_L"][late], 1.1, rtol=0.01)
+    assert np.allclose(tr["a_hat_R"][late], 1.3, rtol=0.01)
+    # not at the start: the filter starts at u = 1 (no slip)
+    assert abs(tr["a_hat_R"][0] - 1.3) > 0.1
+    # the heading follows the true yaw 0.2 t up to the scored offset
+    assert run.doc["estimators"]["ekf"]["whole"]["heading"]["value_deg"] < 1.0
+    rep = run.doc["filter_status"]["ekf"]
+    assert rep["refused"] == 0 and rep["fixes_used"] == s.fix_valid.sum()
+    assert rep["r_fix_m2"] == 1e-4 and rep["steps"] == len(s.t)
+    slip = run.doc["estimators"]["ekf"]["whole"]["slip"]
+    # b_eff = 2 b / (1/a_L + 1/a_R) with the true factors
+    assert slip["effective_track_m"] == pytest.approx(2 * 0.5 / (1 / 1.1 + 1 / 1.3), rel=0.01)
+
+
+def test_ekf_counts_a_refused_step_and_refuses_non_finite_streams(tmp_path):
+    *_, s = _synthetic(tmp_path, kind="ekf")
+    c = load_replay(tmp_path / "replay.toml")
+    c = rp.Replay(c.model.model_copy(update={"ekf": c.model.ekf.model_copy(
+        update={"r_fix": 0.01})}), c.source, None)
+    step = rp.ESTIMATORS["ekf"](s, c)
+    first = step(*s.inputs(0))
+    bad = list(s.inputs(1))
+    bad[2] = math.nan  # the gyro
+    assert step(*bad) == first  # the C refused it: the state is as it was
+    assert step.report["refused"] == 1 and step.report["refused_by_status"] == {"ERR_INPUT": 1}
+    assert step.report["first_refused_sample"] == 1
+    assert step(*s.inputs(2)) != first  # and the filter goes on
+    s.gyro[5] = math.inf
+    with pytest.raises(ConfigError, match="gyro is not finite at sample 5"):
+        rp.ESTIMATORS["ekf"](s, c)
+
+
+def test_ekf_fix_variance_from_the_navsatfix_covariance(tmp_path):
+    *_, s = _synthetic(tmp_path, kind="ekf")
+    c = load_replay(tmp_path / "replay.toml")
+    # the synthetic fixes report COVARIANCE_TYPE_UNKNOWN: no default to take
+    with pytest.raises(ConfigError, match="report no position_covariance"):
+        rp.ekf_fix_variance(s, c)
+    s.ref["fix_var"] = np.array([0.5, 0.7, 2.0, np.nan])
+    assert rp.ekf_fix_variance(s, c) == (0.7, "NavSatFix median of 3 fixes x 1")
+
+
+def test_jackal_ekf_reports_the_slip_unobservable_and_scores_the_heading():
+    run = rp.replay(JACKAL, paths.SCENARIOS / "replay_jackal.toml")
+    doc = run.doc
+    assert doc["slip_observable"] is False
+    assert "unobservable without position fixes" in doc["notes"][0]
+    m = doc["estimators"]["ekf"]["whole"]
+    assert m["heading"]["value_deg"] is not None and m["heading"]["points"] > 100
+    assert m["dead_reckoning"] is None and m["slip"] is None
+    rep = doc["filter_status"]["ekf"]
+    assert rep["refused"] == 0 and rep["fixes_used"] == 0
+    # the filter's own view: the gyro sees one combination of u_L, u_R, so
+    # their standard deviations stay of the order of the initial 0.1 (with
+    # the Husky's fixes they fall to about 0.007)
+    assert min(rep["sigma_u_final"]) > 0.03
+    # the filter's heading integrates the wheels' yaw rate, the gyro pulling
+    # it only through u_L, u_R and b_g: far better than the slipping wheels
+    # alone, far worse than the gyro baseline (measured 38, 90 and 0.9 deg)
+    odo = doc["estimators"]["odometry"]["whole"]["heading"]["value_deg"]
+    gyro = doc["estimators"]["gyro_odometry"]["whole"]["heading"]["value_deg"]
+    assert gyro < m["heading"]["value_deg"] < odo / 2

@@ -604,6 +604,26 @@ def _metric_rows(doc: dict) -> list[list[str]]:
     return rows
 
 
+def _winners(doc: dict) -> list[str]:
+    """One line per window: which estimator has the least heading RMS and
+    the least 30 s dead-reckoning median."""
+    lines = []
+    windows = next(iter(doc["estimators"].values())).keys()
+    for name in windows:
+        best = []
+        for label, get in (("heading RMS", lambda m: m["heading"]["value_deg"]),
+                           ("DR 30 s median", lambda m: (m["dead_reckoning"] or {})
+                            .get("30", {}).get("estimated", {}).get("median_m"))):
+            vals = {k: get(w[name]) for k, w in doc["estimators"].items()}
+            vals = {k: v for k, v in vals.items() if v is not None}
+            if vals:
+                k = min(vals, key=vals.get)
+                best.append(f"least {label}: `{k}` ({fmt(vals[k])})")
+        if best:
+            lines.append(f"- Window {name}: " + "; ".join(best) + ".")
+    return lines + ([""] if lines else [])
+
+
 def report_markdown(doc: dict, plots: list[str]) -> str:
     c, s = doc["config"], doc["stream"]
     lines = [f"# Replay of {Path(doc['log']['path']).name}", "",
@@ -618,7 +638,9 @@ def report_markdown(doc: dict, plots: list[str]) -> str:
     if doc["notes"]:
         lines.append("")
     lines += ["The `odometry` and `gyro_odometry` estimators are baselines (dead reckoning "
-              "with slip factors 1), not the observer of (23) with the adaptation of (20).",
+              "with slip factors 1), not the observer of (23) with the adaptation of (20); "
+              "`ekf` is the generated extended Kalman filter (state X, Y, theta, u_L, u_R, "
+              "b_g with u_k = 1/a_k of (14)).",
               "", "## Metrics", "",
               "Heading: RMS of the heading estimate against the IMU orientation's yaw with "
               "their circular-mean offset removed, on the 0.1 s grid where the odometry speed "
@@ -632,6 +654,13 @@ def report_markdown(doc: dict, plots: list[str]) -> str:
               "raw 10 s (m)", "n", "DR 30 s (m)", "raw 30 s (m)", "n", "a_L / a_R (last 60 s)",
               "spread (%)", "b_eff (m)"]
     lines += markdown_table(header, _metric_rows(doc)) + [""]
+    lines += _winners(doc)
+    for kind, rep in doc.get("filter_status", {}).items():
+        lines += [f"Filter `{kind}` (generated extended Kalman filter, {rep['real']}): "
+                  f"{rep['steps']} steps, {rep['fixes_used']} fixes used, {rep['fixes_gated']} "
+                  f"gated (NIS above the gate), {rep['refused']} steps refused "
+                  f"{rep['refused_by_status'] or ''}; r_fix = {fmt(rep['r_fix_m2'])} m^2 "
+                  f"({rep['r_fix_from']}).", ""]
     lag = ", ".join(f"{k}: {fmt(v)} s" for k, v in doc["measured_odometry_lag_s"].items())
     lines += [f"Measured lag of the odometry's omega behind the gyro (before the configured "
               f"delays): {lag}.", ""]
