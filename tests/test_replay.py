@@ -465,7 +465,8 @@ def test_husky_replay(husky):
     # factors 1 hold still: spread 0, effective track = b
     slip = doc["estimators"]["odometry"]["held_out"]["slip"]
     assert slip["a_L"]["spread_rel"] == 0 and slip["effective_track_m"] == 0.555
-    assert set(doc["timing_s"]) >= {"read_log", "estimators"}  # reported, not asserted: machine-dependent
+    # the phase timings are reported, not asserted (machine-dependent)
+    assert set(doc["timing_s"]) >= {"read_log", "estimators"}
 
 
 def test_the_husky_log_as_a_ros2_mcap_bag_replays_the_same(husky, tmp_path):
