@@ -4,7 +4,7 @@
  * Gains hash eeda81282a62606e4e2fffe2873969172c46bc1ed408d6b47c4a50d22e527873
  * Regenerate with `wmrslip generate --out generated` (make generate).
  */
-/* EKF model hash aa233b431b6736e9f66688542da4e3c78b3a89744e962e17aa89061d867d2b9e. Total ops: 991. */
+/* EKF model hash 0311d0607c955963acb0b3c2c36431258291f22a6e16883153dc587deedff8ce. Total ops: 976. */
 #include <math.h>
 #include <stdint.h>
 
@@ -115,8 +115,10 @@ int32_t wmr_ekf_init(wmr_ekf_real X0, wmr_ekf_real Y0, wmr_ekf_real theta0, wmr_
     return status;
 }
 
-/* Which error a failed check means: a non-finite input the update reads
- * (its residue), else a non-finite state, else `otherwise`. */
+/* Which error a failed update means: a non-finite input it reads (their
+ * residue), else a non-finite state, else `otherwise` (with finite inputs
+ * and state, an innovation variance that is not positive, an overflow or
+ * a variance <= 0 is what it says). */
 static int32_t wmr_ekf_error(wmr_ekf_real input_residue, const wmr_ekf_state *s, int32_t otherwise)
 {
     const wmr_ekf_real state_residue = ((((((s->X - s->X) + (s->Y - s->Y)) + ((s->theta - s->theta) + (s->u_L - s->u_L))) + (((s->u_R - s->u_R) + (s->b_g - s->b_g)) + ((s->P00 - s->P00) + (s->P01 - s->P01)))) + ((((s->P02 - s->P02) + (s->P03 - s->P03)) + ((s->P04 - s->P04) + (s->P05 - s->P05))) + (((s->P11 - s->P11) + (s->P12 - s->P12)) + ((s->P13 - s->P13) + (s->P14 - s->P14))))) + (((((s->P15 - s->P15) + (s->P22 - s->P22)) + ((s->P23 - s->P23) + (s->P24 - s->P24))) + (((s->P25 - s->P25) + (s->P33 - s->P33)) + ((s->P34 - s->P34) + (s->P35 - s->P35)))) + (((s->P44 - s->P44) + (s->P45 - s->P45)) + (s->P55 - s->P55))));
@@ -133,14 +135,21 @@ static int32_t wmr_ekf_error(wmr_ekf_real input_residue, const wmr_ekf_state *s,
 
 /* Time update, the standard EKF form: x+ = f(x) (the exact arc of (3)),
  * P+ = F P F^T + Q h with F = df/dx. Total ops: 205.
- * `next` may be `s`: every value is computed before the first store. */
+ * Reads *s, writes *next (not *s) as the values are computed: on error
+ * *next is partly written. */
 static int32_t wmr_ekf_predict_into(const wmr_ekf_config *c, const wmr_ekf_inputs *in,
                                     const wmr_ekf_state *s, wmr_ekf_state *next)
 {
     int32_t status = WMR_EKF_OK;
     if (!(in->h >= 0.0)) {
-        status = wmr_ekf_error((((in->omega_L - in->omega_L) + (in->omega_R - in->omega_R)) + (in->h - in->h)), s, WMR_EKF_ERR_INPUT);
+        status = WMR_EKF_ERR_INPUT;
     } else {
+        next->u_L = s->u_L;
+        next->u_R = s->u_R;
+        next->b_g = s->b_g;
+        next->P34 = s->P34;
+        next->P35 = s->P35;
+        next->P45 = s->P45;
         const wmr_ekf_real _tmp0 = (1.0/2.0)*c->r;
         const wmr_ekf_real _tmp1 = _tmp0*in->omega_L;
         const wmr_ekf_real _tmp2 = _tmp0*in->omega_R;
@@ -178,10 +187,13 @@ static int32_t wmr_ekf_predict_into(const wmr_ekf_config *c, const wmr_ekf_input
         const wmr_ekf_real _tmp18 = cos(mid_heading);
         const wmr_ekf_real _tmp19 = _tmp18*chord;
         const wmr_ekf_real xn_X = s->X + _tmp19;
+        next->X = xn_X;
         const wmr_ekf_real _tmp20 = sin(mid_heading);
         const wmr_ekf_real _tmp21 = _tmp20*chord;
         const wmr_ekf_real xn_Y = s->Y + _tmp21;
+        next->Y = xn_Y;
         const wmr_ekf_real xn_theta = _tmp6 + s->theta;
+        next->theta = xn_theta;
         const wmr_ekf_real F_02 = -(_tmp21);
         const wmr_ekf_real F_03 = (_tmp18*d_chord_u_L) - (_tmp21*d_half_turn_u_L);
         const wmr_ekf_real F_04 = (_tmp18*d_chord_u_R) - (_tmp21*d_half_turn_u_R);
@@ -190,66 +202,58 @@ static int32_t wmr_ekf_predict_into(const wmr_ekf_config *c, const wmr_ekf_input
         const wmr_ekf_real F_14 = (_tmp19*d_half_turn_u_R) + (_tmp20*d_chord_u_R);
         const wmr_ekf_real F_23 = _tmp7;
         const wmr_ekf_real F_24 = _tmp8;
-        const wmr_ekf_real FP_00 = (F_02*s->P02) + (F_03*s->P03) + (F_04*s->P04) + s->P00;
-        const wmr_ekf_real FP_01 = (F_02*s->P12) + (F_03*s->P13) + (F_04*s->P14) + s->P01;
-        const wmr_ekf_real FP_02 = (F_02*s->P22) + (F_03*s->P23) + (F_04*s->P24) + s->P02;
-        const wmr_ekf_real FP_03 = (F_02*s->P23) + (F_03*s->P33) + (F_04*s->P34) + s->P03;
-        const wmr_ekf_real FP_04 = (F_02*s->P24) + (F_03*s->P34) + (F_04*s->P44) + s->P04;
-        const wmr_ekf_real FP_05 = (F_02*s->P25) + (F_03*s->P35) + (F_04*s->P45) + s->P05;
-        const wmr_ekf_real FP_11 = (F_12*s->P12) + (F_13*s->P13) + (F_14*s->P14) + s->P11;
-        const wmr_ekf_real FP_12 = (F_12*s->P22) + (F_13*s->P23) + (F_14*s->P24) + s->P12;
-        const wmr_ekf_real FP_13 = (F_12*s->P23) + (F_13*s->P33) + (F_14*s->P34) + s->P13;
-        const wmr_ekf_real FP_14 = (F_12*s->P24) + (F_13*s->P34) + (F_14*s->P44) + s->P14;
-        const wmr_ekf_real FP_15 = (F_12*s->P25) + (F_13*s->P35) + (F_14*s->P45) + s->P15;
-        const wmr_ekf_real FP_22 = (F_23*s->P23) + (F_24*s->P24) + s->P22;
-        const wmr_ekf_real FP_23 = (F_23*s->P33) + (F_24*s->P34) + s->P23;
-        const wmr_ekf_real FP_24 = (F_23*s->P34) + (F_24*s->P44) + s->P24;
-        const wmr_ekf_real FP_25 = (F_23*s->P35) + (F_24*s->P45) + s->P25;
+        const wmr_ekf_real predict_AP0_00 = (F_02*s->P02) + (F_03*s->P03) + (F_04*s->P04) + s->P00;
+        const wmr_ekf_real predict_AP0_01 = (F_02*s->P12) + (F_03*s->P13) + (F_04*s->P14) + s->P01;
+        const wmr_ekf_real predict_AP0_02 = (F_02*s->P22) + (F_03*s->P23) + (F_04*s->P24) + s->P02;
+        const wmr_ekf_real predict_AP0_03 = (F_02*s->P23) + (F_03*s->P33) + (F_04*s->P34) + s->P03;
+        next->P03 = predict_AP0_03;
+        const wmr_ekf_real predict_AP0_04 = (F_02*s->P24) + (F_03*s->P34) + (F_04*s->P44) + s->P04;
+        next->P04 = predict_AP0_04;
+        const wmr_ekf_real predict_AP0_05 = (F_02*s->P25) + (F_03*s->P35) + (F_04*s->P45) + s->P05;
+        next->P05 = predict_AP0_05;
         const wmr_ekf_real _tmp22 = in->h*c->q_pose;
-        const wmr_ekf_real Pn_00 = FP_00 + (FP_02*F_02) + (FP_03*F_03) + (FP_04*F_04) + _tmp22;
-        const wmr_ekf_real Pn_01 = FP_01 + (FP_02*F_12) + (FP_03*F_13) + (FP_04*F_14);
-        const wmr_ekf_real Pn_02 = FP_02 + (FP_03*F_23) + (FP_04*F_24);
-        const wmr_ekf_real Pn_11 = FP_11 + (FP_12*F_12) + (FP_13*F_13) + (FP_14*F_14) + _tmp22;
-        const wmr_ekf_real Pn_12 = FP_12 + (FP_13*F_23) + (FP_14*F_24);
-        const wmr_ekf_real Pn_22 = FP_22 + (FP_23*F_23) + (FP_24*F_24) + _tmp22;
+        const wmr_ekf_real predict_Pn_00 = (F_02*predict_AP0_02) + (F_03*predict_AP0_03) + (F_04*predict_AP0_04) + _tmp22 + predict_AP0_00;
+        next->P00 = predict_Pn_00;
+        const wmr_ekf_real predict_Pn_01 = (F_12*predict_AP0_02) + (F_13*predict_AP0_03) + (F_14*predict_AP0_04) + predict_AP0_01;
+        next->P01 = predict_Pn_01;
+        const wmr_ekf_real predict_Pn_02 = (F_23*predict_AP0_03) + (F_24*predict_AP0_04) + predict_AP0_02;
+        next->P02 = predict_Pn_02;
+        const wmr_ekf_real predict_AP1_01 = (F_12*s->P12) + (F_13*s->P13) + (F_14*s->P14) + s->P11;
+        const wmr_ekf_real predict_AP1_02 = (F_12*s->P22) + (F_13*s->P23) + (F_14*s->P24) + s->P12;
+        const wmr_ekf_real predict_AP1_03 = (F_12*s->P23) + (F_13*s->P33) + (F_14*s->P34) + s->P13;
+        next->P13 = predict_AP1_03;
+        const wmr_ekf_real predict_AP1_04 = (F_12*s->P24) + (F_13*s->P34) + (F_14*s->P44) + s->P14;
+        next->P14 = predict_AP1_04;
+        const wmr_ekf_real predict_AP1_05 = (F_12*s->P25) + (F_13*s->P35) + (F_14*s->P45) + s->P15;
+        next->P15 = predict_AP1_05;
+        const wmr_ekf_real predict_Pn_11 = (F_12*predict_AP1_02) + (F_13*predict_AP1_03) + (F_14*predict_AP1_04) + _tmp22 + predict_AP1_01;
+        next->P11 = predict_Pn_11;
+        const wmr_ekf_real predict_Pn_12 = (F_23*predict_AP1_03) + (F_24*predict_AP1_04) + predict_AP1_02;
+        next->P12 = predict_Pn_12;
+        const wmr_ekf_real predict_AP2_02 = (F_23*s->P23) + (F_24*s->P24) + s->P22;
+        const wmr_ekf_real predict_AP2_03 = (F_23*s->P33) + (F_24*s->P34) + s->P23;
+        next->P23 = predict_AP2_03;
+        const wmr_ekf_real predict_AP2_04 = (F_23*s->P34) + (F_24*s->P44) + s->P24;
+        next->P24 = predict_AP2_04;
+        const wmr_ekf_real predict_AP2_05 = (F_23*s->P35) + (F_24*s->P45) + s->P25;
+        next->P25 = predict_AP2_05;
+        const wmr_ekf_real predict_Pn_22 = (F_23*predict_AP2_03) + (F_24*predict_AP2_04) + _tmp22 + predict_AP2_02;
+        next->P22 = predict_Pn_22;
         const wmr_ekf_real _tmp23 = in->h*c->q_u;
-        const wmr_ekf_real Pn_33 = s->P33 + _tmp23;
-        const wmr_ekf_real Pn_44 = s->P44 + _tmp23;
-        const wmr_ekf_real Pn_55 = s->P55 + (in->h*c->q_b);
+        const wmr_ekf_real predict_Pn_33 = s->P33 + _tmp23;
+        next->P33 = predict_Pn_33;
+        const wmr_ekf_real predict_Pn_44 = s->P44 + _tmp23;
+        next->P44 = predict_Pn_44;
+        const wmr_ekf_real predict_Pn_55 = s->P55 + (in->h*c->q_b);
+        next->P55 = predict_Pn_55;
         /* x - x is 0 for finite x and NaN for inf/NaN: one test for all results. */
-        const wmr_ekf_real results = ((((((xn_X - xn_X) + (xn_Y - xn_Y)) + ((xn_theta - xn_theta) + (s->u_L - s->u_L))) + (((s->u_R - s->u_R) + (s->b_g - s->b_g)) + ((Pn_00 - Pn_00) + (Pn_01 - Pn_01)))) + ((((Pn_02 - Pn_02) + (FP_03 - FP_03)) + ((FP_04 - FP_04) + (FP_05 - FP_05))) + (((Pn_11 - Pn_11) + (Pn_12 - Pn_12)) + ((FP_13 - FP_13) + (FP_14 - FP_14))))) + (((((FP_15 - FP_15) + (Pn_22 - Pn_22)) + ((FP_23 - FP_23) + (FP_24 - FP_24))) + (((FP_25 - FP_25) + (Pn_33 - Pn_33)) + ((s->P34 - s->P34) + (s->P35 - s->P35)))) + (((Pn_44 - Pn_44) + (s->P45 - s->P45)) + (Pn_55 - Pn_55))));
+        const wmr_ekf_real results = ((((((next->X - next->X) + (next->Y - next->Y)) + ((next->theta - next->theta) + (next->u_L - next->u_L))) + (((next->u_R - next->u_R) + (next->b_g - next->b_g)) + ((next->P00 - next->P00) + (next->P01 - next->P01)))) + ((((next->P02 - next->P02) + (next->P03 - next->P03)) + ((next->P04 - next->P04) + (next->P05 - next->P05))) + (((next->P11 - next->P11) + (next->P12 - next->P12)) + ((next->P13 - next->P13) + (next->P14 - next->P14))))) + (((((next->P15 - next->P15) + (next->P22 - next->P22)) + ((next->P23 - next->P23) + (next->P24 - next->P24))) + (((next->P25 - next->P25) + (next->P33 - next->P33)) + ((next->P34 - next->P34) + (next->P35 - next->P35)))) + (((next->P44 - next->P44) + (next->P45 - next->P45)) + (next->P55 - next->P55))));
         if (!isfinite(results)) {
-            status = wmr_ekf_error((((in->omega_L - in->omega_L) + (in->omega_R - in->omega_R)) + (in->h - in->h)), s, WMR_EKF_ERR_OUTPUT);
-        } else if (!((Pn_00 > 0.0) && (Pn_11 > 0.0) && (Pn_22 > 0.0) && (Pn_33 > 0.0) && (Pn_44 > 0.0) && (Pn_55 > 0.0))) {
+            status = WMR_EKF_ERR_OUTPUT;
+        } else if (!((next->P00 > 0.0) && (next->P11 > 0.0) && (next->P22 > 0.0) && (next->P33 > 0.0) && (next->P44 > 0.0) && (next->P55 > 0.0))) {
             status = WMR_EKF_ERR_COVARIANCE;
         } else {
-            next->X = xn_X;
-            next->Y = xn_Y;
-            next->theta = xn_theta;
-            next->u_L = s->u_L;
-            next->u_R = s->u_R;
-            next->b_g = s->b_g;
-            next->P00 = Pn_00;
-            next->P01 = Pn_01;
-            next->P02 = Pn_02;
-            next->P03 = FP_03;
-            next->P04 = FP_04;
-            next->P05 = FP_05;
-            next->P11 = Pn_11;
-            next->P12 = Pn_12;
-            next->P13 = FP_13;
-            next->P14 = FP_14;
-            next->P15 = FP_15;
-            next->P22 = Pn_22;
-            next->P23 = FP_23;
-            next->P24 = FP_24;
-            next->P25 = FP_25;
-            next->P33 = Pn_33;
-            next->P34 = s->P34;
-            next->P35 = s->P35;
-            next->P44 = Pn_44;
-            next->P45 = s->P45;
-            next->P55 = Pn_55;
+            /* *next is the prediction */
         }
     }
     return status;
@@ -257,159 +261,154 @@ static int32_t wmr_ekf_predict_into(const wmr_ekf_config *c, const wmr_ekf_input
 
 /* Gyro update: z = omega(x) + b_g, S = H P H^T + r_gyro, K = P H^T / S,
  * P+ = (I - K H) P (I - K H)^T + K r_gyro K^T (Joseph's form). Total ops:
- * 391. `next` may be `s`. */
+ * 386. In place on *s, each field written once its old value is
+ * no longer read: on error *s is partly written. */
 static int32_t wmr_ekf_gyro_into(const wmr_ekf_config *c, const wmr_ekf_inputs *in,
-                                 const wmr_ekf_state *s, wmr_ekf_state *next,
-                                 wmr_ekf_outputs *out)
+                                 wmr_ekf_state *s, wmr_ekf_outputs *out)
 {
     int32_t status = WMR_EKF_OK;
     /* The innovation variance S first: it must be positive. */
     const wmr_ekf_real _tmp0 = 1.0/(c->b);
     const wmr_ekf_real _tmp1 = _tmp0*c->r;
     const wmr_ekf_real _tmp2 = _tmp1*in->omega_L;
-    const wmr_ekf_real omega = (_tmp0*in->omega_R*c->r*s->u_R) - (_tmp2*s->u_L);
     const wmr_ekf_real d_omega_u_L = -(_tmp2);
     const wmr_ekf_real d_omega_u_R = _tmp1*in->omega_R;
-    const wmr_ekf_real gyro_PHt_00 = (s->P03*d_omega_u_L) + (s->P04*d_omega_u_R) + s->P05;
-    const wmr_ekf_real gyro_PHt_10 = (s->P13*d_omega_u_L) + (s->P14*d_omega_u_R) + s->P15;
-    const wmr_ekf_real gyro_PHt_20 = (s->P23*d_omega_u_L) + (s->P24*d_omega_u_R) + s->P25;
     const wmr_ekf_real gyro_PHt_30 = (s->P33*d_omega_u_L) + (s->P34*d_omega_u_R) + s->P35;
     const wmr_ekf_real gyro_PHt_40 = (s->P34*d_omega_u_L) + (s->P44*d_omega_u_R) + s->P45;
     const wmr_ekf_real gyro_PHt_50 = (s->P35*d_omega_u_L) + (s->P45*d_omega_u_R) + s->P55;
     const wmr_ekf_real gyro_S_00 = (d_omega_u_L*gyro_PHt_30) + (d_omega_u_R*gyro_PHt_40) + gyro_PHt_50 + c->r_gyro;
     if (!(gyro_S_00 > 0.0)) {
-        status = wmr_ekf_error((((in->omega_L - in->omega_L) + (in->omega_R - in->omega_R)) + (in->omega_gyro - in->omega_gyro)), s, WMR_EKF_ERR_INNOVATION);
+        status = WMR_EKF_ERR_INNOVATION;
     } else {
+        const wmr_ekf_real omega = (_tmp0*in->omega_R*c->r*s->u_R) - (_tmp2*s->u_L);
+        const wmr_ekf_real gyro_PHt_00 = (s->P03*d_omega_u_L) + (s->P04*d_omega_u_R) + s->P05;
+        const wmr_ekf_real gyro_PHt_10 = (s->P13*d_omega_u_L) + (s->P14*d_omega_u_R) + s->P15;
+        const wmr_ekf_real gyro_PHt_20 = (s->P23*d_omega_u_L) + (s->P24*d_omega_u_R) + s->P25;
         const wmr_ekf_real gyro_inv_det = 1.0/(gyro_S_00);
+        const wmr_ekf_real gyro_nu_00 = -s->b_g - omega + in->omega_gyro;
+        const wmr_ekf_real gyro_nis = gyro_inv_det*gyro_nu_00*gyro_nu_00;
         const wmr_ekf_real gyro_K_00 = gyro_PHt_00*gyro_inv_det;
         const wmr_ekf_real gyro_K_10 = gyro_PHt_10*gyro_inv_det;
         const wmr_ekf_real gyro_K_20 = gyro_PHt_20*gyro_inv_det;
         const wmr_ekf_real gyro_K_30 = gyro_PHt_30*gyro_inv_det;
         const wmr_ekf_real gyro_K_40 = gyro_PHt_40*gyro_inv_det;
         const wmr_ekf_real gyro_K_50 = gyro_PHt_50*gyro_inv_det;
-        const wmr_ekf_real gyro_nu_00 = -s->b_g - omega + in->omega_gyro;
-        const wmr_ekf_real gyro_nis = gyro_inv_det*gyro_nu_00*gyro_nu_00;
         const wmr_ekf_real gyro_x_00 = s->X + (gyro_K_00*gyro_nu_00);
+        s->X = gyro_x_00;
         const wmr_ekf_real gyro_x_10 = s->Y + (gyro_K_10*gyro_nu_00);
+        s->Y = gyro_x_10;
         const wmr_ekf_real gyro_x_20 = (gyro_K_20*gyro_nu_00) + s->theta;
+        s->theta = gyro_x_20;
         const wmr_ekf_real gyro_x_30 = (gyro_K_30*gyro_nu_00) + s->u_L;
+        s->u_L = gyro_x_30;
         const wmr_ekf_real gyro_x_40 = (gyro_K_40*gyro_nu_00) + s->u_R;
+        s->u_R = gyro_x_40;
         const wmr_ekf_real gyro_x_50 = s->b_g + (gyro_K_50*gyro_nu_00);
+        s->b_g = gyro_x_50;
         const wmr_ekf_real gyro_M_03 = -(d_omega_u_L*gyro_K_00);
         const wmr_ekf_real gyro_M_04 = -(d_omega_u_R*gyro_K_00);
-        const wmr_ekf_real gyro_M_05 = -(gyro_K_00);
         const wmr_ekf_real gyro_M_13 = -(d_omega_u_L*gyro_K_10);
         const wmr_ekf_real gyro_M_14 = -(d_omega_u_R*gyro_K_10);
-        const wmr_ekf_real gyro_M_15 = -(gyro_K_10);
         const wmr_ekf_real gyro_M_23 = -(d_omega_u_L*gyro_K_20);
         const wmr_ekf_real gyro_M_24 = -(d_omega_u_R*gyro_K_20);
-        const wmr_ekf_real gyro_M_25 = -(gyro_K_20);
         const wmr_ekf_real gyro_M_33 = -(d_omega_u_L*gyro_K_30) + 1.0;
         const wmr_ekf_real gyro_M_34 = -(d_omega_u_R*gyro_K_30);
-        const wmr_ekf_real gyro_M_35 = -(gyro_K_30);
         const wmr_ekf_real gyro_M_43 = -(d_omega_u_L*gyro_K_40);
         const wmr_ekf_real gyro_M_44 = -(d_omega_u_R*gyro_K_40) + 1.0;
-        const wmr_ekf_real gyro_M_45 = -(gyro_K_40);
         const wmr_ekf_real gyro_M_53 = -(d_omega_u_L*gyro_K_50);
         const wmr_ekf_real gyro_M_54 = -(d_omega_u_R*gyro_K_50);
         const wmr_ekf_real gyro_M_55 = 1.0 - gyro_K_50;
-        const wmr_ekf_real gyro_MP_00 = s->P00 + (s->P03*gyro_M_03) + (s->P04*gyro_M_04) + (s->P05*gyro_M_05);
-        const wmr_ekf_real gyro_MP_01 = s->P01 + (s->P13*gyro_M_03) + (s->P14*gyro_M_04) + (s->P15*gyro_M_05);
-        const wmr_ekf_real gyro_MP_02 = s->P02 + (s->P23*gyro_M_03) + (s->P24*gyro_M_04) + (s->P25*gyro_M_05);
-        const wmr_ekf_real gyro_MP_03 = s->P03 + (s->P33*gyro_M_03) + (s->P34*gyro_M_04) + (s->P35*gyro_M_05);
-        const wmr_ekf_real gyro_MP_04 = s->P04 + (s->P34*gyro_M_03) + (s->P44*gyro_M_04) + (s->P45*gyro_M_05);
-        const wmr_ekf_real gyro_MP_05 = s->P05 + (s->P35*gyro_M_03) + (s->P45*gyro_M_04) + (s->P55*gyro_M_05);
-        const wmr_ekf_real gyro_MP_11 = s->P11 + (s->P13*gyro_M_13) + (s->P14*gyro_M_14) + (s->P15*gyro_M_15);
-        const wmr_ekf_real gyro_MP_12 = s->P12 + (s->P23*gyro_M_13) + (s->P24*gyro_M_14) + (s->P25*gyro_M_15);
-        const wmr_ekf_real gyro_MP_13 = s->P13 + (s->P33*gyro_M_13) + (s->P34*gyro_M_14) + (s->P35*gyro_M_15);
-        const wmr_ekf_real gyro_MP_14 = s->P14 + (s->P34*gyro_M_13) + (s->P44*gyro_M_14) + (s->P45*gyro_M_15);
-        const wmr_ekf_real gyro_MP_15 = s->P15 + (s->P35*gyro_M_13) + (s->P45*gyro_M_14) + (s->P55*gyro_M_15);
-        const wmr_ekf_real gyro_MP_22 = s->P22 + (s->P23*gyro_M_23) + (s->P24*gyro_M_24) + (s->P25*gyro_M_25);
-        const wmr_ekf_real gyro_MP_23 = s->P23 + (s->P33*gyro_M_23) + (s->P34*gyro_M_24) + (s->P35*gyro_M_25);
-        const wmr_ekf_real gyro_MP_24 = s->P24 + (s->P34*gyro_M_23) + (s->P44*gyro_M_24) + (s->P45*gyro_M_25);
-        const wmr_ekf_real gyro_MP_25 = s->P25 + (s->P35*gyro_M_23) + (s->P45*gyro_M_24) + (s->P55*gyro_M_25);
-        const wmr_ekf_real gyro_MP_33 = (s->P33*gyro_M_33) + (s->P34*gyro_M_34) + (s->P35*gyro_M_35);
-        const wmr_ekf_real gyro_MP_34 = (s->P34*gyro_M_33) + (s->P44*gyro_M_34) + (s->P45*gyro_M_35);
-        const wmr_ekf_real gyro_MP_35 = (s->P35*gyro_M_33) + (s->P45*gyro_M_34) + (s->P55*gyro_M_35);
-        const wmr_ekf_real gyro_MP_43 = (s->P33*gyro_M_43) + (s->P34*gyro_M_44) + (s->P35*gyro_M_45);
-        const wmr_ekf_real gyro_MP_44 = (s->P34*gyro_M_43) + (s->P44*gyro_M_44) + (s->P45*gyro_M_45);
-        const wmr_ekf_real gyro_MP_45 = (s->P35*gyro_M_43) + (s->P45*gyro_M_44) + (s->P55*gyro_M_45);
-        const wmr_ekf_real gyro_MP_53 = (s->P33*gyro_M_53) + (s->P34*gyro_M_54) + (s->P35*gyro_M_55);
-        const wmr_ekf_real gyro_MP_54 = (s->P34*gyro_M_53) + (s->P44*gyro_M_54) + (s->P45*gyro_M_55);
-        const wmr_ekf_real gyro_MP_55 = (s->P35*gyro_M_53) + (s->P45*gyro_M_54) + (s->P55*gyro_M_55);
-        const wmr_ekf_real gyro_Pn_00 = (gyro_K_00*gyro_K_00*c->r_gyro) + gyro_MP_00 + (gyro_MP_03*gyro_M_03) + (gyro_MP_04*gyro_M_04) + (gyro_MP_05*gyro_M_05);
+        const wmr_ekf_real gyro_AP0_00 = s->P00 + (s->P03*gyro_M_03) + (s->P04*gyro_M_04) - (s->P05*gyro_K_00);
+        const wmr_ekf_real gyro_AP0_01 = s->P01 + (s->P13*gyro_M_03) + (s->P14*gyro_M_04) - (s->P15*gyro_K_00);
+        const wmr_ekf_real gyro_AP0_02 = s->P02 + (s->P23*gyro_M_03) + (s->P24*gyro_M_04) - (s->P25*gyro_K_00);
+        const wmr_ekf_real gyro_AP0_03 = s->P03 + (s->P33*gyro_M_03) + (s->P34*gyro_M_04) - (s->P35*gyro_K_00);
+        const wmr_ekf_real gyro_AP0_04 = s->P04 + (s->P34*gyro_M_03) + (s->P44*gyro_M_04) - (s->P45*gyro_K_00);
+        const wmr_ekf_real gyro_AP0_05 = s->P05 + (s->P35*gyro_M_03) + (s->P45*gyro_M_04) - (s->P55*gyro_K_00);
+        const wmr_ekf_real gyro_Pn_00 = gyro_AP0_00 + (gyro_AP0_03*gyro_M_03) + (gyro_AP0_04*gyro_M_04) - (gyro_AP0_05*gyro_K_00) + (gyro_K_00*gyro_K_00*c->r_gyro);
+        s->P00 = gyro_Pn_00;
         const wmr_ekf_real _tmp3 = gyro_K_00*c->r_gyro;
-        const wmr_ekf_real gyro_Pn_01 = (_tmp3*gyro_K_10) + gyro_MP_01 + (gyro_MP_03*gyro_M_13) + (gyro_MP_04*gyro_M_14) + (gyro_MP_05*gyro_M_15);
-        const wmr_ekf_real gyro_Pn_02 = (_tmp3*gyro_K_20) + gyro_MP_02 + (gyro_MP_03*gyro_M_23) + (gyro_MP_04*gyro_M_24) + (gyro_MP_05*gyro_M_25);
-        const wmr_ekf_real gyro_Pn_03 = (_tmp3*gyro_K_30) + (gyro_MP_03*gyro_M_33) + (gyro_MP_04*gyro_M_34) + (gyro_MP_05*gyro_M_35);
-        const wmr_ekf_real gyro_Pn_04 = (_tmp3*gyro_K_40) + (gyro_MP_03*gyro_M_43) + (gyro_MP_04*gyro_M_44) + (gyro_MP_05*gyro_M_45);
-        const wmr_ekf_real gyro_Pn_05 = (_tmp3*gyro_K_50) + (gyro_MP_03*gyro_M_53) + (gyro_MP_04*gyro_M_54) + (gyro_MP_05*gyro_M_55);
-        const wmr_ekf_real gyro_Pn_11 = (gyro_K_10*gyro_K_10*c->r_gyro) + gyro_MP_11 + (gyro_MP_13*gyro_M_13) + (gyro_MP_14*gyro_M_14) + (gyro_MP_15*gyro_M_15);
+        const wmr_ekf_real gyro_Pn_01 = (_tmp3*gyro_K_10) + gyro_AP0_01 + (gyro_AP0_03*gyro_M_13) + (gyro_AP0_04*gyro_M_14) - (gyro_AP0_05*gyro_K_10);
+        s->P01 = gyro_Pn_01;
+        const wmr_ekf_real gyro_Pn_02 = (_tmp3*gyro_K_20) + gyro_AP0_02 + (gyro_AP0_03*gyro_M_23) + (gyro_AP0_04*gyro_M_24) - (gyro_AP0_05*gyro_K_20);
+        s->P02 = gyro_Pn_02;
+        const wmr_ekf_real gyro_Pn_03 = (_tmp3*gyro_K_30) + (gyro_AP0_03*gyro_M_33) + (gyro_AP0_04*gyro_M_34) - (gyro_AP0_05*gyro_K_30);
+        s->P03 = gyro_Pn_03;
+        const wmr_ekf_real gyro_Pn_04 = (_tmp3*gyro_K_40) + (gyro_AP0_03*gyro_M_43) + (gyro_AP0_04*gyro_M_44) - (gyro_AP0_05*gyro_K_40);
+        s->P04 = gyro_Pn_04;
+        const wmr_ekf_real gyro_Pn_05 = (_tmp3*gyro_K_50) + (gyro_AP0_03*gyro_M_53) + (gyro_AP0_04*gyro_M_54) + (gyro_AP0_05*gyro_M_55);
+        s->P05 = gyro_Pn_05;
+        const wmr_ekf_real gyro_AP1_01 = s->P11 + (s->P13*gyro_M_13) + (s->P14*gyro_M_14) - (s->P15*gyro_K_10);
+        const wmr_ekf_real gyro_AP1_02 = s->P12 + (s->P23*gyro_M_13) + (s->P24*gyro_M_14) - (s->P25*gyro_K_10);
+        const wmr_ekf_real gyro_AP1_03 = s->P13 + (s->P33*gyro_M_13) + (s->P34*gyro_M_14) - (s->P35*gyro_K_10);
+        const wmr_ekf_real gyro_AP1_04 = s->P14 + (s->P34*gyro_M_13) + (s->P44*gyro_M_14) - (s->P45*gyro_K_10);
+        const wmr_ekf_real gyro_AP1_05 = s->P15 + (s->P35*gyro_M_13) + (s->P45*gyro_M_14) - (s->P55*gyro_K_10);
+        const wmr_ekf_real gyro_Pn_11 = gyro_AP1_01 + (gyro_AP1_03*gyro_M_13) + (gyro_AP1_04*gyro_M_14) - (gyro_AP1_05*gyro_K_10) + (gyro_K_10*gyro_K_10*c->r_gyro);
+        s->P11 = gyro_Pn_11;
         const wmr_ekf_real _tmp4 = gyro_K_10*c->r_gyro;
-        const wmr_ekf_real gyro_Pn_12 = (_tmp4*gyro_K_20) + gyro_MP_12 + (gyro_MP_13*gyro_M_23) + (gyro_MP_14*gyro_M_24) + (gyro_MP_15*gyro_M_25);
-        const wmr_ekf_real gyro_Pn_13 = (_tmp4*gyro_K_30) + (gyro_MP_13*gyro_M_33) + (gyro_MP_14*gyro_M_34) + (gyro_MP_15*gyro_M_35);
-        const wmr_ekf_real gyro_Pn_14 = (_tmp4*gyro_K_40) + (gyro_MP_13*gyro_M_43) + (gyro_MP_14*gyro_M_44) + (gyro_MP_15*gyro_M_45);
-        const wmr_ekf_real gyro_Pn_15 = (_tmp4*gyro_K_50) + (gyro_MP_13*gyro_M_53) + (gyro_MP_14*gyro_M_54) + (gyro_MP_15*gyro_M_55);
-        const wmr_ekf_real gyro_Pn_22 = (gyro_K_20*gyro_K_20*c->r_gyro) + gyro_MP_22 + (gyro_MP_23*gyro_M_23) + (gyro_MP_24*gyro_M_24) + (gyro_MP_25*gyro_M_25);
+        const wmr_ekf_real gyro_Pn_12 = (_tmp4*gyro_K_20) + gyro_AP1_02 + (gyro_AP1_03*gyro_M_23) + (gyro_AP1_04*gyro_M_24) - (gyro_AP1_05*gyro_K_20);
+        s->P12 = gyro_Pn_12;
+        const wmr_ekf_real gyro_Pn_13 = (_tmp4*gyro_K_30) + (gyro_AP1_03*gyro_M_33) + (gyro_AP1_04*gyro_M_34) - (gyro_AP1_05*gyro_K_30);
+        s->P13 = gyro_Pn_13;
+        const wmr_ekf_real gyro_Pn_14 = (_tmp4*gyro_K_40) + (gyro_AP1_03*gyro_M_43) + (gyro_AP1_04*gyro_M_44) - (gyro_AP1_05*gyro_K_40);
+        s->P14 = gyro_Pn_14;
+        const wmr_ekf_real gyro_Pn_15 = (_tmp4*gyro_K_50) + (gyro_AP1_03*gyro_M_53) + (gyro_AP1_04*gyro_M_54) + (gyro_AP1_05*gyro_M_55);
+        s->P15 = gyro_Pn_15;
+        const wmr_ekf_real gyro_AP2_02 = s->P22 + (s->P23*gyro_M_23) + (s->P24*gyro_M_24) - (s->P25*gyro_K_20);
+        const wmr_ekf_real gyro_AP2_03 = s->P23 + (s->P33*gyro_M_23) + (s->P34*gyro_M_24) - (s->P35*gyro_K_20);
+        const wmr_ekf_real gyro_AP2_04 = s->P24 + (s->P34*gyro_M_23) + (s->P44*gyro_M_24) - (s->P45*gyro_K_20);
+        const wmr_ekf_real gyro_AP2_05 = s->P25 + (s->P35*gyro_M_23) + (s->P45*gyro_M_24) - (s->P55*gyro_K_20);
+        const wmr_ekf_real gyro_Pn_22 = gyro_AP2_02 + (gyro_AP2_03*gyro_M_23) + (gyro_AP2_04*gyro_M_24) - (gyro_AP2_05*gyro_K_20) + (gyro_K_20*gyro_K_20*c->r_gyro);
+        s->P22 = gyro_Pn_22;
         const wmr_ekf_real _tmp5 = gyro_K_20*c->r_gyro;
-        const wmr_ekf_real gyro_Pn_23 = (_tmp5*gyro_K_30) + (gyro_MP_23*gyro_M_33) + (gyro_MP_24*gyro_M_34) + (gyro_MP_25*gyro_M_35);
-        const wmr_ekf_real gyro_Pn_24 = (_tmp5*gyro_K_40) + (gyro_MP_23*gyro_M_43) + (gyro_MP_24*gyro_M_44) + (gyro_MP_25*gyro_M_45);
-        const wmr_ekf_real gyro_Pn_25 = (_tmp5*gyro_K_50) + (gyro_MP_23*gyro_M_53) + (gyro_MP_24*gyro_M_54) + (gyro_MP_25*gyro_M_55);
-        const wmr_ekf_real gyro_Pn_33 = (gyro_K_30*gyro_K_30*c->r_gyro) + (gyro_MP_33*gyro_M_33) + (gyro_MP_34*gyro_M_34) + (gyro_MP_35*gyro_M_35);
+        const wmr_ekf_real gyro_Pn_23 = (_tmp5*gyro_K_30) + (gyro_AP2_03*gyro_M_33) + (gyro_AP2_04*gyro_M_34) - (gyro_AP2_05*gyro_K_30);
+        s->P23 = gyro_Pn_23;
+        const wmr_ekf_real gyro_Pn_24 = (_tmp5*gyro_K_40) + (gyro_AP2_03*gyro_M_43) + (gyro_AP2_04*gyro_M_44) - (gyro_AP2_05*gyro_K_40);
+        s->P24 = gyro_Pn_24;
+        const wmr_ekf_real gyro_Pn_25 = (_tmp5*gyro_K_50) + (gyro_AP2_03*gyro_M_53) + (gyro_AP2_04*gyro_M_54) + (gyro_AP2_05*gyro_M_55);
+        s->P25 = gyro_Pn_25;
+        const wmr_ekf_real gyro_AP3_03 = (s->P33*gyro_M_33) + (s->P34*gyro_M_34) - (s->P35*gyro_K_30);
+        const wmr_ekf_real gyro_AP3_04 = (s->P34*gyro_M_33) + (s->P44*gyro_M_34) - (s->P45*gyro_K_30);
+        const wmr_ekf_real gyro_AP3_05 = (s->P35*gyro_M_33) + (s->P45*gyro_M_34) - (s->P55*gyro_K_30);
+        const wmr_ekf_real gyro_Pn_33 = (gyro_AP3_03*gyro_M_33) + (gyro_AP3_04*gyro_M_34) - (gyro_AP3_05*gyro_K_30) + (gyro_K_30*gyro_K_30*c->r_gyro);
         const wmr_ekf_real _tmp6 = gyro_K_30*c->r_gyro;
-        const wmr_ekf_real gyro_Pn_34 = (_tmp6*gyro_K_40) + (gyro_MP_33*gyro_M_43) + (gyro_MP_34*gyro_M_44) + (gyro_MP_35*gyro_M_45);
-        const wmr_ekf_real gyro_Pn_35 = (_tmp6*gyro_K_50) + (gyro_MP_33*gyro_M_53) + (gyro_MP_34*gyro_M_54) + (gyro_MP_35*gyro_M_55);
-        const wmr_ekf_real gyro_Pn_44 = (gyro_K_40*gyro_K_40*c->r_gyro) + (gyro_MP_43*gyro_M_43) + (gyro_MP_44*gyro_M_44) + (gyro_MP_45*gyro_M_45);
-        const wmr_ekf_real gyro_Pn_45 = (gyro_K_40*gyro_K_50*c->r_gyro) + (gyro_MP_43*gyro_M_53) + (gyro_MP_44*gyro_M_54) + (gyro_MP_45*gyro_M_55);
-        const wmr_ekf_real gyro_Pn_55 = (gyro_K_50*gyro_K_50*c->r_gyro) + (gyro_MP_53*gyro_M_53) + (gyro_MP_54*gyro_M_54) + (gyro_MP_55*gyro_M_55);
-        const wmr_ekf_real results = ((gyro_nis - gyro_nis) + (gyro_nu_00 - gyro_nu_00)) + ((((((gyro_x_00 - gyro_x_00) + (gyro_x_10 - gyro_x_10)) + ((gyro_x_20 - gyro_x_20) + (gyro_x_30 - gyro_x_30))) + (((gyro_x_40 - gyro_x_40) + (gyro_x_50 - gyro_x_50)) + ((gyro_Pn_00 - gyro_Pn_00) + (gyro_Pn_01 - gyro_Pn_01)))) + ((((gyro_Pn_02 - gyro_Pn_02) + (gyro_Pn_03 - gyro_Pn_03)) + ((gyro_Pn_04 - gyro_Pn_04) + (gyro_Pn_05 - gyro_Pn_05))) + (((gyro_Pn_11 - gyro_Pn_11) + (gyro_Pn_12 - gyro_Pn_12)) + ((gyro_Pn_13 - gyro_Pn_13) + (gyro_Pn_14 - gyro_Pn_14))))) + (((((gyro_Pn_15 - gyro_Pn_15) + (gyro_Pn_22 - gyro_Pn_22)) + ((gyro_Pn_23 - gyro_Pn_23) + (gyro_Pn_24 - gyro_Pn_24))) + (((gyro_Pn_25 - gyro_Pn_25) + (gyro_Pn_33 - gyro_Pn_33)) + ((gyro_Pn_34 - gyro_Pn_34) + (gyro_Pn_35 - gyro_Pn_35)))) + (((gyro_Pn_44 - gyro_Pn_44) + (gyro_Pn_45 - gyro_Pn_45)) + (gyro_Pn_55 - gyro_Pn_55))));
+        const wmr_ekf_real gyro_Pn_34 = (_tmp6*gyro_K_40) + (gyro_AP3_03*gyro_M_43) + (gyro_AP3_04*gyro_M_44) - (gyro_AP3_05*gyro_K_40);
+        const wmr_ekf_real gyro_Pn_35 = (_tmp6*gyro_K_50) + (gyro_AP3_03*gyro_M_53) + (gyro_AP3_04*gyro_M_54) + (gyro_AP3_05*gyro_M_55);
+        const wmr_ekf_real gyro_AP4_03 = (s->P33*gyro_M_43) + (s->P34*gyro_M_44) - (s->P35*gyro_K_40);
+        const wmr_ekf_real gyro_AP4_04 = (s->P34*gyro_M_43) + (s->P44*gyro_M_44) - (s->P45*gyro_K_40);
+        const wmr_ekf_real gyro_AP4_05 = (s->P35*gyro_M_43) + (s->P45*gyro_M_44) - (s->P55*gyro_K_40);
+        const wmr_ekf_real gyro_Pn_44 = (gyro_AP4_03*gyro_M_43) + (gyro_AP4_04*gyro_M_44) - (gyro_AP4_05*gyro_K_40) + (gyro_K_40*gyro_K_40*c->r_gyro);
+        const wmr_ekf_real gyro_Pn_45 = (gyro_AP4_03*gyro_M_53) + (gyro_AP4_04*gyro_M_54) + (gyro_AP4_05*gyro_M_55) + (gyro_K_40*gyro_K_50*c->r_gyro);
+        const wmr_ekf_real gyro_AP5_03 = (s->P33*gyro_M_53) + (s->P34*gyro_M_54) + (s->P35*gyro_M_55);
+        s->P33 = gyro_Pn_33;
+        const wmr_ekf_real gyro_AP5_04 = (s->P34*gyro_M_53) + (s->P44*gyro_M_54) + (s->P45*gyro_M_55);
+        s->P34 = gyro_Pn_34;
+        s->P44 = gyro_Pn_44;
+        const wmr_ekf_real gyro_AP5_05 = (s->P35*gyro_M_53) + (s->P45*gyro_M_54) + (s->P55*gyro_M_55);
+        s->P35 = gyro_Pn_35;
+        s->P45 = gyro_Pn_45;
+        const wmr_ekf_real gyro_Pn_55 = (gyro_AP5_03*gyro_M_53) + (gyro_AP5_04*gyro_M_54) + (gyro_AP5_05*gyro_M_55) + (gyro_K_50*gyro_K_50*c->r_gyro);
+        s->P55 = gyro_Pn_55;
+        const wmr_ekf_real results = ((gyro_nis - gyro_nis) + (gyro_nu_00 - gyro_nu_00)) + ((((((s->X - s->X) + (s->Y - s->Y)) + ((s->theta - s->theta) + (s->u_L - s->u_L))) + (((s->u_R - s->u_R) + (s->b_g - s->b_g)) + ((s->P00 - s->P00) + (s->P01 - s->P01)))) + ((((s->P02 - s->P02) + (s->P03 - s->P03)) + ((s->P04 - s->P04) + (s->P05 - s->P05))) + (((s->P11 - s->P11) + (s->P12 - s->P12)) + ((s->P13 - s->P13) + (s->P14 - s->P14))))) + (((((s->P15 - s->P15) + (s->P22 - s->P22)) + ((s->P23 - s->P23) + (s->P24 - s->P24))) + (((s->P25 - s->P25) + (s->P33 - s->P33)) + ((s->P34 - s->P34) + (s->P35 - s->P35)))) + (((s->P44 - s->P44) + (s->P45 - s->P45)) + (s->P55 - s->P55))));
         if (!isfinite(results)) {
-            status = wmr_ekf_error((((in->omega_L - in->omega_L) + (in->omega_R - in->omega_R)) + (in->omega_gyro - in->omega_gyro)), s, WMR_EKF_ERR_OUTPUT);
-        } else if (!((gyro_Pn_00 > 0.0) && (gyro_Pn_11 > 0.0) && (gyro_Pn_22 > 0.0) && (gyro_Pn_33 > 0.0) && (gyro_Pn_44 > 0.0) && (gyro_Pn_55 > 0.0))) {
+            status = WMR_EKF_ERR_OUTPUT;
+        } else if (!((s->P00 > 0.0) && (s->P11 > 0.0) && (s->P22 > 0.0) && (s->P33 > 0.0) && (s->P44 > 0.0) && (s->P55 > 0.0))) {
             status = WMR_EKF_ERR_COVARIANCE;
         } else {
             out->nis_gyro = gyro_nis;
             out->innovation_gyro = gyro_nu_00;
-            next->X = gyro_x_00;
-            next->Y = gyro_x_10;
-            next->theta = gyro_x_20;
-            next->u_L = gyro_x_30;
-            next->u_R = gyro_x_40;
-            next->b_g = gyro_x_50;
-            next->P00 = gyro_Pn_00;
-            next->P01 = gyro_Pn_01;
-            next->P02 = gyro_Pn_02;
-            next->P03 = gyro_Pn_03;
-            next->P04 = gyro_Pn_04;
-            next->P05 = gyro_Pn_05;
-            next->P11 = gyro_Pn_11;
-            next->P12 = gyro_Pn_12;
-            next->P13 = gyro_Pn_13;
-            next->P14 = gyro_Pn_14;
-            next->P15 = gyro_Pn_15;
-            next->P22 = gyro_Pn_22;
-            next->P23 = gyro_Pn_23;
-            next->P24 = gyro_Pn_24;
-            next->P25 = gyro_Pn_25;
-            next->P33 = gyro_Pn_33;
-            next->P34 = gyro_Pn_34;
-            next->P35 = gyro_Pn_35;
-            next->P44 = gyro_Pn_44;
-            next->P45 = gyro_Pn_45;
-            next->P55 = gyro_Pn_55;
         }
     }
     return status;
 }
 
 /* Fix update, when one arrived: z = (X, Y), S = P_xy + r_fix I (2 x 2,
- * positive definite by its diagonal and determinant), K = P H^T adj(S) /
- * det(S), NIS = nu^T adj(S) nu / det(S); a fix whose NIS exceeds gate_fix
- * is not used; else P+ = (I - K H) P (I - K H)^T + K R K^T (Joseph's
- * form). Total ops: 395. `next` may be `s`. */
+ * positive definite by its diagonal and determinant), NIS = nu^T adj(S) nu
+ * / det(S); a fix whose NIS exceeds gate_fix is not used (*s untouched);
+ * else K = P H^T adj(S) / det(S), P+ = (I - K H) P (I - K H)^T + K R K^T
+ * (Joseph's form). Total ops: 385. In place on *s as the gyro
+ * update. */
 static int32_t wmr_ekf_fix_into(const wmr_ekf_config *c, const wmr_ekf_inputs *in,
-                                const wmr_ekf_state *s, wmr_ekf_state *next,
-                                wmr_ekf_outputs *out)
+                                wmr_ekf_state *s, wmr_ekf_outputs *out)
 {
     int32_t status = WMR_EKF_OK;
     if (in->fix_valid == 0) {
@@ -422,152 +421,176 @@ static int32_t wmr_ekf_fix_into(const wmr_ekf_config *c, const wmr_ekf_inputs *i
         const wmr_ekf_real _tmp0 = s->P01*s->P01;
         const wmr_ekf_real fix_det = -_tmp0 + (fix_S_00*fix_S_11);
         if (!((fix_S_00 > 0.0) && (fix_S_11 > 0.0) && (fix_det > 0.0))) {
-            status = wmr_ekf_error(((in->X_fix - in->X_fix) + (in->Y_fix - in->Y_fix)), s, WMR_EKF_ERR_INNOVATION);
+            status = WMR_EKF_ERR_INNOVATION;
         } else {
             const wmr_ekf_real fix_inv_det = 1.0/(fix_det);
-            const wmr_ekf_real fix_K_00 = fix_inv_det*((s->P00*fix_S_11) - _tmp0);
-            const wmr_ekf_real fix_K_01 = fix_inv_det*(-(s->P00*s->P01) + (s->P01*fix_S_00));
-            const wmr_ekf_real fix_K_10 = fix_inv_det*(-(s->P01*s->P11) + (s->P01*fix_S_11));
-            const wmr_ekf_real fix_K_11 = fix_inv_det*((s->P11*fix_S_00) - _tmp0);
-            const wmr_ekf_real fix_K_20 = fix_inv_det*(-(s->P01*s->P12) + (s->P02*fix_S_11));
-            const wmr_ekf_real fix_K_21 = fix_inv_det*(-(s->P01*s->P02) + (s->P12*fix_S_00));
-            const wmr_ekf_real fix_K_30 = fix_inv_det*(-(s->P01*s->P13) + (s->P03*fix_S_11));
-            const wmr_ekf_real fix_K_31 = fix_inv_det*(-(s->P01*s->P03) + (s->P13*fix_S_00));
-            const wmr_ekf_real fix_K_40 = fix_inv_det*(-(s->P01*s->P14) + (s->P04*fix_S_11));
-            const wmr_ekf_real fix_K_41 = fix_inv_det*(-(s->P01*s->P04) + (s->P14*fix_S_00));
-            const wmr_ekf_real fix_K_50 = fix_inv_det*(-(s->P01*s->P15) + (s->P05*fix_S_11));
-            const wmr_ekf_real fix_K_51 = fix_inv_det*(-(s->P01*s->P05) + (s->P15*fix_S_00));
             const wmr_ekf_real fix_nu_00 = -s->X + in->X_fix;
             const wmr_ekf_real fix_nu_10 = -s->Y + in->Y_fix;
             const wmr_ekf_real fix_nis = fix_inv_det*((fix_nu_00*(-(s->P01*fix_nu_10) + (fix_S_11*fix_nu_00))) + (fix_nu_10*(-(s->P01*fix_nu_00) + (fix_S_00*fix_nu_10))));
-            const wmr_ekf_real fix_x_00 = s->X + (fix_K_00*fix_nu_00) + (fix_K_01*fix_nu_10);
-            const wmr_ekf_real fix_x_10 = s->Y + (fix_K_10*fix_nu_00) + (fix_K_11*fix_nu_10);
-            const wmr_ekf_real fix_x_20 = (fix_K_20*fix_nu_00) + (fix_K_21*fix_nu_10) + s->theta;
-            const wmr_ekf_real fix_x_30 = (fix_K_30*fix_nu_00) + (fix_K_31*fix_nu_10) + s->u_L;
-            const wmr_ekf_real fix_x_40 = (fix_K_40*fix_nu_00) + (fix_K_41*fix_nu_10) + s->u_R;
-            const wmr_ekf_real fix_x_50 = s->b_g + (fix_K_50*fix_nu_00) + (fix_K_51*fix_nu_10);
-            const wmr_ekf_real fix_M_00 = 1.0 - fix_K_00;
-            const wmr_ekf_real fix_M_01 = -(fix_K_01);
-            const wmr_ekf_real fix_M_10 = -(fix_K_10);
-            const wmr_ekf_real fix_M_11 = 1.0 - fix_K_11;
-            const wmr_ekf_real fix_M_20 = -(fix_K_20);
-            const wmr_ekf_real fix_M_21 = -(fix_K_21);
-            const wmr_ekf_real fix_M_30 = -(fix_K_30);
-            const wmr_ekf_real fix_M_31 = -(fix_K_31);
-            const wmr_ekf_real fix_M_40 = -(fix_K_40);
-            const wmr_ekf_real fix_M_41 = -(fix_K_41);
-            const wmr_ekf_real fix_M_50 = -(fix_K_50);
-            const wmr_ekf_real fix_M_51 = -(fix_K_51);
-            const wmr_ekf_real fix_MP_00 = (s->P00*fix_M_00) + (s->P01*fix_M_01);
-            const wmr_ekf_real fix_MP_01 = (s->P01*fix_M_00) + (s->P11*fix_M_01);
-            const wmr_ekf_real fix_MP_02 = (s->P02*fix_M_00) + (s->P12*fix_M_01);
-            const wmr_ekf_real fix_MP_03 = (s->P03*fix_M_00) + (s->P13*fix_M_01);
-            const wmr_ekf_real fix_MP_04 = (s->P04*fix_M_00) + (s->P14*fix_M_01);
-            const wmr_ekf_real fix_MP_05 = (s->P05*fix_M_00) + (s->P15*fix_M_01);
-            const wmr_ekf_real fix_MP_10 = (s->P00*fix_M_10) + (s->P01*fix_M_11);
-            const wmr_ekf_real fix_MP_11 = (s->P01*fix_M_10) + (s->P11*fix_M_11);
-            const wmr_ekf_real fix_MP_12 = (s->P02*fix_M_10) + (s->P12*fix_M_11);
-            const wmr_ekf_real fix_MP_13 = (s->P03*fix_M_10) + (s->P13*fix_M_11);
-            const wmr_ekf_real fix_MP_14 = (s->P04*fix_M_10) + (s->P14*fix_M_11);
-            const wmr_ekf_real fix_MP_15 = (s->P05*fix_M_10) + (s->P15*fix_M_11);
-            const wmr_ekf_real fix_MP_20 = (s->P00*fix_M_20) + (s->P01*fix_M_21) + s->P02;
-            const wmr_ekf_real fix_MP_21 = (s->P01*fix_M_20) + (s->P11*fix_M_21) + s->P12;
-            const wmr_ekf_real fix_MP_22 = (s->P02*fix_M_20) + (s->P12*fix_M_21) + s->P22;
-            const wmr_ekf_real fix_MP_23 = (s->P03*fix_M_20) + (s->P13*fix_M_21) + s->P23;
-            const wmr_ekf_real fix_MP_24 = (s->P04*fix_M_20) + (s->P14*fix_M_21) + s->P24;
-            const wmr_ekf_real fix_MP_25 = (s->P05*fix_M_20) + (s->P15*fix_M_21) + s->P25;
-            const wmr_ekf_real fix_MP_30 = (s->P00*fix_M_30) + (s->P01*fix_M_31) + s->P03;
-            const wmr_ekf_real fix_MP_31 = (s->P01*fix_M_30) + (s->P11*fix_M_31) + s->P13;
-            const wmr_ekf_real fix_MP_33 = (s->P03*fix_M_30) + (s->P13*fix_M_31) + s->P33;
-            const wmr_ekf_real fix_MP_34 = (s->P04*fix_M_30) + (s->P14*fix_M_31) + s->P34;
-            const wmr_ekf_real fix_MP_35 = (s->P05*fix_M_30) + (s->P15*fix_M_31) + s->P35;
-            const wmr_ekf_real fix_MP_40 = (s->P00*fix_M_40) + (s->P01*fix_M_41) + s->P04;
-            const wmr_ekf_real fix_MP_41 = (s->P01*fix_M_40) + (s->P11*fix_M_41) + s->P14;
-            const wmr_ekf_real fix_MP_44 = (s->P04*fix_M_40) + (s->P14*fix_M_41) + s->P44;
-            const wmr_ekf_real fix_MP_45 = (s->P05*fix_M_40) + (s->P15*fix_M_41) + s->P45;
-            const wmr_ekf_real fix_MP_50 = (s->P00*fix_M_50) + (s->P01*fix_M_51) + s->P05;
-            const wmr_ekf_real fix_MP_51 = (s->P01*fix_M_50) + (s->P11*fix_M_51) + s->P15;
-            const wmr_ekf_real fix_MP_55 = (s->P05*fix_M_50) + (s->P15*fix_M_51) + s->P55;
-            const wmr_ekf_real fix_Pn_00 = (fix_K_00*fix_K_00*c->r_fix) + (fix_K_01*fix_K_01*c->r_fix) + (fix_MP_00*fix_M_00) + (fix_MP_01*fix_M_01);
-            const wmr_ekf_real _tmp1 = fix_K_00*c->r_fix;
-            const wmr_ekf_real _tmp2 = fix_K_01*c->r_fix;
-            const wmr_ekf_real fix_Pn_01 = (_tmp1*fix_K_10) + (_tmp2*fix_K_11) + (fix_MP_00*fix_M_10) + (fix_MP_01*fix_M_11);
-            const wmr_ekf_real fix_Pn_02 = (_tmp1*fix_K_20) + (_tmp2*fix_K_21) + (fix_MP_00*fix_M_20) + (fix_MP_01*fix_M_21) + fix_MP_02;
-            const wmr_ekf_real fix_Pn_03 = (_tmp1*fix_K_30) + (_tmp2*fix_K_31) + (fix_MP_00*fix_M_30) + (fix_MP_01*fix_M_31) + fix_MP_03;
-            const wmr_ekf_real fix_Pn_04 = (_tmp1*fix_K_40) + (_tmp2*fix_K_41) + (fix_MP_00*fix_M_40) + (fix_MP_01*fix_M_41) + fix_MP_04;
-            const wmr_ekf_real fix_Pn_05 = (_tmp1*fix_K_50) + (_tmp2*fix_K_51) + (fix_MP_00*fix_M_50) + (fix_MP_01*fix_M_51) + fix_MP_05;
-            const wmr_ekf_real fix_Pn_11 = (fix_K_10*fix_K_10*c->r_fix) + (fix_K_11*fix_K_11*c->r_fix) + (fix_MP_10*fix_M_10) + (fix_MP_11*fix_M_11);
-            const wmr_ekf_real _tmp3 = fix_K_10*c->r_fix;
-            const wmr_ekf_real _tmp4 = fix_K_11*c->r_fix;
-            const wmr_ekf_real fix_Pn_12 = (_tmp3*fix_K_20) + (_tmp4*fix_K_21) + (fix_MP_10*fix_M_20) + (fix_MP_11*fix_M_21) + fix_MP_12;
-            const wmr_ekf_real fix_Pn_13 = (_tmp3*fix_K_30) + (_tmp4*fix_K_31) + (fix_MP_10*fix_M_30) + (fix_MP_11*fix_M_31) + fix_MP_13;
-            const wmr_ekf_real fix_Pn_14 = (_tmp3*fix_K_40) + (_tmp4*fix_K_41) + (fix_MP_10*fix_M_40) + (fix_MP_11*fix_M_41) + fix_MP_14;
-            const wmr_ekf_real fix_Pn_15 = (_tmp3*fix_K_50) + (_tmp4*fix_K_51) + (fix_MP_10*fix_M_50) + (fix_MP_11*fix_M_51) + fix_MP_15;
-            const wmr_ekf_real fix_Pn_22 = (fix_K_20*fix_K_20*c->r_fix) + (fix_K_21*fix_K_21*c->r_fix) + (fix_MP_20*fix_M_20) + (fix_MP_21*fix_M_21) + fix_MP_22;
-            const wmr_ekf_real _tmp5 = fix_K_20*c->r_fix;
-            const wmr_ekf_real _tmp6 = fix_K_21*c->r_fix;
-            const wmr_ekf_real fix_Pn_23 = (_tmp5*fix_K_30) + (_tmp6*fix_K_31) + (fix_MP_20*fix_M_30) + (fix_MP_21*fix_M_31) + fix_MP_23;
-            const wmr_ekf_real fix_Pn_24 = (_tmp5*fix_K_40) + (_tmp6*fix_K_41) + (fix_MP_20*fix_M_40) + (fix_MP_21*fix_M_41) + fix_MP_24;
-            const wmr_ekf_real fix_Pn_25 = (_tmp5*fix_K_50) + (_tmp6*fix_K_51) + (fix_MP_20*fix_M_50) + (fix_MP_21*fix_M_51) + fix_MP_25;
-            const wmr_ekf_real fix_Pn_33 = (fix_K_30*fix_K_30*c->r_fix) + (fix_K_31*fix_K_31*c->r_fix) + (fix_MP_30*fix_M_30) + (fix_MP_31*fix_M_31) + fix_MP_33;
-            const wmr_ekf_real _tmp7 = fix_K_30*c->r_fix;
-            const wmr_ekf_real _tmp8 = fix_K_31*c->r_fix;
-            const wmr_ekf_real fix_Pn_34 = (_tmp7*fix_K_40) + (_tmp8*fix_K_41) + (fix_MP_30*fix_M_40) + (fix_MP_31*fix_M_41) + fix_MP_34;
-            const wmr_ekf_real fix_Pn_35 = (_tmp7*fix_K_50) + (_tmp8*fix_K_51) + (fix_MP_30*fix_M_50) + (fix_MP_31*fix_M_51) + fix_MP_35;
-            const wmr_ekf_real fix_Pn_44 = (fix_K_40*fix_K_40*c->r_fix) + (fix_K_41*fix_K_41*c->r_fix) + (fix_MP_40*fix_M_40) + (fix_MP_41*fix_M_41) + fix_MP_44;
-            const wmr_ekf_real fix_Pn_45 = (fix_K_40*fix_K_50*c->r_fix) + (fix_K_41*fix_K_51*c->r_fix) + (fix_MP_40*fix_M_50) + (fix_MP_41*fix_M_51) + fix_MP_45;
-            const wmr_ekf_real fix_Pn_55 = (fix_K_50*fix_K_50*c->r_fix) + (fix_K_51*fix_K_51*c->r_fix) + (fix_MP_50*fix_M_50) + (fix_MP_51*fix_M_51) + fix_MP_55;
             const wmr_ekf_real innovation = (((fix_nis - fix_nis) + (fix_nu_00 - fix_nu_00)) + (fix_nu_10 - fix_nu_10));
-            const wmr_ekf_real results = ((((((fix_x_00 - fix_x_00) + (fix_x_10 - fix_x_10)) + ((fix_x_20 - fix_x_20) + (fix_x_30 - fix_x_30))) + (((fix_x_40 - fix_x_40) + (fix_x_50 - fix_x_50)) + ((fix_Pn_00 - fix_Pn_00) + (fix_Pn_01 - fix_Pn_01)))) + ((((fix_Pn_02 - fix_Pn_02) + (fix_Pn_03 - fix_Pn_03)) + ((fix_Pn_04 - fix_Pn_04) + (fix_Pn_05 - fix_Pn_05))) + (((fix_Pn_11 - fix_Pn_11) + (fix_Pn_12 - fix_Pn_12)) + ((fix_Pn_13 - fix_Pn_13) + (fix_Pn_14 - fix_Pn_14))))) + (((((fix_Pn_15 - fix_Pn_15) + (fix_Pn_22 - fix_Pn_22)) + ((fix_Pn_23 - fix_Pn_23) + (fix_Pn_24 - fix_Pn_24))) + (((fix_Pn_25 - fix_Pn_25) + (fix_Pn_33 - fix_Pn_33)) + ((fix_Pn_34 - fix_Pn_34) + (fix_Pn_35 - fix_Pn_35)))) + (((fix_Pn_44 - fix_Pn_44) + (fix_Pn_45 - fix_Pn_45)) + (fix_Pn_55 - fix_Pn_55))));
             if (!isfinite(innovation)) {
-                status = wmr_ekf_error(((in->X_fix - in->X_fix) + (in->Y_fix - in->Y_fix)), s, WMR_EKF_ERR_OUTPUT);
-            } else if (!(fix_nis <= c->gate_fix)) {
-                status = WMR_EKF_FLAG_FIX_GATED;
-            } else if (!isfinite(results)) {
-                status = wmr_ekf_error(((in->X_fix - in->X_fix) + (in->Y_fix - in->Y_fix)), s, WMR_EKF_ERR_OUTPUT);
-            } else if (!((fix_Pn_00 > 0.0) && (fix_Pn_11 > 0.0) && (fix_Pn_22 > 0.0) && (fix_Pn_33 > 0.0) && (fix_Pn_44 > 0.0) && (fix_Pn_55 > 0.0))) {
-                status = WMR_EKF_ERR_COVARIANCE;
+                status = WMR_EKF_ERR_OUTPUT;
             } else {
-                status = WMR_EKF_FLAG_FIX_USED;
-                next->X = fix_x_00;
-                next->Y = fix_x_10;
-                next->theta = fix_x_20;
-                next->u_L = fix_x_30;
-                next->u_R = fix_x_40;
-                next->b_g = fix_x_50;
-                next->P00 = fix_Pn_00;
-                next->P01 = fix_Pn_01;
-                next->P02 = fix_Pn_02;
-                next->P03 = fix_Pn_03;
-                next->P04 = fix_Pn_04;
-                next->P05 = fix_Pn_05;
-                next->P11 = fix_Pn_11;
-                next->P12 = fix_Pn_12;
-                next->P13 = fix_Pn_13;
-                next->P14 = fix_Pn_14;
-                next->P15 = fix_Pn_15;
-                next->P22 = fix_Pn_22;
-                next->P23 = fix_Pn_23;
-                next->P24 = fix_Pn_24;
-                next->P25 = fix_Pn_25;
-                next->P33 = fix_Pn_33;
-                next->P34 = fix_Pn_34;
-                next->P35 = fix_Pn_35;
-                next->P44 = fix_Pn_44;
-                next->P45 = fix_Pn_45;
-                next->P55 = fix_Pn_55;
-            }
-            if (status >= 0) {
                 out->nis_fix = fix_nis;
                 out->innovation_fix_X = fix_nu_00;
                 out->innovation_fix_Y = fix_nu_10;
+                if (!(fix_nis <= c->gate_fix)) {
+                    status = WMR_EKF_FLAG_FIX_GATED;
+                } else {
+                    const wmr_ekf_real fix_K_00 = fix_inv_det*((s->P00*fix_S_11) - _tmp0);
+                    const wmr_ekf_real fix_K_01 = fix_inv_det*(-(s->P00*s->P01) + (s->P01*fix_S_00));
+                    const wmr_ekf_real fix_K_10 = fix_inv_det*(-(s->P01*s->P11) + (s->P01*fix_S_11));
+                    const wmr_ekf_real fix_K_11 = fix_inv_det*((s->P11*fix_S_00) - _tmp0);
+                    const wmr_ekf_real fix_K_20 = fix_inv_det*(-(s->P01*s->P12) + (s->P02*fix_S_11));
+                    const wmr_ekf_real fix_K_21 = fix_inv_det*(-(s->P01*s->P02) + (s->P12*fix_S_00));
+                    const wmr_ekf_real fix_K_30 = fix_inv_det*(-(s->P01*s->P13) + (s->P03*fix_S_11));
+                    const wmr_ekf_real fix_K_31 = fix_inv_det*(-(s->P01*s->P03) + (s->P13*fix_S_00));
+                    const wmr_ekf_real fix_K_40 = fix_inv_det*(-(s->P01*s->P14) + (s->P04*fix_S_11));
+                    const wmr_ekf_real fix_K_41 = fix_inv_det*(-(s->P01*s->P04) + (s->P14*fix_S_00));
+                    const wmr_ekf_real fix_K_50 = fix_inv_det*(-(s->P01*s->P15) + (s->P05*fix_S_11));
+                    const wmr_ekf_real fix_K_51 = fix_inv_det*(-(s->P01*s->P05) + (s->P15*fix_S_00));
+                    const wmr_ekf_real fix_x_00 = s->X + (fix_K_00*fix_nu_00) + (fix_K_01*fix_nu_10);
+                    s->X = fix_x_00;
+                    const wmr_ekf_real fix_x_10 = s->Y + (fix_K_10*fix_nu_00) + (fix_K_11*fix_nu_10);
+                    s->Y = fix_x_10;
+                    const wmr_ekf_real fix_x_20 = (fix_K_20*fix_nu_00) + (fix_K_21*fix_nu_10) + s->theta;
+                    s->theta = fix_x_20;
+                    const wmr_ekf_real fix_x_30 = (fix_K_30*fix_nu_00) + (fix_K_31*fix_nu_10) + s->u_L;
+                    s->u_L = fix_x_30;
+                    const wmr_ekf_real fix_x_40 = (fix_K_40*fix_nu_00) + (fix_K_41*fix_nu_10) + s->u_R;
+                    s->u_R = fix_x_40;
+                    const wmr_ekf_real fix_x_50 = s->b_g + (fix_K_50*fix_nu_00) + (fix_K_51*fix_nu_10);
+                    s->b_g = fix_x_50;
+                    const wmr_ekf_real fix_M_00 = 1.0 - fix_K_00;
+                    const wmr_ekf_real fix_M_11 = 1.0 - fix_K_11;
+                    const wmr_ekf_real fix_AP0_00 = (s->P00*fix_M_00) - (s->P01*fix_K_01);
+                    const wmr_ekf_real fix_AP0_01 = (s->P01*fix_M_00) - (s->P11*fix_K_01);
+                    const wmr_ekf_real fix_AP0_02 = (s->P02*fix_M_00) - (s->P12*fix_K_01);
+                    const wmr_ekf_real fix_AP0_03 = (s->P03*fix_M_00) - (s->P13*fix_K_01);
+                    const wmr_ekf_real fix_AP0_04 = (s->P04*fix_M_00) - (s->P14*fix_K_01);
+                    const wmr_ekf_real fix_AP0_05 = (s->P05*fix_M_00) - (s->P15*fix_K_01);
+                    const wmr_ekf_real fix_Pn_00 = (fix_AP0_00*fix_M_00) - (fix_AP0_01*fix_K_01) + (fix_K_00*fix_K_00*c->r_fix) + (fix_K_01*fix_K_01*c->r_fix);
+                    const wmr_ekf_real _tmp1 = fix_K_00*c->r_fix;
+                    const wmr_ekf_real _tmp2 = fix_K_01*c->r_fix;
+                    const wmr_ekf_real fix_Pn_01 = (_tmp1*fix_K_10) + (_tmp2*fix_K_11) - (fix_AP0_00*fix_K_10) + (fix_AP0_01*fix_M_11);
+                    const wmr_ekf_real fix_Pn_02 = (_tmp1*fix_K_20) + (_tmp2*fix_K_21) - (fix_AP0_00*fix_K_20) - (fix_AP0_01*fix_K_21) + fix_AP0_02;
+                    const wmr_ekf_real fix_Pn_03 = (_tmp1*fix_K_30) + (_tmp2*fix_K_31) - (fix_AP0_00*fix_K_30) - (fix_AP0_01*fix_K_31) + fix_AP0_03;
+                    const wmr_ekf_real fix_Pn_04 = (_tmp1*fix_K_40) + (_tmp2*fix_K_41) - (fix_AP0_00*fix_K_40) - (fix_AP0_01*fix_K_41) + fix_AP0_04;
+                    const wmr_ekf_real fix_Pn_05 = (_tmp1*fix_K_50) + (_tmp2*fix_K_51) - (fix_AP0_00*fix_K_50) - (fix_AP0_01*fix_K_51) + fix_AP0_05;
+                    const wmr_ekf_real fix_AP1_00 = -(s->P00*fix_K_10) + (s->P01*fix_M_11);
+                    const wmr_ekf_real fix_AP1_01 = -(s->P01*fix_K_10) + (s->P11*fix_M_11);
+                    const wmr_ekf_real fix_AP1_02 = -(s->P02*fix_K_10) + (s->P12*fix_M_11);
+                    const wmr_ekf_real fix_AP1_03 = -(s->P03*fix_K_10) + (s->P13*fix_M_11);
+                    const wmr_ekf_real fix_AP1_04 = -(s->P04*fix_K_10) + (s->P14*fix_M_11);
+                    const wmr_ekf_real fix_AP1_05 = -(s->P05*fix_K_10) + (s->P15*fix_M_11);
+                    const wmr_ekf_real fix_Pn_11 = -(fix_AP1_00*fix_K_10) + (fix_AP1_01*fix_M_11) + (fix_K_10*fix_K_10*c->r_fix) + (fix_K_11*fix_K_11*c->r_fix);
+                    const wmr_ekf_real _tmp3 = fix_K_10*c->r_fix;
+                    const wmr_ekf_real _tmp4 = fix_K_11*c->r_fix;
+                    const wmr_ekf_real fix_Pn_12 = (_tmp3*fix_K_20) + (_tmp4*fix_K_21) - (fix_AP1_00*fix_K_20) - (fix_AP1_01*fix_K_21) + fix_AP1_02;
+                    const wmr_ekf_real fix_Pn_13 = (_tmp3*fix_K_30) + (_tmp4*fix_K_31) - (fix_AP1_00*fix_K_30) - (fix_AP1_01*fix_K_31) + fix_AP1_03;
+                    const wmr_ekf_real fix_Pn_14 = (_tmp3*fix_K_40) + (_tmp4*fix_K_41) - (fix_AP1_00*fix_K_40) - (fix_AP1_01*fix_K_41) + fix_AP1_04;
+                    const wmr_ekf_real fix_Pn_15 = (_tmp3*fix_K_50) + (_tmp4*fix_K_51) - (fix_AP1_00*fix_K_50) - (fix_AP1_01*fix_K_51) + fix_AP1_05;
+                    const wmr_ekf_real fix_AP2_00 = -(s->P00*fix_K_20) - (s->P01*fix_K_21) + s->P02;
+                    const wmr_ekf_real fix_AP2_01 = -(s->P01*fix_K_20) - (s->P11*fix_K_21) + s->P12;
+                    const wmr_ekf_real fix_AP2_02 = -(s->P02*fix_K_20) - (s->P12*fix_K_21) + s->P22;
+                    s->P02 = fix_Pn_02;
+                    s->P12 = fix_Pn_12;
+                    const wmr_ekf_real fix_AP2_03 = -(s->P03*fix_K_20) - (s->P13*fix_K_21) + s->P23;
+                    const wmr_ekf_real fix_AP2_04 = -(s->P04*fix_K_20) - (s->P14*fix_K_21) + s->P24;
+                    const wmr_ekf_real fix_AP2_05 = -(s->P05*fix_K_20) - (s->P15*fix_K_21) + s->P25;
+                    const wmr_ekf_real fix_Pn_22 = -(fix_AP2_00*fix_K_20) - (fix_AP2_01*fix_K_21) + fix_AP2_02 + (fix_K_20*fix_K_20*c->r_fix) + (fix_K_21*fix_K_21*c->r_fix);
+                    s->P22 = fix_Pn_22;
+                    const wmr_ekf_real _tmp5 = fix_K_20*c->r_fix;
+                    const wmr_ekf_real _tmp6 = fix_K_21*c->r_fix;
+                    const wmr_ekf_real fix_Pn_23 = (_tmp5*fix_K_30) + (_tmp6*fix_K_31) - (fix_AP2_00*fix_K_30) - (fix_AP2_01*fix_K_31) + fix_AP2_03;
+                    s->P23 = fix_Pn_23;
+                    const wmr_ekf_real fix_Pn_24 = (_tmp5*fix_K_40) + (_tmp6*fix_K_41) - (fix_AP2_00*fix_K_40) - (fix_AP2_01*fix_K_41) + fix_AP2_04;
+                    s->P24 = fix_Pn_24;
+                    const wmr_ekf_real fix_Pn_25 = (_tmp5*fix_K_50) + (_tmp6*fix_K_51) - (fix_AP2_00*fix_K_50) - (fix_AP2_01*fix_K_51) + fix_AP2_05;
+                    s->P25 = fix_Pn_25;
+                    const wmr_ekf_real fix_AP3_00 = -(s->P00*fix_K_30) - (s->P01*fix_K_31) + s->P03;
+                    const wmr_ekf_real fix_AP3_01 = -(s->P01*fix_K_30) - (s->P11*fix_K_31) + s->P13;
+                    const wmr_ekf_real fix_AP3_03 = -(s->P03*fix_K_30) - (s->P13*fix_K_31) + s->P33;
+                    s->P03 = fix_Pn_03;
+                    s->P13 = fix_Pn_13;
+                    const wmr_ekf_real fix_AP3_04 = -(s->P04*fix_K_30) - (s->P14*fix_K_31) + s->P34;
+                    const wmr_ekf_real fix_AP3_05 = -(s->P05*fix_K_30) - (s->P15*fix_K_31) + s->P35;
+                    const wmr_ekf_real fix_Pn_33 = -(fix_AP3_00*fix_K_30) - (fix_AP3_01*fix_K_31) + fix_AP3_03 + (fix_K_30*fix_K_30*c->r_fix) + (fix_K_31*fix_K_31*c->r_fix);
+                    s->P33 = fix_Pn_33;
+                    const wmr_ekf_real _tmp7 = fix_K_30*c->r_fix;
+                    const wmr_ekf_real _tmp8 = fix_K_31*c->r_fix;
+                    const wmr_ekf_real fix_Pn_34 = (_tmp7*fix_K_40) + (_tmp8*fix_K_41) - (fix_AP3_00*fix_K_40) - (fix_AP3_01*fix_K_41) + fix_AP3_04;
+                    s->P34 = fix_Pn_34;
+                    const wmr_ekf_real fix_Pn_35 = (_tmp7*fix_K_50) + (_tmp8*fix_K_51) - (fix_AP3_00*fix_K_50) - (fix_AP3_01*fix_K_51) + fix_AP3_05;
+                    s->P35 = fix_Pn_35;
+                    const wmr_ekf_real fix_AP4_00 = -(s->P00*fix_K_40) - (s->P01*fix_K_41) + s->P04;
+                    const wmr_ekf_real fix_AP4_01 = -(s->P01*fix_K_40) - (s->P11*fix_K_41) + s->P14;
+                    const wmr_ekf_real fix_AP4_04 = -(s->P04*fix_K_40) - (s->P14*fix_K_41) + s->P44;
+                    s->P04 = fix_Pn_04;
+                    s->P14 = fix_Pn_14;
+                    const wmr_ekf_real fix_AP4_05 = -(s->P05*fix_K_40) - (s->P15*fix_K_41) + s->P45;
+                    const wmr_ekf_real fix_Pn_44 = -(fix_AP4_00*fix_K_40) - (fix_AP4_01*fix_K_41) + fix_AP4_04 + (fix_K_40*fix_K_40*c->r_fix) + (fix_K_41*fix_K_41*c->r_fix);
+                    s->P44 = fix_Pn_44;
+                    const wmr_ekf_real fix_Pn_45 = -(fix_AP4_00*fix_K_50) - (fix_AP4_01*fix_K_51) + fix_AP4_05 + (fix_K_40*fix_K_50*c->r_fix) + (fix_K_41*fix_K_51*c->r_fix);
+                    s->P45 = fix_Pn_45;
+                    const wmr_ekf_real fix_AP5_00 = -(s->P00*fix_K_50) - (s->P01*fix_K_51) + s->P05;
+                    s->P00 = fix_Pn_00;
+                    const wmr_ekf_real fix_AP5_01 = -(s->P01*fix_K_50) - (s->P11*fix_K_51) + s->P15;
+                    s->P01 = fix_Pn_01;
+                    s->P11 = fix_Pn_11;
+                    const wmr_ekf_real fix_AP5_05 = -(s->P05*fix_K_50) - (s->P15*fix_K_51) + s->P55;
+                    s->P05 = fix_Pn_05;
+                    s->P15 = fix_Pn_15;
+                    const wmr_ekf_real fix_Pn_55 = -(fix_AP5_00*fix_K_50) - (fix_AP5_01*fix_K_51) + fix_AP5_05 + (fix_K_50*fix_K_50*c->r_fix) + (fix_K_51*fix_K_51*c->r_fix);
+                    s->P55 = fix_Pn_55;
+                    const wmr_ekf_real results = ((((((s->X - s->X) + (s->Y - s->Y)) + ((s->theta - s->theta) + (s->u_L - s->u_L))) + (((s->u_R - s->u_R) + (s->b_g - s->b_g)) + ((s->P00 - s->P00) + (s->P01 - s->P01)))) + ((((s->P02 - s->P02) + (s->P03 - s->P03)) + ((s->P04 - s->P04) + (s->P05 - s->P05))) + (((s->P11 - s->P11) + (s->P12 - s->P12)) + ((s->P13 - s->P13) + (s->P14 - s->P14))))) + (((((s->P15 - s->P15) + (s->P22 - s->P22)) + ((s->P23 - s->P23) + (s->P24 - s->P24))) + (((s->P25 - s->P25) + (s->P33 - s->P33)) + ((s->P34 - s->P34) + (s->P35 - s->P35)))) + (((s->P44 - s->P44) + (s->P45 - s->P45)) + (s->P55 - s->P55))));
+                    if (!isfinite(results)) {
+                        status = WMR_EKF_ERR_OUTPUT;
+                    } else if (!((s->P00 > 0.0) && (s->P11 > 0.0) && (s->P22 > 0.0) && (s->P33 > 0.0) && (s->P44 > 0.0) && (s->P55 > 0.0))) {
+                        status = WMR_EKF_ERR_COVARIANCE;
+                    } else {
+                        status = WMR_EKF_FLAG_FIX_USED;
+                    }
+                }
             }
         }
     }
     return status;
 }
 
-/* Zero outputs and the status, as every entry point leaves them. */
+/* Field by field (a struct copy may become a memcpy call). */
+static void wmr_ekf_copy(const wmr_ekf_state *from, wmr_ekf_state *to)
+{
+    to->X = from->X;
+    to->Y = from->Y;
+    to->theta = from->theta;
+    to->u_L = from->u_L;
+    to->u_R = from->u_R;
+    to->b_g = from->b_g;
+    to->P00 = from->P00;
+    to->P01 = from->P01;
+    to->P02 = from->P02;
+    to->P03 = from->P03;
+    to->P04 = from->P04;
+    to->P05 = from->P05;
+    to->P11 = from->P11;
+    to->P12 = from->P12;
+    to->P13 = from->P13;
+    to->P14 = from->P14;
+    to->P15 = from->P15;
+    to->P22 = from->P22;
+    to->P23 = from->P23;
+    to->P24 = from->P24;
+    to->P25 = from->P25;
+    to->P33 = from->P33;
+    to->P34 = from->P34;
+    to->P35 = from->P35;
+    to->P44 = from->P44;
+    to->P45 = from->P45;
+    to->P55 = from->P55;
+}
+
+/* Zero outputs on error, and the status, as every entry point leaves them. */
 static void wmr_ekf_finish(int32_t status, wmr_ekf_outputs *out)
 {
     if (status < 0) {
@@ -580,15 +603,32 @@ static void wmr_ekf_finish(int32_t status, wmr_ekf_outputs *out)
     out->status = status;
 }
 
+/* Every entry point runs the update on a copy of *s and writes it back only
+ * on success; an error is then named from the inputs and *s as they were. */
 int32_t wmr_ekf_predict(const wmr_ekf_config *c, const wmr_ekf_inputs *in, wmr_ekf_state *s)
 {
-    return wmr_ekf_predict_into(c, in, s, s);
+    wmr_ekf_state t;
+    int32_t status = wmr_ekf_predict_into(c, in, s, &t);
+    if (status < 0) {
+        status = wmr_ekf_error((((in->omega_L - in->omega_L) + (in->omega_R - in->omega_R)) + (in->h - in->h)), s, status);
+    } else {
+        wmr_ekf_copy(&t, s);
+    }
+    return status;
 }
 
 int32_t wmr_ekf_update_gyro(const wmr_ekf_config *c, const wmr_ekf_inputs *in, wmr_ekf_state *s,
                             wmr_ekf_outputs *out)
 {
-    const int32_t status = wmr_ekf_gyro_into(c, in, s, s, out);
+    wmr_ekf_state t;
+    int32_t status;
+    wmr_ekf_copy(s, &t);
+    status = wmr_ekf_gyro_into(c, in, &t, out);
+    if (status < 0) {
+        status = wmr_ekf_error((((in->omega_L - in->omega_L) + (in->omega_R - in->omega_R)) + (in->omega_gyro - in->omega_gyro)), s, status);
+    } else {
+        wmr_ekf_copy(&t, s);
+    }
     wmr_ekf_finish(status, out);
     return status;
 }
@@ -596,7 +636,15 @@ int32_t wmr_ekf_update_gyro(const wmr_ekf_config *c, const wmr_ekf_inputs *in, w
 int32_t wmr_ekf_update_fix(const wmr_ekf_config *c, const wmr_ekf_inputs *in, wmr_ekf_state *s,
                            wmr_ekf_outputs *out)
 {
-    const int32_t status = wmr_ekf_fix_into(c, in, s, s, out);
+    wmr_ekf_state t;
+    int32_t status;
+    wmr_ekf_copy(s, &t);
+    status = wmr_ekf_fix_into(c, in, &t, out);
+    if (status < 0) {
+        status = wmr_ekf_error(((in->X_fix - in->X_fix) + (in->Y_fix - in->Y_fix)), s, status);
+    } else {
+        wmr_ekf_copy(&t, s);
+    }
     wmr_ekf_finish(status, out);
     return status;
 }
@@ -604,43 +652,19 @@ int32_t wmr_ekf_update_fix(const wmr_ekf_config *c, const wmr_ekf_inputs *in, wm
 int32_t wmr_ekf_step(const wmr_ekf_config *c, const wmr_ekf_inputs *in, wmr_ekf_state *s,
                      wmr_ekf_outputs *out)
 {
-    /* The updates run on a copy, written back only when all succeeded. */
     wmr_ekf_state t;
     int32_t status = wmr_ekf_predict_into(c, in, s, &t);
     if (status >= 0) {
-        status = wmr_ekf_gyro_into(c, in, &t, &t, out);
+        status = wmr_ekf_gyro_into(c, in, &t, out);
     }
     if (status >= 0) {
-        status = wmr_ekf_fix_into(c, in, &t, &t, out);
+        status = wmr_ekf_fix_into(c, in, &t, out);
     }
-    if (status >= 0) {
-        s->X = t.X;
-        s->Y = t.Y;
-        s->theta = t.theta;
-        s->u_L = t.u_L;
-        s->u_R = t.u_R;
-        s->b_g = t.b_g;
-        s->P00 = t.P00;
-        s->P01 = t.P01;
-        s->P02 = t.P02;
-        s->P03 = t.P03;
-        s->P04 = t.P04;
-        s->P05 = t.P05;
-        s->P11 = t.P11;
-        s->P12 = t.P12;
-        s->P13 = t.P13;
-        s->P14 = t.P14;
-        s->P15 = t.P15;
-        s->P22 = t.P22;
-        s->P23 = t.P23;
-        s->P24 = t.P24;
-        s->P25 = t.P25;
-        s->P33 = t.P33;
-        s->P34 = t.P34;
-        s->P35 = t.P35;
-        s->P44 = t.P44;
-        s->P45 = t.P45;
-        s->P55 = t.P55;
+    if (status < 0) {
+        const wmr_ekf_real fix_residue = (in->fix_valid != 0) ? ((in->X_fix - in->X_fix) + (in->Y_fix - in->Y_fix)) : 0.0;
+        status = wmr_ekf_error((((in->omega_L - in->omega_L) + (in->omega_R - in->omega_R)) + ((in->h - in->h) + (in->omega_gyro - in->omega_gyro))) + fix_residue, s, status);
+    } else {
+        wmr_ekf_copy(&t, s);
     }
     wmr_ekf_finish(status, out);
     return status;

@@ -6,7 +6,7 @@
  */
 /*
  * Extended Kalman filter, the peer of the observer (23) from the same model
- * (EKF model hash aa233b431b6736e9f66688542da4e3c78b3a89744e962e17aa89061d867d2b9e): state (X, Y, theta, u_L, u_R, b_g) with
+ * (EKF model hash 0311d0607c955963acb0b3c2c36431258291f22a6e16883153dc587deedff8ce): state (X, Y, theta, u_L, u_R, b_g) with
  * u_k = 1/a_k (the body velocities (4) are linear in u) and the upper
  * triangle of its covariance P; the exact arc of (3) over each period as
  * the process model; the gyro's yaw rate every step and a position fix when

@@ -57,34 +57,81 @@ def _condition(pr, sym: sp.Symbol, ptr: str) -> str:
 
 @cache
 def _lowered(name: str):
+    """The program after CSE: (program, guard, pre, post, outputs, next
+    state): `guard` what guard_ok reads, `pre` the rest of the statements
+    up to the outputs (what the gate reads), `post` the others."""
     prog = {p.name: p for p in ep.programs()}[name]
     roots = [*prog.guard_ok.free_symbols, *prog.gate_ok.free_symbols,
              *prog.positive.free_symbols]
-    return prog, lower(prog.assignments, prog.guard_count, prog.outputs, prog.next_state,
-                       guard_roots=roots)
+    head, post, outputs, next_state, _ = lower(prog.assignments, prog.pre_count, prog.outputs,
+                                               prog.next_state, guard_roots=roots)
+    by_name = dict(head)
+    need, todo = set(), [s for s in prog.guard_ok.free_symbols if s in by_name]
+    while todo:
+        sym = todo.pop()
+        if sym not in need:
+            need.add(sym)
+            todo.extend(s for s in by_name[sym].free_symbols if s in by_name)
+    guard = [st for st in head if st[0] in need]
+    pre = [st for st in head if st[0] not in need]
+    return prog, guard, pre, post, outputs, next_state
+
+
+def _schedule(post, next_state, in_place: bool):
+    """Where each next-state store goes among the `post` statements: right
+    after its value is computed and, when the update runs in place, after
+    the last statement that reads the field's old value (so the stores need
+    no register to wait in). {position: [(field, value)]}, -1 before all;
+    in place, an unchanged field needs no store."""
+    state = {s.name: s for s in ep.STATE}
+    index = {sym: i for i, (sym, _) in enumerate(post)}
+    stores: dict[int, list] = {}
+    for field, value in next_state:
+        old = state[field]
+        if in_place and value == old:
+            continue
+        pos = index.get(value, -1)
+        if in_place:
+            pos = max([pos, *(i for i, (_, e) in enumerate(post) if old in e.free_symbols)])
+        stores.setdefault(pos, []).append((field, value))
+    return stores
 
 
 def program_context(name: str, real_c: str) -> dict:
-    prog, (guard, body, outputs, next_state, _) = _lowered(name)
+    """One program as C: `guard`, `pre` (statement dicts), `post` (lines:
+    statements with the stores into `dst` among them), the checks on the
+    stored state, and the outputs. predict reads `s` and writes `next`; the
+    updates run in place on `s`."""
+    prog, guard, pre, post, outputs, next_state = _lowered(name)
+    in_place = name != "predict"
+    dst = "s" if in_place else "next"
     names = {s.name: f"in->{s.name}" for s in ep.INPUTS}
     names.update({s.name: f"s->{s.name}" for s in ep.STATE})
     names.update({s.name: f"c->{s.name}" for s in ep.PARAMS})
     pr = printer(real_c, names)
+    stored = printer(real_c, {**names, **{s.name: f"{dst}->{s.name}" for s in ep.STATE}})
     zero = _exact_literal(real_c, 0.0)
     value = pr.doprint
+    post_data = _statement_data(pr, post, "wmr_ekf_real")
+    stores = _schedule(post, next_state, in_place)
+    lines = [f"{dst}->{f} = {value(v)};" for f, v in stores.get(-1, ())]
+    for i, st in enumerate(post_data):
+        lines.append(f"const {st['type']} {st['name']} = {st['expr']};")
+        lines += [f"{dst}->{f} = {value(v)};" for f, v in stores.get(i, ())]
+    new_of = {v: sp.Symbol(f, real=True) for f, v in next_state}
     return {
         "name": prog.name,
         "guard": _statement_data(pr, guard, "wmr_ekf_real"),
         "guard_check": value(prog.guard_ok),
-        "body": _statement_data(pr, body, "wmr_ekf_real"),
-        "ops": total_ops(guard + body),
+        "pre": _statement_data(pr, pre, "wmr_ekf_real"),
+        "post": lines,
+        "ops": total_ops(guard + pre + post),
         "outputs": [{"name": n, "value": value(v)} for n, v in outputs],
-        "next_state": [{"name": n, "value": value(v)} for n, v in next_state],
         "input_residue": finite_residue([names[s.name] for s in prog.reads], zero),
         "output_residue": finite_residue([value(v) for _, v in outputs], zero),
-        "result_residue": finite_residue([value(v) for _, v in next_state], zero),
+        "result_residue": finite_residue([f"{dst}->{s.name}" for s in ep.STATE], zero),
         "gate_check": value(prog.gate_ok),
-        "positive": value(prog.positive),
+        "positive": stored.doprint(prog.positive.xreplace(new_of)),
     }
 
 
@@ -117,6 +164,10 @@ def variant_context(real_c: str, gains: Gains) -> dict:
         "outputs": [{"name": n, "unit": OUTPUT_UNITS[n]} for n in ep.output_names()],
         "status": [{"macro": f"WMR_EKF_{k}", "value": v} for k, v in ep.STATUS.items()],
         "state_residue": finite_residue([f"s->{s.name}" for s in ep.STATE], zero),
+        "step_input_residue": finite_residue(sorted({f"in->{s.name}" for p in ep.programs()
+                                                     for s in p.reads if s not in ep.FIX},
+                                                    key=[f"in->{s.name}" for s in
+                                                         ep.INPUTS].index), zero),
         "init_args": [a.name for a in ep.INIT_ARGS],
         "init_residue": finite_residue([a.name for a in ep.INIT_ARGS], zero),
         "init_checks": [{"cond": _condition(pr, sp.Symbol(a.name, positive=True), "")}
@@ -133,8 +184,8 @@ def variant_context(real_c: str, gains: Gains) -> dict:
 def ekf_hash() -> str:
     """Hash of the filter's programs (what wmr_ekf.c computes)."""
     return sha256_text("\n".join(sp.srepr((p.name, p.reads, p.assignments, p.guard_count,
-                                           p.guard_ok, p.outputs, p.next_state, p.gate_ok,
-                                           p.positive)) for p in ep.programs()))
+                                           p.pre_count, p.guard_ok, p.outputs, p.next_state,
+                                           p.gate_ok, p.positive)) for p in ep.programs()))
 
 
 def ekf_variants(gains: Gains, reals=("double", "float")) -> dict:

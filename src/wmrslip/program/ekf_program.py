@@ -67,15 +67,17 @@ def covariance() -> sp.Matrix:
 @dataclass(frozen=True)
 class FilterProgram:
     """One function of the filter: `assignments` in order (the first
-    `guard_count` compute what `guard_ok` needs), `reads` the real inputs it
-    uses, `outputs` (name, expr), `next_state` (state name, expr) for all 27
-    fields, `gate_ok` (the fix is used only when it holds; True otherwise)
-    and `positive` (the updated covariance's diagonal > 0)."""
+    `guard_count` compute what `guard_ok` needs, those up to `pre_count`
+    the outputs, which `gate_ok` reads: the fix is used only when it holds,
+    True otherwise), `reads` the real inputs it uses, `outputs` (name,
+    expr), `next_state` (state name, expr) for all 27 fields and `positive`
+    (the updated covariance's diagonal > 0)."""
 
     name: str
     reads: tuple[sp.Symbol, ...]
     assignments: tuple[tuple[sp.Symbol, sp.Basic], ...]
     guard_count: int
+    pre_count: int
     guard_ok: sp.Basic
     outputs: tuple[tuple[str, sp.Basic], ...]
     next_state: tuple[tuple[str, sp.Basic], ...]
@@ -84,9 +86,10 @@ class FilterProgram:
 
 
 def _bind(P: Program, name: str, expr) -> sp.Basic:
-    """`expr` as a statement, unless it is a number or a symbol."""
+    """`expr` as a statement, unless it is a number, a symbol or a negated
+    symbol (which the products that read it fold in)."""
     expr = sp.sympify(expr)
-    return expr if expr.is_Atom else P.let(name, expr)
+    return expr if expr.is_Atom or (-expr).is_Atom else P.let(name, expr)
 
 
 def _bind_matrix(P: Program, name: str, M: sp.Matrix, symmetric: bool = False) -> sp.Matrix:
@@ -96,6 +99,19 @@ def _bind_matrix(P: Program, name: str, M: sp.Matrix, symmetric: bool = False) -
     for i in range(M.rows):
         for j in range(M.cols):
             out[i, j] = out[j, i] if symmetric and j < i else _bind(P, f"{name}_{i}{j}", M[i, j])
+    return out
+
+
+def _congruence(P: Program, name: str, A: sp.Matrix, Pm: sp.Matrix, extra: sp.Matrix) -> sp.Matrix:
+    """The upper triangle of A Pm A^T + extra, row by row: row i of A Pm
+    (statements `name`_AP_ik), then the entries (i, j >= i) that read it, so
+    that each row of A Pm is dead before the next is formed."""
+    out = sp.zeros(N, N)
+    for i in range(N):
+        row = _bind_matrix(P, f"{name}_AP{i}", A[i, :] * Pm)
+        for j in range(i, N):
+            out[i, j] = out[j, i] = _bind(P, f"{name}_Pn_{i}{j}",
+                                          (row * A[j, :].T)[0, 0] + extra[i, j])
     return out
 
 
@@ -141,12 +157,11 @@ def predict() -> FilterProgram:
                                                 key=lambda s: s.name)), sp.zeros(1, N))
                            for e in f))
     F = _bind_matrix(P, "F", F)
-    FP = _bind_matrix(P, "FP", F * covariance())
-    Pn = _bind_matrix(P, "Pn", FP * F.T + ekf.process_noise(h), symmetric=True)
+    Pn = _congruence(P, "predict", F, covariance(), ekf.process_noise(h))
     P.check_declared((*STATE, *INPUTS, *PARAMS))
     # h as a real input (the model's h is positive by assumption, so h >= 0 would be True)
     h_in = sp.Symbol(h.name, real=True)
-    return FilterProgram("predict", (*ekf.INPUTS, h), tuple(P.assignments), 0, h_in >= 0, (),
+    return FilterProgram("predict", (*ekf.INPUTS, h), tuple(P.assignments), 0, 0, h_in >= 0, (),
                          _next_state(x, Pn), sp.true, _diagonal_positive(Pn))
 
 
@@ -162,20 +177,20 @@ def _update(name: str, P: Program, H: sp.Matrix, R: sp.Matrix, z: sp.Matrix,
     guard_ok = sp.And(*(S[i, i] > 0 for i in range(S.rows)), det > 0)
     inv_det = _bind(P, f"{name}_inv_det", 1 / det)
     adj = S.adjugate() if S.rows > 1 else sp.Matrix([[1]])
-    K = _bind_matrix(P, f"{name}_K", PHt * adj * inv_det)
     nu = _bind_matrix(P, f"{name}_nu", z - z_pred)
     nis = _bind(P, f"{name}_nis", (nu.T * adj * nu)[0, 0] * inv_det)
+    pre_count = len(P.assignments)
+    K = _bind_matrix(P, f"{name}_K", PHt * adj * inv_det)
     xn = _bind_matrix(P, f"{name}_x", x + K * nu)
     M = _bind_matrix(P, f"{name}_M", sp.eye(N) - K * H)
-    MP = _bind_matrix(P, f"{name}_MP", M * Pm)
-    Pn = _bind_matrix(P, f"{name}_Pn", MP * M.T + K * R * K.T, symmetric=True)
+    Pn = _congruence(P, name, M, Pm, K * R * K.T)
     P.check_declared((*STATE, *INPUTS, *PARAMS))
     labels = ("X", "Y") if nu.rows == 2 else ("",)
     outputs = ((f"nis_{name}", nis),
                *((f"innovation_{name}{'_' + lab if lab else ''}", nu[i])
                  for i, lab in enumerate(labels)))
-    return FilterProgram(name, tuple(reads), tuple(P.assignments), guard_count, guard_ok,
-                         outputs, _next_state(xn, Pn),
+    return FilterProgram(name, tuple(reads), tuple(P.assignments), guard_count, pre_count,
+                         guard_ok, outputs, _next_state(xn, Pn),
                          nis <= ekf.GATE_FIX if gate else sp.true, _diagonal_positive(Pn))
 
 
