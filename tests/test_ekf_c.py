@@ -16,7 +16,7 @@ import subprocess
 import numpy as np
 import pytest
 
-from wmrslip.checks import strict
+from wmrslip.checks import size, strict
 from wmrslip.codegen import ekf_lib
 from wmrslip.codegen.render import render_all
 from wmrslip.config.gains import load_gains
@@ -490,3 +490,14 @@ def test_the_header_and_the_ctypes_structs_agree(libs):
             names = re.findall(r"^\s+\w+ (\w+);", fields, re.M)
             assert names == [n for n, _ in cls._fields_]
         assert ctypes.sizeof(lib.State) == len(ep.STATE) * (8 if real == "double" else 4)
+
+
+@pytest.mark.cross
+def test_cortex_m4f_float_step_fits_its_budget():
+    """The float EKF step on the M4F (-Os, what `wmrslip check size`
+    prints): no data or bss, at most 6 KB of text (the step and every
+    function it calls) and 256 B of stack on its deepest call path."""
+    m = size.measure_ekf("float", src=GENERATED / "float")
+    assert m["data"] == 0 and m["bss"] == 0
+    assert 0 < m["step_text"] <= 6144 and 0 < m["step_stack"] <= 256
+    assert set(m["libm_calls"]) <= {"sinf", "cosf", "sincosf"}
