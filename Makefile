@@ -23,7 +23,7 @@ TUNED := paper_line_tuned paper_circle_tuned paper_s_curve_tuned
 .PHONY: all setup system-packages verify generate check-generated schemas build test lint docs \
         size fuzz bench pil misra crosscheck simulate replay report sweep sweep-tuned tune clean
 
-all: setup verify generate build crosscheck simulate sweep sweep-tuned pil
+all: setup verify generate build crosscheck simulate sweep sweep-tuned replay pil
 	@$(CLI) report --out $(OUT)/report --crosscheck $(OUT)/crosscheck.json --pil $(OUT)/pil.json
 	@echo "main job done; report: $(OUT)/report/report.md"
 
