@@ -34,6 +34,14 @@ EXPORTS = {"wmr_ekf_params_default", "wmr_ekf_configure", "wmr_ekf_init", "wmr_e
 X0 = (0.05, -0.05, 0.3)
 VAR0 = (0.1, 0.1, 0.1, 0.01)  # position, heading, u, bias
 P0 = np.diag([VAR0[0], VAR0[0], VAR0[1], VAR0[2], VAR0[2], VAR0[3]])
+# A start as after a calibration (slip known to a few %, heading to 0.03
+# rad): the drive the C is compared on. From the broad start (VAR0, u = 1
+# with standard deviation 0.3) the first second's identification of u_L
+# and u_R from the gyro alone amplifies rounding some 1e4-fold: there two
+# NumPy evaluations (solve or inv) differ by 3e-11 and the C from either by
+# 1e-9 (scaled covariance; each single step agrees to 1e-13, see
+# test_each_update_from_the_same_state_equals_the_reference).
+START = (np.array([*X0, 0.82, 0.88, 0.0]), np.diag([1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-4]))
 # the geometry wmr_ekf_params_default holds (the shipped gains')
 GEOMETRY = tuple(load_gains().step_params()[s.name] for s in ekf.GEOMETRY)
 
@@ -43,7 +51,7 @@ def libs():
     return {real: ekf_lib.load(real, src=GENERATED / real) for real in ("double", "float")}
 
 
-def stream(n, seed, jitter=0.0, fix_every=0.1, outliers=0.0, outage=(), switch=None):
+def stream(n, seed, jitter=0.0, fix_every=0.1, outliers=0.0, outage=(), switch=None, dt=0.01):
     """A drive with wheel speeds varying over time, true inverse slip u
     (switched at time `switch` if given), gyro bias 0.02 rad/s with 5e-3
     noise, 2 cm fixes at exponential intervals of mean `fix_every` (none
@@ -52,7 +60,7 @@ def stream(n, seed, jitter=0.0, fix_every=0.1, outliers=0.0, outage=(), switch=N
     (sin(x)/x by numpy), not from the toolkit."""
     rng = np.random.default_rng(seed)
     b, r = GEOMETRY
-    h = 0.01 * (1 + jitter * rng.uniform(-1, 1, n))
+    h = dt * (1 + jitter * rng.uniform(-1, 1, n))
     t = np.cumsum(h)
     wheels = np.column_stack([6 + 3 * np.sin(0.3 * t), 6 + 3 * np.cos(0.17 * t)])
     u = np.tile([0.8, 0.9], (n, 1))
@@ -82,10 +90,19 @@ def noise_of(lib):
     return ekf.Noise(q_pose=p.q_pose, q_u=p.q_u, q_b=p.q_b, r_fix=p.r_fix, r_gyro=p.r_gyro)
 
 
-def configured(lib):
-    status, c = lib.configure(lib.params_default())
+def configured(lib, **params):
+    p = lib.params_default()
+    for name, value in params.items():
+        setattr(p, name, value)
+    status, c = lib.configure(p)
     assert status == STATUS["OK"]
     return c
+
+
+def detector_of(lib):
+    p = lib.params_default()
+    return ekf.Detector(variance=p.switch_variance, refractory=p.switch_refractory,
+                        gate_gyro=p.switch_gate_gyro, gate_fix=p.switch_gate_fix)
 
 
 def initial(lib):
@@ -120,8 +137,10 @@ def inputs(lib, wheels, h, gyro, fix=None):
     return inp
 
 
-def run_c(lib, d):
-    c, s, out = configured(lib), initial(lib), lib.Outputs()
+def run_c(lib, d, start=None, **params):
+    """The C step over stream d from `start` (x, P), else wmr_ekf_init's."""
+    c, out = configured(lib, **params), lib.Outputs()
+    s = initial(lib) if start is None else set_state(lib, *start)
     n = len(d["gyro"])
     xs, Ps, status = np.zeros((n, 6)), np.zeros((n, 6, 6)), np.zeros(n, int)
     nis_g, nis_f = np.zeros(n), np.full(n, np.nan)
@@ -150,24 +169,27 @@ def bits(s):
 
 @pytest.fixture(scope="module")
 def drive():
-    return stream(2000, seed=3, jitter=0.2, outliers=0.02)
+    return stream(2000, seed=3, jitter=0.2, outliers=0.02, switch=10.0)
 
 
 @pytest.fixture(scope="module")
 def reference(libs, drive):
     d, lib = drive, libs["double"]
-    return ekf.trace(GEOMETRY, d["h"], d["wheels"], d["gyro"], d["fixes"],
-                     [*X0, 1.0, 1.0, 0.0], P0, noise_of(lib), gate=lib.params_default().gate_fix)
+    return ekf.trace(GEOMETRY, d["h"], d["wheels"], d["gyro"], d["fixes"], *START,
+                     noise_of(lib), gate=lib.params_default().gate_fix, detector=detector_of(lib))
 
 
 def test_double_equals_the_reference_to_1e_12(libs, drive, reference):
-    xs, Ps, status, nis_g, nis_f = run_c(libs["double"], drive)
+    xs, Ps, status, nis_g, nis_f = run_c(libs["double"], drive, START)
     assert np.all(status >= 0)
     has_fix = ~np.isnan(drive["fixes"][:, 0])
     # the gate decided the same fixes, and some outliers were gated
     assert np.array_equal(status & STATUS["FLAG_FIX_GATED"] != 0, reference.gated)
     assert np.array_equal(status & STATUS["FLAG_FIX_USED"] != 0, has_fix & ~reference.gated)
     assert 0 < reference.gated.sum() < 0.1 * has_fix.sum()
+    # and the switch detector fired at the same steps (the slip switches at 10 s)
+    assert np.array_equal(status & STATUS["FLAG_SWITCH"] != 0, reference.switched)
+    assert reference.switched.sum() > 0
     assert np.max(np.abs(xs - reference.x) / np.maximum(1, np.abs(reference.x))) < 1e-12
     assert scaled_covariance_error(Ps, reference.P) < 1e-12
     # the NIS, whose innovation is a difference of near values, to 1e-10
@@ -215,15 +237,15 @@ def test_each_update_from_the_same_state_equals_the_reference(libs, drive, refer
 
 
 def test_the_filter_tracks_the_truth(libs, drive, reference):
-    """What the estimates mean, from the stream's construction: the inverse
-    slip factors (0.8, 0.9) within 5 % and 3 of the filter's standard
-    deviations, the position within 10 cm after the transient, the gyro
+    """What the estimates mean, from the stream's construction: 10 s after
+    the switch to (0.6, 0.95) the inverse slip factors within 5 % and 3 of
+    the filter's standard deviations, the position within 10 cm, the gyro
     bias (0.02 rad/s) within 5e-3."""
     xs = reference.x
     err = np.abs(xs[-1, 3:5] - drive["u"][-1])
     assert np.all(err < 0.05 * drive["u"][-1])
     assert np.all(err < 3 * np.sqrt(np.diag(reference.P[-1])[3:5]))
-    assert np.max(np.abs(xs[1000:, :2] - drive["truth"][1000:, :2])) < 0.1
+    assert np.max(np.abs(xs[:, :2] - drive["truth"][:, :2])) < 0.1
     assert abs(xs[-1, 5] - 0.02) < 5e-3
 
 
@@ -231,8 +253,8 @@ def test_float_stays_within_a_fraction_of_a_standard_deviation(libs, drive):
     """Float against double on the same stream: every state within 0.05 of
     the double filter's own standard deviation, the covariance within 1e-3
     of its entries' scale, and the same decisions (statuses)."""
-    xd, Pd, sd_, _, _ = run_c(libs["double"], drive)
-    xf, Pf, sf, _, _ = run_c(libs["float"], drive)
+    xd, Pd, sd_, _, _ = run_c(libs["double"], drive, START)
+    xf, Pf, sf, _, _ = run_c(libs["float"], drive, START)
     assert np.array_equal(sd_, sf)
     sigma = np.sqrt(np.einsum("kii->ki", Pd))
     assert np.max(np.abs(xf - xd) / sigma) < 0.05
@@ -253,6 +275,53 @@ def test_float_covariance_stays_positive_definite_over_a_long_run(libs):
     assert np.min(ev[:, 0] / np.max(np.einsum("kii->ki", Ps), axis=1)) > 1e-7
     # and it followed the switch: u within 5 % of (0.6, 0.95) 100 s later
     assert np.all(np.abs(xs[-1, 3:5] - [0.6, 0.95]) < 0.05 * np.array([0.6, 0.95]))
+
+
+# -- the switch detector ---------------------------------------------------------------------
+
+def reentry(xs, d, t_switch, band=0.02):
+    """Seconds after t_switch until both inverse slip estimates are within
+    `band` of the truth for good, and the RMS of the larger error from 20 s
+    after the switch on."""
+    t = np.cumsum(d["h"])
+    err = np.max(np.abs(xs[:, 3:5] - d["u"]), axis=1)
+    outside = np.nonzero((t >= t_switch) & (err >= band))[0]
+    return (t[outside[-1]] - t_switch if len(outside) else 0.0,
+            float(np.sqrt(np.mean(err[t > t_switch + 20] ** 2))))
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_detector_shortens_the_reentry_after_a_slip_switch(libs, seed):
+    """u from (0.8, 0.9) to (0.6, 0.95) at 100 s (float, 100 Hz, 10 Hz
+    fixes): with the detector the estimates are back within 2 % in under 4
+    s and in under half the time the plain random walk (switch_variance 0)
+    needs, a detection within 0.1 s of the switch, the steady error below
+    0.5 % RMS either way."""
+    d = stream(20000, seed=seed, switch=100.0)
+    lib = libs["float"]
+    t = np.cumsum(d["h"])
+    on = run_c(lib, d)
+    off = run_c(lib, d, switch_variance=0.0)
+    r_on, rms_on = reentry(on[0], d, 100.0)
+    r_off, rms_off = reentry(off[0], d, 100.0)
+    assert r_on < 4.0 and r_on < 0.5 * r_off, (r_on, r_off)
+    assert rms_on < 0.005 and rms_off < 0.005
+    fired = t[on[2] & STATUS["FLAG_SWITCH"] != 0]
+    assert np.any((fired >= 100.0) & (fired < 100.1))
+    assert not np.any(off[2] & STATUS["FLAG_SWITCH"])
+
+
+@pytest.mark.parametrize("dt,steps", [(0.01, 40000), (0.001, 60000)])
+def test_detector_false_alarms_on_a_drive_without_a_switch(libs, dt, steps):
+    """No switch: after the start's transient (20 s at 100 Hz, 5 s at 1
+    kHz), at most one detection over 380 s at 100 Hz and 55 s at 1 kHz
+    (10 Hz fixes, 1 % outliers). The gates' nominal rates: 1e-6 per gyro
+    sample and about 1e-6 per pair of fixes (1e-4 per pair of outliers)."""
+    d = stream(steps, seed=12, outliers=0.01, dt=dt)
+    status = run_c(libs["float"], d)[2]
+    t = np.cumsum(d["h"])
+    settle = 20.0 if dt == 0.01 else 5.0
+    assert np.sum((status & STATUS["FLAG_SWITCH"] != 0) & (t > settle)) <= 1
 
 
 # -- statuses: each leaves the state as it was ------------------------------------------------
@@ -295,7 +364,9 @@ def test_non_finite_input_is_an_input_error(lib, name, bad):
 
 @pytest.mark.parametrize("name", list(READS))
 def test_non_finite_state_is_a_state_error(lib, name):
-    for v in ep.STATE:
+    """Each field the function reads: the updates read the filter's 27,
+    predict and the step every field (the detector's too)."""
+    for v in ep.STATE if name in ("predict", "step") else ep.STATE[:27]:
         for bad in (math.nan, math.inf):
             c, s, inp = _good(lib)
             setattr(s, v.name, bad)
@@ -368,6 +439,11 @@ def test_outlier_is_gated_and_not_used(lib):
     inp_no.fix_valid = 0
     assert lib.step(c, inp, s, out) == STATUS["FLAG_FIX_GATED"]
     assert lib.step(c, inp_no, s_no, lib.Outputs()) == STATUS["OK"]
+    # the same but for the detector's count of fixes above its own gate
+    # (an outlier alone does not alarm)
+    assert s.switch_fix_count == float(out.nis_fix > c.switch_gate_fix)
+    assert s_no.switch_fix_count == 0.0
+    s_no.switch_fix_count = s.switch_fix_count
     assert bits(s) == bits(s_no)
     # a fix where the filter expects it is used
     s = initial(lib)
@@ -428,6 +504,7 @@ def test_init_rejects_non_finite_arguments_and_variances(lib):
                                       lib.real == "float" else float))
     assert np.array_equal(P, np.diag(np.diag(P0)).astype(np.float32 if lib.real == "float"
                                                           else float))
+    assert s.switch_timer == 0.0 and s.switch_fix_count == 0.0
 
 
 # -- the generated files and the firmware rules -----------------------------------------------
@@ -454,7 +531,7 @@ def test_float_and_double_differ_only_in_the_real_type():
 def test_each_function_numbers_its_temporaries_in_order():
     text = (GENERATED / "double" / "wmr_ekf.c").read_text()
     bodies = re.split(r"\n(?=static int32_t wmr_ekf_\w+_into)", text)[1:]
-    assert len(bodies) == 3
+    assert len(bodies) == 4
     for body in bodies:
         tmps = [int(n) for n in re.findall(r"const \w+ _tmp(\d+) =", body)]
         assert tmps and tmps == list(range(len(tmps)))

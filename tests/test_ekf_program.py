@@ -29,6 +29,10 @@ def _values(x, P, wheels, h, gyro=0.0, fix=(0.0, 0.0)):
              omega_gyro=float(gyro), X_fix=float(fix[0]), Y_fix=float(fix[1]))
     v.update(b=GEOMETRY[0], r=GEOMETRY[1], q_pose=NOISE.q_pose, q_u=NOISE.q_u, q_b=NOISE.q_b,
              r_fix=NOISE.r_fix, r_gyro=NOISE.r_gyro, gate_fix=ekf.FIX_GATE)
+    d = ekf.Detector()
+    v.update(switch_timer=0.0, switch_fix_count=0.0, switch_variance=d.variance,
+             switch_refractory=d.refractory, switch_gate_gyro=d.gate_gyro,
+             switch_gate_fix=d.gate_fix)
     return v
 
 
@@ -44,8 +48,8 @@ def _close(a, b, tol=1e-10):
     assert np.max(np.abs(np.asarray(a) - np.asarray(b)) / np.maximum(1, np.abs(b))) < tol
 
 
-def test_state_is_the_pose_slip_bias_and_the_covariance_upper_triangle():
-    assert len(ep.STATE) == 6 + 21 and len(set(ep.STATE)) == 27
+def test_state_is_the_pose_slip_bias_the_covariance_upper_triangle_and_the_detector():
+    assert len(ep.STATE) == 6 + 21 + 2 and len(set(ep.STATE)) == 29
     assert ep.covariance().is_symmetric()
 
 
@@ -108,3 +112,51 @@ def test_fix_gate_is_the_chi2_quantile():
     rng = np.random.default_rng(7)
     nis = np.sum(rng.normal(size=(400_000, 2)) ** 2, axis=1)
     assert np.mean(nis > ekf.FIX_GATE) == pytest.approx(1e-3, rel=0.15)
+
+
+def test_predict_counts_the_refractory_timer_down_to_zero():
+    rng = np.random.default_rng(8)
+    x, P = _point(rng)
+    for timer, h, left in ((0.5, 0.01, 0.49), (0.005, 0.01, 0.0), (0.0, 0.01, 0.0)):
+        v = _values(x, P, (1.0, 1.0), h)
+        v["switch_timer"] = timer
+        assert ep.evaluate("predict", v)["switch_timer"] == pytest.approx(left, abs=1e-15)
+
+
+def test_detector_fires_on_an_alarm_outside_the_refractory_time():
+    """The gyro's NIS above its gate, or a second consecutive fix above its
+    gate, with the timer at 0: the slip variances grow by switch_variance,
+    the timer restarts, the count resets, the flag is 1; otherwise nothing
+    changes but the count of consecutive high fixes."""
+    rng = np.random.default_rng(9)
+    x, P = _point(rng)
+    d = ekf.Detector()
+    base = _values(x, P, (1.0, 1.0), 0.01)
+
+    def run(**kw):
+        return ep.evaluate("detect", {**base, **kw})
+
+    quiet = run(nis_gyro=1.0, nis_fix=1.0, fix_valid=1, switch_fix_count=1.0)
+    assert quiet["switch"] == 0 and quiet["switch_fix_count"] == 0 and quiet["P33"] == P[3, 3]
+    gyro = run(nis_gyro=2 * d.gate_gyro)
+    assert gyro["switch"] == 1 and gyro["switch_timer"] == d.refractory
+    assert gyro["P33"] == pytest.approx(P[3, 3] + d.variance)
+    assert gyro["P44"] == pytest.approx(P[4, 4] + d.variance) and gyro["P55"] == P[5, 5]
+    one = run(nis_fix=2 * d.gate_fix, fix_valid=1)  # an isolated outlier: counted only
+    assert one["switch"] == 0 and one["switch_fix_count"] == 1
+    two = run(nis_fix=2 * d.gate_fix, fix_valid=1, switch_fix_count=1.0)
+    assert two["switch"] == 1 and two["switch_fix_count"] == 0
+    no_fix = run(nis_fix=2 * d.gate_fix, fix_valid=0, switch_fix_count=1.0)
+    assert no_fix["switch"] == 0 and no_fix["switch_fix_count"] == 1
+    assert run(nis_gyro=2 * d.gate_gyro, switch_timer=0.3)["switch"] == 0  # refractory
+    assert run(nis_gyro=2 * d.gate_gyro, switch_variance=0.0)["switch"] == 0  # off
+
+
+def test_detector_gates_are_their_chi2_quantiles():
+    rng = np.random.default_rng(10)
+    d = ekf.Detector()
+    z = rng.normal(size=4_000_000)
+    # 1 dof at 1 - 1e-6: about 4 of 4e6 samples above
+    assert np.sum(z**2 > d.gate_gyro) <= 15
+    assert ekf.chi2_1dof_quantile(0.95) == pytest.approx(1.959963984540054**2, rel=1e-9)
+    assert d.gate_fix == pytest.approx(-2 * np.log(1e-6))  # 2 dof: P(X > x) = exp(-x/2)

@@ -4,22 +4,33 @@
  * Gains hash eeda81282a62606e4e2fffe2873969172c46bc1ed408d6b47c4a50d22e527873
  * Regenerate with `wmrslip generate --out generated` (make generate).
  */
-/* EKF model hash 0311d0607c955963acb0b3c2c36431258291f22a6e16883153dc587deedff8ce. Total ops: 976. */
+/* EKF model hash c2a947c916c9b8b2bb2c25447e5362181027ea1934691b41c264f3e5cad7c748. Total ops: 993. */
 #include <math.h>
 #include <stdint.h>
 
 #include "wmr_ekf.h"
+
+/* Python's min semantics (keep the first operand unless the second is
+ * strictly smaller), as the reference has them. */
+static inline wmr_ekf_real wmr_min(wmr_ekf_real a, wmr_ekf_real b)
+{
+    return (b < a) ? b : a;
+}
 
 void wmr_ekf_params_default(wmr_ekf_params *p)
 {
     p->b = 0.5F;
     p->r = 0.125F;
     p->q_pose = 0.0001F;
-    p->q_u = 0.001F;
+    p->q_u = 1e-05F;
     p->q_b = 1e-08F;
     p->r_fix = 0.0004F;
     p->r_gyro = 2.5e-05F;
     p->gate_fix = 13.815510557964272F;
+    p->switch_variance = 0.01F;
+    p->switch_refractory = 1.0F;
+    p->switch_gate_gyro = 23.92812697687947F;
+    p->switch_gate_fix = 27.631021115871036F;
 }
 
 int32_t wmr_ekf_configure(const wmr_ekf_params *p, wmr_ekf_config *c)
@@ -50,6 +61,18 @@ int32_t wmr_ekf_configure(const wmr_ekf_params *p, wmr_ekf_config *c)
     if ((status == WMR_EKF_OK) && !((p->gate_fix > 0.0F) && (p->gate_fix <= WMR_EKF_REAL_MAX))) {
         status = WMR_EKF_PARAM_GATE_FIX;
     }
+    if ((status == WMR_EKF_OK) && !((p->switch_variance >= 0.0F) && (p->switch_variance <= WMR_EKF_REAL_MAX))) {
+        status = WMR_EKF_PARAM_SWITCH_VARIANCE;
+    }
+    if ((status == WMR_EKF_OK) && !((p->switch_refractory >= 0.0F) && (p->switch_refractory <= WMR_EKF_REAL_MAX))) {
+        status = WMR_EKF_PARAM_SWITCH_REFRACTORY;
+    }
+    if ((status == WMR_EKF_OK) && !((p->switch_gate_gyro > 0.0F) && (p->switch_gate_gyro <= WMR_EKF_REAL_MAX))) {
+        status = WMR_EKF_PARAM_SWITCH_GATE_GYRO;
+    }
+    if ((status == WMR_EKF_OK) && !((p->switch_gate_fix > 0.0F) && (p->switch_gate_fix <= WMR_EKF_REAL_MAX))) {
+        status = WMR_EKF_PARAM_SWITCH_GATE_FIX;
+    }
     if (status == WMR_EKF_OK) {
         c->b = p->b;
         c->r = p->r;
@@ -59,6 +82,10 @@ int32_t wmr_ekf_configure(const wmr_ekf_params *p, wmr_ekf_config *c)
         c->r_fix = p->r_fix;
         c->r_gyro = p->r_gyro;
         c->gate_fix = p->gate_fix;
+        c->switch_variance = p->switch_variance;
+        c->switch_refractory = p->switch_refractory;
+        c->switch_gate_gyro = p->switch_gate_gyro;
+        c->switch_gate_fix = p->switch_gate_fix;
     }
     return status;
 }
@@ -111,6 +138,8 @@ int32_t wmr_ekf_init(wmr_ekf_real X0, wmr_ekf_real Y0, wmr_ekf_real theta0, wmr_
         s->P44 = var_u;
         s->P45 = 0.0F;
         s->P55 = var_b;
+        s->switch_timer = 0.0F;
+        s->switch_fix_count = 0.0F;
     }
     return status;
 }
@@ -121,7 +150,7 @@ int32_t wmr_ekf_init(wmr_ekf_real X0, wmr_ekf_real Y0, wmr_ekf_real theta0, wmr_
  * a variance <= 0 is what it says). */
 static int32_t wmr_ekf_error(wmr_ekf_real input_residue, const wmr_ekf_state *s, int32_t otherwise)
 {
-    const wmr_ekf_real state_residue = ((((((s->X - s->X) + (s->Y - s->Y)) + ((s->theta - s->theta) + (s->u_L - s->u_L))) + (((s->u_R - s->u_R) + (s->b_g - s->b_g)) + ((s->P00 - s->P00) + (s->P01 - s->P01)))) + ((((s->P02 - s->P02) + (s->P03 - s->P03)) + ((s->P04 - s->P04) + (s->P05 - s->P05))) + (((s->P11 - s->P11) + (s->P12 - s->P12)) + ((s->P13 - s->P13) + (s->P14 - s->P14))))) + (((((s->P15 - s->P15) + (s->P22 - s->P22)) + ((s->P23 - s->P23) + (s->P24 - s->P24))) + (((s->P25 - s->P25) + (s->P33 - s->P33)) + ((s->P34 - s->P34) + (s->P35 - s->P35)))) + (((s->P44 - s->P44) + (s->P45 - s->P45)) + (s->P55 - s->P55))));
+    const wmr_ekf_real state_residue = ((((((s->X - s->X) + (s->Y - s->Y)) + ((s->theta - s->theta) + (s->u_L - s->u_L))) + (((s->u_R - s->u_R) + (s->b_g - s->b_g)) + ((s->P00 - s->P00) + (s->P01 - s->P01)))) + ((((s->P02 - s->P02) + (s->P03 - s->P03)) + ((s->P04 - s->P04) + (s->P05 - s->P05))) + (((s->P11 - s->P11) + (s->P12 - s->P12)) + ((s->P13 - s->P13) + (s->P14 - s->P14))))) + (((((s->P15 - s->P15) + (s->P22 - s->P22)) + ((s->P23 - s->P23) + (s->P24 - s->P24))) + (((s->P25 - s->P25) + (s->P33 - s->P33)) + ((s->P34 - s->P34) + (s->P35 - s->P35)))) + ((((s->P44 - s->P44) + (s->P45 - s->P45)) + ((s->P55 - s->P55) + (s->switch_timer - s->switch_timer))) + (s->switch_fix_count - s->switch_fix_count))));
     int32_t status = otherwise;
     if (!isfinite(input_residue)) {
         status = WMR_EKF_ERR_INPUT;
@@ -134,7 +163,7 @@ static int32_t wmr_ekf_error(wmr_ekf_real input_residue, const wmr_ekf_state *s,
 }
 
 /* Time update, the standard EKF form: x+ = f(x) (the exact arc of (3)),
- * P+ = F P F^T + Q h with F = df/dx. Total ops: 205.
+ * P+ = F P F^T + Q h with F = df/dx. Total ops: 207.
  * Reads *s, writes *next (not *s) as the values are computed: on error
  * *next is partly written. */
 static int32_t wmr_ekf_predict_into(const wmr_ekf_config *c, const wmr_ekf_inputs *in,
@@ -150,6 +179,7 @@ static int32_t wmr_ekf_predict_into(const wmr_ekf_config *c, const wmr_ekf_input
         next->P34 = s->P34;
         next->P35 = s->P35;
         next->P45 = s->P45;
+        next->switch_fix_count = s->switch_fix_count;
         const wmr_ekf_real _tmp0 = (1.0F/2.0F)*c->r;
         const wmr_ekf_real _tmp1 = _tmp0*in->omega_L;
         const wmr_ekf_real _tmp2 = _tmp0*in->omega_R;
@@ -246,8 +276,10 @@ static int32_t wmr_ekf_predict_into(const wmr_ekf_config *c, const wmr_ekf_input
         next->P44 = predict_Pn_44;
         const wmr_ekf_real predict_Pn_55 = s->P55 + (in->h*c->q_b);
         next->P55 = predict_Pn_55;
+        const wmr_ekf_real timer_next = s->switch_timer - (wmr_min(in->h, s->switch_timer));
+        next->switch_timer = timer_next;
         /* x - x is 0 for finite x and NaN for inf/NaN: one test for all results. */
-        const wmr_ekf_real results = ((((((next->X - next->X) + (next->Y - next->Y)) + ((next->theta - next->theta) + (next->u_L - next->u_L))) + (((next->u_R - next->u_R) + (next->b_g - next->b_g)) + ((next->P00 - next->P00) + (next->P01 - next->P01)))) + ((((next->P02 - next->P02) + (next->P03 - next->P03)) + ((next->P04 - next->P04) + (next->P05 - next->P05))) + (((next->P11 - next->P11) + (next->P12 - next->P12)) + ((next->P13 - next->P13) + (next->P14 - next->P14))))) + (((((next->P15 - next->P15) + (next->P22 - next->P22)) + ((next->P23 - next->P23) + (next->P24 - next->P24))) + (((next->P25 - next->P25) + (next->P33 - next->P33)) + ((next->P34 - next->P34) + (next->P35 - next->P35)))) + (((next->P44 - next->P44) + (next->P45 - next->P45)) + (next->P55 - next->P55))));
+        const wmr_ekf_real results = ((((((next->X - next->X) + (next->Y - next->Y)) + ((next->theta - next->theta) + (next->u_L - next->u_L))) + (((next->u_R - next->u_R) + (next->b_g - next->b_g)) + ((next->P00 - next->P00) + (next->P01 - next->P01)))) + ((((next->P02 - next->P02) + (next->P03 - next->P03)) + ((next->P04 - next->P04) + (next->P05 - next->P05))) + (((next->P11 - next->P11) + (next->P12 - next->P12)) + ((next->P13 - next->P13) + (next->P14 - next->P14))))) + (((((next->P15 - next->P15) + (next->P22 - next->P22)) + ((next->P23 - next->P23) + (next->P24 - next->P24))) + (((next->P25 - next->P25) + (next->P33 - next->P33)) + ((next->P34 - next->P34) + (next->P35 - next->P35)))) + ((((next->P44 - next->P44) + (next->P45 - next->P45)) + ((next->P55 - next->P55) + (next->switch_timer - next->switch_timer))) + (next->switch_fix_count - next->switch_fix_count))));
         if (!isfinite(results)) {
             status = WMR_EKF_ERR_OUTPUT;
         } else if (!((next->P00 > 0.0F) && (next->P11 > 0.0F) && (next->P22 > 0.0F) && (next->P33 > 0.0F) && (next->P44 > 0.0F) && (next->P55 > 0.0F))) {
@@ -293,18 +325,6 @@ static int32_t wmr_ekf_gyro_into(const wmr_ekf_config *c, const wmr_ekf_inputs *
         const wmr_ekf_real gyro_K_30 = gyro_PHt_30*gyro_inv_det;
         const wmr_ekf_real gyro_K_40 = gyro_PHt_40*gyro_inv_det;
         const wmr_ekf_real gyro_K_50 = gyro_PHt_50*gyro_inv_det;
-        const wmr_ekf_real gyro_x_00 = s->X + (gyro_K_00*gyro_nu_00);
-        s->X = gyro_x_00;
-        const wmr_ekf_real gyro_x_10 = s->Y + (gyro_K_10*gyro_nu_00);
-        s->Y = gyro_x_10;
-        const wmr_ekf_real gyro_x_20 = (gyro_K_20*gyro_nu_00) + s->theta;
-        s->theta = gyro_x_20;
-        const wmr_ekf_real gyro_x_30 = (gyro_K_30*gyro_nu_00) + s->u_L;
-        s->u_L = gyro_x_30;
-        const wmr_ekf_real gyro_x_40 = (gyro_K_40*gyro_nu_00) + s->u_R;
-        s->u_R = gyro_x_40;
-        const wmr_ekf_real gyro_x_50 = s->b_g + (gyro_K_50*gyro_nu_00);
-        s->b_g = gyro_x_50;
         const wmr_ekf_real gyro_M_03 = -(d_omega_u_L*gyro_K_00);
         const wmr_ekf_real gyro_M_04 = -(d_omega_u_R*gyro_K_00);
         const wmr_ekf_real gyro_M_13 = -(d_omega_u_L*gyro_K_10);
@@ -388,6 +408,18 @@ static int32_t wmr_ekf_gyro_into(const wmr_ekf_config *c, const wmr_ekf_inputs *
         s->P45 = gyro_Pn_45;
         const wmr_ekf_real gyro_Pn_55 = (gyro_AP5_03*gyro_M_53) + (gyro_AP5_04*gyro_M_54) + (gyro_AP5_05*gyro_M_55) + (gyro_K_50*gyro_K_50*c->r_gyro);
         s->P55 = gyro_Pn_55;
+        const wmr_ekf_real gyro_x_00 = s->X + (gyro_K_00*gyro_nu_00);
+        s->X = gyro_x_00;
+        const wmr_ekf_real gyro_x_10 = s->Y + (gyro_K_10*gyro_nu_00);
+        s->Y = gyro_x_10;
+        const wmr_ekf_real gyro_x_20 = (gyro_K_20*gyro_nu_00) + s->theta;
+        s->theta = gyro_x_20;
+        const wmr_ekf_real gyro_x_30 = (gyro_K_30*gyro_nu_00) + s->u_L;
+        s->u_L = gyro_x_30;
+        const wmr_ekf_real gyro_x_40 = (gyro_K_40*gyro_nu_00) + s->u_R;
+        s->u_R = gyro_x_40;
+        const wmr_ekf_real gyro_x_50 = s->b_g + (gyro_K_50*gyro_nu_00);
+        s->b_g = gyro_x_50;
         const wmr_ekf_real results = ((gyro_nis - gyro_nis) + (gyro_nu_00 - gyro_nu_00)) + ((((((s->X - s->X) + (s->Y - s->Y)) + ((s->theta - s->theta) + (s->u_L - s->u_L))) + (((s->u_R - s->u_R) + (s->b_g - s->b_g)) + ((s->P00 - s->P00) + (s->P01 - s->P01)))) + ((((s->P02 - s->P02) + (s->P03 - s->P03)) + ((s->P04 - s->P04) + (s->P05 - s->P05))) + (((s->P11 - s->P11) + (s->P12 - s->P12)) + ((s->P13 - s->P13) + (s->P14 - s->P14))))) + (((((s->P15 - s->P15) + (s->P22 - s->P22)) + ((s->P23 - s->P23) + (s->P24 - s->P24))) + (((s->P25 - s->P25) + (s->P33 - s->P33)) + ((s->P34 - s->P34) + (s->P35 - s->P35)))) + (((s->P44 - s->P44) + (s->P45 - s->P45)) + (s->P55 - s->P55))));
         if (!isfinite(results)) {
             status = WMR_EKF_ERR_OUTPUT;
@@ -558,6 +590,38 @@ static int32_t wmr_ekf_fix_into(const wmr_ekf_config *c, const wmr_ekf_inputs *i
     return status;
 }
 
+/* The slip-switch detector, after a step's updates: an alarm (the gyro's
+ * NIS above switch_gate_gyro, or two consecutive fixes' above
+ * switch_gate_fix) with the refractory timer run out adds switch_variance
+ * to the variances of u_L and u_R (covariance resetting) and restarts the
+ * timer. In place on *s. */
+static int32_t wmr_ekf_detect_into(const wmr_ekf_config *c, const wmr_ekf_inputs *in,
+                                   wmr_ekf_state *s, const wmr_ekf_outputs *out)
+{
+    int32_t status = WMR_EKF_OK;
+    const wmr_ekf_real detect_count = ((in->fix_valid != 0) ? (((out->nis_fix > c->switch_gate_fix) ? (s->switch_fix_count + 1.0F) : (0.0F))) : (s->switch_fix_count));
+    const int32_t _tmp0 = ((((detect_count >= 2.0F) || (out->nis_gyro > c->switch_gate_gyro)) && (s->switch_timer <= 0.0F) && (c->switch_variance > 0.0F)) ? (int32_t)1 : (int32_t)0);
+    const wmr_ekf_real _tmp1 = (((_tmp0 != 0)) ? (c->switch_variance) : (0.0F));
+    const wmr_ekf_real detect_Pn_33 = s->P33 + _tmp1;
+    s->P33 = detect_Pn_33;
+    const wmr_ekf_real detect_Pn_44 = s->P44 + _tmp1;
+    s->P44 = detect_Pn_44;
+    const wmr_ekf_real detect_timer = (((_tmp0 != 0)) ? (c->switch_refractory) : (s->switch_timer));
+    s->switch_timer = detect_timer;
+    const wmr_ekf_real detect_count_next = (((_tmp0 != 0)) ? (0.0F) : (detect_count));
+    s->switch_fix_count = detect_count_next;
+    const int32_t out_switch = (((_tmp0 != 0)) ? (int32_t)1 : (int32_t)0);
+    const wmr_ekf_real results = (((s->P33 - s->P33) + (s->P44 - s->P44)) + ((s->switch_timer - s->switch_timer) + (s->switch_fix_count - s->switch_fix_count)));
+    if (!isfinite(results)) {
+        status = WMR_EKF_ERR_OUTPUT;
+    } else if (out_switch != 0) {
+        status = WMR_EKF_FLAG_SWITCH;
+    } else {
+        /* no switch detected */
+    }
+    return status;
+}
+
 /* Field by field (a struct copy may become a memcpy call). */
 static void wmr_ekf_copy(const wmr_ekf_state *from, wmr_ekf_state *to)
 {
@@ -588,6 +652,8 @@ static void wmr_ekf_copy(const wmr_ekf_state *from, wmr_ekf_state *to)
     to->P44 = from->P44;
     to->P45 = from->P45;
     to->P55 = from->P55;
+    to->switch_timer = from->switch_timer;
+    to->switch_fix_count = from->switch_fix_count;
 }
 
 /* Zero outputs on error, and the status, as every entry point leaves them. */
@@ -659,6 +725,10 @@ int32_t wmr_ekf_step(const wmr_ekf_config *c, const wmr_ekf_inputs *in, wmr_ekf_
     }
     if (status >= 0) {
         status = wmr_ekf_fix_into(c, in, &t, out);
+    }
+    if (status >= 0) {
+        const int32_t detected = wmr_ekf_detect_into(c, in, &t, out);
+        status = (detected < 0) ? detected : (status + detected);
     }
     if (status < 0) {
         const wmr_ekf_real fix_residue = (in->fix_valid != 0) ? ((in->X_fix - in->X_fix) + (in->Y_fix - in->Y_fix)) : 0.0F;

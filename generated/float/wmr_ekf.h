@@ -6,12 +6,12 @@
  */
 /*
  * Extended Kalman filter, the peer of the observer (23) from the same model
- * (EKF model hash 0311d0607c955963acb0b3c2c36431258291f22a6e16883153dc587deedff8ce): state (X, Y, theta, u_L, u_R, b_g) with
+ * (EKF model hash c2a947c916c9b8b2bb2c25447e5362181027ea1934691b41c264f3e5cad7c748): state (X, Y, theta, u_L, u_R, b_g) with
  * u_k = 1/a_k (the body velocities (4) are linear in u) and the upper
  * triangle of its covariance P; the exact arc of (3) over each period as
  * the process model; the gyro's yaw rate every step and a position fix when
- * one arrives (fix_valid), gated by its normalised innovation squared.
- * Covariance updates in Joseph's form. All memory is caller-owned; no heap,
+ * one arrives (fix_valid), gated by its normalised innovation squared; an
+ * optional slip-switch detector. Covariance updates in Joseph's form. All memory is caller-owned; no heap,
  * no globals, no I/O.
  */
 #ifndef WMR_EKF_H
@@ -25,14 +25,15 @@ extern "C" {
 #endif
 
 #define WMR_EKF_N_INPUTS (6) /* real fields of wmr_ekf_inputs */
-#define WMR_EKF_N_STATE (27)
-#define WMR_EKF_N_PARAMS (8)
+#define WMR_EKF_N_STATE (29)
+#define WMR_EKF_N_PARAMS (12)
 #define WMR_EKF_N_OUTPUTS (5) /* real fields of wmr_ekf_outputs */
 
 /* Status: >= 0 success (bit flags), < 0 error (state untouched, outputs zero). */
 #define WMR_EKF_OK (0)
 #define WMR_EKF_FLAG_FIX_USED (1)
 #define WMR_EKF_FLAG_FIX_GATED (2)
+#define WMR_EKF_FLAG_SWITCH (4)
 #define WMR_EKF_ERR_INPUT (-2)
 #define WMR_EKF_ERR_STATE (-3)
 #define WMR_EKF_ERR_INNOVATION (-4)
@@ -48,6 +49,10 @@ extern "C" {
 #define WMR_EKF_PARAM_R_FIX (6)
 #define WMR_EKF_PARAM_R_GYRO (7)
 #define WMR_EKF_PARAM_GATE_FIX (8)
+#define WMR_EKF_PARAM_SWITCH_VARIANCE (9)
+#define WMR_EKF_PARAM_SWITCH_REFRACTORY (10)
+#define WMR_EKF_PARAM_SWITCH_GATE_GYRO (11)
+#define WMR_EKF_PARAM_SWITCH_GATE_FIX (12)
 
 typedef float wmr_ekf_real;
 /* Largest finite wmr_ekf_real: parameters must not exceed it. */
@@ -63,6 +68,10 @@ typedef struct {
     wmr_ekf_real r_fix; /* m^2, variance of a fix per axis */
     wmr_ekf_real r_gyro; /* (rad/s)^2, variance of a gyro reading */
     wmr_ekf_real gate_fix; /* a fix whose NIS exceeds it is not used (chi^2, 2 dof) */
+    wmr_ekf_real switch_variance; /* added to the variances of u_L, u_R on a detected switch (0: no detector) */
+    wmr_ekf_real switch_refractory; /* s, no second detection within it */
+    wmr_ekf_real switch_gate_gyro; /* gyro NIS that alarms the detector (chi^2, 1 dof) */
+    wmr_ekf_real switch_gate_fix; /* fix NIS that, twice in a row, alarms the detector (chi^2, 2 dof) */
 } wmr_ekf_params;
 
 /* The validated settings (filled by wmr_ekf_configure, read-only for the caller). */
@@ -75,6 +84,10 @@ typedef struct {
     wmr_ekf_real r_fix;
     wmr_ekf_real r_gyro;
     wmr_ekf_real gate_fix;
+    wmr_ekf_real switch_variance;
+    wmr_ekf_real switch_refractory;
+    wmr_ekf_real switch_gate_gyro;
+    wmr_ekf_real switch_gate_fix;
 } wmr_ekf_config;
 
 typedef struct {
@@ -115,6 +128,8 @@ typedef struct {
     wmr_ekf_real P44; /* covariance of (u_R, u_R) */
     wmr_ekf_real P45; /* covariance of (u_R, b_g) */
     wmr_ekf_real P55; /* covariance of (b_g, b_g) */
+    wmr_ekf_real switch_timer; /* s, left of the switch detector's refractory time */
+    wmr_ekf_real switch_fix_count; /* consecutive fixes with a NIS above switch_gate_fix */
 } wmr_ekf_state;
 
 typedef struct {
@@ -146,7 +161,8 @@ int32_t wmr_ekf_update_gyro(const wmr_ekf_config *c, const wmr_ekf_inputs *in, w
  * unchanged); WMR_EKF_OK and no change without a fix. */
 int32_t wmr_ekf_update_fix(const wmr_ekf_config *c, const wmr_ekf_inputs *in, wmr_ekf_state *s,
                            wmr_ekf_outputs *out);
-/* One step: predict, the gyro update, the fix update (if one arrived); on
+/* One step: predict, the gyro update, the fix update (if one arrived), the
+ * switch detector (WMR_EKF_FLAG_SWITCH; off while switch_variance is 0); on
  * error zero outputs and *s untouched. */
 int32_t wmr_ekf_step(const wmr_ekf_config *c, const wmr_ekf_inputs *in, wmr_ekf_state *s,
                      wmr_ekf_outputs *out);

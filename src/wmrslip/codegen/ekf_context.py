@@ -29,7 +29,13 @@ PARAM_UNITS = {"b": "m, wheel separation", "r": "m, wheel radius",
                "q_b": "(rad/s)^2/s, density of the gyro bias walk",
                "r_fix": "m^2, variance of a fix per axis",
                "r_gyro": "(rad/s)^2, variance of a gyro reading",
-               "gate_fix": "a fix whose NIS exceeds it is not used (chi^2, 2 dof)"}
+               "gate_fix": "a fix whose NIS exceeds it is not used (chi^2, 2 dof)",
+               "switch_variance": "added to the variances of u_L, u_R on a detected "
+                                  "switch (0: no detector)",
+               "switch_refractory": "s, no second detection within it",
+               "switch_gate_gyro": "gyro NIS that alarms the detector (chi^2, 1 dof)",
+               "switch_gate_fix": "fix NIS that, twice in a row, alarms the detector "
+                                  "(chi^2, 2 dof)"}
 INPUT_UNITS = {"omega_L": "rad/s, left wheel speed held over the period",
                "omega_R": "rad/s, right wheel speed held over the period",
                "h": "s, period since the last step (>= 0)",
@@ -38,7 +44,9 @@ INPUT_UNITS = {"omega_L": "rad/s, left wheel speed held over the period",
                "Y_fix": "m, position fix (read when fix_valid != 0)"}
 STATE_UNITS = {"X": "m", "Y": "m", "theta": "rad, heading",
                "u_L": "1/a_L = 1 - i_L of (14)", "u_R": "1/a_R = 1 - i_R of (14)",
-               "b_g": "rad/s, gyro bias"}
+               "b_g": "rad/s, gyro bias",
+               "switch_timer": "s, left of the switch detector's refractory time",
+               "switch_fix_count": "consecutive fixes with a NIS above switch_gate_fix"}
 OUTPUT_UNITS = {"nis_gyro": "gyro innovation squared over its variance",
                 "innovation_gyro": "rad/s, gyro minus its prediction",
                 "nis_fix": "fix NIS, chi^2 with 2 dof when consistent (0: no fix)",
@@ -108,6 +116,8 @@ def program_context(name: str, real_c: str) -> dict:
     names = {s.name: f"in->{s.name}" for s in ep.INPUTS}
     names.update({s.name: f"s->{s.name}" for s in ep.STATE})
     names.update({s.name: f"c->{s.name}" for s in ep.PARAMS})
+    names.update({s.name: f"out->{s.name}" for s in ep.NIS})
+    names[ep.FIX_VALID] = f"in->{ep.FIX_VALID}"
     pr = printer(real_c, names)
     stored = printer(real_c, {**names, **{s.name: f"{dst}->{s.name}" for s in ep.STATE}})
     zero = _exact_literal(real_c, 0.0)
@@ -119,6 +129,8 @@ def program_context(name: str, real_c: str) -> dict:
         lines.append(f"const {st['type']} {st['name']} = {st['expr']};")
         lines += [f"{dst}->{f} = {value(v)};" for f, v in stores.get(i, ())]
     new_of = {v: sp.Symbol(f, real=True) for f, v in next_state}
+    state = {s.name: s for s in ep.STATE}
+    changed = [f for f, v in next_state if not in_place or v != state[f]]
     return {
         "name": prog.name,
         "guard": _statement_data(pr, guard, "wmr_ekf_real"),
@@ -127,9 +139,10 @@ def program_context(name: str, real_c: str) -> dict:
         "post": lines,
         "ops": total_ops(guard + pre + post),
         "outputs": [{"name": n, "value": value(v)} for n, v in outputs],
+        "flags": [value(v) for n, v in outputs if n == "switch"],
         "input_residue": finite_residue([names[s.name] for s in prog.reads], zero),
         "output_residue": finite_residue([value(v) for _, v in outputs], zero),
-        "result_residue": finite_residue([f"{dst}->{s.name}" for s in ep.STATE], zero),
+        "result_residue": finite_residue([f"{dst}->{f}" for f in changed], zero),
         "gate_check": value(prog.gate_ok),
         "positive": stored.doprint(prog.positive.xreplace(new_of)),
     }
@@ -140,14 +153,23 @@ def variant_context(real_c: str, gains: Gains) -> dict:
     pr = printer(real_c, {})
     zero = _exact_literal(real_c, 0.0)
     noise = ekf.Noise()
+    detector = ekf.Detector()
     values = {**{s.name: float(gains.step_params()[s.name]) for s in ekf.GEOMETRY},
               **{n: float(getattr(noise, n)) for n in ("q_pose", "q_u", "q_b", "r_fix",
                                                        "r_gyro")},
-              "gate_fix": ekf.FIX_GATE}
+              "gate_fix": ekf.FIX_GATE,
+              **{f"switch_{n}": float(getattr(detector, n)) for n in (
+                  "variance", "refractory", "gate_gyro", "gate_fix")}}
     ipr = printer(real_c, {a.name: a.name for a in ep.INIT_ARGS})
     variances = [a for a in ep.INIT_ARGS if a.name.startswith("var_")]
     progs = {p.name: program_context(p.name, real_c) for p in ep.programs()}
+    used = " ".join(line for p in progs.values() for line in p["post"])
+    # Python's min/max semantics, as context.step_context's helpers
+    helpers = [h for h in ({"name": "wmr_min", "py": "min", "word": "smaller", "op": "<"},
+                           {"name": "wmr_max", "py": "max", "word": "larger", "op": ">"})
+               if f"{h['name']}(" in used]
     return {
+        "helpers": helpers,
         "real": real_c,
         "real_max": REAL_MAX[real_c],
         "zero": zero,
@@ -158,9 +180,8 @@ def variant_context(real_c: str, gains: Gains) -> dict:
                     "cond": _condition(pr, s, "p->")} for s in ep.PARAMS],
         "inputs": [{"name": s.name, "unit": INPUT_UNITS[s.name]} for s in ep.INPUTS],
         "fix_valid": ep.FIX_VALID,
-        "state": [{"name": s.name, "unit": STATE_UNITS[s.name]} for s in ekf.STATE]
-        + [{"name": s.name, "unit": f"covariance of ({ekf.STATE[i].name}, {ekf.STATE[j].name})"}
-           for (i, j), s in zip(ep.P_INDEX, ep.P_SYMBOLS, strict=True)],
+        "state": [{"name": s.name, "unit": STATE_UNITS.get(s.name) or _covariance_unit(s.name)}
+                  for s in ep.STATE],
         "outputs": [{"name": n, "unit": OUTPUT_UNITS[n]} for n in ep.output_names()],
         "status": [{"macro": f"WMR_EKF_{k}", "value": v} for k, v in ep.STATUS.items()],
         "state_residue": finite_residue([f"s->{s.name}" for s in ep.STATE], zero),
@@ -176,8 +197,14 @@ def variant_context(real_c: str, gains: Gains) -> dict:
         "predict": progs["predict"],
         "gyro": progs["gyro"],
         "fix": progs["fix"],
+        "detect": progs["detect"],
         "ops": sum(p["ops"] for p in progs.values()),
     }
+
+
+def _covariance_unit(name: str) -> str:
+    i, j = ep.P_INDEX[[s.name for s in ep.P_SYMBOLS].index(name)]
+    return f"covariance of ({ekf.STATE[i].name}, {ekf.STATE[j].name})"
 
 
 @cache

@@ -56,9 +56,41 @@ def chi2_2dof_quantile(p: float) -> float:
     return -2.0 * math.log1p(-p)
 
 
+def chi2_1dof_quantile(p: float) -> float:
+    """The p-quantile of chi^2 with 1 degree of freedom (a normalised
+    scalar innovation squared): P(X > x) = erfc(sqrt(x / 2)), inverted by
+    bisection."""
+    lo, hi = 0.0, 1e3
+    for _ in range(200):
+        mid = (lo + hi) / 2
+        lo, hi = (mid, hi) if math.erfc(math.sqrt(mid / 2)) > 1 - p else (lo, mid)
+    return (lo + hi) / 2
+
+
 # Fixes whose NIS exceeds the 0.999-quantile are outliers (one good fix in
 # a thousand is rejected).
 FIX_GATE = chi2_2dof_quantile(0.999)
+# The switch detector's settings (see `Detector`) as symbols.
+SWITCH_VARIANCE, SWITCH_REFRACTORY = sp.symbols("switch_variance switch_refractory",
+                                                nonnegative=True)
+SWITCH_GATE_GYRO, SWITCH_GATE_FIX = sp.symbols("switch_gate_gyro switch_gate_fix", positive=True)
+
+
+@dataclass(frozen=True)
+class Detector:
+    """The slip-switch detector: when the gyro update's NIS exceeds
+    `gate_gyro`, or the NIS of two consecutive fixes exceeds `gate_fix`
+    (chi^2 quantiles at 1 - 1e-6: a consistent filter alarms with
+    probability 1e-6 per gyro sample and 1e-12 per pair of fixes; an
+    isolated outlier does not alarm, a persistent drift does), and no
+    detection happened in the last `refractory` seconds, `variance` is
+    added to the variances of u_L and u_R (covariance resetting: the random
+    walk's prior no longer holds the estimates at their old values);
+    `variance` = 0 turns it off."""
+    variance: float = 0.01
+    refractory: float = 1.0
+    gate_gyro: float = chi2_1dof_quantile(1 - 1e-6)
+    gate_fix: float = chi2_2dof_quantile(1 - 1e-6)
 
 
 def body_velocity_u(omega_L, omega_R, u_L, u_R) -> sp.Matrix:
@@ -133,9 +165,14 @@ class Noise:
     """Process densities and measurement variances: `q_pose` (m^2/s and
     rad^2/s on X, Y, theta: unmodelled motion), `q_u` (1/s: the random walk
     of u_k, how fast slip may change), `q_b` ((rad/s)^2/s: the gyro bias
-    walk); `r_fix` (m^2 per axis), `r_gyro` ((rad/s)^2 per sample)."""
+    walk); `r_fix` (m^2 per axis), `r_gyro` ((rad/s)^2 per sample).
+    q_u = 1e-5 with the switch detector: on a synthetic drive (2 cm fixes at
+    10 Hz, a 100 Hz gyro with 5e-3 rad/s noise) the slip estimates stay
+    within 0.2 % RMS and re-enter a 2 % band within about 2 s of a switch;
+    1e-3 lets them wander by 1 % RMS, 1e-6 without the detector does not
+    follow a switch (tests/test_ekf_c.py measures it)."""
     q_pose: float = 1e-4
-    q_u: float = 1e-3
+    q_u: float = 1e-5
     q_b: float = 1e-8
     r_fix: float = 4e-4
     r_gyro: float = 2.5e-5
@@ -205,30 +242,39 @@ class Trace:
     nis_gyro: np.ndarray
     nis_fix: np.ndarray
     gated: np.ndarray
+    switched: np.ndarray
 
 
 def trace(geometry, h, wheels, gyro, fixes, x0, P0, noise: Noise = Noise(),
-          gate: float = math.inf) -> Trace:
+          gate: float = math.inf, detector: Detector = Detector()) -> Trace:
     """The filter over a stream: each sample, predict over h (a scalar or
     one period per sample) with the held wheel speeds, the gyro update, and
     the fix update where `fixes` has a row without NaN, unless its NIS
-    exceeds `gate`."""
+    exceeds `gate`; then the switch detector."""
     fns = compiled(tuple(geometry))
     x, P = np.asarray(x0, float), np.asarray(P0, float)
     n = len(gyro)
     hs = np.broadcast_to(np.asarray(h, float), (n,))
     xs, Ps = np.zeros((n, 6)), np.zeros((n, 6, 6))
     nis_g, nis_f, gated = np.zeros(n), np.full(n, np.nan), np.zeros(n, bool)
+    switched, timer, count = np.zeros(n, bool), 0.0, 0
     for k in range(n):
         x, P = predict(fns, x, P, wheels[k], hs[k], noise)
+        timer -= min(timer, hs[k])
         x, P, nis_g[k], _ = update_gyro(fns, x, P, wheels[k], hs[k], gyro[k], noise)
         if not np.isnan(fixes[k, 0]):
             x_f, P_f, nis_f[k], _ = update_fix(fns, x, P, wheels[k], hs[k], fixes[k], noise)
             gated[k] = nis_f[k] > gate
             if not gated[k]:
                 x, P = x_f, P_f
+        if not np.isnan(fixes[k, 0]):
+            count = count + 1 if nis_f[k] > detector.gate_fix else 0
+        alarm = nis_g[k] > detector.gate_gyro or count >= 2
+        if alarm and timer <= 0 and detector.variance > 0:
+            P = P + np.diag([0, 0, 0, detector.variance, detector.variance, 0])
+            timer, count, switched[k] = detector.refractory, 0, True
         xs[k], Ps[k] = x, P
-    return Trace(xs, Ps, nis_g, nis_f, gated)
+    return Trace(xs, Ps, nis_g, nis_f, gated, switched)
 
 
 def run(geometry, h, wheels, gyro, fixes, x0, P0, noise: Noise = Noise()):

@@ -6,10 +6,13 @@ and the zeros and ones of the Jacobians vanish before printing.
 
 State: x = (X, Y, theta, u_L, u_R, b_g) and the 21 entries P_ij (i <= j) of
 its covariance's upper triangle; the lower triangle is the upper one, so the
-stored covariance is symmetric by construction.
+stored covariance is symmetric by construction; and the switch detector's
+refractory timer.
 
 - predict: x+ = f(x, omega_L, omega_R, h), P+ = F P F^T + Q h (the standard
   EKF time update, Q of `ekf.process_noise`);
+- detect: the optional slip-switch detector (`ekf.Detector`) after the
+  updates of a step;
 - gyro update (scalar) and fix update (2-D), the standard EKF measurement
   update with the covariance in Joseph's form:
       S = H P H^T + R,  K = P H^T S^-1 (S^-1 = adj(S) / det(S)),
@@ -37,19 +40,26 @@ from wmrslip.program.step import Program
 N = len(ekf.STATE)
 P_INDEX = tuple((i, j) for i in range(N) for j in range(i, N))  # row-major upper triangle
 P_SYMBOLS = tuple(sp.Symbol(f"P{i}{j}", real=True) for i, j in P_INDEX)
-STATE = (*ekf.STATE, *P_SYMBOLS)
+TIMER = sp.Symbol("switch_timer", real=True)  # s left of the detector's refractory time
+COUNT = sp.Symbol("switch_fix_count", real=True)  # consecutive fixes with a NIS above the gate
+STATE = (*ekf.STATE, *P_SYMBOLS, TIMER, COUNT)
 
 OMEGA_GYRO = sp.Symbol("omega_gyro", real=True)
 FIX = (sp.Symbol("X_fix", real=True), sp.Symbol("Y_fix", real=True))
 # Real inputs (C struct order); the fix's valid flag (int32_t) follows them.
 INPUTS = (*ekf.INPUTS, ekf.PERIOD, OMEGA_GYRO, *FIX)
 FIX_VALID = "fix_valid"
-PARAMS = (*ekf.GEOMETRY, ekf.Q_POSE, ekf.Q_U, ekf.Q_B, ekf.R_FIX, ekf.R_GYRO, ekf.GATE_FIX)
+VALID = sp.Symbol(FIX_VALID, integer=True)  # what the detector reads of it
+PARAMS = (*ekf.GEOMETRY, ekf.Q_POSE, ekf.Q_U, ekf.Q_B, ekf.R_FIX, ekf.R_GYRO, ekf.GATE_FIX,
+          ekf.SWITCH_VARIANCE, ekf.SWITCH_REFRACTORY, ekf.SWITCH_GATE_GYRO, ekf.SWITCH_GATE_FIX)
+# What the detector reads of the step's updates (their outputs).
+NIS = (sp.Symbol("nis_gyro", real=True), sp.Symbol("nis_fix", real=True))
 
 STATUS = {
     "OK": 0,
     "FLAG_FIX_USED": 1,       # a fix arrived and updated the state
     "FLAG_FIX_GATED": 2,      # a fix arrived, its NIS exceeded the gate: not used
+    "FLAG_SWITCH": 4,         # the switch detector raised the slip variances
     "ERR_INPUT": -2,          # a non-finite input (or h < 0)
     "ERR_STATE": -3,          # a non-finite state
     "ERR_INNOVATION": -4,     # S not positive definite
@@ -115,9 +125,11 @@ def _congruence(P: Program, name: str, A: sp.Matrix, Pm: sp.Matrix, extra: sp.Ma
     return out
 
 
-def _next_state(x: sp.Matrix, Pn: sp.Matrix) -> tuple[tuple[str, sp.Basic], ...]:
+def _next_state(x: sp.Matrix, Pn: sp.Matrix, timer=TIMER,
+                count=COUNT) -> tuple[tuple[str, sp.Basic], ...]:
     return (*((s.name, x[i]) for i, s in enumerate(ekf.STATE)),
-            *((p.name, Pn[i, j]) for (i, j), p in zip(P_INDEX, P_SYMBOLS, strict=True)))
+            *((p.name, Pn[i, j]) for (i, j), p in zip(P_INDEX, P_SYMBOLS, strict=True)),
+            (TIMER.name, timer), (COUNT.name, count))
 
 
 def _diagonal_positive(Pn: sp.Matrix) -> sp.Basic:
@@ -158,15 +170,17 @@ def predict() -> FilterProgram:
                            for e in f))
     F = _bind_matrix(P, "F", F)
     Pn = _congruence(P, "predict", F, covariance(), ekf.process_noise(h))
-    P.check_declared((*STATE, *INPUTS, *PARAMS))
     # h as a real input (the model's h is positive by assumption, so h >= 0 would be True)
     h_in = sp.Symbol(h.name, real=True)
+    # the detector's refractory timer runs down to 0 (Min keeps a NaN timer NaN)
+    timer = _bind(P, "timer_next", TIMER - sp.Min(TIMER, h))
+    P.check_declared((*STATE, *INPUTS, *PARAMS))
     return FilterProgram("predict", (*ekf.INPUTS, h), tuple(P.assignments), 0, 0, h_in >= 0, (),
-                         _next_state(x, Pn), sp.true, _diagonal_positive(Pn))
+                         _next_state(x, Pn, timer), sp.true, _diagonal_positive(Pn))
 
 
 def _update(name: str, P: Program, H: sp.Matrix, R: sp.Matrix, z: sp.Matrix,
-            z_pred: sp.Matrix, reads, gate: bool) -> FilterProgram:
+            z_pred: sp.Matrix, reads, gate: bool, state_first: bool) -> FilterProgram:
     """The measurement update of z = h(x) + noise(R), H = dh/dx, Joseph form."""
     x, Pm = sp.Matrix(ekf.STATE), covariance()
     PHt = _bind_matrix(P, f"{name}_PHt", Pm * H.T)
@@ -181,9 +195,12 @@ def _update(name: str, P: Program, H: sp.Matrix, R: sp.Matrix, z: sp.Matrix,
     nis = _bind(P, f"{name}_nis", (nu.T * adj * nu)[0, 0] * inv_det)
     pre_count = len(P.assignments)
     K = _bind_matrix(P, f"{name}_K", PHt * adj * inv_det)
-    xn = _bind_matrix(P, f"{name}_x", x + K * nu)
+    # `state_first`: x+ before P+ (else after), whichever needs fewer
+    # registers on the M4F (wmrslip check size measures it)
+    xn = _bind_matrix(P, f"{name}_x", x + K * nu) if state_first else None
     M = _bind_matrix(P, f"{name}_M", sp.eye(N) - K * H)
     Pn = _congruence(P, name, M, Pm, K * R * K.T)
+    xn = xn if state_first else _bind_matrix(P, f"{name}_x", x + K * nu)
     P.check_declared((*STATE, *INPUTS, *PARAMS))
     labels = ("X", "Y") if nu.rows == 2 else ("",)
     outputs = ((f"nis_{name}", nis),
@@ -203,7 +220,7 @@ def update_gyro() -> FilterProgram:
     H = sum((sp.diff(gyro[0], o) * rows[o] for o in sorted(gyro[0].free_symbols & rows.keys(),
                                                            key=lambda s: s.name)), sp.zeros(1, N))
     return _update("gyro", P, H, sp.Matrix([[ekf.R_GYRO]]), sp.Matrix([OMEGA_GYRO]), gyro,
-                   (*ekf.INPUTS, OMEGA_GYRO), gate=False)
+                   (*ekf.INPUTS, OMEGA_GYRO), gate=False, state_first=False)
 
 
 @cache
@@ -211,17 +228,45 @@ def update_fix() -> FilterProgram:
     """A position fix (X, Y) (variance r_fix per axis), gated by its NIS."""
     m = ekf.model()
     return _update("fix", Program(), m.H_fix, sp.eye(2) * ekf.R_FIX, sp.Matrix(FIX), m.fix,
-                   FIX, gate=True)
+                   FIX, gate=True, state_first=True)
+
+
+@cache
+def detect() -> FilterProgram:
+    """The switch detector (`ekf.Detector`), after a step's updates: an
+    alarm (the gyro's NIS above switch_gate_gyro, or the NIS of two
+    consecutive fixes above switch_gate_fix: an isolated outlier does not
+    alarm, a drift does) outside the refractory time (the timer, counted
+    down by predict, at 0) adds switch_variance to the variances of u_L and
+    u_R and restarts the timer; 0/1 output `switch`."""
+    nis_g, nis_f = NIS
+    P = Program()
+    count = _bind(P, "detect_count", sp.Piecewise(
+        (sp.Piecewise((COUNT + 1, nis_f > ekf.SWITCH_GATE_FIX), (0, True)), sp.Ne(VALID, 0)),
+        (COUNT, True)))
+    alarm = sp.Or(nis_g > ekf.SWITCH_GATE_GYRO, count >= 2)
+    fire = sp.And(alarm, TIMER <= 0, ekf.SWITCH_VARIANCE > 0)
+    bump = sp.Piecewise((ekf.SWITCH_VARIANCE, fire), (0, True))
+    Pn = covariance() + sp.diag(0, 0, 0, bump, bump, 0)
+    Pn = sp.Matrix(N, N, lambda i, j: _bind(P, f"detect_Pn_{i}{j}", Pn[i, j]) if i == j
+                   else Pn[i, j])
+    timer = _bind(P, "detect_timer", sp.Piecewise((ekf.SWITCH_REFRACTORY, fire), (TIMER, True)))
+    count_next = _bind(P, "detect_count_next", sp.Piecewise((0, fire), (count, True)))
+    P.check_declared((*STATE, *INPUTS, *PARAMS, *NIS, VALID))
+    return FilterProgram("detect", (), tuple(P.assignments), 0, 0, sp.true,
+                         (("switch", sp.Piecewise((1, fire), (0, True))),),
+                         _next_state(sp.Matrix(ekf.STATE), Pn, timer, count_next), sp.true,
+                         _diagonal_positive(Pn))
 
 
 def programs() -> tuple[FilterProgram, ...]:
-    return predict(), update_gyro(), update_fix()
+    return predict(), update_gyro(), update_fix(), detect()
 
 
 def output_names() -> tuple[str, ...]:
     """The real outputs of the filter (C struct order): each update's NIS
     and innovation."""
-    return tuple(n for p in programs() for n, _ in p.outputs)
+    return tuple(n for p in programs()[:3] for n, _ in p.outputs)
 
 
 # wmr_ekf_init: the initial pose, with no slip (u_L = u_R = 1) and no gyro
@@ -236,13 +281,14 @@ def initial_state() -> tuple[tuple[str, sp.Basic], ...]:
     x = (X0, Y0, th0, sp.Integer(1), sp.Integer(1), sp.Integer(0))
     diag = (vp, vp, vt, vu, vu, vb)
     P = [diag[i] if i == j else sp.Integer(0) for i, j in P_INDEX]
-    return tuple((s.name, v) for s, v in zip(STATE, (*x, *P), strict=True))
+    return tuple((s.name, v) for s, v in zip(STATE, (*x, *P, sp.Integer(0), sp.Integer(0)),
+                                             strict=True))
 
 
 @cache
 def _compiled(name: str):
     prog = {p.name: p for p in programs()}[name]
-    args = (*STATE, *INPUTS, *PARAMS)
+    args = (*STATE, *INPUTS, *PARAMS, *NIS, VALID)
     env: dict = {}
     for sym, expr in prog.assignments:
         env[sym] = expr.xreplace(env)
@@ -257,9 +303,11 @@ def evaluate(name: str, values: dict) -> dict:
     """One program evaluated in Python floats (its statements inlined and
     lambdified): {"guard_ok": bool} when the guard fails, else also
     {output or state name: value, "gate_ok", "positive": bool}; `values`
-    maps every state, input and parameter name."""
+    maps every state, input and parameter name (and, for detect, the
+    updates' NIS and fix_valid)."""
     prog, guard, fn = _compiled(name)
-    args = [values[s.name] for s in (*STATE, *INPUTS, *PARAMS)]
+    args = [values.get(s.name, 0) if s in (*NIS, VALID) else values[s.name]
+            for s in (*STATE, *INPUTS, *PARAMS, *NIS, VALID)]
     if not guard(*args):
         return {"guard_ok": False}
     names = [*(n for n, _ in prog.outputs), *(n for n, _ in prog.next_state), "gate_ok",
