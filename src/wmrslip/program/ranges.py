@@ -149,6 +149,8 @@ class _Eval:
         if isinstance(e, sp.Abs):
             x = self(e.args[0])
             return _iv(_mig(x), _mag(x))
+        if isinstance(e, sp.sin | sp.cos):
+            return (iv.sin if isinstance(e, sp.sin) else iv.cos)(self(e.args[0]))
         if isinstance(e, sp.Max | sp.Min):
             xs = [self(a) for a in e.args]
             pick = max if isinstance(e, sp.Max) else min
@@ -187,6 +189,9 @@ class _Eval:
                 t = True if True in truths else (False if all(x is False for x in truths)
                                                  else None)
             return t, narrowed
+        if isinstance(c, sp.Not):
+            truth, _ = self._cond(c.args[0])
+            return (None if truth is None else not truth), {}
         if isinstance(c, sp.Eq | sp.Ne):
             a, b = self(c.lhs), self(c.rhs)
             if _lo(a) == _hi(a) == _lo(b) == _hi(b):
@@ -215,6 +220,29 @@ class _Eval:
                 narrowed[small] = _meet(a, -mpmath.inf, _hi(b))
             return None, narrowed
         raise TypeError(f"range analysis: no interval rule for {type(c).__name__}")
+
+
+def interval_values(assignments, env: dict) -> dict:
+    """{symbol: interval} of straight-line code over the boxes `env`
+    {symbol: interval} of its free symbols (outward rounded: the exact
+    values lie inside)."""
+    ev = _Eval(dict(env), {})
+    for sym, expr in assignments:
+        ev.seen = []
+        ev.env[sym] = ev(sp.sympify(expr))
+    return ev.env
+
+
+def condition_truth(cond, env: dict):
+    """True if `cond` holds everywhere in the boxes `env`, False if it
+    fails everywhere, None if interval arithmetic cannot decide."""
+    truth, _ = _Eval(dict(env), {})._cond(sp.sympify(cond))
+    return truth
+
+
+def point(x) -> object:
+    """The interval [x, x] of a float, an int or an mpf (exact)."""
+    return _iv(mpmath.mpf(x))
 
 
 def envelope_boxes(step, gains) -> dict:
