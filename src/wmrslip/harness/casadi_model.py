@@ -19,8 +19,11 @@ import sympy as sp
 from wmrslip.codegen.to_casadi import to_casadi
 from wmrslip.design import model, observer, paper
 from wmrslip.design.control import composite_design, derive, paper_design
+from wmrslip.design.symbols import X as X_t
+from wmrslip.design.symbols import X_r as X_r_t
+from wmrslip.design.symbols import Y as Y_t
+from wmrslip.design.symbols import Y_r as Y_r_t
 from wmrslip.design.symbols import (
-    GAIN_SYMBOLS,
     a_hat_L,
     a_hat_R,
     a_L,
@@ -37,12 +40,9 @@ from wmrslip.design.symbols import (
     w,
     w_r,
 )
-from wmrslip.design.symbols import X as X_t
-from wmrslip.design.symbols import X_r as X_r_t
-from wmrslip.design.symbols import Y as Y_t
-from wmrslip.design.symbols import Y_r as Y_r_t
 from wmrslip.design.symbols import theta as theta_t
 from wmrslip.design.symbols import theta_r as theta_r_t
+from wmrslip.program import continuous, straightline
 
 STATE_NAMES = ("X", "Y", "theta", "X_r", "Y_r", "theta_r", "a_hat_L", "a_hat_R", "alpha", "beta")
 
@@ -94,78 +94,382 @@ def closed_loop_rhs(law: str, omega_source: str):
 
 
 
-def _closed_loop_ode(sc):
-    """The closed loop of scenario `sc` as CasADi SX: (x, t, p = (a_L, a_R),
-    ode, ode without the projection). The second is the field the sampled
-    step's Euler update evaluates before it clamps."""
-    g = sc.gains
-    S, t, (vr_s, wr_s), rhs = closed_loop_rhs(g.law, g.omega_source)
-    sub = {sym: getattr(g, name) for name, sym in GAIN_SYMBOLS.items()}
-    aLs, aRs = sp.symbols("aL_seg aR_seg", positive=True)
-    rhs = [x.xreplace({a_L: aLs, a_R: aRs}).subs(sub) for x in rhs]
-    xs = ca.SX.sym("x", len(S))
-    ts, pa = ca.SX.sym("t"), ca.SX.sym("a", 2)
-    ref = sc.reference
-    wr = ref["omega_r"]
-    if ref["omega_period"] > 0:
-        wr = wr + ref["omega_amplitude"] * ca.sin(2 * np.pi * ts / ref["omega_period"])
-    values = {**{sym: xs[i] for i, sym in enumerate(S)}, aLs: pa[0], aRs: pa[1],
-              vr_s: ca.SX(ref["v_r"]), wr_s: ca.SX(wr)}
-    raw = ca.vertcat(*_sx(rhs, values))
-    ode = ca.SX(raw)
-    # Projection onto [a_min, a_max] (continuous form of the step's clamp).
-    for i in (6, 7):
-        out = ca.logic_or(ca.logic_and(xs[i] <= g.a_min, ode[i] < 0),
-                          ca.logic_and(xs[i] >= g.a_max, ode[i] > 0))
-        ode[i] = ca.if_else(out, 0, ode[i]) if g.law != "fixed" else 0
-    return xs, ts, pa, ode, raw
+class HybridLoop:
+    """The continuous loop of scenario `sc` as the step's Ts -> 0 limit
+    (`program.continuous`), integrated by CVODES mode by mode.
+
+    A mode is a set of branches of the loop's nonsmooth nodes (the wheel
+    limit's common scaling active or not, which wheel is the peak and its
+    sign: `straightline.resolve`) and a status per estimate: free, or held
+    at a_min / a_max by the projection. Within a mode the field is smooth
+    (each branch continued analytically past its switch), so CVODES keeps
+    its order; the switching functions (the relations that select the
+    branches; the estimate minus its bound while free; its unprojected rate
+    while held) are watched on a 1 ms grid and each sign change is located
+    by the Illinois method on re-integrations, to |dt| <= EVENT_TOL. The
+    integration restarts there in the mode the state then lies in."""
+
+    def __init__(self, sc, rtol=1e-12, atol=1e-12):
+        g = sc.gains
+        self.sc, self.rtol, self.atol = sc, rtol, atol
+        self.loop = continuous.continuous_loop(g.law, g.variant)
+        lp = self.loop
+        params = g.step_params(g.variant)
+        self.fixed = {s: float(params[s.name]) for s in lp.inputs if s.name in params}
+        ref = sc.reference
+        self.ref = ref
+        self.n = len(lp.state)
+        self._full = straightline.compile_code(
+            [*lp.state, *lp.inputs], lp.assignments,
+            [[s for s, _ in lp.assignments], list(lp.rates)], "float", "continuous loop")
+        self.bounds = {i: (self.fixed[lo], self.fixed[hi]) for i, (lo, hi) in lp.projected.items()}
+        self.modes: dict = {}
+
+    # -- inputs at t ------------------------------------------------------------
+    def omega_r(self, t):
+        ref = self.ref
+        w = ref["omega_r"]
+        if ref["omega_period"] > 0:
+            w = w + ref["omega_amplitude"] * np.sin(2 * np.pi * t / ref["omega_period"])
+        return w
+
+    def _inputs(self, t, a):
+        named = {"a_L": a[0], "a_R": a[1], "v_r": self.ref["v_r"], "omega_r": self.omega_r(t)}
+        return [self.fixed[s] if s in self.fixed else named[s.name] for s in self.loop.inputs]
+
+    def values(self, t, x, a):
+        """{symbol: float} of the loop's code at (t, x), and its rates."""
+        lp = self.loop
+        args = [*x, *self._inputs(t, a)]
+        stmts, rates = self._full(args)
+        vals = dict(zip((*lp.state, *lp.inputs), args, strict=True))
+        vals.update(zip((s for s, _ in lp.assignments), stmts, strict=True))
+        return vals, rates
+
+    # -- modes ------------------------------------------------------------------
+    def mode(self, t, x, a, held: tuple):
+        """The mode at (t, x): its branches and the estimates' statuses
+        (held: one of "free", "low", "high" per projected estimate)."""
+        vals, _ = self.values(t, x, a)
+        res = straightline.resolve(self.loop.assignments, self.loop.rates, vals,
+                                   fixed=frozenset(self.fixed))
+        key = (res.key, held)
+        if key not in self.modes:
+            self.modes[key] = _Mode(self, res, held)
+        return self.modes[key]
+
+    def mode_ahead(self, t, x, a, held: tuple):
+        """The mode the loop enters from (t, x): where a switching function
+        is zero there (a tie at the start, or the switch just located),
+        the branches are those at a state LOOKAHEAD later."""
+        mode = self.mode(t, x, a, held)
+        for _ in range(3):
+            ahead = self.mode(t + LOOKAHEAD, mode.short(t, LOOKAHEAD, x, a), a, held)
+            if ahead is mode:
+                break
+            mode = ahead
+        return mode
+
+    def initial_held(self, t, x, a) -> tuple:
+        _, rates = self.values(t, x, a)
+        out = []
+        for i, (lo, hi) in self.bounds.items():
+            if x[i] <= lo and rates[i] < 0:
+                out.append("low")
+            elif x[i] >= hi and rates[i] > 0:
+                out.append("high")
+            else:
+                out.append("free")
+        return tuple(out)
+
+    # -- integration --------------------------------------------------------------
+    def integrate(self, t_out: np.ndarray, segments, x0) -> np.ndarray:
+        """States at t_out (increasing, t_out[0] = 0, on the DETECT grid),
+        through the slip schedule `segments` [(t_start, a_L, a_R), ...]."""
+        t_end = float(t_out[-1])
+        steps = int(round(t_end / DETECT))
+        want = {int(round(t / DETECT)): i for i, t in enumerate(t_out)}
+        out = np.full((len(t_out), self.n), np.nan)
+        x = np.asarray(x0, float).copy()
+        out[want[0]] = x
+        switch = sorted({int(round(s[0] / DETECT)) for s in segments} | {steps})
+        k, self.events, self.chatter = 0, [], []
+        while k < steps:
+            a = _slip_at(segments, k * DETECT)
+            held = self.initial_held(k * DETECT, x, a)
+            stop = min(j for j in switch if j > k)
+            size = 8
+            while k < stop:
+                block = min(size, stop - k)
+                try:
+                    k2, x, held = self._block(k, block, x, a, held, want, out)
+                except RuntimeError:  # CVODES past a switch, in a field continued too far
+                    if block == 1:
+                        raise
+                    size = max(1, block // 2)
+                    continue
+                size = min(BLOCK, 2 * size) if k2 == k + block else 8
+                k = k2
+        return out
+
+    def _block(self, k, block, x, a, held, want, out):
+        """Integrate DETECT-steps k .. k + block from x; at the first switch
+        inside, locate it, change mode and go on to the next grid point.
+        Returns (step reached, state there, estimates' statuses)."""
+        t0 = k * DETECT
+        mode = self.mode_ahead(t0, x, a, held)
+        xs = mode.run(t0, block, x, a)          # (block, n): states at t0 + j DETECT
+        gs = np.array([mode.guard_values(t0, x, a)]
+                      + [mode.guard_values(t0 + (j + 1) * DETECT, xs[j], a)
+                         for j in range(block)])
+        signs = _sides(gs)
+        flips = np.nonzero(np.any(np.sign(gs[1:]) != signs, axis=1))[0]
+        last = block if len(flips) == 0 else int(flips[0])
+        for i in range(last):
+            if k + i + 1 in want:
+                out[want[k + i + 1]] = xs[i]
+        if len(flips) == 0:
+            return k + block, xs[-1], held
+        xa = x if last == 0 else xs[last - 1]
+        ta = (k + last) * DETECT
+        t1 = ta + DETECT
+        x1, held = self._through(mode, signs, ta, t1, xa, a, held)
+        if k + last + 1 in want:
+            out[want[k + last + 1]] = x1
+        return k + last + 1, x1, held
+
+    def _through(self, mode, signs, ta, t1, xa, a, held):
+        """From (ta, xa) in `mode` to t1 across the switches in between."""
+        for _ in range(MAX_BRIDGE):
+            t_ev, x_ev, which = mode.locate(ta, xa, a, t1, signs)
+            if t_ev is None:
+                return mode.short(ta, t1 - ta, xa, a), held
+            self.events.append((t_ev, mode.kinds[which][0]))
+            held = self._after(mode, which, t_ev, x_ev, a)
+            xa, ta = self._pin(x_ev, held), t_ev
+            mode = self.mode_ahead(ta, xa, a, held)
+            signs = _sides(np.array([mode.guard_values(ta, xa, a)]))
+        # An estimate resting on its bound with a rate that hovers about 0
+        # switches without end (the sampled loop's clamp chatters there
+        # too): the rest of the step is taken in the last mode; the error
+        # is at most the hovering rate times DETECT.
+        self.chatter.append(ta)
+        return mode.short(ta, t1 - ta, xa, a), held
+
+    def _after(self, mode, which, t, x, a) -> tuple:
+        """The estimates' statuses after switching function `which` fired."""
+        held = list(mode.held)
+        kind, i = mode.kinds[which]
+        if kind == "bound":
+            pos = list(self.bounds).index(i)
+            lo, hi = self.bounds[i]
+            _, rates = self.values(t, self._pin(x, tuple(held)), a)
+            if held[pos] == "free":
+                if x[i] <= lo and rates[i] < 0:
+                    held[pos] = "low"
+                elif x[i] >= hi and rates[i] > 0:
+                    held[pos] = "high"
+            else:
+                held[pos] = "free"
+        return tuple(held)
+
+    def _pin(self, x, held):
+        x = np.array(x, float)
+        for (i, (lo, hi)), h in zip(self.bounds.items(), held, strict=True):
+            if h == "low":
+                x[i] = lo
+            elif h == "high":
+                x[i] = hi
+        return x
+
+    # -- stiffness ------------------------------------------------------------------
+    def fastest_rate(self, t_out, states, segments) -> tuple[float, float]:
+        best, where = 0.0, 0.0
+        for t, x in zip(t_out, states, strict=True):
+            if not np.all(np.isfinite(x)):
+                continue
+            a = _slip_at(segments, t)
+            mode = self.mode(t, x, a, tuple("free" for _ in self.bounds))
+            J = np.array(mode.jac(t, x, a))
+            r = float(np.max(np.abs(np.linalg.eigvals(J))))
+            if r > best:
+                best, where = r, float(t)
+        return best, where
+
+
+# The switching functions are watched on this grid (s); a run's output
+# times must lie on it.
+DETECT = 0.001
+BLOCK = 1000          # DETECT-steps per CVODES call between switches
+EVENT_TOL = 1e-12     # s: the located switch time's bracket
+MAX_BRIDGE = 50       # switches located inside one DETECT-step at most
+LOOKAHEAD = 1e-9      # s: where a mode is decided when a switching function is 0
+# An estimate held at a bound is released once its unprojected rate points
+# inwards by more than this (1/s): without the margin an estimate resting
+# on its bound with a rate hovering about 0 (true slip at the bound) would
+# switch without end; held, it lags by at most RELEASE times the time held.
+RELEASE = 1e-9
+# CVODES steps per call: a block that runs a mode's field far past its
+# switch fails fast and is retried shorter.
+MAX_STEPS = 20000
+
+
+class _Mode:
+    """One mode's smooth field and switching functions as CasADi functions."""
+
+    def __init__(self, hl: HybridLoop, res, held: tuple):
+        lp = hl.loop
+        self.hl, self.held = hl, held
+        xs, ts, pa = ca.SX.sym("x", hl.n), ca.SX.sym("t"), ca.SX.sym("a", 2)
+        names = {s.name: xs[i] for i, s in enumerate(lp.state)}
+        for s in lp.inputs:
+            if s in hl.fixed:
+                names[s.name] = ca.SX(hl.fixed[s])
+        ref = hl.ref
+        wr = ref["omega_r"]
+        if ref["omega_period"] > 0:
+            wr = wr + ref["omega_amplitude"] * ca.sin(2 * np.pi * ts / ref["omega_period"])
+        names.update({"a_L": pa[0], "a_R": pa[1], "v_r": ca.SX(ref["v_r"]), "omega_r": wr})
+        cache: dict = {}
+        for sym, e in res.assignments:
+            names[sym.name] = to_casadi(e, names, cache)
+        free = [to_casadi(e, names, cache) for e in res.outputs]
+        rates = list(free)
+        for (i, _), h in zip(hl.bounds.items(), held, strict=True):
+            if h != "free":
+                rates[i] = ca.SX(0)
+        raw = ca.vertcat(*free)
+        ode = ca.vertcat(*rates)
+        # switching functions: the branch relations on the whole code's values
+        full = {s.name: xs[i] for i, s in enumerate(lp.state)}
+        full.update({k: v for k, v in names.items() if k in {s.name for s in lp.inputs}})
+        fcache: dict = {}
+        for sym, e in lp.assignments:
+            full[sym.name] = to_casadi(e, full, fcache)
+        gs, self.kinds = [], []
+        for cond in res.conditions:
+            for rel in straightline.relations(cond):
+                if rel.free_symbols <= set(hl.fixed):
+                    continue
+                gs.append(to_casadi(rel.lhs - rel.rhs, full, fcache))
+                self.kinds.append(("branch", None))
+        for (i, (lo, hi)), h in zip(hl.bounds.items(), held, strict=True):
+            if h == "free":
+                gs += [xs[i] - lo, hi - xs[i]]
+                self.kinds += [("bound", i), ("bound", i)]
+            else:
+                gs.append((free[i] if h == "low" else -free[i]) - RELEASE)
+                self.kinds.append(("bound", i))
+        gvec = ca.vertcat(*gs) if gs else ca.SX.zeros(0)
+        self.g = ca.Function("g", [ts, xs, pa], [gvec])
+        self.jac = ca.Function("J", [ts, xs, pa], [ca.jacobian(raw, xs)])
+        # time-scaled: tau in [0, 1], t = t0 + dur tau
+        t0, dur = ca.SX.sym("t0"), ca.SX.sym("dur")
+        f = ca.Function("f", [ts, xs, pa], [ode])
+        tau = ca.SX.sym("tau")
+        scaled = dur * f(t0 + dur * tau, xs, pa)
+        self.dae = {"x": xs, "t": tau, "p": ca.vertcat(t0, dur, pa), "ode": scaled}
+        self.opts = {"reltol": hl.rtol, "abstol": hl.atol, "max_num_steps": MAX_STEPS}
+        self._seg: dict = {}
+        self._short = ca.integrator("short", "cvodes", self.dae, 0.0, 1.0, self.opts)
+
+    def _segment(self, block):
+        if block not in self._seg:
+            grid = [j / block for j in range(1, block + 1)]
+            self._seg[block] = ca.integrator("seg", "cvodes", self.dae, 0.0, grid, self.opts)
+        return self._seg[block]
+
+    def run(self, t0, block, x, a):
+        F = self._segment(block)
+        xf = F(x0=x, p=[t0, block * DETECT, *a])["xf"]
+        return np.array(xf).T
+
+    def short(self, t0, dur, x, a):
+        if dur <= 0:
+            return np.asarray(x, float)
+        return np.array(self._short(x0=x, p=[t0, dur, *a])["xf"]).ravel()
+
+    def guard_values(self, t, x, a):
+        return np.array(self.g(t, x, a)).ravel()
+
+    def locate(self, ta, xa, a, tb, signs):
+        """The first switch in (ta, tb]: (a time just past it, the state
+        there, index of the switching function), or (None, None, None), by
+        the Illinois method on each function that leaves its side `signs`."""
+        xb = self.short(ta, tb - ta, xa, a)
+        ga, gb = self.guard_values(ta, xa, a), self.guard_values(tb, xb, a)
+        ga = np.where(np.sign(ga) == signs, ga, signs * _TINY)
+        best = None
+        for i in np.nonzero(np.sign(gb) != signs)[0]:
+            lo, hi, flo, fhi, side = ta, tb, ga[i], gb[i], 0
+            while hi - lo > EVENT_TOL * max(1.0, abs(hi)):
+                m = hi - fhi * (hi - lo) / (fhi - flo) if fhi != flo else (lo + hi) / 2
+                if not lo < m < hi:
+                    m = (lo + hi) / 2
+                fm = self.guard_values(m, self.short(ta, m - ta, xa, a), a)[i]
+                if np.sign(fm) == signs[i]:
+                    lo, flo = m, fm
+                    if side == -1:
+                        fhi /= 2
+                    side = -1
+                else:
+                    hi, fhi = m, fm
+                    if side == 1:
+                        flo /= 2
+                    side = 1
+            if best is None or hi < best[0]:
+                best = (hi, int(i))
+        if best is None:
+            return None, None, None
+        t_ev, which = best
+        return t_ev, self.short(ta, t_ev - ta, xa, a), which
+
+
+_TINY = 1e-300
+
+
+def _sides(gs: np.ndarray) -> np.ndarray:
+    """The side (sign) of each switching function at the first row where it
+    is not exactly zero (+1 if never)."""
+    out = np.ones(gs.shape[1])
+    for j in range(gs.shape[1]):
+        nz = np.nonzero(gs[:, j])[0]
+        if len(nz):
+            out[j] = np.sign(gs[nz[0], j])
+    return out
 
 
 def _slip_at(segments, t: float):
-    return [s for s in segments if s[0] <= t][-1][1:]
+    return [s for s in segments if s[0] <= t + 1e-9][-1][1:]
 
 
 def fastest_rate(sc, t_out: np.ndarray, states: np.ndarray, segments) -> tuple[float, float]:
     """(max |eigenvalue| of the closed loop's Jacobian, the t where it is
     largest) along `states` (rows at `t_out`, as `integrate` returns them).
 
-    The Jacobian is the one of the field without the projection: the sampled
-    step takes its Euler step on that field and clamps afterwards, so an
-    estimate held at a bound by an outward rate still has the rate's
-    stiffness in the sampled loop. Only sampled at `t_out`: a lower bound."""
-    xs, ts, pa, _, raw = _closed_loop_ode(sc)
-    jac = ca.Function("J", [ts, xs, pa], [ca.jacobian(raw, xs)])
-    rates = [float(np.max(np.abs(np.linalg.eigvals(np.array(jac(t, x, _slip_at(segments, t)))))))
-             for t, x in zip(t_out, states, strict=True)]
-    i = int(np.argmax(rates))
-    return rates[i], float(t_out[i])
+    The Jacobian is the one of the mode's field without the projection:
+    the sampled step takes its Euler step before it clamps, so an estimate
+    held at a bound by an outward rate still has the rate's stiffness in
+    the sampled loop. Only sampled at `t_out`: a lower bound."""
+    return HybridLoop(sc).fastest_rate(t_out, states, segments)
 
 
 def integrate(sc, t_out: np.ndarray, segments, x0, rtol=1e-12, atol=1e-12):
-    """Integrate the closed loop of scenario `sc` through `t_out` (increasing,
-    t_out[0] = 0), piecewise over `segments` [(t_start, a_L, a_R), ...] so
-    that no slip switch falls inside one integrator call. Returns (len(t_out), 10)."""
-    xs, ts, pa, ode, _ = _closed_loop_ode(sc)
-    dae = {"x": xs, "t": ts, "p": pa, "ode": ode}
-    result = np.zeros((len(t_out), xs.numel()))
-    result[0] = x0
-    x = np.asarray(x0, float)
-    bounds = [s[0] for s in segments] + [float(t_out[-1]) + 1.0]
-    for (t0, aL, aR), t1 in zip(segments, bounds[1:], strict=True):
-        idx = np.nonzero((t_out > t0) & (t_out <= t1))[0]
-        if len(idx) == 0:
-            continue
-        grid = list(t_out[idx])
-        F = ca.integrator("F", "cvodes", dae, t0, grid,
-                          {"reltol": rtol, "abstol": atol, "max_num_steps": 200000})
-        sol = np.array(F(x0=x, p=[aL, aR])["xf"]).T
-        result[idx] = sol
-        x = sol[-1]
-        if t1 < t_out[-1] + 1.0 and t1 not in grid:
-            F1 = ca.integrator("F1", "cvodes", dae, grid[-1], t1,
-                               {"reltol": rtol, "abstol": atol, "max_num_steps": 200000})
-            x = np.array(F1(x0=x, p=[aL, aR])["xf"]).ravel()
-    return result
+    """The continuous loop of scenario `sc` (HybridLoop) at `t_out`
+    (increasing, t_out[0] = 0, multiples of DETECT), through the slip
+    schedule `segments` [(t_start, a_L, a_R), ...]. Returns
+    (len(t_out), len(state))."""
+    return HybridLoop(sc, rtol, atol).integrate(t_out, segments, x0)
+
+
+def initial_state(sc, step_state: dict) -> list[float]:
+    """The continuous loop's state at t = 0 from the step's initial state
+    (wmr_init: the observer fields from the heading guess)."""
+    lp = continuous.continuous_loop(sc.gains.law, sc.gains.variant)
+    known = {"X": sc.initial["X"], "Y": sc.initial["Y"], "theta": sc.initial["theta"],
+             "X_r": sc.reference["x0"], "Y_r": sc.reference["y0"],
+             "theta_r": sc.reference["theta0"], **step_state}
+    return [float(known[s.name]) for s in lp.state]
 
 
 def plant_integrator(h: float, rtol=1e-13, atol=1e-14):

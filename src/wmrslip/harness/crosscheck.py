@@ -136,10 +136,7 @@ def _segments(sc):
 def convergence(sc, duration: float, ts_list=TS_LIST,
                 max_samples: int = MAX_CONVERGENCE_SAMPLES) -> dict:
     sc = sc.with_run(duration=duration)
-    st = initial_state(sc)
-    x0 = [sc.initial["X"], sc.initial["Y"], sc.initial["theta"], sc.reference["x0"],
-          sc.reference["y0"], sc.reference["theta0"], st["a_hat_L"], st["a_hat_R"],
-          st["alpha"], st["beta"]]
+    x0 = casadi_model.initial_state(sc, initial_state(sc))
     # Compare on a grid common to every Ts (multiples of 10 ms), strictly inside the run.
     t_out = np.arange(0, int(round(duration / 0.01))) * 0.01
     segments = _segments(sc)
