@@ -9,10 +9,15 @@ design; any failure makes `ok` false.
 """
 
 import math
+import multiprocessing
+import re
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from functools import cache
 from itertools import product
+from pathlib import Path
 
+import numpy as np
 import sympy as sp
 
 from wmrslip.config.conditions import check_gains, sample_period_bound
@@ -56,7 +61,7 @@ from wmrslip.design.symbols import (
     z3_til,
     z4_til,
 )
-from wmrslip.program import ranges
+from wmrslip.program import continuous, diskcache, ranges, sampled
 from wmrslip.program.hoist import configured
 from wmrslip.program.plant import closed_form_increment
 
@@ -629,13 +634,181 @@ def pairing_claim() -> Claim:
                      sp.Matrix([stated, 0, -x**3 / 3]))
 
 
+# -- the sampled loop -------------------------------------------------------------
+
+# T_s |lambda| up to which the continuous-time certificate describes the
+# sampled loop: Euler's second-order term (T_s lambda)^2 / 2 is then at most
+# 5 % of its first-order one.
+COVER = 0.1
+# The laws whose stability is the paper's claim (Theorem 2): their sampled
+# claim is of origin "paper" (a failure is an erratum of the paper's design).
+PAPER_LAWS = ("derived", "paper_printed")
+
+
+def figure_label(source: str) -> str:
+    """The name figures of a gains file go by: gains_tuned.toml -> tuned."""
+    stem = Path(source).stem
+    stem = stem[len("gains_"):] if stem.startswith("gains_") else stem
+    return re.sub(r"[^A-Za-z0-9_]", "_", stem) or "gains"
+
+
+def continuous_stiffness(gains: Gains, points) -> dict:
+    """The continuous loop's fastest rate over the envelope: the largest
+    |eigenvalue| of its Jacobian at the envelope's converged motions
+    (`continuous.converged_rates`), and for the composite law the
+    prediction-error terms at their largest wherever the gains let the robot
+    go (`adaptation_period_load`: in a transient at the wheel limit)."""
+    rates = []
+    for row in points:
+        if row.get("feasible"):
+            ev = continuous.converged_rates(gains, row["v_r"], row["omega_r"])
+            rates.append((float(max(abs(ev))), f"the converged motion of the {row['kind']} "
+                          f"v_r = {row['v_r']:g} m/s, omega_r = {row['omega_r']:.4g} rad/s"))
+    if gains.law == "composite":
+        mu, where = adaptation_period_load(gains)
+        rates.append((mu / gains.Ts, f"the composite terms at their largest ({where})"))
+    if not rates:
+        return {"fastest_rate": None, "where": None, "ts_lambda": None, "covered": None}
+    rate, where = max(rates)
+    return {"fastest_rate": rate, "where": where, "ts_lambda": gains.Ts * rate,
+            "covered": gains.Ts * rate <= COVER}
+
+
+def _sampled_analysis(gains: Gains) -> dict:
+    if check_gains(gains):
+        return {"error": "not evaluated: the gains violate the derived sign conditions"}
+    try:
+        return sampled.analysis(gains)
+    except (ArithmeticError, ValueError, np.linalg.LinAlgError) as exc:
+        return {"error": f"not evaluated: {exc}"}
+
+
+def sampled_claim(gains: Gains, source: str, sec: dict) -> Claim:
+    """sampled.schur_stable: the sampled loop, linearised at the converged
+    motion of every line and circle of the envelope, has spectral radius
+    < 1 (certified: program.sampled.certify)."""
+    origin = "paper" if gains.law in PAPER_LAWS else "design"
+    eq = "Theorem 2" if origin == "paper" else None
+    where = (f"the sampled loop of {source} ({gains.law} law, {gains.variant} observer fed the "
+             f"{gains.omega_source} omega, T_s = {gains.Ts:g} s, wheel limit "
+             f"{gains.wheel_limit:g} rad/s: the step and the exact one-period plant) linearised "
+             f"at the converged motion of the line and the circles of the envelope (v_r in "
+             f"[{gains.reference_speed[0]:g}, {gains.reference_speed[1]:g}] m/s, both wheels "
+             f"at v_min = {gains.v_min:g} m/s or more, slip a_k = a_min = {gains.a_min:g}, the "
+             f"projection inactive)")
+    if "error" in sec:
+        return _fact("sampled.schur_stable", eq, origin, f"{where} is Schur stable", False,
+                     sec["error"])
+    a = sec["analysis"]
+    fmt = lambda x: "-" if x is None else ("unbounded" if not math.isfinite(x)  # noqa: E731
+                                           else f"{x:.8f}")
+    ts = a["ts_critical"]
+    ts_text = ("Ts* = unbounded" if ts is not None and not math.isfinite(ts) else
+               "no Ts*" if ts is None else
+               "unstable at every period (Ts* = 0: the continuous loop itself)" if ts == 0
+               else f"Ts* = {ts * 1e3:.4g} ms = {ts / gains.Ts:.3g} T_s")
+    statement = (f"{where} is Schur stable: certified spectral radius <= {fmt(a['radius_line'])} "
+                 f"(line), <= {fmt(a['radius_circle'])} (circles) < 1; the radius reaches 1 at "
+                 f"{ts_text}")
+    bad = [f"{r['kind']} v_r = {r['v_r']:g}, omega_r = {r['omega_r']:.4g}: "
+           + (f"radius {r['radius']:.8f}" if r.get("radius") is not None else "")
+           + (f" ({r['why']})" if r.get("why") else "")
+           for r in a["points"] if r["feasible"] and not r.get("stable")]
+    return _fact("sampled.schur_stable", eq, origin, statement, a["holds"],
+                 "; ".join(bad[:4]) + (f"; and {len(bad) - 4} more" if len(bad) > 4 else ""))
+
+
+def sampled_section(gains: Gains, source: str, analysis: dict | None = None) -> dict:
+    """The sampled claim's numbers: the analysis (every point), the
+    continuous loop's stiffness, and the key=value figures."""
+    a = _sampled_analysis(gains) if analysis is None else analysis
+    if "error" in a:
+        return {"error": a["error"], "figures": {}}
+    stiff = continuous_stiffness(gains, a["points"])
+    label = figure_label(source)
+    figures = {f"sampled_radius_{label}_line": a["radius_line"],
+               f"sampled_radius_{label}_circle": a["radius_circle"],
+               f"ts_critical_{label}": a["ts_critical"]}
+    return {"analysis": a, "stiffness": stiff, "figures": figures}
+
+
+def _fork_pool():
+    """A one-process pool for the sampled analysis, run beside the rest
+    (None where processes cannot be forked)."""
+    try:
+        return ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("fork"))
+    except (ValueError, OSError):
+        return None
+
+
 def run_verification(gains: Gains, source: str = "gains") -> dict:
-    # the program the C evaluates: the build's law and observer variant, after the split
-    analysis = ranges.analyse(configured(gains.law, gains.variant), gains)
-    claims = list(_symbolic_claims()) + gains_claims(gains, source)
-    claims += range_claims(gains, source, analysis)
+    """Every claim for `gains` (named `source` in the statements): kept on
+    disk by content (`program.diskcache`), so a second run of the same
+    design code on the same gains reads it back."""
+    return diskcache.cached("verify", {"gains": gains.as_dict(), "source": source},
+                            lambda: _run_verification(gains, source))
+
+
+def _run_verification(gains: Gains, source: str) -> dict:
+    # The sampled analysis takes as long as the rest: in a second process,
+    # unless its result is on disk already.
+    pool = None
+    if diskcache.load("sampled", sampled.gains_key(gains)) is None and not check_gains(gains):
+        pool = _fork_pool()
+    future = pool.submit(_sampled_analysis, gains) if pool else None
+    try:
+        # the program the C evaluates: the build's law and observer variant, after the split
+        analysis = ranges.analyse(configured(gains.law, gains.variant), gains)
+        claims = list(_symbolic_claims()) + gains_claims(gains, source)
+        claims += range_claims(gains, source, analysis)
+        laws = update_law_text()
+        sec = sampled_section(gains, source, future.result() if future else None)
+    finally:
+        if pool:
+            pool.shutdown()
+    claims.append(sampled_claim(gains, source, sec))
     ok = all(c.holds for c in claims if c.origin == "design")
-    return {"ok": ok, "claims": [c.as_dict() for c in claims], "range": analysis}
+    return {"ok": ok, "claims": [c.as_dict() for c in claims], "range": analysis,
+            "sampled": sec, "update_laws": laws}
+
+
+def sampled_report(sec: dict) -> list[str]:
+    """The sampled loop's lines of the report: one per reference of the
+    envelope, the continuous loop's stiffness and which claim covers the
+    design, and the key=value figures."""
+    if "error" in sec:
+        return [f"Sampled loop: {sec['error']}"]
+    a, st = sec["analysis"], sec["stiffness"]
+    out = [f"Sampled loop at T_s = {a['Ts']:g} s (the step and the exact one-period plant, "
+           f"linearised at the converged motion; slip a_k = {a['slip']:g}): spectral radius "
+           "(float; certified upper bound) and Ts*, the period at which it reaches 1:"]
+    for row in a["points"]:
+        head = f"  {row['kind']:6} v_r = {row['v_r']:<5.3g} omega_r = {row['omega_r']:<+8.4g}"
+        if not row["feasible"] or row.get("radius") is None:
+            out.append(f"{head} not evaluated: {row['why']}")
+            continue
+        up = "not certified" if row["radius_upper"] is None else f"<= {row['radius_upper']:.8f}"
+        ts = row["ts_critical"]
+        ts_text = ("unbounded" if not math.isfinite(ts) else
+                   "0 (unstable at every period)" if ts == 0 else f"{ts * 1e3:.4g} ms")
+        out.append(f"{head} radius {row['radius']:.8f} ({up})   Ts* = {ts_text}"
+                   + (f"   [{row['why']}]" if row.get("why") else ""))
+    if st["fastest_rate"] is not None:
+        verdict = "holds" if a["holds"] else "FAILS"
+        cover = (f"T_s |lambda| = {st['ts_lambda']:.3g} <= {COVER:g}: the continuous certificate "
+                 "((21), Theorem 2 and the composite law's) describes the sampled loop at this "
+                 f"T_s; the sampled claim sampled.schur_stable {verdict} too"
+                 if st["covered"] else
+                 f"T_s |lambda| = {st['ts_lambda']:.3g} > {COVER:g}: the continuous certificate "
+                 "does not cover this design at this T_s (Euler is not a small perturbation of "
+                 "the continuous loop there); the sampled claim sampled.schur_stable is the one "
+                 f"that covers it, and it {verdict}")
+        out.append(f"  continuous loop's fastest rate over the envelope: |lambda| = "
+                   f"{st['fastest_rate']:.4g} /s, at {st['where']}; {cover}")
+    for key, val in sec["figures"].items():
+        out.append(f"{key}=" + ("" if val is None else "inf" if not math.isfinite(val)
+                                else f"{val:.8g}"))
+    return out
 
 
 def update_law_text() -> dict[str, list[str]]:
@@ -658,7 +831,7 @@ def format_report(result: dict) -> str:
     lines.append("")
     lines.append("Derived update laws (v, omega: commanded; epsilon_omega: gyro minus commanded "
                  "omega):")
-    for label, laws in update_law_text().items():
+    for label, laws in (result.get("update_laws") or update_law_text()).items():
         for law in laws:
             lines.append(f"  [{label}] {law}")
     rng = result.get("range")
@@ -674,6 +847,10 @@ def format_report(result: dict) -> str:
             fmt = lambda x: "-" if x is None else f"{x:.1f}"  # noqa: E731
             lines.append(f"  {name:18} {o['max_abs']:10.3g}   float {fmt(h['float']):>6}   "
                          f"double {fmt(h['double']):>6}")
+    sec = result.get("sampled")
+    if sec is not None:
+        lines.append("")
+        lines += sampled_report(sec)
     design = [c for c in result["claims"] if c["origin"] == "design"]
     errata = [c for c in result["claims"] if c["origin"] == "paper" and not c["holds"]]
     lines.append("")

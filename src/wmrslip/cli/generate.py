@@ -6,7 +6,7 @@ from pathlib import Path
 
 from wmrslip.codegen.render import differences, previous_files, render_all, write
 from wmrslip.config.base import ConfigError, check_output
-from wmrslip.config.conditions import require_valid_gains
+from wmrslip.config.conditions import require_sampled_stability, require_valid_gains
 from wmrslip.config.gains import load_gains
 from wmrslip.paths import PAPER_GAINS
 from wmrslip.program.step import LAWS, OBSERVERS
@@ -40,6 +40,9 @@ def run(args) -> int:
               file=sys.stderr)
         return 2
     observer = args.observer or gains.variant
+    # the build generated: its sampled loop at its converged motions
+    require_sampled_stability(gains.replace(law=law, variant=observer),
+                              str(args.gains or PAPER_GAINS))
     files = render_all(gains, law, observer)
     if args.check is not None:
         problems = differences(files, args.check)

@@ -2,7 +2,9 @@
 the Lyapunov derivative (derived by SymPy from the selected law, evaluated
 exactly at the gains' binary values) and the observer's sample-period bound
 (observer.euler_bound). `generate`, `simulate`, `sweep` and `tune` refuse
-gains that fail them; `verify` reports them as claims."""
+gains that fail them; `verify` reports them as claims. `generate` also
+refuses a design whose sampled loop is not Schur stable at its converged
+motions (`require_sampled_stability`)."""
 
 import sympy as sp
 
@@ -11,6 +13,7 @@ from wmrslip.config.gains import GAINS_SECTIONS, Gains
 from wmrslip.design import bias_observer, observer
 from wmrslip.design.control import Derivation, composite_design, derive, paper_design
 from wmrslip.design.symbols import GAIN_SYMBOLS, L, v, w
+from wmrslip.program import sampled
 
 _KEY = {name: f"[{sec}] {name}" for sec, keys in GAINS_SECTIONS.items() for name in keys}
 
@@ -67,3 +70,43 @@ def require_valid_gains(gains: Gains, source: str, sample_period: bool = True) -
     return gains
 
 
+
+
+# The update laws whose stability is the paper's claim (Theorem 2): the
+# paper's design is generated as the paper states it, and `verify` reports
+# its sampled claim as the paper's; what `generate` refuses for it is only
+# a period above its critical one.
+PAPER_LAWS = ("derived", "paper_printed")
+
+
+def sampled_failure(gains: Gains) -> str | None:
+    """Why the sampled loop of `gains` is refused (None: it is not), from
+    program.sampled.analysis (cached on disk): a reference of the envelope
+    at whose converged motion the certified spectral radius is not below 1.
+    For the paper's laws, only a Ts at or above a positive critical period
+    (a loop stable at shorter periods)."""
+    a = sampled.analysis(gains)
+    bad = [r for r in a["points"] if r["feasible"] and not r.get("stable")]
+    if gains.law in PAPER_LAWS:
+        bad = [r for r in bad if r.get("ts_critical") and 0 < r["ts_critical"] <= gains.Ts]
+    if not bad:
+        return None
+    r = bad[0]
+    radius = ("no isolated converged motion" if r.get("radius") is None
+              else f"spectral radius {r['radius']:.8f}"
+              + ("" if r.get("radius_upper") is not None else " (not certified)"))
+    ts = r.get("ts_critical")
+    ts_text = ("" if ts is None else "; unstable at every period" if ts == 0
+               else f"; the radius reaches 1 at Ts* = {ts:.4g} s")
+    return (f"the sampled loop is not Schur stable at the converged motion of the {r['kind']} "
+            f"v_r = {r['v_r']:g} m/s, omega_r = {r['omega_r']:.4g} rad/s: {radius}{ts_text} "
+            f"({r['why'] or 'wmrslip verify: sampled.schur_stable'})")
+
+
+def require_sampled_stability(gains: Gains, source: str) -> Gains:
+    """`gains`, or a ConfigError naming why the sampled loop is refused
+    (for generate)."""
+    why = sampled_failure(gains)
+    if why is not None:
+        raise ConfigError(f"{source}: [sampling] Ts = {gains.Ts}: {why}")
+    return gains

@@ -217,12 +217,13 @@ class HybridLoop:
         inside, locate it, change mode and go on to the next grid point.
         Returns (step reached, state there, estimates' statuses)."""
         t0 = k * DETECT
+        x, held = self._enforce(t0, x, a, held)
         mode = self.mode_ahead(t0, x, a, held)
         xs = mode.run(t0, block, x, a)          # (block, n): states at t0 + j DETECT
         gs = np.array([mode.guard_values(t0, x, a)]
                       + [mode.guard_values(t0 + (j + 1) * DETECT, xs[j], a)
                          for j in range(block)])
-        signs = _sides(gs)
+        signs = mode.sides(gs)
         flips = np.nonzero(np.any(np.sign(gs[1:]) != signs, axis=1))[0]
         last = block if len(flips) == 0 else int(flips[0])
         for i in range(last):
@@ -247,8 +248,9 @@ class HybridLoop:
             self.events.append((t_ev, mode.kinds[which][0]))
             held = self._after(mode, which, t_ev, x_ev, a)
             xa, ta = self._pin(x_ev, held), t_ev
+            xa, held = self._enforce(ta, xa, a, held)
             mode = self.mode_ahead(ta, xa, a, held)
-            signs = _sides(np.array([mode.guard_values(ta, xa, a)]))
+            signs = mode.sides(np.array([mode.guard_values(ta, xa, a)]))
         # An estimate resting on its bound with a rate that hovers about 0
         # switches without end (the sampled loop's clamp chatters there
         # too): the rest of the step is taken in the last mode; the error
@@ -272,6 +274,20 @@ class HybridLoop:
             else:
                 held[pos] = "free"
         return tuple(held)
+
+    def _enforce(self, t, x, a, held):
+        """A free estimate found past its bound (two switches inside one
+        location bracket) is put on the bound, and held there if its rate
+        points outwards."""
+        held = list(held)
+        x = np.array(x, float)
+        for pos, (i, (lo, hi)) in enumerate(self.bounds.items()):
+            if held[pos] == "free" and not lo <= x[i] <= hi:
+                x[i] = min(max(x[i], lo), hi)
+                _, rates = self.values(t, x, a)
+                if (x[i] == lo and rates[i] < 0) or (x[i] == hi and rates[i] > 0):
+                    held[pos] = "low" if x[i] == lo else "high"
+        return x, tuple(held)
 
     def _pin(self, x, held):
         x = np.array(x, float)
@@ -358,7 +374,8 @@ class _Mode:
                 gs += [xs[i] - lo, hi - xs[i]]
                 self.kinds += [("bound", i), ("bound", i)]
             else:
-                gs.append((free[i] if h == "low" else -free[i]) - RELEASE)
+                # held while the rate points out (by less than RELEASE inwards)
+                gs.append(RELEASE - free[i] if h == "low" else free[i] + RELEASE)
                 self.kinds.append(("bound", i))
         gvec = ca.vertcat(*gs) if gs else ca.SX.zeros(0)
         self.g = ca.Function("g", [ts, xs, pa], [gvec])
@@ -391,6 +408,16 @@ class _Mode:
 
     def guard_values(self, t, x, a):
         return np.array(self.g(t, x, a)).ravel()
+
+    def sides(self, gs: np.ndarray) -> np.ndarray:
+        """The side each switching function must keep in this mode: +1 for
+        the projection's (an estimate inside its box, a held one's rate
+        pointing out), the side at the mode's start for a branch's."""
+        out = _sides(gs)
+        for j, (kind, _) in enumerate(self.kinds):
+            if kind == "bound":
+                out[j] = 1.0
+        return out
 
     def locate(self, ta, xa, a, tb, signs):
         """The first switch in (ta, tb]: (a time just past it, the state

@@ -26,6 +26,7 @@ integrator's (an estimate is held at a bound while its rate points out).
 from dataclasses import dataclass
 from functools import cache
 
+import numpy as np
 import sympy as sp
 
 from wmrslip.program import plant as plant_module
@@ -157,3 +158,33 @@ def continuous_loop(law: str = "composite", observer: str = "plain") -> Continuo
     if law != "fixed":
         projected = {6: (S["a_min"], S["a_max"]), 7: (S["a_min"], S["a_max"])}
     return ContinuousLoop(law, observer, state, inputs, tuple(kept), all_rates, projected)
+
+
+@cache
+def _compiled(law: str, observer: str):
+    loop = continuous_loop(law, observer)
+    return loop, straightline.compile_code([*loop.state, *loop.inputs], loop.assignments,
+                                           list(loop.rates), "float", "continuous loop")
+
+
+def converged_rates(gains, v_r: float, omega_r: float, step: float = 1e-6):
+    """Eigenvalues of the continuous loop's Jacobian at the converged motion
+    of a reference of constant v_r, omega_r (robot on the reference,
+    heading estimate exact, estimates a_k = a_min = the true slip, no bias),
+    by central differences of its rates (relative step `step`)."""
+    loop, f = _compiled(gains.law, gains.variant)
+    params = gains.step_params(gains.variant)
+    named = {**params, "a_L": gains.a_min, "a_R": gains.a_min, "v_r": v_r, "omega_r": omega_r}
+    inputs = [float(named[s.name]) for s in loop.inputs]
+    at = {"X": 0.0, "Y": 0.0, "theta": 0.0, "X_r": 0.0, "Y_r": 0.0, "theta_r": 0.0,
+          "a_hat_L": gains.a_min, "a_hat_R": gains.a_min, "alpha": 1.0, "beta": 0.0,
+          "b_hat": 0.0}
+    x = np.array([at[s.name] for s in loop.state], float)
+    J = np.zeros((len(x), len(x)))
+    for j in range(len(x)):
+        d = step * (1 + abs(x[j]))
+        hi, lo = x.copy(), x.copy()
+        hi[j] += d
+        lo[j] -= d
+        J[:, j] = (np.array(f([*hi, *inputs])) - np.array(f([*lo, *inputs]))) / (2 * d)
+    return np.linalg.eigvals(J)

@@ -53,8 +53,8 @@ import numpy as np
 import sympy as sp
 from mpmath import iv
 
+from wmrslip.program import diskcache, ranges, straightline
 from wmrslip.program import plant as plant_module
-from wmrslip.program import ranges, straightline
 from wmrslip.program.step import OBSERVERS, build_step
 
 # The reference and the true slip of the converged motion.
@@ -630,3 +630,13 @@ def summarise(gains, rows: list[dict]) -> dict:
             "radius_line": worst("line"), "radius_circle": worst("circle"),
             "ts_critical": min(ts) if len(ts) == len(live) and ts else None,
             "holds": holds}
+
+
+def gains_key(gains) -> dict:
+    return {k: v for k, v in gains.as_dict().items()}
+
+
+def analysis(gains) -> dict:
+    """`analyse(gains)`, kept on disk by content (`diskcache`): the same
+    design code and gains give the same result without recomputing it."""
+    return diskcache.cached("sampled", gains_key(gains), lambda: analyse(gains))
