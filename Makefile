@@ -19,6 +19,12 @@ APT_PACKAGES := clang libclang-rt-14-dev valgrind gcc-arm-none-eabi libnewlib-ar
 SCENARIOS := paper_line paper_circle paper_s_curve
 # The paper's scenarios with the tuned gains (composite law, gyro, 30 rad/s).
 TUNED := paper_line_tuned paper_circle_tuned paper_s_curve_tuned
+# Every shipped gains file: verified each (its sampled claim and figures).
+GAINS := scenarios/gains_paper.toml scenarios/gains_tuned.toml
+# The crosscheck compares the laws on the paper's line and circle and checks
+# every other shipped design in the configuration it ships in: the tuned
+# design with its gyro, bias-estimating observer and wheel limit.
+SHIPPED_CHECK := paper_line_tuned paper_circle_tuned
 
 .PHONY: all setup system-packages verify generate check-generated schemas build test lint docs \
         size fuzz bench pil misra crosscheck simulate report sweep sweep-tuned tune clean
@@ -53,7 +59,7 @@ $(STAMP): pyproject.toml constraints.txt
 	@touch $@
 
 verify: setup
-	$(CLI) verify
+	@for g in $(GAINS); do $(CLI) verify --gains $$g || exit 1; done
 
 generate: setup
 	$(CLI) generate --out generated
@@ -95,7 +101,7 @@ bench: setup
 	$(CLI) bench
 
 crosscheck: setup
-	$(CLI) crosscheck --save $(OUT)/crosscheck.json
+	$(CLI) crosscheck --save $(OUT)/crosscheck.json --shipped $(SHIPPED_CHECK)
 
 simulate: setup
 	@for s in $(SCENARIOS) $(TUNED); do $(CLI) simulate scenarios/$$s.toml --out $(OUT)/$$s || exit 1; done

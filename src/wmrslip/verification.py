@@ -661,7 +661,7 @@ def continuous_stiffness(gains: Gains, points) -> dict:
     rates = []
     for row in points:
         if row.get("feasible"):
-            ev = continuous.converged_rates(gains, row["v_r"], row["omega_r"])
+            ev = continuous.converged_rates(gains, row["v_r"], row["omega_r"], row["a"])
             rates.append((float(max(abs(ev))), f"the converged motion of the {row['kind']} "
                           f"v_r = {row['v_r']:g} m/s, omega_r = {row['omega_r']:.4g} rad/s"))
     if gains.law == "composite":
@@ -689,13 +689,15 @@ def sampled_claim(gains: Gains, source: str, sec: dict) -> Claim:
     < 1 (certified: program.sampled.certify)."""
     origin = "paper" if gains.law in PAPER_LAWS else "design"
     eq = "Theorem 2" if origin == "paper" else None
+    sl = sampled.slip(gains)
     where = (f"the sampled loop of {source} ({gains.law} law, {gains.variant} observer fed the "
              f"{gains.omega_source} omega, T_s = {gains.Ts:g} s, wheel limit "
              f"{gains.wheel_limit:g} rad/s: the step and the exact one-period plant) linearised "
              f"at the converged motion of the line and the circles of the envelope (v_r in "
              f"[{gains.reference_speed[0]:g}, {gains.reference_speed[1]:g}] m/s, both wheels "
-             f"at v_min = {gains.v_min:g} m/s or more, slip a_k = a_min = {gains.a_min:g}, the "
-             f"projection inactive)")
+             f"at v_min = {gains.v_min:g} m/s or more and within the wheel limit, true slip "
+             f"(a_L, a_R) = ({sl[0]:g}, {sl[1]:g}), inside [a_min, a_max]: the projection "
+             f"inactive)")
     if "error" in sec:
         return _fact("sampled.schur_stable", eq, origin, f"{where} is Schur stable", False,
                      sec["error"])
@@ -780,7 +782,8 @@ def sampled_report(sec: dict) -> list[str]:
         return [f"Sampled loop: {sec['error']}"]
     a, st = sec["analysis"], sec["stiffness"]
     out = [f"Sampled loop at T_s = {a['Ts']:g} s (the step and the exact one-period plant, "
-           f"linearised at the converged motion; slip a_k = {a['slip']:g}): spectral radius "
+           f"linearised at the converged motion; true slip (a_L, a_R) = "
+           f"({a['slip'][0]:g}, {a['slip'][1]:g})): spectral radius "
            "(float; certified upper bound) and Ts*, the period at which it reaches 1:"]
     for row in a["points"]:
         head = f"  {row['kind']:6} v_r = {row['v_r']:<5.3g} omega_r = {row['omega_r']:<+8.4g}"

@@ -1,14 +1,21 @@
 """`wmrslip crosscheck`: the C in the loop against the design (C against
 its Python evaluation, float against double, the sampled loop against the
-continuous one as Ts shrinks, the closed-form plant against CVODES).
-Exit status 1 if any check fails."""
+continuous one as Ts shrinks, the closed-form plant against CVODES), on the
+paper's scenarios with each law and on every other shipped design in the
+configuration it ships in. Exit status 1 if any check fails."""
 
 import argparse
 from pathlib import Path
 
 from wmrslip.cli.options import seconds
 from wmrslip.config.base import check_output, dumps
-from wmrslip.harness.crosscheck import CHECK_SCENARIOS, crosscheck, markdown
+from wmrslip.harness.crosscheck import (
+    CHECK_SCENARIOS,
+    SHIPPED_SCENARIOS,
+    crosscheck,
+    figures,
+    markdown,
+)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -21,16 +28,23 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="seconds of the continuous-time comparison (default 45: through "
                    "the paper's slip switches at 30 and 40 s)")
     p.add_argument("--scenarios", nargs="+", default=list(CHECK_SCENARIOS),
-                   help="scenario names or files (default: paper_line paper_circle)")
+                   help="scenario names or files checked with each law (default: paper_line "
+                   "paper_circle)")
+    p.add_argument("--shipped", nargs="*", default=list(SHIPPED_SCENARIOS),
+                   help="scenario names or files checked as they are configured: their gains "
+                   "file's law and observer variant, their omega source and wheel limit "
+                   "(default: paper_line_tuned paper_circle_tuned; none if given alone)")
 
 
 def run(args) -> int:
     check_output(args.save, "--save")
-    doc = crosscheck(args.scenarios, args.duration, args.ct_duration)
+    doc = crosscheck(args.scenarios, args.duration, args.ct_duration, shipped=args.shipped)
     if args.save is not None:
         args.save.parent.mkdir(parents=True, exist_ok=True)
         args.save.write_text(dumps(doc, indent=2) + "\n")
     print(dumps(doc, indent=2) if args.json else markdown(doc))
     if not args.json:
+        for line in figures(doc):
+            print(line)
         print("crosscheck:", "PASS" if doc["ok"] else "FAIL")
     return 0 if doc["ok"] else 1

@@ -67,6 +67,10 @@ def run(args) -> int:
     print(f"  tuned gains: {doc['gains_file']}")
     if args.generate is not None:
         g = doc["generate"]
+        if g.get("refused"):
+            print("  REFUSED: " + "; ".join(g["refused"]))
+        if g["generated"] is None:
+            return generate_status(g)
         print(f"  regenerated and compiled: {g['generated']}; codegen checks "
               f"{'ok' if not g['codegen_failed'] else 'FAILED: ' + '; '.join(g['codegen_failed'])}"
               f"; verify {'ok' if g['verify_ok'] else 'FAILED'}; crosscheck "
@@ -76,7 +80,8 @@ def run(args) -> int:
 
 
 def generate_status(g: dict) -> int:
-    """1 when the regenerated C is not firmware-ready: a codegen check, the
-    example's build, verify or the crosscheck failed."""
-    return int(bool(g["codegen_failed"]) or g["example_built"] is False or not g["verify_ok"]
-               or not g["crosscheck_ok"])
+    """1 when the regenerated C is not firmware-ready: the sampled claim, a
+    codegen check, the example's build, verify or the crosscheck failed."""
+    return int(bool(g.get("refused")) or g.get("sampled_ok") is False
+               or bool(g["codegen_failed"]) or g["example_built"] is False
+               or not g["verify_ok"] or not g["crosscheck_ok"])

@@ -93,6 +93,24 @@ class Constraint(StrictModel):
         return value - self.at_most if self.at_most is not None else self.at_least - value
 
 
+class SampledBounds(StrictModel):
+    """Margins of the sampled loop every candidate must keep (else it is a
+    pruned trial): at the converged motion of every line and circle of the
+    gains' envelope (program.sampled), the spectral radius of the sampled
+    loop's Jacobian."""
+
+    period_ratio: Number("largest T_s / Ts* admitted: the radius must stay below 1 up to "
+                         "T_s / period_ratio (0.5: Ts* >= 2 T_s)", gt=0, le=1) | None = None
+    radius: Number("largest spectral radius admitted at T_s (slow modes put it near 1: "
+                   "1 - T_s x the slowest rate)", gt=0, lt=1) | None = None
+
+    @model_validator(mode="after")
+    def _some(self):
+        if self.period_ratio is None and self.radius is None:
+            raise ValueError("give period_ratio, radius or both")
+        return self
+
+
 class TuneSpecFile(StrictModel):
     """A tuning spec: gains to tune, sweeps to evaluate them on, objectives."""
 
@@ -120,6 +138,9 @@ class TuneSpecFile(StrictModel):
     parameters: Parameters
     objectives: Annotated[list[Objective], Field(min_length=1, max_length=4)]
     constraints: Annotated[list[Constraint], Field(max_length=16)] = []
+    sampled: SampledBounds | None = Field(
+        default=None, description="margins of the sampled loop's stability a candidate must "
+        "keep (a pruned trial otherwise)")
 
     @model_validator(mode="after")
     def _consistent(self):

@@ -20,6 +20,7 @@ import numpy as np
 
 from wmrslip import paths
 from wmrslip.codegen.ctypes_api import load_plant_library
+from wmrslip.config.base import read_toml
 from wmrslip.config.gains import load_gains
 from wmrslip.config.scenario import load_scenario, slip_time_schedule
 from wmrslip.harness import casadi_model
@@ -27,6 +28,10 @@ from wmrslip.harness.sim import initial_state, loop_arrays, run_c, run_python
 
 SCENARIOS = paths.SCENARIOS
 CHECK_SCENARIOS = ("paper_line", "paper_circle")
+# The shipped designs other than the paper's, each checked in the
+# configuration it ships in (its gains file's law, observer variant and the
+# scenario's omega source and wheel limit): the tuned design.
+SHIPPED_SCENARIOS = ("paper_line_tuned", "paper_circle_tuned")
 TRAJECTORY = ("X", "Y", "theta", "a_hat_L", "a_hat_R", "cos_theta_hat", "sin_theta_hat",
               "omega_L", "omega_R")
 C_VS_PYTHON_TOL = 1e-9
@@ -72,8 +77,7 @@ PLANT_TOL = {0.001: 1e-11, 0.01: 1e-9}
 
 
 def _load(name):
-    path = Path(name)
-    return load_scenario(path if path.suffix == ".toml" else SCENARIOS / f"{name}.toml")
+    return load_scenario(_path(name))
 
 
 def _max_diff(a, b, cols):
@@ -231,28 +235,76 @@ def plant_check(cases: int = 50, seed: int = 0) -> dict:
             "ok": all(worst[h] <= PLANT_TOL[h] for h in hs)}
 
 
+def _path(name) -> Path:
+    path = Path(name)
+    return path if path.suffix == ".toml" else SCENARIOS / f"{name}.toml"
+
+
+def design_label(name) -> str:
+    """The shipped design a scenario (name or file) runs: its gains file's
+    name (gains_tuned.toml -> tuned)."""
+    stem = Path(read_toml(_path(name))["gains"]["file"]).stem
+    return stem[len("gains_"):] if stem.startswith("gains_") else stem
+
+
+def _as_loaded(entry):
+    """(label, Scenario) of a name, a file or a (label, Scenario) pair."""
+    if isinstance(entry, tuple):
+        return entry
+    return design_label(entry), _load(entry)
+
+
 def crosscheck(names=CHECK_SCENARIOS, duration=None, ct_duration=45.0,
-               gains: dict | None = None, laws=LAWS_CHECKED) -> dict:
-    """Every check of `laws`; `gains` overrides the scenarios' gains (a
-    tuned set, checked with the law it was tuned for)."""
-    scs = [_load(n) for n in names]
+               gains: dict | None = None, laws=LAWS_CHECKED, shipped=SHIPPED_SCENARIOS) -> dict:
+    """Every check of `laws` on the scenarios `names` (the law comparison:
+    each law with the plain observer, the composite law with the gyro-fed
+    bias-estimating observer too); `gains` overrides those scenarios' gains.
+    And every check on the scenarios `shipped` (names, files or Scenario
+    objects) in the configuration they are given in: one build each."""
+    labelled = [_as_loaded(n) for n in names]
+    scs = [sc for _, sc in labelled]
     if gains:
         scs = [sc.with_gains(**gains) for sc in scs]
     short = [sc.with_run(duration=duration) if duration else sc for sc in scs]
-    # the laws with the plain observer; the composite law with the gyro-fed
-    # bias-estimating observer too (the continuous-time model has
-    # the plain observer only)
     builds = [sc.with_run(law=law) for sc in short for law in laws]
     builds += [sc.with_run(law="composite", omega_source="gyro").with_gains(variant="bias")
                for sc in short if "composite" in laws]
+    given = [_as_loaded(n) for n in shipped]
+    as_shipped = [sc for _, sc in given]
+    labels = {sc.name: ("custom" if gains else lab) for lab, sc in labelled}
+    labels.update({sc.name: lab for lab, sc in given})
+    builds += [sc.with_run(duration=duration) if duration else sc for sc in as_shipped]
     doc = {"c_vs_python": [c_vs_python(sc) for sc in builds],
            "float_vs_double": [float_vs_double(sc) for sc in builds],
            "convergence": [convergence(sc.with_run(law=law), ct_duration) for sc in scs
-                           for law in laws],
+                           for law in laws]
+                          + [convergence(sc, ct_duration) for sc in as_shipped],
            "plant": plant_check()}
+    for kind in ("c_vs_python", "float_vs_double", "convergence"):
+        for r in doc[kind]:
+            r["design"] = labels.get(r["scenario"], "custom")
     doc["ok"] = bool(all(r["ok"] for k in ("c_vs_python", "float_vs_double", "convergence")
                          for r in doc[k]) and doc["plant"]["ok"])
+    designs: dict = {}
+    for kind in ("c_vs_python", "float_vs_double", "convergence"):
+        for r in doc[kind]:
+            designs[r["design"]] = designs.get(r["design"], True) and bool(r["ok"])
+    doc["designs"] = {k: bool(v and doc["plant"]["ok"]) for k, v in designs.items()}
     return doc
+
+
+def failures(doc) -> list[str]:
+    """The checks of a crosscheck document that failed, named."""
+    out = [f"{kind}: {r['scenario']}, {r['law']}" + (f", observer {r['observer']}"
+                                                      if "observer" in r else "")
+           for kind in ("c_vs_python", "float_vs_double", "convergence") for r in doc[kind]
+           if not r["ok"]]
+    return out + ([] if doc["plant"]["ok"] else ["plant"])
+
+
+def figures(doc) -> list[str]:
+    """key=value lines: one per design checked, 1 if all its checks pass."""
+    return [f"crosscheck_{k}_ok={int(v)}" for k, v in sorted(doc.get("designs", {}).items())]
 
 
 def markdown(doc) -> str:

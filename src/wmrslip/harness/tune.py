@@ -20,15 +20,16 @@ from wmrslip.checks.strict import step_findings
 from wmrslip.codegen.build import build_shared
 from wmrslip.codegen.render import render_all, write
 from wmrslip.config.base import ConfigError, check_output, load_model, read_toml
-from wmrslip.config.conditions import check_gains
+from wmrslip.config.conditions import check_gains, sampled_failure
 from wmrslip.config.gains import Gains, dump_gains, load_gains
 from wmrslip.config.scenario import load_scenario
 from wmrslip.config.sweep import SweepSpec, load_sweep_spec
 from wmrslip.config.tune import MAX_TRIALS, SHARE_METRICS, TuneSpecFile
 from wmrslip.harness import sweep
-from wmrslip.harness.crosscheck import crosscheck
+from wmrslip.harness.crosscheck import crosscheck, failures
 from wmrslip.harness.plots import _save, plt
 from wmrslip.harness.sim import run_c
+from wmrslip.program import sampled
 from wmrslip.verification import gains_claims, run_verification
 
 
@@ -77,11 +78,12 @@ def load_spec(path: str | Path) -> Tuning:
     return Tuning(spec, path.name, path.parent, gains, sweeps)
 
 
-def rejection(gains: Gains) -> str | None:
+def rejection(gains: Gains, bounds=None) -> str | None:
     """Why a candidate is refused (None: accepted): the derived sign
     conditions, then the discrete-time bounds on Ts (the observer's Euler
     contraction, the bias observer's when it is the variant tuned, the
-    composite term's contraction at the wheel limit)."""
+    composite term's contraction at the wheel limit), then the spec's
+    margins of the sampled loop (`bounds`: its [sampled] section)."""
     errors = check_gains(gains)
     if errors:
         return errors[0]
@@ -91,6 +93,10 @@ def rejection(gains: Gains) -> str | None:
     for c in gains_claims(gains, "candidate"):
         if c.id in required and not c.holds:
             return f"{c.id}: {c.residual}"
+    if bounds is not None:
+        why = sampled.margin_failure(gains, bounds.period_ratio, bounds.radius)
+        if why is not None:
+            return f"sampled: {why}"
     return None
 
 
@@ -161,7 +167,7 @@ def objective_fn(t: Tuning, where):
         except ConfigError as exc:
             trial.set_user_attr("rejected", str(exc))
             raise optuna.TrialPruned(str(exc)) from None
-        why = rejection(gains)
+        why = rejection(gains, t.spec.sampled)
         if why is not None:
             trial.set_user_attr("rejected", why)
             raise optuna.TrialPruned(why)
@@ -347,17 +353,30 @@ def load_scenario_for(t: Tuning, name: str):
     return load_scenario(SCEN / f"{name}.toml").with_run(**run_settings(t.spec))
 
 
+CROSSCHECKED = ("paper_line", "paper_circle")
+
+
 def generate_and_check(t: Tuning, gains: Gains, out: Path, start: Gains,
                        crosscheck_durations: tuple[float | None, float] = (None, 45.0)) -> dict:
-    """--generate: the C regenerated with `gains` as wmr_params_default and
+    """--generate: the tuned design's sampled claim first (a design whose
+    sampled loop is not Schur stable is refused before any file is
+    written); then the C regenerated with `gains` as wmr_params_default and
     held to every codegen check (codegen.checks: strict gcc and clang, nm,
     MISRA; both real types), the example built through its Makefile,
-    `verify` and the crosscheck re-run with them, and the paper's scenarios
-    before / after."""
+    `verify` and the crosscheck re-run with them in the configuration the
+    spec tunes for (the paper's line and circle with its law, observer
+    variant, omega source and wheel limit), and the paper's scenarios
+    before / after. `refused` names what failed: the sampled claim, verify's
+    claims, the crosscheck's checks."""
     import shutil
     import subprocess
 
-
+    why = sampled_failure(gains)
+    if why is not None:
+        return {"generated": None, "refused": [f"sampled.schur_stable: {why}"],
+                "sampled_ok": False, "codegen_failed": [], "example_built": None,
+                "verify_ok": False, "verify_failed": ["sampled.schur_stable"],
+                "crosscheck_ok": False, "crosscheck_failed": ["not run"], "scenarios": []}
     write(render_all(gains), out)
     for real in ("double", "float"):
         build_shared([out / real / "wmr.c"], [out / real], name=f"wmr_{real}")
@@ -367,18 +386,21 @@ def generate_and_check(t: Tuning, gains: Gains, out: Path, start: Gains,
         proc = subprocess.run(["make", "-s", "-C", str(out)], capture_output=True, text=True)
         example = proc.returncode == 0
     verification = run_verification(gains, t.source)
+    verify_failed = [c["id"] for c in verification["claims"]
+                     if c["origin"] == "design" and not c["holds"]]
     tuned = {g: getattr(gains, g) for g in t.spec.parameters.ranges()}
-    # the build the gains were tuned for (other laws with these gains are not
-    # a design anyone flashes)
-    cc = crosscheck(duration=crosscheck_durations[0], ct_duration=crosscheck_durations[1],
-                    gains=tuned, laws=(t.spec.law,))
-    failed = [f"{kind}: {r['scenario']}, {r['law']}" for kind in (
-        "c_vs_python", "float_vs_double", "convergence") for r in cc[kind] if not r["ok"]]
-    if not cc["plant"]["ok"]:
-        failed.append("plant")
-    return {"generated": str(out), "codegen_failed": codegen_failed, "example_built": example,
-            "verify_ok": verification["ok"], "crosscheck_ok": cc["ok"],
-            "crosscheck_failed": failed,
+    # the configuration the spec tunes for (other laws with these gains are
+    # not a design anyone flashes)
+    shipped = [("tuned", load_scenario_for(t, name).with_gains(**t.overrides(tuned)))
+               for name in CROSSCHECKED]
+    cc = crosscheck(names=(), duration=crosscheck_durations[0],
+                    ct_duration=crosscheck_durations[1], shipped=shipped)
+    failed = failures(cc)
+    refused = [f"verify: {c}" for c in verify_failed] + [f"crosscheck: {f}" for f in failed]
+    return {"generated": str(out), "refused": refused, "sampled_ok": True,
+            "codegen_failed": codegen_failed, "example_built": example,
+            "verify_ok": verification["ok"], "verify_failed": verify_failed,
+            "crosscheck_ok": cc["ok"], "crosscheck_failed": failed,
             "scenarios": scenario_table(t, {"start": start, "tuned": gains})}
 
 

@@ -167,17 +167,18 @@ def _compiled(law: str, observer: str):
                                            list(loop.rates), "float", "continuous loop")
 
 
-def converged_rates(gains, v_r: float, omega_r: float, step: float = 1e-6):
+def converged_rates(gains, v_r: float, omega_r: float, slip: tuple[float, float],
+                    step: float = 1e-6):
     """Eigenvalues of the continuous loop's Jacobian at the converged motion
     of a reference of constant v_r, omega_r (robot on the reference,
-    heading estimate exact, estimates a_k = a_min = the true slip, no bias),
-    by central differences of its rates (relative step `step`)."""
+    heading estimate exact, estimates equal to the true slip (a_L, a_R), no
+    bias), by central differences of its rates (relative step `step`)."""
     loop, f = _compiled(gains.law, gains.variant)
     params = gains.step_params(gains.variant)
-    named = {**params, "a_L": gains.a_min, "a_R": gains.a_min, "v_r": v_r, "omega_r": omega_r}
+    named = {**params, "a_L": slip[0], "a_R": slip[1], "v_r": v_r, "omega_r": omega_r}
     inputs = [float(named[s.name]) for s in loop.inputs]
     at = {"X": 0.0, "Y": 0.0, "theta": 0.0, "X_r": 0.0, "Y_r": 0.0, "theta_r": 0.0,
-          "a_hat_L": gains.a_min, "a_hat_R": gains.a_min, "alpha": 1.0, "beta": 0.0,
+          "a_hat_L": slip[0], "a_hat_R": slip[1], "alpha": 1.0, "beta": 0.0,
           "b_hat": 0.0}
     x = np.array([at[s.name] for s in loop.state], float)
     J = np.zeros((len(x), len(x)))

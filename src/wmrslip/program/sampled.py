@@ -25,9 +25,12 @@ limit is inactive there (the converged motion's wheel speeds are checked
 to lie strictly below it, else the reference is not one the robot can
 follow at that slip), the plant's sinc takes the branch the point selects,
 the observer's yaw-rate source is the gains' choice, and the projection of
-the estimates onto [a_min, a_max] is taken as inactive (the map is the
-Euler update before the clamp; at a_k = a_min the estimates sit on the
-bound and this is the one-sided linearisation from inside the box).
+the estimates onto [a_min, a_max] is inactive: the true slip (`slip`) lies
+strictly inside the box, and so do the converged estimates. (With no slip,
+a_k = a_min = 1, the estimates rest on the projection's bound, where the
+clamp acts on half of the perturbations and no linearisation describes the
+loop: simulation shows the clamp can hold a loop that the unclamped map
+says is unstable, and the reverse.)
 
 Linearisation. The Jacobian of the resolved map is derived symbolically
 (the chain rule through the straight-line code, `sympy.diff` per
@@ -483,17 +486,37 @@ def certify(prog: Program, p: dict, eq: Equilibrium) -> Certificate:
 
 # The envelope's reference speeds: this many, evenly spaced over
 # [envelope] reference_speed (both ends included).
-SPEEDS = 3
+SPEEDS = 4
 # The critical period is located to this relative precision.
 TS_REL = 1e-3
 TS_SEARCH_MAX = 1.0   # s: the gains files' largest Ts
 TS_SEARCH_MIN = 1e-7  # s: below, "unstable at every period"
 
 
-# Where a wheel limit is set, the envelope's circles keep the converged
+# Where a wheel limit is set, the envelope's references keep the converged
 # motion's outer wheel at or below this share of it (at the limit itself
 # the converged motion would sit on the limit's switch).
 LIMIT_SHARE = 0.99
+# The true slip of the converged motions: the paper's runs after both
+# switches (Sec. VI-A (a), (b): a_L = 1.5 from t = 30 s, a_R = 2 from 40 s),
+# inside [a_min, a_max] (else the box's midpoint).
+PAPER_SLIP = (1.5, 2.0)
+
+
+def slip(gains) -> tuple[float, float]:
+    """(a_L, a_R) of the converged motions: PAPER_SLIP where it lies
+    strictly inside the gains' [a_min, a_max], else the box's midpoint."""
+    mid = (gains.a_min + gains.a_max) / 2
+    return tuple(a if gains.a_min < a < gains.a_max else mid for a in PAPER_SLIP)
+
+
+def _rim_max(gains) -> float:
+    """The largest wheel rim speed r omega_k / a_k of a converged motion the
+    envelope admits: LIMIT_SHARE of the wheel limit at the larger slip
+    (15), inf without a limit."""
+    if gains.wheel_limit <= 0:
+        return math.inf
+    return LIMIT_SHARE * gains.wheel_limit * gains.r / max(slip(gains))
 
 
 def turn_rate_limit(gains, v_r: float) -> float:
@@ -503,20 +526,20 @@ def turn_rate_limit(gains, v_r: float) -> float:
     (Assumption 4 for each wheel: each slip estimate is excited; where a
     wheel stands still its slip parameter is unobservable and the
     linearisation has the eigenvalue 1 of a free estimate); and the outer
-    wheel, a_min (v_r + b |omega_r| / 2) / r by (15), at most LIMIT_SHARE of
-    the wheel limit."""
-    w = min(gains.omega_max, 2 * (v_r - gains.v_min) / gains.b)
-    if gains.wheel_limit > 0:
-        rim = LIMIT_SHARE * gains.wheel_limit * gains.r / gains.a_min
-        w = min(w, 2 * (rim - v_r) / gains.b)
+    wheel within `_rim_max`."""
+    w = min(gains.omega_max, 2 * (v_r - gains.v_min) / gains.b,
+            2 * (_rim_max(gains) - v_r) / gains.b)
     return max(0.0, w)
 
 
 def envelope_points(gains) -> list[tuple[str, float, float]]:
     """(kind, v_r, omega_r) of the line and circle references checked: the
-    line at SPEEDS speeds over the envelope, the circles at those speeds
-    with omega_r = +-turn_rate_limit / 2 and +-turn_rate_limit."""
+    line at SPEEDS speeds over the envelope's reference speeds (up to the
+    fastest whose converged wheel speeds stay within `_rim_max`), the
+    circles at those speeds with omega_r = +-turn_rate_limit / 2 and
+    +-turn_rate_limit."""
     lo, hi = gains.reference_speed
+    hi = max(lo, min(hi, _rim_max(gains)))
     speeds = [lo + (hi - lo) * i / (SPEEDS - 1) for i in range(SPEEDS)]
     out = [("line", v, 0.0) for v in speeds]
     for v in speeds:
@@ -528,20 +551,21 @@ def envelope_points(gains) -> list[tuple[str, float, float]]:
 
 def parameters(gains, v_r: float, omega_r: float, Ts: float | None = None) -> dict:
     """The map's parameters: the gains' step parameters (Ts replaced if
-    given), the reference, and the slip a_L = a_R = a_min (no slip at the
-    physical bound a_k >= 1: where the composite terms adapt fastest, as
-    gains.adaptation_sample_period takes it)."""
+    given), the reference, and the true slip `slip(gains)`."""
     p = dict(gains.step_params(gains.variant))
     if Ts is not None:
         p["Ts"] = Ts
-    p.update(v_r=v_r, omega_r=omega_r, a_L=gains.a_min, a_R=gains.a_min)
+    a_L, a_R = slip(gains)
+    p.update(v_r=v_r, omega_r=omega_r, a_L=a_L, a_R=a_R)
     return p
 
 
 def converged_wheel_speed(gains, v_r: float, omega_r: float) -> float:
     """The larger |wheel speed| of the converged motion, (15) with exact
-    estimates a_k = a_min."""
-    return gains.a_min * (abs(v_r) + gains.b * abs(omega_r) / 2) / gains.r
+    estimates a_k = `slip`."""
+    a_L, a_R = slip(gains)
+    return max(a_L * abs(v_r - gains.b * omega_r / 2),
+               a_R * abs(v_r + gains.b * omega_r / 2)) / gains.r
 
 
 def _radius(prog, gains, v, w, Ts) -> float:
@@ -583,7 +607,7 @@ def critical_period(prog: Program, gains, v: float, w: float, stable: bool) -> f
 def analyse_point(gains, kind: str, v: float, w: float) -> dict:
     """One reference of the envelope: the converged motion's radius
     (floats, and its certified upper bound), and Ts*."""
-    row = {"kind": kind, "v_r": v, "omega_r": w, "a": gains.a_min, "Ts": gains.Ts}
+    row = {"kind": kind, "v_r": v, "omega_r": w, "a": list(slip(gains)), "Ts": gains.Ts}
     wheel = converged_wheel_speed(gains, v, w)
     if gains.wheel_limit > 0 and not wheel < gains.wheel_limit:
         return {**row, "feasible": False,
@@ -626,7 +650,7 @@ def summarise(gains, rows: list[dict]) -> dict:
     ts = [r["ts_critical"] for r in live if r.get("ts_critical") is not None]
     holds = bool(live) and all(r.get("stable") for r in live)
     return {"law": gains.law, "observer": gains.variant, "Ts": gains.Ts,
-            "slip": gains.a_min, "points": rows,
+            "slip": list(slip(gains)), "points": rows,
             "radius_line": worst("line"), "radius_circle": worst("circle"),
             "ts_critical": min(ts) if len(ts) == len(live) and ts else None,
             "holds": holds}
@@ -640,3 +664,29 @@ def analysis(gains) -> dict:
     """`analyse(gains)`, kept on disk by content (`diskcache`): the same
     design code and gains give the same result without recomputing it."""
     return diskcache.cached("sampled", gains_key(gains), lambda: analyse(gains))
+
+
+def margin_failure(gains, period_ratio: float | None = None,
+                   radius: float | None = None) -> str | None:
+    """Why `gains` miss the tuning margins (None: they keep them), in floats
+    (a screen for candidates; verify and generate certify the radius): at
+    the converged motion of every reference of the envelope, the spectral
+    radius at T_s at most `radius`, and below 1 at T_s / period_ratio (so
+    Ts* > T_s / period_ratio)."""
+    prog = program(gains.law, gains.variant)
+    for kind, v, w in envelope_points(gains):
+        if gains.wheel_limit > 0 and not converged_wheel_speed(gains, v, w) < gains.wheel_limit:
+            continue
+        where = f"the {kind} v_r = {v:g} m/s, omega_r = {w:.4g} rad/s"
+        if radius is not None:
+            rho = _radius(prog, gains, v, w, gains.Ts)
+            if not rho <= radius:
+                return (f"sampled radius {rho:.8f} > {radius:g} at T_s = {gains.Ts:g} s "
+                        f"({where})")
+        if period_ratio is not None:
+            Ts = gains.Ts / period_ratio
+            rho = _radius(prog, gains, v, w, Ts)
+            if not rho < 1:
+                return (f"sampled radius {rho:.8f} >= 1 at T_s / {period_ratio:g} = {Ts:g} s, "
+                        f"so Ts* < T_s / {period_ratio:g} ({where})")
+    return None
