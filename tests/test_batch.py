@@ -58,6 +58,25 @@ def test_c_metrics_equal_the_python_definitions(name, law, src, settles):
     assert (ref["settling_time"] is not None) == settles
     assert not settles or ref["settling_time"] > 0.5
     assert len(ref["switches"]) > 1
+    if law == "derived":  # Theorem 2's invariant set: the estimates can settle off
+        assert ref["segments_not_reentered"] > 0
+
+
+def test_segments_not_reentered_are_counted_beyond_the_table(monkeypatch):
+    """The C engine counts the segments whose estimates never re-entered
+    even where the segment table is full (periodic patches in a batch)."""
+    sc = _sc("paper_s_curve", law="derived", omega_source="commanded", duration=60.0)
+    lib = clib.load("derived", "plain", "double")
+    ref = batch.reference_matrix(reference_arrays(sc))
+    run = batch.run_of(sc)
+    (whole,) = batch.run_batch(lib, ref, sc.gains.Ts, [run])
+    monkeypatch.setattr(batch, "PATCH_SEGMENTS", 3)
+    cut = batch.run_batch(lib, ref, sc.gains.Ts, [run, run])[0].metrics
+    segs = whole.metrics["switches"]
+    assert len(segs) > 3 and len(cut["switches"]) == 3 and cut["switches_total"] == len(segs)
+    never = sum(s["estimate_reentry_delay"] is None for s in segs)
+    assert never > 3  # more than the table holds: counted, not read from it
+    assert cut["segments_not_reentered"] == whole.metrics["segments_not_reentered"] == never
 
 
 def test_c_metrics_on_a_diverging_and_a_failing_run():

@@ -57,18 +57,43 @@ def test_reentry_and_switches():
 
 def test_sweep_classes_follow_the_verdict_rule():
     """One rule (metrics.converged) for the verdict and the sweep classes:
-    settled and final ||e|| <= bound; an unsettled or lost run is not."""
+    the tracking settled, final ||e|| <= bound, AND the slip estimates
+    re-entered their band in every slip segment; a run whose tracking
+    settles while an estimate never re-enters is "tracking settled", not
+    converged; an unsettled or lost run is neither."""
     from types import SimpleNamespace
 
     from wmrslip.harness import metrics, sweep
 
-    for ts, final, want in ((3.0, 0.01, True), (3.0, 0.2, False), (None, 0.01, False),
-                            (3.0, 0.05, True)):
-        m = {"settling_time": ts, "error_norm_final": final}
+    cases = ((3.0, 0.01, 0, True, True), (3.0, 0.2, 0, False, False),
+             (None, 0.01, 0, False, False), (3.0, 0.05, 0, True, True),
+             (3.0, 0.01, 1, False, True), (3.0, 0.01, 4, False, True))
+    for ts, final, failed, want, settled in cases:
+        m = {"settling_time": ts, "error_norm_final": final,
+             "segments_not_reentered": failed, "switches": [{}] * 5}
         assert metrics.converged(m, 0.05) is want
+        assert metrics.tracking_settled(m, 0.05) is settled
         ok = SimpleNamespace(completed=True, stop_reason=0, metrics=m)
         assert (metrics.verdict(ok, m, 0.05) == "converged") is want
+        if settled and not want:
+            assert f"not re-entered in {failed} of 5" in metrics.verdict(ok, m, 0.05)
         assert sweep.classify(ok, 0.05) == ("converged" if want else "bounded")
     stopped = SimpleNamespace(stop_reason=1, metrics={"settling_time": 3.0,
-                                                      "error_norm_final": 0.0})
+                                                      "error_norm_final": 0.0,
+                                                      "segments_not_reentered": 0})
     assert sweep.classify(stopped, 0.05) == "diverged"
+
+
+def test_reentry_percentiles_count_a_never_as_infinitely_late():
+    """The sweep's pooled re-entry time: every switch counts, a never
+    re-entered one as +inf (nearest rank), so 10 % of failures make p95
+    "never" (None) while p50 stays a time."""
+    from wmrslip.harness.sweep import reentry_percentiles
+
+    recs = [{"reentry_delays": [float(i) for i in range(1, 10)], "switches": 10}]
+    p = reentry_percentiles(recs)
+    assert p["count"] == 10 and p["p50"] == 5.0 and p["p95"] is None and p["max"] is None
+    recs = [{"reentry_delays": [2.0, 1.0], "switches": 2}, {"reentry_delays": [], "switches": 0},
+            {"reentry_delays": [3.0], "switches": 1}]
+    assert reentry_percentiles(recs) == {"count": 3, "p50": 2.0, "p95": 3.0, "max": 3.0}
+    assert reentry_percentiles([{"reentry_delays": [], "switches": 0}])["p50"] is None

@@ -226,6 +226,27 @@ def test_worst_runs_are_the_worst(serial):
                                                                    -r["rms_over_run"])
 
 
+def test_converged_asks_the_estimates_too(serial):
+    """A run counts as converged only if its tracking settled and its slip
+    estimates re-entered after every switch (and in the first segment);
+    the shares and pooled re-entry figures follow from the records."""
+    spec, jobs, results = serial
+    for combo in sweep.summarise(spec, jobs, results):
+        recs = combo["_records"]
+        for r in recs:
+            if r["class"] == "converged":
+                assert r["tracking_settled"] and r["reentry_never"] == 0
+                assert r["initial_reentered"]
+            assert len(r["reentry_delays"]) == r["switches"] - r["reentry_never"]
+        assert combo["share_converged"] <= combo["share_tracking_settled"]
+        assert combo["converged"] == sum(r["tracking_settled"] and r["reentry_never"] == 0
+                                         and r["initial_reentered"] for r in recs)
+        sw, never = combo["switches"], combo["reentry_never"]
+        assert sw == sum(r["switches"] for r in recs) and sw > 0
+        assert combo["share_reentered"] == (sw - never) / sw
+        assert combo["percentiles"]["reentry"]["count"] == sw
+
+
 def test_a_sweep_without_variation_repeats_the_scenario(tmp_path, capsys):
     spec = tmp_path / "fixed.toml"
     spec.write_text(f'name = "fixed"\nscenarios = ["{SCEN / "paper_line.toml"}"]\nruns = 3\n'

@@ -21,6 +21,10 @@ from wmrslip.program.step import LAWS, OBSERVERS, OMEGA_SOURCES
 CLASSES = ("converged", "bounded", "diverged")
 PERCENTILE_KEYS = ("settling_time", "rms_over_run", "wheel_peak", "reentry_max",
                    "estimate_error_final")
+# Percentiles over every switch of a sweep (pooled over runs), beside the per-run ones.
+POOLED_KEYS = ("reentry",)
+# Shares every sweep summary gives besides the classes'.
+SHARES = ("tracking_settled", "reentered")
 MAX_RUNS = 1_000_000       # runs per law and omega source
 MAX_SWITCHES = 100         # slip switches per wheel and run
 MAX_WORST = 100            # worst runs written per law and omega source

@@ -7,7 +7,7 @@ from pydantic import Field, model_validator
 
 from wmrslip.config.base import Count, Number, Pair, StrictModel, Text
 from wmrslip.config.gains import GAINS_SECTIONS, WHEEL_MAX
-from wmrslip.config.sweep import CLASSES, PERCENTILE_KEYS
+from wmrslip.config.sweep import CLASSES, PERCENTILE_KEYS, POOLED_KEYS, SHARES
 from wmrslip.program.step import LAWS, OBSERVERS, OMEGA_SOURCES
 
 # The gains a candidate can change. Not: Ts, wheel_limit, law, omega_source
@@ -16,8 +16,9 @@ from wmrslip.program.step import LAWS, OBSERVERS, OMEGA_SOURCES
 # box, epsilon and the envelope (declarations, not gains). rho_b acts only
 # in the bias-estimating observer.
 TUNABLE = ("k1", "k2", "k3", "rho_L", "rho_R", "gamma", "gamma_v", "L", "rho_b")
-SHARE_METRICS = tuple(f"share_{c}" for c in CLASSES)
-STAT_METRICS = tuple(f"{k}.{q}" for k in PERCENTILE_KEYS for q in ("p50", "p95", "max"))
+SHARE_METRICS = tuple(f"share_{c}" for c in CLASSES + SHARES)
+STAT_METRICS = tuple(f"{k}.{q}" for k in PERCENTILE_KEYS + POOLED_KEYS
+                     for q in ("p50", "p95", "max"))
 # reentry_never: switches after which an estimate never re-entered the 2 % band
 METRICS = SHARE_METRICS + STAT_METRICS + ("reentry_never",)
 MAX_TRIALS = 100_000  # limits (README "Limits")

@@ -125,6 +125,7 @@ def metrics_dict(m: MetricsStruct, seg: np.ndarray, wheel_limit: float,
                        for r in seg[:kept]]
     if kept < m.segments:
         out["switches_total"] = int(m.segments)
+    out["segments_not_reentered"] = int(m.segments_not_reentered)
     out["wheel"] = {"peak": m.wheel_peak, "limit": float(wheel_limit),
                     "time_at_limit": m.time_at_limit}
     if heading:

@@ -248,6 +248,8 @@ def sweep_shares(spec_path, runs: int | None = None, workers: int = 1,
         out.append({"observer": variant, "bias": label, "gyro_bias": list(bias),
                     "gyro_bias_walk": list(walk), "runs": row["runs"],
                     "share_converged": row["share_converged"],
+                    "share_tracking_settled": row["share_tracking_settled"],
+                    "share_reentered": row["share_reentered"],
                     "share_bounded": row["share_bounded"], "share_diverged": row["share_diverged"],
                     "settling_time_p50": ts.get("p50")})
     return out
@@ -258,7 +260,10 @@ def report(spec, runs: int | None = None, workers: int = 1) -> int:
     key=value lines."""
     for r in sweep_shares(spec, runs, workers):
         key = f"{r['observer']}_{r['bias'].replace(' ', '_')}"
+        reentered = r["share_reentered"]
         print(f"share_converged_{key}={r['share_converged']:.3f} "
+              f"share_tracking_settled_{key}={r['share_tracking_settled']:.3f} "
+              f"share_reentered_{key}={'-' if reentered is None else format(reentered, '.3f')} "
               f"settling_time_p50_{key}={r['settling_time_p50']:.3f} runs={r['runs']}")
     return 0
 

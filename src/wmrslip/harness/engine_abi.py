@@ -42,7 +42,7 @@ class MetricsStruct(ctypes.Structure):
                     "e2_final", "e3_final", "a_L_error_final", "a_R_error_final", "wheel_peak",
                     "time_at_limit", "heading_initial", "heading_max", "heading_final",
                     "heading_rms")]
-                + [("segments", ctypes.c_int64)])
+                + [("segments", ctypes.c_int64), ("segments_not_reentered", ctypes.c_int64)])
 
 
 class LayoutField(ctypes.Structure):

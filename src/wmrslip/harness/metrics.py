@@ -14,7 +14,15 @@ Definitions (also in the README, "Simulation and metrics"):
 - After each slip switch (any sample where a_L or a_R changes): the peak
   ||e|| until the next switch, and the re-entry time: the first time after
   which |ahat_k - a_k| <= 2 % of a_k for both wheels until the next switch
-  (None: never within that interval).
+  (None: never within that interval, i.e. an estimate is outside its band
+  at the interval's last sample). The interval from the start to the first
+  switch counts as a slip segment too (its "switch" is the start, from the
+  initial estimates): `segments_not_reentered` counts the segments, that
+  one included, whose estimates never re-entered.
+- Converged (`converged`): the tracking settled (t_s exists), the final
+  ||e|| is within the bound, AND the slip estimates re-entered their band
+  in every slip segment. A run whose tracking settles while its estimator
+  has failed is "tracking settled" (`tracking_settled`), not converged.
 - Wheel speeds: peak |omega_L|, |omega_R|; time at the limit = number of
   samples whose status carries FLAG_LIMITED times Ts.
 - Heading-estimate error: atan2(sin theta_hat, cos theta_hat) - theta,
@@ -135,6 +143,7 @@ def compute(res, spec: SettleSpec = SettleSpec()) -> dict:
                          "peak_error_norm": float(np.max(en[i:j])),
                          "estimate_reentry_delay": None if re is None else re - float(t[i])})
     out["switches"] = switches
+    out["segments_not_reentered"] = sum(s["estimate_reentry_delay"] is None for s in switches)
     wheels = np.abs(np.vstack([res.col("omega_L"), res.col("omega_R")]))
     limited = (res.col("status").astype(int) & STATUS["FLAG_LIMITED"]) != 0
     out["wheel"] = {"peak": float(np.max(wheels)), "limit": float(sc.gains.wheel_limit),
@@ -146,20 +155,34 @@ def compute(res, spec: SettleSpec = SettleSpec()) -> dict:
     return out
 
 
-def converged(m: dict, bound: float) -> bool:
-    """A completed run converged: it settled (t_s exists) and its final
-    ||e|| <= `bound` (the one rule of `verdict` and of the sweep classes)."""
+def tracking_settled(m: dict, bound: float) -> bool:
+    """The tracking of a completed run settled (t_s exists) and its final
+    ||e|| <= `bound`: what says nothing about the slip estimates."""
     return m["settling_time"] is not None and m["error_norm_final"] <= bound
+
+
+def converged(m: dict, bound: float) -> bool:
+    """A completed run converged: its tracking settled (`tracking_settled`)
+    and its slip estimates re-entered their band in every slip segment (the
+    one rule of `verdict` and of the sweep classes)."""
+    return tracking_settled(m, bound) and m["segments_not_reentered"] == 0
 
 
 def verdict(res, m: dict, bounded: float = 0.05) -> str:
     """Plain label for the comparison tables: diverged (stopped early);
-    converged (t_s exists and the final ||e|| <= `bounded`); converged, then
-    lost; bounded but not settled within the settling window; never converged."""
+    converged (t_s exists, the final ||e|| <= `bounded`, the slip estimates
+    re-entered in every segment); tracking settled but the estimates did
+    not re-enter; converged, then lost; bounded but not settled within the
+    settling window; never converged."""
     if not res.completed:
         return f"diverged at t = {res.stop_index * res.scenario.gains.Ts:.3f} s"
     if converged(m, bounded):
         return "converged"
+    if tracking_settled(m, bounded):
+        failed = m["segments_not_reentered"]
+        total = m.get("switches_total", len(m["switches"]))
+        return (f"tracking settled; slip estimates not re-entered in {failed} of {total} "
+                "slip segments")
     final_ok = m["error_norm_final"] <= bounded
     if m["settling_time"] is not None:
         return f"converged, then lost (final ‖e‖ > {bounded:g})"

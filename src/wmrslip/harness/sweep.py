@@ -8,10 +8,13 @@ order, so the summary does not depend on how the work was split. Every
 (law, omega source, observer variant) combination runs the same scenarios
 (paired comparison).
 
-Classes: converged (`metrics.verdict`'s "converged": settled in the window
-before the first switch and final ||e|| <= converged_bound), bounded
-(completed otherwise), diverged (stopped early: left the divergence bound
-or a step error).
+Classes: converged (`metrics.converged`, `metrics.verdict`'s "converged":
+the tracking settled in the window before the first switch, final ||e|| <=
+converged_bound, and the slip estimates re-entered their band in every slip
+segment), bounded (completed otherwise), diverged (stopped early: left the
+divergence bound or a step error). Beside them: the share whose tracking
+settled whatever the estimates did, the share of switches after which the
+estimates re-entered, and the re-entry time of every switch (p50 / p95).
 """
 
 import math
@@ -153,21 +156,30 @@ def classify(res: batch.BatchResult, bound: float) -> str:
 
 
 def record(res: batch.BatchResult, bound: float, Ts: float) -> dict:
-    """What the summary keeps of one run."""
+    """What the summary keeps of one run. Switches are the slip segments
+    after the first (the first begins at the start); each switch's
+    re-entry delay is kept for the sweep's pooled percentiles."""
     m = res.metrics
-    delays = [s["estimate_reentry_delay"] for s in m.get("switches", [])[1:]]
+    segs = m.get("switches", [])
+    delays = [s["estimate_reentry_delay"] for s in segs[1:]]
     finite = [d for d in delays if d is not None]
+    total = m.get("switches_total", len(segs))  # segments, counted beyond the table
+    failed = m.get("segments_not_reentered", 0)
+    first_failed = bool(segs) and segs[0]["estimate_reentry_delay"] is None
     return {"index": res.run.tag["index"], "scenario": res.run.tag["scenario"],
             "class": classify(res, bound),
+            "tracking_settled": res.stop_reason == 0 and metrics.tracking_settled(m, bound),
             "stop_time": None if res.stop_reason == 0 else res.stop_index * Ts,
             "settling_time": m.get("settling_time"), "rms_over_run": m.get("rms_over_run"),
             "error_norm_final": m.get("error_norm_final"),
             "wheel_peak": m["wheel"]["peak"] if "wheel" in m else None,
-            "switches": len(delays), "reentry_max": max(finite) if finite else None,
+            "switches": max(total - 1, 0), "reentry_max": max(finite) if finite else None,
             # the gyro-bias goal: both slip estimates within 1e-3 by the end of the run
             "estimate_error_final": (max(abs(e) for e in m["final_estimate_errors"].values())
                                      if "final_estimate_errors" in m else None),
-            "reentry_never": len(delays) - len(finite)}
+            "reentry_never": failed - int(first_failed),
+            "initial_reentered": not first_failed,
+            "reentry_delays": finite}
 
 
 def run_job(job: Job) -> tuple[list[dict], float]:
@@ -297,6 +309,24 @@ def _percentiles(values) -> dict:
             "p95": float(np.percentile(x, 95)), "max": float(np.max(x))}
 
 
+def reentry_percentiles(recs) -> dict:
+    """The re-entry time of every switch of the sweep, pooled over runs, a
+    switch never re-entered counting as infinitely late: a percentile that
+    falls on one is None ("never"). `count`: the switches (not only the
+    re-entered ones), so a percentile cannot hide the failures. The
+    percentiles are order statistics (no interpolation across a never)."""
+    times = sorted(d for r in recs for d in r["reentry_delays"])
+    total = sum(r["switches"] for r in recs)
+    if total == 0:
+        return {"count": 0, "p50": None, "p95": None, "max": None}
+
+    def q(p):  # the ceil(p n)-th smallest (the nearest-rank definition)
+        rank = max(math.ceil(p * total), 1)
+        return float(times[rank - 1]) if rank <= len(times) else None
+    return {"count": total, "p50": q(0.5), "p95": q(0.95),
+            "max": q(1.0) if len(times) == total else None}
+
+
 def _severity(r: dict):
     rms = r["rms_over_run"]
     return (CLASSES.index(r["class"]) * -1, -(rms if rms is not None else math.inf), r["index"])
@@ -317,12 +347,18 @@ def summarise(spec: SweepSpec, jobs: list[Job], results: list[list[dict]]) -> li
         for r in recs:
             if r["index"] not in chosen:
                 r.pop("_metrics", None)
+        switches = sum(r["switches"] for r in recs)
+        never = sum(r["reentry_never"] for r in recs)
+        settled = sum(r["tracking_settled"] for r in recs)
         out.append({"law": law, "omega_source": src, "observer": obs, "runs": n, **counts,
                     **{f"share_{c}": counts[c] / n for c in CLASSES},
-                    "percentiles": {k: _percentiles(r[k] for r in recs)
-                                    for k in PERCENTILE_KEYS},
-                    "switches": sum(r["switches"] for r in recs),
-                    "reentry_never": sum(r["reentry_never"] for r in recs),
+                    "tracking_settled": settled, "share_tracking_settled": settled / n,
+                    "percentiles": {**{k: _percentiles(r[k] for r in recs)
+                                       for k in PERCENTILE_KEYS},
+                                    "reentry": reentry_percentiles(recs)},
+                    "switches": switches, "reentry_never": never,
+                    "share_reentered": (switches - never) / switches if switches else None,
+                    "initial_not_reentered": sum(not r["initial_reentered"] for r in recs),
                     "worst": worst, "_records": recs})
     return out
 

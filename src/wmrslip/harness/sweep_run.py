@@ -51,29 +51,43 @@ def document(spec, summary) -> dict:
                                         for r in c["worst"]]} for c in summary]}
 
 
+def reentry_text(c: dict) -> str:
+    """`share (re-entered of switches)`: how many switches the estimates recovered from."""
+    if not c["switches"]:
+        return "no switch"
+    return (f"{c['share_reentered']:.1%} ({c['switches'] - c['reentry_never']} of "
+            f"{c['switches']})")
+
+
 def markdown(doc, figures=()) -> str:
     lines = [f"# Sweep {doc['name']}", "", doc["description"], "",
              f"{doc['runs']} runs per law, omega source and observer, seed {doc['seed']}, "
              "base scenarios "
-             f"{', '.join(doc['scenarios'])}. Converged: settled before the first slip switch and "
-             f"final ‖e‖ <= {doc['converged_bound']:g}; bounded: completed otherwise; diverged: "
-             "left the divergence bound or a step error.", ""]
+             f"{', '.join(doc['scenarios'])}. Converged: the tracking settled before the first "
+             f"slip switch, final ‖e‖ <= {doc['converged_bound']:g}, and the slip estimates "
+             "re-entered their 2 % band in every slip segment (the first, from the start, "
+             "included); tracking settled: the first two whatever the estimates did; bounded: "
+             "completed otherwise; diverged: left the divergence bound or a step error. "
+             "Re-entry p50 / p95: over every switch of the sweep, one never re-entered "
+             "counting as infinitely late (\"never\").", ""]
     rows = []
     for c in doc["combinations"]:
         pc = c["percentiles"]
         trio = lambda k, pc=pc: " / ".join(_fmt(pc[k][q]) for q in ("p50", "p95", "max"))  # noqa: E731
+        duo = " / ".join("never" if pc["reentry"][q] is None else _fmt(pc["reentry"][q])
+                         for q in ("p50", "p95")) if c["switches"] else "-"
         rows.append([c["law"], c["omega_source"], c["observer"]]
-                    + [f"{c[f'share_{k}']:.1%}" for k in ("converged", "bounded", "diverged")]
+                    + [f"{c[f'share_{k}']:.1%}" for k in ("converged", "tracking_settled",
+                                                           "bounded", "diverged")]
+                    + [reentry_text(c), duo]
                     + [trio(k) for k in ("settling_time", "rms_over_run", "wheel_peak",
-                                         "reentry_max", "estimate_error_final")]
-                    + [f"{c['reentry_never']} of {c['switches']}"])
-    lines += markdown_table(["law", "observer omega", "observer", "converged", "bounded",
-                             "diverged",
+                                         "estimate_error_final")])
+    lines += markdown_table(["law", "observer omega", "observer", "converged",
+                             "tracking settled", "bounded", "diverged",
+                             "switches re-entered", "re-entry p50 / p95 (s)",
                              "t_s p50 / p95 / max (s)", "RMS ‖e‖ p50 / p95 / max",
                              "peak wheel p50 / p95 / max (rad/s)",
-                             "estimate re-entry p50 / p95 / max (s)",
-                             "final slip-estimate error p50 / p95 / max",
-                             "switches never re-entered"], rows) + [""]
+                             "final slip-estimate error p50 / p95 / max"], rows) + [""]
     for f in figures:
         lines += [f"![{Path(f).stem}]({Path(f).name})", ""]
     for c in doc["combinations"]:

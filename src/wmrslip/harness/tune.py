@@ -98,7 +98,8 @@ def metric_value(combo: dict, metric: str) -> float:
     """One objective from a sweep's summary; a statistic that does not exist
     (no run settled, no switch) is +inf (the worst for a minimised metric)."""
     if metric in SHARE_METRICS or metric == "reentry_never":
-        return float(combo[metric])
+        # share_reentered of a sweep without a switch: none failed (vacuously 1)
+        return 1.0 if combo[metric] is None else float(combo[metric])
     key, q = metric.split(".")
     v = combo["percentiles"][key][q]
     return math.inf if v is None else float(v)

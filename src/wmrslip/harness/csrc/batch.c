@@ -70,6 +70,8 @@ typedef struct {
     double wheel_peak, time_at_limit;
     double heading_initial, heading_max, heading_final, heading_rms;
     int64_t segments;         /* slip segments (may exceed seg_capacity) */
+    int64_t segments_not_reentered; /* segments (the first included) whose estimates
+                               * are outside their band at the segment's end */
 } wmr_batch_metrics;
 
 /* The layout, field by field (name, offsetof, sizeof), of the structs above
@@ -134,6 +136,7 @@ static const wmr_batch_field metrics_fields[] = {
     FIELD(wmr_batch_metrics, heading_final),
     FIELD(wmr_batch_metrics, heading_rms),
     FIELD(wmr_batch_metrics, segments),
+    FIELD(wmr_batch_metrics, segments_not_reentered),
     {NULL, 0, 0}
 };
 #undef FIELD
@@ -358,7 +361,7 @@ static double wrap(double a)
 
 typedef struct {
     double *seg;              /* this run's segment table (seg_capacity, N_SEG) */
-    int64_t cap, nseg;
+    int64_t cap, nseg, not_reentered;
     int64_t seg_start, seg_last_out;
     double seg_peak;
     double band;              /* settling band, from ||e||(0) */
@@ -372,6 +375,8 @@ typedef struct {
 
 static void seg_close(metrics_acc *m, int64_t end, double Ts)
 {
+    /* outside the band at the segment's last sample: never re-entered */
+    if (m->seg_last_out >= 0 && m->seg_last_out + 1 >= end) m->not_reentered++;
     if (m->nseg < m->cap) {
         double *row = m->seg + m->nseg * N_SEG;
         double t0 = (double)m->seg_start * Ts;
@@ -620,6 +625,7 @@ static void run_one(const wmr_batch_config *c, const wmr_params *p, const wmr_ba
         res->heading_max = res->heading_final = res->heading_rms = (double)NAN;
     }
     res->segments = m.nseg;
+    res->segments_not_reentered = m.not_reentered;
 }
 
 /* Runs [0, count) of a batch. params[i], runs[i] describe run i; its metrics
