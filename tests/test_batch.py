@@ -19,7 +19,9 @@ from wmrslip.paths import SCENARIOS
 SCEN = SCENARIOS
 # Sums (RMS) are accumulated in order in C and pairwise by NumPy: they agree
 # to rounding; every time, peak, final value and count agrees exactly.
-SUM_KEYS = {"rms_over_run", "rms_last_10pct", "rms"}
+SUM_KEYS = {"rms_over_run", "rms_last_10pct", "rms", "steady_slip_rms", "steady_wheel_std",
+            "steady_position_rms", "slip_rms", "wheel_std", "position_rms",
+            "rms_position_after_settling"}
 REL = 1e-12
 
 

@@ -1,6 +1,7 @@
 """Metrics on synthetic signals with known answers."""
 
 import numpy as np
+import pytest
 
 from wmrslip.harness.metrics import (
     SettleSpec,
@@ -97,3 +98,44 @@ def test_reentry_percentiles_count_a_never_as_infinitely_late():
             {"reentry_delays": [3.0], "switches": 1}]
     assert reentry_percentiles(recs) == {"count": 3, "p50": 2.0, "p95": 3.0, "max": 3.0}
     assert reentry_percentiles([{"reentry_delays": [], "switches": 0}])["p50"] is None
+
+
+def test_steady_windows_on_a_synthetic_trace():
+    """The steady window of a segment is its last 10 s, none of it within 5 s
+    of its start, from a multiple of 0.1 s: on a 40 s trace with a switch at
+    t = 12.34 s the windows are [5.0, 12.34) and [30.0, 40.0); the figures
+    are the known ones of the signals written into them."""
+    from types import SimpleNamespace
+
+    from wmrslip.harness.metrics import compute
+
+    Ts = 0.01
+    t = np.arange(4000) * Ts
+    k_sw = 1234
+    cols = {c: np.zeros_like(t) for c in ("X", "Y", "theta", "x_ref", "y_ref", "theta_ref",
+                                          "sin_theta_hat", "status")}
+    cols["cos_theta_hat"] = np.ones_like(t)
+    a = np.where(t < 12.34 - 1e-9, 1.0, 1.5)
+    cols["a_L"] = cols["a_R"] = a
+    # the left estimate 1 % high everywhere, the right one exact
+    cols["a_hat_L"], cols["a_hat_R"] = 1.01 * a, a.copy()
+    # wheel speeds: +-0.3 alternating around 4 (std 0.3) on the left, 2 on the right
+    cols["omega_L"] = 4 + 0.3 * (-1.0) ** np.arange(len(t))
+    cols["omega_R"] = 2 + 0 * t
+    cols["X"] = np.where(t < 1.0 - 1e-9, 1.0, 0.02)  # 1 m off for 1 s, then 2 cm
+    sc = SimpleNamespace(gains=SimpleNamespace(Ts=Ts, wheel_limit=0.0))
+    res = SimpleNamespace(scenario=sc, t=t, completed=True, col=lambda n: cols[n])
+    m = compute(res)
+    first, second = m["switches"]
+    assert first["steady_samples"] == k_sw - 500  # from 5.0 s (10 s before 12.34 is < 5 s)
+    assert second["steady_samples"] == 1000       # [30, 40): the last 10 s
+    for seg in (first, second):
+        # RMS over both wheels of (0.01, 0): 0.01 / sqrt(2)
+        assert seg["steady_slip_rms"] == pytest.approx(0.01 / np.sqrt(2), rel=1e-12)
+        assert seg["steady_wheel_std"] == pytest.approx(0.3, rel=1e-9)
+        assert seg["steady_position_rms"] == pytest.approx(0.02, rel=1e-12)
+    assert m["steady"]["samples"] == k_sw - 500 + 1000
+    assert m["steady"]["slip_rms"] == pytest.approx(0.01 / np.sqrt(2), rel=1e-12)
+    # settled at 1 s (||e|| from 1/sqrt(3) to 0.02/sqrt(3), inside 3 % of the first)
+    assert m["settling_time"] == pytest.approx(1.0)
+    assert m["rms_position_after_settling"] == pytest.approx(0.02, rel=1e-12)

@@ -121,11 +121,17 @@ def metrics_dict(m: MetricsStruct, seg: np.ndarray, wheel_limit: float,
     })
     kept = min(int(m.segments), len(seg))
     out["switches"] = [{"time": float(r[0]), "a_L": float(r[1]), "a_R": float(r[2]),
-                        "peak_error_norm": float(r[3]), "estimate_reentry_delay": _opt(r[4])}
+                        "peak_error_norm": float(r[3]), "estimate_reentry_delay": _opt(r[4]),
+                        "steady_samples": int(r[5]), "steady_slip_rms": _opt(r[6]),
+                        "steady_wheel_std": _opt(r[7]), "steady_position_rms": _opt(r[8])}
                        for r in seg[:kept]]
     if kept < m.segments:
         out["switches_total"] = int(m.segments)
     out["segments_not_reentered"] = int(m.segments_not_reentered)
+    out["steady"] = {"samples": int(m.steady_samples), "slip_rms": _opt(m.steady_slip_rms),
+                     "wheel_std": _opt(m.steady_wheel_std),
+                     "position_rms": _opt(m.steady_position_rms)}
+    out["rms_position_after_settling"] = _opt(m.rms_position_after_settling)
     out["wheel"] = {"peak": m.wheel_peak, "limit": float(wheel_limit),
                     "time_at_limit": m.time_at_limit}
     if heading:
@@ -169,7 +175,7 @@ def run_batch(lib, ref: np.ndarray, Ts: float, runs: list[Run], trace: bool = Fa
     cap = _seg_capacity(runs, n)
     cfg = Config(n=n, Ts=Ts, settle_rel=spec.rel, settle_floor=spec.floor,
                  estimate_band=spec.estimate_band, seg_capacity=cap,
-                 heading_metrics=int(heading))
+                 heading_metrics=int(heading), **spec.samples(Ts))
     P = (lib.Params * count)()
     R = (RunStruct * count)()
     at, aL, aR = [], [], []
@@ -185,7 +191,7 @@ def run_batch(lib, ref: np.ndarray, Ts: float, runs: list[Run], trace: bool = Fa
     M = (MetricsStruct * count)()
     seg = np.zeros((count, cap, len(SEG_COLUMNS)))
     tr = np.zeros((count, n, lib.lib.wmr_batch_columns())) if trace else None
-    scratch = np.zeros(max(n, 1))
+    scratch = np.zeros(max(int(lib.lib.wmr_batch_scratch(ctypes.byref(cfg))), 1))
     clib.batch_call(lib, ctypes.byref(cfg), count, P, R, np.ascontiguousarray(ref), arr(at),
                     arr(aL), arr(aR), M, seg, tr, scratch)
     out = []

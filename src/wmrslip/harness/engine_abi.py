@@ -11,7 +11,8 @@ import ctypes
 REF_COLUMNS = ("x_ref", "y_ref", "cos_theta_ref", "sin_theta_ref", "v_ref", "omega_ref",
                "theta_ref")
 SLIP_MODES = {"time": 0, "distance": 1, "patches": 2}
-SEG_COLUMNS = ("time", "a_L", "a_R", "peak_error_norm", "estimate_reentry_delay")
+SEG_COLUMNS = ("time", "a_L", "a_R", "peak_error_norm", "estimate_reentry_delay",
+               "steady_samples", "steady_slip_rms", "steady_wheel_std", "steady_position_rms")
 # Segment rows kept per run of a sweep when the schedule does not bound them
 # (periodic patches): the rest are counted, not stored.
 PATCH_SEGMENTS = 4096
@@ -20,7 +21,9 @@ PATCH_SEGMENTS = 4096
 class Config(ctypes.Structure):
     _fields_ = [("n", ctypes.c_int64), ("Ts", ctypes.c_double), ("settle_rel", ctypes.c_double),
                 ("settle_floor", ctypes.c_double), ("estimate_band", ctypes.c_double),
-                ("seg_capacity", ctypes.c_int64), ("heading_metrics", ctypes.c_int64)]
+                ("seg_capacity", ctypes.c_int64), ("heading_metrics", ctypes.c_int64),
+                ("block", ctypes.c_int64), ("steady_len", ctypes.c_int64),
+                ("steady_after", ctypes.c_int64)]
 
 
 class RunStruct(ctypes.Structure):
@@ -42,7 +45,11 @@ class MetricsStruct(ctypes.Structure):
                     "e2_final", "e3_final", "a_L_error_final", "a_R_error_final", "wheel_peak",
                     "time_at_limit", "heading_initial", "heading_max", "heading_final",
                     "heading_rms")]
-                + [("segments", ctypes.c_int64), ("segments_not_reentered", ctypes.c_int64)])
+                + [("segments", ctypes.c_int64), ("segments_not_reentered", ctypes.c_int64),
+                   ("steady_samples", ctypes.c_int64)]
+                + [(n, ctypes.c_double) for n in (
+                    "steady_slip_rms", "steady_wheel_std", "steady_position_rms",
+                    "rms_position_after_settling")])
 
 
 class LayoutField(ctypes.Structure):

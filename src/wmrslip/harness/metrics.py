@@ -23,12 +23,24 @@ Definitions (also in the README, "Simulation and metrics"):
   ||e|| is within the bound, AND the slip estimates re-entered their band
   in every slip segment. A run whose tracking settles while its estimator
   has failed is "tracking settled" (`tracking_settled`), not converged.
+- Steady windows ("steady" = the last 10 s before each switch): the window
+  of a slip segment is its last `steady` = 10 s, none of it within
+  `steady_after` = 5 s of the segment's start, beginning on a multiple of
+  `block` = 0.1 s (the C engine sums by blocks). Per window and pooled over
+  the run's windows: the RMS of the relative slip-estimate errors (ahat_k -
+  a_k)/a_k over both wheels, the larger of the two wheels' standard
+  deviations of the commanded wheel speed (about each window's own mean;
+  pooled: the within-window variances pooled), and the RMS distance of the
+  robot to the reference. rms_position_after_settling: the RMS distance to
+  the reference from the first block boundary at or after t_s to the end
+  (None if the run did not settle).
 - Wheel speeds: peak |omega_L|, |omega_R|; time at the limit = number of
   samples whose status carries FLAG_LIMITED times Ts.
 - Heading-estimate error: atan2(sin theta_hat, cos theta_hat) - theta,
   wrapped; its initial, peak, final and RMS absolute values.
 """
 
+import math
 from dataclasses import dataclass
 from functools import cache
 
@@ -45,6 +57,23 @@ class SettleSpec:
     rel: float = 0.03      # fraction of the initial ||e||
     floor: float = 1e-3    # absolute floor of the band
     estimate_band: float = 0.02  # relative band for the slip estimates
+    steady: float = 10.0   # s: a segment's steady window is its last `steady` seconds ...
+    steady_after: float = 5.0  # s: ... none of it within `steady_after` of its start
+    block: float = 0.1     # s: windows begin on a multiple of this (the C sums by blocks)
+
+    def samples(self, Ts: float) -> dict[str, int]:
+        """The windows in samples of Ts (one rule for C and Python)."""
+        n = lambda x: max(int(math.floor(x / Ts + 0.5)), 1)  # noqa: E731
+        return {"block": n(self.block), "steady_len": n(self.steady),
+                "steady_after": n(self.steady_after)}
+
+
+def steady_from(start: int, end: int, w: dict[str, int]) -> int:
+    """First sample of the steady window of the segment [start, end): its
+    last steady_len samples, none within steady_after of its start, from a
+    block boundary (the window is empty if that is not before `end`)."""
+    first = max(start + w["steady_after"], end - w["steady_len"])
+    return -(-first // w["block"]) * w["block"]
 
 
 def wrap(a):
@@ -137,13 +166,46 @@ def compute(res, spec: SettleSpec = SettleSpec()) -> dict:
     bounds = [0, *sw, n]  # segment 0: from the start to the first switch
     est = np.vstack([res.col("a_hat_L"), res.col("a_hat_R")])
     true = np.vstack([a_L, a_R])
+    rel = (est - true) / true
+    w_cmd = np.vstack([res.col("omega_L"), res.col("omega_R")])
+    d2 = (res.col("x_ref") - res.col("X")) ** 2 + (res.col("y_ref") - res.col("Y")) ** 2
+    win = spec.samples(sc.gains.Ts)
+    pooled = {"n": 0, "slip": 0.0, "pos": 0.0, "m2": np.zeros(2)}
     for i, j in zip(bounds[:-1], bounds[1:], strict=True):
         re = reentry_time(t[i:j], est[:, i:j], true[:, i:j], spec.estimate_band)
-        switches.append({"time": float(t[i]), "a_L": float(a_L[i]), "a_R": float(a_R[i]),
-                         "peak_error_norm": float(np.max(en[i:j])),
-                         "estimate_reentry_delay": None if re is None else re - float(t[i])})
+        row = {"time": float(t[i]), "a_L": float(a_L[i]), "a_R": float(a_R[i]),
+               "peak_error_norm": float(np.max(en[i:j])),
+               "estimate_reentry_delay": None if re is None else re - float(t[i])}
+        w0 = steady_from(i, j, win)
+        if w0 < j:
+            m2 = np.var(w_cmd[:, w0:j], axis=1) * (j - w0)
+            row.update(steady_samples=j - w0,
+                       steady_slip_rms=float(np.sqrt(np.mean(rel[:, w0:j] ** 2))),
+                       steady_wheel_std=float(np.sqrt(np.max(m2) / (j - w0))),
+                       steady_position_rms=float(np.sqrt(np.mean(d2[w0:j]))))
+            pooled["n"] += j - w0
+            pooled["slip"] += float(np.sum(rel[:, w0:j] ** 2))
+            pooled["pos"] += float(np.sum(d2[w0:j]))
+            pooled["m2"] += m2
+        else:
+            row.update(steady_samples=0, steady_slip_rms=None, steady_wheel_std=None,
+                       steady_position_rms=None)
+        switches.append(row)
     out["switches"] = switches
     out["segments_not_reentered"] = sum(s["estimate_reentry_delay"] is None for s in switches)
+    N = pooled["n"]
+    out["steady"] = {"samples": N,
+                     "slip_rms": float(np.sqrt(pooled["slip"] / (2 * N))) if N else None,
+                     "wheel_std": float(np.sqrt(np.max(pooled["m2"]) / N)) if N else None,
+                     "position_rms": float(np.sqrt(pooled["pos"] / N)) if N else None}
+    ts = out["settling_time"]
+    if ts is None:
+        out["rms_position_after_settling"] = None
+    else:
+        k0 = int(round(ts / sc.gains.Ts))
+        k0 = -(-k0 // win["block"]) * win["block"]
+        out["rms_position_after_settling"] = (float(np.sqrt(np.mean(d2[k0:]))) if k0 < n
+                                              else None)
     wheels = np.abs(np.vstack([res.col("omega_L"), res.col("omega_R")]))
     limited = (res.col("status").astype(int) & STATUS["FLAG_LIMITED"]) != 0
     out["wheel"] = {"peak": float(np.max(wheels)), "limit": float(sc.gains.wheel_limit),

@@ -179,7 +179,11 @@ def record(res: batch.BatchResult, bound: float, Ts: float) -> dict:
                                      if "final_estimate_errors" in m else None),
             "reentry_never": failed - int(first_failed),
             "initial_reentered": not first_failed,
-            "reentry_delays": finite}
+            "reentry_delays": finite,
+            # steady: the last 10 s before each switch (metrics.SettleSpec)
+            **{f"steady_{k}": m["steady"][k] if "steady" in m else None
+               for k in ("samples", "slip_rms", "wheel_std", "position_rms")},
+            "rms_position_after_settling": m.get("rms_position_after_settling")}
 
 
 def run_job(job: Job) -> tuple[list[dict], float]:
@@ -327,6 +331,19 @@ def reentry_percentiles(recs) -> dict:
             "max": q(1.0) if len(times) == total else None}
 
 
+def pooled_steady(recs) -> dict:
+    """The steady windows of every run pooled: RMS of the relative
+    slip-estimate errors, the wheel-speed standard deviation (within-window
+    variances pooled) and the RMS distance to the reference."""
+    n = sum(r["steady_samples"] or 0 for r in recs)
+    if n == 0:
+        return {"samples": 0, "slip_rms": None, "wheel_std": None, "position_rms": None}
+    pool = lambda k: math.sqrt(sum(r["steady_samples"] * r[k] ** 2  # noqa: E731
+                                   for r in recs if r["steady_samples"]) / n)
+    return {"samples": n, "slip_rms": pool("steady_slip_rms"),
+            "wheel_std": pool("steady_wheel_std"), "position_rms": pool("steady_position_rms")}
+
+
 def _severity(r: dict):
     rms = r["rms_over_run"]
     return (CLASSES.index(r["class"]) * -1, -(rms if rms is not None else math.inf), r["index"])
@@ -359,6 +376,7 @@ def summarise(spec: SweepSpec, jobs: list[Job], results: list[list[dict]]) -> li
                     "switches": switches, "reentry_never": never,
                     "share_reentered": (switches - never) / switches if switches else None,
                     "initial_not_reentered": sum(not r["initial_reentered"] for r in recs),
+                    "steady": pooled_steady(recs),
                     "worst": worst, "_records": recs})
     return out
 

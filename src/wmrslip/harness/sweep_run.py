@@ -88,6 +88,26 @@ def markdown(doc, figures=()) -> str:
                              "t_s p50 / p95 / max (s)", "RMS ‖e‖ p50 / p95 / max",
                              "peak wheel p50 / p95 / max (rad/s)",
                              "final slip-estimate error p50 / p95 / max"], rows) + [""]
+    lines += ["Steady state: the last 10 s before each switch (and before the end), none of "
+              "it within 5 s after the previous switch; pooled over every run's windows, then "
+              "p50 / p95 over the runs. Tracking after settling: from t_s to the end.", ""]
+    rows = []
+    for c in doc["combinations"]:
+        pc, st = c["percentiles"], c["steady"]
+        pct = lambda k, scale=1.0, pc=pc: " / ".join(  # noqa: E731
+            _fmt(None if pc[k][q] is None else scale * pc[k][q]) for q in ("p50", "p95"))
+        pool = lambda k, scale=1.0, st=st: _fmt(  # noqa: E731
+            None if st[k] is None else scale * st[k])
+        rows.append([c["law"], c["omega_source"], c["observer"],
+                     f"{pool('slip_rms', 100)}; {pct('steady_slip_rms', 100)}",
+                     f"{pool('wheel_std')}; {pct('steady_wheel_std')}",
+                     f"{pool('position_rms', 100)}; {pct('steady_position_rms', 100)}",
+                     pct("rms_position_after_settling", 100)])
+    lines += markdown_table(["law", "observer omega", "observer",
+                             "slip-estimate RMS (%): pooled; p50 / p95",
+                             "wheel-speed std (rad/s): pooled; p50 / p95",
+                             "distance to the reference RMS (cm): pooled; p50 / p95",
+                             "RMS position error after settling (cm) p50 / p95"], rows) + [""]
     for f in figures:
         lines += [f"![{Path(f).stem}]({Path(f).name})", ""]
     for c in doc["combinations"]:

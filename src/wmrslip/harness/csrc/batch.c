@@ -31,7 +31,11 @@ enum {
 /* Reference columns, row-major (n, 7). */
 enum { R_X, R_Y, R_COS, R_SIN, R_V, R_OMEGA, R_THETA, N_REF };
 enum { SLIP_TIME = 0, SLIP_DISTANCE = 1, SLIP_PATCHES = 2 };
-enum { SEG_TIME, SEG_A_L, SEG_A_R, SEG_PEAK, SEG_REENTRY, N_SEG };
+enum { SEG_TIME, SEG_A_L, SEG_A_R, SEG_PEAK, SEG_REENTRY, SEG_STEADY_N, SEG_STEADY_SLIP,
+       SEG_STEADY_WHEEL, SEG_STEADY_POS, N_SEG };
+/* A block of the steady-window sums: slip, position, then per wheel its
+ * first value and the sums of the deviations from it and of their squares. */
+enum { B_SLIP, B_POS, B_W0L, B_S1L, B_S2L, B_W0R, B_S1R, B_S2R, N_BLOCK };
 enum { STREAM_XY = 0, STREAM_GYRO = 1 };
 
 typedef struct {
@@ -41,6 +45,9 @@ typedef struct {
     int64_t seg_capacity;     /* rows of the per-run segment table */
     int64_t heading_metrics;  /* 0: skip the heading-estimate error (an atan2 per
                                * sample, 13 % of a run; no sweep reads it) */
+    int64_t block;            /* samples per block of the steady-window sums */
+    int64_t steady_len;       /* samples of a steady window (the last ones of a segment) */
+    int64_t steady_after;     /* samples after a segment's start before its window may begin */
 } wmr_batch_config;
 
 typedef struct {
@@ -72,6 +79,10 @@ typedef struct {
     int64_t segments;         /* slip segments (may exceed seg_capacity) */
     int64_t segments_not_reentered; /* segments (the first included) whose estimates
                                * are outside their band at the segment's end */
+    /* The steady windows of every segment pooled (metrics.py: "steady"). */
+    int64_t steady_samples;
+    double steady_slip_rms, steady_wheel_std, steady_position_rms;
+    double rms_position_after_settling; /* NaN: not settled */
 } wmr_batch_metrics;
 
 /* The layout, field by field (name, offsetof, sizeof), of the structs above
@@ -88,6 +99,9 @@ static const wmr_batch_field config_fields[] = {
     FIELD(wmr_batch_config, estimate_band),
     FIELD(wmr_batch_config, seg_capacity),
     FIELD(wmr_batch_config, heading_metrics),
+    FIELD(wmr_batch_config, block),
+    FIELD(wmr_batch_config, steady_len),
+    FIELD(wmr_batch_config, steady_after),
     {NULL, 0, 0}
 };
 static const wmr_batch_field run_fields[] = {
@@ -137,6 +151,11 @@ static const wmr_batch_field metrics_fields[] = {
     FIELD(wmr_batch_metrics, heading_rms),
     FIELD(wmr_batch_metrics, segments),
     FIELD(wmr_batch_metrics, segments_not_reentered),
+    FIELD(wmr_batch_metrics, steady_samples),
+    FIELD(wmr_batch_metrics, steady_slip_rms),
+    FIELD(wmr_batch_metrics, steady_wheel_std),
+    FIELD(wmr_batch_metrics, steady_position_rms),
+    FIELD(wmr_batch_metrics, rms_position_after_settling),
     {NULL, 0, 0}
 };
 #undef FIELD
@@ -371,10 +390,82 @@ typedef struct {
     int64_t limited;
     double wheel_peak;
     double prev_aL, prev_aR;
+    /* steady-window sums, by blocks of `B` samples (harness/metrics.py) */
+    double *blocks;           /* (nblk, N_BLOCK) of the blocks completed */
+    int64_t B, nblk, in_block;
+    double cur[N_BLOCK];      /* the block in progress */
+    double inv_aL, inv_aR;    /* 1/a of the segment: the relative slip errors */
+    int64_t steady_len, steady_after;
+    double st_n, st_slip, st_pos, st_m2L, st_m2R; /* every steady window pooled */
 } metrics_acc;
+
+/* Sums over the samples [from, to) (from a multiple of B, to the current
+ * sample at most): whole blocks, then the block in progress. The wheels'
+ * variances combine the blocks' (count, mean, M2) (Chan, Golub, LeVeque),
+ * the means kept relative to the window's first value: a steady wheel's
+ * spread is 1e-5 of its speed, which the means' rounding would swamp. */
+typedef struct { double n, slip, pos, meanL, m2L, meanR, m2R; } window_sums;
+
+static void combine(double *n, double *mean, double *m2, double nb, double w0, double s1,
+                    double s2)
+{
+    double mb = w0 + s1 / nb, m2b = s2 - s1 * s1 / nb, tot = *n + nb, d = mb - *mean;
+    *m2 += m2b + d * d * *n * nb / tot;
+    *mean += d * nb / tot;
+    *n = tot;
+}
+
+static window_sums window(const metrics_acc *m, int64_t from, int64_t to)
+{
+    window_sums w;
+    double nL = 0.0, nR = 0.0, refL, refR;
+    int64_t j, last = to / m->B;
+    const double *first = from / m->B < last ? m->blocks + (from / m->B) * N_BLOCK : m->cur;
+    memset(&w, 0, sizeof w);
+    refL = first[B_W0L];
+    refR = first[B_W0R];
+    for (j = from / m->B; j < last; ++j) {
+        const double *b = m->blocks + j * N_BLOCK;
+        w.slip += b[B_SLIP];
+        w.pos += b[B_POS];
+        combine(&nL, &w.meanL, &w.m2L, (double)m->B, b[B_W0L] - refL, b[B_S1L], b[B_S2L]);
+        combine(&nR, &w.meanR, &w.m2R, (double)m->B, b[B_W0R] - refR, b[B_S1R], b[B_S2R]);
+    }
+    if (to % m->B != 0) { /* the samples of the block in progress, which end at `to` */
+        const double nb = (double)(to % m->B);
+        w.slip += m->cur[B_SLIP];
+        w.pos += m->cur[B_POS];
+        combine(&nL, &w.meanL, &w.m2L, nb, m->cur[B_W0L] - refL, m->cur[B_S1L],
+                m->cur[B_S2L]);
+        combine(&nR, &w.meanR, &w.m2R, nb, m->cur[B_W0R] - refR, m->cur[B_S1R],
+                m->cur[B_S2R]);
+    }
+    w.n = nL;
+    return w;
+}
+
+/* The steady window of the segment [start, end): its last steady_len
+ * samples, none within steady_after of its start, from a block boundary. */
+static int64_t steady_from(const metrics_acc *m, int64_t start, int64_t end)
+{
+    int64_t from = start + m->steady_after;
+    if (end - m->steady_len > from) from = end - m->steady_len;
+    return (from + m->B - 1) / m->B * m->B;
+}
 
 static void seg_close(metrics_acc *m, int64_t end, double Ts)
 {
+    const int64_t from = steady_from(m, m->seg_start, end);
+    window_sums w;
+    memset(&w, 0, sizeof w);
+    if (from < end) {
+        w = window(m, from, end);
+        m->st_n += w.n;
+        m->st_slip += w.slip;
+        m->st_pos += w.pos;
+        m->st_m2L += w.m2L;
+        m->st_m2R += w.m2R;
+    }
     /* outside the band at the segment's last sample: never re-entered */
     if (m->seg_last_out >= 0 && m->seg_last_out + 1 >= end) m->not_reentered++;
     if (m->nseg < m->cap) {
@@ -385,6 +476,14 @@ static void seg_close(metrics_acc *m, int64_t end, double Ts)
         else if (m->seg_last_out + 1 < end)
             row[SEG_REENTRY] = (double)(m->seg_last_out + 1) * Ts - t0;
         else row[SEG_REENTRY] = NAN;
+        row[SEG_STEADY_N] = w.n;
+        if (w.n > 0.0) {
+            row[SEG_STEADY_SLIP] = sqrt(w.slip / (2.0 * w.n));
+            row[SEG_STEADY_WHEEL] = sqrt(max2(w.m2L, w.m2R) / w.n);
+            row[SEG_STEADY_POS] = sqrt(w.pos / w.n);
+        } else {
+            row[SEG_STEADY_SLIP] = row[SEG_STEADY_WHEEL] = row[SEG_STEADY_POS] = NAN;
+        }
     }
     m->nseg++;
 }
@@ -400,6 +499,33 @@ static void seg_open(metrics_acc *m, int64_t k, double Ts, double aL, double aR)
     m->seg_start = k;
     m->seg_last_out = -1;
     m->seg_peak = -INFINITY;
+    m->inv_aL = 1.0 / aL;
+    m->inv_aR = 1.0 / aR;
+}
+
+/* Sample k's contribution to the block in progress (d2: its squared
+ * distance to the reference); a full block is stored. */
+static void block_add(metrics_acc *m, double eL, double eR, double d2, double wL, double wR)
+{
+    double dL, dR;
+    if (m->in_block == 0) {
+        m->cur[B_W0L] = wL;
+        m->cur[B_W0R] = wR;
+    }
+    dL = wL - m->cur[B_W0L];
+    dR = wR - m->cur[B_W0R];
+    m->cur[B_SLIP] += eL * eL + eR * eR;
+    m->cur[B_POS] += d2;
+    m->cur[B_S1L] += dL;
+    m->cur[B_S2L] += dL * dL;
+    m->cur[B_S1R] += dR;
+    m->cur[B_S2R] += dR * dR;
+    if (++m->in_block == m->B) {
+        memcpy(m->blocks + m->nblk * N_BLOCK, m->cur, sizeof m->cur);
+        memset(m->cur, 0, sizeof m->cur);
+        m->nblk++;
+        m->in_block = 0;
+    }
 }
 
 /* ---- one run --------------------------------------------------------------- */
@@ -461,6 +587,10 @@ static void run_one(const wmr_batch_config *c, const wmr_params *p, const wmr_ba
     m.settle_last_out = -1;
     m.en_max = -INFINITY;
     m.he_max = -INFINITY;
+    m.blocks = scratch + c->n;
+    m.B = c->block;
+    m.steady_len = c->steady_len;
+    m.steady_after = c->steady_after;
 
     status = controller_init(p, r, &cfg, &s);
     for (k = 0; k < c->n && status >= 0; ++k) {
@@ -561,6 +691,8 @@ static void run_one(const wmr_batch_config *c, const wmr_params *p, const wmr_ba
         m.sum_en2 += en * en;
         m.wheel_peak = max2(m.wheel_peak, max2(fabs((double)out.omega_L),
                                                fabs((double)out.omega_R)));
+        block_add(&m, (ahL - aL) * m.inv_aL, (ahR - aR) * m.inv_aR, dX * dX + dY * dY,
+                  (double)out.omega_L, (double)out.omega_R);
         if (status & WMR_FLAG_LIMITED) m.limited++;
 
         /* Zero-order hold: the wheel speeds act over [t_k, t_k + Ts). */
@@ -582,6 +714,8 @@ static void run_one(const wmr_batch_config *c, const wmr_params *p, const wmr_ba
     res->samples = n_done;
     if (n_done == 0) {
         res->segments = 0;
+        res->steady_slip_rms = res->steady_wheel_std = res->steady_position_rms = (double)NAN;
+        res->rms_position_after_settling = (double)NAN;
         return;
     }
     seg_close(&m, n_done, Ts);
@@ -607,6 +741,14 @@ static void run_one(const wmr_batch_config *c, const wmr_params *p, const wmr_ba
         else res->settling_time = NAN;
         res->settling_window_end = (double)(m.first_switch >= 0 ? m.first_switch
                                                                 : n_done - 1) * Ts;
+        /* the position error from the first block boundary at or after t_s */
+        if (isnan(res->settling_time)) {
+            res->rms_position_after_settling = (double)NAN;
+        } else {
+            int64_t from = (m.settle_last_out + 1 + m.B - 1) / m.B * m.B;
+            window_sums w = window(&m, from, n_done);
+            res->rms_position_after_settling = w.n > 0.0 ? sqrt(w.pos / w.n) : (double)NAN;
+        }
     }
     e1 = cos(last_theta) * last_dX + sin(last_theta) * last_dY;
     e2 = -sin(last_theta) * last_dX + cos(last_theta) * last_dY;
@@ -626,11 +768,25 @@ static void run_one(const wmr_batch_config *c, const wmr_params *p, const wmr_ba
     }
     res->segments = m.nseg;
     res->segments_not_reentered = m.not_reentered;
+    res->steady_samples = (int64_t)m.st_n;
+    if (m.st_n > 0.0) {
+        res->steady_slip_rms = sqrt(m.st_slip / (2.0 * m.st_n));
+        res->steady_wheel_std = sqrt(max2(m.st_m2L, m.st_m2R) / m.st_n);
+        res->steady_position_rms = sqrt(m.st_pos / m.st_n);
+    } else {
+        res->steady_slip_rms = res->steady_wheel_std = res->steady_position_rms = (double)NAN;
+    }
 }
 
 /* Runs [0, count) of a batch. params[i], runs[i] describe run i; its metrics
  * go to metrics[i], its segments to seg + i * seg_capacity * N_SEG; trace,
- * if not NULL, holds (count, n, N_COLUMNS); scratch holds n doubles. */
+ * if not NULL, holds (count, n, N_COLUMNS); scratch holds
+ * wmr_batch_scratch(c) doubles. */
+int64_t wmr_batch_scratch(const wmr_batch_config *c)
+{
+    return c->n + (c->n / c->block + 1) * N_BLOCK;
+}
+
 void wmr_batch(const wmr_batch_config *c, int64_t count, const wmr_params *params,
                const wmr_batch_run *runs, const double *ref, const double *slip_at,
                const double *slip_aL, const double *slip_aR, wmr_batch_metrics *metrics,
