@@ -58,7 +58,8 @@ def test_generate_refuses_a_folder_of_someone_elses_files(tmp_path):
 
 
 def test_generate_writes_the_variant_asked_for(tmp_path):
-    g = wmrslip.generate(tmp_path / "gen", variant=wmrslip.Variant("composite", "bias"))
+    g = wmrslip.generate(tmp_path / "gen", SCENARIOS / "gains_tuned.toml",
+                         variant=wmrslip.Variant("composite", "bias"))
     assert "double/wmr.c" in g.files and "manifest.json" in g.files
     header = (tmp_path / "gen" / "double" / "wmr.h").read_text()
     assert '#define WMR_LAW_NAME "composite"' in header and 'variant "bias"' in header
@@ -67,3 +68,12 @@ def test_generate_writes_the_variant_asked_for(tmp_path):
 def test_unknown_api_name_is_an_attribute_error():
     with pytest.raises(AttributeError, match="no attribute 'nothing'"):
         wmrslip.nothing  # noqa: B018
+
+
+def test_generate_refuses_a_build_whose_sampled_loop_is_unstable(tmp_path):
+    """The paper's gains with the composite law: the sampled loop at the
+    line's converged motion has a spectral radius above 1 (verify's
+    sampled.schur_stable), so no such build is written."""
+    with pytest.raises(ConfigError, match="not Schur stable"):
+        wmrslip.generate(tmp_path / "gen", variant=wmrslip.Variant("composite"))
+    assert not (tmp_path / "gen").exists()

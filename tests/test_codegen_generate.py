@@ -104,7 +104,12 @@ def test_out_refuses_a_non_empty_folder_without_a_manifest(tmp_path):
 
 
 def test_one_law_per_build_and_paper_printed_only_by_name(tmp_path):
-    assert cli("--out", str(tmp_path / "c"), "--law", "composite").returncode == 0
+    # the paper's gains with the composite law: a sampled loop that is not
+    # Schur stable is refused; the tuned gains' composite build is not
+    refused = cli("--out", str(tmp_path / "c"), "--law", "composite")
+    assert refused.returncode == 2 and "not Schur stable" in refused.stderr
+    assert cli("--out", str(tmp_path / "c"), "--law", "composite", "--gains",
+               str(REPO / "scenarios" / "gains_tuned.toml")).returncode == 0
     h = (tmp_path / "c" / "double" / "wmr.h").read_text()
     c = (tmp_path / "c" / "double" / "wmr.c").read_text()
     params_struct = h.split("wmr_params;")[0].rsplit("typedef struct {", 1)[1]

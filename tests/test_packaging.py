@@ -117,7 +117,8 @@ def test_python_api_outside_the_repo(installed):
         import json, wmrslip
         from wmrslip import paths
         v = wmrslip.verify()
-        g = wmrslip.generate("api_gen", variant=wmrslip.Variant("composite"))
+        g = wmrslip.generate("api_gen", paths.SCENARIOS / "gains_tuned.toml",
+                             variant=wmrslip.Variant("composite", "bias"))
         s = wmrslip.simulate(paths.SCENARIOS / "paper_circle_tuned.toml", compare=False)
         print(json.dumps({"ok": v.ok, "files": len(g.files), "law": g.variant.law,
                           "verdict": s.doc["verdict"].split(",")[0], "samples": len(s.result.t)}))
