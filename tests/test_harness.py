@@ -11,7 +11,7 @@ import pytest
 from wmrslip.cli import main as cli
 from wmrslip.config.scenario import load_scenario
 from wmrslip.harness import crosscheck, metrics
-from wmrslip.harness.sim import run_c, run_python
+from wmrslip.harness.sim import loop_arrays, run_c, run_python
 from wmrslip.harness.simulate import simulate
 from wmrslip.paths import SCENARIOS
 
@@ -112,14 +112,28 @@ def test_diverging_run_is_a_result():
     json.dumps(doc)
 
 
-def test_step_error_stops_the_run():
-    # A zero heading guess norm is impossible; force the observer guard instead:
-    # epsilon larger than |zhat| = 1 makes the very first step fail (ERR_OBSERVER).
-    # The gains model refuses epsilon >= 1, so the loader is bypassed on purpose.
+def test_refused_parameters_stop_before_the_first_step():
+    # The gains model refuses epsilon >= 1; bypass the loader so the C step's own
+    # wmr_configure has to refuse it (the batch engine reports -1, the Python
+    # evaluation names the parameter).
     sc = _sc("paper_line", duration=1.0)
     sc = dataclasses.replace(sc, gains=dataclasses.replace(sc.gains, epsilon=2.0))
-    for res in (run_c(sc), run_python(sc)):
-        assert res.stop_reason == 1 and res.stop_index == 0 and res.last_status == -4
+    res = run_c(sc)
+    assert (res.stop_reason, res.stop_index, res.last_status) == (1, 0, -1)
+    with pytest.raises(ValueError, match="invalid parameter epsilon"):
+        run_python(sc)
+
+
+def test_step_error_stops_the_run():
+    # A NaN reference at sample 7 makes wmr_step return WMR_ERR_INPUT (-2) there:
+    # both loops stop at that sample, with the 7 good samples kept.
+    sc = _sc("paper_line", duration=1.0)
+    arrays = loop_arrays(sc)
+    arrays["ref"]["v_ref"] = arrays["ref"]["v_ref"].copy()
+    arrays["ref"]["v_ref"][7] = float("nan")
+    for res in (run_c(sc, arrays=arrays), run_python(sc, arrays=arrays)):
+        assert (res.stop_reason, res.stop_index, res.last_status) == (1, 7, -2)
+        assert np.isfinite(res.trace[:7, 0]).all()
 
 
 def test_figures_are_png(tmp_path):

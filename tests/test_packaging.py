@@ -120,13 +120,17 @@ def test_python_api_outside_the_repo(installed):
         g = wmrslip.generate("api_gen", paths.SCENARIOS / "gains_tuned.toml",
                              variant=wmrslip.Variant("composite", "bias"))
         s = wmrslip.simulate(paths.SCENARIOS / "paper_circle_tuned.toml", compare=False)
-        print(json.dumps({"ok": v.ok, "files": len(g.files), "law": g.variant.law,
+        print(json.dumps({"ok": v.ok, "files": sorted(g.files), "law": g.variant.law,
                           "verdict": s.doc["verdict"].split(",")[0], "samples": len(s.result.t)}))
     """)
     r = _run(installed, installed["py"], "-c", script)
     assert r.returncode == 0, r.stderr
     doc = json.loads(r.stdout.strip().splitlines()[-1])
-    assert doc == {"ok": True, "files": 11, "law": "composite", "verdict": "converged",
+    step = [f"{real}/{f}" for real in ("double", "float")
+            for f in ("wmr.c", "wmr.h", "wmr_ekf.c", "wmr_ekf.h")]
+    files = sorted(step + [".gitignore", "CMakeLists.txt", "Makefile", "main.c",
+                           "manifest.json", "wmr_plant.c", "wmr_plant.h"])
+    assert doc == {"ok": True, "files": files, "law": "composite", "verdict": "converged",
                    "samples": doc["samples"]} and doc["samples"] > 1000
     header = (installed["work"] / "api_gen" / "double" / "wmr.h").read_text()
     assert '#define WMR_LAW_NAME "composite"' in header

@@ -271,9 +271,14 @@ def test_two_processes_share_one_sqlite_study(tmp_path):
 def test_generate_carries_the_tuned_gains(tmp_path):
     from wmrslip.codegen.render import differences, render_all
 
-    # (k1 below ~1 contracts so slowly that float's rounding exceeds the
-    # crosscheck's float-vs-double tolerance: a finding the report shows)
-    spec = _files(tmp_path, SPEC.replace("k1 = [0.5, 20.0]", "k1 = [2.0, 20.0]"))
+    # Around the shipped tuned design (the paper's gains fail the sampled
+    # claim, so --generate would refuse them before writing a file), with its
+    # bias observer and the sampled margin required of every candidate.
+    spec = _files(tmp_path, SPEC.replace("gains_paper.toml", "gains_tuned.toml")
+                  .replace("k1 = [0.5, 20.0]", "k1 = [25.0, 40.0]")
+                  .replace("gamma = [0.05, 0.4]", "gamma = [0.04, 0.1]")
+                  .replace("seed = 1", 'seed = 1\nobserver = "bias"')
+                  + "[sampled]\nperiod_ratio = 0.5\n")
     t, study = _tune(spec, tmp_path / "s.db")
     best = tuning.chosen(t, tuning.best_trials(t, study))
     gains = tuning.tuned_gains(t, best)

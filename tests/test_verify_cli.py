@@ -20,7 +20,15 @@ def _write(tmp_path: Path, text: str) -> Path:
 def test_json_schema_and_exit_zero(capsys):
     assert main(["verify", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
-    assert set(out) == {"ok", "claims", "range"} and out["ok"] is True
+    assert set(out) == {"ok", "claims", "range", "sampled", "update_laws"} and out["ok"] is True
+    # the paper's gains fail the sampled claim (an erratum, origin "paper"), yet the
+    # design's own claims hold, so verify exits 0; each point's certified bound is
+    # no smaller than its floating-point radius
+    (schur,) = [c for c in out["claims"] if c["id"] == "sampled.schur_stable"]
+    assert schur["origin"] == "paper" and schur["holds"] is False
+    points = out["sampled"]["analysis"]["points"]
+    assert points and all(p["radius_upper"] >= p["radius"] > 1.0 for p in points if p["feasible"])
+    assert set(out["update_laws"]) == {"derived", "composite"}
     for c in out["claims"]:
         assert set(c) == {"id", "paper_eq", "origin", "holds", "statement", "residual"}
         assert c["origin"] in ("design", "paper")

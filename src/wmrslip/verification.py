@@ -705,13 +705,14 @@ def sampled_claim(gains: Gains, source: str, sec: dict) -> Claim:
     fmt = lambda x: "-" if x is None else ("unbounded" if not math.isfinite(x)  # noqa: E731
                                            else f"{x:.8f}")
     ts = a["ts_critical"]
-    ts_text = ("Ts* = unbounded" if ts is not None and not math.isfinite(ts) else
-               "no Ts*" if ts is None else
-               "unstable at every period (Ts* = 0: the continuous loop itself)" if ts == 0
-               else f"Ts* = {ts * 1e3:.4g} ms = {ts / gains.Ts:.3g} T_s")
+    ts_text = ("the radius stays below 1 at every period (Ts* unbounded)"
+               if ts is not None and not math.isfinite(ts) else
+               "no critical period found" if ts is None else
+               "the radius exceeds 1 at every period (Ts* = 0: the continuous loop's "
+               "linearisation is itself unstable)" if ts == 0
+               else f"the radius reaches 1 at Ts* = {ts * 1e3:.4g} ms = {ts / gains.Ts:.3g} T_s")
     statement = (f"{where} is Schur stable: certified spectral radius <= {fmt(a['radius_line'])} "
-                 f"(line), <= {fmt(a['radius_circle'])} (circles) < 1; the radius reaches 1 at "
-                 f"{ts_text}")
+                 f"(line), <= {fmt(a['radius_circle'])} (circles) < 1; {ts_text}")
     bad = [f"{r['kind']} v_r = {r['v_r']:g}, omega_r = {r['omega_r']:.4g}: "
            + (f"radius {r['radius']:.8f}" if r.get("radius") is not None else "")
            + (f" ({r['why']})" if r.get("why") else "")
