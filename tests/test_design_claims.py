@@ -30,12 +30,15 @@ def test_design_claim_holds(claims, cid):
 #   (21) therefore fails under (20); (33) ignores slip in omega; (34) drops
 #   v_r-dot; text after (30) flips the sign of e3; Remark 3 assumes the observer
 #   sees the true velocities; Sec. VI-A trajectories contradict the stated
-#   velocities; Theorem 2 overlooks a family of equilibria.
+#   velocities; Theorem 2 overlooks a family of equilibria, and its design
+#   (observer fed the commanded omega, Remark 3) is not even locally stable at
+#   the converged motion under slip: the sampled loop's radius exceeds 1 at
+#   every period (sampled.schur_stable, origin paper for the paper's law).
 HOLDS = ["reference.omega_r", "error_dynamics", "T", "wheel_map", "vdot_chain_rule",
          "observer_error", "observer_vdot", "vddot"]
 ERRATA = ["T_inverse", "closed_loop", "vdot_substituted", "update_laws",
           "vdot_under_printed_laws", "e3_dot", "e3_ddot", "e3_from_estimate", "separation",
-          "reference_line", "reference_circle", "theorem2"]
+          "reference_line", "reference_circle", "theorem2", "sampled.schur_stable"]
 
 
 @pytest.mark.parametrize("cid", HOLDS)

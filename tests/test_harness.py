@@ -99,6 +99,22 @@ def _convergence_row(r):
     return row
 
 
+def test_every_shipped_design_is_named_and_judged():
+    """The crosscheck names the design each scenario runs (its gains file)
+    and prints one key=value verdict per design: 1 only if all its checks
+    pass."""
+    assert crosscheck.design_label("paper_line") == "paper"
+    assert crosscheck.design_label("paper_circle_tuned") == "tuned"
+    assert set(crosscheck.SHIPPED_SCENARIOS) == {"paper_line_tuned", "paper_circle_tuned"}
+    doc = {"c_vs_python": [{"scenario": "a", "law": "composite", "design": "tuned", "ok": True},
+                           {"scenario": "b", "law": "derived", "design": "paper", "ok": True}],
+           "float_vs_double": [], "convergence": [
+               {"scenario": "b", "law": "derived", "design": "paper", "ok": False}],
+           "plant": {"ok": True}, "designs": {"tuned": True, "paper": False}}
+    assert crosscheck.figures(doc) == ["crosscheck_paper_ok=0", "crosscheck_tuned_ok=1"]
+    assert crosscheck.failures(doc) == ["convergence: b, derived"]
+
+
 def test_plant_against_cvodes():
     assert crosscheck.plant_check(cases=10)["ok"]
 

@@ -20,7 +20,7 @@ def _write(tmp_path: Path, text: str) -> Path:
 def test_json_schema_and_exit_zero(capsys):
     assert main(["verify", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
-    assert set(out) == {"ok", "claims", "range"} and out["ok"] is True
+    assert set(out) == {"ok", "claims", "range", "sampled", "update_laws"} and out["ok"] is True
     for c in out["claims"]:
         assert set(c) == {"id", "paper_eq", "origin", "holds", "statement", "residual"}
         assert c["origin"] in ("design", "paper")

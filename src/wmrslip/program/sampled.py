@@ -366,7 +366,14 @@ def _real_eigenbasis(J: np.ndarray, split: bool = True) -> np.ndarray:
     alpha]], of 2-norm |lambda|), then (`split`) an orthonormal basis of
     the invariant subspace of the eigenvalues below half the largest modulus
     (the vectors the dominant left eigenvectors annihilate): those need no
-    eigenbasis, only a small block. Without `split`, eigenvectors for all."""
+    eigenbasis, only a small block. Without `split`, eigenvectors for all.
+
+    The basis is only a similarity (the bound encloses whatever it is), so
+    it is computed from J with its entries below 1e-14 of the largest set
+    to 0: rounding residue of derivatives that cancel (1e-37 beside 15)
+    makes LAPACK's balancing scale by powers of 2 that ruin the
+    eigenvectors (residuals of 0.4)."""
+    J = np.where(np.abs(J) < 1e-14 * np.max(np.abs(J)), 0.0, J)
     ev, V = np.linalg.eig(J)
     big = np.abs(ev) >= (0.5 if split else 0.0) * np.max(np.abs(ev))
     cols, used = [], set()
@@ -622,6 +629,9 @@ def analyse_point(gains, kind: str, v: float, w: float) -> dict:
                 "ts_critical": None, "why": str(exc)}
     cert = certify(prog, p, eq)
     stable = cert.radius_upper is not None and cert.radius_upper < 1
+    if cert.radius_upper is not None and not stable and eq.radius < 1:
+        cert = Certificate(cert.radius_upper, f"the enclosure's bound {cert.radius_upper:.8f} is "
+                           f"not below 1 (float radius {eq.radius:.8f}): not certified")
     ts = critical_period(prog, gains, v, w, eq.radius < 1)
     return {**row, "feasible": True, "radius": eq.radius, "radius_upper": cert.radius_upper,
             "certified": cert.radius_upper is not None, "stable": stable,
