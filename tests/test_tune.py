@@ -113,6 +113,9 @@ def test_spec_observer_reaches_the_scoring_sweeps_and_the_gains(tmp_path):
     (('nominal = "sw.toml"', 'nominal = "missing.toml"'), "missing.toml"),
     (("k1 = [0.5, 20.0]", "rho_b = [0.1, 1.0]"), "parameters.rho_b: acts only in observer"),
     (("seed = 1", 'seed = 1\nobserver = "kalman"'), "observer"),
+    (("seed = 1", "seed = 1\n[sampled]\nperiod_ratio = 2.0"), "sampled.period_ratio"),
+    (("seed = 1", "seed = 1\n[sampled]\nradius = 1.0"), "sampled.radius"),
+    (("seed = 1", "seed = 1\n[sampled]\n"), "give period_ratio, radius or both"),
 ])
 def test_invalid_spec_is_one_line_naming_the_key(tmp_path, capsys, edit, key):
     assert edit[0] in SPEC
@@ -163,6 +166,30 @@ def test_candidates_whose_composite_term_chatters_are_pruned(tmp_path):
     assert [tr.state for tr in study.trials] == [optuna.trial.TrialState.PRUNED] * 4
     assert all(tr.user_attrs["rejected"].startswith("gains.adaptation_sample_period: mu = ")
                for tr in study.trials)
+
+
+def test_candidates_without_the_sampled_margin_are_pruned(tmp_path):
+    """[sampled] period_ratio: a candidate whose sampled loop reaches radius
+    1 below T_s / period_ratio is a pruned trial naming it (here no
+    candidate keeps a margin of 1000: Ts* >= 1 s)."""
+    spec = SPEC.replace("seed = 1", "seed = 1\n[sampled]\nperiod_ratio = 0.001")
+    _, study = _tune(_files(tmp_path, spec), tmp_path / "s.db")
+    assert [tr.state for tr in study.trials] == [optuna.trial.TrialState.PRUNED] * 4
+    assert all(tr.user_attrs["rejected"].startswith("sampled: sampled radius ")
+               and "Ts* < T_s / 0.001" in tr.user_attrs["rejected"] for tr in study.trials)
+
+
+def test_generate_refuses_a_design_whose_sampled_claim_fails(tmp_path):
+    """tune --generate holds the tuned design to the sampled claim before it
+    writes anything, and names it."""
+    from wmrslip.cli.tune import generate_status
+
+    t = tuning.load_spec(_files(tmp_path))
+    fast = t.gains.replace(rho_L=400.0, rho_R=400.0, gamma=0.5, k1=2.0)
+    rep = tuning.generate_and_check(t, fast, tmp_path / "gen", t.gains)
+    assert rep["generated"] is None and not (tmp_path / "gen").exists()
+    assert rep["refused"][0].startswith("sampled.schur_stable: the sampled loop is not Schur")
+    assert generate_status(rep) == 1
 
 
 def test_enqueued_gains_are_the_first_trial(tmp_path):
@@ -283,7 +310,8 @@ def test_generate_carries_the_tuned_gains(tmp_path):
     assert f"p->k1 = {gains.k1!r};" in text and f"p->gamma = {gains.gamma!r};" in text
     assert "p->wheel_limit = 30.0;" in text
     assert differences(render_all(gains), out) == []  # regeneration is byte-identical
-    assert rep["verify_ok"] and rep["example_built"] is not False
+    assert rep["refused"] == [] or all(not f.startswith("verify") for f in rep["refused"])
+    assert rep["sampled_ok"] and rep["verify_ok"] and rep["example_built"] is not False
     assert rep["codegen_failed"] == []  # strict gcc/clang, nm, MISRA (codegen.checks)
     # C against the design's evaluation with the tuned gains (the short
     # continuous-time comparison used here does not resolve the circle's

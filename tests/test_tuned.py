@@ -35,6 +35,25 @@ def test_tuned_gains_pass_the_design_conditions():
         assert claims[cid].holds, (cid, claims[cid].residual)
 
 
+def test_tuned_gains_keep_the_sampled_margin_of_their_spec():
+    """scenarios/gains_tuned.toml against the [sampled] margin of
+    scenarios/tune_paper.toml (period_ratio: T_s / Ts* at most 0.5), with
+    room: T_s / Ts* at most half the bound, certified radius below 1 at
+    every reference of the envelope (the study was not re-run under the
+    margin: the shipped gains keep it as they are)."""
+    from wmrslip.harness import tune
+    from wmrslip.program import sampled
+
+    t = tune.load_spec(SCEN / "tune_paper.toml")
+    bounds = t.spec.sampled
+    assert bounds is not None and bounds.period_ratio == 0.5
+    g = load_gains(SCEN / "gains_tuned.toml")
+    assert tune.rejection(g, bounds) is None
+    a = sampled.analysis(g)
+    assert a["holds"] and g.Ts / a["ts_critical"] <= bounds.period_ratio / 2
+    assert a["radius_line"] < 1 and a["radius_circle"] < 1
+
+
 @pytest.mark.parametrize("name", sorted(TABLE_1))
 def test_tuned_meets_table_1(name):
     sc = load_scenario(SCEN / f"{name}_tuned.toml")
