@@ -113,8 +113,8 @@ def test_spec_observer_reaches_the_scoring_sweeps_and_the_gains(tmp_path):
     (('nominal = "sw.toml"', 'nominal = "missing.toml"'), "missing.toml"),
     (("k1 = [0.5, 20.0]", "rho_b = [0.1, 1.0]"), "parameters.rho_b: acts only in observer"),
     (("seed = 1", 'seed = 1\nobserver = "kalman"'), "observer"),
-    (("seed = 1", "seed = 1\n[sampled]\nperiod_ratio = 2.0"), "sampled.period_ratio"),
-    (("seed = 1", "seed = 1\n[sampled]\nradius = 1.0"), "sampled.radius"),
+    (("seed = 1", "seed = 1\n[sampled]\nperiod_ratio = 2.0"), "[sampled].period_ratio"),
+    (("seed = 1", "seed = 1\n[sampled]\nradius = 1.0"), "[sampled].radius"),
     (("seed = 1", "seed = 1\n[sampled]\n"), "give period_ratio, radius or both"),
 ])
 def test_invalid_spec_is_one_line_naming_the_key(tmp_path, capsys, edit, key):

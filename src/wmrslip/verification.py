@@ -11,6 +11,7 @@ design; any failure makes `ok` false.
 import math
 import multiprocessing
 import re
+import threading
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from functools import cache
@@ -540,6 +541,14 @@ def theorem2_claim(plain: Derivation) -> Claim:
 
 @cache
 def _symbolic_claims():
+    """Every claim that does not depend on the gains, kept on disk by the
+    hash of the design code (`program.diskcache`)."""
+    rows = diskcache.cached("symbolic", {}, lambda: [c.as_dict() for c in _derive_claims()])
+    return tuple(Claim(**{k: r[k] for k in ("id", "paper_eq", "origin", "holds", "statement",
+                                            "residual")}) for r in rows)
+
+
+def _derive_claims():
     plain = derive(paper_design())
     comp = derive(composite_design())
     claims = paper_claims(plain) + [theorem2_claim(plain)]
@@ -675,12 +684,17 @@ def continuous_stiffness(gains: Gains, points) -> dict:
 
 
 def _sampled_analysis(gains: Gains) -> dict:
+    """{analysis, stiffness}: the sampled claim's numbers (both kept on disk
+    by content)."""
     if check_gains(gains):
         return {"error": "not evaluated: the gains violate the derived sign conditions"}
     try:
-        return sampled.analysis(gains)
+        a = sampled.analysis(gains)
+        stiff = diskcache.cached("stiffness", sampled.gains_key(gains),
+                                 lambda: continuous_stiffness(gains, a["points"]))
     except (ArithmeticError, ValueError, np.linalg.LinAlgError) as exc:
         return {"error": f"not evaluated: {exc}"}
+    return {"analysis": a, "stiffness": stiff}
 
 
 def sampled_claim(gains: Gains, source: str, sec: dict) -> Claim:
@@ -723,10 +737,10 @@ def sampled_claim(gains: Gains, source: str, sec: dict) -> Claim:
 def sampled_section(gains: Gains, source: str, analysis: dict | None = None) -> dict:
     """The sampled claim's numbers: the analysis (every point), the
     continuous loop's stiffness, and the key=value figures."""
-    a = _sampled_analysis(gains) if analysis is None else analysis
-    if "error" in a:
-        return {"error": a["error"], "figures": {}}
-    stiff = continuous_stiffness(gains, a["points"])
+    done = _sampled_analysis(gains) if analysis is None else analysis
+    if "error" in done:
+        return {"error": done["error"], "figures": {}}
+    a, stiff = done["analysis"], done["stiffness"]
     label = figure_label(source)
     figures = {f"sampled_radius_{label}_line": a["radius_line"],
                f"sampled_radius_{label}_circle": a["radius_circle"],
@@ -735,8 +749,14 @@ def sampled_section(gains: Gains, source: str, analysis: dict | None = None) -> 
 
 
 def _fork_pool():
-    """A one-process pool for the sampled analysis, run beside the rest
-    (None where processes cannot be forked)."""
+    """A one-process pool for the sampled analysis, run beside the rest:
+    forked, so that it inherits the step already built. None (run it here)
+    where forking is not safe: on a platform without fork, or in a process
+    with other threads (a forked copy holds their locks, and inherits the
+    finalizers of a Dask cluster the process ran, which signal its
+    processes at exit)."""
+    if threading.active_count() > 1:
+        return None
     try:
         return ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("fork"))
     except (ValueError, OSError):
@@ -752,15 +772,18 @@ def run_verification(gains: Gains, source: str = "gains") -> dict:
 
 
 def _run_verification(gains: Gains, source: str) -> dict:
+    # the program the C evaluates: the build's law and observer variant, after the split
+    # (built first: the sampled analysis's second process inherits the step)
+    program = configured(gains.law, gains.variant)
     # The sampled analysis takes as long as the rest: in a second process,
     # unless its result is on disk already.
     pool = None
-    if diskcache.load("sampled", sampled.gains_key(gains)) is None and not check_gains(gains):
+    if (diskcache.load("stiffness", sampled.gains_key(gains)) is None
+            and not check_gains(gains)):
         pool = _fork_pool()
     future = pool.submit(_sampled_analysis, gains) if pool else None
     try:
-        # the program the C evaluates: the build's law and observer variant, after the split
-        analysis = ranges.analyse(configured(gains.law, gains.variant), gains)
+        analysis = ranges.analyse(program, gains)
         claims = list(_symbolic_claims()) + gains_claims(gains, source)
         claims += range_claims(gains, source, analysis)
         laws = update_law_text()
@@ -815,6 +838,10 @@ def sampled_report(sec: dict) -> list[str]:
 
 
 def update_law_text() -> dict[str, list[str]]:
+    return diskcache.cached("update_laws", {}, _derive_law_text)
+
+
+def _derive_law_text() -> dict[str, list[str]]:
     out = {}
     for label, design in (("derived", paper_design()), ("composite", composite_design())):
         der = derive(design)

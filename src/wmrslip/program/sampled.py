@@ -153,14 +153,24 @@ def reduced_map(law: str = "composite", observer: str = "plain") -> ReducedMap:
 
 # -- the map at a point: its smooth pieces, compiled --------------------------
 
-@dataclass
 class _Mode:
-    """The map's smooth code for one set of branches, linearised and compiled."""
+    """The map's smooth code for one set of branches, linearised and
+    compiled: `floats(x)` -> (next, jacobian); `intervals(x)` the same in
+    interval arithmetic (compiled when first asked for: only the
+    certification at T_s needs it)."""
 
-    resolution: straightline.Resolution
-    checks: tuple  # (condition, its free symbols)
-    floats: object  # x -> (next, jacobian)
-    intervals: object
+    def __init__(self, args, res: straightline.Resolution, code, jac):
+        self.resolution = res
+        self.checks = tuple((c, c.free_symbols) for c in res.conditions)
+        self._source = (args, code, [list(res.outputs), [list(r) for r in jac]])
+        self.floats = straightline.compile_code(*self._source, "float", "sampled jacobian")
+        self._intervals = None
+
+    def intervals(self, x):
+        if self._intervals is None:
+            self._intervals = straightline.compile_code(*self._source, "interval",
+                                                        "sampled jacobian")
+        return self._intervals(x)
 
 
 class Program:
@@ -197,14 +207,7 @@ class Program:
                                    fixed=frozenset(self.map.params))
         if res.key not in self.modes:
             code, jac = straightline.chain_rule(res.assignments, res.outputs, self.map.state)
-            self.modes[res.key] = _Mode(
-                res, tuple((c, c.free_symbols) for c in res.conditions),
-                straightline.compile_code(self.args, code, [list(res.outputs),
-                                                            [list(r) for r in jac]],
-                                          "float", "sampled jacobian"),
-                straightline.compile_code(self.args, code, [list(res.outputs),
-                                                            [list(r) for r in jac]],
-                                          "interval", "sampled jacobian"))
+            self.modes[res.key] = _Mode(self.args, res, code, jac)
         return self.modes[res.key]
 
 
@@ -494,8 +497,8 @@ def certify(prog: Program, p: dict, eq: Equilibrium) -> Certificate:
 # The envelope's reference speeds: this many, evenly spaced over
 # [envelope] reference_speed (both ends included).
 SPEEDS = 4
-# The critical period is located to this relative precision.
-TS_REL = 1e-3
+# The critical period is located to this relative precision (0.5 %).
+TS_REL = 5e-3
 TS_SEARCH_MAX = 1.0   # s: the gains files' largest Ts
 TS_SEARCH_MIN = 1e-7  # s: below, "unstable at every period"
 
