@@ -1,14 +1,19 @@
-"""The continuous-time closed loop as a CasADi ODE, built from `design/`.
+"""The continuous-time closed loop in CasADi: what the crosscheck compares
+the sampled loop with.
 
-State (X, Y, theta, X_r, Y_r, theta_r, ahat_L, ahat_R, alpha, beta); the
-right-hand side is assembled from the design's expressions (no equation is
-re-typed): observer (23) normalised as in (30), tracking errors (8) with
-the estimated heading, velocity law (10), wheel map (15), true body
-velocities (4), reference (5), the derived update laws (or the composite
-/ printed (20) ones) with the gyro prediction error measured as true omega
-minus commanded omega, and the projection onto [a_min, a_max] as the
-continuous projection operator (rate zeroed when it pushes outwards at a
-bound). The sympy expressions are converted by `codegen.to_casadi`."""
+`HybridLoop` (`integrate`, `fastest_rate`) is the loop the sampled one
+tends to as Ts -> 0, `program.continuous` (derived from the step: the same
+wheel limit, projection, observer variant and gyro), integrated by CVODES
+mode by mode with the switches located.
+
+`closed_loop_rhs` is the same loop assembled from `design/` instead, for
+the plain observer without a wheel limit (no equation is re-typed):
+observer (23) normalised as in (30), tracking errors (8) with the estimated
+heading, velocity law (10), wheel map (15), true body velocities (4),
+reference (5), the derived update laws (or the composite / printed (20)
+ones) with the gyro prediction error measured as true omega minus
+commanded omega. The two derivations must agree where both apply (tested).
+The sympy expressions are converted by `codegen.to_casadi`."""
 
 from functools import cache
 

@@ -5,12 +5,15 @@
    trajectories must agree to 1e-9 over the whole scenario. The float C
    step is compared with the double one within a stated tolerance.
 2. The sampled loop (Euler update + ZOH, closed-form plant) converges to the
-   continuous-time closed loop integrated by CasADi/CVODES (tight
-   tolerance, piecewise over slip switches) as Ts shrinks: errors for
-   Ts = 10, 5, 2, 1 ms and the observed order (expected ~1), taken where
-   Ts resolves the loop's fastest rate (see RESOLVED).
+   continuous-time loop it tends to as Ts -> 0 (casadi_model.HybridLoop:
+   the step's limit, with its wheel limit, projection, observer variant and
+   gyro; CVODES mode by mode, switches located) as Ts shrinks: errors for
+   Ts = 10, 5, 2, 1, 0.5, 0.25 ms and the observed order (expected ~1),
+   taken where Ts resolves the loop's fastest rate (see RESOLVED).
 3. The closed-form plant step (generated C) against CVODES on (4), one period.
-Exit status 1 if any check fails.
+The paper's scenarios are checked with each law; the other shipped designs
+(SHIPPED_SCENARIOS) in the configuration they ship in. Exit status 1 if any
+check fails.
 """
 
 import math
