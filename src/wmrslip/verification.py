@@ -821,9 +821,13 @@ def sampled_report(sec: dict) -> list[str]:
                    + (f"   [{row['why']}]" if row.get("why") else ""))
     if st["fastest_rate"] is not None:
         verdict = "holds" if a["holds"] else "FAILS"
-        cover = (f"T_s |lambda| = {st['ts_lambda']:.3g} <= {COVER:g}: the continuous certificate "
-                 "((21), Theorem 2 and the composite law's) describes the sampled loop at this "
-                 f"T_s; the sampled claim sampled.schur_stable {verdict} too"
+        cover = (f"T_s |lambda| = {st['ts_lambda']:.3g} <= {COVER:g}: Euler is a small "
+                 "perturbation of the continuous loop at this T_s, and what the continuous "
+                 "certificate ((21), Theorem 2, the composite law's) says of that loop carries "
+                 f"over; the sampled claim sampled.schur_stable {verdict}"
+                 + ("" if a["holds"] or a["ts_critical"] != 0 else
+                    " at every period, as the continuous loop is unstable at these converged "
+                    "motions")
                  if st["covered"] else
                  f"T_s |lambda| = {st['ts_lambda']:.3g} > {COVER:g}: the continuous certificate "
                  "does not cover this design at this T_s (Euler is not a small perturbation of "

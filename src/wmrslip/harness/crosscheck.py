@@ -49,8 +49,9 @@ TS_LIST = (0.01, 0.005, 0.002, 0.001, 0.0005, 0.00025)
 # continuous one only where Ts |lambda| is small for the loop's fastest rate
 # lambda (largest |eigenvalue| of the Jacobian along the continuous
 # trajectory). The composite law's prediction-error term is such a rate:
-# its gain grows as v^2, 2e4 /s in the tuned gains' initial transient
-# (v = 19 m/s with no wheel-speed limit); and the step pairs it with the gyro
+# its gain grows as v^2, 2e4 /s in the initial transient of large gains
+# without a wheel-speed limit (v = 19 m/s; with the tuned design's 30 rad/s
+# limit, in the continuous model too, 250-400 /s); and the step pairs it with the gyro
 # error of the previous period, so x' = -lambda x becomes
 # x+ = x - lambda Ts x-, stable only for lambda Ts < 1. Above that the
 # estimates chatter between a_min and a_max (the error is a_max - a_min at
