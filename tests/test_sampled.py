@@ -259,6 +259,15 @@ def test_generate_refuses_a_period_above_the_critical_one(tmp_path, capsys):
     assert "FAILS    -          design sampled.schur_stable" in capsys.readouterr().out
 
 
+def test_generate_says_but_does_not_refuse_a_loop_unstable_at_every_period(tmp_path, capsys):
+    """The paper's gains file: its converged motions are unstable at every
+    period (Ts* = 0, not the period's doing): generated, with one warning."""
+    assert main(["generate", "--out", str(tmp_path / "gen")]) == 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "warning" in err[0] and "unstable at every period" in err[0]
+    assert (tmp_path / "gen" / "double" / "wmr.c").exists()
+
+
 def test_margin_screen_agrees_with_the_analysis():
     """tune's screen (floats, one point per reference) against the full
     analysis: Ts* of the tuned gains is above 2 T_s, below 30 T_s."""

@@ -9,7 +9,7 @@ from pathlib import Path
 from wmrslip import paths
 from wmrslip.codegen.render import previous_files, render_all, write
 from wmrslip.config.base import ConfigError, check_output
-from wmrslip.config.conditions import require_valid_gains
+from wmrslip.config.conditions import require_sampled_stability, require_valid_gains
 from wmrslip.config.gains import Gains, load_gains
 from wmrslip.harness.simulate import Simulation
 from wmrslip.harness.simulate import simulate as _simulate
@@ -62,7 +62,8 @@ def generate(out: str | Path, gains: Gains | str | Path | None = None,
              variant: Variant | None = None) -> Generated:
     """Write the embedded C for `gains` (default: the paper's) into `out`.
     The variant's law and observer default to the gains file's; gains that
-    fail their derived conditions or the observer's period bound are refused."""
+    fail their derived conditions, the observer's period bound or a sampled
+    loop stable only below their period (Ts* <= Ts) are refused."""
     out = Path(out)
     check_output(out, "out", directory=True)
     previous_files(out)  # a folder of someone else's files: refused before any work
@@ -72,6 +73,7 @@ def generate(out: str | Path, gains: Gains | str | Path | None = None,
     if variant.real != "double":
         raise ConfigError("generate: a generated folder holds both real types; "
                           "give a Variant with the default real")
+    require_sampled_stability(g.replace(law=variant.law, variant=variant.observer), source)
     files = render_all(g, variant.law, variant.observer)
     removed = write(files, out)
     return Generated(out, variant, tuple(sorted(files)), tuple(removed))

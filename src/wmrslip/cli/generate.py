@@ -6,7 +6,11 @@ from pathlib import Path
 
 from wmrslip.codegen.render import differences, previous_files, render_all, write
 from wmrslip.config.base import ConfigError, check_output
-from wmrslip.config.conditions import require_sampled_stability, require_valid_gains
+from wmrslip.config.conditions import (
+    require_sampled_stability,
+    require_valid_gains,
+    sampled_failure,
+)
 from wmrslip.config.gains import load_gains
 from wmrslip.paths import PAPER_GAINS
 from wmrslip.program.step import LAWS, OBSERVERS
@@ -40,9 +44,14 @@ def run(args) -> int:
               file=sys.stderr)
         return 2
     observer = args.observer or gains.variant
-    # the build generated: its sampled loop at its converged motions
-    require_sampled_stability(gains.replace(law=law, variant=observer),
-                              str(args.gains or PAPER_GAINS))
+    # the build generated: its sampled loop at its converged motions (a period
+    # above the critical one is refused; a loop unstable at every period is said)
+    build = gains.replace(law=law, variant=observer)
+    require_sampled_stability(build, str(args.gains or PAPER_GAINS))
+    unstable = sampled_failure(build, paper_exempt=False)
+    if unstable is not None:
+        print(f"{args.gains or PAPER_GAINS}: warning: {unstable}; not a matter of the period: "
+              "wmrslip verify reports it (sampled.schur_stable)", file=sys.stderr)
     files = render_all(gains, law, observer)
     if args.check is not None:
         problems = differences(files, args.check)

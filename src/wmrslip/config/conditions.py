@@ -72,22 +72,23 @@ def require_valid_gains(gains: Gains, source: str, sample_period: bool = True) -
 
 
 
-# The update laws whose stability is the paper's claim (Theorem 2): the
-# paper's design is generated as the paper states it, and `verify` reports
-# its sampled claim as the paper's; what `generate` refuses for it is only
-# a period above its critical one.
+# The update laws whose stability is the paper's claim (Theorem 2).
 PAPER_LAWS = ("derived", "paper_printed")
 
 
-def sampled_failure(gains: Gains) -> str | None:
+def sampled_failure(gains: Gains, period_only: bool = False,
+                    paper_exempt: bool = True) -> str | None:
     """Why the sampled loop of `gains` is refused (None: it is not), from
     program.sampled.analysis (cached on disk): a reference of the envelope
     at whose converged motion the certified spectral radius is not below 1.
-    For the paper's laws, only a Ts at or above a positive critical period
-    (a loop stable at shorter periods)."""
+    `period_only` (and for the paper's laws, unless not `paper_exempt`):
+    only where the period is the cause, T_s at or above a positive critical
+    period Ts* (a loop stable at shorter periods); not a converged motion
+    unstable at every period (Ts* = 0: the continuous loop itself, for the
+    paper's laws Theorem 2's erratum)."""
     a = sampled.analysis(gains)
     bad = [r for r in a["points"] if r["feasible"] and not r.get("stable")]
-    if gains.law in PAPER_LAWS:
+    if period_only or (paper_exempt and gains.law in PAPER_LAWS):
         bad = [r for r in bad if r.get("ts_critical") and 0 < r["ts_critical"] <= gains.Ts]
     if not bad:
         return None
@@ -104,9 +105,9 @@ def sampled_failure(gains: Gains) -> str | None:
 
 
 def require_sampled_stability(gains: Gains, source: str) -> Gains:
-    """`gains`, or a ConfigError naming why the sampled loop is refused
-    (for generate)."""
-    why = sampled_failure(gains)
+    """`gains`, or a ConfigError naming why the sampled loop is refused at
+    its period (for generate, as the observer's period bound)."""
+    why = sampled_failure(gains, period_only=True)
     if why is not None:
         raise ConfigError(f"{source}: [sampling] Ts = {gains.Ts}: {why}")
     return gains
