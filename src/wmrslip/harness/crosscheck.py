@@ -5,12 +5,15 @@
    trajectories must agree to 1e-9 over the whole scenario. The float C
    step is compared with the double one within a stated tolerance.
 2. The sampled loop (Euler update + ZOH, closed-form plant) converges to the
-   continuous-time closed loop integrated by CasADi/CVODES (tight
-   tolerance, piecewise over slip switches) as Ts shrinks: errors for
-   Ts = 10, 5, 2, 1 ms and the observed order (expected ~1), taken where
-   Ts resolves the loop's fastest rate (see RESOLVED).
+   continuous-time loop it tends to as Ts -> 0 (casadi_model.HybridLoop:
+   the step's limit, with its wheel limit, projection, observer variant and
+   gyro; CVODES mode by mode, switches located) as Ts shrinks: errors for
+   Ts = 10, 5, 2, 1, 0.5, 0.25 ms and the observed order (expected ~1),
+   taken where Ts resolves the loop's fastest rate (see RESOLVED).
 3. The closed-form plant step (generated C) against CVODES on (4), one period.
-Exit status 1 if any check fails.
+The paper's scenarios are checked with each law; the other shipped designs
+(SHIPPED_SCENARIOS) in the configuration they ship in. Exit status 1 if any
+check fails.
 """
 
 import math
@@ -46,8 +49,9 @@ TS_LIST = (0.01, 0.005, 0.002, 0.001, 0.0005, 0.00025)
 # continuous one only where Ts |lambda| is small for the loop's fastest rate
 # lambda (largest |eigenvalue| of the Jacobian along the continuous
 # trajectory). The composite law's prediction-error term is such a rate:
-# its gain grows as v^2, 2e4 /s in the tuned gains' initial transient
-# (v = 19 m/s with no wheel-speed limit); and the step pairs it with the gyro
+# its gain grows as v^2, 2e4 /s in the initial transient of large gains
+# without a wheel-speed limit (v = 19 m/s; with the tuned design's 30 rad/s
+# limit, in the continuous model too, 250-400 /s); and the step pairs it with the gyro
 # error of the previous period, so x' = -lambda x becomes
 # x+ = x - lambda Ts x-, stable only for lambda Ts < 1. Above that the
 # estimates chatter between a_min and a_max (the error is a_max - a_min at
