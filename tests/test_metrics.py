@@ -113,7 +113,8 @@ def test_steady_windows_on_a_synthetic_trace():
     t = np.arange(4000) * Ts
     k_sw = 1234
     cols = {c: np.zeros_like(t) for c in ("X", "Y", "theta", "x_ref", "y_ref", "theta_ref",
-                                          "sin_theta_hat", "status")}
+                                          "sin_theta_hat", "status", "fix_outlier")}
+    cols["fix_valid"] = np.ones_like(t)
     cols["cos_theta_hat"] = np.ones_like(t)
     a = np.where(t < 12.34 - 1e-9, 1.0, 1.5)
     cols["a_L"] = cols["a_R"] = a
@@ -123,7 +124,8 @@ def test_steady_windows_on_a_synthetic_trace():
     cols["omega_L"] = 4 + 0.3 * (-1.0) ** np.arange(len(t))
     cols["omega_R"] = 2 + 0 * t
     cols["X"] = np.where(t < 1.0 - 1e-9, 1.0, 0.02)  # 1 m off for 1 s, then 2 cm
-    sc = SimpleNamespace(gains=SimpleNamespace(Ts=Ts, wheel_limit=0.0))
+    sc = SimpleNamespace(gains=SimpleNamespace(Ts=Ts, wheel_limit=0.0, a_min=1.0, a_max=5.0),
+                         sensors={"outage_period": 0.0})
     res = SimpleNamespace(scenario=sc, t=t, completed=True, col=lambda n: cols[n])
     m = compute(res)
     first, second = m["switches"]

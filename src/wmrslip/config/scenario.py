@@ -14,6 +14,7 @@ slip schedule, initial estimates inside [a_min, a_max], and the sign
 conditions and the sample-period bound of the gains.
 """
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -155,12 +156,62 @@ class _SlipOnly(StrictModel):
 
 
 class Noise(StrictModel):
-    xy_std: Number("std of the X, Y noise in m", ge=0, le=1e3) = 0.0
+    xy_std: Number("std of each position fix's X, Y noise in m", ge=0, le=1e3) = 0.0
     gyro_std: Number("std of the gyro noise in rad/s", ge=0, le=1e3) = 0.0
     gyro_bias: Number("constant gyro bias in rad/s", ge=-1e3, le=1e3) = 0.0
     gyro_bias_walk: Number("random walk of the gyro bias in rad/s/sqrt(s)", ge=0,
                            le=1e3) = 0.0
     seed: Count("random seed", ge=0, le=SEED_MAX) = 0
+
+
+# Fixes produced and not yet delivered that the batch engine holds (its MAX_PENDING).
+MAX_PENDING_FIXES = 64
+MAX_LATENCY = 10.0              # s
+
+
+class Sensors(StrictModel):
+    """The position fixes the robot receives (Assumption 3's RFID / GPS):
+    at their own rate, each describing the pose `fix_latency` before it
+    arrives, none during outages, a share with a large error. The defaults
+    (all 0) are a fix of every sample, on time: the paper's setting. Each
+    fix's white noise is [noise] xy_std."""
+    fix_rate: Number("fixes per second, Hz (0: one every sample; at most 1/Ts)", ge=0,
+                     le=1e6) = 0.0
+    fix_latency: Number("s: a fix describes the pose this long before it arrives (rounded "
+                        "up to whole samples)", ge=0, le=MAX_LATENCY) = 0.0
+    fix_phase: Number("s: the instant the first fix describes", ge=0, le=MAX_DURATION) = 0.0
+    outage_period: Number("s between outage starts (0: no outage)", ge=0,
+                          le=MAX_DURATION) = 0.0
+    outage_length: Number("s of each outage (no fix describes an instant in one), below "
+                          "outage_period", ge=0, le=MAX_DURATION) = 0.0
+    outage_start: Number("s: the first outage's start", ge=0, le=MAX_DURATION) = 0.0
+    outlier_share: Number("share of fixes carrying an outlier", ge=0, le=1) = 0.0
+    outlier_size: Number("m: an outlier's error, in a uniform direction", ge=0,
+                         le=1e3) = 0.0
+
+    @model_validator(mode="after")
+    def _outages(self):
+        if self.outage_period > 0 and not self.outage_length < self.outage_period:
+            raise ValueError(f"outage_length: {self.outage_length:g} s must be below "
+                             f"outage_period {self.outage_period:g} s")
+        if self.outage_period == 0 and self.outage_length > 0:
+            raise ValueError("outage_length: an outage needs outage_period > 0")
+        return self
+
+
+def _check_sensors(sensors: dict, Ts: float) -> None:
+    """What the sample period bounds: at most one fix per sample, and the
+    fixes in flight (latency x rate) within what the engine holds."""
+    rate = sensors["fix_rate"]
+    if rate * Ts > 1.0 + 1e-12:
+        raise ValueError(f"[sensors].fix_rate: {rate:g} Hz is more than one fix per sample "
+                         f"(1/Ts = {1 / Ts:g} Hz)")
+    lag = math.ceil(sensors["fix_latency"] / Ts - 1e-9)
+    spacing = max(math.floor(1.0 / (rate * Ts) + 1e-9), 1) if rate > 0 else 1
+    if lag // spacing + 1 > MAX_PENDING_FIXES:
+        raise ValueError(f"[sensors].fix_latency: {sensors['fix_latency']:g} s puts "
+                         f"{lag // spacing + 1} fixes in flight at once, above the "
+                         f"{MAX_PENDING_FIXES} the engine holds")
 
 
 class GainsRef(StrictModel):
@@ -206,6 +257,7 @@ class ScenarioFile(StrictModel):
     initial: Initial
     slip: SlipTable
     noise: Noise = Noise()
+    sensors: Sensors = Sensors()
     gains: GainsRef
     run: Run
     # (the random slip's switch density is checked in _assemble, on load and
@@ -228,6 +280,7 @@ class Scenario:
     initial: dict[str, Any]
     slip: dict[str, Any]
     noise: dict[str, Any]
+    sensors: dict[str, Any]
     gains: Gains
     run: dict[str, Any]
     extra: dict[str, Any] = field(default_factory=dict)
@@ -264,6 +317,10 @@ class Scenario:
         noise = load_model(Noise, {**self.noise, **changes}, f"{self.source}: [noise]")
         return _assemble(self, noise=noise.model_dump())
 
+    def with_sensors(self, **changes) -> "Scenario":
+        sensors = load_model(Sensors, {**self.sensors, **changes}, f"{self.source}: [sensors]")
+        return _assemble(self, sensors=sensors.model_dump())
+
     def with_gains(self, **changes) -> "Scenario":
         return _assemble(self, gains=self.gains.replace(**changes))
 
@@ -292,6 +349,7 @@ def _assemble(sc: Scenario, **parts) -> Scenario:
     _check_envelope(sc.source, d["reference"], ini, g)
     try:
         _check_density(d["slip"], r["duration"])
+        _check_sensors(d["sensors"], r["Ts"])
     except ValueError as exc:
         raise ConfigError(f"{sc.source}: {exc}") from None
     return Scenario(**d)
@@ -332,7 +390,8 @@ def validate_scenario(data: Any, source: str, base_dir: Path,
         raise ConfigError(f"{source}: [gains.overrides]: {exc}") from None
     proto = Scenario(model.name, model.description, source, model.reference.model_dump(),
                      model.initial.model_dump(), _slip_dict(model.slip),
-                     model.noise.model_dump(), gains, model.run.model_dump())
+                     model.noise.model_dump(), model.sensors.model_dump(), gains,
+                     model.run.model_dump())
     sc = _assemble(proto)
     require_valid_gains(sc.gains, f"{source}: [gains.overrides] or [run]",
                         sample_period=not allow_unstable_ts)

@@ -11,7 +11,14 @@ import math
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import AfterValidator, Field, TypeAdapter, ValidationError, WithJsonSchema
+from pydantic import (
+    AfterValidator,
+    Field,
+    TypeAdapter,
+    ValidationError,
+    WithJsonSchema,
+    model_validator,
+)
 
 from wmrslip.config import scenario
 from wmrslip.config.base import Name, StrictModel, Text, load_model, read_toml, short
@@ -149,6 +156,34 @@ class NoiseDist(_Model):
                                                        "gyro_bias_walk")] | None = None
 
 
+class SensorsDist(_Model):
+    """The fix stream of each run (a scenario's [sensors]), each key drawn
+    from its range; None (not given): the base scenario's."""
+    fix_rate: Annotated[NonNeg, _scenario_bounds(scenario.Sensors, "fix_rate")] | None = None
+    fix_latency: Annotated[NonNeg, _scenario_bounds(scenario.Sensors,
+                                                    "fix_latency")] | None = None
+    fix_phase: Annotated[NonNeg, _scenario_bounds(scenario.Sensors, "fix_phase")] | None = None
+    outage_period: Annotated[NonNeg, _scenario_bounds(scenario.Sensors,
+                                                      "outage_period")] | None = None
+    outage_length: Annotated[NonNeg, _scenario_bounds(scenario.Sensors,
+                                                      "outage_length")] | None = None
+    outage_start: Annotated[NonNeg, _scenario_bounds(scenario.Sensors,
+                                                     "outage_start")] | None = None
+    outlier_share: Annotated[NonNeg, _scenario_bounds(scenario.Sensors,
+                                                      "outlier_share")] | None = None
+    outlier_size: Annotated[NonNeg, _scenario_bounds(scenario.Sensors,
+                                                     "outlier_size")] | None = None
+
+    @model_validator(mode="after")
+    def _outages(self):
+        # every draw a valid scenario: the longest outage below the shortest period
+        if self.outage_length is not None and self.outage_period is not None:
+            if not self.outage_length[1] < self.outage_period[0]:
+                raise ValueError(f"outage_length: up to {self.outage_length[1]:g} s, not below "
+                                 f"the shortest outage_period {self.outage_period[0]:g} s")
+        return self
+
+
 class RunDist(_Model):
     wheel_limit: Annotated[NonNeg, _scenario_bounds(scenario.Run, "wheel_limit")] | None = (
         None)  # None: the base scenario's
@@ -178,6 +213,7 @@ class SweepSpec(_Model):
     initial: InitialDist = InitialDist()
     slip: SlipDist = SlipDist()
     noise: NoiseDist = NoiseDist()
+    sensors: SensorsDist = SensorsDist()
     run: RunDist = RunDist()
     report: ReportSpec = ReportSpec()
 

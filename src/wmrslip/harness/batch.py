@@ -26,6 +26,7 @@ from wmrslip.harness.engine_abi import (
     PATCH_SEGMENTS,
     REF_COLUMNS,
     SEG_COLUMNS,
+    SENSOR_FIELDS,
     SLIP_MODES,
     Config,
     MetricsStruct,
@@ -57,6 +58,15 @@ class Run:
     gyro_bias: float = 0.0
     gyro_bias_walk: float = 0.0
     noise_seed: int = 0
+    # the fix stream (scenario [sensors]; all 0: a fix of every sample, on time)
+    fix_rate: float = 0.0
+    fix_latency: float = 0.0
+    fix_phase: float = 0.0
+    outage_period: float = 0.0
+    outage_length: float = 0.0
+    outage_start: float = 0.0
+    outlier_share: float = 0.0
+    outlier_size: float = 0.0
     tag: dict = field(default_factory=dict, compare=False)  # the caller's bookkeeping
 
 
@@ -83,7 +93,7 @@ def run_of(sc: Scenario) -> Run:
                divergence_bound=sc.run["divergence_bound"], slip_mode=mode, slip=slip,
                xy_std=nz["xy_std"], gyro_std=nz["gyro_std"],
                gyro_bias=nz.get("gyro_bias", 0.0), gyro_bias_walk=nz.get("gyro_bias_walk", 0.0),
-               noise_seed=int(nz["seed"]))
+               noise_seed=int(nz["seed"]), **{k: float(sc.sensors[k]) for k in SENSOR_FIELDS})
 
 
 def _run_struct(run: Run, first: int) -> RunStruct:
@@ -92,7 +102,8 @@ def _run_struct(run: Run, first: int) -> RunStruct:
                    divergence_bound=run.divergence_bound, xy_std=run.xy_std,
                    gyro_std=run.gyro_std, gyro_bias=run.gyro_bias,
                    gyro_bias_walk=run.gyro_bias_walk, noise_seed=run.noise_seed,
-                   slip_mode=SLIP_MODES[run.slip_mode], slip_first=first)
+                   slip_mode=SLIP_MODES[run.slip_mode], slip_first=first,
+                   **{k: getattr(run, k) for k in SENSOR_FIELDS})
     if run.slip_mode == "patches":
         (st.sand_spacing, st.sand_length, st.sand_offset, st.sand_a_L,
          st.sand_a_R) = run.slip
@@ -132,6 +143,9 @@ def metrics_dict(m: MetricsStruct, seg: np.ndarray, wheel_limit: float,
                      "wheel_std": _opt(m.steady_wheel_std),
                      "position_rms": _opt(m.steady_position_rms)}
     out["rms_position_after_settling"] = _opt(m.rms_position_after_settling)
+    out["fixes"] = {"delivered": int(m.fixes_delivered), "outliers": int(m.fixes_outliers),
+                    "outlier_bound_hits": int(m.outlier_bound_hits),
+                    "outage_position_max": _opt(m.outage_position_max)}
     out["wheel"] = {"peak": m.wheel_peak, "limit": float(wheel_limit),
                     "time_at_limit": m.time_at_limit}
     if heading:
@@ -203,6 +217,15 @@ def run_batch(lib, ref: np.ndarray, Ts: float, runs: list[Run], trace: bool = Fa
     return out
 
 
+def fix_error(lib, run: Run, k: int) -> tuple[float, float, bool]:
+    """The error the engine adds to the fix describing sample k (its noise
+    and, for a share of fixes, an outlier) and whether it is an outlier."""
+    dx, dy = ctypes.c_double(), ctypes.c_double()
+    out = lib.lib.wmr_batch_fix_error(ctypes.byref(_run_struct(run, 0)), k, ctypes.byref(dx),
+                                      ctypes.byref(dy))
+    return dx.value, dy.value, bool(out)
+
+
 def noise_arrays(lib, run: Run, Ts: float, n: int) -> dict[str, np.ndarray]:
     """The noise the engine adds in `run` (X, Y, gyro offset incl. bias)."""
     out = np.zeros((n, 3))
@@ -210,5 +233,5 @@ def noise_arrays(lib, run: Run, Ts: float, n: int) -> dict[str, np.ndarray]:
     return {"X": out[:, 0].copy(), "Y": out[:, 1].copy(), "gyro": out[:, 2].copy()}
 
 
-__all__ = ["BatchResult", "Run", "merge_schedules", "metrics_dict", "noise_arrays",
+__all__ = ["BatchResult", "Run", "fix_error", "merge_schedules", "metrics_dict", "noise_arrays",
            "reference_matrix", "run_batch", "run_of"]

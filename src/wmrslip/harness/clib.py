@@ -43,6 +43,9 @@ def load(law: str = "composite", observer: str = "plain", real: str = "double") 
                             dptr, dptr, P(MetricsStruct), dptr, ctypes.c_void_p, dptr]
     c.wmr_batch_scratch.restype = ctypes.c_int64
     c.wmr_batch_scratch.argtypes = [P(Config)]
+    c.wmr_batch_fix_error.restype = ctypes.c_int32
+    c.wmr_batch_fix_error.argtypes = [P(RunStruct), ctypes.c_int64, P(ctypes.c_double),
+                                      P(ctypes.c_double)]
     c.wmr_batch_noise.restype = None
     c.wmr_batch_noise.argtypes = [P(RunStruct), ctypes.c_double, ctypes.c_int64, dptr]
     for name in ("wmr_batch_columns", "wmr_batch_real_size", "wmr_batch_run_size",

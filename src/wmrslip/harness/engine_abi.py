@@ -26,11 +26,18 @@ class Config(ctypes.Structure):
                 ("steady_after", ctypes.c_int64)]
 
 
+# The fix stream's fields of a run (scenario [sensors]), in RunStruct order.
+SENSOR_FIELDS = ("fix_rate", "fix_latency", "fix_phase", "outage_period", "outage_length",
+                 "outage_start", "outlier_share", "outlier_size")
+
+
 class RunStruct(ctypes.Structure):
     _fields_ = ([(n, ctypes.c_double) for n in (
         "X0", "Y0", "theta0", "heading_guess", "a_hat_L0", "a_hat_R0", "divergence_bound",
         "xy_std", "gyro_std", "gyro_bias", "gyro_bias_walk")]
-        + [("noise_seed", ctypes.c_uint64), ("slip_mode", ctypes.c_int32),
+        + [("noise_seed", ctypes.c_uint64)]
+        + [(n, ctypes.c_double) for n in SENSOR_FIELDS]
+        + [("slip_mode", ctypes.c_int32),
            ("slip_count", ctypes.c_int32), ("slip_first", ctypes.c_int64)]
         + [(n, ctypes.c_double) for n in (
             "sand_spacing", "sand_length", "sand_offset", "sand_a_L", "sand_a_R")])
@@ -49,7 +56,10 @@ class MetricsStruct(ctypes.Structure):
                    ("steady_samples", ctypes.c_int64)]
                 + [(n, ctypes.c_double) for n in (
                     "steady_slip_rms", "steady_wheel_std", "steady_position_rms",
-                    "rms_position_after_settling")])
+                    "rms_position_after_settling")]
+                + [(n, ctypes.c_int64) for n in (
+                    "fixes_delivered", "fixes_outliers", "outlier_bound_hits")]
+                + [("outage_position_max", ctypes.c_double)])
 
 
 class LayoutField(ctypes.Structure):
@@ -83,7 +93,8 @@ def layout_mismatch(c, which: int, cls: type[ctypes.Structure]) -> str | None:
 # step computed from it, and the true slip/velocities over [t_k, t_k + Ts)).
 # csrc/batch.c writes the same columns in the same order (checked by name on load).
 TRACE_COLUMNS = (
-    "X", "Y", "theta", "distance", "X_meas", "Y_meas", "omega_gyro", "a_L", "a_R",
+    "X", "Y", "theta", "distance", "X_meas", "Y_meas", "fix_valid", "fix_age", "fix_outlier",
+    "omega_gyro", "a_L", "a_R",
     "omega_L", "omega_R", "v_cmd", "omega_cmd", "e1_hat", "e2_hat", "sin_e3_hat", "cos_e3_hat",
     "cos_theta_hat", "sin_theta_hat", "a_hat_L", "a_hat_R", "prediction_error",
     "v_true", "omega_true", "status",

@@ -36,6 +36,14 @@ Definitions (also in the README, "Simulation and metrics"):
   (None if the run did not settle).
 - Wheel speeds: peak |omega_L|, |omega_R|; time at the limit = number of
   samples whose status carries FLAG_LIMITED times Ts.
+- The fix stream ("fixes"): fixes delivered, outliers among them; outlier
+  episodes (the samples within 1 s after an outlier fix's arrival,
+  overlapping ones merged) in which an estimate sat at a_min or a_max more
+  than the band from its true value at a sample after the episode's first,
+  while none did at its first ("no estimate driven to a bound by an
+  outlier": outlier_bound_hits = 0); and the largest distance to the
+  reference during an outage, over outages beginning at or after t_s
+  (None: no such outage).
 - Heading-estimate error: atan2(sin theta_hat, cos theta_hat) - theta,
   wrapped; its initial, peak, final and RMS absolute values.
 """
@@ -134,6 +142,50 @@ def _f(x):
     return None if x is None else float(x)
 
 
+def in_outage(sensors: dict, t: float) -> bool:
+    """t in an outage of the scenario's [sensors] (csrc/batch.c's rule)."""
+    return (sensors["outage_period"] > 0 and t >= sensors["outage_start"]
+            and math.fmod(t - sensors["outage_start"], sensors["outage_period"])
+            < sensors["outage_length"])
+
+
+def fix_metrics(res, spec: SettleSpec, est, true, d2, settling_time) -> dict:
+    """The fix stream's metrics of a trace (the "fixes" object)."""
+    sc = res.scenario
+    valid = res.col("fix_valid") != 0
+    outlier = valid & (res.col("fix_outlier") != 0)
+    g, Ts = sc.gains, sc.gains.Ts
+    low = (est <= g.a_min) & (true > g.a_min * (1 + spec.estimate_band))
+    high = (est >= g.a_max) & (true < g.a_max * (1 - spec.estimate_band))
+    wrong = np.any(low | high, axis=0)
+    window = int(math.floor(1.0 / Ts + 0.5))
+    hits, n = 0, len(valid)
+    arrivals = np.nonzero(outlier)[0].tolist()
+    i = 0
+    while i < len(arrivals):  # one merged episode per loop
+        start = end = arrivals[i]
+        while i < len(arrivals) and arrivals[i] <= end:
+            end = arrivals[i] + window
+            i += 1
+        if not wrong[start] and np.any(wrong[start + 1:min(end, n - 1) + 1]):
+            hits += 1
+    worst = None
+    if settling_time is not None and sc.sensors["outage_period"] > 0:
+        k0 = int(round(settling_time / Ts))
+        inside = np.array([in_outage(sc.sensors, j * Ts) for j in range(n)], dtype=bool)
+        starts = [j for j in range(n) if inside[j] and (j == 0 or not inside[j - 1])]
+        for s0 in starts:
+            s1 = s0
+            while s1 < n and inside[s1]:
+                s1 += 1
+            if s0 >= k0:
+                m = float(np.max(d2[s0:s1]))
+                worst = m if worst is None else max(worst, m)
+    return {"delivered": int(np.count_nonzero(valid)), "outliers": int(np.count_nonzero(outlier)),
+            "outlier_bound_hits": hits,
+            "outage_position_max": None if worst is None else math.sqrt(worst)}
+
+
 def compute(res, spec: SettleSpec = SettleSpec()) -> dict:
     """All metrics of a `harness.sim.SimResult` (the `metrics` object of the JSON)."""
     sc = res.scenario
@@ -206,6 +258,7 @@ def compute(res, spec: SettleSpec = SettleSpec()) -> dict:
         k0 = -(-k0 // win["block"]) * win["block"]
         out["rms_position_after_settling"] = (float(np.sqrt(np.mean(d2[k0:]))) if k0 < n
                                               else None)
+    out["fixes"] = fix_metrics(res, spec, est, true, d2, out["settling_time"])
     wheels = np.abs(np.vstack([res.col("omega_L"), res.col("omega_R")]))
     limited = (res.col("status").astype(int) & STATUS["FLAG_LIMITED"]) != 0
     out["wheel"] = {"peak": float(np.max(wheels)), "limit": float(sc.gains.wheel_limit),

@@ -6,8 +6,10 @@ One sample k (t_k = k Ts), identically in the C batch engine
      the robot starts at rest), plus its bias and noise;
   2. the true slip a_L, a_R for [t_k, t_k + Ts): from the switch points by
      time, by the robot's travelled distance at t_k, or the sand patches;
-  3. the step gets X, Y (+ noise) and the reference at t_k, returns the
-     wheel speeds (15), held over the period (ZOH);
+  3. the step gets the position fix (X, Y + noise; with [sensors], the
+     fix stream of harness/sensors.py: whether a fix arrived, its age, the
+     last fix otherwise) and the reference at t_k, returns the wheel speeds
+     (15), held over the period (ZOH);
   4. the plant moves by the closed-form solution of (4) over the period
      (`design.plant`).
 The run stops early, and says where, if the step returns an error status or
@@ -21,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from wmrslip.config.scenario import Scenario, reference_arrays
-from wmrslip.harness import batch, clib
+from wmrslip.harness import batch, clib, sensors
 from wmrslip.harness.engine_abi import COL, TRACE_COLUMNS
 from wmrslip.program.evaluate import compiled_plant, compiled_step
 
@@ -152,6 +154,8 @@ def run_python(sc: Scenario, arrays: dict | None = None) -> SimResult:
     ref = {k: v.tolist() for k, v in arrays["ref"].items()}
     noise = {k: v.tolist() for k, v in arrays["noise"].items()}
     slip = _Slip(arrays["run"], sc.gains.Ts)
+    fixes = (sensors.FixStream(clib.load(*build_of(sc)), arrays["run"], sc.gains.Ts)
+             if sensors.enabled(arrays["run"]) else None)
     config = reference_config(sc)  # configured once: initial_state reuses it
     pparams = plant_params(sc)
     state = initial_state(sc, config)
@@ -166,7 +170,12 @@ def run_python(sc: Scenario, arrays: dict | None = None) -> SimResult:
             break
         gyro = omega_true_prev + noise["gyro"][k]
         aL, aR = slip.at(k, x["distance"])
-        inputs = {"X": x["X"] + noise["X"][k], "Y": x["Y"] + noise["Y"][k],
+        if fixes is None:
+            valid, fx, fy, age, outlier = (True, x["X"] + noise["X"][k], x["Y"] + noise["Y"][k],
+                                           0.0, False)
+        else:
+            valid, fx, fy, age, outlier = fixes.next(k, x["X"], x["Y"])
+        inputs = {"X": fx, "Y": fy,
                   "x_ref": ref["x_ref"][k], "y_ref": ref["y_ref"][k],
                   "cos_theta_ref": ref["cos_theta_ref"][k],
                   "sin_theta_ref": ref["sin_theta_ref"][k],
@@ -176,6 +185,7 @@ def run_python(sc: Scenario, arrays: dict | None = None) -> SimResult:
         for c in ("X", "Y", "theta", "distance"):
             row[COL[c]] = x[c]
         row[COL["X_meas"]], row[COL["Y_meas"]] = inputs["X"], inputs["Y"]
+        row[COL["fix_valid"]], row[COL["fix_age"]], row[COL["fix_outlier"]] = valid, age, outlier
         row[COL["omega_gyro"]], row[COL["a_L"]], row[COL["a_R"]] = gyro, aL, aR
         for c, o in STEP_TO_TRACE:
             row[COL[c]] = out[o]

@@ -33,6 +33,7 @@ from wmrslip.config.gains import read_toml
 from wmrslip.config.scenario import load_scenario, reference_arrays
 from wmrslip.config.sweep import CLASSES, PERCENTILE_KEYS, SweepSpec
 from wmrslip.harness import batch, clib, metrics
+from wmrslip.harness.engine_abi import SENSOR_FIELDS
 from wmrslip.harness.sim import build_of, run_c
 
 CHUNK = 25  # runs per task: a few tenths of a second of work each
@@ -110,11 +111,32 @@ def draw_run(spec: SweepSpec, index: int, base_dir: str, law: str, omega_source:
         changes.update(slip_mode=sl.by, slip=batch.merge_schedules(*schedules))
     if wl is not None:
         changes["params"] = dict(base.params, wheel_limit=wl)
+    # the fix stream last: sweeps without [sensors] draw what they drew before
+    for k in SENSOR_FIELDS:
+        if (r := getattr(spec.sensors, k)) is not None:
+            changes[k] = u(r)
     tag = {"index": index, "scenario": file, "schedules": schedules}
     return replace(base, **changes, tag=tag)
 
 
 INITIAL_KEYS = {"dX": "X", "dY": "Y", "dtheta": "theta", "heading_guess_error": "heading_guess"}
+
+
+def _check_sensor_ranges(spec: SweepSpec, sc, file: str, source: str) -> None:
+    """The fix streams a spec draws keep each base scenario valid: the
+    largest rate and latency against its Ts, an outage shorter than its period."""
+    given = {k: getattr(spec.sensors, k) for k in SENSOR_FIELDS
+             if getattr(spec.sensors, k) is not None}
+    if not given:
+        return
+    worst = {**sc.sensors, **{k: r[1] for k, r in given.items()}}
+    if "outage_period" in given:  # the shortest period with the longest outage
+        worst["outage_period"] = given["outage_period"][0]
+    try:
+        sc.with_sensors(**worst)
+    except ConfigError as exc:
+        raise ConfigError(f"{source}: [sensors]: its ranges make an invalid run of {file}: "
+                          f"{exc}") from None
 
 
 def check_spec(spec: SweepSpec, base_dir: Path, source: str) -> None:
@@ -138,6 +160,7 @@ def check_spec(spec: SweepSpec, base_dir: Path, source: str) -> None:
                     require_valid_gains(
                         sc.with_run(law=law, omega_source=src).with_gains(variant=obs).gains,
                         f"{source}: {file} with law {law}, omega source {src}, observer {obs}")
+        _check_sensor_ranges(spec, sc, file, source)
         base = {"X": sc.initial["X"], "Y": sc.initial["Y"], "theta": sc.initial["theta"],
                 "heading_guess": sc.heading_guess}
         for key, field in INITIAL_KEYS.items():
@@ -402,6 +425,7 @@ def scenario_document(spec: SweepSpec, base_dir: Path, run: batch.Run, law: str,
                        "a_R": [list(p) for p in sR]}
     doc["noise"] = {"xy_std": run.xy_std, "gyro_std": run.gyro_std, "gyro_bias": run.gyro_bias,
                     "gyro_bias_walk": run.gyro_bias_walk, "seed": run.noise_seed}
+    doc["sensors"] = {k: getattr(run, k) for k in SENSOR_FIELDS}
     gains_file = (Path(base_dir) / file).parent / raw["gains"]["file"]
     doc["gains"] = {**raw["gains"], "file": os.path.relpath(gains_file.resolve(),
                                                             out_dir.resolve())}

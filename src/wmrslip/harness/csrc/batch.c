@@ -22,7 +22,8 @@
 #include "wmr_plant.h"
 
 enum {
-    C_X, C_Y, C_THETA, C_DISTANCE, C_X_MEAS, C_Y_MEAS, C_OMEGA_GYRO, C_A_L, C_A_R,
+    C_X, C_Y, C_THETA, C_DISTANCE, C_X_MEAS, C_Y_MEAS, C_FIX_VALID, C_FIX_AGE, C_FIX_OUTLIER,
+    C_OMEGA_GYRO, C_A_L, C_A_R,
     C_OMEGA_L, C_OMEGA_R, C_V_CMD, C_OMEGA_CMD, C_E1, C_E2, C_SIN_E3, C_COS_E3,
     C_COS_THETA_HAT, C_SIN_THETA_HAT, C_A_HAT_L, C_A_HAT_R, C_PRED_ERR,
     C_V_TRUE, C_OMEGA_TRUE, C_STATUS, N_COLUMNS
@@ -36,7 +37,9 @@ enum { SEG_TIME, SEG_A_L, SEG_A_R, SEG_PEAK, SEG_REENTRY, SEG_STEADY_N, SEG_STEA
 /* A block of the steady-window sums: slip, position, then per wheel its
  * first value and the sums of the deviations from it and of their squares. */
 enum { B_SLIP, B_POS, B_W0L, B_S1L, B_S2L, B_W0R, B_S1R, B_S2R, N_BLOCK };
-enum { STREAM_XY = 0, STREAM_GYRO = 1 };
+enum { STREAM_XY = 0, STREAM_GYRO = 1, STREAM_OUTLIER = 2 };
+/* Fixes produced and not yet delivered (latency x rate, plus one). */
+#define MAX_PENDING 64
 
 typedef struct {
     int64_t n;                /* samples per run (the reference's length) */
@@ -59,6 +62,13 @@ typedef struct {
     double gyro_bias;                 /* constant gyro bias at t = 0, rad/s */
     double gyro_bias_walk;            /* bias random walk, rad/s/sqrt(s) */
     uint64_t noise_seed;
+    /* Position fixes (scenario [sensors]); all 0: a fix of every sample, on time. */
+    double fix_rate;                  /* Hz; 0: every sample */
+    double fix_latency;               /* s: a fix describes the pose this long before it arrives */
+    double fix_phase;                 /* s: the instant the first fix describes */
+    double outage_period, outage_length, outage_start; /* s; period 0: no outage */
+    double outlier_share;             /* share of fixes with an outlier */
+    double outlier_size;              /* m: its error, in a uniform direction */
     int32_t slip_mode;                /* SLIP_TIME, SLIP_DISTANCE, SLIP_PATCHES */
     int32_t slip_count;               /* points of this run's schedule */
     int64_t slip_first;               /* its first point in the shared arrays */
@@ -83,6 +93,9 @@ typedef struct {
     int64_t steady_samples;
     double steady_slip_rms, steady_wheel_std, steady_position_rms;
     double rms_position_after_settling; /* NaN: not settled */
+    /* The fix stream (harness/metrics.py: "fixes"). */
+    int64_t fixes_delivered, fixes_outliers, outlier_bound_hits;
+    double outage_position_max;       /* NaN: no sample in an outage after t_s */
 } wmr_batch_metrics;
 
 /* The layout, field by field (name, offsetof, sizeof), of the structs above
@@ -117,6 +130,14 @@ static const wmr_batch_field run_fields[] = {
     FIELD(wmr_batch_run, gyro_bias),
     FIELD(wmr_batch_run, gyro_bias_walk),
     FIELD(wmr_batch_run, noise_seed),
+    FIELD(wmr_batch_run, fix_rate),
+    FIELD(wmr_batch_run, fix_latency),
+    FIELD(wmr_batch_run, fix_phase),
+    FIELD(wmr_batch_run, outage_period),
+    FIELD(wmr_batch_run, outage_length),
+    FIELD(wmr_batch_run, outage_start),
+    FIELD(wmr_batch_run, outlier_share),
+    FIELD(wmr_batch_run, outlier_size),
     FIELD(wmr_batch_run, slip_mode),
     FIELD(wmr_batch_run, slip_count),
     FIELD(wmr_batch_run, slip_first),
@@ -156,6 +177,10 @@ static const wmr_batch_field metrics_fields[] = {
     FIELD(wmr_batch_metrics, steady_wheel_std),
     FIELD(wmr_batch_metrics, steady_position_rms),
     FIELD(wmr_batch_metrics, rms_position_after_settling),
+    FIELD(wmr_batch_metrics, fixes_delivered),
+    FIELD(wmr_batch_metrics, fixes_outliers),
+    FIELD(wmr_batch_metrics, outlier_bound_hits),
+    FIELD(wmr_batch_metrics, outage_position_max),
     {NULL, 0, 0}
 };
 #undef FIELD
@@ -181,6 +206,9 @@ static const char *const column_names[N_COLUMNS] = {
     [C_DISTANCE] = "distance",
     [C_X_MEAS] = "X_meas",
     [C_Y_MEAS] = "Y_meas",
+    [C_FIX_VALID] = "fix_valid",
+    [C_FIX_AGE] = "fix_age",
+    [C_FIX_OUTLIER] = "fix_outlier",
     [C_OMEGA_GYRO] = "omega_gyro",
     [C_A_L] = "a_L",
     [C_A_R] = "a_R",
@@ -293,10 +321,11 @@ static double normal(uint64_t key, uint64_t v)
 }
 
 /* The measurement noise of one run: noise[k] = (dX, dY, gyro offset) where
- * the gyro offset is bias_k + gyro_std * n_k and bias follows the random
- * walk bias_{k+1} = bias_k + walk sqrt(Ts) w_k. Zero stds give exact zeros. */
+ * (dX, dY) is the noise of the fix describing sample k, the gyro offset is
+ * bias_k + gyro_std * n_k and bias follows the random walk bias_{k+1} =
+ * bias_k + walk sqrt(Ts) w_k. Zero stds give exact zeros. */
 typedef struct {
-    uint64_t key_xy, key_gyro;
+    uint64_t key_xy, key_gyro, key_outlier;
     double xy_std, gyro_std, walk_step, bias;
 } noise_gen;
 
@@ -305,20 +334,48 @@ static void noise_start(noise_gen *g, const wmr_batch_run *r, double Ts)
     zig_init();
     g->key_xy = stream_key(r->noise_seed, STREAM_XY);
     g->key_gyro = stream_key(r->noise_seed, STREAM_GYRO);
+    g->key_outlier = stream_key(r->noise_seed, STREAM_OUTLIER);
     g->xy_std = r->xy_std;
     g->gyro_std = r->gyro_std;
     g->walk_step = r->gyro_bias_walk * sqrt(Ts);
     g->bias = r->gyro_bias;
 }
 
-/* Sample k: variates 2k, 2k + 1 of the xy stream (X, Y) and of the gyro
- * stream (white noise, bias increment). */
-static void noise_next(noise_gen *g, uint64_t k, double *dx, double *dy, double *dg)
+/* The white noise of the fix describing sample k: variates 2k, 2k + 1 of
+ * the xy stream. */
+static void fix_noise(const noise_gen *g, uint64_t k, double *dx, double *dy)
 {
     *dx = g->xy_std > 0.0 ? g->xy_std * normal(g->key_xy, 2 * k) : 0.0;
     *dy = g->xy_std > 0.0 ? g->xy_std * normal(g->key_xy, 2 * k + 1) : 0.0;
+}
+
+/* Sample k of the gyro: variates 2k (white noise), 2k + 1 (bias increment). */
+static void gyro_next(noise_gen *g, uint64_t k, double *dg)
+{
     *dg = g->gyro_std > 0.0 ? g->bias + g->gyro_std * normal(g->key_gyro, 2 * k) : g->bias;
     if (g->walk_step > 0.0) g->bias += g->walk_step * normal(g->key_gyro, 2 * k + 1);
+}
+
+/* The error of the fix describing sample k: its noise, plus for a share of
+ * the fixes an outlier of outlier_size in a uniform direction (the outlier
+ * stream's hash counters 2k + 1, 2k + 2). Returns 1 for an outlier. */
+static int32_t fix_error(const noise_gen *g, const wmr_batch_run *r, uint64_t k, double *dx,
+                         double *dy)
+{
+    int32_t outlier = 0;
+    fix_noise(g, k, dx, dy);
+    if (r->outlier_share > 0.0) {
+        counter c;
+        c.key = g->key_outlier;
+        c.next = 2 * k;
+        if (uniform01(&c) <= r->outlier_share) {
+            const double phi = 6.283185307179586 * uniform01(&c);
+            *dx += r->outlier_size * cos(phi);
+            *dy += r->outlier_size * sin(phi);
+            outlier = 1;
+        }
+    }
+    return outlier;
 }
 
 /* The noise arrays of one run, (n, 3) row-major: what the run loop adds, for
@@ -328,8 +385,97 @@ void wmr_batch_noise(const wmr_batch_run *r, double Ts, int64_t n, double *out)
     noise_gen g;
     int64_t k;
     noise_start(&g, r, Ts);
-    for (k = 0; k < n; ++k) noise_next(&g, (uint64_t)k, out + 3 * k, out + 3 * k + 1,
-                                        out + 3 * k + 2);
+    for (k = 0; k < n; ++k) {
+        fix_noise(&g, (uint64_t)k, out + 3 * k, out + 3 * k + 1);
+        gyro_next(&g, (uint64_t)k, out + 3 * k + 2);
+    }
+}
+
+/* The error of the fix describing sample k (noise and outlier), for the
+ * Python loop's fix stream (harness/sensors.py); returns the outlier flag. */
+int32_t wmr_batch_fix_error(const wmr_batch_run *r, int64_t k, double *dx, double *dy)
+{
+    noise_gen g;
+    noise_start(&g, r, 1.0);
+    return fix_error(&g, r, (uint64_t)k, dx, dy);
+}
+
+/* ---- position fixes ---------------------------------------------------------
+ * Fix j describes the pose at sample d_j, the first sample at or after
+ * fix_phase + j / fix_rate (every sample for fix_rate 0), unless that
+ * instant falls in an outage (outage_start + i outage_period, for
+ * outage_length); it arrives `lag` samples later, lag the smallest whole
+ * number of samples at or above fix_latency, so its age is lag Ts. The
+ * step is told whether a fix arrived and its age; the position it reads
+ * between fixes is the last one delivered. With every field 0 (a fix of
+ * every sample, on time, no outage, no outlier) the run loop takes the
+ * plain path: the fix of sample k is the pose at k plus its noise. */
+typedef struct { double X, Y; int64_t arrive; int32_t outlier; } pending_fix;
+
+typedef struct {
+    double Ts, tol;
+    int64_t lag, next_desc, j;
+    pending_fix q[MAX_PENDING];
+    int32_t head, count;
+    double X, Y;              /* the last fix delivered */
+} fix_stream;
+
+static int64_t first_sample_at(double t, double Ts) { return (int64_t)ceil(t / Ts - 1e-9); }
+
+static int32_t in_outage(const wmr_batch_run *r, double t)
+{
+    return r->outage_period > 0.0 && t >= r->outage_start
+           && fmod(t - r->outage_start, r->outage_period) < r->outage_length;
+}
+
+static int64_t fix_desc(const wmr_batch_run *r, const fix_stream *f, int64_t j)
+{
+    return r->fix_rate > 0.0 ? first_sample_at(r->fix_phase + (double)j / r->fix_rate, f->Ts)
+                             : first_sample_at(r->fix_phase, f->Ts) + j;
+}
+
+static void fixes_start(fix_stream *f, const wmr_batch_run *r, double Ts)
+{
+    f->Ts = Ts;
+    f->lag = first_sample_at(r->fix_latency, Ts);
+    f->j = 0;
+    f->next_desc = fix_desc(r, f, 0);
+    f->head = f->count = 0;
+    f->X = r->X0;             /* read before the first fix only: the start */
+    f->Y = r->Y0;
+}
+
+/* Sample k: produce the fix describing it (the true pose + its error), then
+ * deliver the one arriving now. Returns 1 if one arrived (*outlier: it
+ * carries an outlier). */
+static int32_t fixes_next(fix_stream *f, const wmr_batch_run *r, const noise_gen *g, int64_t k,
+                          double X, double Y, int32_t *outlier)
+{
+    int32_t arrived = 0;
+    *outlier = 0;
+    if (k == f->next_desc) {
+        if (!in_outage(r, (double)k * f->Ts) && f->count < MAX_PENDING) {
+            pending_fix *p = &f->q[(f->head + f->count) % MAX_PENDING];
+            double dx, dy;
+            p->outlier = fix_error(g, r, (uint64_t)k, &dx, &dy);
+            p->X = X + dx;
+            p->Y = Y + dy;
+            p->arrive = k + f->lag;
+            f->count++;
+        }
+        f->j++;
+        f->next_desc = fix_desc(r, f, f->j);
+    }
+    if (f->count > 0 && f->q[f->head].arrive == k) {
+        const pending_fix *p = &f->q[f->head];
+        f->X = p->X;
+        f->Y = p->Y;
+        *outlier = p->outlier;
+        f->head = (f->head + 1) % MAX_PENDING;
+        f->count--;
+        arrived = 1;
+    }
+    return arrived;
 }
 
 /* ---- slip ---------------------------------------------------------------- */
@@ -387,7 +533,7 @@ typedef struct {
     int64_t first_switch;     /* -1 until the first switch */
     int64_t settle_last_out;
     double sum_en2, sum_he2, en_max, he_max;
-    int64_t limited;
+    int64_t limited, fixes;
     double wheel_peak;
     double prev_aL, prev_aR;
     /* steady-window sums, by blocks of `B` samples (harness/metrics.py) */
@@ -528,6 +674,86 @@ static void block_add(metrics_acc *m, double eL, double eR, double d2, double wL
     }
 }
 
+/* The fix stream's metrics (harness/metrics.py "fixes"). Outlier episodes:
+ * the samples within 1 s after an outlier fix's arrival (overlapping ones
+ * merged); an episode is a bound hit if an estimate sits at a_min or a_max,
+ * more than the band from its true value, at a sample of it after its first,
+ * and none did at its first. Outages: each outage's largest distance to
+ * the reference; the run's is the largest over outages beginning at or
+ * after t_s. */
+typedef struct {
+    int64_t outliers, hits, window, armed_until;
+    int32_t armed, hit, start_wrong;
+    double a_min, a_max, band, Ts;
+    double *outage;           /* (start sample, largest distance^2) per outage */
+    int64_t n_outage, last_in;
+} sensor_acc;
+
+static void sensor_start(sensor_acc *a, const wmr_batch_config *c, const wmr_params *p,
+                         double *outage)
+{
+    memset(a, 0, sizeof *a);
+    a->window = (int64_t)floor(1.0 / c->Ts + 0.5);
+    a->a_min = (double)p->a_min;
+    a->a_max = (double)p->a_max;
+    a->band = c->estimate_band;
+    a->Ts = c->Ts;
+    a->outage = outage;
+    a->last_in = -2;
+}
+
+static int32_t at_wrong_bound(const sensor_acc *a, double ah, double at)
+{
+    return (ah <= a->a_min && at > a->a_min * (1.0 + a->band))
+           || (ah >= a->a_max && at < a->a_max * (1.0 - a->band));
+}
+
+/* Sample k: the estimates it used (ahL, ahR), the true slip, its squared
+ * distance to the reference d2, whether a fix arrived and was an outlier. */
+static void sensor_add(sensor_acc *a, const wmr_batch_run *r, int64_t k, int32_t valid,
+                       int32_t outlier, double ahL, double ahR, double aL, double aR, double d2)
+{
+    const int32_t wrong = at_wrong_bound(a, ahL, aL) || at_wrong_bound(a, ahR, aR);
+    if (a->armed && k > a->armed_until) {
+        a->hits += a->hit;
+        a->armed = 0;
+    }
+    if (a->armed && !a->start_wrong && wrong) a->hit = 1;
+    if (valid && outlier) {
+        a->outliers++;
+        if (!a->armed) {
+            a->armed = 1;
+            a->hit = 0;
+            a->start_wrong = wrong;
+        }
+        a->armed_until = k + a->window;
+    }
+    if (r->outage_period > 0.0 && in_outage(r, (double)k * a->Ts)) {
+        if (a->last_in != k - 1) { /* a new outage */
+            a->outage[2 * a->n_outage] = (double)k;
+            a->outage[2 * a->n_outage + 1] = d2;
+            a->n_outage++;
+        } else {
+            a->outage[2 * a->n_outage - 1] = max2(a->outage[2 * a->n_outage - 1], d2);
+        }
+        a->last_in = k;
+    }
+}
+
+/* settled: the first sample of the settled run (t_s / Ts), -1 if it never settled. */
+static void sensor_end(sensor_acc *a, wmr_batch_metrics *res, int64_t settled)
+{
+    double worst = -1.0;
+    int64_t i;
+    if (a->armed) a->hits += a->hit;
+    for (i = 0; i < a->n_outage && settled >= 0; ++i) {
+        if (a->outage[2 * i] >= (double)settled) worst = max2(worst, a->outage[2 * i + 1]);
+    }
+    res->fixes_outliers = a->outliers;
+    res->outlier_bound_hits = a->hits;
+    res->outage_position_max = worst >= 0.0 ? sqrt(worst) : (double)NAN;
+}
+
 /* ---- one run --------------------------------------------------------------- */
 /* The controller: the only lines that call the generated step's API.
  * wmr_configure refusing the parameters is reported as status
@@ -565,6 +791,11 @@ static void run_one(const wmr_batch_config *c, const wmr_params *p, const wmr_ba
     double e1, e2, e3 = 0.0, en = 0.0, he = 0.0, aL = 1.0, aR = 1.0;
     double ahL = 0.0, ahR = 0.0, last_dX = 0.0, last_dY = 0.0, last_theta = 0.0;
     const double bound_sq = r->divergence_bound * r->divergence_bound;
+    /* a fix of every sample, on time, without outage or outlier: the plain path */
+    const int32_t sensors = r->fix_rate > 0.0 || r->fix_latency > 0.0 || r->fix_phase > 0.0
+                            || r->outage_period > 0.0 || r->outlier_share > 0.0;
+    fix_stream fs;
+    sensor_acc sa;
     int64_t k, n_done;
     int32_t status, reason = 0;
 
@@ -591,11 +822,15 @@ static void run_one(const wmr_batch_config *c, const wmr_params *p, const wmr_ba
     m.B = c->block;
     m.steady_len = c->steady_len;
     m.steady_after = c->steady_after;
+    fixes_start(&fs, r, Ts);
+    sensor_start(&sa, c, p, scratch + c->n + (c->n / c->block + 1) * N_BLOCK);
 
     status = controller_init(p, r, &cfg, &s);
     for (k = 0; k < c->n && status >= 0; ++k) {
         const double *rk = ref + k * N_REF;
-        double dx, dy, dg, gyro, ch, sh, dX = rk[R_X] - x.X, dY = rk[R_Y] - x.Y;
+        double dx, dy, dg, gyro, ch, sh, fx, fy, age = 0.0;
+        double dX = rk[R_X] - x.X, dY = rk[R_Y] - x.Y;
+        int32_t valid = 1, outlier = 0;
         wmr_inputs in;
         wmr_outputs out;
         wmr_plant_inputs pin;
@@ -606,8 +841,18 @@ static void run_one(const wmr_batch_config *c, const wmr_params *p, const wmr_ba
             reason = 2;
             break;
         }
-        noise_next(&g, (uint64_t)k, &dx, &dy, &dg);
+        gyro_next(&g, (uint64_t)k, &dg);
         gyro = omega_true_prev + dg;
+        if (!sensors) {
+            fix_noise(&g, (uint64_t)k, &dx, &dy);
+            fx = x.X + dx;
+            fy = x.Y + dy;
+        } else {
+            valid = fixes_next(&fs, r, &g, k, x.X, x.Y, &outlier);
+            fx = fs.X;
+            fy = fs.Y;
+            age = valid ? (double)fs.lag * Ts : 0.0;
+        }
         if (r->slip_mode == SLIP_TIME) {
             slip_advance(&sl, (double)k * Ts + tol);
             aL = sl.a_L; aR = sl.a_R;
@@ -618,8 +863,8 @@ static void run_one(const wmr_batch_config *c, const wmr_params *p, const wmr_ba
             patches(r, x.distance, &aL, &aR);
         }
 
-        in.X = (wmr_real)(x.X + dx);
-        in.Y = (wmr_real)(x.Y + dy);
+        in.X = (wmr_real)fx;
+        in.Y = (wmr_real)fy;
         in.x_ref = (wmr_real)rk[R_X];
         in.y_ref = (wmr_real)rk[R_Y];
         in.cos_theta_ref = (wmr_real)rk[R_COS];
@@ -634,6 +879,8 @@ static void run_one(const wmr_batch_config *c, const wmr_params *p, const wmr_ba
             row[C_X] = x.X; row[C_Y] = x.Y; row[C_THETA] = x.theta;
             row[C_DISTANCE] = x.distance;
             row[C_X_MEAS] = (double)in.X; row[C_Y_MEAS] = (double)in.Y;
+            row[C_FIX_VALID] = (double)valid; row[C_FIX_AGE] = age;
+            row[C_FIX_OUTLIER] = (double)outlier;
             row[C_OMEGA_GYRO] = (double)in.omega_gyro; row[C_A_L] = aL; row[C_A_R] = aR;
             row[C_OMEGA_L] = (double)out.omega_L; row[C_OMEGA_R] = (double)out.omega_R;
             row[C_V_CMD] = (double)out.v; row[C_OMEGA_CMD] = (double)out.omega;
@@ -694,6 +941,8 @@ static void run_one(const wmr_batch_config *c, const wmr_params *p, const wmr_ba
         block_add(&m, (ahL - aL) * m.inv_aL, (ahR - aR) * m.inv_aR, dX * dX + dY * dY,
                   (double)out.omega_L, (double)out.omega_R);
         if (status & WMR_FLAG_LIMITED) m.limited++;
+        m.fixes += valid;
+        if (sensors) sensor_add(&sa, r, k, valid, outlier, ahL, ahR, aL, aR, dX * dX + dY * dY);
 
         /* Zero-order hold: the wheel speeds act over [t_k, t_k + Ts). */
         pin.omega_L = (double)out.omega_L;
@@ -715,7 +964,7 @@ static void run_one(const wmr_batch_config *c, const wmr_params *p, const wmr_ba
     if (n_done == 0) {
         res->segments = 0;
         res->steady_slip_rms = res->steady_wheel_std = res->steady_position_rms = (double)NAN;
-        res->rms_position_after_settling = (double)NAN;
+        res->rms_position_after_settling = res->outage_position_max = (double)NAN;
         return;
     }
     seg_close(&m, n_done, Ts);
@@ -768,6 +1017,8 @@ static void run_one(const wmr_batch_config *c, const wmr_params *p, const wmr_ba
     }
     res->segments = m.nseg;
     res->segments_not_reentered = m.not_reentered;
+    res->fixes_delivered = m.fixes;
+    sensor_end(&sa, res, isnan(res->settling_time) ? -1 : m.settle_last_out + 1);
     res->steady_samples = (int64_t)m.st_n;
     if (m.st_n > 0.0) {
         res->steady_slip_rms = sqrt(m.st_slip / (2.0 * m.st_n));
@@ -784,7 +1035,7 @@ static void run_one(const wmr_batch_config *c, const wmr_params *p, const wmr_ba
  * wmr_batch_scratch(c) doubles. */
 int64_t wmr_batch_scratch(const wmr_batch_config *c)
 {
-    return c->n + (c->n / c->block + 1) * N_BLOCK;
+    return c->n + (c->n / c->block + 1) * N_BLOCK + c->n + 2;
 }
 
 void wmr_batch(const wmr_batch_config *c, int64_t count, const wmr_params *params,
