@@ -444,6 +444,7 @@ def test_husky_replay(husky):
     assert doc["log"]["kind"] == "ROS 1 bag" and doc["slip_observable"]
     assert doc["stream"]["fixes_arrived"] >= 495  # 500 fixes at 2.5 Hz, none superseded
     assert set(doc["estimators"]) == {"gyro_odometry", "odometry"}
+    assert doc["roles"] == {"gyro_odometry": "baseline", "odometry": "baseline"}
     # the configured delay: the lag measured on the tuning window, within 0.05 s
     assert doc["measured_odometry_lag_s"]["tuning"] == pytest.approx(0.4, abs=0.05)
     for kind, wins in doc["estimators"].items():

@@ -305,6 +305,8 @@ ESTIMATORS: dict[str, Callable[[Stream, Replay], Step]] = {
     "gyro_odometry": gyro_odometry_estimator,
 }
 assert tuple(ESTIMATORS) == ESTIMATOR_KINDS
+# The entries that are baselines (dead reckoning, factors 1), not the design's estimator.
+BASELINES = ("odometry", "gyro_odometry")
 
 
 def run_estimator(stream: Stream, config: Replay, kind: str | None = None) -> dict:
@@ -408,6 +410,7 @@ def replay(log: str | Path, config: str | Path | Replay | None = None, out: Path
         "windows": {k: list(v) for k, v in windows.items()},
         "measured_odometry_lag_s": lag,
         "estimators": metrics,
+        "roles": {k: "baseline" if k in BASELINES else "estimator" for k in traces},
     }
     if not stream.has_fixes:
         doc["notes"].insert(0, UNOBSERVABLE)
