@@ -21,12 +21,12 @@ def _point(rng):
     return x, A @ A.T + 1e-6 * np.eye(6)
 
 
-def _values(x, P, wheels, h, gyro=0.0, fix=(0.0, 0.0)):
+def _values(x, P, wheels, h, gyro=0.0, fix=(0.0, 0.0), age=0.0):
     v = {s.name: float(x[i]) for i, s in enumerate(ekf.STATE)}
     v.update({s.name: float(P[i, j]) for (i, j), s in zip(ep.P_INDEX, ep.P_SYMBOLS,
                                                             strict=True)})
     v.update(omega_L=float(wheels[0]), omega_R=float(wheels[1]), h=float(h),
-             omega_gyro=float(gyro), X_fix=float(fix[0]), Y_fix=float(fix[1]))
+             omega_gyro=float(gyro), X_fix=float(fix[0]), Y_fix=float(fix[1]), fix_age=float(age))
     v.update(b=GEOMETRY[0], r=GEOMETRY[1], q_pose=NOISE.q_pose, q_u=NOISE.q_u, q_b=NOISE.q_b,
              r_fix=NOISE.r_fix, r_gyro=NOISE.r_gyro, gate_fix=ekf.FIX_GATE)
     d = ekf.Detector()
@@ -77,9 +77,10 @@ def test_updates_equal_the_matrix_form():
         wheels, h = rng.uniform(-8, 8, 2), 0.01
         gyro = rng.normal(0, 0.3)
         fix = x[:2] + rng.normal(0, 0.05, 2)
-        v = _values(x, P, wheels, h, gyro, fix)
+        age = rng.uniform(0, 0.2)
+        v = _values(x, P, wheels, h, gyro, fix, age)
         for name, ref in (("gyro", ekf.update_gyro(fns, x, P, wheels, h, gyro, NOISE)),
-                          ("fix", ekf.update_fix(fns, x, P, wheels, h, fix, NOISE))):
+                          ("fix", ekf.update_fix(fns, x, P, wheels, h, fix, NOISE, age))):
             res = ep.evaluate(name, v)
             xn, Pn = _unpack(res)
             _close(xn, ref[0])
@@ -160,3 +161,23 @@ def test_detector_gates_are_their_chi2_quantiles():
     assert np.sum(z**2 > d.gate_gyro) <= 15
     assert ekf.chi2_1dof_quantile(0.95) == pytest.approx(1.959963984540054**2, rel=1e-9)
     assert d.gate_fix == pytest.approx(-2 * np.log(1e-6))  # 2 dof: P(X > x) = exp(-x/2)
+
+
+@pytest.mark.parametrize("wheels", [(6.0, 6.5), (5.0, 5.0), (-3.0, 40.0)])
+def test_a_late_fix_is_predicted_as_the_pose_it_describes(wheels):
+    """The fix update's predicted fix is where the process model puts the
+    robot `age` seconds ago: predicting from there over `age` returns to
+    the current pose (both sinc branches); with age 0 it is the pose."""
+    f, _, _, gyro, _ = ekf.compiled(GEOMETRY)
+    rng = np.random.default_rng(11)
+    x, P = _point(rng)
+    omega = gyro(*x, *wheels, 0.0)[0][0] - x[5]  # the model's yaw rate (gyro minus bias)
+    for age in (0.0, 0.05, 0.4):
+        res = ep.evaluate("fix", _values(x, P, wheels, 0.01, fix=x[:2], age=age))
+        then = x[:2] - np.array([res["innovation_fix_X"], res["innovation_fix_Y"]])
+        start = np.array([*then, x[2] - omega * age, *x[3:]])
+        with np.errstate(invalid="ignore", divide="ignore"):  # sin(x)/x unselected at 0
+            back = np.asarray(f(*start, *wheels, age), float).ravel()
+        assert np.max(np.abs(back[:2] - x[:2])) < 1e-12
+        if age == 0.0:
+            assert np.array_equal(then, x[:2])

@@ -6,7 +6,7 @@
  */
 /*
  * Extended Kalman filter, the peer of the observer (23) from the same model
- * (EKF model hash c2a947c916c9b8b2bb2c25447e5362181027ea1934691b41c264f3e5cad7c748): state (X, Y, theta, u_L, u_R, b_g) with
+ * (EKF model hash 45477982b17e76cd17746a3eb7445ba76f0d573d3e2f1665932bb2aed070340f): state (X, Y, theta, u_L, u_R, b_g) with
  * u_k = 1/a_k (the body velocities (4) are linear in u) and the upper
  * triangle of its covariance P; the exact arc of (3) over each period as
  * the process model; the gyro's yaw rate every step and a position fix when
@@ -24,7 +24,7 @@
 extern "C" {
 #endif
 
-#define WMR_EKF_N_INPUTS (6) /* real fields of wmr_ekf_inputs */
+#define WMR_EKF_N_INPUTS (7) /* real fields of wmr_ekf_inputs */
 #define WMR_EKF_N_STATE (29)
 #define WMR_EKF_N_PARAMS (12)
 #define WMR_EKF_N_OUTPUTS (5) /* real fields of wmr_ekf_outputs */
@@ -97,6 +97,7 @@ typedef struct {
     wmr_ekf_real omega_gyro; /* rad/s, gyro reading at the end of the period */
     wmr_ekf_real X_fix; /* m, position fix (read when fix_valid != 0) */
     wmr_ekf_real Y_fix; /* m, position fix (read when fix_valid != 0) */
+    wmr_ekf_real fix_age; /* s, how long before this step the fix was taken (>= 0) */
     int32_t fix_valid; /* != 0: a fix arrived this step */
 } wmr_ekf_inputs;
 
@@ -156,7 +157,8 @@ int32_t wmr_ekf_predict(const wmr_ekf_config *c, const wmr_ekf_inputs *in, wmr_e
  * predicted yaw rate). */
 int32_t wmr_ekf_update_gyro(const wmr_ekf_config *c, const wmr_ekf_inputs *in, wmr_ekf_state *s,
                             wmr_ekf_outputs *out);
-/* Measurement update with the fix (X_fix, Y_fix) when in->fix_valid != 0:
+/* Measurement update with the fix (X_fix, Y_fix), taken in->fix_age s ago,
+ * when in->fix_valid != 0:
  * WMR_EKF_FLAG_FIX_USED, or WMR_EKF_FLAG_FIX_GATED (NIS above gate_fix: *s
  * unchanged); WMR_EKF_OK and no change without a fix. */
 int32_t wmr_ekf_update_fix(const wmr_ekf_config *c, const wmr_ekf_inputs *in, wmr_ekf_state *s,

@@ -36,7 +36,8 @@ PARAM_UNITS = {"b": "m, wheel separation", "r": "m, wheel radius",
                "switch_gate_gyro": "gyro NIS that alarms the detector (chi^2, 1 dof)",
                "switch_gate_fix": "fix NIS that, twice in a row, alarms the detector "
                                   "(chi^2, 2 dof)"}
-INPUT_UNITS = {"omega_L": "rad/s, left wheel speed held over the period",
+INPUT_UNITS = {"fix_age": "s, how long before this step the fix was taken (>= 0)",
+               "omega_L": "rad/s, left wheel speed held over the period",
                "omega_R": "rad/s, right wheel speed held over the period",
                "h": "s, period since the last step (>= 0)",
                "omega_gyro": "rad/s, gyro reading at the end of the period",
@@ -65,9 +66,10 @@ def _condition(pr, sym: sp.Symbol, ptr: str) -> str:
 
 @cache
 def _lowered(name: str):
-    """The program after CSE: (program, guard, pre, post, outputs, next
-    state): `guard` what guard_ok reads, `pre` the rest of the statements
-    up to the outputs (what the gate reads), `post` the others."""
+    """The program after CSE: (program, early, guard, pre, post, outputs,
+    next state): `guard` what guard_ok reads, `early` and `pre` the rest of
+    the statements up to the outputs (what the gate reads), `post` the
+    others; `early` reads nothing of the guard."""
     prog = {p.name: p for p in ep.programs()}[name]
     roots = [*prog.guard_ok.free_symbols, *prog.gate_ok.free_symbols,
              *prog.positive.free_symbols]
@@ -81,8 +83,16 @@ def _lowered(name: str):
             need.add(sym)
             todo.extend(s for s in by_name[sym].free_symbols if s in by_name)
     guard = [st for st in head if st[0] in need]
-    pre = [st for st in head if st[0] not in need]
-    return prog, guard, pre, post, outputs, next_state
+    # what the outputs need and the guard does not, first those that read
+    # nothing of the guard (the fix's retrodiction and its sin/cos: no value
+    # waits across the calls), then the rest
+    after = set(need)
+    for sym, expr in head:
+        if sym not in need and expr.free_symbols & after:
+            after.add(sym)
+    early = [st for st in head if st[0] not in after]
+    pre = [st for st in head if st[0] in after - need]
+    return prog, early, guard, pre, post, outputs, next_state
 
 
 def _schedule(post, next_state, in_place: bool):
@@ -110,7 +120,7 @@ def program_context(name: str, real_c: str) -> dict:
     statements with the stores into `dst` among them), the checks on the
     stored state, and the outputs. predict reads `s` and writes `next`; the
     updates run in place on `s`."""
-    prog, guard, pre, post, outputs, next_state = _lowered(name)
+    prog, early, guard, pre, post, outputs, next_state = _lowered(name)
     in_place = name != "predict"
     dst = "s" if in_place else "next"
     names = {s.name: f"in->{s.name}" for s in ep.INPUTS}
@@ -133,17 +143,21 @@ def program_context(name: str, real_c: str) -> dict:
     changed = [f for f, v in next_state if not in_place or v != state[f]]
     return {
         "name": prog.name,
+        "early": _statement_data(pr, early, "wmr_ekf_real"),
         "guard": _statement_data(pr, guard, "wmr_ekf_real"),
         "guard_check": value(prog.guard_ok),
         "pre": _statement_data(pr, pre, "wmr_ekf_real"),
         "post": lines,
-        "ops": total_ops(guard + pre + post),
+        "ops": total_ops(early + guard + pre + post),
         "outputs": [{"name": n, "value": value(v)} for n, v in outputs],
         "flags": [value(v) for n, v in outputs if n == "switch"],
         "input_residue": finite_residue([names[s.name] for s in prog.reads], zero),
         "output_residue": finite_residue([value(v) for _, v in outputs], zero),
         "result_residue": finite_residue([f"{dst}->{f}" for f in changed], zero),
         "gate_check": value(prog.gate_ok),
+        "input_check": value(prog.input_ok),
+        "fix_residue": finite_residue([names[s.name] for s in prog.reads if s in ep.FIX_READS],
+                                      zero),
         "positive": stored.doprint(prog.positive.xreplace(new_of)),
     }
 
@@ -186,7 +200,7 @@ def variant_context(real_c: str, gains: Gains) -> dict:
         "status": [{"macro": f"WMR_EKF_{k}", "value": v} for k, v in ep.STATUS.items()],
         "state_residue": finite_residue([f"s->{s.name}" for s in ep.STATE], zero),
         "step_input_residue": finite_residue(sorted({f"in->{s.name}" for p in ep.programs()
-                                                     for s in p.reads if s not in ep.FIX},
+                                                     for s in p.reads if s not in ep.FIX_READS},
                                                     key=[f"in->{s.name}" for s in
                                                          ep.INPUTS].index), zero),
         "init_args": [a.name for a in ep.INIT_ARGS],

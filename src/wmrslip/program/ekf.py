@@ -143,6 +143,22 @@ def process_statements() -> tuple[tuple[tuple[sp.Symbol, sp.Basic], ...], sp.Mat
     return stmts, f, sp.Matrix([OMEGA + bg])
 
 
+FIX_AGE = sp.Symbol("fix_age", real=True)
+
+
+def retrodicted_fix(age=FIX_AGE) -> tuple[tuple[tuple[sp.Symbol, sp.Basic], ...], sp.Matrix]:
+    """What a fix taken `age` seconds ago measures: the position then, the
+    process statements run back over the age (h = -age, the wheel speeds
+    held: the exact arc of (3) backwards), and the variance the process
+    adds to it over the age (q_pose age per axis) beside r_fix. Returns
+    (statements, (X, Y) then); with age 0 it is (X, Y) exactly."""
+    stmts, f, _ = process_statements()
+    late = {s: sp.Symbol(f"late_{s.name}", real=True) for s, _ in stmts}
+    late[PERIOD] = -age
+    return (tuple((late[s], e.xreplace(late)) for s, e in stmts),
+            sp.Matrix(f[:2]).xreplace(late))
+
+
 def inline(stmts, expr):
     """`expr` with the statements' symbols replaced by their expressions."""
     for sym, e in reversed(stmts):
@@ -222,13 +238,17 @@ def update_gyro(fns, x, P, wheels, h, omega_gyro, noise: Noise):
     return x, P, nis, omega_gyro - z_pred[0]
 
 
-def update_fix(fns, x, P, wheels, h, fix, noise: Noise):
-    """The fix update (ungated): (x+, P+, NIS, innovation)."""
-    H_fix = fns[2]
+def update_fix(fns, x, P, wheels, h, fix, noise: Noise, age: float = 0.0):
+    """The fix update (ungated) of a fix taken `age` seconds ago: compared
+    with the pose then, the process model run back over the age with the
+    wheel speeds held (`retrodicted_fix`): (x+, P+, NIS, innovation)."""
+    f, H_fix = fns[0], fns[2]
     H = np.asarray(H_fix(*x, *wheels, h), float)
-    x_new, P_new, nis = joseph_update(x, P, np.asarray(fix, float), H @ x, H,
-                                      np.eye(2) * noise.r_fix)
-    return x_new, P_new, nis, np.asarray(fix, float) - H @ x
+    with np.errstate(invalid="ignore", divide="ignore"):  # sin(x)/x, unselected, at age 0
+        z_pred = np.asarray(f(*x, *wheels, -age), float).ravel()[:2]
+    x_new, P_new, nis = joseph_update(x, P, np.asarray(fix, float), z_pred, H,
+                                      np.eye(2) * (noise.r_fix + noise.q_pose * age))
+    return x_new, P_new, nis, np.asarray(fix, float) - z_pred
 
 
 @dataclass(frozen=True)
@@ -246,15 +266,17 @@ class Trace:
 
 
 def trace(geometry, h, wheels, gyro, fixes, x0, P0, noise: Noise = Noise(),
-          gate: float = math.inf, detector: Detector = Detector()) -> Trace:
+          gate: float = math.inf, detector: Detector = Detector(), ages=0.0) -> Trace:
     """The filter over a stream: each sample, predict over h (a scalar or
     one period per sample) with the held wheel speeds, the gyro update, and
     the fix update where `fixes` has a row without NaN, unless its NIS
-    exceeds `gate`; then the switch detector."""
+    exceeds `gate` (`ages`: how old each fix is, s, a scalar or one per
+    sample); then the switch detector."""
     fns = compiled(tuple(geometry))
     x, P = np.asarray(x0, float), np.asarray(P0, float)
     n = len(gyro)
     hs = np.broadcast_to(np.asarray(h, float), (n,))
+    age = np.broadcast_to(np.asarray(ages, float), (n,))
     xs, Ps = np.zeros((n, 6)), np.zeros((n, 6, 6))
     nis_g, nis_f, gated = np.zeros(n), np.full(n, np.nan), np.zeros(n, bool)
     switched, timer, count = np.zeros(n, bool), 0.0, 0
@@ -263,7 +285,8 @@ def trace(geometry, h, wheels, gyro, fixes, x0, P0, noise: Noise = Noise(),
         timer -= min(timer, hs[k])
         x, P, nis_g[k], _ = update_gyro(fns, x, P, wheels[k], hs[k], gyro[k], noise)
         if not np.isnan(fixes[k, 0]):
-            x_f, P_f, nis_f[k], _ = update_fix(fns, x, P, wheels[k], hs[k], fixes[k], noise)
+            x_f, P_f, nis_f[k], _ = update_fix(fns, x, P, wheels[k], hs[k], fixes[k], noise,
+                                               age[k])
             gated[k] = nis_f[k] > gate
             if not gated[k]:
                 x, P = x_f, P_f

@@ -29,6 +29,7 @@ the rest; `positive` is the condition the updated covariance must meet
 (every diagonal entry > 0) for the state to be replaced.
 """
 
+import dataclasses
 from dataclasses import dataclass
 from functools import cache
 
@@ -47,8 +48,9 @@ STATE = (*ekf.STATE, *P_SYMBOLS, TIMER, COUNT)
 OMEGA_GYRO = sp.Symbol("omega_gyro", real=True)
 FIX = (sp.Symbol("X_fix", real=True), sp.Symbol("Y_fix", real=True))
 # Real inputs (C struct order); the fix's valid flag (int32_t) follows them.
-INPUTS = (*ekf.INPUTS, ekf.PERIOD, OMEGA_GYRO, *FIX)
+INPUTS = (*ekf.INPUTS, ekf.PERIOD, OMEGA_GYRO, *FIX, ekf.FIX_AGE)
 FIX_VALID = "fix_valid"
+FIX_READS = (*FIX, ekf.FIX_AGE)  # read only when fix_valid != 0
 VALID = sp.Symbol(FIX_VALID, integer=True)  # what the detector reads of it
 PARAMS = (*ekf.GEOMETRY, ekf.Q_POSE, ekf.Q_U, ekf.Q_B, ekf.R_FIX, ekf.R_GYRO, ekf.GATE_FIX,
           ekf.SWITCH_VARIANCE, ekf.SWITCH_REFRACTORY, ekf.SWITCH_GATE_GYRO, ekf.SWITCH_GATE_FIX)
@@ -60,7 +62,7 @@ STATUS = {
     "FLAG_FIX_USED": 1,       # a fix arrived and updated the state
     "FLAG_FIX_GATED": 2,      # a fix arrived, its NIS exceeded the gate: not used
     "FLAG_SWITCH": 4,         # the switch detector raised the slip variances
-    "ERR_INPUT": -2,          # a non-finite input (or h < 0)
+    "ERR_INPUT": -2,          # a non-finite input (or h < 0, fix_age < 0)
     "ERR_STATE": -3,          # a non-finite state
     "ERR_INNOVATION": -4,     # S not positive definite
     "ERR_COVARIANCE": -5,     # an updated variance <= 0
@@ -93,6 +95,7 @@ class FilterProgram:
     next_state: tuple[tuple[str, sp.Basic], ...]
     gate_ok: sp.Basic
     positive: sp.Basic
+    input_ok: sp.Basic = sp.true  # checked first (an input error otherwise)
 
 
 def _bind(P: Program, name: str, expr) -> sp.Basic:
@@ -225,10 +228,21 @@ def update_gyro() -> FilterProgram:
 
 @cache
 def update_fix() -> FilterProgram:
-    """A position fix (X, Y) (variance r_fix per axis), gated by its NIS."""
+    """A position fix (X, Y) (variance r_fix per axis), gated by its NIS,
+    taken fix_age seconds ago: compared with the pose it describes, the
+    pose then by the process model run back over the age
+    (`ekf.retrodicted_fix`), its variance over the age added to R. H is the
+    model's [I 0]: the retrodicted pose's dependence on theta, u_L and u_R
+    (of the order of v fix_age) is left out of the gain."""
     m = ekf.model()
-    return _update("fix", Program(), m.H_fix, sp.eye(2) * ekf.R_FIX, sp.Matrix(FIX), m.fix,
-                   FIX, gate=True, state_first=True)
+    P = Program()
+    stmts, pose = ekf.retrodicted_fix()
+    for sym, expr in stmts:
+        P.let(sym.name, expr)
+    R = sp.eye(2) * (ekf.R_FIX + ekf.Q_POSE * ekf.FIX_AGE)
+    prog = _update("fix", P, m.H_fix, R, sp.Matrix(FIX), pose,
+                   (*ekf.INPUTS, *FIX, ekf.FIX_AGE), gate=True, state_first=True)
+    return dataclasses.replace(prog, input_ok=ekf.FIX_AGE >= 0)
 
 
 @cache
