@@ -64,7 +64,7 @@ def test_hybrid_integration_keeps_the_wheel_limit_and_the_box():
     for ti, x in zip(t, xs, strict=True):
         vals, _ = hl.values(ti, x, (1.0, 1.0))
         by = {s.name: v for s, v in vals.items()}
-        wheels = [by["wheel_scale"] * by["omega_L_cmd"], by["wheel_scale"] * by["omega_R_cmd"]]
+        wheels = [by["wheel_gain"] * (by[f"omega_{w}_cmd"] / by["wheel_divisor"]) for w in "LR"]
         assert max(abs(w) for w in wheels) <= g.wheel_limit * (1 + 1e-12)
         at_limit += max(abs(w) for w in wheels) > g.wheel_limit * (1 - 1e-9)
         assert g.a_min - 1e-12 <= x[i_L] <= g.a_max + 1e-12
