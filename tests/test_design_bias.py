@@ -12,37 +12,16 @@ import pytest
 import sympy as sp
 
 from wmrslip.design import bias_observer as B
+from wmrslip.design import symbols
 from wmrslip.design.algebra import canonical
 from wmrslip.design.control import composite_design, derive, prediction_error
-from wmrslip.design.symbols import (
-    L,
-    a_L,
-    a_R,
-    a_til_L,
-    a_til_R,
-    b,
-    e1,
-    e2,
-    e3,
-    gamma,
-    gamma_v,
-    k1,
-    k2,
-    k3,
-    rho_L,
-    rho_R,
-    v,
-    v_r,
-    w,
-    w_r,
-)
 
 # -- exact ------------------------------------------------------------------------
 
 
 def test_certificate_is_exact_and_needs_the_speed_weight():
     ws = B.find_weight()
-    assert ws.weight == v
+    assert ws.weight == symbols.v
     assert B.certificate_residual() == 0
     # The textbook constant weight has no certificate: its residual is the
     # uncancelled btilde cross term.
@@ -59,11 +38,11 @@ def test_invariant_set_is_trivial():
 def test_sign_flipped_update_is_detected():
     flipped = -B.update_law()
     ws = B.find_weight(flipped)
-    assert ws.weight == -v  # V_o would not be positive definite while moving
+    assert ws.weight == -symbols.v  # V_o would not be positive definite while moving
     assert B.certificate_residual(flipped) != 0
     # and its linearisation is unstable: s^2 + L v s - rho_b v has a root > 0
     _, _, J = B.linearised_heading_frame(flipped)
-    num = J.subs({L: 1.2, v: 0.5, B.rho_b: 0.5})
+    num = J.subs({symbols.L: 1.2, symbols.v: 0.5, B.rho_b: 0.5})
     assert max(np.linalg.eigvals(np.array(num, dtype=float)).real) > 0
 
 
@@ -80,15 +59,15 @@ def test_heading_offset_closed_form():
     bg = B.beta_g
     for rate in off.rates:
         assert canonical(rate.subs(off.equilibrium)) == 0
-        assert not rate.free_symbols & {B.th, w}
-    assert canonical(off.tan_offset - bg / (L * v)) == 0
+        assert not rate.free_symbols & {B.th, symbols.w}
+    assert canonical(off.tan_offset - bg / (symbols.L * symbols.v)) == 0
 
 
 def test_composite_with_corrected_gyro_at_random_points():
     der = derive(composite_design())
     vd, _ = B.composite_vdot_with_gyro_error(B.b_til)
     eps = prediction_error()
-    rhs = der.certificate.form() - gamma * eps * B.b_til
+    rhs = der.certificate.form() - symbols.gamma * eps * B.b_til
     syms = sorted((vd - rhs).free_symbols, key=str)
     fn = sp.lambdify(syms, vd - rhs, "numpy")
     rng = np.random.default_rng(11)
@@ -97,14 +76,15 @@ def test_composite_with_corrected_gyro_at_random_points():
     # and the raw biased gyro really leaves V-dot > 0 at e1 = sin e3 = 0
     raw, _ = B.composite_vdot_with_gyro_error(B.beta_g)
     # gamma_v = 0: the yaw-rate term alone (the speed term adds -gamma_v eps_v^2)
-    vals = {b: 0.5, k1: 2.0, k2: 6.0, k3: 3.0, rho_L: 20.0, rho_R: 20.0, gamma: 0.5,
-            gamma_v: 0.0, a_L: 1.5, a_R: 2.0, v_r: 0.5, w_r: 0.25, e1: 0.0, e2: 0.1, e3: 0.0,
-            v: 0.5, w: 0.25, B.beta_g: 0.05}
-    eps_num = float(eps.subs(vals).subs({a_til_L: 0.0, a_til_R: 0.0}))
+    vals = {getattr(symbols, k): x for k, x in dict(
+        b=0.5, k1=2.0, k2=6.0, k3=3.0, rho_L=20.0, rho_R=20.0, gamma=0.5, gamma_v=0.0,
+        a_L=1.5, a_R=2.0, v_r=0.5, w_r=0.25, e1=0.0, e2=0.1, e3=0.0, v=0.5, w=0.25).items()}
+    vals[B.beta_g] = 0.05
+    eps_num = float(eps.subs(vals).subs({symbols.a_til_L: 0.0, symbols.a_til_R: 0.0}))
     assert eps_num == 0.0
     # pick atilde so that epsilon = -beta/2: V-dot = gamma beta^2/4 > 0
-    sol = sp.solve(sp.Eq(eps.subs(vals).subs(a_til_R, 0), -0.025), a_til_L)
-    got = float(raw.subs(vals).subs({a_til_L: sol[0], a_til_R: 0}))
+    sol = sp.solve(sp.Eq(eps.subs(vals).subs(symbols.a_til_R, 0), -0.025), symbols.a_til_L)
+    got = float(raw.subs(vals).subs({symbols.a_til_L: sol[0], symbols.a_til_R: 0}))
     assert got == pytest.approx(0.5 * 0.05**2 / 4, rel=1e-9)
 
 
@@ -188,7 +168,7 @@ def _heading_error(x):
 def test_plain_observer_settles_at_the_closed_form_offset(bias):
     vv, ww = 0.5, 0.25
     off = B.heading_offset()
-    expect = math.atan(float(off.tan_offset.subs({B.beta_g: bias, L: LG, v: vv})))
+    expect = math.atan(float(off.tan_offset.subs({B.beta_g: bias, symbols.L: LG, symbols.v: vv})))
     x, t = _start(0.7, 0.7 + 0.4), 0.0
     for _ in range(4000):  # 40 s, time constant 1/(L v) = 1.7 s
         x, t = _rk4(lambda s, tt: _plant_and_observer(s, tt, bias, False,
@@ -224,8 +204,8 @@ def test_commanded_speed_mismatch_is_radial_only():
     assert bh == pytest.approx(bias, abs=1e-6)
 
 
-@pytest.mark.parametrize("vals", [{L: 1.2, v: 0.5, B.rho_b: 2.0},   # L/rho_b active
-                                  {L: 1.2, v: 3.0, B.rho_b: 0.1}])  # 2/(L v) active
+@pytest.mark.parametrize("vals", [{symbols.L: 1.2, symbols.v: 0.5, B.rho_b: 2.0},   # L/rho_b active
+                                  {symbols.L: 1.2, symbols.v: 3.0, B.rho_b: 0.1}])  # 2/(L v) active
 def test_euler_bound_is_sharp(vals):
     eb = B.euler_bound()
     _, _, J = B.linearised_heading_frame()
@@ -273,7 +253,7 @@ def _map_by_hand(LL, vv, ww, rho, Ts):
 
 def _derived_map(LL, vv, ww, rho, Ts):
     Ts_, (c_, s_), M = B.discrete_map()
-    return np.array(M.subs({L: LL, v: vv, w: ww, B.rho_b: rho, Ts_: Ts,
+    return np.array(M.subs({symbols.L: LL, symbols.v: vv, symbols.w: ww, B.rho_b: rho, Ts_: Ts,
                             c_: math.cos(ww * Ts), s_: math.sin(ww * Ts)}), dtype=float)
 
 
@@ -297,7 +277,7 @@ def test_straight_line_bound_is_not_enough_when_turning():
 
 def test_discrete_jury_agrees_with_the_spectral_radius():
     Ts_, (c_, s_), _ = B.discrete_map()
-    jury = [sp.lambdify([L, v, w, B.rho_b, Ts_, c_, s_], e, "math")
+    jury = [sp.lambdify([symbols.L, symbols.v, symbols.w, B.rho_b, Ts_, c_, s_], e, "math")
             for _, e in B.discrete_jury()]
     rng = np.random.default_rng(29)
     seen = set()

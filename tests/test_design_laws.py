@@ -4,7 +4,7 @@ changed control law changes the certificate, the composite law adds -gamma eps^2
 import pytest
 import sympy as sp
 
-from wmrslip.design import invariant
+from wmrslip.design import invariant, symbols
 from wmrslip.design.algebra import canonical, is_zero
 from wmrslip.design.control import (
     composite_design,
@@ -15,22 +15,6 @@ from wmrslip.design.control import (
     vdot_under_laws,
 )
 from wmrslip.design.paper import eq21, update_law_20
-from wmrslip.design.symbols import (
-    a_L,
-    a_R,
-    a_til_L,
-    a_til_R,
-    b,
-    e1,
-    e3,
-    gamma,
-    gamma_v,
-    k1,
-    k2,
-    k3,
-    v,
-    w,
-)
 
 
 def test_derived_laws_give_exact_certificate():
@@ -39,8 +23,16 @@ def test_derived_laws_give_exact_certificate():
     assert is_zero(vdot - eq21())
     # Hand derivation: dahat_L = rho_L (v/2 - b w/4) (e1 - 2 sin e3/(b k2)), etc.
     rho_L, rho_R = der.design.gains[3], der.design.gains[4]
-    by_hand_L = rho_L * (v / 2 - b * w / 4) * (e1 - 2 * sp.sin(e3) / (b * k2))
-    by_hand_R = rho_R * (v / 2 + b * w / 4) * (e1 + 2 * sp.sin(e3) / (b * k2))
+    by_hand_L = (
+        rho_L
+        * (symbols.v / 2 - symbols.b * symbols.w / 4)
+        * (symbols.e1 - 2 * sp.sin(symbols.e3) / (symbols.b * symbols.k2))
+    )
+    by_hand_R = (
+        rho_R
+        * (symbols.v / 2 + symbols.b * symbols.w / 4)
+        * (symbols.e1 + 2 * sp.sin(symbols.e3) / (symbols.b * symbols.k2))
+    )
     assert is_zero(der.laws[0] - by_hand_L) and is_zero(der.laws[1] - by_hand_R)
 
 
@@ -49,7 +41,7 @@ def test_sign_flipped_law_is_detected():
     flipped = (-der.laws[0], der.laws[1])
     res = canonical(vdot_under_laws(der.design, flipped) - eq21())
     assert res != 0
-    assert res.has(a_til_L) and not res.has(a_til_R)
+    assert res.has(symbols.a_til_L) and not res.has(symbols.a_til_R)
 
 
 def test_printed_law_20_fails_with_nonzero_residual():
@@ -63,10 +55,12 @@ def test_dropping_k3_changes_the_certificate():
     no_k3 = derive(paper_design(with_k3=False))
     coeffs = {label: c for label, c, _ in no_k3.certificate.terms}
     assert no_k3.certificate.found
-    assert coeffs["e1"] == k1
+    assert coeffs["e1"] == symbols.k1
     assert coeffs["sin(e3)"] == 0
-    assert {label: c for label, c, _ in full.certificate.terms}["sin(e3)"] == k3 / k2
-    assert is_zero(vdot_under_laws(no_k3.design, no_k3.laws) + k1 * e1**2)
+    assert {label: c for label, c, _ in full.certificate.terms}[
+        "sin(e3)"
+    ] == symbols.k3 / symbols.k2
+    assert is_zero(vdot_under_laws(no_k3.design, no_k3.laws) + symbols.k1 * symbols.e1**2)
     # The laws themselves do not depend on k3: it only enters the nominal part.
     assert all(is_zero(a - c) for a, c in zip(full.laws, no_k3.laws, strict=True))
 
@@ -74,16 +68,18 @@ def test_dropping_k3_changes_the_certificate():
 def test_composite_certificate_adds_minus_gamma_eps_squared():
     der = derive(composite_design())
     eps, eps_v = prediction_error(), speed_prediction_error()
-    target = eq21() - gamma * eps**2 - gamma_v * eps_v**2
+    target = eq21() - symbols.gamma * eps**2 - symbols.gamma_v * eps_v**2
     assert is_zero(vdot_under_laws(der.design, der.laws) - target)
     yaw = derive(composite_design(with_speed=False))
-    assert is_zero(vdot_under_laws(yaw.design, yaw.laws) - (eq21() - gamma * eps**2))
+    assert is_zero(vdot_under_laws(yaw.design, yaw.laws) - (eq21() - symbols.gamma * eps**2))
     # each eps is linear in the estimation errors and vanishes with them
     for e in (eps, eps_v):
-        assert is_zero(e.subs({a_til_L: 0, a_til_R: 0}))
-        assert sp.Poly(e, a_til_L, a_til_R).total_degree() == 1
+        assert is_zero(e.subs({symbols.a_til_L: 0, symbols.a_til_R: 0}))
+        assert sp.Poly(e, symbols.a_til_L, symbols.a_til_R).total_degree() == 1
     # and together they see each estimate: their coefficient rows are independent
-    rows = sp.Matrix([[sp.diff(e, a) for a in (a_til_L, a_til_R)] for e in (eps, eps_v)])
+    rows = sp.Matrix(
+        [[sp.diff(e, a) for a in (symbols.a_til_L, symbols.a_til_R)] for e in (eps, eps_v)]
+    )
     assert sp.factor(rows.det()) != 0
 
 
@@ -100,11 +96,21 @@ def test_paper_law_equilibrium_family_is_an_equilibrium_numerically():
     family's estimates, the closed-loop vector field vanishes numerically."""
     from wmrslip.design.control import closed_loop_vector_field
     from wmrslip.design.symbols import v_r, w_r
+
     plain = derive(paper_design())
     inv = invariant.largest_invariant_set(plain, "circle")
     (sol,) = inv.solutions
-    vals = {b: 0.5, k1: 2.0, k2: 6.0, k3: 3.0, a_L: 1.5, a_R: 2.0,
-            sp.Symbol("v_r", positive=True): 0.5, w_r: 0.25, sp.Symbol("e2", real=True): 0.1}
+    vals = {
+        symbols.b: 0.5,
+        symbols.k1: 2.0,
+        symbols.k2: 6.0,
+        symbols.k3: 3.0,
+        symbols.a_L: 1.5,
+        symbols.a_R: 2.0,
+        sp.Symbol("v_r", positive=True): 0.5,
+        w_r: 0.25,
+        sp.Symbol("e2", real=True): 0.1,
+    }
     point = {k: float(sp.sympify(x).subs(vals)) for k, x in sol.items()}
     field = closed_loop_vector_field(plain.design, plain.laws)
     for f in field.values():
@@ -121,7 +127,7 @@ def test_regressor_conditions_for_composite(with_speed):
     det = det.subs(sp.Symbol("v_r", positive=True), v_r)
     # turning on the spot (v_r = 0, omega_r != 0) is degenerate only for the
     # yaw rate alone: it sees the estimates' difference, not each one
-    assert (sp.simplify(det.subs({v_r: 0, w_r: 0.25, b: 0.5})) == 0) is (not with_speed)
-    assert sp.simplify(det.subs(w_r, 2 * v_r / b)) == 0
-    assert sp.simplify(det.subs(w_r, -2 * v_r / b)) == 0
-    assert sp.simplify(det.subs({w_r: 0.25, v_r: 0.5, b: 0.5})) != 0
+    assert (sp.simplify(det.subs({v_r: 0, w_r: 0.25, symbols.b: 0.5})) == 0) is (not with_speed)
+    assert sp.simplify(det.subs(w_r, 2 * v_r / symbols.b)) == 0
+    assert sp.simplify(det.subs(w_r, -2 * v_r / symbols.b)) == 0
+    assert sp.simplify(det.subs({w_r: 0.25, v_r: 0.5, symbols.b: 0.5})) != 0

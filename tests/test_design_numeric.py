@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import sympy as sp
 
-from wmrslip.design import observer
+from wmrslip.design import observer, symbols
 from wmrslip.design.control import (
     closed_loop_vector_field,
     composite_design,
@@ -14,34 +14,22 @@ from wmrslip.design.control import (
     paper_design,
     vdot_under_laws,
 )
-from wmrslip.design.symbols import (
-    L,
-    a_L,
-    a_R,
-    a_til_L,
-    a_til_R,
-    b,
-    e1,
-    e2,
-    e3,
-    gamma,
-    gamma_v,
-    k1,
-    k2,
-    k3,
-    rho_L,
-    rho_R,
-    v,
-    v_r,
-    w,
-    w_r,
-    z3_til,
-    z4_til,
-)
 
-NUM = {b: 0.5, k1: 2.0, k2: 6.0, k3: 3.0, rho_L: 20.0, rho_R: 20.0, gamma: 0.5, gamma_v: 0.3,
-       a_L: 1.5, a_R: 2.0, v_r: 0.5, w_r: 0.25}
-STATE = (e1, e2, e3, a_til_L, a_til_R)
+NUM = {
+    symbols.b: 0.5,
+    symbols.k1: 2.0,
+    symbols.k2: 6.0,
+    symbols.k3: 3.0,
+    symbols.rho_L: 20.0,
+    symbols.rho_R: 20.0,
+    symbols.gamma: 0.5,
+    symbols.gamma_v: 0.3,
+    symbols.a_L: 1.5,
+    symbols.a_R: 2.0,
+    symbols.v_r: 0.5,
+    symbols.w_r: 0.25,
+}
+STATE = (symbols.e1, symbols.e2, symbols.e3, symbols.a_til_L, symbols.a_til_R)
 
 
 def _rk4(f, x, h):
@@ -58,8 +46,13 @@ def test_vdot_matches_finite_difference_along_trajectories(design):
     field = closed_loop_vector_field(design, der.laws)
     f = sp.lambdify([STATE], [field[x].subs(NUM) for x in STATE], "numpy")
     V = sp.lambdify([STATE], design.lyapunov.subs(NUM), "numpy")
-    cert = sp.lambdify([STATE], sp.sympify(der.certificate.form()).subs(
-        {v: design.velocity_law[0], w: design.velocity_law[1]}).subs(NUM), "numpy")
+    cert = sp.lambdify(
+        [STATE],
+        sp.sympify(der.certificate.form())
+        .subs({symbols.v: design.velocity_law[0], symbols.w: design.velocity_law[1]})
+        .subs(NUM),
+        "numpy",
+    )
     rng = np.random.default_rng(7)
     h = 1e-4
     for _ in range(5):
@@ -86,7 +79,7 @@ def test_certificate_at_random_points():
 
 def test_observer_euler_bound_is_sharp():
     Ts, A, _, bound = observer.euler_contraction_bound()
-    vals = {L: 1.2, v: 0.5, w: 0.25}
+    vals = {symbols.L: 1.2, symbols.v: 0.5, symbols.w: 0.25}
     tmax = float(bound.subs(vals))
     An = np.array(A.subs(vals), dtype=float)
     for factor, contracts in ((0.99, True), (1.01, False)):
@@ -96,13 +89,27 @@ def test_observer_euler_bound_is_sharp():
 
 def test_observer_vdot_with_mismatch_at_random_points():
     dv, dw = 0.3, -0.2
-    expr = observer.vdot_observer(v + dv, w + dw)
+    expr = observer.vdot_observer(symbols.v + dv, symbols.w + dw)
     theta = sp.Function("theta", real=True)(sp.Symbol("t", real=True))
     rng = np.random.default_rng(5)
     for _ in range(50):
         z3t, z4t, th, vv, ww, LL = rng.uniform(-1, 1, 6)
         z3h, z4h = np.cos(th) - z3t, np.sin(th) - z4t
-        expect = (-LL * vv * (z3t**2 + z4t**2) + dw * (z3t * z4h - z4t * z3h)
-                  + LL * dv * (z3t * z3h + z4t * z4h))
-        got = float(expr.subs({theta: th, z3_til: z3t, z4_til: z4t, v: vv, w: ww, L: LL}))
+        expect = (
+            -LL * vv * (z3t**2 + z4t**2)
+            + dw * (z3t * z4h - z4t * z3h)
+            + LL * dv * (z3t * z3h + z4t * z4h)
+        )
+        got = float(
+            expr.subs(
+                {
+                    theta: th,
+                    symbols.z3_til: z3t,
+                    symbols.z4_til: z4t,
+                    symbols.v: vv,
+                    symbols.w: ww,
+                    symbols.L: LL,
+                }
+            )
+        )
         assert got == pytest.approx(expect, abs=1e-12)
