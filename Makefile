@@ -99,6 +99,8 @@ misra: setup
 
 bench: setup
 	$(CLI) bench
+	$(CLI) crlb --label gnss_crlb
+	$(CLI) crlb --known none --label gnss_crlb_unknown_pose
 
 crosscheck: setup
 	$(CLI) crosscheck --save $(OUT)/crosscheck.json --shipped $(SHIPPED_CHECK)
