@@ -7,6 +7,7 @@ import subprocess
 import pytest
 
 from wmrslip.checks import fuzz
+from wmrslip.codegen import ekf_lib
 from wmrslip.codegen.render import source_dir
 from wmrslip.program.step import LAWS, OBSERVERS
 
@@ -60,3 +61,33 @@ def test_fuzz_target_catches_a_shift_that_misreports_the_state(tmp_path):
     src = _broken(tmp_path, check, check.replace("WMR_ERR_STATE", "WMR_ERR_OUTPUT"))
     with pytest.raises(subprocess.CalledProcessError):
         fuzz.run("composite", "double", runs=30_000, max_time=20, src=src)
+
+
+@pytest.mark.parametrize("real", ["double", "float"])
+def test_short_fuzz_run_of_the_ekf(real):
+    assert fuzz.run_ekf(real, runs=20_000, max_time=20) == 20_000
+
+
+def _broken_ekf(tmp_path, old, new):
+    src = tmp_path / "src"
+    shutil.copytree(ekf_lib.source_dir("double"), src)
+    c_file = src / "wmr_ekf.c"
+    text = c_file.read_text()
+    assert text.count(old) == 1
+    c_file.write_text(text.replace(old, new))
+    return src
+
+
+def test_ekf_fuzz_target_catches_nonzero_error_outputs(tmp_path):
+    src = _broken_ekf(tmp_path, "        out->innovation_gyro = 0.0;\n",
+                      "        out->innovation_gyro = 1.0;\n")
+    with pytest.raises(subprocess.CalledProcessError):
+        fuzz.run_ekf("double", runs=100_000, max_time=30, src=src)
+
+
+def test_ekf_fuzz_target_catches_a_covariance_no_longer_positive_definite(tmp_path):
+    # the fix update's X-Y covariance off by one: P stays symmetric with
+    # positive variances (the step's own guard passes) but is not definite
+    src = _broken_ekf(tmp_path, "s->P01 = fix_Pn_01;", "s->P01 = fix_Pn_01 + 1.0;")
+    with pytest.raises(subprocess.CalledProcessError):
+        fuzz.run_ekf("double", runs=100_000, max_time=30, src=src)

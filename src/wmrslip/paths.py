@@ -28,6 +28,7 @@ CHECKS_C = PACKAGE / "checks" / "csrc"
 PIL_C = CHECKS_C / "pil"
 BENCH_C = CHECKS_C / "bench"
 FUZZ_TARGET = CHECKS_C / "fuzz_target.c"
+FUZZ_EKF_TARGET = CHECKS_C / "fuzz_ekf_target.c"
 
 
 def checkout() -> Path | None:

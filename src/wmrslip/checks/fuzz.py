@@ -1,7 +1,8 @@
 """`make fuzz`: a bounded libFuzzer run of wmr_configure + wmr_step, each
-update law and observer variant in double and float, under AddressSanitizer +
-UndefinedBehaviorSanitizer (any UB aborts). The target,
-codegen/fuzz_target.c, states the contract it checks."""
+update law and observer variant in double and float, and of the EKF peer's
+wmr_ekf_configure + wmr_ekf_step in both, under AddressSanitizer +
+UndefinedBehaviorSanitizer (any UB aborts). The targets, checks/csrc/
+fuzz_target.c and fuzz_ekf_target.c, state the contracts they check."""
 
 import re
 import shutil
@@ -10,11 +11,13 @@ import sys
 from pathlib import Path
 
 from wmrslip import paths
+from wmrslip.codegen import ekf_lib
 from wmrslip.codegen.build import CACHE, build_executable
 from wmrslip.codegen.render import source_dir
 from wmrslip.program.step import LAWS, OBSERVERS
 
 TARGET = paths.FUZZ_TARGET
+EKF_TARGET = paths.FUZZ_EKF_TARGET
 FLAGS = ("-std=c99", "-g", "-O1", "-fsanitize=fuzzer,address,undefined",
          "-fno-sanitize-recover=all", "-fsanitize=float-cast-overflow")
 
@@ -27,10 +30,25 @@ def build(law: str, real: str, cc: str = "clang", src: Path | None = None,
                             cc, FLAGS)
 
 
+def build_ekf(real: str, cc: str = "clang", src: Path | None = None) -> Path:
+    """The EKF peer's fuzzer (`src`: a folder with wmr_ekf.h/wmr_ekf.c instead)."""
+    src = src if src is not None else ekf_lib.source_dir(real)
+    return build_executable([EKF_TARGET, src / "wmr_ekf.c"], [src], f"wmr_ekf_fuzz_{real}", cc,
+                            FLAGS)
+
+
 def run(law: str, real: str, runs: int, max_time: int, seed: int = 1,
         src: Path | None = None, observer: str = "plain") -> int:
     """Executions run; raises CalledProcessError on a crash or contract failure."""
-    exe = build(law, real, src=src, observer=observer)
+    return _fuzz(build(law, real, src=src, observer=observer), runs, max_time, seed)
+
+
+def run_ekf(real: str, runs: int, max_time: int, seed: int = 1, src: Path | None = None) -> int:
+    """The same for the EKF peer."""
+    return _fuzz(build_ekf(real, src=src), runs, max_time, seed)
+
+
+def _fuzz(exe: Path, runs: int, max_time: int, seed: int) -> int:
     artifacts = CACHE / "fuzz-artifacts"  # crash inputs land here, not in the cwd
     artifacts.mkdir(parents=True, exist_ok=True)
     cmd = [str(exe), f"-runs={runs}", f"-max_total_time={max_time}", f"-seed={seed}",
@@ -59,5 +77,12 @@ def report(runs: int = 1_000_000, max_time: int = 30, reals=None, laws=None,
                     print(f"fuzz {name}: FAILED (see the sanitizer report above)")
                     return 1
                 print(f"fuzz {name}: executions={n} crashes=0 (ASan+UBSan, contract checks)")
+    for real in reals or ["double", "float"]:
+        try:
+            n = run_ekf(real, runs, max_time)
+        except subprocess.CalledProcessError:
+            print(f"fuzz ekf {real}: FAILED (see the sanitizer report above)")
+            return 1
+        print(f"fuzz ekf {real}: executions={n} crashes=0 (ASan+UBSan, contract checks)")
     return 0
 
