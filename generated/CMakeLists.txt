@@ -2,7 +2,8 @@
 # Design hash 263ec74ca75da21b2b02f52ae291172bc4112415a4f4145f822a7436a4041514
 # Regenerate with `wmrslip generate --out generated` (make generate).
 # Drop-in: add_subdirectory(generated) then link wmr::float or wmr::double
-# (static libraries; the header directory is exported). The example
+# (static libraries; the header directory is exported), and for the EKF
+# peer wmr::ekf_float or wmr::ekf_double. The example
 # programs are built only when this is the top-level project (or with
 # -DWMR_BUILD_EXAMPLES=ON).
 cmake_minimum_required(VERSION 3.13...3.28)
@@ -23,6 +24,14 @@ foreach(variant double float)
                         C_EXTENSIONS OFF)
   if(WMR_LIBM)
     target_link_libraries(wmr_${variant} PUBLIC ${WMR_LIBM})
+  endif()
+  add_library(wmr_ekf_${variant} STATIC ${variant}/wmr_ekf.c)
+  add_library(wmr::ekf_${variant} ALIAS wmr_ekf_${variant})
+  target_include_directories(wmr_ekf_${variant} PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/${variant})
+  set_target_properties(wmr_ekf_${variant} PROPERTIES C_STANDARD 99 C_STANDARD_REQUIRED ON
+                        C_EXTENSIONS OFF)
+  if(WMR_LIBM)
+    target_link_libraries(wmr_ekf_${variant} PUBLIC ${WMR_LIBM})
   endif()
   if(WMR_BUILD_EXAMPLES)
     add_executable(example_${variant} main.c wmr_plant.c)

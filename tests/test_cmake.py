@@ -1,5 +1,5 @@
 """The generated CMakeLists.txt as a drop-in: a parent project links
-wmr::float with add_subdirectory, the examples are not built there; built
+wmr::float and the EKF peer's wmr::ekf_float with add_subdirectory, the examples are not built there; built
 on its own (top level) it builds the examples."""
 
 import shutil
@@ -16,15 +16,19 @@ PARENT = """cmake_minimum_required(VERSION 3.13)
 project(robot_firmware C)
 add_subdirectory(third_party/wmr)
 add_executable(app app.c)
-target_link_libraries(app PRIVATE wmr::float)
+target_link_libraries(app PRIVATE wmr::float wmr::ekf_float)
 """
 APP = """#include "wmr.h"
+#include "wmr_ekf.h"
 int main(void)
 {
     wmr_params p;
     wmr_config c;
+    wmr_ekf_params ep;
+    wmr_ekf_config ec;
     wmr_params_default(&p);
-    return wmr_configure(&p, &c) == WMR_OK ? 0 : 1;
+    wmr_ekf_params_default(&ep);
+    return (wmr_configure(&p, &c) == WMR_OK && wmr_ekf_configure(&ep, &ec) == WMR_EKF_OK) ? 0 : 1;
 }
 """
 

@@ -92,7 +92,16 @@ def _lowered(name: str):
             after.add(sym)
     early = [st for st in head if st[0] not in after]
     pre = [st for st in head if st[0] in after - need]
-    return prog, early, guard, pre, post, outputs, next_state
+    # CSE numbered its temporaries in its own order; the blocks above emit
+    # them in another: renumber in the order the C declares them
+    emitted = [sym for sym, _ in (*early, *guard, *pre, *post) if sym.name.startswith("_tmp")]
+    rename = {t: sp.Symbol(f"_tmp{i}", real=True) for i, t in enumerate(emitted)}
+
+    def ren(block):
+        return [(rename.get(sym, sym), e.xreplace(rename)) for sym, e in block]
+
+    return (prog, ren(early), ren(guard), ren(pre), ren(post), ren(outputs),
+            ren(next_state))
 
 
 def _schedule(post, next_state, in_place: bool):
