@@ -1,6 +1,7 @@
 """The generated CMakeLists.txt as a drop-in: a parent project links
-wmr::float and the EKF peer's wmr::ekf_float with add_subdirectory, the examples are not built there; built
-on its own (top level) it builds the examples."""
+wmr::float and the EKF peer's wmr::ekf_float with add_subdirectory, the
+examples are not built there; built on its own (top level) it builds the
+examples."""
 
 import shutil
 import subprocess
