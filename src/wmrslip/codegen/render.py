@@ -38,6 +38,11 @@ FILES = (
     ("gitignore.j2", ".gitignore", None),
 )
 
+# Build products of the generated Makefile and CMake build (a folder: "/"),
+# which the generated .gitignore names: neither stale nor extra.
+BUILD_PRODUCTS = ("example_double", "example_float", "ekf_double.o", "ekf_float.o", "build/")
+IGNORED = tuple(p.rstrip("/") for p in BUILD_PRODUCTS)
+
 # The paper's straight-line case (Section VI) for the example main.c.
 EXAMPLE = {"v_r": "0.5", "omega_r": "0.0", "X0": "-2.0", "Y0": "-2.0", "heading_guess": "0.0",
            "a_L": "1.5", "a_R": "2.0", "duration": "20.0", "print_every": "100"}
@@ -71,6 +76,7 @@ def render_all(gains: Gains, law: str | None = None,
     ctx["variants"].update(ekf_variants(gains))
     ctx["example"] = EXAMPLE
     ctx["warning_flags"] = " ".join(STRICT_WARNINGS)
+    ctx["build_products"] = list(BUILD_PRODUCTS)
     env = environment()
     files = {}
     for template, path, variant in FILES:
@@ -127,8 +133,6 @@ def _cached_folder(files: dict[str, str], cache: Path | None) -> Path:
 PLANT_FILES = ("wmr_plant.h", "wmr_plant.c")
 
 
-# Build products the generated .gitignore names: neither stale nor extra.
-IGNORED = ("example_double", "example_float", "build")
 
 
 def _present(out: Path) -> set[str]:
