@@ -172,6 +172,13 @@ def design_rates(law):
 def design_step(law, observer, i, s, p):
     """(status, outputs, next state) of one sample, from the design's
     equations, in float64 on the values the C holds."""
+    # The position read: a new fix carried forward over its age along the
+    # predicted increment, else the last position moved by that increment.
+    if i["fix_valid"] > 0.5:
+        lead = max(i["fix_age"], 0.0) / p["Ts"]
+        i = {**i, "X": i["X"] + lead * s["dX_pred"], "Y": i["Y"] + lead * s["dY_pred"]}
+    else:
+        i = {**i, "X": s["X_prev"] + s["dX_pred"], "Y": s["Y_prev"] + s["dY_pred"]}
     z3, z4 = s["alpha"] + p["L"] * i["X"], s["beta"] + p["L"] * i["Y"]  # (23)
     norm = math.hypot(z3, z4)
     if not norm >= p["epsilon"]:  # the guard of (30)
@@ -194,7 +201,8 @@ def design_step(law, observer, i, s, p):
     Ts = p["Ts"]
     nxt = {"alpha": s["alpha"] + Ts * (-z4 * w_obs - p["L"] * z3 * v_a),  # (23), Euler
            "beta": s["beta"] + Ts * (z3 * w_obs - p["L"] * z4 * v_a),
-           "X_prev": i["X"], "Y_prev": i["Y"], "v_prev": v_a, "omega_prev": w_a}
+           "X_prev": i["X"], "Y_prev": i["Y"], "v_prev": v_a, "omega_prev": w_a,
+           "dX_pred": Ts * v_a * c, "dY_pred": Ts * v_a * sn}
     projected, eulers = False, []
     if law == "fixed":
         nxt["a_hat_L"], nxt["a_hat_R"] = s["a_hat_L"], s["a_hat_R"]
@@ -249,11 +257,13 @@ def design_points(lib, n, seed):
              "epsilon": 1e-6, "omega_source": int(g.integers(0, 2)), "rho_b": u(0.01, 5)}
         i = {"X": X, "Y": Y, "x_ref": X + u(-3, 3), "y_ref": Y + u(-3, 3),
              "cos_theta_ref": math.cos(th_r), "sin_theta_ref": math.sin(th_r),
-             "v_ref": u(-2, 2), "omega_ref": u(-2, 2), "omega_gyro": u(-3, 3)}
+             "v_ref": u(-2, 2), "omega_ref": u(-2, 2), "omega_gyro": u(-3, 3),
+             "fix_valid": float(g.random() < 0.5), "fix_age": u(0, 0.3)}
         s = {"a_hat_L": u(0.8, 6), "a_hat_R": u(0.8, 6),
              "alpha": rho * math.cos(th) - p["L"] * X, "beta": rho * math.sin(th) - p["L"] * Y,
              "X_prev": X + u(-0.05, 0.05), "Y_prev": Y + u(-0.05, 0.05), "v_prev": u(-3, 3),
-             "omega_prev": u(-3, 3), "b_hat": u(-0.2, 0.2)}
+             "omega_prev": u(-3, 3), "b_hat": u(-0.2, 0.2), "dX_pred": u(-0.03, 0.03),
+             "dY_pred": u(-0.03, 0.03)}
         yield tuple({k: (v if isinstance(v, int) else as_real(lib.real, v))
                      for k, v in d.items() if k in names[group]}
                     for d, group in ((i, "inputs"), (s, "state"), (p, "params")))

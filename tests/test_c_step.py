@@ -60,6 +60,10 @@ def random_points(n, seed=3, observer="plain"):
         "X": u(-5, 5, n), "Y": u(-5, 5, n), "x_ref": u(-5, 5, n), "y_ref": u(-5, 5, n),
         "cos_theta_ref": np.cos(th_r), "sin_theta_ref": np.sin(th_r),
         "v_ref": u(-2, 2, n), "omega_ref": u(-2, 2, n), "omega_gyro": u(-3, 3, n),
+        # fixes arriving irregularly, on time or up to 0.3 s late
+        "fix_valid": (g.random(n) < 0.5).astype(float),
+        "fix_age": np.where(g.random(n) < 0.3, 0.0, u(0, 0.3, n)),
+        "dX_pred": u(-0.03, 0.03, n), "dY_pred": u(-0.03, 0.03, n),
         "a_hat_L": u(0.8, 6, n), "a_hat_R": u(0.8, 6, n), "alpha": u(-8, 8, n),
         "beta": u(-8, 8, n), "v_prev": u(-3, 3, n), "omega_prev": u(-3, 3, n),
         "b": u(0.2, 1, n), "r": u(0.05, 0.3, n), "k1": u(0.1, 10, n), "k2": u(0.1, 10, n),
@@ -132,7 +136,8 @@ def test_random_points(lib):
 def base_point(law="composite", observer="plain"):
     th = math.pi / 4
     inputs = {"X": -2.0, "Y": -2.0, "x_ref": 0.1, "y_ref": 0.1, "cos_theta_ref": math.cos(th),
-              "sin_theta_ref": math.sin(th), "v_ref": 0.5, "omega_ref": 0.0, "omega_gyro": 0.1}
+              "sin_theta_ref": math.sin(th), "v_ref": 0.5, "omega_ref": 0.0, "omega_gyro": 0.1,
+              "fix_valid": 1.0, "fix_age": 0.0}
     lib = clib.load(law, observer, "double")
     p = lib.params_default()
     _, c = lib.configure(p)

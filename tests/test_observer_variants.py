@@ -46,8 +46,8 @@ def toy(monkeypatch):
 
 def test_toy_variant_end_to_end(toy):
     st = step_mod.build_step("composite", toy)
-    assert [s.name for s in st.state][-5:] == ["b_hat", "X_prev", "Y_prev", "v_prev",
-                                                "omega_prev"]
+    assert [s.name for s in st.state][-7:] == ["b_hat", "X_prev", "Y_prev", "v_prev",
+                                                "omega_prev", "dX_pred", "dY_pred"]
     assert "gamma_b" in {s.name for s in st.params}
     lib = load_step_library("composite", toy, "double")
     assert "b_hat" in dict(lib.State._fields_) and "gamma_b" in dict(lib.Params._fields_)
@@ -62,7 +62,8 @@ def test_toy_variant_end_to_end(toy):
     _, s = lib.init(c, -2.0, -2.0, 0.2)
     s.b_hat = 0.03
     inputs = {"X": -2.0, "Y": -1.9, "x_ref": 0.1, "y_ref": 0.2, "cos_theta_ref": math.cos(0.7),
-              "sin_theta_ref": math.sin(0.7), "v_ref": 0.5, "omega_ref": 0.1, "omega_gyro": 0.2}
+              "sin_theta_ref": math.sin(0.7), "v_ref": 0.5, "omega_ref": 0.1, "omega_gyro": 0.2,
+              "fix_valid": 1.0, "fix_age": 0.0}
     status, out, nxt = lib.step_dicts(inputs, to_dict(s), c)
     ref_status, ref_out, ref_nxt = ref(inputs, to_dict(s), rc)
     assert status == ref_status >= 0

@@ -69,7 +69,8 @@ def test_reduced_map_is_the_loop_that_runs(gains_file, law):
         xr, yr, thr = ref(k)
         inputs = {"X": x["X"], "Y": x["Y"], "x_ref": xr, "y_ref": yr,
                   "cos_theta_ref": math.cos(thr), "sin_theta_ref": math.sin(thr),
-                  "v_ref": v_r, "omega_ref": w_r, "omega_gyro": gyro}
+                  "v_ref": v_r, "omega_ref": w_r, "omega_gyro": gyro,
+                  "fix_valid": 1.0, "fix_age": 0.0}
         status, out, state = step(inputs, state, config)
         assert status >= 0
         _, y, x = plant({"omega_L": out["omega_L"], "omega_R": out["omega_R"],

@@ -94,7 +94,9 @@ def test_the_python_fix_stream_is_the_engines():
         assert np.array_equal(res.trace[:, COL[col]], np.array([r[i] for r in rows], float)), col
 
 
-@pytest.mark.parametrize("name,size", [("circle_constant_slip", 0.3), ("paper_line", 0.3)])
+# Outliers large enough to push an estimate to a bound (the step's prediction
+# through outages leaves 0.3 m outliers without a bound hit on these runs).
+@pytest.mark.parametrize("name,size", [("circle_constant_slip", 3.0), ("paper_line", 1.0)])
 def test_fix_metrics_in_c_equal_the_python_definitions(name, size):
     """Outliers, outages and the bound hits after outliers: the engine's
     figures are metrics.compute's on the trace of the same run."""

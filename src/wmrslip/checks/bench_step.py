@@ -108,7 +108,7 @@ def sample_table() -> np.ndarray:
         t = k * p.Ts
         inputs = {"X": x["X"], "Y": x["Y"], "x_ref": 0.5 * t * c, "y_ref": 0.5 * t * c,
                   "cos_theta_ref": c, "sin_theta_ref": c, "v_ref": 0.5, "omega_ref": 0.0,
-                  "omega_gyro": 0.0}
+                  "omega_gyro": 0.0, "fix_valid": 1.0, "fix_age": 0.0}
         state = to_dict(s)
         status, out, nxt = lib.step_dicts(inputs, state, config)
         assert status >= 0

@@ -52,7 +52,11 @@ def _fuzz(exe: Path, runs: int, max_time: int, seed: int) -> int:
     artifacts = CACHE / "fuzz-artifacts"  # crash inputs land here, not in the cwd
     artifacts.mkdir(parents=True, exist_ok=True)
     cmd = [str(exe), f"-runs={runs}", f"-max_total_time={max_time}", f"-seed={seed}",
-           "-max_len=512", "-print_final_stats=1", f"-artifact_prefix={artifacts}/"]
+           # inputs up to max_len from the first run: the target needs one
+           # byte plus its params, inputs and state (~300 bytes in double),
+           # and libFuzzer would otherwise grow its inputs slowly towards it
+           "-max_len=512", "-len_control=0", "-print_final_stats=1",
+           f"-artifact_prefix={artifacts}/"]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     if proc.returncode != 0:
         sys.stderr.write(proc.stderr[-4000:])

@@ -39,11 +39,14 @@ UNITS = {"b": "m, wheel separation", "r": "m, wheel radius", "k1": "1/s, (10)",
          "Ts": "s, sample period", "epsilon": "threshold on |z_hat|, (30)",
          "omega_source": "WMR_OMEGA_COMMANDED or WMR_OMEGA_GYRO",
          "rho_b": "rad/(s m), gyro-bias update gain (observer bias)"}
-INPUT_UNITS = {"X": "m, measured position", "Y": "m, measured position",
+INPUT_UNITS = {"X": "m, position fix (read only if fix_valid)",
+               "Y": "m, position fix (read only if fix_valid)",
                "x_ref": "m, reference position", "y_ref": "m, reference position",
                "cos_theta_ref": "cos of the reference heading", "sin_theta_ref":
                "sin of the reference heading", "v_ref": "m/s, reference speed",
-               "omega_ref": "rad/s, reference yaw rate", "omega_gyro": "rad/s, gyro reading"}
+               "omega_ref": "rad/s, reference yaw rate", "omega_gyro": "rad/s, gyro reading",
+               "fix_valid": "1: X, Y is a new fix this sample; 0: none, the step predicts",
+               "fix_age": "s, the fix describes the pose this long before the sample"}
 OUTPUT_UNITS = {"omega_L": "rad/s, left wheel command", "omega_R": "rad/s, right wheel command",
                 "v": "m/s, applied body speed", "omega": "rad/s, applied yaw rate",
                 "e1": "m, (8) with the estimated heading", "e2": "m, (8)",

@@ -35,11 +35,12 @@ SCENARIO = paths.SCENARIOS / "paper_s_curve.toml"
 LAWS = ("composite", "derived")
 MIN_STEPS = 100_000
 # Trace column of each input field.
-TRACE_OF_INPUT = {"X": "X_meas", "Y": "Y_meas", "omega_gyro": "omega_gyro"}
+TRACE_OF_INPUT = {"X": "X_meas", "Y": "Y_meas", "omega_gyro": "omega_gyro",
+                  "fix_valid": "fix_valid", "fix_age": "fix_age"}
 
 
 def closed_loop_inputs(law: str, duration: float | None = None):
-    """(scenario, params, init args, inputs (n, 9) float32, host loop result)."""
+    """(scenario, params, init args, inputs (n, len(INPUTS)) float32, host loop result)."""
     sc = load_scenario(SCENARIO).with_run(law=law)
     if duration is not None:
         sc = sc.with_run(duration=duration)
@@ -81,7 +82,8 @@ def make_probes(law: str, lib, config, params: dict):
                 s.X_prev, s.Y_prev, s.v_prev, s.omega_prev = X - 0.01, Y + 0.02, 0.4, 0.1
                 inp = {"X": X, "Y": Y, "x_ref": X + 0.3, "y_ref": Y - 0.2,
                        "cos_theta_ref": math.cos(th_r), "sin_theta_ref": math.sin(th_r),
-                       "v_ref": 0.5, "omega_ref": 0.1, "omega_gyro": 0.05}
+                       "v_ref": 0.5, "omega_ref": 0.1, "omega_gyro": 0.05,
+                       "fix_valid": 1.0, "fix_age": 0.0}
                 shift = (0.5 * X + 1.25, -0.25 * Y - 2.0)
                 rows.append((tuple(to_dict(s).values()), tuple(inp[n.name] for n in INPUTS),
                              shift, (X, Y, th)))

@@ -179,7 +179,8 @@ def run_python(sc: Scenario, arrays: dict | None = None) -> SimResult:
                   "x_ref": ref["x_ref"][k], "y_ref": ref["y_ref"][k],
                   "cos_theta_ref": ref["cos_theta_ref"][k],
                   "sin_theta_ref": ref["sin_theta_ref"][k],
-                  "v_ref": ref["v_ref"][k], "omega_ref": ref["omega_ref"][k], "omega_gyro": gyro}
+                  "v_ref": ref["v_ref"][k], "omega_ref": ref["omega_ref"][k], "omega_gyro": gyro,
+                  "fix_valid": 1.0 if valid else 0.0, "fix_age": age}
         status, out, state = step(inputs, state, config)
         row = trace[k]
         for c in ("X", "Y", "theta", "distance"):

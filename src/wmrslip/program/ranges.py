@@ -91,6 +91,9 @@ def admissible_all() -> dict[str, Admissible]:
 
 
 ZHAT_MAX = 2.0
+# The oldest position fix the envelope admits (s): GNSS and RFID fixes arrive
+# within tens to hundreds of milliseconds of the instant they describe.
+FIX_AGE_MAX = 1.0
 # (cos, sin) of the heading estimate is zhat/|zhat|, a unit vector by
 # construction (30); intervals cannot see that |z3| <= sqrt(z3^2 + z4^2), so
 # it is stated (with room for the rounding of the division and sqrt).
@@ -295,13 +298,18 @@ def envelope_boxes(step, gains) -> dict:
              "cos_theta_ref": _iv(-1, 1), "sin_theta_ref": _iv(-1, 1),
              "v_ref": _iv(*gains.reference_speed), "omega_ref": _iv(-wmax, wmax),
              "omega_gyro": _iv(-wmax, wmax),
+             # a fix or none; its age up to FIX_AGE_MAX
+             "fix_valid": _iv(0, 1), "fix_age": _iv(0, FIX_AGE_MAX),
              "a_hat_L": _iv(gains.a_min, gains.a_max), "a_hat_R": _iv(gains.a_min, gains.a_max),
              # alpha = zhat_3 - L X, beta = zhat_4 - L Y  (23)
              "alpha": z - _iv(params["L"]) * pos, "beta": z - _iv(params["L"]) * pos,
              "v_prev": _iv(-vmax, vmax), "omega_prev": _iv(-wmax, wmax),
              # the previous position in the position box; observer "bias":
              # the bias estimate within the gyro's range
-             "X_prev": pos, "Y_prev": pos, "b_hat": _iv(-wmax, wmax)}
+             "X_prev": pos, "Y_prev": pos, "b_hat": _iv(-wmax, wmax),
+             # the predicted increment Ts v (cos, sin) theta_hat
+             "dX_pred": _iv(params["Ts"]) * _iv(-vmax, vmax),
+             "dY_pred": _iv(params["Ts"]) * _iv(-vmax, vmax)}
     boxes.update({k: _iv(mpmath.mpf(v)) for k, v in params.items()})
     missing = [s.name for s in (*step.inputs, *step.state, *step.params) if s.name not in boxes]
     if missing:

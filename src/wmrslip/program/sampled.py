@@ -58,7 +58,7 @@ from mpmath import iv
 
 from wmrslip.program import diskcache, ranges, straightline
 from wmrslip.program import plant as plant_module
-from wmrslip.program.step import OBSERVERS, build_step
+from wmrslip.program.step import OBSERVERS, ON_TIME_FIX, build_step
 
 # The reference and the true slip of the converged motion.
 V_R, W_R, A_L, A_R = (sp.Symbol(n, real=True) for n in ("v_r", "omega_r", "a_L", "a_R"))
@@ -111,6 +111,9 @@ def reduced_map(law: str = "composite", observer: str = "plain") -> ReducedMap:
     # Sample k in the reference's frame: the reference at the origin, heading 0.
     at = {S["X"]: p1, S["Y"]: p2, S["x_ref"]: 0, S["y_ref"]: 0, S["cos_theta_ref"]: 1,
           S["sin_theta_ref"]: 0, S["v_ref"]: V_R, S["omega_ref"]: W_R, S["omega_gyro"]: gyro,
+          # a fix every sample on time: the predicted increment is read with
+          # a lead of 0 only
+          **{S[n]: x for n, x in ON_TIME_FIX.items()}, S["dX_pred"]: 0, S["dY_pred"]: 0,
           S["X_prev"]: p1 - d1, S["Y_prev"]: p2 - d2,
           **{x: e.xreplace({S["X"]: p1, S["Y"]: p2}) for x, e in back.items()}}
     program = [(sym, e.xreplace(at)) for sym, e in step.assignments]

@@ -8,6 +8,16 @@ variant (`build_step(law, observer)`): both are build-time choices, never
 switched per sample.
 
 One step at sample k (Euler, wheel speeds held over [k Ts, (k+1) Ts)):
+  0. The position the step reads. Assumption 3's positions come as fixes at
+     their own rate, late: `fix_valid` says whether a new fix arrived this
+     sample and `fix_age` how long before this sample it describes the
+     pose. A new fix is moved forward over its age along the last predicted
+     increment; without one the step reads the prediction: the last
+     position moved by the increment Ts v_prev (cos, sin)(theta_hat) of the
+     motion commanded over the period just ended. Fed to (23), the
+     prediction turns zhat with omega alone and leaves the composite law's
+     speed error ~0, so no estimate takes a held, repeated position as new
+     information. With a fix every sample on time this is (X, Y) exactly.
   1. (23), (22): zhat = (alpha + L X, beta + L Y); its norm must exceed
      epsilon (guard), then (cos, sin) of the heading estimate = zhat/|zhat|.
      This is (30) without atan2: the control law needs only sin e3, cos e3.
@@ -25,6 +35,8 @@ One step at sample k (Euler, wheel speeds held over [k Ts, (k+1) Ts)):
      applied and omega applied or the gyro's; for "bias", (23)
      fed the bias-corrected gyro and the bias estimate's update from the
      position increments (design.bias_observer).
+The position increments of steps 5 and 6 are those of the position read in
+step 0 (X_prev: the one read the sample before).
 
 Observer variants (`OBSERVERS`) plug in as objects with the interface of
 `PlainObserver`: the state fields and gains they add, the conditions on
@@ -89,7 +101,15 @@ def _reals(names):
     return tuple(sp.Symbol(n, real=True) for n in names.split())
 
 
-INPUTS = _reals("X Y x_ref y_ref cos_theta_ref sin_theta_ref v_ref omega_ref omega_gyro")
+# fix_valid: 1 if (X, Y) is a new fix this sample, 0 if not (any value above
+# 1/2 counts as 1); fix_age (s): the fix describes the pose this long before
+# the sample (a negative age counts as 0). X, Y are read only with a fix, but
+# every input must be finite (pass the last fix).
+INPUTS = _reals("X Y x_ref y_ref cos_theta_ref sin_theta_ref v_ref omega_ref omega_gyro "
+                "fix_valid fix_age")
+# The inputs of a fix every sample, on time: with them step 0 reads (X, Y)
+# as it is, and the step is the paper's sampled design.
+ON_TIME_FIX = {"fix_valid": 1, "fix_age": 0}
 REAL_PARAMS = _reals("b r k1 k2 k3 rho_L rho_R gamma gamma_v L a_min a_max wheel_limit Ts "
                      "epsilon")
 INT_PARAMS = (sp.Symbol("omega_source", integer=True),)
@@ -189,10 +209,11 @@ def _observer(name: str):
 
 
 def state_of(observer_name: str = "plain") -> tuple[sp.Symbol, ...]:
-    # X_prev, Y_prev: the last measured position, for the increments that
-    # the speed prediction error and the bias observer read.
+    # X_prev, Y_prev: the position read the sample before, for the increments
+    # that the speed prediction error and the bias observer read; dX_pred,
+    # dY_pred: the increment predicted for the period now running (step 0).
     return (*_reals("a_hat_L a_hat_R"), *_observer(observer_name).state,
-            *_reals("X_prev Y_prev v_prev omega_prev"))
+            *_reals("X_prev Y_prev v_prev omega_prev dX_pred dY_pred"))
 
 
 def params_of(observer_name: str = "plain") -> tuple[sp.Symbol, ...]:
@@ -277,8 +298,18 @@ def build_step(law: str = "composite", observer: str = "plain") -> Step:
         raise ValueError(f"unknown law {law!r} (one of {', '.join(LAWS)})")
     obs = _observer(observer)
     inputs, state, params = INPUTS, state_of(observer), params_of(observer)
-    S = {s.name: s for s in inputs + state + params}
+    declared = {s.name: s for s in inputs + state + params}
     P = Program()
+    # 0. The position read: a new fix moved forward over its age along the
+    # predicted increment (the motion of the period just ended, first order
+    # in the age: the error is age^2 v omega / 2), else the prediction.
+    fix_new = sp.StrictGreaterThan(declared["fix_valid"], sp.Rational(1, 2))
+    lead = P.let("fix_lead", sp.Max(declared["fix_age"], 0) / declared["Ts"])
+    X_read, Y_read = (P.let(f"{n}_read", sp.Piecewise(
+        (declared[n] + lead * declared[f"d{n}_pred"], fix_new),
+        (declared[f"{n}_prev"] + declared[f"d{n}_pred"], True))) for n in ("X", "Y"))
+    # Everything below reads this position as X, Y.
+    S = {**declared, "X": X_read, "Y": Y_read}
     # 1. Observer estimate (23) and its normalisation (30) without atan2.
     z3h, z4h = (P.let(n, z) for n, z in zip(("z3_hat", "z4_hat"), obs.estimate(S), strict=True))
     norm_sq = P.let("observer_norm_sq", z3h**2 + z4h**2)
@@ -389,18 +420,21 @@ def build_step(law: str = "composite", observer: str = "plain") -> Step:
         "limit_active": limit_flag, "projection_active": proj_flag,
     }
     next_state = {"a_hat_L": next_a[0], "a_hat_R": next_a[1], **obs_next,
-                  "X_prev": S["X"], "Y_prev": S["Y"], "v_prev": v_app, "omega_prev": w_app}
+                  "X_prev": S["X"], "Y_prev": S["Y"], "v_prev": v_app, "omega_prev": w_app,
+                  "dX_pred": P.let("dX_pred_next", S["Ts"] * v_app * c_hat),
+                  "dY_pred": P.let("dY_pred_next", S["Ts"] * v_app * s_hat)}
     assert tuple(outputs) == OUTPUT_NAMES and tuple(next_state) == tuple(x.name for x in state)
     P.check_declared(inputs + state + params)
 
     # wmr_init: the estimates as given, the observer's state from the heading guess.
     A = {a.name: a for a in INIT_ARGS}
-    # The first increment is zero: X_prev = X0 and v_prev = 0.
-    init = {"a_hat_L": A["a_hat_L0"], "a_hat_R": A["a_hat_R0"], **obs.init(S, A),
+    # The first increment is zero: X_prev = X0, v_prev = 0 and nothing is
+    # predicted to move.
+    init = {"a_hat_L": A["a_hat_L0"], "a_hat_R": A["a_hat_R0"], **obs.init(declared, A),
             "X_prev": A["X0"], "Y_prev": A["Y0"], "v_prev": sp.Integer(0),
-            "omega_prev": sp.Integer(0)}
+            "omega_prev": sp.Integer(0), "dX_pred": sp.Integer(0), "dY_pred": sp.Integer(0)}
     assert tuple(init) == tuple(x.name for x in state)
-    shift = origin_shift(obs, S)
+    shift = origin_shift(obs, declared)
     return Step("step", inputs, state, params, tuple(P.assignments), guard_count, norm_sq,
                 tuple(outputs.items()), tuple(next_state.items()),
                 guard_ok=sp.GreaterThan(norm_sq, S["epsilon"] ** 2), init_args=INIT_ARGS,
@@ -424,7 +458,8 @@ def origin_shift(obs, S) -> tuple[tuple[str, sp.Expr], ...]:
                       dict=True)
     out = tuple((x.name, sp.expand(sol[new[x]])) for x in moved)
     # X_prev, Y_prev hold the last measured position: they move with the
-    # origin, so that the position increments are unchanged by a shift.
+    # origin, so that the position increments are unchanged by a shift (the
+    # predicted increment dX_pred, dY_pred is a difference: unchanged).
     out += (("X_prev", S["X_prev"] - dX), ("Y_prev", S["Y_prev"] - dY))
     for _, e in out:
         assert not e.has(S["X"], S["Y"]), "the shift must not depend on the measurement"

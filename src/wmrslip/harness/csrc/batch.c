@@ -865,6 +865,8 @@ static void run_one(const wmr_batch_config *c, const wmr_params *p, const wmr_ba
 
         in.X = (wmr_real)fx;
         in.Y = (wmr_real)fy;
+        in.fix_valid = (wmr_real)valid;
+        in.fix_age = (wmr_real)age;
         in.x_ref = (wmr_real)rk[R_X];
         in.y_ref = (wmr_real)rk[R_Y];
         in.cos_theta_ref = (wmr_real)rk[R_COS];

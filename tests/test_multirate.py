@@ -1,0 +1,169 @@
+"""The step with position fixes at their own rate, late (the step's step 0):
+between fixes it reads the predicted position and never a held one; a new
+fix is carried forward over its age to the sample; the prediction turns the
+heading estimate with the yaw rate alone. On every build of the compiled
+step (law x observer, double)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from wmrslip.codegen.ctypes_api import to_dict
+from wmrslip.harness import clib
+from wmrslip.program.step import LAWS, OBSERVERS
+
+BUILDS = [(law, obs) for obs in OBSERVERS for law in LAWS]
+
+
+@pytest.fixture(scope="module", params=BUILDS, ids=[f"{a}-{b}" for a, b in BUILDS])
+def lib(request):
+    return clib.load(*request.param, "double")
+
+
+def _configured(lib, omega_source=1):
+    p = lib.params_default()
+    p.omega_source = omega_source
+    status, c = lib.configure(p)
+    assert status == 0
+    return p, c
+
+
+def _inputs(X, Y, t=0.0, valid=1.0, age=0.0, gyro=0.05):
+    th = 0.3
+    return {"X": X, "Y": Y, "x_ref": 0.4 + 0.5 * t * math.cos(th),
+            "y_ref": 0.2 + 0.5 * t * math.sin(th), "cos_theta_ref": math.cos(th),
+            "sin_theta_ref": math.sin(th), "v_ref": 0.5, "omega_ref": 0.0, "omega_gyro": gyro,
+            "fix_valid": valid, "fix_age": age}
+
+
+def _moving_state(lib, c, samples=40):
+    """The state after `samples` on-time fixes of a robot moving along the
+    commanded motion: the step has a prediction (dX_pred, dY_pred) != 0."""
+    _, s = lib.init(c, 0.0, 0.0, 0.2)
+    state, X, Y = to_dict(s), 0.0, 0.0
+    Ts = lib.params_default().Ts
+    for k in range(samples):
+        status, out, state = lib.step_dicts(_inputs(X, Y, k * Ts), state, c)
+        assert status >= 0
+        X += Ts * out["v"] * math.cos(0.2 + 0.01 * k)
+        Y += Ts * out["v"] * math.sin(0.2 + 0.01 * k)
+    assert math.hypot(state["dX_pred"], state["dY_pred"]) > 0
+    return state, X, Y
+
+
+def test_a_held_position_is_not_read(lib):
+    """Without a new fix, the position inputs change nothing, bit for bit:
+    the held fix, another position, a far one."""
+    p, c = _configured(lib)
+    state, X, Y = _moving_state(lib, c)
+    runs = [lib.step_dicts(_inputs(x, y, valid=0.0), state, c)
+            for x, y in ((X, Y), (X - 0.37, Y + 1.2), (1e6, -1e6))]
+    for other in runs[1:]:
+        assert other == runs[0]
+    # and a held fix is not a measurement: fed again and again, the
+    # estimates follow the prediction, not the stale position
+    assert runs[0][0] >= 0
+
+
+def test_between_fixes_the_step_reads_its_prediction(lib):
+    """A sample without a fix is the sample with an on-time fix exactly at
+    the predicted position (the last position read plus the increment the
+    commanded motion gives), bit for bit."""
+    p, c = _configured(lib)
+    state, X, Y = _moving_state(lib, c)
+    none = lib.step_dicts(_inputs(X, Y, valid=0.0), state, c)
+    Xp, Yp = state["X_prev"] + state["dX_pred"], state["Y_prev"] + state["dY_pred"]
+    at_prediction = lib.step_dicts(_inputs(Xp, Yp), state, c)
+    assert none == at_prediction
+    # the prediction is Ts v (cos, sin)(theta_hat) of the sample before
+    status, out, nxt = none
+    assert math.isclose(nxt["dX_pred"], p.Ts * out["v"] * out["cos_theta_hat"], rel_tol=1e-15)
+    assert math.isclose(nxt["dY_pred"], p.Ts * out["v"] * out["sin_theta_hat"], rel_tol=1e-15)
+
+
+def test_a_late_fix_is_applied_to_the_pose_it_describes(lib):
+    """A fix of age d that is the pose d before the sample along the
+    predicted motion gives what the on-time fix of the sample's pose gives;
+    the same fix taken as on time does not."""
+    p, c = _configured(lib)
+    state, X, Y = _moving_state(lib, c)
+    Ts = p.Ts
+    now = (state["X_prev"] + state["dX_pred"], state["Y_prev"] + state["dY_pred"])
+    on_time = lib.step_dicts(_inputs(*now), state, c)
+    for age in (0.02, 0.05, 0.25):
+        back = age / Ts
+        then = (now[0] - back * state["dX_pred"], now[1] - back * state["dY_pred"])
+        late = lib.step_dicts(_inputs(*then, age=age), state, c)
+        assert late[0] == on_time[0]
+        for part in (1, 2):
+            for name, value in on_time[part].items():
+                assert math.isclose(late[part][name], value, rel_tol=1e-9, abs_tol=1e-12), name
+        naive = lib.step_dicts(_inputs(*then), state, c)
+        assert not math.isclose(naive[1]["e1"], on_time[1]["e1"], rel_tol=1e-6)
+
+
+def test_a_negative_age_counts_as_on_time(lib):
+    p, c = _configured(lib)
+    state, X, Y = _moving_state(lib, c)
+    assert (lib.step_dicts(_inputs(X, Y, age=-0.5), state, c)
+            == lib.step_dicts(_inputs(X, Y), state, c))
+
+
+def test_the_prediction_turns_the_heading_with_the_yaw_rate_alone(lib):
+    """(23) fed the prediction: zhat' = (I + Ts omega J) zhat + L Ts v
+    (zhat/|zhat| - zhat), a turn by the observer's yaw rate plus a radial
+    pull towards |zhat| = 1, so the heading estimate turns by
+    atan2(Ts omega, 1 + L Ts v (1/|zhat| - 1)) (atan(Ts omega) at |zhat| = 1):
+    no heading information comes from a prediction."""
+    p, c = _configured(lib)
+    state, X, Y = _moving_state(lib, c)
+    state = {**state, "alpha": 1.3 * state["alpha"], "beta": 1.3 * state["beta"]}
+    status, out, nxt = lib.step_dicts(_inputs(X, Y, valid=0.0), state, c)
+    status2, out2, _ = lib.step_dicts(_inputs(X, Y, valid=0.0), nxt, c)
+    assert status >= 0 and status2 >= 0
+    z = math.hypot(state["alpha"] + p.L * (state["X_prev"] + state["dX_pred"]),
+                   state["beta"] + p.L * (state["Y_prev"] + state["dY_pred"]))
+    assert abs(z - 1) > 0.05
+    w_obs = 0.05 - state.get("b_hat", 0.0)  # the gyro's (omega_source = 1), bias-corrected
+    turned = math.atan2(out2["sin_theta_hat"], out2["cos_theta_hat"]) - math.atan2(
+        out["sin_theta_hat"], out["cos_theta_hat"])
+    expected = math.atan2(p.Ts * w_obs, 1 + p.L * p.Ts * out["v"] * (1 / z - 1))
+    assert math.isclose(turned, expected, rel_tol=1e-9)
+    assert not math.isclose(turned, math.atan(p.Ts * w_obs), rel_tol=1e-7)
+
+
+def test_a_non_finite_position_is_refused_even_without_a_fix(lib):
+    """Every input must be finite: a NaN position (or flag, or age) is an
+    input error and leaves the state as it was."""
+    p, c = _configured(lib)
+    state, X, Y = _moving_state(lib, c)
+    for bad in ({"X": math.nan}, {"fix_valid": math.nan}, {"fix_age": math.inf}):
+        status, out, nxt = lib.step_dicts({**_inputs(X, Y, valid=0.0), **bad}, state, c)
+        assert status == -2, bad
+        assert nxt == state and out["omega_L"] == 0.0
+
+
+def test_fixes_at_10_hz_track_like_fixes_every_sample():
+    """The tuned line with noise-free fixes at 10 Hz, 50 ms late (the batch
+    engine, which feeds fix_valid and fix_age): it tracks, and its slip
+    estimates are within 2 % of the truth in the last second before each
+    slip switch (Section VI-A's schedule), as with a fix every sample."""
+    from wmrslip import paths
+    from wmrslip.config.scenario import load_scenario
+    from wmrslip.harness.sim import run_c
+
+    sc = load_scenario(paths.SCENARIOS / "paper_line_tuned.toml")
+    for res in (run_c(sc, "double"), run_c(sc.with_sensors(fix_rate=10.0, fix_latency=0.05),
+                                            "double")):
+        assert res.stop_reason == 0
+        n = res.stop_index
+        t = np.arange(n) * sc.gains.Ts
+        err = np.hypot(res.col("X") - res.ref["x_ref"][:n], res.col("Y") - res.ref["y_ref"][:n])
+        assert err[t > 20.0].max() < 0.05
+        for end in (30.0, 40.0, 60.0, 70.0, 100.0):
+            window = (t > end - 1.0) & (t < end)
+            for side in "LR":
+                a = res.col(f"a_{side}")[window]
+                assert np.abs(res.col(f"a_hat_{side}")[window] - a).max() < 0.02 * a.max()
+    assert np.count_nonzero(res.col("fix_valid")) < n / 50  # 10 Hz at Ts = 1 ms
