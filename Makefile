@@ -101,6 +101,7 @@ bench: setup
 	$(CLI) bench
 	$(CLI) crlb --label gnss_crlb
 	$(CLI) crlb --known none --label gnss_crlb_unknown_pose
+	$(CLI) sweep scenarios/sweep_gnss_tuned.toml --no-progress --label gnss
 
 crosscheck: setup
 	$(CLI) crosscheck --save $(OUT)/crosscheck.json --shipped $(SHIPPED_CHECK)

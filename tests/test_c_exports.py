@@ -72,7 +72,8 @@ def state_with_heading(lib, c, p, X, Y, theta_hat, rho=1.0):
 
 def inputs_at(lib, X, Y, theta_ref=0.0, **kw):
     values = dict(X=X, Y=Y, x_ref=X + 0.3, y_ref=Y - 0.2, cos_theta_ref=math.cos(theta_ref),
-                  sin_theta_ref=math.sin(theta_ref), v_ref=0.5, omega_ref=0.1, omega_gyro=0.05)
+                  sin_theta_ref=math.sin(theta_ref), v_ref=0.5, omega_ref=0.1, omega_gyro=0.05,
+                  fix_valid=1.0, fix_age=0.0)
     values.update(kw)
     return lib.Inputs(**values)
 
@@ -169,16 +170,20 @@ def design_rates(law):
     return sp.lambdify(LAW_ARGS, rates, modules="math")
 
 
-def design_step(law, observer, i, s, p):
+def design_step(law, observer, i, s, p, real="double"):
     """(status, outputs, next state) of one sample, from the design's
-    equations, in float64 on the values the C holds."""
+    equations, in float64 on the values the C holds (and on the position it
+    reads, which it computes: rounded to `real`)."""
     # The position read: a new fix carried forward over its age along the
     # predicted increment, else the last position moved by that increment.
+    c_prev, s_prev = s["cos_theta_hat_prev"], s["sin_theta_hat_prev"]
     if i["fix_valid"] > 0.5:
-        lead = max(i["fix_age"], 0.0) / p["Ts"]
-        i = {**i, "X": i["X"] + lead * s["dX_pred"], "Y": i["Y"] + lead * s["dY_pred"]}
+        arc = i["fix_age"] * s["v_prev"]
+        i = {**i, "X": i["X"] + arc * c_prev, "Y": i["Y"] + arc * s_prev}
     else:
-        i = {**i, "X": s["X_prev"] + s["dX_pred"], "Y": s["Y_prev"] + s["dY_pred"]}
+        arc = p["Ts"] * s["v_prev"]
+        i = {**i, "X": s["X_prev"] + arc * c_prev, "Y": s["Y_prev"] + arc * s_prev}
+    i = {**i, "X": as_real(real, i["X"]), "Y": as_real(real, i["Y"])}
     z3, z4 = s["alpha"] + p["L"] * i["X"], s["beta"] + p["L"] * i["Y"]  # (23)
     norm = math.hypot(z3, z4)
     if not norm >= p["epsilon"]:  # the guard of (30)
@@ -202,7 +207,7 @@ def design_step(law, observer, i, s, p):
     nxt = {"alpha": s["alpha"] + Ts * (-z4 * w_obs - p["L"] * z3 * v_a),  # (23), Euler
            "beta": s["beta"] + Ts * (z3 * w_obs - p["L"] * z4 * v_a),
            "X_prev": i["X"], "Y_prev": i["Y"], "v_prev": v_a, "omega_prev": w_a,
-           "dX_pred": Ts * v_a * c, "dY_pred": Ts * v_a * sn}
+           "cos_theta_hat_prev": c, "sin_theta_hat_prev": sn}
     projected, eulers = False, []
     if law == "fixed":
         nxt["a_hat_L"], nxt["a_hat_R"] = s["a_hat_L"], s["a_hat_R"]
@@ -260,10 +265,20 @@ def design_points(lib, n, seed):
              "v_ref": u(-2, 2), "omega_ref": u(-2, 2), "omega_gyro": u(-3, 3),
              "fix_valid": float(g.random() < 0.5), "fix_age": u(0, 0.3)}
         s = {"a_hat_L": u(0.8, 6), "a_hat_R": u(0.8, 6),
-             "alpha": rho * math.cos(th) - p["L"] * X, "beta": rho * math.sin(th) - p["L"] * Y,
              "X_prev": X + u(-0.05, 0.05), "Y_prev": Y + u(-0.05, 0.05), "v_prev": u(-3, 3),
-             "omega_prev": u(-3, 3), "b_hat": u(-0.2, 0.2), "dX_pred": u(-0.03, 0.03),
-             "dY_pred": u(-0.03, 0.03)}
+             "omega_prev": u(-3, 3), "b_hat": u(-0.2, 0.2),
+             "cos_theta_hat_prev": math.cos(th + u(-0.1, 0.1)),
+             "sin_theta_hat_prev": math.sin(th + u(-0.1, 0.1))}
+        # |z_hat| = rho at the position the step reads (a late fix carried,
+        # or the prediction)
+        if i["fix_valid"] > 0.5:
+            arc, X0, Y0 = i["fix_age"] * s["v_prev"], X, Y
+        else:
+            arc, X0, Y0 = p["Ts"] * s["v_prev"], s["X_prev"], s["Y_prev"]
+        X_read = X0 + arc * s["cos_theta_hat_prev"]
+        Y_read = Y0 + arc * s["sin_theta_hat_prev"]
+        s["alpha"] = rho * math.cos(th) - p["L"] * X_read
+        s["beta"] = rho * math.sin(th) - p["L"] * Y_read
         yield tuple({k: (v if isinstance(v, int) else as_real(lib.real, v))
                      for k, v in d.items() if k in names[group]}
                     for d, group in ((i, "inputs"), (s, "state"), (p, "params")))
@@ -280,7 +295,8 @@ def test_step_is_the_design(lib):
     for i, s, p in design_points(lib, 400, seed=11):
         status, c = lib.configure(to_struct(lib.Params, p))
         assert status == STATUS["OK"]
-        ref_status, ref_out, ref_next, margin = design_step(lib.law, lib.observer, i, s, p)
+        ref_status, ref_out, ref_next, margin = design_step(lib.law, lib.observer, i, s, p,
+                                                              lib.real)
         st = to_struct(lib.State, s)
         out = lib.Outputs()
         got = lib.step(c, to_struct(lib.Inputs, i), st, out)

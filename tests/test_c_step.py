@@ -63,7 +63,8 @@ def random_points(n, seed=3, observer="plain"):
         # fixes arriving irregularly, on time or up to 0.3 s late
         "fix_valid": (g.random(n) < 0.5).astype(float),
         "fix_age": np.where(g.random(n) < 0.3, 0.0, u(0, 0.3, n)),
-        "dX_pred": u(-0.03, 0.03, n), "dY_pred": u(-0.03, 0.03, n),
+        # the heading estimate of the sample before
+        "cos_theta_hat_prev": np.cos(th_r + 0.1), "sin_theta_hat_prev": np.sin(th_r + 0.1),
         "a_hat_L": u(0.8, 6, n), "a_hat_R": u(0.8, 6, n), "alpha": u(-8, 8, n),
         "beta": u(-8, 8, n), "v_prev": u(-3, 3, n), "omega_prev": u(-3, 3, n),
         "b": u(0.2, 1, n), "r": u(0.05, 0.3, n), "k1": u(0.1, 10, n), "k2": u(0.1, 10, n),

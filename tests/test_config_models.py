@@ -216,13 +216,12 @@ def test_range_bounds_contain_sampled_steps():
                   "omega_gyro": rng.uniform(-g.omega_max, g.omega_max),
                   "fix_valid": float(rng.random() < 0.5),
                   "fix_age": rng.uniform(0, ranges.FIX_AGE_MAX)}
-        step_pred = params["Ts"] * rng.uniform(-g.v_max, g.v_max)
         state = {"a_hat_L": rng.uniform(g.a_min, g.a_max), "a_hat_R": rng.uniform(g.a_min, g.a_max),
                  "alpha": z3 - g.L * X, "beta": z4 - g.L * Y,
                  "X_prev": rng.uniform(lo, hi), "Y_prev": rng.uniform(lo, hi),
                  "v_prev": rng.uniform(-g.v_max, g.v_max),
                  "omega_prev": rng.uniform(-g.omega_max, g.omega_max),
-                 "dX_pred": step_pred * math.cos(th), "dY_pred": step_pred * math.sin(th)}
+                 "cos_theta_hat_prev": math.cos(th), "sin_theta_hat_prev": math.sin(th)}
         status, outs, nxt = step.run(inputs, state, params)
         assert status >= 0
         values = {**outs, **{f"next_{k}": v for k, v in nxt.items()}}

@@ -311,8 +311,8 @@ def test_gains_check_of_the_bias_variant():
 
 
 def test_step_of_the_bias_variant():
-    """The generated step's bias update is the derived law with the position
-    increments for (Xdot, Ydot) Ts, and the gyro it uses (observer and
+    """The generated step's bias update is the derived law with the increments
+    of the position read for (Xdot, Ydot) Ts, and the gyro it uses (observer and
     composite prediction error) is the corrected one; with b_hat = 0 every
     other statement is the plain variant's."""
     from wmrslip.design.algebra import is_zero
@@ -323,13 +323,15 @@ def test_step_of_the_bias_variant():
     a = {sym.name: e for sym, e in st.assignments}
     nxt = dict(st.next_state)
     z3h, z4h, w_obs = (sp.Symbol(n, real=True) for n in ("z3_hat", "z4_hat", "omega_observer"))
+    # the increments are those of the position the step reads (its step 0)
+    X_read, Y_read = (sp.Symbol(n, real=True) for n in ("X_read", "Y_read"))
     # zhat rotated back by half the period's turn (claim bias.update.pairing)
     half = S["Ts"] * w_obs / 2
     expect = S["b_hat"] + B.update_law().xreplace({
-        B.X_dot: S["X"] - S["X_prev"], B.Y_dot: S["Y"] - S["Y_prev"],
+        B.X_dot: X_read - S["X_prev"], B.Y_dot: Y_read - S["Y_prev"],
         B.zh3: z3h + half * z4h, B.zh4: z4h - half * z3h, B.rho_b: S["rho_b"]})
     assert is_zero(a[nxt["b_hat"].name] - expect)
-    assert nxt["X_prev"] == S["X"] and nxt["Y_prev"] == S["Y"]
+    assert nxt["X_prev"] == X_read and nxt["Y_prev"] == Y_read
     assert is_zero(a["prediction_error"] - (S["omega_gyro"] - S["b_hat"] - S["omega_prev"]))
     plain = build_step("composite", "plain")
     for sym, e in plain.assignments:

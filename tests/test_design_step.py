@@ -18,7 +18,7 @@ RAW = {sym.name: expr for sym, expr in STEP.assignments}
 SYM = {sym.name: sym for sym, _ in STEP.assignments}
 # (with a fix every sample on time: the position read is the measured one)
 ENV = dict(ON_TIME_FIX)
-for _sym, _expr in STEP.assignments[:13]:
+for _sym, _expr in STEP.assignments[:19]:
     ENV[_sym.name] = _expr.xreplace({s: ENV[s.name] for s in _expr.free_symbols if s.name in ENV})
 S = {s.name: s for s in (*STEP.inputs, *STEP.state, *STEP.params)}
 
@@ -86,7 +86,8 @@ def _paper_point():
              omega_source=0)
     th = math.pi / 4
     st = dict(a_hat_L=1.0, a_hat_R=1.0, alpha=math.cos(th) + 1.2 * 2, beta=math.sin(th) + 1.2 * 2,
-              X_prev=-2.0, Y_prev=-2.0, v_prev=0.0, omega_prev=0.0, dX_pred=0.0, dY_pred=0.0)
+              X_prev=-2.0, Y_prev=-2.0, v_prev=0.0, omega_prev=0.0,
+              cos_theta_hat_prev=math.cos(th), sin_theta_hat_prev=math.sin(th))
     inp = dict(X=-2.0, Y=-2.0, x_ref=0.0, y_ref=0.0, cos_theta_ref=math.cos(th),
                sin_theta_ref=math.sin(th), v_ref=0.5, omega_ref=0.0, omega_gyro=0.0,
                fix_valid=1.0, fix_age=0.0)

@@ -39,7 +39,7 @@ def _inputs(X, Y, t=0.0, valid=1.0, age=0.0, gyro=0.05):
 
 def _moving_state(lib, c, samples=40):
     """The state after `samples` on-time fixes of a robot moving along the
-    commanded motion: the step has a prediction (dX_pred, dY_pred) != 0."""
+    commanded motion: the step predicts an increment != 0."""
     _, s = lib.init(c, 0.0, 0.0, 0.2)
     state, X, Y = to_dict(s), 0.0, 0.0
     Ts = lib.params_default().Ts
@@ -48,8 +48,15 @@ def _moving_state(lib, c, samples=40):
         assert status >= 0
         X += Ts * out["v"] * math.cos(0.2 + 0.01 * k)
         Y += Ts * out["v"] * math.sin(0.2 + 0.01 * k)
-    assert math.hypot(state["dX_pred"], state["dY_pred"]) > 0
+    assert abs(state["v_prev"]) > 0
     return state, X, Y
+
+
+def _increment(state, over):
+    """The increment the step predicts over `over` seconds: v_prev times the
+    heading estimate of the sample before."""
+    arc = over * state["v_prev"]
+    return arc * state["cos_theta_hat_prev"], arc * state["sin_theta_hat_prev"]
 
 
 def test_a_held_position_is_not_read(lib):
@@ -73,13 +80,13 @@ def test_between_fixes_the_step_reads_its_prediction(lib):
     p, c = _configured(lib)
     state, X, Y = _moving_state(lib, c)
     none = lib.step_dicts(_inputs(X, Y, valid=0.0), state, c)
-    Xp, Yp = state["X_prev"] + state["dX_pred"], state["Y_prev"] + state["dY_pred"]
-    at_prediction = lib.step_dicts(_inputs(Xp, Yp), state, c)
+    dX, dY = _increment(state, p.Ts)
+    at_prediction = lib.step_dicts(_inputs(state["X_prev"] + dX, state["Y_prev"] + dY), state, c)
     assert none == at_prediction
-    # the prediction is Ts v (cos, sin)(theta_hat) of the sample before
+    # what the next sample predicts from: this sample's speed and heading estimate
     status, out, nxt = none
-    assert math.isclose(nxt["dX_pred"], p.Ts * out["v"] * out["cos_theta_hat"], rel_tol=1e-15)
-    assert math.isclose(nxt["dY_pred"], p.Ts * out["v"] * out["sin_theta_hat"], rel_tol=1e-15)
+    assert (nxt["v_prev"], nxt["cos_theta_hat_prev"], nxt["sin_theta_hat_prev"]) == (
+        out["v"], out["cos_theta_hat"], out["sin_theta_hat"])
 
 
 def test_a_late_fix_is_applied_to_the_pose_it_describes(lib):
@@ -89,11 +96,12 @@ def test_a_late_fix_is_applied_to_the_pose_it_describes(lib):
     p, c = _configured(lib)
     state, X, Y = _moving_state(lib, c)
     Ts = p.Ts
-    now = (state["X_prev"] + state["dX_pred"], state["Y_prev"] + state["dY_pred"])
+    dX, dY = _increment(state, Ts)
+    now = (state["X_prev"] + dX, state["Y_prev"] + dY)
     on_time = lib.step_dicts(_inputs(*now), state, c)
     for age in (0.02, 0.05, 0.25):
-        back = age / Ts
-        then = (now[0] - back * state["dX_pred"], now[1] - back * state["dY_pred"])
+        back = _increment(state, age)
+        then = (now[0] - back[0], now[1] - back[1])
         late = lib.step_dicts(_inputs(*then, age=age), state, c)
         assert late[0] == on_time[0]
         for part in (1, 2):
@@ -103,11 +111,14 @@ def test_a_late_fix_is_applied_to_the_pose_it_describes(lib):
         assert not math.isclose(naive[1]["e1"], on_time[1]["e1"], rel_tol=1e-6)
 
 
-def test_a_negative_age_counts_as_on_time(lib):
+def test_a_negative_age_is_an_input_error(lib):
+    """A fix from the future is refused (WMR_ERR_INPUT), the state kept."""
     p, c = _configured(lib)
     state, X, Y = _moving_state(lib, c)
-    assert (lib.step_dicts(_inputs(X, Y, age=-0.5), state, c)
-            == lib.step_dicts(_inputs(X, Y), state, c))
+    for age in (-1e-9, -0.5):
+        status, out, nxt = lib.step_dicts(_inputs(X, Y, age=age), state, c)
+        assert status == -2 and nxt == state and out["omega_L"] == 0.0
+    assert lib.step_dicts(_inputs(X, Y, age=0.0), state, c)[0] >= 0
 
 
 def test_the_prediction_turns_the_heading_with_the_yaw_rate_alone(lib):
@@ -122,8 +133,9 @@ def test_the_prediction_turns_the_heading_with_the_yaw_rate_alone(lib):
     status, out, nxt = lib.step_dicts(_inputs(X, Y, valid=0.0), state, c)
     status2, out2, _ = lib.step_dicts(_inputs(X, Y, valid=0.0), nxt, c)
     assert status >= 0 and status2 >= 0
-    z = math.hypot(state["alpha"] + p.L * (state["X_prev"] + state["dX_pred"]),
-                   state["beta"] + p.L * (state["Y_prev"] + state["dY_pred"]))
+    dX, dY = _increment(state, p.Ts)
+    z = math.hypot(state["alpha"] + p.L * (state["X_prev"] + dX),
+                   state["beta"] + p.L * (state["Y_prev"] + dY))
     assert abs(z - 1) > 0.05
     w_obs = 0.05 - state.get("b_hat", 0.0)  # the gyro's (omega_source = 1), bias-corrected
     turned = math.atan2(out2["sin_theta_hat"], out2["cos_theta_hat"]) - math.atan2(

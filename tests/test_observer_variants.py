@@ -47,7 +47,8 @@ def toy(monkeypatch):
 def test_toy_variant_end_to_end(toy):
     st = step_mod.build_step("composite", toy)
     assert [s.name for s in st.state][-7:] == ["b_hat", "X_prev", "Y_prev", "v_prev",
-                                                "omega_prev", "dX_pred", "dY_pred"]
+                                                "omega_prev", "cos_theta_hat_prev",
+                                                "sin_theta_hat_prev"]
     assert "gamma_b" in {s.name for s in st.params}
     lib = load_step_library("composite", toy, "double")
     assert "b_hat" in dict(lib.State._fields_) and "gamma_b" in dict(lib.Params._fields_)

@@ -61,7 +61,7 @@ def _loop(lib, config, n, shift_at=None, d=(0.0, 0.0)):
         t = k * 0.001
         inp = lib.Inputs(X=x.X - ox, Y=x.Y - oy, x_ref=0.5 * t * c - ox, y_ref=0.5 * t * c - oy,
                          cos_theta_ref=c, sin_theta_ref=c, v_ref=0.5, omega_ref=0.0,
-                         omega_gyro=y.omega)
+                         omega_gyro=y.omega, fix_valid=1.0, fix_age=0.0)
         assert lib.step(config, inp, s, out) >= 0
         rows.append([out.omega_L, out.omega_R, out.a_hat_L, out.a_hat_R, out.cos_theta_hat,
                      out.sin_theta_hat, x.X, x.Y, x.theta])

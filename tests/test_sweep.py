@@ -380,3 +380,19 @@ def test_sweep_figures_with_every_peak_at_the_limit(tmp_path):
     paths = plots.sweep_figures([combo], tmp_path, "t")
     assert [p.name for p in paths] == ["sweep_hist.png", "sweep_ecdf.png"]
     assert all(p.stat().st_size > 0 for p in paths)
+
+
+def test_key_figures_of_a_sensor_sweep():
+    """`wmrslip sweep --label`'s figures: a switch never re-entered makes a
+    re-entry percentile infinite, not missing or zero; the steady figures are
+    the pooled ones, not the per-run percentiles."""
+    from wmrslip.cli.sweep import key_figures
+
+    combo = {"share_reentered": 0.25, "share_diverged": 0.0,
+             "percentiles": {"reentry": {"p50": 1.5, "p95": None},
+                             "rms_position_after_settling": {"p95": 0.012}},
+             "steady": {"slip_rms": 0.004, "wheel_std": 0.3}}
+    k = key_figures(combo, 12.0)
+    assert k["reentry_p50_s"] == 1.5 and k["reentry_p95_s"] == float("inf")
+    assert k["share_reentered"] == 0.25 and k["rms_position_p95_m"] == 0.012
+    assert k["steady_slip_rms"] == 0.004 and k["wheel_std_rad_s"] == 0.3

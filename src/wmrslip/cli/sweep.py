@@ -24,12 +24,38 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, help="write the summary, figures and worst runs here")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--label", help="print the headline figures of the first law as LABEL_KEY=value "
+                   "lines instead of the tables (make bench)")
+
+
+def key_figures(combo: dict, wall_s: float) -> dict:
+    """The figures a sensor sweep is judged on: the share of slip switches
+    whose estimates re-entered their 2 % band, the re-entry time p50 / p95
+    (inf: more than 5 % / 50 % never re-entered), the RMS position error
+    after settling p95, and the steady relative slip-estimate RMS and
+    wheel-speed standard deviation pooled over the runs' steady windows."""
+    pct = combo["percentiles"]
+
+    def figure(x):
+        return float("inf") if x is None else x
+
+    return {"share_reentered": combo["share_reentered"],
+            "reentry_p50_s": figure(pct["reentry"]["p50"]),
+            "reentry_p95_s": figure(pct["reentry"]["p95"]),
+            "rms_position_p95_m": figure(pct["rms_position_after_settling"]["p95"]),
+            "steady_slip_rms": combo["steady"]["slip_rms"],
+            "wheel_std_rad_s": combo["steady"]["wheel_std"],
+            "share_diverged": combo["share_diverged"], "wall_s": wall_s}
 
 
 def run(args) -> int:
     res = run_sweep(args.spec, args.runs, args.seed, args.workers, args.scheduler, args.out,
                     progress=not args.no_progress)
     doc, wall = res.doc, res.wall_s
+    if args.label:
+        for key, value in key_figures(doc["combinations"][0], wall).items():
+            print(f"{args.label}_{key}={value:.6g}")
+        return 0
     if args.json:
         print(dumps(doc, indent=2))
         return 0

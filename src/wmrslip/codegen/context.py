@@ -23,9 +23,11 @@ from wmrslip.config.gains import Gains
 from wmrslip.program.hoist import configured, factored, finite_checks
 from wmrslip.program.plant import build_plant
 from wmrslip.program.ranges import admissible
-from wmrslip.program.step import OMEGA_SOURCES, STATUS, build_step
+from wmrslip.program.step import INPUT_DOMAIN, OMEGA_SOURCES, STATUS, build_step
 
-API_VERSION = (0, 2, 0)
+# 0.3.0: wmr_inputs gained fix_valid, fix_age and wmr_state the heading of the
+# sample before (position fixes at their own rate).
+API_VERSION = (0, 3, 0)
 PREFIX = "wmr"
 REALS = ("double", "float")
 OBSERVER_DEFAULT = "plain"
@@ -310,6 +312,7 @@ def step_context(law: str, observer: str, real_c: str, gains: Gains) -> dict:
         "next_state": [{"name": n, "value": value(v)} for n, v in next_state],
         "output_residue": finite_residue([value(v) for v in checks], zero),
         "input_residue": finite_residue([names[s.name] for s in step.inputs], zero),
+        "input_domain": value(INPUT_DOMAIN),
         "state_residue": finite_residue([names[s.name] for s in step.state], zero),
         "init_residue": finite_residue([a.name for a in step.init_args], zero),
         "init_result_residue": finite_residue([f"next_{n}" for n, _ in c.init], zero),

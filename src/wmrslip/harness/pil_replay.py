@@ -71,7 +71,10 @@ def _wrap(angle: float) -> float:
 def make_probes(law: str, lib, config, params: dict):
     """(probes, the design's values for each): the state with z_hat of (23)
     at rho (cos, sin) of theta_hat at (X, Y), reference heading theta_r,
-    heading guess theta_hat for wmr_init at (X, Y), a shift of the origin."""
+    heading guess theta_hat for wmr_init at (X, Y), a shift of the origin.
+    The step reads (X, Y) three ways in turn: an on-time fix; no fix, its
+    prediction (the held position inputs elsewhere); a late fix carried
+    over its age (exact in float: 1/16 s at 0.5 m/s is 1/32 m)."""
     rows, meaning = [], []
     for X, Y, rho in PROBE_POSITIONS:
         for th in PROBE_HEADINGS:
@@ -80,10 +83,18 @@ def make_probes(law: str, lib, config, params: dict):
                 s.alpha = rho * math.cos(th) - params["L"] * X
                 s.beta = rho * math.sin(th) - params["L"] * Y
                 s.X_prev, s.Y_prev, s.v_prev, s.omega_prev = X - 0.01, Y + 0.02, 0.4, 0.1
+                s.cos_theta_hat_prev, s.sin_theta_hat_prev = 1.0, 0.0
                 inp = {"X": X, "Y": Y, "x_ref": X + 0.3, "y_ref": Y - 0.2,
                        "cos_theta_ref": math.cos(th_r), "sin_theta_ref": math.sin(th_r),
                        "v_ref": 0.5, "omega_ref": 0.1, "omega_gyro": 0.05,
                        "fix_valid": 1.0, "fix_age": 0.0}
+                mode = len(rows) % 3
+                if mode == 1:  # no fix: the step reads its prediction, X_prev (v_prev = 0)
+                    s.X_prev, s.Y_prev, s.v_prev = X, Y, 0.0
+                    inp.update(X=X + 0.5, Y=Y - 0.25, fix_valid=0.0)
+                elif mode == 2:  # a fix 1/16 s late at 0.5 m/s along x: carried to (X, Y)
+                    s.v_prev = 0.5
+                    inp.update(X=X - 0.03125, fix_age=0.0625)
                 shift = (0.5 * X + 1.25, -0.25 * Y - 2.0)
                 rows.append((tuple(to_dict(s).values()), tuple(inp[n.name] for n in INPUTS),
                              shift, (X, Y, th)))

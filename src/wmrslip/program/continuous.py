@@ -88,9 +88,10 @@ def continuous_loop(law: str = "composite", observer: str = "plain") -> Continuo
     memory = {S["X"]: X, S["Y"]: Y, S["x_ref"]: Xr, S["y_ref"]: Yr,
               S["cos_theta_ref"]: sp.cos(thr), S["sin_theta_ref"]: sp.sin(thr),
               S["v_ref"]: V_R, S["omega_ref"]: W_R, S["omega_gyro"]: w_true,
-              # a fix every sample on time: the predicted increment is read
-              # with a lead of 0 only
-              **{S[n]: x for n, x in ON_TIME_FIX.items()}, S["dX_pred"]: 0, S["dY_pred"]: 0,
+              # a fix every sample on time: the position read is the measured
+              # one, and the prediction (the heading of the sample before) feeds nothing
+              **{S[n]: x for n, x in ON_TIME_FIX.items()},
+              S["cos_theta_hat_prev"]: 0, S["sin_theta_hat_prev"]: 0,
               S["X_prev"]: X - h * Xd, S["Y_prev"]: Y - h * Yd,
               S["v_prev"]: stmts["v_applied"], S["omega_prev"]: stmts["omega_applied"],
               # the position read (step 0) is the measured one, so that the

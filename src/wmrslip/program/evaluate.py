@@ -14,7 +14,7 @@ import sympy as sp
 from wmrslip.program.hoist import Configured, configured, finite_checks
 from wmrslip.program.plant import build_plant
 from wmrslip.program.ranges import admissible
-from wmrslip.program.step import REAL_MAX, STATUS, Step, range_bounds
+from wmrslip.program.step import INPUT_DOMAIN, REAL_MAX, STATUS, Step, range_bounds
 
 
 def _lambdify(args, expr):
@@ -156,7 +156,8 @@ class CompiledStep:
             return code, {n: 0.0 for n, _ in self.step.outputs}, dict(state)
 
         step = self.step
-        if not all(math.isfinite(inputs[s.name]) for s in step.inputs):
+        if not all(math.isfinite(inputs[s.name]) for s in step.inputs) or not bool(
+                INPUT_DOMAIN.xreplace({s: inputs[s.name] for s in INPUT_DOMAIN.free_symbols})):
             return fail(STATUS["ERR_INPUT"])
         if not all(math.isfinite(state[s.name]) for s in step.state):
             return fail(STATUS["ERR_STATE"])

@@ -307,9 +307,9 @@ def envelope_boxes(step, gains) -> dict:
              # the previous position in the position box; observer "bias":
              # the bias estimate within the gyro's range
              "X_prev": pos, "Y_prev": pos, "b_hat": _iv(-wmax, wmax),
-             # the predicted increment Ts v (cos, sin) theta_hat
-             "dX_pred": _iv(params["Ts"]) * _iv(-vmax, vmax),
-             "dY_pred": _iv(params["Ts"]) * _iv(-vmax, vmax)}
+             # the heading estimate (30) of the sample before: a unit vector
+             "cos_theta_hat_prev": _iv(-1 - UNIT_SLACK, 1 + UNIT_SLACK),
+             "sin_theta_hat_prev": _iv(-1 - UNIT_SLACK, 1 + UNIT_SLACK)}
     boxes.update({k: _iv(mpmath.mpf(v)) for k, v in params.items()})
     missing = [s.name for s in (*step.inputs, *step.state, *step.params) if s.name not in boxes]
     if missing:

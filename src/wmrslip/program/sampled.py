@@ -111,9 +111,11 @@ def reduced_map(law: str = "composite", observer: str = "plain") -> ReducedMap:
     # Sample k in the reference's frame: the reference at the origin, heading 0.
     at = {S["X"]: p1, S["Y"]: p2, S["x_ref"]: 0, S["y_ref"]: 0, S["cos_theta_ref"]: 1,
           S["sin_theta_ref"]: 0, S["v_ref"]: V_R, S["omega_ref"]: W_R, S["omega_gyro"]: gyro,
-          # a fix every sample on time: the predicted increment is read with
-          # a lead of 0 only
-          **{S[n]: x for n, x in ON_TIME_FIX.items()}, S["dX_pred"]: 0, S["dY_pred"]: 0,
+          # a fix every sample on time: the position read is the measured one,
+          # and the prediction, which reads the heading of the sample before,
+          # feeds nothing
+          **{S[n]: x for n, x in ON_TIME_FIX.items()},
+          S["cos_theta_hat_prev"]: 0, S["sin_theta_hat_prev"]: 0,
           S["X_prev"]: p1 - d1, S["Y_prev"]: p2 - d2,
           **{x: e.xreplace({S["X"]: p1, S["Y"]: p2}) for x, e in back.items()}}
     program = [(sym, e.xreplace(at)) for sym, e in step.assignments]

@@ -11,13 +11,14 @@ One step at sample k (Euler, wheel speeds held over [k Ts, (k+1) Ts)):
   0. The position the step reads. Assumption 3's positions come as fixes at
      their own rate, late: `fix_valid` says whether a new fix arrived this
      sample and `fix_age` how long before this sample it describes the
-     pose. A new fix is moved forward over its age along the last predicted
-     increment; without one the step reads the prediction: the last
-     position moved by the increment Ts v_prev (cos, sin)(theta_hat) of the
-     motion commanded over the period just ended. Fed to (23), the
-     prediction turns zhat with omega alone and leaves the composite law's
-     speed error ~0, so no estimate takes a held, repeated position as new
-     information. With a fix every sample on time this is (X, Y) exactly.
+     pose. A new fix is carried forward over its age along the motion of
+     the period just ended; without one the step reads the prediction: the
+     last position moved by Ts v_prev (cos, sin)(theta_hat_prev), the
+     motion commanded over that period. Fed to (23), the prediction turns
+     zhat by the yaw rate and pulls |zhat| towards 1, and leaves the
+     composite law's speed error ~0, so no estimate takes a held, repeated
+     position as new information. With a fix every sample on time this is
+     (X, Y) exactly.
   1. (23), (22): zhat = (alpha + L X, beta + L Y); its norm must exceed
      epsilon (guard), then (cos, sin) of the heading estimate = zhat/|zhat|.
      This is (30) without atan2: the control law needs only sin e3, cos e3.
@@ -101,12 +102,16 @@ def _reals(names):
     return tuple(sp.Symbol(n, real=True) for n in names.split())
 
 
-# fix_valid: 1 if (X, Y) is a new fix this sample, 0 if not (any value above
-# 1/2 counts as 1); fix_age (s): the fix describes the pose this long before
-# the sample (a negative age counts as 0). X, Y are read only with a fix, but
-# every input must be finite (pass the last fix).
+# fix_valid: 1 if (X, Y) is a new fix this sample, 0 if not (the step weights
+# the fix against its prediction by it: other values blend the two); fix_age
+# (s, >= 0: INPUT_DOMAIN): the fix describes the pose this long before the
+# sample.
+# X, Y are read only with a fix, but every input must be finite (pass the
+# last fix).
 INPUTS = _reals("X Y x_ref y_ref cos_theta_ref sin_theta_ref v_ref omega_ref omega_gyro "
                 "fix_valid fix_age")
+# What the inputs must satisfy besides being finite (else ERR_INPUT).
+INPUT_DOMAIN = sp.GreaterThan(sp.Symbol("fix_age", real=True), 0)
 # The inputs of a fix every sample, on time: with them step 0 reads (X, Y)
 # as it is, and the step is the paper's sampled design.
 ON_TIME_FIX = {"fix_valid": 1, "fix_age": 0}
@@ -210,10 +215,11 @@ def _observer(name: str):
 
 def state_of(observer_name: str = "plain") -> tuple[sp.Symbol, ...]:
     # X_prev, Y_prev: the position read the sample before, for the increments
-    # that the speed prediction error and the bias observer read; dX_pred,
-    # dY_pred: the increment predicted for the period now running (step 0).
+    # that the speed prediction error and the bias observer read; with v_prev,
+    # the heading estimate (30) of the sample before predicts the increment
+    # of the period now running (step 0).
     return (*_reals("a_hat_L a_hat_R"), *_observer(observer_name).state,
-            *_reals("X_prev Y_prev v_prev omega_prev dX_pred dY_pred"))
+            *_reals("X_prev Y_prev v_prev omega_prev cos_theta_hat_prev sin_theta_hat_prev"))
 
 
 def params_of(observer_name: str = "plain") -> tuple[sp.Symbol, ...]:
@@ -300,14 +306,30 @@ def build_step(law: str = "composite", observer: str = "plain") -> Step:
     inputs, state, params = INPUTS, state_of(observer), params_of(observer)
     declared = {s.name: s for s in inputs + state + params}
     P = Program()
-    # 0. The position read: a new fix moved forward over its age along the
-    # predicted increment (the motion of the period just ended, first order
-    # in the age: the error is age^2 v omega / 2), else the prediction.
-    fix_new = sp.StrictGreaterThan(declared["fix_valid"], sp.Rational(1, 2))
-    lead = P.let("fix_lead", sp.Max(declared["fix_age"], 0) / declared["Ts"])
-    X_read, Y_read = (P.let(f"{n}_read", sp.Piecewise(
-        (declared[n] + lead * declared[f"d{n}_pred"], fix_new),
-        (declared[f"{n}_prev"] + declared[f"d{n}_pred"], True))) for n in ("X", "Y"))
+    # 0. The position read: a new fix carried forward over its age along the
+    # motion of the period just ended (age v_prev (cos, sin) theta_hat_prev:
+    # first order in the age, the error is age^2 v omega / 2), else the
+    # prediction X_prev + Ts v_prev (cos, sin) theta_hat_prev. Arithmetic
+    # rather than a branch, fix_valid in {0, 1} weighting the fix against the
+    # prediction: every input then reaches the results, so the step's one
+    # residue check covers them (hoist.finite_checks), and the step is 76 B
+    # smaller on the M4F than with a branch. Written fix_valid X + (1 -
+    # fix_valid) X_predicted, both are read to the bit (1 x = x, 0 x = 0 and
+    # x + 0 = x for finite x): a held fix changes nothing, an on-time fix is
+    # the measured position; a late fix's carry is one rounding more.
+    period_arc = P.let("period_arc", declared["Ts"] * declared["v_prev"])
+    # age >= 0: INPUT_DOMAIN, in the guard
+    carry_arc = P.let("carry_arc", declared["fix_valid"] * declared["fix_age"] * declared["v_prev"])
+    no_fix = P.let("no_fix", 1 - declared["fix_valid"])
+    read = []
+    for n, trig in (("X", "cos_theta_hat_prev"), ("Y", "sin_theta_hat_prev")):
+        heading = declared[trig]
+        predicted = P.let(f"{n}_predicted", declared[f"{n}_prev"] + period_arc * heading)
+        # its own statement: the sum is not reordered with the carry below
+        weighted = P.let(f"{n}_weighted", declared["fix_valid"] * declared[n]
+                         + no_fix * predicted)
+        read.append(P.let(f"{n}_read", weighted + carry_arc * heading))
+    X_read, Y_read = read
     # Everything below reads this position as X, Y.
     S = {**declared, "X": X_read, "Y": Y_read}
     # 1. Observer estimate (23) and its normalisation (30) without atan2.
@@ -421,23 +443,24 @@ def build_step(law: str = "composite", observer: str = "plain") -> Step:
     }
     next_state = {"a_hat_L": next_a[0], "a_hat_R": next_a[1], **obs_next,
                   "X_prev": S["X"], "Y_prev": S["Y"], "v_prev": v_app, "omega_prev": w_app,
-                  "dX_pred": P.let("dX_pred_next", S["Ts"] * v_app * c_hat),
-                  "dY_pred": P.let("dY_pred_next", S["Ts"] * v_app * s_hat)}
+                  "cos_theta_hat_prev": c_hat, "sin_theta_hat_prev": s_hat}
     assert tuple(outputs) == OUTPUT_NAMES and tuple(next_state) == tuple(x.name for x in state)
     P.check_declared(inputs + state + params)
 
     # wmr_init: the estimates as given, the observer's state from the heading guess.
     A = {a.name: a for a in INIT_ARGS}
-    # The first increment is zero: X_prev = X0, v_prev = 0 and nothing is
-    # predicted to move.
+    # The first increment is zero: X_prev = X0 and v_prev = 0 (nothing is
+    # predicted to move); the heading estimate before the first sample is the guess.
     init = {"a_hat_L": A["a_hat_L0"], "a_hat_R": A["a_hat_R0"], **obs.init(declared, A),
             "X_prev": A["X0"], "Y_prev": A["Y0"], "v_prev": sp.Integer(0),
-            "omega_prev": sp.Integer(0), "dX_pred": sp.Integer(0), "dY_pred": sp.Integer(0)}
+            "omega_prev": sp.Integer(0), "cos_theta_hat_prev": sp.cos(A["heading_guess"]),
+            "sin_theta_hat_prev": sp.sin(A["heading_guess"])}
     assert tuple(init) == tuple(x.name for x in state)
     shift = origin_shift(obs, declared)
     return Step("step", inputs, state, params, tuple(P.assignments), guard_count, norm_sq,
                 tuple(outputs.items()), tuple(next_state.items()),
-                guard_ok=sp.GreaterThan(norm_sq, S["epsilon"] ** 2), init_args=INIT_ARGS,
+                guard_ok=sp.And(sp.GreaterThan(norm_sq, S["epsilon"] ** 2), INPUT_DOMAIN),
+                init_args=INIT_ARGS,
                 init=tuple(init.items()), shift_args=SHIFT_ARGS, shift=shift,
                 conditions=param_conditions(observer), law=law,
                 observer=observer)
@@ -459,7 +482,7 @@ def origin_shift(obs, S) -> tuple[tuple[str, sp.Expr], ...]:
     out = tuple((x.name, sp.expand(sol[new[x]])) for x in moved)
     # X_prev, Y_prev hold the last measured position: they move with the
     # origin, so that the position increments are unchanged by a shift (the
-    # predicted increment dX_pred, dY_pred is a difference: unchanged).
+    # predicted increment is v_prev and a heading: unchanged).
     out += (("X_prev", S["X_prev"] - dX), ("Y_prev", S["Y_prev"] - dY))
     for _, e in out:
         assert not e.has(S["X"], S["Y"]), "the shift must not depend on the measurement"
@@ -485,7 +508,7 @@ STATUS = {
     "OK": 0,
     "FLAG_LIMITED": 1,       # the wheel-speed limit scaled the command
     "FLAG_PROJECTED": 2,     # an estimate was projected onto [a_min, a_max]
-    "ERR_INPUT": -2,         # a non-finite input
+    "ERR_INPUT": -2,         # a non-finite input, or one outside INPUT_DOMAIN
     "ERR_STATE": -3,         # a non-finite state
     "ERR_OBSERVER": -4,      # |zhat| < epsilon: heading estimate undefined
     "ERR_OUTPUT": -5,        # a non-finite result (overflow)

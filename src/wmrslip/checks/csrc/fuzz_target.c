@@ -5,13 +5,14 @@
  * becomes structs:
  *   bit 0: parameters folded into the valid region (finite, positive,
  *          omega_source mod 2, a_min <= a_max) so the fuzzer reaches the step;
- *   bit 1: inputs and state folded into finite values in [-10, 10);
+ *   bit 1: inputs and state folded into finite values in [-10, 10) (a fix
+ *          or none, its age in [0, 1));
  *   otherwise raw bytes (any bit pattern: NaN, inf, denormals, invalid ints).
  * Aborts when the contract breaks: a rejected configuration leaves *c
  * bit-identical; on a step error the state must be bit-identical and the
  * outputs zero; on success every output and next state is finite, and so
- * were the inputs and the state (the step checks them only on its cold
- * path: a non-finite one must still be reported), the heading estimate
+ * were the inputs and the state, and the fix age >= 0 (the step checks them
+ * only on its cold path: an invalid one must still be reported), the heading estimate
  * (30) is a unit vector, and a wheel limit holds exactly. wmr_shift_origin
  * on the same state (dX, dY = the reference position) reports a non-finite
  * argument or state as such and leaves the state as it was on any error.
@@ -57,6 +58,8 @@ static void fold_signals(wmr_inputs *in, wmr_state *s)
     for (i = 0; i < (size_t)WMR_N_STATE; ++i) {
         b[i] = into(b[i], -10.0, 20.0);
     }
+    in->fix_valid = (in->fix_valid < 0) ? 0 : 1; /* a fix or none */
+    in->fix_age = into(in->fix_age, 0.0, 1.0);    /* its domain: >= 0 */
 }
 
 static int all_finite(const wmr_real *x, size_t n)
@@ -68,6 +71,12 @@ static int all_finite(const wmr_real *x, size_t n)
         }
     }
     return 1;
+}
+
+/* The inputs the step must accept: finite, and a fix age >= 0. */
+static int inputs_valid(const wmr_inputs *in)
+{
+    return all_finite(&in->X, (size_t)WMR_N_INPUTS) && (in->fix_age >= 0);
 }
 
 /* wmr_shift_origin's contract on a copy of *s. */
@@ -142,9 +151,8 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
         }
     } else {
         /* success implies finite inputs and state, and finite results */
-        if (!all_finite(&in.X, (size_t)WMR_N_INPUTS) ||
-            !all_finite(&before.a_hat_L, (size_t)WMR_N_STATE)) {
-            abort(); /* a non-finite input or state was not reported */
+        if (!inputs_valid(&in) || !all_finite(&before.a_hat_L, (size_t)WMR_N_STATE)) {
+            abort(); /* an invalid input or a non-finite state was not reported */
         }
         if (!all_finite(&out.omega_L, (size_t)WMR_N_OUTPUTS) ||
             !all_finite(&s.a_hat_L, (size_t)WMR_N_STATE)) {
@@ -167,15 +175,14 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
             abort(); /* limited without a limit */
         }
     }
-    if (all_finite(&in.X, (size_t)WMR_N_INPUTS) &&
-        all_finite(&before.a_hat_L, (size_t)WMR_N_STATE) &&
+    if (inputs_valid(&in) && all_finite(&before.a_hat_L, (size_t)WMR_N_STATE) &&
         (status == WMR_ERR_INPUT || status == WMR_ERR_STATE)) {
-        abort(); /* an input or state error for finite inputs and state */
+        abort(); /* an input or state error for valid inputs and a finite state */
     }
-    if (!all_finite(&in.X, (size_t)WMR_N_INPUTS) && status != WMR_ERR_INPUT) {
-        abort(); /* a non-finite input must be reported as such */
+    if (!inputs_valid(&in) && status != WMR_ERR_INPUT) {
+        abort(); /* an invalid input must be reported as such */
     }
-    if (all_finite(&in.X, (size_t)WMR_N_INPUTS) &&
+    if (inputs_valid(&in) &&
         !all_finite(&before.a_hat_L, (size_t)WMR_N_STATE) && status != WMR_ERR_STATE) {
         abort(); /* a non-finite state must be reported as such */
     }
