@@ -312,7 +312,7 @@ def build_step(law: str = "composite", observer: str = "plain") -> Step:
     # prediction X_prev + Ts v_prev (cos, sin) theta_hat_prev. Arithmetic
     # rather than a branch, fix_valid in {0, 1} weighting the fix against the
     # prediction: every input then reaches the results, so the step's one
-    # residue check covers them (hoist.finite_checks), and the step is 76 B
+    # residue check covers them (hoist.finite_checks), and the step is 80 B
     # smaller on the M4F than with a branch. Written fix_valid X + (1 -
     # fix_valid) X_predicted, both are read to the bit (1 x = x, 0 x = 0 and
     # x + 0 = x for finite x): a held fix changes nothing, an on-time fix is
