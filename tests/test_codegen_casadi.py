@@ -54,6 +54,8 @@ def test_step_function_matches_design(law, observer):
     g = np.random.default_rng(1)
     for _ in range(300):
         inputs = {s.name: g.uniform(-3, 3) for s in INPUTS}
+        # a fix or none, late by up to 0.3 s (a negative age is an input error)
+        inputs.update(fix_valid=float(g.integers(0, 2)), fix_age=g.uniform(0, 0.3))
         state = {s.name: g.uniform(0.5, 4) for s in state_syms}
         params = {s.name: (int(g.integers(0, 2 if s.name == "omega_source" else 4))
                            if s.is_integer else g.uniform(0.2, 3)) for s in param_syms}
