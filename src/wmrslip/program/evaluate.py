@@ -77,6 +77,7 @@ class CompiledStep:
         for sym, expr in c.statements:
             self._assign.append(_lambdify(known, expr))
             known.append(sym)
+        self._input_domain = _lambdify(step.inputs, INPUT_DOMAIN)
         self._guard = _lambdify(known[:len(known) - len(c.statements) + c.guard_count],
                                 c.guard_ok)
         self._outputs = [(n, _lambdify(known, e)) for n, e in c.outputs]
@@ -156,12 +157,12 @@ class CompiledStep:
             return code, {n: 0.0 for n, _ in self.step.outputs}, dict(state)
 
         step = self.step
-        if not all(math.isfinite(inputs[s.name]) for s in step.inputs) or not bool(
-                INPUT_DOMAIN.xreplace({s: inputs[s.name] for s in INPUT_DOMAIN.free_symbols})):
+        given = [inputs[s.name] for s in step.inputs]
+        if not all(math.isfinite(x) for x in given) or not self._input_domain(*given):
             return fail(STATUS["ERR_INPUT"])
         if not all(math.isfinite(state[s.name]) for s in step.state):
             return fail(STATUS["ERR_STATE"])
-        vals = [inputs[s.name] for s in step.inputs] + [state[s.name] for s in step.state]
+        vals = given + [state[s.name] for s in step.state]
         vals += [config[n] for n in self.config_names]
         try:
             for i, fn in enumerate(self._assign):
