@@ -170,20 +170,24 @@ def design_rates(law):
     return sp.lambdify(LAW_ARGS, rates, modules="math")
 
 
+def position_read(i, s, p):
+    """The position the step reads: a new fix carried forward over its age
+    along the motion of the period just ended, else the last position moved
+    by that motion."""
+    c_prev, s_prev = s["cos_theta_hat_prev"], s["sin_theta_hat_prev"]
+    if i["fix_valid"] > 0.5:
+        arc, X0, Y0 = i["fix_age"] * s["v_prev"], i["X"], i["Y"]
+    else:
+        arc, X0, Y0 = p["Ts"] * s["v_prev"], s["X_prev"], s["Y_prev"]
+    return X0 + arc * c_prev, Y0 + arc * s_prev
+
+
 def design_step(law, observer, i, s, p, real="double"):
     """(status, outputs, next state) of one sample, from the design's
     equations, in float64 on the values the C holds (and on the position it
     reads, which it computes: rounded to `real`)."""
-    # The position read: a new fix carried forward over its age along the
-    # predicted increment, else the last position moved by that increment.
-    c_prev, s_prev = s["cos_theta_hat_prev"], s["sin_theta_hat_prev"]
-    if i["fix_valid"] > 0.5:
-        arc = i["fix_age"] * s["v_prev"]
-        i = {**i, "X": i["X"] + arc * c_prev, "Y": i["Y"] + arc * s_prev}
-    else:
-        arc = p["Ts"] * s["v_prev"]
-        i = {**i, "X": s["X_prev"] + arc * c_prev, "Y": s["Y_prev"] + arc * s_prev}
-    i = {**i, "X": as_real(real, i["X"]), "Y": as_real(real, i["Y"])}
+    X_read, Y_read = position_read(i, s, p)
+    i = {**i, "X": as_real(real, X_read), "Y": as_real(real, Y_read)}
     z3, z4 = s["alpha"] + p["L"] * i["X"], s["beta"] + p["L"] * i["Y"]  # (23)
     norm = math.hypot(z3, z4)
     if not norm >= p["epsilon"]:  # the guard of (30)
@@ -271,12 +275,7 @@ def design_points(lib, n, seed):
              "sin_theta_hat_prev": math.sin(th + u(-0.1, 0.1))}
         # |z_hat| = rho at the position the step reads (a late fix carried,
         # or the prediction)
-        if i["fix_valid"] > 0.5:
-            arc, X0, Y0 = i["fix_age"] * s["v_prev"], X, Y
-        else:
-            arc, X0, Y0 = p["Ts"] * s["v_prev"], s["X_prev"], s["Y_prev"]
-        X_read = X0 + arc * s["cos_theta_hat_prev"]
-        Y_read = Y0 + arc * s["sin_theta_hat_prev"]
+        X_read, Y_read = position_read(i, s, p)
         s["alpha"] = rho * math.cos(th) - p["L"] * X_read
         s["beta"] = rho * math.sin(th) - p["L"] * Y_read
         yield tuple({k: (v if isinstance(v, int) else as_real(lib.real, v))

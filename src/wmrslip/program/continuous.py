@@ -31,7 +31,7 @@ import sympy as sp
 
 from wmrslip.program import plant as plant_module
 from wmrslip.program import straightline
-from wmrslip.program.step import OBSERVERS, ON_TIME_FIX, build_step
+from wmrslip.program.step import OBSERVERS, build_step, on_time_fix
 
 V_R, W_R, A_L, A_R = (sp.Symbol(n, real=True) for n in ("v_r", "omega_r", "a_L", "a_R"))
 
@@ -88,10 +88,7 @@ def continuous_loop(law: str = "composite", observer: str = "plain") -> Continuo
     memory = {S["X"]: X, S["Y"]: Y, S["x_ref"]: Xr, S["y_ref"]: Yr,
               S["cos_theta_ref"]: sp.cos(thr), S["sin_theta_ref"]: sp.sin(thr),
               S["v_ref"]: V_R, S["omega_ref"]: W_R, S["omega_gyro"]: w_true,
-              # a fix every sample on time: the position read is the measured
-              # one, and the prediction (the heading of the sample before) feeds nothing
-              **{S[n]: x for n, x in ON_TIME_FIX.items()},
-              S["cos_theta_hat_prev"]: 0, S["sin_theta_hat_prev"]: 0,
+              **on_time_fix(S),
               S["X_prev"]: X - h * Xd, S["Y_prev"]: Y - h * Yd,
               S["v_prev"]: stmts["v_applied"], S["omega_prev"]: stmts["omega_applied"],
               # the position read (step 0) is the measured one, so that the

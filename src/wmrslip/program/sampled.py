@@ -58,7 +58,7 @@ from mpmath import iv
 
 from wmrslip.program import diskcache, ranges, straightline
 from wmrslip.program import plant as plant_module
-from wmrslip.program.step import OBSERVERS, ON_TIME_FIX, build_step
+from wmrslip.program.step import OBSERVERS, build_step, on_time_fix
 
 # The reference and the true slip of the converged motion.
 V_R, W_R, A_L, A_R = (sp.Symbol(n, real=True) for n in ("v_r", "omega_r", "a_L", "a_R"))
@@ -111,11 +111,7 @@ def reduced_map(law: str = "composite", observer: str = "plain") -> ReducedMap:
     # Sample k in the reference's frame: the reference at the origin, heading 0.
     at = {S["X"]: p1, S["Y"]: p2, S["x_ref"]: 0, S["y_ref"]: 0, S["cos_theta_ref"]: 1,
           S["sin_theta_ref"]: 0, S["v_ref"]: V_R, S["omega_ref"]: W_R, S["omega_gyro"]: gyro,
-          # a fix every sample on time: the position read is the measured one,
-          # and the prediction, which reads the heading of the sample before,
-          # feeds nothing
-          **{S[n]: x for n, x in ON_TIME_FIX.items()},
-          S["cos_theta_hat_prev"]: 0, S["sin_theta_hat_prev"]: 0,
+          **on_time_fix(S),
           S["X_prev"]: p1 - d1, S["Y_prev"]: p2 - d2,
           **{x: e.xreplace({S["X"]: p1, S["Y"]: p2}) for x, e in back.items()}}
     program = [(sym, e.xreplace(at)) for sym, e in step.assignments]
