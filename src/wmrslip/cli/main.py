@@ -23,6 +23,7 @@ SUBCOMMANDS = {
     "bench": ("wmrslip.cli.bench", "benchmark the step and the batch engine (key=value)"),
     "replay": ("wmrslip.cli.replay", "run an estimator on a recorded log (ROS 1/2 bag, MCAP)"),
     "crlb": ("wmrslip.cli.crlb", "the Cramer-Rao bound on the slip factors from a fix stream"),
+    "spread": ("wmrslip.cli.spread", "predicted steady-state std under a scenario's sensor noise"),
     "bias": ("wmrslip.cli.bias", "sweep each observer variant under each gyro-bias case"),
     "schema": ("wmrslip.cli.schema", "print the JSON Schema of a configuration file kind"),
 }

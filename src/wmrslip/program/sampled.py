@@ -93,9 +93,28 @@ def _rotate_back(angle, x, y):
     return c * x + s * y, -s * x + c * y
 
 
+# The noisy, multi-rate map's extra coordinates (`reduced_map(multirate=True)`).
+NOISE = ("noise_X", "noise_Y", "noise_gyro")     # this sample's fix and gyro noise
+WATCHED = ("omega_L_out", "omega_R_out", "heading_error_out")  # what the sample commands
+
+
 @cache
-def reduced_map(law: str = "composite", observer: str = "plain") -> ReducedMap:
-    """The sampled loop of build `law`, `observer` in reduced coordinates."""
+def reduced_map(law: str = "composite", observer: str = "plain",
+                multirate: bool = False) -> ReducedMap:
+    """The sampled loop of build `law`, `observer` in reduced coordinates.
+
+    `multirate`: the loop as it runs with fixes at their own rate, late and
+    noisy (the step's position read in full, not `ON_TIME_FIX`). Then
+    `fix_valid` and `fix_age` are parameters of each sample; the state adds
+    the heading estimate of the sample before (the prediction reads it),
+    the sample's noise (`NOISE`: the fix's X, Y error and the gyro's, each
+    mapped to 0, so their Jacobian columns are the noise's input matrix)
+    and what the sample commands (`WATCHED`: the wheel speeds and the sine
+    of the heading estimate's error, mapped from the sample, read by
+    nothing). (d1, d2) is then the true position less the position the
+    step read. A late fix describes the pose `fix_age` before: the fix is
+    the position moved back along the true heading at v_r, first order in
+    the age (as the step's carry is)."""
     step, plant = build_step(law, observer), plant_module.build_plant()
     obs = OBSERVERS[observer]
     S = {s.name: s for s in (*step.inputs, *step.state, *step.params)}
@@ -114,6 +133,15 @@ def reduced_map(law: str = "composite", observer: str = "plain") -> ReducedMap:
           **on_time_fix(S),
           S["X_prev"]: p1 - d1, S["Y_prev"]: p2 - d2,
           **{x: e.xreplace({S["X"]: p1, S["Y"]: p2}) for x, e in back.items()}}
+    if multirate:
+        nX, nY, ng = (_real(n) for n in NOISE)
+        prev_heading = (S["cos_theta_hat_prev"], S["sin_theta_hat_prev"])
+        state = (*state, *prev_heading, nX, nY, ng, *(_real(n) for n in WATCHED))
+        for x in (S["fix_valid"], S["fix_age"], *prev_heading):
+            del at[x]
+        at.update({S["X"]: p1 - S["fix_age"] * V_R * sp.cos(phi) + nX,
+                   S["Y"]: p2 - S["fix_age"] * V_R * sp.sin(phi) + nY,
+                   S["omega_gyro"]: gyro + ng})
     program = [(sym, e.xreplace(at)) for sym, e in step.assignments]
     outputs = {n: sp.sympify(e).xreplace(at) for n, e in step.outputs}
     nxt = {n: sp.sympify(e).xreplace(at) for n, e in step.next_state}
@@ -139,7 +167,8 @@ def reduced_map(law: str = "composite", observer: str = "plain") -> ReducedMap:
     new[p1], new[p2] = _rotate_back(turn, Xn - ref_x, Yn - ref_y)
     new[phi] = moved_to["theta"] - turn
     new[q[0]], new[q[1]] = _rotate_back(turn, *zn)
-    new[d1], new[d2] = _rotate_back(turn, Xn - p1, Yn - p2)
+    read = (p1, p2) if not multirate else (nxt["X_prev"], nxt["Y_prev"])
+    new[d1], new[d2] = _rotate_back(turn, Xn - read[0], Yn - read[1])
     new[gyro] = body["omega"]  # the true yaw rate of the period just ended
     for x in (S["a_hat_L"], S["a_hat_R"], *carried, S["v_prev"], S["omega_prev"]):
         new[x] = nxt[x.name]
@@ -147,6 +176,19 @@ def reduced_map(law: str = "composite", observer: str = "plain") -> ReducedMap:
              **{x: 0 for x in carried}, S["v_prev"]: V_R, S["omega_prev"]: W_R, gyro: W_R}
     ideal[d1], ideal[d2] = _rotate_back(turn, ref_x, ref_y)
     params = (*step.params, *REFERENCE)
+    if multirate:
+        c_prev, s_prev = prev_heading
+        new[c_prev], new[s_prev] = _rotate_back(turn, nxt[c_prev.name], nxt[s_prev.name])
+        c_hat, s_hat = outputs["cos_theta_hat"], outputs["sin_theta_hat"]
+        watched = (outputs["omega_L"], outputs["omega_R"],
+                   s_hat * sp.cos(phi) - c_hat * sp.sin(phi))  # sin(theta_hat - theta)
+        for x, e in zip(state[-len(NOISE) - len(WATCHED):], (0, 0, 0, *watched), strict=True):
+            new[x] = e
+        ideal.update({c_prev: 1, s_prev: 0, **{x: 0 for x in state[-len(NOISE) - len(WATCHED):]}})
+        ideal[state[-3]], ideal[state[-2]] = (
+            A_L * (V_R - S["b"] * W_R / 2) / S["r"], A_R * (V_R + S["b"] * W_R / 2) / S["r"])
+        fix = (S["fix_valid"], S["fix_age"])
+        params = (*(x for x in step.params), *fix, *REFERENCE)
     return ReducedMap(law, observer, state, params, tuple(program),
                       tuple(sp.sympify(new[x]) for x in state),
                       tuple(sp.sympify(ideal[x]) for x in state))
@@ -215,6 +257,12 @@ class Program:
 @cache
 def program(law: str, observer: str) -> Program:
     return Program(reduced_map(law, observer))
+
+
+@cache
+def program_multirate(law: str, observer: str) -> Program:
+    """The map of `reduced_map(multirate=True)`, ready for evaluation."""
+    return Program(reduced_map(law, observer, multirate=True))
 
 
 # -- the converged motion and its radius --------------------------------------

@@ -1,0 +1,96 @@
+"""The predicted steady-state spread (program.noise: the linearised sampled
+loop's periodic Lyapunov equation) against the Monte Carlo of the C engine,
+and the pieces it is built from."""
+
+import numpy as np
+import pytest
+
+from wmrslip import paths
+from wmrslip.cli.main import main
+from wmrslip.config.base import ConfigError
+from wmrslip.config.gains import load_gains
+from wmrslip.config.scenario import load_scenario
+from wmrslip.harness import spread
+from wmrslip.program import noise, sampled
+
+
+@pytest.fixture(scope="module")
+def line():
+    """The tuned design on the paper's line at its converged motion, slip
+    (1.5, 2.0) held (inside the box: the projection inactive), 60 s."""
+    sc = load_scenario(paths.SCENARIOS / "paper_line_tuned.toml")
+    return sc.with_slip({"kind": "time", "a_L": [[0.0, 1.5]], "a_R": [[0.0, 2.0]]}) \
+             .with_run(duration=60.0)
+
+
+def test_lyapunov_solution_is_the_sum_of_the_series():
+    rng = np.random.default_rng(3)
+    M = rng.normal(size=(5, 5))
+    M *= 0.9 / np.max(np.abs(np.linalg.eigvals(M)))
+    B = rng.normal(size=(5, 2))
+    W = B @ B.T
+    P = noise.solve_lyapunov(M, W)
+    series, term = np.zeros((5, 5)), W
+    for _ in range(2000):
+        series += term
+        term = M @ term @ M.T
+    assert np.allclose(P, series, rtol=1e-9, atol=1e-12)
+    assert np.allclose(P, M @ P @ M.T + W, rtol=1e-10, atol=1e-12)
+
+
+def test_a_fix_every_sample_is_the_verified_sampled_loop():
+    """The multi-rate map with an on-time fix every sample and no noise has
+    the spectral radius of the map verify's sampled claim analyses (a
+    different map: ON_TIME_FIX substituted before the chain rule)."""
+    g = load_gains(paths.SCENARIOS / "gains_tuned.toml")
+    p = sampled.parameters(g, 0.5, 0.0)
+    verified = sampled.equilibrium(sampled.program(g.law, g.variant), p).radius
+    predicted = noise.spread(g, 0.5, 0.0, noise.SensorSpec(0.0, 1, 0, 0.0))
+    assert predicted.period == 1
+    assert predicted.radius == pytest.approx(verified, abs=1e-12)
+    assert all(s == 0 for s in predicted.std.values())   # no noise, no spread
+
+
+def test_spread_scales_with_the_noise(line):
+    """Linear in the noise: ten times the noise, ten times every std."""
+    g = line.gains
+    small, large = (noise.spread(g, 0.5, 0.0, noise.SensorSpec(s, 100, 50, s), (1.5, 2.0))
+                    for s in (1e-4, 1e-3))
+    for k in small.std:
+        assert large.std[k] == pytest.approx(10 * small.std[k], rel=1e-9), k
+
+
+@pytest.mark.parametrize("sensors, xy_std", [
+    ({}, 5e-5),                                        # a fix every sample, on time
+    ({"fix_rate": 10.0, "fix_latency": 0.05}, 2e-4),   # GNSS-like: 10 Hz, 50 ms late
+], ids=["every-sample", "10Hz-50ms"])
+def test_predicted_std_matches_the_monte_carlo(line, sensors, xy_std):
+    """Within 20 % for every quantity, where the noise is small enough for the
+    loop to be linear about its motion (measured: within 7 %)."""
+    sc = line.with_sensors(**sensors).with_noise(xy_std=xy_std, gyro_std=2e-4)
+    pred, meas = spread.predicted(sc), spread.measured(sc, 4, 10.0)
+    assert set(meas.std) <= set(pred.std)
+    for k, m in meas.std.items():
+        assert 0.8 <= m / pred.std[k] <= 1.2, (k, m, pred.std[k])
+    for k in ("a_hat_L", "a_hat_R"):   # and the slip estimates are unbiased there
+        assert meas.mean[k] == pytest.approx(pred.mean[k], rel=2e-3)
+
+
+def test_the_spread_refuses_what_it_leaves_out(line):
+    with pytest.raises(ConfigError, match="outliers"):
+        spread.sensor_spec(line.with_sensors(outlier_share=0.01, outlier_size=1.0))
+    with pytest.raises(ConfigError, match="gyro bias"):
+        spread.sensor_spec(line.with_noise(gyro_bias=0.01))
+    with pytest.raises(ValueError, match="strictly inside"):
+        noise.spread(line.gains, 0.5, 0.0, noise.SensorSpec(1e-3), (1.0, 2.0))
+    with pytest.raises(ValueError, match="xy_std"):
+        noise.SensorSpec(float("nan"))
+
+
+def test_cli_refuses_bad_input(tmp_path, capsys):
+    assert main(["spread", str(paths.SCENARIOS / "paper_line_tuned.toml"), "--measure",
+                 "-1"]) == 2
+    assert "--measure" in capsys.readouterr().err
+    # the paper's line switches the slip from a_min = 1 on: the projection is active
+    assert main(["spread", str(paths.SCENARIOS / "paper_line_tuned.toml")]) == 2
+    assert "strictly inside" in capsys.readouterr().err
