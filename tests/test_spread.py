@@ -49,6 +49,7 @@ def test_a_fix_every_sample_is_the_verified_sampled_loop():
     assert predicted.period == 1
     assert predicted.radius == pytest.approx(verified, abs=1e-12)
     assert all(s == 0 for s in predicted.std.values())   # no noise, no spread
+    assert all(b == 0 for b in predicted.bias.values())
 
 
 def test_spread_scales_with_the_noise(line):
@@ -74,6 +75,21 @@ def test_predicted_std_matches_the_monte_carlo(line, sensors, xy_std):
         assert 0.8 <= m / pred.std[k] <= 1.2, (k, m, pred.std[k])
     for k in ("a_hat_L", "a_hat_R"):   # and the slip estimates are unbiased there
         assert meas.mean[k] == pytest.approx(pred.mean[k], rel=2e-3)
+
+
+def test_predicted_noise_bias_matches_the_monte_carlo(line):
+    """0.5 mm fixes every sample move the slip estimates' means by -3 % to -4 %
+    (a second-order effect: the linear spread is 2x short of the measured
+    one here); the predicted shift matches the measured one within 20 %
+    (measured: 8 %). Without noise the same runs sit at the motion."""
+    sc = line.with_noise(xy_std=5e-4, gyro_std=2e-3)
+    pred, meas = spread.predicted(sc), spread.measured(sc, 4, 10.0)
+    for k in ("a_hat_L", "a_hat_R", "along_track"):
+        shift = meas.mean[k] - pred.mean[k]
+        assert pred.bias[k] < 0 and 0.8 <= shift / pred.bias[k] <= 1.2, (k, shift, pred.bias[k])
+    assert pred.bias["a_hat_L"] < -0.03 * 1.5
+    quiet = spread.measured(line, 1, 10.0)   # the line without noise
+    assert abs(quiet.mean["a_hat_L"] - 1.5) < 1e-3 * abs(pred.bias["a_hat_L"])
 
 
 def test_the_spread_refuses_what_it_leaves_out(line):

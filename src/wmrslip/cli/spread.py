@@ -1,8 +1,9 @@
 """`wmrslip spread`: the predicted steady-state standard deviation of the
 tracking errors, the estimates and the wheel speeds of a scenario's loop
 under its sensors' white noise (the linearised sampled loop's periodic
-Lyapunov equation, fixes at their own rate and late), and with --measure
-the same figures measured on runs of the C engine beside it."""
+Lyapunov equation, fixes at their own rate and late) and the shift of
+their means the noise causes (second order), and with --measure the same
+figures measured on runs of the C engine beside them."""
 
 import argparse
 import json
@@ -44,17 +45,18 @@ def run(args) -> int:
     names = [k for k in REPORTED if k in pred.std]
     if args.json:
         out = {"period_samples": pred.period, "period_radius": pred.radius,
-               "predicted_std": pred.std, "predicted_mean": pred.mean}
+               "predicted_std": pred.std, "predicted_mean": pred.mean,
+               "predicted_bias": pred.bias}
         if meas:
             out.update(measured_std=meas.std, measured_mean=meas.mean, seeds=args.measure)
         print(json.dumps(out))
         return 0
     print(f"period_samples={pred.period} period_radius={pred.radius:.8f}")
     for k in names:
-        line = f"{k}_std={pred.std[k]:.4g}"
+        line = f"{k}_std={pred.std[k]:.4g} {k}_bias={pred.bias[k]:.4g}"
         if meas and k in meas.std:
             ratio = meas.std[k] / pred.std[k] if pred.std[k] > 0 else math.inf
             line += (f" measured_std={meas.std[k]:.4g} ratio={ratio:.3f} "
-                     f"mean={pred.mean[k]:.6g} measured_mean={meas.mean[k]:.6g}")
+                     f"measured_bias={meas.mean[k] - pred.mean[k]:.4g}")
         print(line)
     return 0

@@ -67,11 +67,14 @@ class SensorSpec:
 class Spread:
     """The predicted spread at one reference: `std` and `mean` of each of
     REPORTED over the period (b_hat only for the bias observer), the period
-    map's spectral radius (floats) and the samples per period."""
+    map's spectral radius (floats), the samples per period, and `bias`: how
+    far the noise moves each mean from the noise-free motion, to second
+    order (the map's curvature seen through the covariance)."""
     std: dict
     mean: dict
     radius: float
     period: int
+    bias: dict      # the noise-induced shift of each mean (second order)
 
 
 def _schedule(spec: SensorSpec, Ts: float) -> list[tuple[float, float]]:
@@ -199,14 +202,52 @@ def spread(gains, v_r: float, omega_r: float, spec: SensorSpec,
     # P_k at each sample of the period (cyclic: P_N = P_0); WATCHED at
     # sample k are what sample k - 1 commanded, so the period's sum is that
     # of every sample's command.
+    Ps = []
     for x, J_in, B, Q in zip(xs, Js_in, Bs, Qs, strict=True):
+        Ps.append(P)
         for k, c in rows.items():
             var[k] += float(c @ P @ c)
             mean[k] += float(c @ x)
         P = J_in @ P @ J_in.T + B @ Q @ B.T
     N = len(xs)
+    shift = _mean_shift(period, xs, Js_in, [P + Q for P, Q in zip(Ps, Qs, strict=True)])
     return Spread({k: math.sqrt(max(v, 0.0) / N) for k, v in var.items()},
-                  {k: m / N for k, m in mean.items()}, radius, N)
+                  {k: m / N for k, m in mean.items()}, radius, N,
+                  {k: float(np.mean([c @ d for d in shift])) for k, c in rows.items()})
+
+
+def _second_order(period: _Period, k: int, x: np.ndarray, C: np.ndarray) -> np.ndarray:
+    """E[F_k(x + e)] - F_k(x) for e of covariance C, to second order: half
+    the Hessian contracted with C, by central second differences along C's
+    principal axes at +-1 std (the sigma points; exact for a quadratic)."""
+    p = period.params[k]
+    f0 = np.array(period.prog.values(x, p)[1], float)
+    out = np.zeros_like(f0)
+    lam, V = np.linalg.eigh((C + C.T) / 2)
+    for l, v in zip(lam, V.T, strict=True):
+        if l <= 0:
+            continue
+        h = math.sqrt(l) * v
+        up, down = (np.array(period.prog.values(x + s * h, p)[1], float) for s in (1, -1))
+        out += (up - 2 * f0 + down) / 2
+    return out
+
+
+def _mean_shift(period: _Period, xs, Js_in, Cs) -> list[np.ndarray]:
+    """The noise-induced shift of the mean motion at each sample of the
+    period, to second order in the noise: delta_{k+1} = J_k delta_k + b_k,
+    b_k the map's curvature seen through the covariance C_k at sample k,
+    periodic (delta_N = delta_0)."""
+    bs = [_second_order(period, k, x, C) for k, (x, C) in enumerate(zip(xs, Cs, strict=True))]
+    carried = np.zeros(len(xs[0]))
+    for J, b in zip(Js_in, bs, strict=True):
+        carried = J @ carried + b
+    d = np.linalg.solve(np.eye(len(carried)) - _monodromy(Js_in), carried)
+    out = []
+    for J, b in zip(Js_in, bs, strict=True):
+        out.append(d)
+        d = J @ d + b
+    return out
 
 
 __all__ = ["REPORTED", "SensorSpec", "Spread", "periodic_motion", "solve_lyapunov", "spread"]
