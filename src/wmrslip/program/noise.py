@@ -223,11 +223,11 @@ def _second_order(period: _Period, k: int, x: np.ndarray, C: np.ndarray) -> np.n
     p = period.params[k]
     f0 = np.array(period.prog.values(x, p)[1], float)
     out = np.zeros_like(f0)
-    lam, V = np.linalg.eigh((C + C.T) / 2)
-    for l, v in zip(lam, V.T, strict=True):
-        if l <= 0:
+    variances, axes = np.linalg.eigh((C + C.T) / 2)
+    for var, axis in zip(variances, axes.T, strict=True):
+        if var <= 0:
             continue
-        h = math.sqrt(l) * v
+        h = math.sqrt(var) * axis
         up, down = (np.array(period.prog.values(x + s * h, p)[1], float) for s in (1, -1))
         out += (up - 2 * f0 + down) / 2
     return out
