@@ -24,6 +24,8 @@ SUBCOMMANDS = {
     "replay": ("wmrslip.cli.replay", "run an estimator on a recorded log (ROS 1/2 bag, MCAP)"),
     "crlb": ("wmrslip.cli.crlb", "the Cramer-Rao bound on the slip factors from a fix stream"),
     "spread": ("wmrslip.cli.spread", "predicted steady-state std under a scenario's sensor noise"),
+    "design-gains": ("wmrslip.cli.design_gains",
+                     "gains for a sensor suite: least predicted spread under its noise"),
     "bias": ("wmrslip.cli.bias", "sweep each observer variant under each gyro-bias case"),
     "schema": ("wmrslip.cli.schema", "print the JSON Schema of a configuration file kind"),
 }
