@@ -10,7 +10,6 @@ noise. The measured std of each quantity is that of the pooled time
 series of all seeds (each seed's mean removed: the prediction is of the
 spread about the motion)."""
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -19,6 +18,7 @@ from wmrslip.config.base import ConfigError
 from wmrslip.config.scenario import Scenario
 from wmrslip.harness import sim
 from wmrslip.harness.engine_abi import COL
+from wmrslip.harness.sensors import first_sample_at
 from wmrslip.program import noise
 
 
@@ -37,8 +37,8 @@ def sensor_spec(sc: Scenario) -> noise.SensorSpec:
         raise ConfigError(f"{sc.source}: [reference] the predicted spread needs a line or a "
                           f"circle (constant v_r, omega_r), not {ref['kind']!r}")
     every = 1 if s["fix_rate"] == 0 else max(1, round(1 / (s["fix_rate"] * Ts)))
-    lag = math.ceil(s["fix_latency"] / Ts - 1e-9)
-    return noise.SensorSpec(n["xy_std"], every, lag, n["gyro_std"])
+    return noise.SensorSpec(n["xy_std"], every, first_sample_at(s["fix_latency"], Ts),
+                            n["gyro_std"])
 
 
 def first_slip(sc: Scenario) -> tuple[float, float]:
@@ -80,7 +80,6 @@ def _series(res: sim.SimResult) -> dict[str, np.ndarray]:
 class Measured:
     std: dict
     mean: dict
-    samples: int
 
 
 def measured(sc: Scenario, seeds: int, settle: float) -> Measured:
@@ -100,8 +99,7 @@ def measured(sc: Scenario, seeds: int, settle: float) -> Measured:
             pooled.setdefault(k, []).append(x - x.mean())
             means.setdefault(k, []).append(x.mean())
     std = {k: float(np.std(np.concatenate(v))) for k, v in pooled.items()}
-    return Measured(std, {k: float(np.mean(v)) for k, v in means.items()},
-                    sum(len(v) for v in pooled["a_hat_L"]))
+    return Measured(std, {k: float(np.mean(v)) for k, v in means.items()})
 
 
 __all__ = ["Measured", "first_slip", "measured", "predicted", "sensor_spec", "steady"]

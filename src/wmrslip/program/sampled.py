@@ -182,13 +182,13 @@ def reduced_map(law: str = "composite", observer: str = "plain",
         c_hat, s_hat = outputs["cos_theta_hat"], outputs["sin_theta_hat"]
         watched = (outputs["omega_L"], outputs["omega_R"],
                    s_hat * sp.cos(phi) - c_hat * sp.sin(phi))  # sin(theta_hat - theta)
-        for x, e in zip(state[-len(NOISE) - len(WATCHED):], (0, 0, 0, *watched), strict=True):
+        added = state[-len(NOISE) - len(WATCHED):]
+        for x, e in zip(added, (0, 0, 0, *watched), strict=True):
             new[x] = e
-        ideal.update({c_prev: 1, s_prev: 0, **{x: 0 for x in state[-len(NOISE) - len(WATCHED):]}})
-        ideal[state[-3]], ideal[state[-2]] = (
+        ideal.update({c_prev: 1, s_prev: 0, **{x: 0 for x in added}})
+        ideal[added[len(NOISE)]], ideal[added[len(NOISE) + 1]] = (   # (15), exact estimates
             A_L * (V_R - S["b"] * W_R / 2) / S["r"], A_R * (V_R + S["b"] * W_R / 2) / S["r"])
-        fix = (S["fix_valid"], S["fix_age"])
-        params = (*(x for x in step.params), *fix, *REFERENCE)
+        params = (*step.params, S["fix_valid"], S["fix_age"], *REFERENCE)
     return ReducedMap(law, observer, state, params, tuple(program),
                       tuple(sp.sympify(new[x]) for x in state),
                       tuple(sp.sympify(ideal[x]) for x in state))
