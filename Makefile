@@ -101,7 +101,7 @@ bench: setup
 	$(CLI) bench
 	$(CLI) crlb --label gnss_crlb
 	$(CLI) crlb --known none --label gnss_crlb_unknown_pose
-	$(CLI) sweep scenarios/sweep_gnss.toml --no-progress --label gnss
+	$(CLI) sweep scenarios/sweep_gnss.toml --no-progress --label gnss --ekf-label ekf
 	$(CLI) sweep scenarios/sweep_gnss_outages.toml --no-progress --label gnss_outages
 	$(CLI) sweep scenarios/sweep_gnss_tuned.toml --no-progress --label gnss_tuned
 

@@ -7,6 +7,7 @@ worst runs as replayable scenario files. `--json` is byte-identical for a
 spec and seed whatever the worker count."""
 
 import argparse
+import math
 from pathlib import Path
 
 from wmrslip.config.base import dumps
@@ -26,6 +27,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--label", help="print the headline figures of the first law as LABEL_KEY=value "
                    "lines instead of the tables (make bench)")
+    p.add_argument("--ekf-label", help="with --label: the prefix of the first EKF-fed "
+                   "combination's figures and of EKF_LABEL_vs_observer_reentry_ratio (observer "
+                   "re-entry p50 / EKF re-entry p50; default: LABEL_ekf)")
 
 
 def key_figures(combo: dict, wall_s: float) -> dict:
@@ -48,13 +52,31 @@ def key_figures(combo: dict, wall_s: float) -> dict:
             "share_diverged": combo["share_diverged"], "wall_s": wall_s}
 
 
+def label_lines(combos: list[dict], wall_s: float, label: str, ekf_label: str) -> list[str]:
+    """key=value lines: the first combination's figures under `label`;
+    with an EKF-fed combination beside an observer-fed one, the first EKF
+    one's under `ekf_label`, and the ratio of their re-entry medians."""
+    lines = [f"{label}_{k}={v:.6g}" for k, v in key_figures(combos[0], wall_s).items()]
+    obs = [c for c in combos if c.get("estimator", "observer") == "observer"]
+    ekf = [c for c in combos if c.get("estimator") == "ekf"]
+    if obs and ekf:
+        figures = key_figures(ekf[0], wall_s)
+        figures.pop("wall_s")
+        lines += [f"{ekf_label}_{k}={v:.6g}" for k, v in figures.items()]
+        o, e = key_figures(obs[0], wall_s)["reentry_p50_s"], figures["reentry_p50_s"]
+        ratio = o / e if e > 0 and math.isfinite(e) else float("nan")
+        lines.append(f"{ekf_label}_vs_observer_reentry_ratio={ratio:.6g}")
+    return lines
+
+
 def run(args) -> int:
     res = run_sweep(args.spec, args.runs, args.seed, args.workers, args.scheduler, args.out,
                     progress=not args.no_progress)
     doc, wall = res.doc, res.wall_s
     if args.label:
-        for key, value in key_figures(doc["combinations"][0], wall).items():
-            print(f"{args.label}_{key}={value:.6g}")
+        for line in label_lines(doc["combinations"], wall, args.label,
+                                args.ekf_label or f"{args.label}_ekf"):
+            print(line)
         return 0
     if args.json:
         print(dumps(doc, indent=2))

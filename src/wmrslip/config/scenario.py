@@ -33,6 +33,7 @@ from wmrslip.config.base import (
     read_toml,
 )
 from wmrslip.config.conditions import require_valid_gains
+from wmrslip.config.ekf import ESTIMATORS, EkfTuning
 from wmrslip.config.gains import (
     SLIP_MAX,
     SPEED_MAX,
@@ -234,6 +235,10 @@ class RunSettings(StrictModel):
     wheel_limit: Number("wheel-speed limit in rad/s (0: none)", ge=0, le=WHEEL_MAX)
     omega_source: Literal[tuple(OMEGA_SOURCES)]  # type: ignore[valid-type]
     law: Literal[tuple(LAWS)]  # type: ignore[valid-type]
+    estimator: Literal[ESTIMATORS] = Field(  # type: ignore[valid-type]
+        "observer", description="what feeds the control law (8), (10), (15) its heading and "
+        "slip estimates: \"observer\", the heading observer (23) and the update law; "
+        "\"ekf\", the generated extended Kalman filter tuned by [ekf]")
     divergence_bound: Number("distance from the reference in m beyond which a run counts "
                              "as diverged", gt=0, le=1e6) = 50.0
 
@@ -260,6 +265,7 @@ class ScenarioFile(StrictModel):
     sensors: Sensors = Sensors()
     gains: GainsRef
     run: RunSettings
+    ekf: EkfTuning = EkfTuning()
     # (the random slip's switch density is checked in _assemble, on load and
     # on every with_* change)
 
@@ -284,6 +290,7 @@ class Scenario:
     gains: Gains
     run: dict[str, Any]
     extra: dict[str, Any] = field(default_factory=dict)
+    ekf: dict[str, Any] = field(default_factory=lambda: EkfTuning().model_dump())
 
     @property
     def samples(self) -> int:
@@ -391,7 +398,7 @@ def validate_scenario(data: Any, source: str, base_dir: Path,
     proto = Scenario(model.name, model.description, source, model.reference.model_dump(),
                      model.initial.model_dump(), _slip_dict(model.slip),
                      model.noise.model_dump(), model.sensors.model_dump(), gains,
-                     model.run.model_dump())
+                     model.run.model_dump(), ekf=model.ekf.model_dump())
     sc = _assemble(proto)
     require_valid_gains(sc.gains, f"{source}: [gains.overrides] or [run]",
                         sample_period=not allow_unstable_ts)

@@ -22,6 +22,7 @@ from pydantic import (
 
 from wmrslip.config import scenario
 from wmrslip.config.base import Name, StrictModel, Text, load_model, read_toml, short
+from wmrslip.config.ekf import ESTIMATORS
 from wmrslip.program.step import LAWS, OBSERVERS, OMEGA_SOURCES
 
 # Run classes and the metrics whose percentiles every sweep summary gives.
@@ -210,6 +211,11 @@ class SweepSpec(_Model):
         min_length=1, max_length=len(OBSERVERS),
         description="heading-observer variants to compare (default: the base scenarios' "
         "own)")] | None = None
+    estimators: Annotated[list[Literal[ESTIMATORS]], Field(  # type: ignore[valid-type]
+        min_length=1, max_length=len(ESTIMATORS),
+        description="what feeds the control law its estimates: \"observer\" (the heading "
+        "observer (23) and the update law) and/or \"ekf\" (the generated EKF, tuned by each "
+        "base scenario's [ekf]); every estimator runs the same draws")] = ["observer"]
     initial: InitialDist = InitialDist()
     slip: SlipDist = SlipDist()
     noise: NoiseDist = NoiseDist()

@@ -20,9 +20,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from wmrslip.config.ekf import EkfTuning, engine_settings
 from wmrslip.config.scenario import Scenario, slip_time_schedule
 from wmrslip.harness import clib
 from wmrslip.harness.engine_abi import (
+    EKF_FIELDS,
+    ESTIMATORS,
     PATCH_SEGMENTS,
     REF_COLUMNS,
     SEG_COLUMNS,
@@ -67,6 +70,10 @@ class EngineRun:
     outage_start: float = 0.0
     outlier_share: float = 0.0
     outlier_size: float = 0.0
+    # what feeds the control law ([run] estimator) and the EKF's tuning ([ekf];
+    # "sensor" variances resolved against this run's xy_std, gyro_std)
+    estimator: str = "observer"
+    ekf: dict = field(default_factory=lambda: EkfTuning().model_dump())
     tag: dict = field(default_factory=dict, compare=False)  # the caller's bookkeeping
 
 
@@ -93,7 +100,8 @@ def run_of(sc: Scenario) -> EngineRun:
                divergence_bound=sc.run["divergence_bound"], slip_mode=mode, slip=slip,
                xy_std=nz["xy_std"], gyro_std=nz["gyro_std"],
                gyro_bias=nz.get("gyro_bias", 0.0), gyro_bias_walk=nz.get("gyro_bias_walk", 0.0),
-               noise_seed=int(nz["seed"]), **{k: float(sc.sensors[k]) for k in SENSOR_FIELDS})
+               noise_seed=int(nz["seed"]), **{k: float(sc.sensors[k]) for k in SENSOR_FIELDS},
+               estimator=sc.run["estimator"], ekf=dict(sc.ekf))
 
 
 def _run_struct(run: EngineRun, first: int) -> RunStruct:
@@ -103,7 +111,11 @@ def _run_struct(run: EngineRun, first: int) -> RunStruct:
                    gyro_std=run.gyro_std, gyro_bias=run.gyro_bias,
                    gyro_bias_walk=run.gyro_bias_walk, noise_seed=run.noise_seed,
                    slip_mode=SLIP_MODES[run.slip_mode], slip_first=first,
-                   **{k: getattr(run, k) for k in SENSOR_FIELDS})
+                   **{k: getattr(run, k) for k in SENSOR_FIELDS},
+                   estimator=ESTIMATORS[run.estimator],
+                   **{f"ekf_{k}": v for k, v in
+                      engine_settings(run.ekf, run.xy_std, run.gyro_std).items()
+                      if k in EKF_FIELDS})
     if run.slip_mode == "patches":
         (st.sand_spacing, st.sand_length, st.sand_offset, st.sand_a_L,
          st.sand_a_R) = run.slip

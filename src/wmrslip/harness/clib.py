@@ -1,7 +1,8 @@
 """The harness's one loader of the generated C: `load(law, observer, real)`
 builds one build of the step (rendered into the hash-keyed cache by
 `codegen.render.source_dir`), the generated plant and the batch engine
-(csrc/batch.c) into one shared library and binds it. The batch engine's
+(csrc/batch.c), with the generated EKF (wmr_ekf.c, of the same real type:
+the engine's other estimator) into one shared library and binds it. The batch engine's
 structs are declared once, in harness/engine_abi.py; their sizes and every
 field's name, offset and size (batch.c's offsetof tables), and the trace
 column names, are checked against C's on load."""
@@ -12,6 +13,7 @@ from functools import cache
 import numpy as np
 
 from wmrslip import paths
+from wmrslip.codegen import ekf_lib
 from wmrslip.codegen.build import build_shared
 from wmrslip.codegen.ctypes_api import CTYPES_REAL, StepLibrary, declare_plant, load_step_library
 from wmrslip.codegen.render import source_dir
@@ -32,8 +34,10 @@ CSRC = paths.BATCH_C
 def load(law: str = "composite", observer: str = "plain", real: str = "double") -> StepLibrary:
     """The step of (law, observer, real) with the plant and the batch engine;
     the engine's functions are on `.lib`."""
-    lib = load_step_library(law, observer, real, extra_sources=[CSRC / "batch.c"],
-                            with_plant=True, name="wmrbatch")
+    ekf = ekf_lib.source_dir(real)
+    lib = load_step_library(law, observer, real,
+                            extra_sources=[CSRC / "batch.c", ekf / "wmr_ekf.c"],
+                            extra_include_dirs=[ekf], with_plant=True, name="wmrbatch")
     c = lib.lib
     declare_plant(c)
     dptr = np.ctypeslib.ndpointer(dtype=np.float64, flags="C_CONTIGUOUS")

@@ -7,6 +7,8 @@ size (batch.c's offsetof tables) and the trace columns against the C on load.
 
 import ctypes
 
+from wmrslip.config.ekf import ESTIMATORS as _ESTIMATOR_NAMES
+
 # Reference columns passed to C, in batch.c's R_* order.
 REF_COLUMNS = ("x_ref", "y_ref", "cos_theta_ref", "sin_theta_ref", "v_ref", "omega_ref",
                "theta_ref")
@@ -31,6 +33,15 @@ SENSOR_FIELDS = ("fix_rate", "fix_latency", "fix_phase", "outage_period", "outag
                  "outage_start", "outlier_share", "outlier_size")
 
 
+# The estimators the engine can feed the control law with (RunStruct.estimator).
+ESTIMATORS = {name: i for i, name in enumerate(_ESTIMATOR_NAMES)}
+# The EKF's settings of a run, in RunStruct order (ekf_<name>): wmr_ekf_params
+# without b, r (the step's), then wmr_ekf_init's initial variances.
+EKF_FIELDS = ("q_pose", "q_u", "q_b", "r_fix", "r_gyro", "gate_fix", "switch_variance",
+              "switch_refractory", "switch_gate_gyro", "switch_gate_fix", "var_position",
+              "var_theta", "var_u", "var_b")
+
+
 class RunStruct(ctypes.Structure):
     _fields_ = ([(n, ctypes.c_double) for n in (
         "X0", "Y0", "theta0", "heading_guess", "a_hat_L0", "a_hat_R0", "divergence_bound",
@@ -40,7 +51,9 @@ class RunStruct(ctypes.Structure):
         + [("slip_mode", ctypes.c_int32),
            ("slip_count", ctypes.c_int32), ("slip_first", ctypes.c_int64)]
         + [(n, ctypes.c_double) for n in (
-            "sand_spacing", "sand_length", "sand_offset", "sand_a_L", "sand_a_R")])
+            "sand_spacing", "sand_length", "sand_offset", "sand_a_L", "sand_a_R")]
+        + [("estimator", ctypes.c_int32)]
+        + [(f"ekf_{n}", ctypes.c_double) for n in EKF_FIELDS])
 
 
 class MetricsStruct(ctypes.Structure):

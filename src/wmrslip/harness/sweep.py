@@ -52,12 +52,14 @@ class Job:
     # The heading-estimate error metrics (13 % of a run): no record reads
     # them; write_worst replays the worst runs, which have them.
     heading_metrics: bool = False
+    estimator: str = "observer"  # what feeds the control law ([run] estimator)
 
 
 @lru_cache(maxsize=256)
 def _base(base_dir: str, file: str, law: str, omega_source: str,
-          gains: tuple[tuple[str, float], ...] = ()):
-    sc = load_scenario(Path(base_dir) / file).with_run(law=law, omega_source=omega_source)
+          gains: tuple[tuple[str, float], ...] = (), estimator: str = "observer"):
+    sc = load_scenario(Path(base_dir) / file).with_run(law=law, omega_source=omega_source,
+                                                       estimator=estimator)
     if gains:
         sc = sc.with_gains(**dict(gains))
     return sc, batch.run_of(sc)
@@ -87,10 +89,11 @@ NOISE_KEYS = ("xy_std", "gyro_std", "gyro_bias", "gyro_bias_walk")
 
 
 def draw_run(spec: SweepSpec, index: int, base_dir: str, law: str, omega_source: str,
-             gains: tuple[tuple[str, float], ...] = ()):
-    """Run `index` of the sweep for one law and omega source (and gains)."""
+             gains: tuple[tuple[str, float], ...] = (), estimator: str = "observer"):
+    """Run `index` of the sweep for one law and omega source (and gains and
+    estimator): the same draws whichever the estimator (paired comparison)."""
     file = spec.scenarios[index % len(spec.scenarios)]
-    sc, base = _base(base_dir, file, law, omega_source, gains)
+    sc, base = _base(base_dir, file, law, omega_source, gains, estimator)
     g = np.random.Generator(np.random.Philox(key=(spec.seed << 64) | index))
     # lo == hi gives lo; the clip keeps a draw that rounds past hi inside [lo, hi]
     # (what check_spec checked)
@@ -220,7 +223,8 @@ def run_job(job: Job) -> tuple[list[dict], float]:
     out, full = {}, {}
     by_file: dict[str, list] = {}
     for i in job.indices:
-        run = draw_run(job.spec, i, job.base_dir, job.law, job.omega_source, job.gains)
+        run = draw_run(job.spec, i, job.base_dir, job.law, job.omega_source, job.gains,
+                       job.estimator)
         by_file.setdefault(run.tag["scenario"], []).append(run)
     for file, runs in by_file.items():
         if lib is None:  # the build of the job's law (and the scenario's observer)
@@ -245,9 +249,10 @@ def overrides(spec: SweepSpec, gains: dict | None = None) -> list[tuple]:
 
 
 def jobs_for(spec: SweepSpec, base_dir: Path, gains: dict | None = None) -> list[Job]:
-    return [Job(spec, str(base_dir), law, src, tuple(range(lo, min(lo + CHUNK, spec.runs))), g)
-            for law in spec.laws for src in spec.omega_sources for g in overrides(spec, gains)
-            for lo in range(0, spec.runs, CHUNK)]
+    return [Job(spec, str(base_dir), law, src, tuple(range(lo, min(lo + CHUNK, spec.runs))), g,
+                estimator=est)
+            for est in spec.estimators for law in spec.laws for src in spec.omega_sources
+            for g in overrides(spec, gains) for lo in range(0, spec.runs, CHUNK)]
 
 
 def observer_of(job: Job) -> str:
@@ -373,12 +378,14 @@ def _severity(r: dict):
 
 
 def summarise(spec: SweepSpec, jobs: list[Job], results: list[list[dict]]) -> list[dict]:
-    """Per (law, omega source, observer): shares, percentiles, worst runs (records)."""
-    groups: dict[tuple[str, str, str], list[dict]] = {}
+    """Per (law, omega source, observer, estimator): shares, percentiles,
+    worst runs (records)."""
+    groups: dict[tuple[str, str, str, str], list[dict]] = {}
     for job, recs in zip(jobs, results, strict=True):
-        groups.setdefault((job.law, job.omega_source, observer_of(job)), []).extend(recs)
+        groups.setdefault((job.law, job.omega_source, observer_of(job), job.estimator),
+                          []).extend(recs)
     out = []
-    for (law, src, obs), recs in groups.items():
+    for (law, src, obs, est), recs in groups.items():
         recs.sort(key=lambda r: r["index"])
         n = len(recs)
         counts = {c: sum(r["class"] == c for r in recs) for c in CLASSES}
@@ -390,7 +397,8 @@ def summarise(spec: SweepSpec, jobs: list[Job], results: list[list[dict]]) -> li
         switches = sum(r["switches"] for r in recs)
         never = sum(r["reentry_never"] for r in recs)
         settled = sum(r["tracking_settled"] for r in recs)
-        out.append({"law": law, "omega_source": src, "observer": obs, "runs": n, **counts,
+        out.append({"law": law, "omega_source": src, "observer": obs, "estimator": est,
+                    "runs": n, **counts,
                     **{f"share_{c}": counts[c] / n for c in CLASSES},
                     "tracking_settled": settled, "share_tracking_settled": settled / n,
                     "percentiles": {**{k: _percentiles(r[k] for r in recs)
@@ -414,7 +422,8 @@ def scenario_document(spec: SweepSpec, base_dir: Path, run: batch.EngineRun, law
     raw = read_toml(Path(base_dir) / file)
     doc = {k: v for k, v in raw.items()}
     variant = f"_{observer}" if spec.observers else ""  # the spec compares variants
-    doc["name"] = f"{spec.name}_{law}_{omega_source}{variant}_run{run.tag['index']}"
+    estimator = f"_{run.estimator}" if len(spec.estimators) > 1 else ""
+    doc["name"] = f"{spec.name}_{law}_{omega_source}{variant}{estimator}_run{run.tag['index']}"
     doc["description"] = title
     doc["initial"] = {**raw["initial"], "X": run.X0, "Y": run.Y0, "theta": run.theta0,
                       "heading_guess": run.heading_guess, "a_hat_L": run.a_hat_L0,
@@ -432,7 +441,7 @@ def scenario_document(spec: SweepSpec, base_dir: Path, run: batch.EngineRun, law
     if spec.observers:
         doc["gains"]["overrides"] = {**raw["gains"].get("overrides", {}), "variant": observer}
     doc["run"] = {**raw["run"], "law": law, "omega_source": omega_source,
-                  "wheel_limit": float(run.params["wheel_limit"])}
+                  "estimator": run.estimator, "wheel_limit": float(run.params["wheel_limit"])}
     return doc
 
 
@@ -447,11 +456,14 @@ def write_worst(spec: SweepSpec, base_dir: Path, summary: list[dict], out_dir: P
     folder.mkdir(parents=True, exist_ok=True)
     for combo in summary:
         law, src, obs = combo["law"], combo["omega_source"], combo["observer"]
+        est = combo["estimator"]
         gains = (("variant", obs),) if spec.observers else ()
         for rank, rec in enumerate(combo["worst"], 1):
-            run = draw_run(spec, rec["index"], str(base_dir), law, src, gains)
-            title = (f"Worst run {rank} of sweep {spec.name} ({law} law, observer {obs} fed "
-                     f"omega {src}): run {rec['index']}, seed {spec.seed}, {rec['class']}. "
+            run = draw_run(spec, rec["index"], str(base_dir), law, src, gains, est)
+            fed = ("the EKF's estimates" if est == "ekf"
+                   else f"observer {obs} fed omega {src}")
+            title = (f"Worst run {rank} of sweep {spec.name} ({law} law, {fed}): run "
+                     f"{rec['index']}, seed {spec.seed}, {rec['class']}. "
                      "Replay: wmrslip simulate FILE")
             doc = scenario_document(spec, base_dir, run, law, src, obs, folder, title)
             path = folder / f"{doc['name']}.toml"

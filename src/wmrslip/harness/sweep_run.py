@@ -59,9 +59,15 @@ def reentry_text(c: dict) -> str:
             f"{c['switches']})")
 
 
+def estimates_from(c: dict) -> str:
+    """The table's "estimates" cell: the observer variant, or the EKF."""
+    return "EKF" if c.get("estimator", "observer") == "ekf" else f"observer {c['observer']}"
+
+
 def markdown(doc, figures=()) -> str:
     lines = [f"# Sweep {doc['name']}", "", doc["description"], "",
-             f"{doc['runs']} runs per law, omega source and observer, seed {doc['seed']}, "
+             f"{doc['runs']} runs per law, omega source, observer and estimator, seed "
+             f"{doc['seed']}, "
              "base scenarios "
              f"{', '.join(doc['scenarios'])}. Converged: the tracking settled before the first "
              f"slip switch, final ‖e‖ <= {doc['converged_bound']:g}, and the slip estimates "
@@ -76,13 +82,13 @@ def markdown(doc, figures=()) -> str:
         trio = lambda k, pc=pc: " / ".join(_fmt(pc[k][q]) for q in ("p50", "p95", "max"))  # noqa: E731
         duo = " / ".join("never" if pc["reentry"][q] is None else _fmt(pc["reentry"][q])
                          for q in ("p50", "p95")) if c["switches"] else "-"
-        rows.append([c["law"], c["omega_source"], c["observer"]]
+        rows.append([c["law"], c["omega_source"], estimates_from(c)]
                     + [f"{c[f'share_{k}']:.1%}" for k in ("converged", "tracking_settled",
                                                            "bounded", "diverged")]
                     + [reentry_text(c), duo]
                     + [trio(k) for k in ("settling_time", "rms_over_run", "wheel_peak",
                                          "estimate_error_final")])
-    lines += markdown_table(["law", "observer omega", "observer", "converged",
+    lines += markdown_table(["law", "observer omega", "estimates", "converged",
                              "tracking settled", "bounded", "diverged",
                              "switches re-entered", "re-entry p50 / p95 (s)",
                              "t_s p50 / p95 / max (s)", "RMS ‖e‖ p50 / p95 / max",
@@ -98,12 +104,12 @@ def markdown(doc, figures=()) -> str:
             _fmt(None if pc[k][q] is None else scale * pc[k][q]) for q in ("p50", "p95"))
         pool = lambda k, scale=1.0, st=st: _fmt(  # noqa: E731
             None if st[k] is None else scale * st[k])
-        rows.append([c["law"], c["omega_source"], c["observer"],
+        rows.append([c["law"], c["omega_source"], estimates_from(c),
                      f"{pool('slip_rms', 100)}; {pct('steady_slip_rms', 100)}",
                      f"{pool('wheel_std')}; {pct('steady_wheel_std')}",
                      f"{pool('position_rms', 100)}; {pct('steady_position_rms', 100)}",
                      pct("rms_position_after_settling", 100)])
-    lines += markdown_table(["law", "observer omega", "observer",
+    lines += markdown_table(["law", "observer omega", "estimates",
                              "slip-estimate RMS (%): pooled; p50 / p95",
                              "wheel-speed std (rad/s): pooled; p50 / p95",
                              "distance to the reference RMS (cm): pooled; p50 / p95",
@@ -113,8 +119,9 @@ def markdown(doc, figures=()) -> str:
     for c in doc["combinations"]:
         if not c["worst"]:
             continue
-        lines += [f"## Worst runs: {c['law']} law, observer {c['observer']} fed omega "
-                  f"{c['omega_source']}", ""]
+        lines += [f"## Worst runs: {c['law']} law, {estimates_from(c)}"
+                  + ("" if c.get("estimator") == "ekf" else f" fed omega {c['omega_source']}"),
+                  ""]
         lines += markdown_table(
             ["run", "base", "class", "t_s (s)", "RMS ‖e‖", "final ‖e‖", "peak wheel", "file"],
             [[r["index"], r["scenario"], r["class"]]

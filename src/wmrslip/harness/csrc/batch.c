@@ -19,6 +19,7 @@
 #include <string.h>
 
 #include "wmr.h"
+#include "wmr_ekf.h"
 #include "wmr_plant.h"
 
 enum {
@@ -73,7 +74,18 @@ typedef struct {
     int32_t slip_count;               /* points of this run's schedule */
     int64_t slip_first;               /* its first point in the shared arrays */
     double sand_spacing, sand_length, sand_offset, sand_a_L, sand_a_R;
+    /* The estimator feeding the control law: ESTIMATOR_OBSERVER, the step's
+     * own heading observer (23) and update law; or ESTIMATOR_EKF, the
+     * generated EKF (wmr_ekf.h) with these settings (its wmr_ekf_params
+     * without b, r, which are the step's; the initial variances of
+     * wmr_ekf_init). */
+    int32_t estimator;
+    double ekf_q_pose, ekf_q_u, ekf_q_b, ekf_r_fix, ekf_r_gyro, ekf_gate_fix;
+    double ekf_switch_variance, ekf_switch_refractory, ekf_switch_gate_gyro;
+    double ekf_switch_gate_fix;
+    double ekf_var_position, ekf_var_theta, ekf_var_u, ekf_var_b;
 } wmr_batch_run;
+enum { ESTIMATOR_OBSERVER = 0, ESTIMATOR_EKF = 1 };
 
 typedef struct {
     int32_t stop_reason;      /* 0 completed, 1 step error, 2 diverged */
@@ -146,6 +158,21 @@ static const wmr_batch_field run_fields[] = {
     FIELD(wmr_batch_run, sand_offset),
     FIELD(wmr_batch_run, sand_a_L),
     FIELD(wmr_batch_run, sand_a_R),
+    FIELD(wmr_batch_run, estimator),
+    FIELD(wmr_batch_run, ekf_q_pose),
+    FIELD(wmr_batch_run, ekf_q_u),
+    FIELD(wmr_batch_run, ekf_q_b),
+    FIELD(wmr_batch_run, ekf_r_fix),
+    FIELD(wmr_batch_run, ekf_r_gyro),
+    FIELD(wmr_batch_run, ekf_gate_fix),
+    FIELD(wmr_batch_run, ekf_switch_variance),
+    FIELD(wmr_batch_run, ekf_switch_refractory),
+    FIELD(wmr_batch_run, ekf_switch_gate_gyro),
+    FIELD(wmr_batch_run, ekf_switch_gate_fix),
+    FIELD(wmr_batch_run, ekf_var_position),
+    FIELD(wmr_batch_run, ekf_var_theta),
+    FIELD(wmr_batch_run, ekf_var_u),
+    FIELD(wmr_batch_run, ekf_var_b),
     {NULL, 0, 0}
 };
 static const wmr_batch_field metrics_fields[] = {
@@ -755,23 +782,98 @@ static void sensor_end(sensor_acc *a, wmr_batch_metrics *res, int64_t settled)
 }
 
 /* ---- one run --------------------------------------------------------------- */
-/* The controller: the only lines that call the generated step's API.
- * wmr_configure refusing the parameters is reported as status
- * BATCH_ERR_PARAMS (the Python side validates them first). */
+/* The controller: the only lines that call the generated steps' APIs.
+ * wmr_configure or wmr_ekf_configure refusing the parameters is reported as
+ * status BATCH_ERR_PARAMS (the Python side validates them first).
+ *
+ * With the EKF (certainty equivalence): each sample the EKF runs first
+ * (predict over the period just ended with the wheel speeds applied over
+ * it, the gyro update, the fix update when one arrived, late by its age);
+ * then wmr_init places the step's state at the EKF's estimates (the
+ * observer (23) at the EKF's position returns the EKF's heading; the slip
+ * estimates are 1/u_k, projected onto [a_min, a_max] as (20)'s projection
+ * would) and wmr_step runs on the EKF's position as an on-time fix. The
+ * step's commands, (8), (10), (15) and the wheel limit, then read only
+ * the EKF's estimates; the updates the step computes for its own observer
+ * and law are overwritten at the next sample. */
 #define BATCH_ERR_PARAMS (-1)
 
-static int32_t controller_init(const wmr_params *p, const wmr_batch_run *r, wmr_config *cfg,
-                               wmr_state *s)
+typedef struct {
+    wmr_config cfg;
+    wmr_state s;
+    int32_t ekf;              /* 0: the step's own estimator */
+    wmr_ekf_config ecfg;
+    wmr_ekf_state es;
+    double a_min, a_max;
+    double omega_L, omega_R;  /* applied over the period just ended */
+} controller;
+
+static double clamp(double x, double lo, double hi) { return x < lo ? lo : (x > hi ? hi : x); }
+
+static int32_t controller_init(const wmr_params *p, const wmr_batch_run *r, controller *c)
 {
-    if (wmr_configure(p, cfg) != 0) return BATCH_ERR_PARAMS;
-    return wmr_init(cfg, (wmr_real)r->X0, (wmr_real)r->Y0, (wmr_real)r->heading_guess,
-                    (wmr_real)r->a_hat_L0, (wmr_real)r->a_hat_R0, s);
+    wmr_ekf_params ep;
+    int32_t status;
+    if (wmr_configure(p, &c->cfg) != 0) return BATCH_ERR_PARAMS;
+    status = wmr_init(&c->cfg, (wmr_real)r->X0, (wmr_real)r->Y0, (wmr_real)r->heading_guess,
+                      (wmr_real)r->a_hat_L0, (wmr_real)r->a_hat_R0, &c->s);
+    c->ekf = r->estimator == ESTIMATOR_EKF;
+    c->omega_L = c->omega_R = 0.0; /* at rest before t = 0 */
+    if (!c->ekf || status < 0) return status;
+    c->a_min = (double)p->a_min;
+    c->a_max = (double)p->a_max;
+    ep.b = (wmr_ekf_real)p->b;
+    ep.r = (wmr_ekf_real)p->r;
+    ep.q_pose = (wmr_ekf_real)r->ekf_q_pose;
+    ep.q_u = (wmr_ekf_real)r->ekf_q_u;
+    ep.q_b = (wmr_ekf_real)r->ekf_q_b;
+    ep.r_fix = (wmr_ekf_real)r->ekf_r_fix;
+    ep.r_gyro = (wmr_ekf_real)r->ekf_r_gyro;
+    ep.gate_fix = (wmr_ekf_real)r->ekf_gate_fix;
+    ep.switch_variance = (wmr_ekf_real)r->ekf_switch_variance;
+    ep.switch_refractory = (wmr_ekf_real)r->ekf_switch_refractory;
+    ep.switch_gate_gyro = (wmr_ekf_real)r->ekf_switch_gate_gyro;
+    ep.switch_gate_fix = (wmr_ekf_real)r->ekf_switch_gate_fix;
+    if (wmr_ekf_configure(&ep, &c->ecfg) != 0) return BATCH_ERR_PARAMS;
+    status = wmr_ekf_init((wmr_ekf_real)r->X0, (wmr_ekf_real)r->Y0,
+                          (wmr_ekf_real)r->heading_guess, (wmr_ekf_real)r->ekf_var_position,
+                          (wmr_ekf_real)r->ekf_var_theta, (wmr_ekf_real)r->ekf_var_u,
+                          (wmr_ekf_real)r->ekf_var_b, &c->es);
+    c->es.u_L = (wmr_ekf_real)(1.0 / r->a_hat_L0);
+    c->es.u_R = (wmr_ekf_real)(1.0 / r->a_hat_R0);
+    return status;
 }
 
-static int32_t controller_step(const wmr_config *cfg, const wmr_inputs *in, wmr_state *s,
+static int32_t controller_step(controller *c, int64_t k, double Ts, wmr_inputs *in,
                                wmr_outputs *out)
 {
-    return wmr_step(cfg, in, s, out);
+    wmr_ekf_inputs ein;
+    wmr_ekf_outputs eout;
+    int32_t status;
+    if (c->ekf) {
+        ein.omega_L = (wmr_ekf_real)c->omega_L;
+        ein.omega_R = (wmr_ekf_real)c->omega_R;
+        ein.h = (wmr_ekf_real)(k > 0 ? Ts : 0.0);
+        ein.omega_gyro = (wmr_ekf_real)in->omega_gyro;
+        ein.X_fix = (wmr_ekf_real)in->X;
+        ein.Y_fix = (wmr_ekf_real)in->Y;
+        ein.fix_age = (wmr_ekf_real)in->fix_age;
+        ein.fix_valid = in->fix_valid != 0;
+        status = wmr_ekf_step(&c->ecfg, &ein, &c->es, &eout);
+        if (status < 0) return status;
+        status = wmr_init(&c->cfg, (wmr_real)c->es.X, (wmr_real)c->es.Y, (wmr_real)c->es.theta,
+                          (wmr_real)clamp(1.0 / (double)c->es.u_L, c->a_min, c->a_max),
+                          (wmr_real)clamp(1.0 / (double)c->es.u_R, c->a_min, c->a_max), &c->s);
+        if (status < 0) return status;
+        in->X = (wmr_real)c->es.X;
+        in->Y = (wmr_real)c->es.Y;
+        in->fix_valid = 1;
+        in->fix_age = 0;
+    }
+    status = wmr_step(&c->cfg, in, &c->s, out);
+    c->omega_L = (double)out->omega_L;
+    c->omega_R = (double)out->omega_R;
+    return status;
 }
 
 static void run_one(const wmr_batch_config *c, const wmr_params *p, const wmr_batch_run *r,
@@ -782,8 +884,7 @@ static void run_one(const wmr_batch_config *c, const wmr_params *p, const wmr_ba
     const double Ts = c->Ts, tol = 1e-9 * c->Ts;
     wmr_plant_params pp;
     wmr_plant_state x;
-    wmr_config cfg;
-    wmr_state s;
+    controller ctl;
     noise_gen g;
     slip_sched sl;
     metrics_acc m;
@@ -825,7 +926,7 @@ static void run_one(const wmr_batch_config *c, const wmr_params *p, const wmr_ba
     fixes_start(&fs, r, Ts);
     sensor_start(&sa, c, p, scratch + c->n + (c->n / c->block + 1) * N_BLOCK);
 
-    status = controller_init(p, r, &cfg, &s);
+    status = controller_init(p, r, &ctl);
     for (k = 0; k < c->n && status >= 0; ++k) {
         const double *rk = ref + k * N_REF;
         double dx, dy, dg, gyro, ch, sh, fx, fy, age = 0.0;
@@ -874,13 +975,13 @@ static void run_one(const wmr_batch_config *c, const wmr_params *p, const wmr_ba
         in.v_ref = (wmr_real)rk[R_V];
         in.omega_ref = (wmr_real)rk[R_OMEGA];
         in.omega_gyro = (wmr_real)gyro;
-        status = controller_step(&cfg, &in, &s, &out);
+        status = controller_step(&ctl, k, Ts, &in, &out);
 
         if (trace != NULL) {
             double *row = trace + k * N_COLUMNS;
             row[C_X] = x.X; row[C_Y] = x.Y; row[C_THETA] = x.theta;
             row[C_DISTANCE] = x.distance;
-            row[C_X_MEAS] = (double)in.X; row[C_Y_MEAS] = (double)in.Y;
+            row[C_X_MEAS] = (double)(wmr_real)fx; row[C_Y_MEAS] = (double)(wmr_real)fy;
             row[C_FIX_VALID] = (double)valid; row[C_FIX_AGE] = age;
             row[C_FIX_OUTLIER] = (double)outlier;
             row[C_OMEGA_GYRO] = (double)in.omega_gyro; row[C_A_L] = aL; row[C_A_R] = aR;
