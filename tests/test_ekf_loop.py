@@ -47,13 +47,26 @@ def _col(res, name):
     return res.trace[:, TRACE_COLUMNS.index(name)]
 
 
-def test_the_law_reads_the_numpy_filter_run_on_the_engine_streams(scenario):
+@pytest.fixture(scope="module")
+def heading_off():
+    """The shipped circle under GNSS fixes for 30 s, the heading guess 1 rad
+    off the true heading (0.21 rad more than the scenario's own error)."""
+    sc = load_scenario(SCENARIOS / "paper_circle_gnss.toml").with_run(duration=30.0,
+                                                                       estimator="ekf")
+    return sc.with_initial(heading_guess=sc.initial["theta"] + 1.0)
+
+
+@pytest.mark.parametrize("case", ["scenario", "heading_off"])
+def test_the_law_reads_the_numpy_filter_run_on_the_engine_streams(case, request):
     """The engine's EKF-fed run, replayed in NumPy: program.ekf.trace on the
     trace's own wheel speeds (the ones applied over each period), gyro and
     late fixes gives, every sample, the heading the law used (cos, sin to
     1e-9) and the slip estimates it used (1/u projected onto [a_min,
     a_max], to 1e-9). The filter is the generated one, the streams are
-    the engine's: what is checked is the composition."""
+    the engine's: what is checked is the composition. Two drives, 6 s each:
+    a slip switch (the detector's slip alarm), and a heading guess 1 rad
+    off (the fixes' alarm, which widens the pose's variances)."""
+    scenario = request.getfixturevalue(case).with_run(duration=6.0)
     res, run = _run(scenario)
     assert res.stop_reason == 0
     g, s = scenario.gains, engine_settings(run.ekf, run.xy_std, run.gyro_std)
@@ -67,7 +80,8 @@ def test_the_law_reads_the_numpy_filter_run_on_the_engine_streams(scenario):
                      np.nan)
     noise = ekf.Noise(s["q_pose"], s["q_u"], s["q_b"], s["r_fix"], s["r_gyro"])
     detector = ekf.Detector(s["switch_variance"], s["switch_refractory"],
-                            s["switch_gate_gyro"], s["switch_gate_fix"])
+                            s["switch_gate_gyro"], s["switch_gate_fix"],
+                            s["switch_variance_position"], s["switch_variance_heading"])
     x0 = [run.X0, run.Y0, run.heading_guess, 1 / run.a_hat_L0, 1 / run.a_hat_R0, 0.0]
     P0 = np.diag([s["var_position"]] * 2 + [s["var_theta"], s["var_u"], s["var_u"],
                                             s["var_b"]])
@@ -82,7 +96,22 @@ def test_the_law_reads_the_numpy_filter_run_on_the_engine_streams(scenario):
     # the stream is the one the observer would see: fixes at 10 Hz, 50 ms late
     assert valid.sum() == pytest.approx(6.0 * 10, abs=1)
     assert set(np.round(_col(res, "fix_age")[valid], 9)) == {0.05}
-    assert tr.switched[(np.arange(n) * g.Ts >= SWITCH)].any()
+    if case == "scenario":
+        assert tr.switched[(np.arange(n) * g.Ts >= SWITCH)].any()
+    else:  # released: the heading estimate within 0.05 rad of the truth by 6 s
+        assert abs(math.remainder(tr.x[-1, 2] - _col(res, "theta")[-1], 2 * math.pi)) < 0.05
+
+
+def test_the_fixes_alarm_releases_the_fix_gate_lock_out(heading_off):
+    """A heading guess 1 rad off: the filter's heading settles far off, and
+    the fix gate then rejects every true fix. With the pose's variances
+    widened on the fixes' alarm (the default) the tracking settles within
+    5 s; without (both 0) it has not settled after 30 s."""
+    res, _ = _run(heading_off)
+    locked, _ = _run(heading_off, switch_variance_position=0.0, switch_variance_heading=0.0)
+    assert res.metrics["settling_time"] is not None and res.metrics["settling_time"] < 5.0
+    assert locked.metrics["settling_time"] is None
+    assert locked.metrics["rms_over_run"] > 2 * res.metrics["rms_over_run"]
 
 
 def test_the_left_slip_switch_is_followed_within_a_second(scenario):

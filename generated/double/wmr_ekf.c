@@ -4,7 +4,7 @@
  * Gains hash eeda81282a62606e4e2fffe2873969172c46bc1ed408d6b47c4a50d22e527873
  * Regenerate with `wmrslip generate --out generated` (make generate).
  */
-/* EKF model hash 45477982b17e76cd17746a3eb7445ba76f0d573d3e2f1665932bb2aed070340f. Total ops: 1031. */
+/* EKF model hash f141032e435704c54b3b29f8ebd470e3b2f67aa04849c26bfd8e1e4586b3bd38. Total ops: 1037. */
 #include <math.h>
 #include <stdint.h>
 
@@ -31,6 +31,8 @@ void wmr_ekf_params_default(wmr_ekf_params *p)
     p->switch_refractory = 1.0;
     p->switch_gate_gyro = 23.92812697687947;
     p->switch_gate_fix = 27.631021115871036;
+    p->switch_variance_position = 1.0;
+    p->switch_variance_heading = 0.25;
 }
 
 int32_t wmr_ekf_configure(const wmr_ekf_params *p, wmr_ekf_config *c)
@@ -73,6 +75,12 @@ int32_t wmr_ekf_configure(const wmr_ekf_params *p, wmr_ekf_config *c)
     if ((status == WMR_EKF_OK) && !((p->switch_gate_fix > 0.0) && (p->switch_gate_fix <= WMR_EKF_REAL_MAX))) {
         status = WMR_EKF_PARAM_SWITCH_GATE_FIX;
     }
+    if ((status == WMR_EKF_OK) && !((p->switch_variance_position >= 0.0) && (p->switch_variance_position <= WMR_EKF_REAL_MAX))) {
+        status = WMR_EKF_PARAM_SWITCH_VARIANCE_POSITION;
+    }
+    if ((status == WMR_EKF_OK) && !((p->switch_variance_heading >= 0.0) && (p->switch_variance_heading <= WMR_EKF_REAL_MAX))) {
+        status = WMR_EKF_PARAM_SWITCH_VARIANCE_HEADING;
+    }
     if (status == WMR_EKF_OK) {
         c->b = p->b;
         c->r = p->r;
@@ -86,6 +94,8 @@ int32_t wmr_ekf_configure(const wmr_ekf_params *p, wmr_ekf_config *c)
         c->switch_refractory = p->switch_refractory;
         c->switch_gate_gyro = p->switch_gate_gyro;
         c->switch_gate_fix = p->switch_gate_fix;
+        c->switch_variance_position = p->switch_variance_position;
+        c->switch_variance_heading = p->switch_variance_heading;
     }
     return status;
 }
@@ -604,24 +614,39 @@ static int32_t wmr_ekf_fix_into(const wmr_ekf_config *c, const wmr_ekf_inputs *i
  * NIS above switch_gate_gyro, or two consecutive fixes' above
  * switch_gate_fix) with the refractory timer run out adds switch_variance
  * to the variances of u_L and u_R (covariance resetting) and restarts the
- * timer. In place on *s. */
+ * timer; when the fixes alarm, switch_variance_position and
+ * switch_variance_heading widen the pose's variances too (the pose may be
+ * what is wrong; else the fix gate would reject every later fix). In place
+ * on *s. */
 static int32_t wmr_ekf_detect_into(const wmr_ekf_config *c, const wmr_ekf_inputs *in,
                                    wmr_ekf_state *s, const wmr_ekf_outputs *out)
 {
     int32_t status = WMR_EKF_OK;
     const wmr_ekf_real detect_count = ((in->fix_valid != 0) ? (((out->nis_fix > c->switch_gate_fix) ? (s->switch_fix_count + 1.0) : (0.0))) : (s->switch_fix_count));
-    const int32_t _tmp0 = ((((detect_count >= 2.0) || (out->nis_gyro > c->switch_gate_gyro)) && (s->switch_timer <= 0.0) && (c->switch_variance > 0.0)) ? (int32_t)1 : (int32_t)0);
-    const wmr_ekf_real _tmp1 = (((_tmp0 != 0)) ? (c->switch_variance) : (0.0));
-    const wmr_ekf_real detect_Pn_33 = s->P33 + _tmp1;
+    const int32_t _tmp0 = ((detect_count >= 2.0) ? (int32_t)1 : (int32_t)0);
+    const int32_t _tmp1 = ((s->switch_timer <= 0.0) ? (int32_t)1 : (int32_t)0);
+    const int32_t _tmp2 = ((c->switch_variance > 0.0) ? (int32_t)1 : (int32_t)0);
+    const int32_t _tmp3 = ((((_tmp0 != 0)) || (out->nis_gyro > c->switch_gate_gyro)) ? (int32_t)1 : (int32_t)0);
+    const int32_t _tmp4 = ((((_tmp0 != 0)) && ((_tmp1 != 0)) && ((_tmp2 != 0)) && ((_tmp3 != 0))) ? (int32_t)1 : (int32_t)0);
+    const wmr_ekf_real _tmp5 = (((_tmp4 != 0)) ? (c->switch_variance_position) : (0.0));
+    const wmr_ekf_real detect_Pn_00 = s->P00 + _tmp5;
+    s->P00 = detect_Pn_00;
+    const wmr_ekf_real detect_Pn_11 = s->P11 + _tmp5;
+    s->P11 = detect_Pn_11;
+    const wmr_ekf_real detect_Pn_22 = s->P22 + (((_tmp4 != 0)) ? (c->switch_variance_heading) : (0.0));
+    s->P22 = detect_Pn_22;
+    const int32_t _tmp6 = ((((_tmp1 != 0)) && ((_tmp2 != 0)) && ((_tmp3 != 0))) ? (int32_t)1 : (int32_t)0);
+    const wmr_ekf_real _tmp7 = (((_tmp6 != 0)) ? (c->switch_variance) : (0.0));
+    const wmr_ekf_real detect_Pn_33 = s->P33 + _tmp7;
     s->P33 = detect_Pn_33;
-    const wmr_ekf_real detect_Pn_44 = s->P44 + _tmp1;
+    const wmr_ekf_real detect_Pn_44 = s->P44 + _tmp7;
     s->P44 = detect_Pn_44;
-    const wmr_ekf_real detect_timer = (((_tmp0 != 0)) ? (c->switch_refractory) : (s->switch_timer));
+    const wmr_ekf_real detect_timer = (((_tmp6 != 0)) ? (c->switch_refractory) : (s->switch_timer));
     s->switch_timer = detect_timer;
-    const wmr_ekf_real detect_count_next = (((_tmp0 != 0)) ? (0.0) : (detect_count));
+    const wmr_ekf_real detect_count_next = (((_tmp6 != 0)) ? (0.0) : (detect_count));
     s->switch_fix_count = detect_count_next;
-    const int32_t out_switch = (((_tmp0 != 0)) ? (int32_t)1 : (int32_t)0);
-    const wmr_ekf_real results = (((s->P33 - s->P33) + (s->P44 - s->P44)) + ((s->switch_timer - s->switch_timer) + (s->switch_fix_count - s->switch_fix_count)));
+    const int32_t out_switch = (((_tmp6 != 0)) ? (int32_t)1 : (int32_t)0);
+    const wmr_ekf_real results = ((((s->P00 - s->P00) + (s->P11 - s->P11)) + ((s->P22 - s->P22) + (s->P33 - s->P33))) + (((s->P44 - s->P44) + (s->switch_timer - s->switch_timer)) + (s->switch_fix_count - s->switch_fix_count)));
     if (!isfinite(results)) {
         status = WMR_EKF_ERR_OUTPUT;
     } else if ((out_switch != 0) != 0) {

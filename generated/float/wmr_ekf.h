@@ -6,7 +6,7 @@
  */
 /*
  * Extended Kalman filter, the peer of the observer (23) from the same model
- * (EKF model hash 45477982b17e76cd17746a3eb7445ba76f0d573d3e2f1665932bb2aed070340f): state (X, Y, theta, u_L, u_R, b_g) with
+ * (EKF model hash f141032e435704c54b3b29f8ebd470e3b2f67aa04849c26bfd8e1e4586b3bd38): state (X, Y, theta, u_L, u_R, b_g) with
  * u_k = 1/a_k (the body velocities (4) are linear in u) and the upper
  * triangle of its covariance P; the exact arc of (3) over each period as
  * the process model; the gyro's yaw rate every step and a position fix when
@@ -26,7 +26,7 @@ extern "C" {
 
 #define WMR_EKF_N_INPUTS (7) /* real fields of wmr_ekf_inputs */
 #define WMR_EKF_N_STATE (29)
-#define WMR_EKF_N_PARAMS (12)
+#define WMR_EKF_N_PARAMS (14)
 #define WMR_EKF_N_OUTPUTS (5) /* real fields of wmr_ekf_outputs */
 
 /* Status: >= 0 success (bit flags), < 0 error (state untouched, outputs zero). */
@@ -53,6 +53,8 @@ extern "C" {
 #define WMR_EKF_PARAM_SWITCH_REFRACTORY (10)
 #define WMR_EKF_PARAM_SWITCH_GATE_GYRO (11)
 #define WMR_EKF_PARAM_SWITCH_GATE_FIX (12)
+#define WMR_EKF_PARAM_SWITCH_VARIANCE_POSITION (13)
+#define WMR_EKF_PARAM_SWITCH_VARIANCE_HEADING (14)
 
 typedef float wmr_ekf_real;
 /* Largest finite wmr_ekf_real: parameters must not exceed it. */
@@ -72,6 +74,8 @@ typedef struct {
     wmr_ekf_real switch_refractory; /* s, no second detection within it */
     wmr_ekf_real switch_gate_gyro; /* gyro NIS that alarms the detector (chi^2, 1 dof) */
     wmr_ekf_real switch_gate_fix; /* fix NIS that, twice in a row, alarms the detector (chi^2, 2 dof) */
+    wmr_ekf_real switch_variance_position; /* m^2, added to the variances of X, Y when the fixes alarm the detector */
+    wmr_ekf_real switch_variance_heading; /* rad^2, added to the variance of theta when the fixes alarm the detector */
 } wmr_ekf_params;
 
 /* The validated settings (filled by wmr_ekf_configure, read-only for the caller). */
@@ -88,6 +92,8 @@ typedef struct {
     wmr_ekf_real switch_refractory;
     wmr_ekf_real switch_gate_gyro;
     wmr_ekf_real switch_gate_fix;
+    wmr_ekf_real switch_variance_position;
+    wmr_ekf_real switch_variance_heading;
 } wmr_ekf_config;
 
 typedef struct {

@@ -35,7 +35,11 @@ PARAM_UNITS = {"b": "m, wheel separation", "r": "m, wheel radius",
                "switch_refractory": "s, no second detection within it",
                "switch_gate_gyro": "gyro NIS that alarms the detector (chi^2, 1 dof)",
                "switch_gate_fix": "fix NIS that, twice in a row, alarms the detector "
-                                  "(chi^2, 2 dof)"}
+                                  "(chi^2, 2 dof)",
+               "switch_variance_position": "m^2, added to the variances of X, Y when the "
+                                           "fixes alarm the detector",
+               "switch_variance_heading": "rad^2, added to the variance of theta when the "
+                                          "fixes alarm the detector"}
 INPUT_UNITS = {"fix_age": "s, how long before this step the fix was taken (>= 0)",
                "omega_L": "rad/s, left wheel speed held over the period",
                "omega_R": "rad/s, right wheel speed held over the period",
@@ -182,7 +186,8 @@ def variant_context(real_c: str, gains: Gains) -> dict:
                                                        "r_gyro")},
               "gate_fix": ekf.FIX_GATE,
               **{f"switch_{n}": float(getattr(detector, n)) for n in (
-                  "variance", "refractory", "gate_gyro", "gate_fix")}}
+                  "variance", "refractory", "gate_gyro", "gate_fix", "variance_position",
+                  "variance_heading")}}
     ipr = printer(real_c, {a.name: a.name for a in ep.INIT_ARGS})
     variances = [a for a in ep.INIT_ARGS if a.name.startswith("var_")]
     progs = {p.name: program_context(p.name, real_c) for p in ep.programs()}

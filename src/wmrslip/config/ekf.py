@@ -55,6 +55,12 @@ class EkfTuning(StrictModel):
                              le=1e6) = _DETECTOR.gate_gyro
     switch_gate_fix: Number("fix NIS that, twice in a row, alarms the detector (chi^2, 2 dof)",
                             gt=0, le=1e6) = _DETECTOR.gate_fix
+    switch_variance_position: Number("m^2: added to the variances of X, Y when the fixes "
+                                     "alarm the detector (the fix gate's lock-out)", ge=0,
+                                     le=1e4) = _DETECTOR.variance_position
+    switch_variance_heading: Number("rad^2: added to the variance of theta when the fixes "
+                                    "alarm the detector", ge=0,
+                                    le=100) = _DETECTOR.variance_heading
     var_position: Number("m^2: initial variance of X, Y (they start at the initial pose)",
                          gt=0, le=1e8) = 4e-4
     var_theta: Number("rad^2: initial variance of theta (it starts at the heading guess)",

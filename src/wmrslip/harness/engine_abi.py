@@ -38,7 +38,8 @@ ESTIMATORS = {name: i for i, name in enumerate(_ESTIMATOR_NAMES)}
 # The EKF's settings of a run, in RunStruct order (ekf_<name>): wmr_ekf_params
 # without b, r (the step's), then wmr_ekf_init's initial variances.
 EKF_FIELDS = ("q_pose", "q_u", "q_b", "r_fix", "r_gyro", "gate_fix", "switch_variance",
-              "switch_refractory", "switch_gate_gyro", "switch_gate_fix", "var_position",
+              "switch_refractory", "switch_gate_gyro", "switch_gate_fix",
+              "switch_variance_position", "switch_variance_heading", "var_position",
               "var_theta", "var_u", "var_b")
 
 

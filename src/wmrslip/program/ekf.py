@@ -74,6 +74,8 @@ FIX_GATE = chi2_2dof_quantile(0.999)
 SWITCH_VARIANCE, SWITCH_REFRACTORY = sp.symbols("switch_variance switch_refractory",
                                                 nonnegative=True)
 SWITCH_GATE_GYRO, SWITCH_GATE_FIX = sp.symbols("switch_gate_gyro switch_gate_fix", positive=True)
+SWITCH_VARIANCE_POSITION, SWITCH_VARIANCE_HEADING = sp.symbols(
+    "switch_variance_position switch_variance_heading", nonnegative=True)
 
 
 @dataclass(frozen=True)
@@ -86,11 +88,22 @@ class Detector:
     detection happened in the last `refractory` seconds, `variance` is
     added to the variances of u_L and u_R (covariance resetting: the random
     walk's prior no longer holds the estimates at their old values);
-    `variance` = 0 turns it off."""
+    `variance` = 0 turns it off.
+
+    When the fixes raise the alarm (two in a row above `gate_fix`), the
+    pose may be what is wrong, not the slip: `variance_position` is added to
+    the variances of X and Y and `variance_heading` to theta's. Without it a
+    filter whose heading settled far off (a large initial heading error)
+    rejects every true fix at the fix gate from then on and dead-reckons:
+    the fix gate's lock-out. The pose's prior widened, the next fix passes
+    the gate and pulls the pose back (PX4's EKF2 resets its position to the
+    GNSS fix after a rejection timeout for the same reason)."""
     variance: float = 0.01
     refractory: float = 1.0
     gate_gyro: float = chi2_1dof_quantile(1 - 1e-6)
     gate_fix: float = chi2_2dof_quantile(1 - 1e-6)
+    variance_position: float = 1.0
+    variance_heading: float = 0.25
 
 
 def body_velocity_u(omega_L, omega_R, u_L, u_R) -> sp.Matrix:
@@ -294,7 +307,10 @@ def trace(geometry, h, wheels, gyro, fixes, x0, P0, noise: Noise = Noise(),
             count = count + 1 if nis_f[k] > detector.gate_fix else 0
         alarm = nis_g[k] > detector.gate_gyro or count >= 2
         if alarm and timer <= 0 and detector.variance > 0:
-            P = P + np.diag([0, 0, 0, detector.variance, detector.variance, 0])
+            pose = count >= 2  # the fixes alarmed: the pose's prior widens too
+            vp = detector.variance_position if pose else 0.0
+            vh = detector.variance_heading if pose else 0.0
+            P = P + np.diag([vp, vp, vh, detector.variance, detector.variance, 0])
             timer, count, switched[k] = detector.refractory, 0, True
         xs[k], Ps[k] = x, P
     return Trace(xs, Ps, nis_g, nis_f, gated, switched)

@@ -53,7 +53,8 @@ FIX_VALID = "fix_valid"
 FIX_READS = (*FIX, ekf.FIX_AGE)  # read only when fix_valid != 0
 VALID = sp.Symbol(FIX_VALID, integer=True)  # what the detector reads of it
 PARAMS = (*ekf.GEOMETRY, ekf.Q_POSE, ekf.Q_U, ekf.Q_B, ekf.R_FIX, ekf.R_GYRO, ekf.GATE_FIX,
-          ekf.SWITCH_VARIANCE, ekf.SWITCH_REFRACTORY, ekf.SWITCH_GATE_GYRO, ekf.SWITCH_GATE_FIX)
+          ekf.SWITCH_VARIANCE, ekf.SWITCH_REFRACTORY, ekf.SWITCH_GATE_GYRO, ekf.SWITCH_GATE_FIX,
+          ekf.SWITCH_VARIANCE_POSITION, ekf.SWITCH_VARIANCE_HEADING)
 # What the detector reads of the step's updates (their outputs).
 NIS = (sp.Symbol("nis_gyro", real=True), sp.Symbol("nis_fix", real=True))
 
@@ -252,7 +253,10 @@ def detect() -> FilterProgram:
     consecutive fixes above switch_gate_fix: an isolated outlier does not
     alarm, a drift does) outside the refractory time (the timer, counted
     down by predict, at 0) adds switch_variance to the variances of u_L and
-    u_R and restarts the timer; 0/1 output `switch`."""
+    u_R and restarts the timer; an alarm of the fixes adds
+    switch_variance_position to the variances of X, Y and
+    switch_variance_heading to theta's (the pose may be what is wrong:
+    `ekf.Detector`); 0/1 output `switch`."""
     nis_g, nis_f = NIS
     P = Program()
     count = _bind(P, "detect_count", sp.Piecewise(
@@ -261,7 +265,10 @@ def detect() -> FilterProgram:
     alarm = sp.Or(nis_g > ekf.SWITCH_GATE_GYRO, count >= 2)
     fire = sp.And(alarm, TIMER <= 0, ekf.SWITCH_VARIANCE > 0)
     bump = sp.Piecewise((ekf.SWITCH_VARIANCE, fire), (0, True))
-    Pn = covariance() + sp.diag(0, 0, 0, bump, bump, 0)
+    pose = sp.And(fire, count >= 2)
+    bump_p = sp.Piecewise((ekf.SWITCH_VARIANCE_POSITION, pose), (0, True))
+    bump_h = sp.Piecewise((ekf.SWITCH_VARIANCE_HEADING, pose), (0, True))
+    Pn = covariance() + sp.diag(bump_p, bump_p, bump_h, bump, bump, 0)
     Pn = sp.Matrix(N, N, lambda i, j: _bind(P, f"detect_Pn_{i}{j}", Pn[i, j]) if i == j
                    else Pn[i, j])
     timer = _bind(P, "detect_timer", sp.Piecewise((ekf.SWITCH_REFRACTORY, fire), (TIMER, True)))
