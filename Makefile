@@ -27,9 +27,9 @@ GAINS := scenarios/gains_paper.toml scenarios/gains_tuned.toml
 SHIPPED_CHECK := paper_line_tuned paper_circle_tuned
 
 .PHONY: all setup system-packages verify generate check-generated schemas build test lint docs \
-        size fuzz bench pil misra crosscheck simulate replay report sweep sweep-tuned tune clean
+        size fuzz bench pil misra crosscheck simulate replay report sweep sweep-tuned sweep-gnss tune clean
 
-all: setup verify generate build crosscheck simulate sweep sweep-tuned replay pil
+all: setup verify generate build crosscheck simulate sweep sweep-tuned sweep-gnss replay pil
 	@$(CLI) report --out $(OUT)/report --crosscheck $(OUT)/crosscheck.json --pil $(OUT)/pil.json
 	@echo "main job done; report: $(OUT)/report/report.md"
 
@@ -125,6 +125,10 @@ sweep: setup
 
 sweep-tuned: setup
 	$(CLI) sweep scenarios/sweep_paper_tuned.toml --out $(OUT)/sweep_paper_tuned --no-progress
+
+# The GNSS design and the EKF-fed law on the same draws (the report reads it).
+sweep-gnss: setup
+	$(CLI) sweep scenarios/sweep_gnss.toml --out $(OUT)/sweep_gnss --no-progress
 
 # The shipped tuning spec end to end: the study (resumes if interrupted), the
 # tuned gains, the regenerated C, verify, crosscheck, before/after table.

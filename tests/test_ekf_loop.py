@@ -207,3 +207,20 @@ def test_label_lines_give_the_ratio_of_the_reentry_medians():
     assert "e_vs_observer_reentry_ratio=inf" in never
     assert not any("_vs_" in x for x in label_lines([combo("observer", 3.0)], 1.0, "g", "e"))
     assert math.isinf(float(never[1].split("=")[1]))
+
+
+def test_the_report_names_the_better_estimator_of_each_figure():
+    from wmrslip.harness.report import estimator_comparison
+
+    def combo(est, reentered, slip, diverged):
+        return {"estimator": est, "share_reentered": reentered, "share_diverged": diverged,
+                "share_tracking_settled": 0.9,
+                "steady": {"slip_rms": slip, "wheel_std": None},
+                "percentiles": {"rms_position_after_settling": {"p95": 0.02}}}
+    text = estimator_comparison([combo("observer", 0.5, 0.001, 0.0),
+                                 combo("ekf", 0.99, 0.002, 0.01)])[0]
+    assert "observer: steady slip RMS, diverged;" in text
+    assert "EKF: switches re-entered;" in text
+    assert ("tied or not measured: steady wheel-speed std, position RMS after settling p95, "
+            "tracking settled.") in text
+    assert estimator_comparison([combo("observer", 0.5, 0.001, 0.0)]) == []

@@ -41,9 +41,10 @@ DESIGNS = (("paper's design as printed ((20), observer fed the commanded omega)"
            ("composite law, paper's gains (gyro, 30 rad/s)", "",
             {"law": "composite", "omega_source": "gyro", "wheel_limit": 30.0}),
            ("composite law, tuned gains (gyro-fed bias observer, 30 rad/s)", "_tuned", {}))
-# Sweeps the report shows if `make sweep` / `make sweep-tuned` wrote them:
-# every law and omega source with the paper's gains, then the tuned design.
-SWEEPS = ("sweep_paper", "sweep_paper_tuned")
+# Sweeps the report shows if `make sweep` / `make sweep-tuned` / `make
+# sweep-gnss` wrote them: every law and omega source with the paper's gains,
+# the tuned design, then the GNSS design beside the EKF-fed law (one row each).
+SWEEPS = ("sweep_paper", "sweep_paper_tuned", "sweep_gnss")
 
 
 def summary_section() -> list[str]:
@@ -78,8 +79,38 @@ def summary_section() -> list[str]:
     return lines + [""]
 
 
+def estimator_comparison(combos: list[dict]) -> list[str]:
+    """Which estimator wins each headline figure of a sweep that runs both
+    on the same draws (the first observer-fed and EKF-fed rows); [] if it
+    runs one."""
+    rows = {c.get("estimator", "observer"): c for c in reversed(combos)}
+    if set(rows) != {"observer", "ekf"}:
+        return []
+    o, e = rows["observer"], rows["ekf"]
+    figures = (("switches re-entered", lambda c: c["share_reentered"], max),
+               ("steady slip RMS", lambda c: c["steady"]["slip_rms"], min),
+               ("steady wheel-speed std", lambda c: c["steady"]["wheel_std"], min),
+               ("position RMS after settling p95",
+                lambda c: c["percentiles"]["rms_position_after_settling"]["p95"], min),
+               ("tracking settled", lambda c: c["share_tracking_settled"], max),
+               ("diverged", lambda c: c["share_diverged"], min))
+    wins = {"observer": [], "EKF": [], "tied or not measured": []}
+    for name, get, best in figures:
+        a, b = get(o), get(e)
+        side = ("tied or not measured" if a is None or b is None or a == b else
+                "observer" if best(a, b) == a else "EKF")
+        wins[side].append(name)
+    said = "; ".join(f"{k}: {', '.join(v)}" for k, v in wins.items() if v)
+    return [f"Observer against EKF on the same draws, the better of each figure: {said}. "
+            "Why: the EKF's switch detector follows a slip switch within a second, where "
+            "the observer's fixed-gain adaptation, slowed to keep fix noise out of the "
+            "wheel speeds, is slow to re-enter; the EKF-fed loop has no proof (docs: "
+            "Limits, \"The law fed by the EKF\").", ""]
+
+
 def sweep_section(out: Path) -> list[str]:
-    """The robustness sweeps (`make sweep`, `make sweep-tuned`), where written."""
+    """The robustness sweeps (`make sweep`, `make sweep-tuned`, `make
+    sweep-gnss`), where written."""
 
 
     lines = []
@@ -88,9 +119,12 @@ def sweep_section(out: Path) -> list[str]:
         if not doc_path.is_file():
             lines += [f"## Sweep {name}", "", f"Not run (`make` writes {doc_path}).", ""]
             continue
-        md = sweep_markdown(json.loads(doc_path.read_text())).replace("# Sweep", "## Sweep", 1)
+        doc = json.loads(doc_path.read_text())
+        md = sweep_markdown(doc).replace("# Sweep", "## Sweep", 1)
         figs = [f"![{name} {k}](../{name}/sweep_{k}.png)" for k in ("hist", "ecdf")]
-        lines += [md.split("\n## Worst")[0], "", *figs, ""]
+        lines += [md.split("\n## Worst")[0], ""]
+        lines += estimator_comparison(doc["combinations"])
+        lines += [*figs, ""]
     pareto = Path(out).parent / "tune" / "gains_tuned" / "pareto.png"
     if pareto.is_file():  # `make tune` wrote the study of the tuned gains
         lines += ["## Tuning (`make tune`)", "", "Trials of scenarios/tune_paper.toml and its "
