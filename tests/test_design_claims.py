@@ -140,3 +140,22 @@ def test_adaptation_sample_period_claim_at_its_threshold(mu):
     assert f"{mu:.4g}" in (c["statement"] if mu < 1 else c["residual"])
     if mu > 1:
         assert "gamma" in c["residual"] and "wheel_limit" in c["residual"]
+
+
+def test_the_ekf_arc_claim_fails_for_a_chord_along_the_initial_heading(monkeypatch):
+    """ekf.prediction_is_the_exact_arc can fail: with the chord laid along
+    the period's initial heading instead of its middle one (a first-order
+    prediction), the residual is not 0."""
+    from wmrslip.program import ekf
+    from wmrslip.verification import ekf_claims
+
+    real = ekf.process_statements
+
+    def first_order():
+        stmts, f, gyro = real()
+        stmts = tuple((s, ekf.STATE[2] if s == ekf.MID_HEADING else e) for s, e in stmts)
+        return stmts, f, gyro
+    assert {c.id: c.holds for c in ekf_claims()}["ekf.prediction_is_the_exact_arc"]
+    monkeypatch.setattr(ekf, "process_statements", first_order)
+    (c,) = [c for c in ekf_claims() if c.id == "ekf.prediction_is_the_exact_arc"]
+    assert not c.holds and c.residual != "0"

@@ -553,7 +553,7 @@ def _derive_claims():
     comp = derive(composite_design())
     claims = paper_claims(plain) + [theorem2_claim(plain)]
     claims += design_claims(plain, "derived") + design_claims(comp, "composite")
-    claims += observer_claims() + bias_claims() + prediction_rate_claims()
+    claims += observer_claims() + bias_claims() + prediction_rate_claims() + ekf_claims()
     return tuple(claims)
 
 
@@ -584,6 +584,41 @@ def prediction_rate_claims() -> list[Claim]:
                          f"{lab} = {e}" for lab, e in p.jury) + ") hold iff 0 < mu < 1",
                      sp.simplify(sp.Equivalent(region, want)) == sp.true, str(region)))
     return out
+
+
+def ekf_claims() -> list[Claim]:
+    """What is proved of the EKF peer's model (program/ekf.py): its slip
+    states u_k = 1/a_k enter (4) linearly, and its prediction is the exact
+    arc of (3) that the plant integrates. Not a claim, and printed as such
+    by `verify`: the closed loop of the law fed by the EKF (certainty
+    equivalence) has no certificate."""
+    from wmrslip.program import ekf
+
+    stmts, f, _ = ekf.process_statements()
+    X, Y, th, uL, uR, _bg = ekf.STATE
+    wL, wR = ekf.INPUTS
+    h = ekf.PERIOD
+    # the arc with sinc written as sin(x)/x, the form plant.closed_form_increment proves
+    exact = [(sym, sp.sin(ekf.HALF_TURN) / ekf.HALF_TURN if sym == ekf.SINC_HALF else e)
+             for sym, e in stmts]
+    pose = ekf.inline(exact, sp.Matrix(f[:3]))
+    v, w = ekf.body_velocity_u(wL, wR, uL, uR)
+    dX, dY = closed_form_increment(v, w, th, h)
+    u = sp.Symbol("u", real=True)
+    one_angle = {wL: sp.solve(sp.Eq(w * h / 2, u), wL)[0]}  # one angle u, as the proofs above
+    return [
+        _fact("ekf.velocity_linear_in_u", "(4)", "design",
+              "[EKF] with u_k = 1/a_k as the slip states, the body velocities (4) are linear "
+              "in u_L, u_R (every second derivative is 0): the filter's slip states carry no "
+              "linearisation error", ekf.velocity_is_linear_in_u(),
+              "a second derivative of (4) in u is not 0"),
+        _identity("ekf.prediction_is_the_exact_arc", "(3)", "design",
+                  "[EKF] the prediction moves the pose by the exact arc of (3) over the "
+                  "period, the wheel speeds held (plant.closed_form_increment), and turns it "
+                  "by omega h",
+                  sp.Matrix([pose[0] - X, pose[1] - Y, pose[2] - th]).subs(one_angle),
+                  sp.Matrix([dX, dY, w * h]).subs(one_angle)),
+    ]
 
 
 def speed_measurement_claim() -> Claim:
@@ -889,6 +924,11 @@ def format_report(result: dict) -> str:
     design = [c for c in result["claims"] if c["origin"] == "design"]
     errata = [c for c in result["claims"] if c["origin"] == "paper" and not c["holds"]]
     lines.append("")
+    lines.append("The law fed by the EKF ([run] estimator = \"ekf\"): the claims above that "
+                 "hold for it are the law's own algebra and the EKF's model (ekf.*); the "
+                 "Lyapunov certificate, the sampled claim and the bias observer's claims are "
+                 "for the observer (23) and the update law, not for a loop closed through a "
+                 "Kalman filter: that loop is measured (sweeps), not proved.")
     lines.append(f"summary: {sum(c['holds'] for c in design)}/{len(design)} design claims hold; "
                  f"{len(errata)} of {len(result['claims']) - len(design)} printed equations "
                  f"disagree with the derivation (errata: "
