@@ -106,12 +106,20 @@ def test_the_fixes_alarm_releases_the_fix_gate_lock_out(heading_off):
     """A heading guess 1 rad off: the filter's heading settles far off, and
     the fix gate then rejects every true fix. With the pose's variances
     widened on the fixes' alarm (the default) the tracking settles within
-    5 s; without (both 0) it has not settled after 30 s."""
-    res, _ = _run(heading_off)
-    locked, _ = _run(heading_off, switch_variance_position=0.0, switch_variance_heading=0.0)
+    5 s; without (both 0) it has not settled after 30 s with the [ekf]
+    defaults, and only after 10 s with the scenario's own [ekf]."""
+    from wmrslip.config.ekf import EkfTuning
+
+    narrow = {"switch_variance_position": 0.0, "switch_variance_heading": 0.0}
+    defaults = EkfTuning().model_dump()
+    res, _ = _run(heading_off, **defaults)
+    locked, _ = _run(heading_off, **{**defaults, **narrow})
     assert res.metrics["settling_time"] is not None and res.metrics["settling_time"] < 5.0
     assert locked.metrics["settling_time"] is None
     assert locked.metrics["rms_over_run"] > 2 * res.metrics["rms_over_run"]
+    own, _ = _run(heading_off)
+    own_locked, _ = _run(heading_off, **narrow)
+    assert own.metrics["settling_time"] < 5.0 < 10.0 < own_locked.metrics["settling_time"]
 
 
 def test_the_left_slip_switch_is_followed_within_a_second(scenario):
@@ -224,3 +232,27 @@ def test_the_report_names_the_better_estimator_of_each_figure():
     assert ("tied or not measured: steady wheel-speed std, position RMS after settling p95, "
             "tracking settled.") in text
     assert estimator_comparison([combo("observer", 0.5, 0.001, 0.0)]) == []
+
+
+def test_the_float_filter_holds_on_the_gnss_sweeps():
+    """The float build (EKF and step in float, as on the M4F) over the first
+    24 runs of each GNSS sweep, the scenarios' [ekf]: no run stops on a
+    status (ERR_INNOVATION: S not positive definite; ERR_COVARIANCE: a
+    variance <= 0 after an update), and each ends with the double run's
+    slip estimates to within 1 %."""
+    for name in ("sweep_gnss.toml", "sweep_gnss_outages.toml"):
+        spec, base = load_sweep_spec(SCENARIOS / name)
+        by = {}
+        for i in range(24):
+            run = sweep.draw_run(spec, i, str(base), "composite", "gyro", (), "ekf")
+            by.setdefault(run.tag["scenario"], []).append(run)
+        for file, runs in by.items():
+            sc, _ = sweep._base(str(base), file, "composite", "gyro", (), "ekf")
+            ref, Ts = sweep._reference(str(base), file)
+            out = {real: batch.run_batch(clib.load(*sim.build_of(sc), real), ref, Ts, runs,
+                                         heading=False) for real in ("float", "double")}
+            for f, d in zip(out["float"], out["double"], strict=True):
+                assert f.stop_reason == 0, (name, f.run.tag["index"], f.last_status)
+                for side in ("a_L", "a_R"):
+                    assert abs(f.metrics["final_estimate_errors"][side]
+                               - d.metrics["final_estimate_errors"][side]) < 0.01

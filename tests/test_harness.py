@@ -164,9 +164,12 @@ def test_cli_simulate_json_and_trace(tmp_path, capsys):
     assert cli.main(["simulate", str(SCEN / "paper_s_curve.toml"), "--json",
                      "--trace", str(trace)]) == 0
     doc = json.loads(capsys.readouterr().out)
-    # 4 laws x 2 omega sources with the plain observer, 4 laws with the gyro-fed bias variant
-    assert doc["scenario"] == "paper_s_curve" and len(doc["comparison"]) == 12
+    # 4 laws x 2 omega sources with the plain observer, 4 laws with the gyro-fed bias
+    # variant, and the law fed by the EKF
+    assert doc["scenario"] == "paper_s_curve" and len(doc["comparison"]) == 13
     assert [r["observer"] for r in doc["comparison"]].count("bias") == 4
+    assert [r["estimator"] for r in doc["comparison"]].count("ekf") == 1
+    assert doc["estimator"] == "observer"
     assert doc["observer"] == "plain"
     assert {"rms_over_run", "settling_time", "wheel", "heading_error", "switches"} <= set(
         doc["metrics"])

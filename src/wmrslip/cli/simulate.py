@@ -7,6 +7,7 @@ from pathlib import Path
 
 from wmrslip.cli.options import seconds
 from wmrslip.config.base import check_output, dumps
+from wmrslip.config.ekf import ESTIMATORS
 from wmrslip.harness.logs import check_bag_output
 from wmrslip.harness.sim_bag import BAG_PERIOD, write_bag
 from wmrslip.harness.simulate import comparison_markdown, simulate, write_trace
@@ -30,6 +31,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="override the observer's omega source")
     p.add_argument("--observer", choices=tuple(OBSERVERS),
                    help="override the observer variant (the gains' [observer] variant)")
+    p.add_argument("--estimator", choices=ESTIMATORS,
+                   help="override what feeds the control law its estimates ([run] estimator: "
+                   "the observer (23) and update law, or the EKF tuned by [ekf])")
     p.add_argument("--real", choices=("double", "float"), default="double")
     p.add_argument("--no-compare", action="store_true", help="skip the comparison table")
     p.add_argument("--allow-unstable-ts", action="store_true",
@@ -42,7 +46,7 @@ def run(args) -> int:
     check_output(args.trace, "--trace")
     check_bag_output(args.bag, "--bag")
     sim = simulate(args.scenario, args.law, args.omega_source, args.real, args.out,
-                   not args.no_compare, args.allow_unstable_ts, args.observer)
+                   not args.no_compare, args.allow_unstable_ts, args.observer, args.estimator)
     doc = sim.doc
     if args.trace:
         write_trace(sim.result, args.trace)
@@ -52,7 +56,9 @@ def run(args) -> int:
         print(dumps(doc, indent=2))
         return 0
     m = doc["metrics"]
-    print(f"{doc['scenario']}: law {doc['law']}, observer omega {doc['omega_source']}, "
+    fed = ("estimates from the EKF" if doc["estimator"] == "ekf"
+           else f"observer omega {doc['omega_source']}")
+    print(f"{doc['scenario']}: law {doc['law']}, {fed}, "
           f"{doc['verdict']} ({doc['run']['wall_time_s']:.3f} s wall)")
     print(f"  RMS ||e|| over run {fmt(m.get('rms_over_run'))}, t_s {fmt(m.get('settling_time'))}"
           f" s, final ||e|| {fmt(m.get('error_norm_final'))}")

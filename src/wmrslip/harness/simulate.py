@@ -45,18 +45,22 @@ def timed_run(sc, real="double", trace=True):
 
 
 def comparison(sc, real="double") -> list[dict]:
-    """Each law with each omega source (plain observer), and each law with the
-    gyro-fed bias-estimating observer."""
+    """Each law with each omega source (plain observer), each law with the
+    gyro-fed bias-estimating observer, and the law fed by the EKF (the
+    scenario's [ekf]; its commands are every law's: the composite build)."""
     rows = []
-    cases = [(label, law, src, "plain") for label, law in COMPARISON_LAWS for src in OMEGA_SOURCES]
-    cases += [(label, law, "gyro", "bias") for label, law in COMPARISON_LAWS]
-    for label, law, src, variant in cases:
-        res = timed_run(sc.with_run(law=law, omega_source=src).with_gains(variant=variant), real,
-                        trace=False)
+    cases = [(label, law, src, "plain", "observer") for label, law in COMPARISON_LAWS
+             for src in OMEGA_SOURCES]
+    cases += [(label, law, "gyro", "bias", "observer") for label, law in COMPARISON_LAWS]
+    cases += [("(10), (15) fed by the EKF", "composite", "gyro", "bias", "ekf")]
+    for label, law, src, variant, est in cases:
+        res = timed_run(sc.with_run(law=law, omega_source=src, estimator=est)
+                        .with_gains(variant=variant), real, trace=False)
         m = res.metrics
         fe = m.get("final_errors", {})
         fa = m.get("final_estimate_errors", {})
-        rows.append({"label": label, "law": law, "omega_source": src, "observer": variant,
+        rows.append({"label": label, "law": law, "omega_source": src,
+                     "observer": variant if est == "observer" else "EKF", "estimator": est,
                      "verdict": metrics.verdict(res, m), "completed": res.completed,
                      "rms_over_run": m.get("rms_over_run"),
                      "settling_time": m.get("settling_time"),
@@ -96,12 +100,14 @@ def write_trace(res, path: Path) -> None:
 
 
 def simulate(scenario, law=None, omega_source=None, real="double", out=None, compare=True,
-             allow_unstable_ts=False, observer=None) -> Simulation:
+             allow_unstable_ts=False, observer=None, estimator=None) -> Simulation:
     """Run a scenario (a file path or a loaded `Scenario`), optionally with
-    its law, omega source or observer variant overridden; figures into `out`."""
+    its law, omega source, observer variant or estimator overridden;
+    figures into `out`."""
     sc = (load_scenario(scenario, allow_unstable_ts) if isinstance(scenario, (str, Path))
           else scenario)
-    changes = {k: v for k, v in (("law", law), ("omega_source", omega_source)) if v}
+    changes = {k: v for k, v in (("law", law), ("omega_source", omega_source),
+                                 ("estimator", estimator)) if v}
     if changes:
         sc = sc.with_run(**changes)
     if observer:
@@ -109,7 +115,8 @@ def simulate(scenario, law=None, omega_source=None, real="double", out=None, com
     res = timed_run(sc, real)
     m = res.metrics
     doc = {"scenario": sc.name, "source": sc.source, "law": sc.gains.law,
-           "omega_source": sc.gains.omega_source, "observer": sc.gains.variant, "real": real,
+           "omega_source": sc.gains.omega_source, "observer": sc.gains.variant,
+           "estimator": sc.run["estimator"], "real": real,
            "Ts": sc.gains.Ts,
            "duration": sc.run["duration"], "wheel_limit": sc.gains.wheel_limit,
            "heading_guess": sc.heading_guess, "run": run_summary(res),
