@@ -206,7 +206,9 @@ def test_label_lines_give_the_ratio_of_the_reentry_medians():
     def combo(est, p50):
         return {"estimator": est, "share_reentered": 1.0, "share_diverged": 0.0,
                 "percentiles": {"reentry": {"p50": p50, "p95": p50},
-                                "rms_position_after_settling": {"p95": 0.01}},
+                                "rms_position_after_settling": {"p95": 0.01},
+                                "outage_position_max": {"p95": None}},
+                "outlier_bound_hits": 0,
                 "steady": {"slip_rms": 0.001, "wheel_std": 0.2}}
     lines = label_lines([combo("observer", 3.0), combo("ekf", 1.5)], 10.0, "g", "e")
     assert "g_reentry_p50_s=3" in lines and "e_reentry_p50_s=1.5" in lines

@@ -37,7 +37,10 @@ def key_figures(combo: dict, wall_s: float) -> dict:
     whose estimates re-entered their 2 % band, the re-entry time p50 / p95
     (inf: more than 5 % / 50 % never re-entered), the RMS position error
     after settling p95, and the steady relative slip-estimate RMS and
-    wheel-speed standard deviation pooled over the runs' steady windows."""
+    wheel-speed standard deviation pooled over the runs' steady windows;
+    the p95 over runs of the largest distance to the reference during an
+    outage after t_s (nan: no run has one) and the outlier episodes that
+    drove an estimate to a bound (summed over runs)."""
     pct = combo["percentiles"]
 
     def figure(x):
@@ -49,6 +52,9 @@ def key_figures(combo: dict, wall_s: float) -> dict:
             "rms_position_p95_m": figure(pct["rms_position_after_settling"]["p95"]),
             "steady_slip_rms": combo["steady"]["slip_rms"],
             "wheel_std_rad_s": combo["steady"]["wheel_std"],
+            "outage_position_p95_m": (float("nan") if pct["outage_position_max"]["p95"] is None
+                                      else pct["outage_position_max"]["p95"]),
+            "outlier_bound_hits": combo["outlier_bound_hits"],
             "share_diverged": combo["share_diverged"], "wall_s": wall_s}
 
 

@@ -29,7 +29,8 @@ from wmrslip.program.step import LAWS, OBSERVERS, OMEGA_SOURCES
 CLASSES = ("converged", "bounded", "diverged")
 PERCENTILE_KEYS = ("settling_time", "rms_over_run", "wheel_peak", "reentry_max",
                    "estimate_error_final", "steady_slip_rms", "steady_wheel_std",
-                   "steady_position_rms", "rms_position_after_settling")
+                   "steady_position_rms", "rms_position_after_settling",
+                   "outage_position_max")
 # Percentiles over every switch of a sweep (pooled over runs), beside the per-run ones.
 POOLED_KEYS = ("reentry",)
 # Shares every sweep summary gives besides the classes'.

@@ -209,7 +209,11 @@ def record(res: batch.BatchResult, bound: float, Ts: float) -> dict:
             # steady: the last 10 s before each switch (metrics.SettleSpec)
             **{f"steady_{k}": m["steady"][k] if "steady" in m else None
                for k in ("samples", "slip_rms", "wheel_std", "position_rms")},
-            "rms_position_after_settling": m.get("rms_position_after_settling")}
+            "rms_position_after_settling": m.get("rms_position_after_settling"),
+            # the outage/outlier goal: the largest distance to the reference in an
+            # outage after t_s, and the outlier episodes that drove an estimate to a bound
+            "outage_position_max": m["fixes"]["outage_position_max"] if "fixes" in m else None,
+            "outlier_bound_hits": m["fixes"]["outlier_bound_hits"] if "fixes" in m else 0}
 
 
 def run_job(job: Job) -> tuple[list[dict], float]:
@@ -407,6 +411,7 @@ def summarise(spec: SweepSpec, jobs: list[Job], results: list[list[dict]]) -> li
                     "switches": switches, "reentry_never": never,
                     "share_reentered": (switches - never) / switches if switches else None,
                     "initial_not_reentered": sum(not r["initial_reentered"] for r in recs),
+                    "outlier_bound_hits": sum(r["outlier_bound_hits"] for r in recs),
                     "steady": pooled_steady(recs),
                     "worst": worst, "_records": recs})
     return out
