@@ -62,7 +62,7 @@ from wmrslip.design.symbols import (
     z3_til,
     z4_til,
 )
-from wmrslip.program import continuous, diskcache, ranges, sampled
+from wmrslip.program import continuous, diskcache, ekf, ranges, sampled
 from wmrslip.program.hoist import configured
 from wmrslip.program.plant import closed_form_increment
 
@@ -592,8 +592,6 @@ def ekf_claims() -> list[Claim]:
     arc of (3) that the plant integrates. Not a claim, and printed as such
     by `verify`: the closed loop of the law fed by the EKF (certainty
     equivalence) has no certificate."""
-    from wmrslip.program import ekf
-
     stmts, f, _ = ekf.process_statements()
     X, Y, th, uL, uR, _bg = ekf.STATE
     wL, wR = ekf.INPUTS
