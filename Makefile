@@ -103,6 +103,7 @@ bench: setup
 	$(CLI) crlb --known none --label gnss_crlb_unknown_pose
 	$(CLI) sweep scenarios/sweep_gnss.toml --no-progress --label gnss --ekf-label ekf
 	$(CLI) sweep scenarios/sweep_gnss_outages.toml --no-progress --label gnss_outages
+	$(CLI) sweep scenarios/sweep_gnss_outages_null.toml --no-progress --label gnss_outages_null
 	$(CLI) sweep scenarios/sweep_gnss_tuned.toml --no-progress --label gnss_tuned
 
 crosscheck: setup

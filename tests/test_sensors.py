@@ -5,6 +5,7 @@ to metrics.compute's; and nothing changed when it is off."""
 
 import json
 from dataclasses import replace
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -106,6 +107,40 @@ def test_fix_metrics_in_c_equal_the_python_definitions(name, size):
     ref = metrics.compute(res)
     assert res.metrics["fixes"] == ref["fixes"]
     assert ref["fixes"]["outliers"] > 5 and ref["fixes"]["outlier_bound_hits"] > 0
+
+
+def _episode_hits(est_L, true_L):
+    """metrics.fix_metrics's bound hits on a synthetic 3 s trace at 10 ms
+    (a_min = 1, a_max = 5): one outlier at sample 50, so one episode over
+    samples 50-150; the right wheel's estimate is right and inside all along."""
+    n = 300
+    valid = np.zeros(n)
+    valid[50] = 1
+    cols = {"fix_valid": valid, "fix_outlier": valid.copy()}
+    sc = SimpleNamespace(gains=SimpleNamespace(Ts=0.01, a_min=1.0, a_max=5.0),
+                         sensors={"outage_period": 0.0})
+    res = SimpleNamespace(scenario=sc, col=cols.__getitem__)
+    est = np.array([est_L, np.full(n, 1.3)])
+    true = np.array([true_L, np.full(n, 1.3)])
+    return metrics.fix_metrics(res, metrics.SettleSpec(), est, true, np.zeros(n), None)[
+        "outlier_bound_hits"]
+
+
+def test_a_bound_hit_is_an_estimate_the_outlier_drove_to_a_bound():
+    """Counted: an estimate inside the bounds at the outlier that sits at
+    a_min while its slip is 1.5. Not counted: an estimate at a_min because
+    the slip was 1 until a switch inside the episode (the old rule counted
+    it: about 80 episodes of the outage sweep's EKF-fed runs), one already
+    at the bound at the outlier, one that reaches it after the episode."""
+    n = 300
+    t = np.arange(n)
+    driven = np.where(t >= 80, 1.0, 1.4)
+    assert _episode_hits(driven, np.full(n, 1.5)) == 1
+    assert _episode_hits(np.full(n, 1.0), np.where(t >= 90, 1.8, 1.0)) == 0
+    assert _episode_hits(np.full(n, 1.0), np.full(n, 1.5)) == 0
+    assert _episode_hits(np.where(t >= 160, 1.0, 1.4), np.full(n, 1.5)) == 0
+    # a switch of the wheel's slip ends its count: at the bound after it is the switch's
+    assert _episode_hits(driven, np.where(t >= 70, 1.5, 1.4)) == 0
 
 
 def test_the_fix_stream_of_every_sample_on_time_is_the_plain_path():

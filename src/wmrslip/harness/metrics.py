@@ -38,10 +38,13 @@ Definitions (also in docs/simulation.md):
   samples whose status carries FLAG_LIMITED times Ts.
 - The fix stream ("fixes"): fixes delivered, outliers among them; outlier
   episodes (the samples within 1 s after an outlier fix's arrival,
-  overlapping ones merged) in which an estimate sat at a_min or a_max more
-  than the band from its true value at a sample after the episode's first,
-  while none did at its first ("no estimate driven to a bound by an
-  outlier": outlier_bound_hits = 0); and the largest distance to the
+  overlapping ones merged) in which a wheel's estimate, strictly inside
+  (a_min, a_max) at the episode's first sample, sat at a_min or a_max more
+  than the band from its true value at a later sample before that wheel's
+  true slip changed ("no estimate driven to a bound by an outlier":
+  outlier_bound_hits = 0; an estimate already at a bound, correctly at
+  a_min before a switch for one, or one that a slip switch moved, was not
+  driven there by the outlier); and the largest distance to the
   reference during an outage, over outages beginning at or after t_s
   (None: no such outage).
 - Heading-estimate error: atan2(sin theta_hat, cos theta_hat) - theta,
@@ -157,7 +160,8 @@ def fix_metrics(res, spec: SettleSpec, est, true, d2, settling_time) -> dict:
     g, Ts = sc.gains, sc.gains.Ts
     low = (est <= g.a_min) & (true > g.a_min * (1 + spec.estimate_band))
     high = (est >= g.a_max) & (true < g.a_max * (1 - spec.estimate_band))
-    wrong = np.any(low | high, axis=0)
+    wrong = low | high  # (wheel, sample)
+    inside = (est > g.a_min) & (est < g.a_max)
     window = int(math.floor(1.0 / Ts + 0.5))
     hits, n = 0, len(valid)
     arrivals = np.nonzero(outlier)[0].tolist()
@@ -167,8 +171,15 @@ def fix_metrics(res, spec: SettleSpec, est, true, d2, settling_time) -> dict:
         while i < len(arrivals) and arrivals[i] <= end:
             end = arrivals[i] + window
             i += 1
-        if not wrong[start] and np.any(wrong[start + 1:min(end, n - 1) + 1]):
-            hits += 1
+        stop = min(end, n - 1) + 1
+        for w in range(len(est)):  # a wheel counts until its true slip changes
+            if not inside[w, start]:
+                continue
+            moved = np.nonzero(true[w, start + 1:stop] != true[w, start])[0]
+            last = start + 1 + (moved[0] if len(moved) else stop - start - 1)
+            if np.any(wrong[w, start + 1:last]):
+                hits += 1
+                break
     worst = None
     if settling_time is not None and sc.sensors["outage_period"] > 0:
         k0 = int(round(settling_time / Ts))

@@ -705,14 +705,17 @@ static void block_add(metrics_acc *m, double eL, double eR, double d2, double wL
 
 /* The fix stream's metrics (harness/metrics.py "fixes"). Outlier episodes:
  * the samples within 1 s after an outlier fix's arrival (overlapping ones
- * merged); an episode is a bound hit if an estimate sits at a_min or a_max,
- * more than the band from its true value, at a sample of it after its first,
- * and none did at its first. Outages: each outage's largest distance to
+ * merged); an episode is a bound hit if a wheel's estimate, strictly inside
+ * (a_min, a_max) at the episode's first sample, sits at a_min or a_max, more
+ * than the band from its true value, at a later sample before that wheel's
+ * true slip changes (an estimate already at a bound, or one a slip switch
+ * moved, was not driven there by the outlier). Outages: each outage's largest distance to
  * the reference; the run's is the largest over outages beginning at or
  * after t_s. */
 typedef struct {
     int64_t outliers, hits, window, armed_until;
-    int32_t armed, hit, start_wrong;
+    int32_t armed, hit, free[2];  /* free: the wheel still counts in this episode */
+    double a_start[2];            /* the true slip at the episode's first sample */
     double a_min, a_max, band, Ts;
     double *outage;           /* (start sample, largest distance^2) per outage */
     int64_t n_outage, last_in;
@@ -737,25 +740,41 @@ static int32_t at_wrong_bound(const sensor_acc *a, double ah, double at)
            || (ah >= a->a_max && at < a->a_max * (1.0 - a->band));
 }
 
+/* One wheel at sample k of an armed episode (first: the episode's first sample). */
+static void sensor_wheel(sensor_acc *a, int w, int32_t first, double ah, double at)
+{
+    if (first) {
+        a->free[w] = ah > a->a_min && ah < a->a_max;
+        a->a_start[w] = at;
+    } else if (a->free[w] && at != a->a_start[w]) {
+        a->free[w] = 0;
+    } else if (a->free[w] && at_wrong_bound(a, ah, at)) {
+        a->hit = 1;
+    }
+}
+
 /* Sample k: the estimates it used (ahL, ahR), the true slip, its squared
  * distance to the reference d2, whether a fix arrived and was an outlier. */
 static void sensor_add(sensor_acc *a, const wmr_batch_run *r, int64_t k, int32_t valid,
                        int32_t outlier, double ahL, double ahR, double aL, double aR, double d2)
 {
-    const int32_t wrong = at_wrong_bound(a, ahL, aL) || at_wrong_bound(a, ahR, aR);
+    int32_t first = 0;
     if (a->armed && k > a->armed_until) {
         a->hits += a->hit;
         a->armed = 0;
     }
-    if (a->armed && !a->start_wrong && wrong) a->hit = 1;
     if (valid && outlier) {
         a->outliers++;
         if (!a->armed) {
             a->armed = 1;
             a->hit = 0;
-            a->start_wrong = wrong;
+            first = 1;
         }
         a->armed_until = k + a->window;
+    }
+    if (a->armed) {
+        sensor_wheel(a, 0, first, ahL, aL);
+        sensor_wheel(a, 1, first, ahR, aR);
     }
     if (r->outage_period > 0.0 && in_outage(r, (double)k * a->Ts)) {
         if (a->last_in != k - 1) { /* a new outage */
