@@ -609,13 +609,14 @@ def test_the_header_and_the_ctypes_structs_agree(libs):
 def test_cortex_m4f_float_step_size_and_stack():
     """The float EKF step on the M4F (-Os, what `wmrslip check size`
     prints): no data or bss; its text (the step and every function it
-    calls) and the stack of its deepest call path held where they are, 6410
+    calls) and the stack of its deepest call path held where they are, 6454
     B and 280 B. The targets, 6144 B and 256 B, were met (6074 B, 248 B)
     before the late fix's retrodiction: the sin/cos of the heading then
     (a sincosf call, whose results and the values live across it need a
     larger frame in the fix update); the pose's variances widened on the
-    fixes' alarm (the fix gate's lock-out) added 124 B to 6286 B."""
+    fixes' alarm (the fix gate's lock-out) added 124 B to 6286 B, and the
+    bias's widened on every alarm 44 B to 6454 B."""
     m = size.measure_ekf("float", src=GENERATED / "float")
     assert m["data"] == 0 and m["bss"] == 0
-    assert 0 < m["step_text"] <= 6420 and 0 < m["step_stack"] <= 280
+    assert 0 < m["step_text"] <= 6460 and 0 < m["step_stack"] <= 280
     assert set(m["libm_calls"]) <= {"sinf", "cosf", "sincosf"}

@@ -106,17 +106,23 @@ def test_the_fixes_alarm_releases_the_fix_gate_lock_out(heading_off):
     """A heading guess 1 rad off: the filter's heading settles far off, and
     the fix gate then rejects every true fix. With the pose's variances
     widened on the fixes' alarm (the default) the tracking settles within
-    5 s; without (both 0) it has not settled after 30 s with the [ekf]
-    defaults, and only after 10 s with the scenario's own [ekf]."""
+    5 s; without (both 0, and the bias's widening 0 too) it has not settled
+    after 30 s with the [ekf] defaults, and only after 10 s with the
+    scenario's own [ekf]. The bias's widening alone releases it too, but
+    more than twice as late."""
     from wmrslip.config.ekf import EkfTuning
 
-    narrow = {"switch_variance_position": 0.0, "switch_variance_heading": 0.0}
+    narrow = {"switch_variance_position": 0.0, "switch_variance_heading": 0.0,
+              "switch_variance_bias": 0.0}
     defaults = EkfTuning().model_dump()
     res, _ = _run(heading_off, **defaults)
     locked, _ = _run(heading_off, **{**defaults, **narrow})
     assert res.metrics["settling_time"] is not None and res.metrics["settling_time"] < 5.0
     assert locked.metrics["settling_time"] is None
     assert locked.metrics["rms_over_run"] > 2 * res.metrics["rms_over_run"]
+    bias_only, _ = _run(heading_off, **{**defaults, **narrow,
+                                        "switch_variance_bias": defaults["switch_variance_bias"]})
+    assert bias_only.metrics["settling_time"] > 2 * res.metrics["settling_time"]
     own, _ = _run(heading_off)
     own_locked, _ = _run(heading_off, **narrow)
     assert own.metrics["settling_time"] < 5.0 < 10.0 < own_locked.metrics["settling_time"]

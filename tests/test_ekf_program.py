@@ -33,7 +33,7 @@ def _values(x, P, wheels, h, gyro=0.0, fix=(0.0, 0.0), age=0.0):
     v.update(switch_timer=0.0, switch_fix_count=0.0, switch_variance=d.variance,
              switch_refractory=d.refractory, switch_gate_gyro=d.gate_gyro,
              switch_gate_fix=d.gate_fix, switch_variance_position=d.variance_position,
-             switch_variance_heading=d.variance_heading)
+             switch_variance_heading=d.variance_heading, switch_variance_bias=d.variance_bias)
     return v
 
 
@@ -128,10 +128,11 @@ def test_predict_counts_the_refractory_timer_down_to_zero():
 def test_detector_fires_on_an_alarm_outside_the_refractory_time():
     """The gyro's NIS above its gate, or a second consecutive fix above its
     gate, with the timer at 0: the slip variances grow by switch_variance,
-    the timer restarts, the count resets, the flag is 1; when the fixes
-    alarm, the variances of X, Y grow by switch_variance_position and
-    theta's by switch_variance_heading (not when the gyro alarms);
-    otherwise nothing changes but the count of consecutive high fixes."""
+    and the bias's by switch_variance_bias, the timer restarts, the count
+    resets, the flag is 1; when the fixes alarm, the variances of X, Y grow
+    by switch_variance_position and theta's by switch_variance_heading
+    (not when the gyro alarms); otherwise nothing changes but the count of
+    consecutive high fixes."""
     rng = np.random.default_rng(9)
     x, P = _point(rng)
     d = ekf.Detector()
@@ -145,7 +146,8 @@ def test_detector_fires_on_an_alarm_outside_the_refractory_time():
     gyro = run(nis_gyro=2 * d.gate_gyro)
     assert gyro["switch"] == 1 and gyro["switch_timer"] == d.refractory
     assert gyro["P33"] == pytest.approx(P[3, 3] + d.variance)
-    assert gyro["P44"] == pytest.approx(P[4, 4] + d.variance) and gyro["P55"] == P[5, 5]
+    assert gyro["P44"] == pytest.approx(P[4, 4] + d.variance)
+    assert gyro["P55"] == pytest.approx(P[5, 5] + d.variance_bias) and d.variance_bias > 0
     assert (gyro["P00"], gyro["P11"], gyro["P22"]) == (P[0, 0], P[1, 1], P[2, 2])
     one = run(nis_fix=2 * d.gate_fix, fix_valid=1)  # an isolated outlier: counted only
     assert one["switch"] == 0 and one["switch_fix_count"] == 1
@@ -155,6 +157,9 @@ def test_detector_fires_on_an_alarm_outside_the_refractory_time():
     assert two["P11"] == pytest.approx(P[1, 1] + d.variance_position)
     assert two["P22"] == pytest.approx(P[2, 2] + d.variance_heading)
     assert two["P33"] == pytest.approx(P[3, 3] + d.variance) and two["P01"] == P[0, 1]
+    assert two["P55"] == pytest.approx(P[5, 5] + d.variance_bias)
+    assert quiet["P55"] == P[5, 5]
+    assert run(nis_gyro=2 * d.gate_gyro, switch_variance_bias=0.0)["P55"] == P[5, 5]
     narrow = run(nis_fix=2 * d.gate_fix, fix_valid=1, switch_fix_count=1.0,
                  switch_variance_position=0.0, switch_variance_heading=0.0)
     assert (narrow["P00"], narrow["P22"]) == (P[0, 0], P[2, 2]) and narrow["switch"] == 1

@@ -4,7 +4,7 @@
  * Gains hash eeda81282a62606e4e2fffe2873969172c46bc1ed408d6b47c4a50d22e527873
  * Regenerate with `wmrslip generate --out generated` (make generate).
  */
-/* EKF model hash f141032e435704c54b3b29f8ebd470e3b2f67aa04849c26bfd8e1e4586b3bd38. Total ops: 1037. */
+/* EKF model hash 24dcf7e400f7e0d9463c71d38847f22eca28037eedfe28b1f9e647689b84f815. Total ops: 1039. */
 #include <math.h>
 #include <stdint.h>
 
@@ -33,6 +33,7 @@ void wmr_ekf_params_default(wmr_ekf_params *p)
     p->switch_gate_fix = 27.631021115871036;
     p->switch_variance_position = 1.0;
     p->switch_variance_heading = 0.25;
+    p->switch_variance_bias = 0.0002;
 }
 
 int32_t wmr_ekf_configure(const wmr_ekf_params *p, wmr_ekf_config *c)
@@ -81,6 +82,9 @@ int32_t wmr_ekf_configure(const wmr_ekf_params *p, wmr_ekf_config *c)
     if ((status == WMR_EKF_OK) && !((p->switch_variance_heading >= 0.0) && (p->switch_variance_heading <= WMR_EKF_REAL_MAX))) {
         status = WMR_EKF_PARAM_SWITCH_VARIANCE_HEADING;
     }
+    if ((status == WMR_EKF_OK) && !((p->switch_variance_bias >= 0.0) && (p->switch_variance_bias <= WMR_EKF_REAL_MAX))) {
+        status = WMR_EKF_PARAM_SWITCH_VARIANCE_BIAS;
+    }
     if (status == WMR_EKF_OK) {
         c->b = p->b;
         c->r = p->r;
@@ -96,6 +100,7 @@ int32_t wmr_ekf_configure(const wmr_ekf_params *p, wmr_ekf_config *c)
         c->switch_gate_fix = p->switch_gate_fix;
         c->switch_variance_position = p->switch_variance_position;
         c->switch_variance_heading = p->switch_variance_heading;
+        c->switch_variance_bias = p->switch_variance_bias;
     }
     return status;
 }
@@ -613,8 +618,9 @@ static int32_t wmr_ekf_fix_into(const wmr_ekf_config *c, const wmr_ekf_inputs *i
 /* The slip-switch detector, after a step's updates: an alarm (the gyro's
  * NIS above switch_gate_gyro, or two consecutive fixes' above
  * switch_gate_fix) with the refractory timer run out adds switch_variance
- * to the variances of u_L and u_R (covariance resetting) and restarts the
- * timer; when the fixes alarm, switch_variance_position and
+ * to the variances of u_L and u_R and switch_variance_bias to b_g's
+ * (covariance resetting: the gyro's jump is shared between the slip and
+ * the bias) and restarts the timer; when the fixes alarm, switch_variance_position and
  * switch_variance_heading widen the pose's variances too (the pose may be
  * what is wrong; else the fix gate would reject every later fix). In place
  * on *s. */
@@ -641,12 +647,14 @@ static int32_t wmr_ekf_detect_into(const wmr_ekf_config *c, const wmr_ekf_inputs
     s->P33 = detect_Pn_33;
     const wmr_ekf_real detect_Pn_44 = s->P44 + _tmp7;
     s->P44 = detect_Pn_44;
+    const wmr_ekf_real detect_Pn_55 = s->P55 + (((_tmp6 != 0)) ? (c->switch_variance_bias) : (0.0));
+    s->P55 = detect_Pn_55;
     const wmr_ekf_real detect_timer = (((_tmp6 != 0)) ? (c->switch_refractory) : (s->switch_timer));
     s->switch_timer = detect_timer;
     const wmr_ekf_real detect_count_next = (((_tmp6 != 0)) ? (0.0) : (detect_count));
     s->switch_fix_count = detect_count_next;
     const int32_t out_switch = (((_tmp6 != 0)) ? (int32_t)1 : (int32_t)0);
-    const wmr_ekf_real results = ((((s->P00 - s->P00) + (s->P11 - s->P11)) + ((s->P22 - s->P22) + (s->P33 - s->P33))) + (((s->P44 - s->P44) + (s->switch_timer - s->switch_timer)) + (s->switch_fix_count - s->switch_fix_count)));
+    const wmr_ekf_real results = ((((s->P00 - s->P00) + (s->P11 - s->P11)) + ((s->P22 - s->P22) + (s->P33 - s->P33))) + (((s->P44 - s->P44) + (s->P55 - s->P55)) + ((s->switch_timer - s->switch_timer) + (s->switch_fix_count - s->switch_fix_count))));
     if (!isfinite(results)) {
         status = WMR_EKF_ERR_OUTPUT;
     } else if ((out_switch != 0) != 0) {

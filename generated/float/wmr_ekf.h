@@ -6,7 +6,7 @@
  */
 /*
  * Extended Kalman filter, the peer of the observer (23) from the same model
- * (EKF model hash f141032e435704c54b3b29f8ebd470e3b2f67aa04849c26bfd8e1e4586b3bd38): state (X, Y, theta, u_L, u_R, b_g) with
+ * (EKF model hash 24dcf7e400f7e0d9463c71d38847f22eca28037eedfe28b1f9e647689b84f815): state (X, Y, theta, u_L, u_R, b_g) with
  * u_k = 1/a_k (the body velocities (4) are linear in u) and the upper
  * triangle of its covariance P; the exact arc of (3) over each period as
  * the process model; the gyro's yaw rate every step and a position fix when
@@ -26,7 +26,7 @@ extern "C" {
 
 #define WMR_EKF_N_INPUTS (7) /* real fields of wmr_ekf_inputs */
 #define WMR_EKF_N_STATE (29)
-#define WMR_EKF_N_PARAMS (14)
+#define WMR_EKF_N_PARAMS (15)
 #define WMR_EKF_N_OUTPUTS (5) /* real fields of wmr_ekf_outputs */
 
 /* Status: >= 0 success (bit flags), < 0 error (state untouched, outputs zero). */
@@ -55,6 +55,7 @@ extern "C" {
 #define WMR_EKF_PARAM_SWITCH_GATE_FIX (12)
 #define WMR_EKF_PARAM_SWITCH_VARIANCE_POSITION (13)
 #define WMR_EKF_PARAM_SWITCH_VARIANCE_HEADING (14)
+#define WMR_EKF_PARAM_SWITCH_VARIANCE_BIAS (15)
 
 typedef float wmr_ekf_real;
 /* Largest finite wmr_ekf_real: parameters must not exceed it. */
@@ -76,6 +77,7 @@ typedef struct {
     wmr_ekf_real switch_gate_fix; /* fix NIS that, twice in a row, alarms the detector (chi^2, 2 dof) */
     wmr_ekf_real switch_variance_position; /* m^2, added to the variances of X, Y when the fixes alarm the detector */
     wmr_ekf_real switch_variance_heading; /* rad^2, added to the variance of theta when the fixes alarm the detector */
+    wmr_ekf_real switch_variance_bias; /* (rad/s)^2, added to the variance of b_g when the detector alarms */
 } wmr_ekf_params;
 
 /* The validated settings (filled by wmr_ekf_configure, read-only for the caller). */
@@ -94,6 +96,7 @@ typedef struct {
     wmr_ekf_real switch_gate_fix;
     wmr_ekf_real switch_variance_position;
     wmr_ekf_real switch_variance_heading;
+    wmr_ekf_real switch_variance_bias;
 } wmr_ekf_config;
 
 typedef struct {

@@ -39,7 +39,9 @@ PARAM_UNITS = {"b": "m, wheel separation", "r": "m, wheel radius",
                "switch_variance_position": "m^2, added to the variances of X, Y when the "
                                            "fixes alarm the detector",
                "switch_variance_heading": "rad^2, added to the variance of theta when the "
-                                          "fixes alarm the detector"}
+                                          "fixes alarm the detector",
+               "switch_variance_bias": "(rad/s)^2, added to the variance of b_g when the "
+                                       "detector alarms"}
 INPUT_UNITS = {"fix_age": "s, how long before this step the fix was taken (>= 0)",
                "omega_L": "rad/s, left wheel speed held over the period",
                "omega_R": "rad/s, right wheel speed held over the period",
@@ -187,7 +189,7 @@ def variant_context(real_c: str, gains: Gains) -> dict:
               "gate_fix": ekf.FIX_GATE,
               **{f"switch_{n}": float(getattr(detector, n)) for n in (
                   "variance", "refractory", "gate_gyro", "gate_fix", "variance_position",
-                  "variance_heading")}}
+                  "variance_heading", "variance_bias")}}
     ipr = printer(real_c, {a.name: a.name for a in ep.INIT_ARGS})
     variances = [a for a in ep.INIT_ARGS if a.name.startswith("var_")]
     progs = {p.name: program_context(p.name, real_c) for p in ep.programs()}

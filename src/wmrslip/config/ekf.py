@@ -61,6 +61,9 @@ class EkfTuning(StrictModel):
     switch_variance_heading: Number("rad^2: added to the variance of theta when the fixes "
                                     "alarm the detector", ge=0,
                                     le=100) = _DETECTOR.variance_heading
+    switch_variance_bias: Number("(rad/s)^2: added to the variance of b_g when the detector "
+                                 "alarms (the gyro's jump is shared between the slip and "
+                                 "the bias)", ge=0, le=1) = _DETECTOR.variance_bias
     var_position: Number("m^2: initial variance of X, Y (they start at the initial pose)",
                          gt=0, le=1e8) = 4e-4
     var_theta: Number("rad^2: initial variance of theta (it starts at the heading guess)",

@@ -39,8 +39,8 @@ ESTIMATORS = {name: i for i, name in enumerate(_ESTIMATOR_NAMES)}
 # without b, r (the step's), then wmr_ekf_init's initial variances.
 EKF_FIELDS = ("q_pose", "q_u", "q_b", "r_fix", "r_gyro", "gate_fix", "switch_variance",
               "switch_refractory", "switch_gate_gyro", "switch_gate_fix",
-              "switch_variance_position", "switch_variance_heading", "var_position",
-              "var_theta", "var_u", "var_b")
+              "switch_variance_position", "switch_variance_heading", "switch_variance_bias",
+              "var_position", "var_theta", "var_u", "var_b")
 
 
 class RunStruct(ctypes.Structure):

@@ -74,8 +74,8 @@ FIX_GATE = chi2_2dof_quantile(0.999)
 SWITCH_VARIANCE, SWITCH_REFRACTORY = sp.symbols("switch_variance switch_refractory",
                                                 nonnegative=True)
 SWITCH_GATE_GYRO, SWITCH_GATE_FIX = sp.symbols("switch_gate_gyro switch_gate_fix", positive=True)
-SWITCH_VARIANCE_POSITION, SWITCH_VARIANCE_HEADING = sp.symbols(
-    "switch_variance_position switch_variance_heading", nonnegative=True)
+SWITCH_VARIANCE_POSITION, SWITCH_VARIANCE_HEADING, SWITCH_VARIANCE_BIAS = sp.symbols(
+    "switch_variance_position switch_variance_heading switch_variance_bias", nonnegative=True)
 
 
 @dataclass(frozen=True)
@@ -97,13 +97,29 @@ class Detector:
     rejects every true fix at the fix gate from then on and dead-reckons:
     the fix gate's lock-out. The pose's prior widened, the next fix passes
     the gate and pulls the pose back (PX4's EKF2 resets its position to the
-    GNSS fix after a rejection timeout for the same reason)."""
+    GNSS fix after a rejection timeout for the same reason).
+
+    On every alarm `variance_bias` is added to the variance of b_g. The
+    gyro reads omega + b_g, and omega is the differential of u_L, u_R: in
+    the second after a switch the gyro's jump is shared between the
+    widened u_L, u_R and the bias, and on a straight drive nothing but the
+    slow curvature of the fixes' track tells the two apart again. Without
+    the widening the bias took its share (0.1 rad/s on a 1 -> 1.8 switch)
+    at its old, tight variance, and held both slip estimates 2-3 % off for
+    tens of seconds; widened, the fixes pull it back within seconds (the
+    reference filter on that run: within 0.01 % after 8 s). The price is
+    in outages: a bias widened with no fixes to pull it back turns the
+    heading. 1,000 runs each of sweep_gnss / sweep_gnss_outages (q_u 1e-6):
+    0 gives a steady slip RMS of 0.107 % / 0.110 % and an outage distance
+    p95 of 5.0 cm; 1e-4 0.095 % / 0.099 %, 7.2 cm; 2e-4 (the default)
+    0.090 % / 0.097 %, 7.8 cm; 4e-4 0.088 % / 0.095 %, 8.7 cm."""
     variance: float = 0.01
     refractory: float = 1.0
     gate_gyro: float = chi2_1dof_quantile(1 - 1e-6)
     gate_fix: float = chi2_2dof_quantile(1 - 1e-6)
     variance_position: float = 1.0
     variance_heading: float = 0.25
+    variance_bias: float = 2e-4
 
 
 def body_velocity_u(omega_L, omega_R, u_L, u_R) -> sp.Matrix:
@@ -310,7 +326,8 @@ def trace(geometry, h, wheels, gyro, fixes, x0, P0, noise: Noise = Noise(),
             pose = count >= 2  # the fixes alarmed: the pose's prior widens too
             vp = detector.variance_position if pose else 0.0
             vh = detector.variance_heading if pose else 0.0
-            P = P + np.diag([vp, vp, vh, detector.variance, detector.variance, 0])
+            P = P + np.diag([vp, vp, vh, detector.variance, detector.variance,
+                             detector.variance_bias])
             timer, count, switched[k] = detector.refractory, 0, True
         xs[k], Ps[k] = x, P
     return Trace(xs, Ps, nis_g, nis_f, gated, switched)

@@ -54,7 +54,7 @@ FIX_READS = (*FIX, ekf.FIX_AGE)  # read only when fix_valid != 0
 VALID = sp.Symbol(FIX_VALID, integer=True)  # what the detector reads of it
 PARAMS = (*ekf.GEOMETRY, ekf.Q_POSE, ekf.Q_U, ekf.Q_B, ekf.R_FIX, ekf.R_GYRO, ekf.GATE_FIX,
           ekf.SWITCH_VARIANCE, ekf.SWITCH_REFRACTORY, ekf.SWITCH_GATE_GYRO, ekf.SWITCH_GATE_FIX,
-          ekf.SWITCH_VARIANCE_POSITION, ekf.SWITCH_VARIANCE_HEADING)
+          ekf.SWITCH_VARIANCE_POSITION, ekf.SWITCH_VARIANCE_HEADING, ekf.SWITCH_VARIANCE_BIAS)
 # What the detector reads of the step's updates (their outputs).
 NIS = (sp.Symbol("nis_gyro", real=True), sp.Symbol("nis_fix", real=True))
 
@@ -253,9 +253,9 @@ def detect() -> FilterProgram:
     consecutive fixes above switch_gate_fix: an isolated outlier does not
     alarm, a drift does) outside the refractory time (the timer, counted
     down by predict, at 0) adds switch_variance to the variances of u_L and
-    u_R and restarts the timer; an alarm of the fixes adds
-    switch_variance_position to the variances of X, Y and
-    switch_variance_heading to theta's (the pose may be what is wrong:
+    u_R and switch_variance_bias to b_g's and restarts the timer; an alarm
+    of the fixes adds switch_variance_position to the variances of X, Y
+    and switch_variance_heading to theta's (the pose may be what is wrong:
     `ekf.Detector`); 0/1 output `switch`."""
     nis_g, nis_f = NIS
     P = Program()
@@ -268,7 +268,8 @@ def detect() -> FilterProgram:
     pose = sp.And(fire, count >= 2)
     bump_p = sp.Piecewise((ekf.SWITCH_VARIANCE_POSITION, pose), (0, True))
     bump_h = sp.Piecewise((ekf.SWITCH_VARIANCE_HEADING, pose), (0, True))
-    Pn = covariance() + sp.diag(bump_p, bump_p, bump_h, bump, bump, 0)
+    bump_b = sp.Piecewise((ekf.SWITCH_VARIANCE_BIAS, fire), (0, True))
+    Pn = covariance() + sp.diag(bump_p, bump_p, bump_h, bump, bump, bump_b)
     Pn = sp.Matrix(N, N, lambda i, j: _bind(P, f"detect_Pn_{i}{j}", Pn[i, j]) if i == j
                    else Pn[i, j])
     timer = _bind(P, "detect_timer", sp.Piecewise((ekf.SWITCH_REFRACTORY, fire), (TIMER, True)))
