@@ -11,6 +11,7 @@ import math
 from pathlib import Path
 
 from wmrslip.config.base import dumps
+from wmrslip.harness.sweep import first_by_estimator
 from wmrslip.harness.sweep_run import markdown, run_sweep
 
 
@@ -62,14 +63,16 @@ def label_lines(combos: list[dict], wall_s: float, label: str, ekf_label: str) -
     """key=value lines: the first combination's figures under `label`;
     with an EKF-fed combination beside an observer-fed one, the first EKF
     one's under `ekf_label`, and the ratio of their re-entry medians."""
-    lines = [f"{label}_{k}={v:.6g}" for k, v in key_figures(combos[0], wall_s).items()]
-    obs = [c for c in combos if c.get("estimator", "observer") == "observer"]
-    ekf = [c for c in combos if c.get("estimator") == "ekf"]
-    if obs and ekf:
-        figures = key_figures(ekf[0], wall_s)
+    first = key_figures(combos[0], wall_s)
+    lines = [f"{label}_{k}={v:.6g}" for k, v in first.items()]
+    rows = first_by_estimator(combos)
+    if set(rows) == {"observer", "ekf"}:
+        figures = key_figures(rows["ekf"], wall_s)
         figures.pop("wall_s")
         lines += [f"{ekf_label}_{k}={v:.6g}" for k, v in figures.items()]
-        o, e = key_figures(obs[0], wall_s)["reentry_p50_s"], figures["reentry_p50_s"]
+        observer = first if rows["observer"] is combos[0] else key_figures(rows["observer"],
+                                                                            wall_s)
+        o, e = observer["reentry_p50_s"], figures["reentry_p50_s"]
         ratio = o / e if e > 0 and math.isfinite(e) else float("nan")
         lines.append(f"{ekf_label}_vs_observer_reentry_ratio={ratio:.6g}")
     return lines

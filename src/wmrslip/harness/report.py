@@ -17,7 +17,7 @@ from wmrslip import paths
 from wmrslip.config.base import ConfigError, check_output, read_text
 from wmrslip.config.gains import load_gains
 from wmrslip.config.scenario import load_scenario
-from wmrslip.harness import bias, metrics
+from wmrslip.harness import bias, metrics, sweep
 from wmrslip.harness.crosscheck import crosscheck
 from wmrslip.harness.crosscheck import markdown as crosscheck_markdown
 from wmrslip.harness.pil_replay import report_section as pil_report_section
@@ -83,7 +83,7 @@ def estimator_comparison(combos: list[dict]) -> list[str]:
     """Which estimator wins each headline figure of a sweep that runs both
     on the same draws (the first observer-fed and EKF-fed rows); [] if it
     runs one."""
-    rows = {c.get("estimator", "observer"): c for c in reversed(combos)}
+    rows = sweep.first_by_estimator(combos)
     if set(rows) != {"observer", "ekf"}:
         return []
     o, e = rows["observer"], rows["ekf"]

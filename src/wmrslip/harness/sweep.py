@@ -417,6 +417,15 @@ def summarise(spec: SweepSpec, jobs: list[Job], results: list[list[dict]]) -> li
     return out
 
 
+def first_by_estimator(summary: list[dict]) -> dict[str, dict]:
+    """The first combination of each estimator ("observer", "ekf") of a
+    summary: the rows a sweep that runs both compares (the same draws)."""
+    rows: dict[str, dict] = {}
+    for combo in summary:
+        rows.setdefault(combo.get("estimator", "observer"), combo)
+    return rows
+
+
 # -- replayable worst runs -------------------------------------------------------
 
 def scenario_document(spec: SweepSpec, base_dir: Path, run: batch.EngineRun, law: str,
