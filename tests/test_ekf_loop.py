@@ -139,6 +139,28 @@ def test_the_left_slip_switch_is_followed_within_a_second(scenario):
     assert np.all(np.abs(_col(res, "a_hat_R") - 1) <= 0.02)
 
 
+def test_the_bias_widening_gives_a_switch_back_to_the_slip():
+    """A run of sweep_gnss (run 213's initial pose and heading guess; the
+    sensors' noise off): both wheels' slip switches at 5 s on the straight
+    line (1 -> 1.8 left, 1 -> 1.48 right, 55 ms apart). Without the bias's
+    widening on the alarm, the gyro's jump goes partly into b_g at its tight
+    variance, and both slip estimates are still 3-4 % off 20 s later; with
+    it (the default) they are within 0.2 %."""
+    sc = load_scenario(SCENARIOS / "paper_line_gnss.toml")
+    sc = sc.with_noise(xy_std=0.0, gyro_std=0.0, gyro_bias=0.0, gyro_bias_walk=0.0)
+    sc = sc.with_slip({"kind": "time", "a_L": [[0.0, 1.0], [5.055, 1.8]],
+                       "a_R": [[0.0, 1.0], [5.0, 1.48]]})
+    sc = sc.with_initial(X=-1.9137, Y=-1.8587, theta=0.6172, heading_guess=0.8152)
+    sc = sc.with_run(duration=25.0, estimator="ekf")
+
+    def final_errors(**changes):
+        res, _ = _run(sc, **changes)
+        return (abs(_col(res, "a_hat_L")[-1] / 1.8 - 1), abs(_col(res, "a_hat_R")[-1] / 1.48 - 1))
+
+    assert max(final_errors()) < 0.002
+    assert min(final_errors(switch_variance_bias=0.0)) > 0.02
+
+
 @pytest.mark.parametrize("law,observer", [("fixed", "plain"), ("derived", "bias"),
                                           ("composite", "plain")])
 def test_the_commands_read_only_the_ekf(scenario, law, observer):
