@@ -620,10 +620,10 @@ static int32_t wmr_ekf_fix_into(const wmr_ekf_config *c, const wmr_ekf_inputs *i
  * switch_gate_fix) with the refractory timer run out adds switch_variance
  * to the variances of u_L and u_R and switch_variance_bias to b_g's
  * (covariance resetting: the gyro's jump is shared between the slip and
- * the bias) and restarts the timer; when the fixes alarm, switch_variance_position and
- * switch_variance_heading widen the pose's variances too (the pose may be
- * what is wrong; else the fix gate would reject every later fix). In place
- * on *s. */
+ * the bias) and restarts the timer; when the fixes alarm,
+ * switch_variance_position and switch_variance_heading widen the pose's
+ * variances too (the pose may be what is wrong; else the fix gate would
+ * reject every later fix). In place on *s. */
 static int32_t wmr_ekf_detect_into(const wmr_ekf_config *c, const wmr_ekf_inputs *in,
                                    wmr_ekf_state *s, const wmr_ekf_outputs *out)
 {

@@ -711,9 +711,9 @@ static void block_add(metrics_acc *m, double eL, double eR, double d2, double wL
  * (a_min, a_max) at the episode's first sample, sits at a_min or a_max, more
  * than the band from its true value, at a later sample before that wheel's
  * true slip changes (an estimate already at a bound, or one a slip switch
- * moved, was not driven there by the outlier). Outages: each outage's largest distance to
- * the reference; the run's is the largest over outages beginning at or
- * after t_s. */
+ * moved, was not driven there by the outlier). Outages: each outage's
+ * largest distance to the reference; the run's is the largest over outages
+ * beginning at or after t_s. */
 typedef struct {
     int64_t outliers, hits, window, armed_until;
     int32_t armed, hit, free[2];  /* free: the wheel still counts in this episode */
