@@ -170,6 +170,11 @@ class Ekf(StrictModel):
                    le=10) = 2.5e-5
     gate: Number("a fix whose normalised innovation squared exceeds it is not used (chi^2, "
                  "2 dof; the default is its 0.999-quantile)", gt=0, le=1e6) = FIX_GATE
+    switch_variance_bias: Number(
+        "(rad/s)^2: added to the variance of b_g when the switch detector alarms. 0 by "
+        "default here (the closed-loop scenarios' filter uses 2e-4): without fixes, or "
+        "between sparse ones, nothing pulls a widened bias back, and on the Jackal's log "
+        "(no fixes) 2e-4 turns the heading RMS from 38 to 103 deg", ge=0, le=1) = 0.0
     var0_position: Number("m^2: initial variance of X, Y (the state starts at the first fix)",
                           gt=0, le=1e8) = 4.0
     var0_theta: Number("rad^2: initial variance of theta (it starts at [estimator] "

@@ -350,7 +350,8 @@ def ekf_estimator(stream: Stream, cfg: Replay) -> Step:
     p = lib.params_default()
     for name, value in (("b", stream.b), ("r", stream.r), ("q_pose", e.q_pose),
                         ("q_u", e.q_u), ("q_b", e.q_b), ("r_fix", r_fix),
-                        ("r_gyro", e.r_gyro), ("gate_fix", e.gate)):
+                        ("r_gyro", e.r_gyro), ("gate_fix", e.gate),
+                        ("switch_variance_bias", e.switch_variance_bias)):
         setattr(p, name, value)
     rc, conf = lib.configure(p)
     if rc != 0:
