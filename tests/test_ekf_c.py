@@ -341,6 +341,33 @@ def test_detector_shortens_the_reentry_after_a_slip_switch(libs, seed):
     assert not np.any(off[2] & STATUS["FLAG_SWITCH"])
 
 
+@pytest.mark.parametrize("real", ["double", "float"])
+def test_the_bias_widens_on_an_alarm_only_while_fixes_arrive(libs, real):
+    """A gyro reading 5 rad/s off (an alarm) through wmr_ekf_step, from
+    one state with the fix timer at 0.5 s and from the same state with it
+    run out: both raise the slip's variances (FLAG_SWITCH), only the first
+    the bias's, by exactly switch_variance_bias; the timer runs down by h.
+    A fix, gated or not, restarts it at switch_bias_fix_window."""
+    lib = libs[real]
+    c, h = configured(lib), 0.01
+    results = {}
+    for timer in (0.5, 0.0):
+        s, out = initial(lib), lib.Outputs()
+        s.fix_timer = timer
+        status = lib.step(c, inputs(lib, (5.0, 5.0), h, 5.0), s, out)
+        assert status & STATUS["FLAG_SWITCH"] and status >= 0
+        results[timer] = s
+    fixed, unfixed = results[0.5], results[0.0]
+    assert fixed.fix_timer == pytest.approx(0.5 - h) and unfixed.fix_timer == 0.0
+    assert fixed.P33 == unfixed.P33 and fixed.P44 == unfixed.P44
+    assert fixed.P55 - unfixed.P55 == pytest.approx(c.switch_variance_bias, rel=1e-5)
+    assert c.switch_variance_bias > 0
+    for offset in (0.0, 30.0):  # a fix where the filter expects it, and an outlier
+        s, out = initial(lib), lib.Outputs()
+        lib.step(c, inputs(lib, (5.0, 5.0), h, 0.0, fix=(X0[0] + offset, X0[1])), s, out)
+        assert s.fix_timer == c.switch_bias_fix_window == 2.0
+
+
 @pytest.mark.parametrize("dt,steps", [(0.01, 40000), (0.001, 60000)])
 def test_detector_false_alarms_on_a_drive_without_a_switch(libs, dt, steps):
     """No switch: after the start's transient (20 s at 100 Hz, 5 s at 1
@@ -476,10 +503,11 @@ def test_outlier_is_gated_and_not_used(lib):
     assert lib.step(c, inp, s, out) == STATUS["FLAG_FIX_GATED"]
     assert lib.step(c, inp_no, s_no, lib.Outputs()) == STATUS["OK"]
     # the same but for the detector's count of fixes above its own gate
-    # (an outlier alone does not alarm)
+    # (an outlier alone does not alarm) and its fix timer (a fix arrived)
     assert s.switch_fix_count == float(out.nis_fix > c.switch_gate_fix)
     assert s_no.switch_fix_count == 0.0
-    s_no.switch_fix_count = s.switch_fix_count
+    assert s.fix_timer == c.switch_bias_fix_window and s_no.fix_timer == 0.0
+    s_no.switch_fix_count, s_no.fix_timer = s.switch_fix_count, s.fix_timer
     assert bits(s) == bits(s_no)
     # a fix where the filter expects it is used
     s = initial(lib)
@@ -540,7 +568,7 @@ def test_init_rejects_non_finite_arguments_and_variances(lib):
                                       lib.real == "float" else float))
     assert np.array_equal(P, np.diag(np.diag(P0)).astype(np.float32 if lib.real == "float"
                                                           else float))
-    assert s.switch_timer == 0.0 and s.switch_fix_count == 0.0
+    assert s.switch_timer == 0.0 and s.switch_fix_count == 0.0 and s.fix_timer == 0.0
 
 
 # -- the generated files and the firmware rules -----------------------------------------------
@@ -609,14 +637,15 @@ def test_the_header_and_the_ctypes_structs_agree(libs):
 def test_cortex_m4f_float_step_size_and_stack():
     """The float EKF step on the M4F (-Os, what `wmrslip check size`
     prints): no data or bss; its text (the step and every function it
-    calls) and the stack of its deepest call path held where they are, 6454
+    calls) and the stack of its deepest call path held where they are, 6530
     B and 280 B. The targets, 6144 B and 256 B, were met (6074 B, 248 B)
     before the late fix's retrodiction: the sin/cos of the heading then
     (a sincosf call, whose results and the values live across it need a
     larger frame in the fix update); the pose's variances widened on the
     fixes' alarm (the fix gate's lock-out) added 124 B to 6286 B, and the
-    bias's widened on every alarm 44 B to 6454 B."""
+    bias's widened on every alarm 44 B to 6454 B, and its widening only
+    within switch_bias_fix_window of a fix (the fix timer) 76 B to 6530 B."""
     m = size.measure_ekf("float", src=GENERATED / "float")
     assert m["data"] == 0 and m["bss"] == 0
-    assert 0 < m["step_text"] <= 6460 and 0 < m["step_stack"] <= 280
+    assert 0 < m["step_text"] <= 6536 and 0 < m["step_stack"] <= 280
     assert set(m["libm_calls"]) <= {"sinf", "cosf", "sincosf"}

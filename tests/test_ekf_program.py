@@ -30,10 +30,11 @@ def _values(x, P, wheels, h, gyro=0.0, fix=(0.0, 0.0), age=0.0):
     v.update(b=GEOMETRY[0], r=GEOMETRY[1], q_pose=NOISE.q_pose, q_u=NOISE.q_u, q_b=NOISE.q_b,
              r_fix=NOISE.r_fix, r_gyro=NOISE.r_gyro, gate_fix=ekf.FIX_GATE)
     d = ekf.Detector()
-    v.update(switch_timer=0.0, switch_fix_count=0.0, switch_variance=d.variance,
+    v.update(switch_timer=0.0, switch_fix_count=0.0, fix_timer=0.0, switch_variance=d.variance,
              switch_refractory=d.refractory, switch_gate_gyro=d.gate_gyro,
              switch_gate_fix=d.gate_fix, switch_variance_position=d.variance_position,
-             switch_variance_heading=d.variance_heading, switch_variance_bias=d.variance_bias)
+             switch_variance_heading=d.variance_heading, switch_variance_bias=d.variance_bias,
+             switch_bias_fix_window=d.bias_fix_window)
     return v
 
 
@@ -50,7 +51,7 @@ def _close(a, b, tol=1e-10):
 
 
 def test_state_is_the_pose_slip_bias_the_covariance_upper_triangle_and_the_detector():
-    assert len(ep.STATE) == 6 + 21 + 2 and len(set(ep.STATE)) == 29
+    assert len(ep.STATE) == 6 + 21 + 3 and len(set(ep.STATE)) == 30
     assert ep.covariance().is_symmetric()
 
 
@@ -116,19 +117,21 @@ def test_fix_gate_is_the_chi2_quantile():
     assert np.mean(nis > ekf.FIX_GATE) == pytest.approx(1e-3, rel=0.15)
 
 
-def test_predict_counts_the_refractory_timer_down_to_zero():
+@pytest.mark.parametrize("name", ["switch_timer", "fix_timer"])
+def test_predict_counts_the_detectors_timers_down_to_zero(name):
     rng = np.random.default_rng(8)
     x, P = _point(rng)
     for timer, h, left in ((0.5, 0.01, 0.49), (0.005, 0.01, 0.0), (0.0, 0.01, 0.0)):
         v = _values(x, P, (1.0, 1.0), h)
-        v["switch_timer"] = timer
-        assert ep.evaluate("predict", v)["switch_timer"] == pytest.approx(left, abs=1e-15)
+        v[name] = timer
+        assert ep.evaluate("predict", v)[name] == pytest.approx(left, abs=1e-15)
 
 
 def test_detector_fires_on_an_alarm_outside_the_refractory_time():
     """The gyro's NIS above its gate, or a second consecutive fix above its
     gate, with the timer at 0: the slip variances grow by switch_variance,
-    and the bias's by switch_variance_bias, the timer restarts, the count
+    and the bias's by switch_variance_bias while fixes arrive (a fix this
+    step or the fix timer not run out), the timer restarts, the count
     resets, the flag is 1; when the fixes alarm, the variances of X, Y grow
     by switch_variance_position and theta's by switch_variance_heading
     (not when the gyro alarms); otherwise nothing changes but the count of
@@ -143,7 +146,7 @@ def test_detector_fires_on_an_alarm_outside_the_refractory_time():
 
     quiet = run(nis_gyro=1.0, nis_fix=1.0, fix_valid=1, switch_fix_count=1.0)
     assert quiet["switch"] == 0 and quiet["switch_fix_count"] == 0 and quiet["P33"] == P[3, 3]
-    gyro = run(nis_gyro=2 * d.gate_gyro)
+    gyro = run(nis_gyro=2 * d.gate_gyro, fix_timer=0.5)
     assert gyro["switch"] == 1 and gyro["switch_timer"] == d.refractory
     assert gyro["P33"] == pytest.approx(P[3, 3] + d.variance)
     assert gyro["P44"] == pytest.approx(P[4, 4] + d.variance)
@@ -159,7 +162,17 @@ def test_detector_fires_on_an_alarm_outside_the_refractory_time():
     assert two["P33"] == pytest.approx(P[3, 3] + d.variance) and two["P01"] == P[0, 1]
     assert two["P55"] == pytest.approx(P[5, 5] + d.variance_bias)
     assert quiet["P55"] == P[5, 5]
-    assert run(nis_gyro=2 * d.gate_gyro, switch_variance_bias=0.0)["P55"] == P[5, 5]
+    assert run(nis_gyro=2 * d.gate_gyro, fix_timer=0.5, switch_variance_bias=0.0)["P55"] == P[5, 5]
+    # no fix for switch_bias_fix_window: the slip widens, the bias does not
+    unfixed = run(nis_gyro=2 * d.gate_gyro)
+    assert unfixed["switch"] == 1 and unfixed["P33"] == gyro["P33"] and unfixed["P55"] == P[5, 5]
+    # a fix this step restarts the fix timer, and the bias widens with it
+    fixed = run(nis_gyro=2 * d.gate_gyro, nis_fix=1.0, fix_valid=1)
+    assert fixed["fix_timer"] == d.bias_fix_window > 0 and gyro["fix_timer"] == 0.5
+    assert fixed["P55"] == pytest.approx(P[5, 5] + d.variance_bias)
+    assert run(nis_fix=3 * d.gate_fix, fix_valid=1)["fix_timer"] == d.bias_fix_window  # gated
+    assert run(nis_gyro=2 * d.gate_gyro, nis_fix=1.0, fix_valid=1,
+               switch_bias_fix_window=0.0)["P55"] == P[5, 5]  # 0: never
     narrow = run(nis_fix=2 * d.gate_fix, fix_valid=1, switch_fix_count=1.0,
                  switch_variance_position=0.0, switch_variance_heading=0.0)
     assert (narrow["P00"], narrow["P22"]) == (P[0, 0], P[2, 2]) and narrow["switch"] == 1

@@ -4,7 +4,7 @@
  * Gains hash eeda81282a62606e4e2fffe2873969172c46bc1ed408d6b47c4a50d22e527873
  * Regenerate with `wmrslip generate --out generated` (make generate).
  */
-/* EKF model hash 24dcf7e400f7e0d9463c71d38847f22eca28037eedfe28b1f9e647689b84f815. Total ops: 1039. */
+/* EKF model hash 65631693d73c409b8a8b8764538c2ac5a3bbebb1b12cac2904359ac6fda3d625. Total ops: 1046. */
 #include <math.h>
 #include <stdint.h>
 
@@ -34,6 +34,7 @@ void wmr_ekf_params_default(wmr_ekf_params *p)
     p->switch_variance_position = 1.0;
     p->switch_variance_heading = 0.25;
     p->switch_variance_bias = 0.0002;
+    p->switch_bias_fix_window = 2.0;
 }
 
 int32_t wmr_ekf_configure(const wmr_ekf_params *p, wmr_ekf_config *c)
@@ -85,6 +86,9 @@ int32_t wmr_ekf_configure(const wmr_ekf_params *p, wmr_ekf_config *c)
     if ((status == WMR_EKF_OK) && !((p->switch_variance_bias >= 0.0) && (p->switch_variance_bias <= WMR_EKF_REAL_MAX))) {
         status = WMR_EKF_PARAM_SWITCH_VARIANCE_BIAS;
     }
+    if ((status == WMR_EKF_OK) && !((p->switch_bias_fix_window >= 0.0) && (p->switch_bias_fix_window <= WMR_EKF_REAL_MAX))) {
+        status = WMR_EKF_PARAM_SWITCH_BIAS_FIX_WINDOW;
+    }
     if (status == WMR_EKF_OK) {
         c->b = p->b;
         c->r = p->r;
@@ -101,6 +105,7 @@ int32_t wmr_ekf_configure(const wmr_ekf_params *p, wmr_ekf_config *c)
         c->switch_variance_position = p->switch_variance_position;
         c->switch_variance_heading = p->switch_variance_heading;
         c->switch_variance_bias = p->switch_variance_bias;
+        c->switch_bias_fix_window = p->switch_bias_fix_window;
     }
     return status;
 }
@@ -155,6 +160,7 @@ int32_t wmr_ekf_init(wmr_ekf_real X0, wmr_ekf_real Y0, wmr_ekf_real theta0, wmr_
         s->P55 = var_b;
         s->switch_timer = 0.0;
         s->switch_fix_count = 0.0;
+        s->fix_timer = 0.0;
     }
     return status;
 }
@@ -165,7 +171,7 @@ int32_t wmr_ekf_init(wmr_ekf_real X0, wmr_ekf_real Y0, wmr_ekf_real theta0, wmr_
  * a variance <= 0 is what it says). */
 static int32_t wmr_ekf_error(wmr_ekf_real input_residue, const wmr_ekf_state *s, int32_t otherwise)
 {
-    const wmr_ekf_real state_residue = ((((((s->X - s->X) + (s->Y - s->Y)) + ((s->theta - s->theta) + (s->u_L - s->u_L))) + (((s->u_R - s->u_R) + (s->b_g - s->b_g)) + ((s->P00 - s->P00) + (s->P01 - s->P01)))) + ((((s->P02 - s->P02) + (s->P03 - s->P03)) + ((s->P04 - s->P04) + (s->P05 - s->P05))) + (((s->P11 - s->P11) + (s->P12 - s->P12)) + ((s->P13 - s->P13) + (s->P14 - s->P14))))) + (((((s->P15 - s->P15) + (s->P22 - s->P22)) + ((s->P23 - s->P23) + (s->P24 - s->P24))) + (((s->P25 - s->P25) + (s->P33 - s->P33)) + ((s->P34 - s->P34) + (s->P35 - s->P35)))) + ((((s->P44 - s->P44) + (s->P45 - s->P45)) + ((s->P55 - s->P55) + (s->switch_timer - s->switch_timer))) + (s->switch_fix_count - s->switch_fix_count))));
+    const wmr_ekf_real state_residue = ((((((s->X - s->X) + (s->Y - s->Y)) + ((s->theta - s->theta) + (s->u_L - s->u_L))) + (((s->u_R - s->u_R) + (s->b_g - s->b_g)) + ((s->P00 - s->P00) + (s->P01 - s->P01)))) + ((((s->P02 - s->P02) + (s->P03 - s->P03)) + ((s->P04 - s->P04) + (s->P05 - s->P05))) + (((s->P11 - s->P11) + (s->P12 - s->P12)) + ((s->P13 - s->P13) + (s->P14 - s->P14))))) + (((((s->P15 - s->P15) + (s->P22 - s->P22)) + ((s->P23 - s->P23) + (s->P24 - s->P24))) + (((s->P25 - s->P25) + (s->P33 - s->P33)) + ((s->P34 - s->P34) + (s->P35 - s->P35)))) + ((((s->P44 - s->P44) + (s->P45 - s->P45)) + ((s->P55 - s->P55) + (s->switch_timer - s->switch_timer))) + ((s->switch_fix_count - s->switch_fix_count) + (s->fix_timer - s->fix_timer)))));
     int32_t status = otherwise;
     if (!isfinite(input_residue)) {
         status = WMR_EKF_ERR_INPUT;
@@ -178,7 +184,7 @@ static int32_t wmr_ekf_error(wmr_ekf_real input_residue, const wmr_ekf_state *s,
 }
 
 /* Time update, the standard EKF form: x+ = f(x) (the exact arc of (3)),
- * P+ = F P F^T + Q h with F = df/dx. Total ops: 205.
+ * P+ = F P F^T + Q h with F = df/dx. Total ops: 207.
  * Reads *s, writes *next (not *s) as the values are computed: on error
  * *next is partly written. */
 static int32_t wmr_ekf_predict_into(const wmr_ekf_config *c, const wmr_ekf_inputs *in,
@@ -291,8 +297,10 @@ static int32_t wmr_ekf_predict_into(const wmr_ekf_config *c, const wmr_ekf_input
         next->P55 = predict_Pn_55;
         const wmr_ekf_real timer_next = s->switch_timer - (wmr_min(in->h, s->switch_timer));
         next->switch_timer = timer_next;
+        const wmr_ekf_real fix_timer_next = s->fix_timer - (wmr_min(s->fix_timer, in->h));
+        next->fix_timer = fix_timer_next;
         /* x - x is 0 for finite x and NaN for inf/NaN: one test for all results. */
-        const wmr_ekf_real results = ((((((next->X - next->X) + (next->Y - next->Y)) + ((next->theta - next->theta) + (next->u_L - next->u_L))) + (((next->u_R - next->u_R) + (next->b_g - next->b_g)) + ((next->P00 - next->P00) + (next->P01 - next->P01)))) + ((((next->P02 - next->P02) + (next->P03 - next->P03)) + ((next->P04 - next->P04) + (next->P05 - next->P05))) + (((next->P11 - next->P11) + (next->P12 - next->P12)) + ((next->P13 - next->P13) + (next->P14 - next->P14))))) + (((((next->P15 - next->P15) + (next->P22 - next->P22)) + ((next->P23 - next->P23) + (next->P24 - next->P24))) + (((next->P25 - next->P25) + (next->P33 - next->P33)) + ((next->P34 - next->P34) + (next->P35 - next->P35)))) + ((((next->P44 - next->P44) + (next->P45 - next->P45)) + ((next->P55 - next->P55) + (next->switch_timer - next->switch_timer))) + (next->switch_fix_count - next->switch_fix_count))));
+        const wmr_ekf_real results = ((((((next->X - next->X) + (next->Y - next->Y)) + ((next->theta - next->theta) + (next->u_L - next->u_L))) + (((next->u_R - next->u_R) + (next->b_g - next->b_g)) + ((next->P00 - next->P00) + (next->P01 - next->P01)))) + ((((next->P02 - next->P02) + (next->P03 - next->P03)) + ((next->P04 - next->P04) + (next->P05 - next->P05))) + (((next->P11 - next->P11) + (next->P12 - next->P12)) + ((next->P13 - next->P13) + (next->P14 - next->P14))))) + (((((next->P15 - next->P15) + (next->P22 - next->P22)) + ((next->P23 - next->P23) + (next->P24 - next->P24))) + (((next->P25 - next->P25) + (next->P33 - next->P33)) + ((next->P34 - next->P34) + (next->P35 - next->P35)))) + ((((next->P44 - next->P44) + (next->P45 - next->P45)) + ((next->P55 - next->P55) + (next->switch_timer - next->switch_timer))) + ((next->switch_fix_count - next->switch_fix_count) + (next->fix_timer - next->fix_timer)))));
         if (!isfinite(results)) {
             status = WMR_EKF_ERR_OUTPUT;
         } else if (!((next->P00 > 0.0) && (next->P11 > 0.0) && (next->P22 > 0.0) && (next->P33 > 0.0) && (next->P44 > 0.0) && (next->P55 > 0.0))) {
@@ -618,9 +626,11 @@ static int32_t wmr_ekf_fix_into(const wmr_ekf_config *c, const wmr_ekf_inputs *i
 /* The slip-switch detector, after a step's updates: an alarm (the gyro's
  * NIS above switch_gate_gyro, or two consecutive fixes' above
  * switch_gate_fix) with the refractory timer run out adds switch_variance
- * to the variances of u_L and u_R and switch_variance_bias to b_g's
- * (covariance resetting: the gyro's jump is shared between the slip and
- * the bias) and restarts the timer; when the fixes alarm,
+ * to the variances of u_L and u_R and restarts the timer, and
+ * switch_variance_bias to b_g's while fixes arrive (the fix timer, restarted
+ * by every fix, not 0: covariance resetting, the gyro's jump is shared
+ * between the slip and the bias, and only fixes pull a widened bias back);
+ * when the fixes alarm,
  * switch_variance_position and switch_variance_heading widen the pose's
  * variances too (the pose may be what is wrong; else the fix gate would
  * reject every later fix). In place on *s. */
@@ -628,33 +638,36 @@ static int32_t wmr_ekf_detect_into(const wmr_ekf_config *c, const wmr_ekf_inputs
                                    wmr_ekf_state *s, const wmr_ekf_outputs *out)
 {
     int32_t status = WMR_EKF_OK;
-    const wmr_ekf_real detect_count = ((in->fix_valid != 0) ? (((out->nis_fix > c->switch_gate_fix) ? (s->switch_fix_count + 1.0) : (0.0))) : (s->switch_fix_count));
-    const int32_t _tmp0 = ((detect_count >= 2.0) ? (int32_t)1 : (int32_t)0);
-    const int32_t _tmp1 = ((s->switch_timer <= 0.0) ? (int32_t)1 : (int32_t)0);
-    const int32_t _tmp2 = ((c->switch_variance > 0.0) ? (int32_t)1 : (int32_t)0);
-    const int32_t _tmp3 = ((((_tmp0 != 0)) || (out->nis_gyro > c->switch_gate_gyro)) ? (int32_t)1 : (int32_t)0);
-    const int32_t _tmp4 = ((((_tmp0 != 0)) && ((_tmp1 != 0)) && ((_tmp2 != 0)) && ((_tmp3 != 0))) ? (int32_t)1 : (int32_t)0);
-    const wmr_ekf_real _tmp5 = (((_tmp4 != 0)) ? (c->switch_variance_position) : (0.0));
-    const wmr_ekf_real detect_Pn_00 = s->P00 + _tmp5;
+    const int32_t _tmp0 = ((in->fix_valid != 0) ? (int32_t)1 : (int32_t)0);
+    const wmr_ekf_real detect_count = (((_tmp0 != 0)) ? (((out->nis_fix > c->switch_gate_fix) ? (s->switch_fix_count + 1.0) : (0.0))) : (s->switch_fix_count));
+    const wmr_ekf_real detect_fix_timer = (((_tmp0 != 0)) ? (c->switch_bias_fix_window) : (s->fix_timer));
+    s->fix_timer = detect_fix_timer;
+    const int32_t _tmp1 = ((detect_count >= 2.0) ? (int32_t)1 : (int32_t)0);
+    const int32_t _tmp2 = ((s->switch_timer <= 0.0) ? (int32_t)1 : (int32_t)0);
+    const int32_t _tmp3 = ((c->switch_variance > 0.0) ? (int32_t)1 : (int32_t)0);
+    const int32_t _tmp4 = ((((_tmp1 != 0)) || (out->nis_gyro > c->switch_gate_gyro)) ? (int32_t)1 : (int32_t)0);
+    const int32_t _tmp5 = ((((_tmp1 != 0)) && ((_tmp2 != 0)) && ((_tmp3 != 0)) && ((_tmp4 != 0))) ? (int32_t)1 : (int32_t)0);
+    const wmr_ekf_real _tmp6 = (((_tmp5 != 0)) ? (c->switch_variance_position) : (0.0));
+    const wmr_ekf_real detect_Pn_00 = s->P00 + _tmp6;
     s->P00 = detect_Pn_00;
-    const wmr_ekf_real detect_Pn_11 = s->P11 + _tmp5;
+    const wmr_ekf_real detect_Pn_11 = s->P11 + _tmp6;
     s->P11 = detect_Pn_11;
-    const wmr_ekf_real detect_Pn_22 = s->P22 + (((_tmp4 != 0)) ? (c->switch_variance_heading) : (0.0));
+    const wmr_ekf_real detect_Pn_22 = s->P22 + (((_tmp5 != 0)) ? (c->switch_variance_heading) : (0.0));
     s->P22 = detect_Pn_22;
-    const int32_t _tmp6 = ((((_tmp1 != 0)) && ((_tmp2 != 0)) && ((_tmp3 != 0))) ? (int32_t)1 : (int32_t)0);
-    const wmr_ekf_real _tmp7 = (((_tmp6 != 0)) ? (c->switch_variance) : (0.0));
-    const wmr_ekf_real detect_Pn_33 = s->P33 + _tmp7;
+    const int32_t _tmp7 = ((((_tmp2 != 0)) && ((_tmp3 != 0)) && ((_tmp4 != 0))) ? (int32_t)1 : (int32_t)0);
+    const wmr_ekf_real _tmp8 = (((_tmp7 != 0)) ? (c->switch_variance) : (0.0));
+    const wmr_ekf_real detect_Pn_33 = s->P33 + _tmp8;
     s->P33 = detect_Pn_33;
-    const wmr_ekf_real detect_Pn_44 = s->P44 + _tmp7;
+    const wmr_ekf_real detect_Pn_44 = s->P44 + _tmp8;
     s->P44 = detect_Pn_44;
-    const wmr_ekf_real detect_Pn_55 = s->P55 + (((_tmp6 != 0)) ? (c->switch_variance_bias) : (0.0));
+    const wmr_ekf_real detect_Pn_55 = s->P55 + ((((_tmp2 != 0)) && ((_tmp3 != 0)) && ((_tmp4 != 0)) && (detect_fix_timer > 0.0)) ? (c->switch_variance_bias) : (0.0));
     s->P55 = detect_Pn_55;
-    const wmr_ekf_real detect_timer = (((_tmp6 != 0)) ? (c->switch_refractory) : (s->switch_timer));
+    const wmr_ekf_real detect_timer = (((_tmp7 != 0)) ? (c->switch_refractory) : (s->switch_timer));
     s->switch_timer = detect_timer;
-    const wmr_ekf_real detect_count_next = (((_tmp6 != 0)) ? (0.0) : (detect_count));
+    const wmr_ekf_real detect_count_next = (((_tmp7 != 0)) ? (0.0) : (detect_count));
     s->switch_fix_count = detect_count_next;
-    const int32_t out_switch = (((_tmp6 != 0)) ? (int32_t)1 : (int32_t)0);
-    const wmr_ekf_real results = ((((s->P00 - s->P00) + (s->P11 - s->P11)) + ((s->P22 - s->P22) + (s->P33 - s->P33))) + (((s->P44 - s->P44) + (s->P55 - s->P55)) + ((s->switch_timer - s->switch_timer) + (s->switch_fix_count - s->switch_fix_count))));
+    const int32_t out_switch = (((_tmp7 != 0)) ? (int32_t)1 : (int32_t)0);
+    const wmr_ekf_real results = (((((s->P00 - s->P00) + (s->P11 - s->P11)) + ((s->P22 - s->P22) + (s->P33 - s->P33))) + (((s->P44 - s->P44) + (s->P55 - s->P55)) + ((s->switch_timer - s->switch_timer) + (s->switch_fix_count - s->switch_fix_count)))) + (s->fix_timer - s->fix_timer));
     if (!isfinite(results)) {
         status = WMR_EKF_ERR_OUTPUT;
     } else if ((out_switch != 0) != 0) {
@@ -697,6 +710,7 @@ static void wmr_ekf_copy(const wmr_ekf_state *from, wmr_ekf_state *to)
     to->P55 = from->P55;
     to->switch_timer = from->switch_timer;
     to->switch_fix_count = from->switch_fix_count;
+    to->fix_timer = from->fix_timer;
 }
 
 /* Zero outputs on error, and the status, as every entry point leaves them. */

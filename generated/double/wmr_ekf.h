@@ -6,7 +6,7 @@
  */
 /*
  * Extended Kalman filter, the peer of the observer (23) from the same model
- * (EKF model hash 24dcf7e400f7e0d9463c71d38847f22eca28037eedfe28b1f9e647689b84f815): state (X, Y, theta, u_L, u_R, b_g) with
+ * (EKF model hash 65631693d73c409b8a8b8764538c2ac5a3bbebb1b12cac2904359ac6fda3d625): state (X, Y, theta, u_L, u_R, b_g) with
  * u_k = 1/a_k (the body velocities (4) are linear in u) and the upper
  * triangle of its covariance P; the exact arc of (3) over each period as
  * the process model; the gyro's yaw rate every step and a position fix when
@@ -25,8 +25,8 @@ extern "C" {
 #endif
 
 #define WMR_EKF_N_INPUTS (7) /* real fields of wmr_ekf_inputs */
-#define WMR_EKF_N_STATE (29)
-#define WMR_EKF_N_PARAMS (15)
+#define WMR_EKF_N_STATE (30)
+#define WMR_EKF_N_PARAMS (16)
 #define WMR_EKF_N_OUTPUTS (5) /* real fields of wmr_ekf_outputs */
 
 /* Status: >= 0 success (bit flags), < 0 error (state untouched, outputs zero). */
@@ -56,6 +56,7 @@ extern "C" {
 #define WMR_EKF_PARAM_SWITCH_VARIANCE_POSITION (13)
 #define WMR_EKF_PARAM_SWITCH_VARIANCE_HEADING (14)
 #define WMR_EKF_PARAM_SWITCH_VARIANCE_BIAS (15)
+#define WMR_EKF_PARAM_SWITCH_BIAS_FIX_WINDOW (16)
 
 typedef double wmr_ekf_real;
 /* Largest finite wmr_ekf_real: parameters must not exceed it. */
@@ -77,7 +78,8 @@ typedef struct {
     wmr_ekf_real switch_gate_fix; /* fix NIS that, twice in a row, alarms the detector (chi^2, 2 dof) */
     wmr_ekf_real switch_variance_position; /* m^2, added to the variances of X, Y when the fixes alarm the detector */
     wmr_ekf_real switch_variance_heading; /* rad^2, added to the variance of theta when the fixes alarm the detector */
-    wmr_ekf_real switch_variance_bias; /* (rad/s)^2, added to the variance of b_g when the detector alarms */
+    wmr_ekf_real switch_variance_bias; /* (rad/s)^2, added to the variance of b_g when the detector alarms within switch_bias_fix_window of a fix */
+    wmr_ekf_real switch_bias_fix_window; /* s, the bias is widened only within it of a fix (0: never) */
 } wmr_ekf_params;
 
 /* The validated settings (filled by wmr_ekf_configure, read-only for the caller). */
@@ -97,6 +99,7 @@ typedef struct {
     wmr_ekf_real switch_variance_position;
     wmr_ekf_real switch_variance_heading;
     wmr_ekf_real switch_variance_bias;
+    wmr_ekf_real switch_bias_fix_window;
 } wmr_ekf_config;
 
 typedef struct {
@@ -140,6 +143,7 @@ typedef struct {
     wmr_ekf_real P55; /* covariance of (b_g, b_g) */
     wmr_ekf_real switch_timer; /* s, left of the switch detector's refractory time */
     wmr_ekf_real switch_fix_count; /* consecutive fixes with a NIS above switch_gate_fix */
+    wmr_ekf_real fix_timer; /* s, left of switch_bias_fix_window since the last fix */
 } wmr_ekf_state;
 
 typedef struct {

@@ -63,16 +63,14 @@ def label_lines(combos: list[dict], wall_s: float, label: str, ekf_label: str) -
     """key=value lines: the first combination's figures under `label`;
     with an EKF-fed combination beside an observer-fed one, the first EKF
     one's under `ekf_label`, and the ratio of their re-entry medians."""
-    first = key_figures(combos[0], wall_s)
-    lines = [f"{label}_{k}={v:.6g}" for k, v in first.items()]
+    lines = [f"{label}_{k}={v:.6g}" for k, v in key_figures(combos[0], wall_s).items()]
     rows = first_by_estimator(combos)
     if set(rows) == {"observer", "ekf"}:
         figures = key_figures(rows["ekf"], wall_s)
         figures.pop("wall_s")
         lines += [f"{ekf_label}_{k}={v:.6g}" for k, v in figures.items()]
-        observer = first if rows["observer"] is combos[0] else key_figures(rows["observer"],
-                                                                            wall_s)
-        o, e = observer["reentry_p50_s"], figures["reentry_p50_s"]
+        o = key_figures(rows["observer"], wall_s)["reentry_p50_s"]
+        e = figures["reentry_p50_s"]
         ratio = o / e if e > 0 and math.isfinite(e) else float("nan")
         lines.append(f"{ekf_label}_vs_observer_reentry_ratio={ratio:.6g}")
     return lines

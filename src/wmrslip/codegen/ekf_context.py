@@ -41,7 +41,10 @@ PARAM_UNITS = {"b": "m, wheel separation", "r": "m, wheel radius",
                "switch_variance_heading": "rad^2, added to the variance of theta when the "
                                           "fixes alarm the detector",
                "switch_variance_bias": "(rad/s)^2, added to the variance of b_g when the "
-                                       "detector alarms"}
+                                       "detector alarms within switch_bias_fix_window "
+                                       "of a fix",
+               "switch_bias_fix_window": "s, the bias is widened only within it of a fix "
+                                         "(0: never)"}
 INPUT_UNITS = {"fix_age": "s, how long before this step the fix was taken (>= 0)",
                "omega_L": "rad/s, left wheel speed held over the period",
                "omega_R": "rad/s, right wheel speed held over the period",
@@ -53,7 +56,8 @@ STATE_UNITS = {"X": "m", "Y": "m", "theta": "rad, heading",
                "u_L": "1/a_L = 1 - i_L of (14)", "u_R": "1/a_R = 1 - i_R of (14)",
                "b_g": "rad/s, gyro bias",
                "switch_timer": "s, left of the switch detector's refractory time",
-               "switch_fix_count": "consecutive fixes with a NIS above switch_gate_fix"}
+               "switch_fix_count": "consecutive fixes with a NIS above switch_gate_fix",
+               "fix_timer": "s, left of switch_bias_fix_window since the last fix"}
 OUTPUT_UNITS = {"nis_gyro": "gyro innovation squared over its variance",
                 "innovation_gyro": "rad/s, gyro minus its prediction",
                 "nis_fix": "fix NIS, chi^2 with 2 dof when consistent (0: no fix)",
@@ -189,7 +193,7 @@ def variant_context(real_c: str, gains: Gains) -> dict:
               "gate_fix": ekf.FIX_GATE,
               **{f"switch_{n}": float(getattr(detector, n)) for n in (
                   "variance", "refractory", "gate_gyro", "gate_fix", "variance_position",
-                  "variance_heading", "variance_bias")}}
+                  "variance_heading", "variance_bias", "bias_fix_window")}}
     ipr = printer(real_c, {a.name: a.name for a in ep.INIT_ARGS})
     variances = [a for a in ep.INIT_ARGS if a.name.startswith("var_")]
     progs = {p.name: program_context(p.name, real_c) for p in ep.programs()}

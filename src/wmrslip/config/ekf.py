@@ -27,6 +27,13 @@ R_GYRO_FLOOR = 1e-6
 _NOISE, _DETECTOR = Noise(), Detector()
 SensorOr = lambda desc, hi: (  # noqa: E731
     Literal["sensor"] | Annotated[float, Field(gt=0, le=hi, description=desc)])
+# The bias's widening on an alarm (`program.ekf.Detector`), in [ekf] here and in a replay's.
+SwitchVarianceBias = Number("(rad/s)^2: added to the variance of b_g when the switch "
+                            "detector alarms within switch_bias_fix_window of a fix (the "
+                            "gyro's jump is shared between the slip and the bias)", ge=0, le=1)
+SwitchBiasFixWindow = Number("s: the bias is widened only within it of the last fix, gated "
+                             "or not (only fixes pull a widened bias back; 0: never)", ge=0,
+                             le=1e3)
 
 
 class EkfTuning(StrictModel):
@@ -61,9 +68,8 @@ class EkfTuning(StrictModel):
     switch_variance_heading: Number("rad^2: added to the variance of theta when the fixes "
                                     "alarm the detector", ge=0,
                                     le=100) = _DETECTOR.variance_heading
-    switch_variance_bias: Number("(rad/s)^2: added to the variance of b_g when the detector "
-                                 "alarms (the gyro's jump is shared between the slip and "
-                                 "the bias)", ge=0, le=1) = _DETECTOR.variance_bias
+    switch_variance_bias: SwitchVarianceBias = _DETECTOR.variance_bias
+    switch_bias_fix_window: SwitchBiasFixWindow = _DETECTOR.bias_fix_window
     var_position: Number("m^2: initial variance of X, Y (they start at the initial pose)",
                          gt=0, le=1e8) = 4e-4
     var_theta: Number("rad^2: initial variance of theta (it starts at the heading guess)",

@@ -25,8 +25,9 @@ from wmrslip.config.base import (
     read_toml,
 )
 from wmrslip.config.conditions import require_valid_gains
+from wmrslip.config.ekf import SwitchBiasFixWindow, SwitchVarianceBias
 from wmrslip.config.gains import Gains, load_gains
-from wmrslip.program.ekf import FIX_GATE
+from wmrslip.program.ekf import FIX_GATE, Detector
 
 # The estimators `run_estimator` can run (wmrslip.harness.replay.ESTIMATORS
 # holds their functions). "odometry" and "gyro_odometry" are baselines, not
@@ -36,6 +37,7 @@ from wmrslip.program.ekf import FIX_GATE
 ESTIMATOR_KINDS = ("odometry", "gyro_odometry", "ekf")
 MAX_DELAY = 5.0            # s, per sensor
 MAX_WINDOWS = 16
+_DETECTOR = Detector()
 TOPIC = r"^/[A-Za-z0-9_/~]{0,255}$"
 
 
@@ -170,11 +172,8 @@ class Ekf(StrictModel):
                    le=10) = 2.5e-5
     gate: Number("a fix whose normalised innovation squared exceeds it is not used (chi^2, "
                  "2 dof; the default is its 0.999-quantile)", gt=0, le=1e6) = FIX_GATE
-    switch_variance_bias: Number(
-        "(rad/s)^2: added to the variance of b_g when the switch detector alarms. 0 by "
-        "default here (the closed-loop scenarios' filter uses 2e-4): without fixes, or "
-        "between sparse ones, nothing pulls a widened bias back, and on the Jackal's log "
-        "(no fixes) 2e-4 turns the heading RMS from 38 to 103 deg", ge=0, le=1) = 0.0
+    switch_variance_bias: SwitchVarianceBias = _DETECTOR.variance_bias
+    switch_bias_fix_window: SwitchBiasFixWindow = _DETECTOR.bias_fix_window
     var0_position: Number("m^2: initial variance of X, Y (the state starts at the first fix)",
                           gt=0, le=1e8) = 4.0
     var0_theta: Number("rad^2: initial variance of theta (it starts at [estimator] "

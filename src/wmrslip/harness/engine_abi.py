@@ -40,7 +40,7 @@ ESTIMATORS = {name: i for i, name in enumerate(_ESTIMATOR_NAMES)}
 EKF_FIELDS = ("q_pose", "q_u", "q_b", "r_fix", "r_gyro", "gate_fix", "switch_variance",
               "switch_refractory", "switch_gate_gyro", "switch_gate_fix",
               "switch_variance_position", "switch_variance_heading", "switch_variance_bias",
-              "var_position", "var_theta", "var_u", "var_b")
+              "switch_bias_fix_window", "var_position", "var_theta", "var_u", "var_b")
 
 
 class RunStruct(ctypes.Structure):

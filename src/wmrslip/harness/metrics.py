@@ -176,7 +176,7 @@ def fix_metrics(res, spec: SettleSpec, est, true, d2, settling_time) -> dict:
             if not inside[w, start]:
                 continue
             moved = np.nonzero(true[w, start + 1:stop] != true[w, start])[0]
-            last = start + 1 + (moved[0] if len(moved) else stop - start - 1)
+            last = start + 1 + moved[0] if len(moved) else stop
             if np.any(wrong[w, start + 1:last]):
                 hits += 1
                 break

@@ -351,7 +351,8 @@ def ekf_estimator(stream: Stream, cfg: Replay) -> Step:
     for name, value in (("b", stream.b), ("r", stream.r), ("q_pose", e.q_pose),
                         ("q_u", e.q_u), ("q_b", e.q_b), ("r_fix", r_fix),
                         ("r_gyro", e.r_gyro), ("gate_fix", e.gate),
-                        ("switch_variance_bias", e.switch_variance_bias)):
+                        ("switch_variance_bias", e.switch_variance_bias),
+                        ("switch_bias_fix_window", e.switch_bias_fix_window)):
         setattr(p, name, value)
     rc, conf = lib.configure(p)
     if rc != 0:

@@ -76,6 +76,7 @@ SWITCH_VARIANCE, SWITCH_REFRACTORY = sp.symbols("switch_variance switch_refracto
 SWITCH_GATE_GYRO, SWITCH_GATE_FIX = sp.symbols("switch_gate_gyro switch_gate_fix", positive=True)
 SWITCH_VARIANCE_POSITION, SWITCH_VARIANCE_HEADING, SWITCH_VARIANCE_BIAS = sp.symbols(
     "switch_variance_position switch_variance_heading switch_variance_bias", nonnegative=True)
+SWITCH_BIAS_FIX_WINDOW = sp.Symbol("switch_bias_fix_window", nonnegative=True)
 
 
 @dataclass(frozen=True)
@@ -109,10 +110,11 @@ class Detector:
     tens of seconds; widened, the fixes pull it back within seconds (the
     reference filter on that run: within 0.01 % after 8 s). The price is
     in outages: a bias widened with no fixes to pull it back turns the
-    heading. 1,000 runs each of sweep_gnss / sweep_gnss_outages (q_u 1e-6):
-    0 gives a steady slip RMS of 0.107 % / 0.110 % and an outage distance
-    p95 of 5.0 cm; 1e-4 0.095 % / 0.099 %, 7.2 cm; 2e-4 (the default)
-    0.090 % / 0.097 %, 7.8 cm; 4e-4 0.088 % / 0.095 %, 8.7 cm."""
+    heading (in a GNSS outage, or all along in a log without fixes). So
+    the bias is widened only while fixes arrive: when a fix arrived within
+    the last `bias_fix_window` seconds (the `fix_timer` of the state,
+    restarted by every fix, gated or not, and counted down by the
+    prediction); 0 never widens it."""
     variance: float = 0.01
     refractory: float = 1.0
     gate_gyro: float = chi2_1dof_quantile(1 - 1e-6)
@@ -120,6 +122,7 @@ class Detector:
     variance_position: float = 1.0
     variance_heading: float = 0.25
     variance_bias: float = 2e-4
+    bias_fix_window: float = 2.0
 
 
 def body_velocity_u(omega_L, omega_R, u_L, u_R) -> sp.Matrix:
@@ -308,10 +311,11 @@ def trace(geometry, h, wheels, gyro, fixes, x0, P0, noise: Noise = Noise(),
     age = np.broadcast_to(np.asarray(ages, float), (n,))
     xs, Ps = np.zeros((n, 6)), np.zeros((n, 6, 6))
     nis_g, nis_f, gated = np.zeros(n), np.full(n, np.nan), np.zeros(n, bool)
-    switched, timer, count = np.zeros(n, bool), 0.0, 0
+    switched, timer, count, fix_timer = np.zeros(n, bool), 0.0, 0, 0.0
     for k in range(n):
         x, P = predict(fns, x, P, wheels[k], hs[k], noise)
         timer -= min(timer, hs[k])
+        fix_timer -= min(fix_timer, hs[k])
         x, P, nis_g[k], _ = update_gyro(fns, x, P, wheels[k], hs[k], gyro[k], noise)
         if not np.isnan(fixes[k, 0]):
             x_f, P_f, nis_f[k], _ = update_fix(fns, x, P, wheels[k], hs[k], fixes[k], noise,
@@ -321,13 +325,14 @@ def trace(geometry, h, wheels, gyro, fixes, x0, P0, noise: Noise = Noise(),
                 x, P = x_f, P_f
         if not np.isnan(fixes[k, 0]):
             count = count + 1 if nis_f[k] > detector.gate_fix else 0
+            fix_timer = detector.bias_fix_window
         alarm = nis_g[k] > detector.gate_gyro or count >= 2
         if alarm and timer <= 0 and detector.variance > 0:
             pose = count >= 2  # the fixes alarmed: the pose's prior widens too
             vp = detector.variance_position if pose else 0.0
             vh = detector.variance_heading if pose else 0.0
-            P = P + np.diag([vp, vp, vh, detector.variance, detector.variance,
-                             detector.variance_bias])
+            vb = detector.variance_bias if fix_timer > 0 else 0.0  # fixes to pull it back
+            P = P + np.diag([vp, vp, vh, detector.variance, detector.variance, vb])
             timer, count, switched[k] = detector.refractory, 0, True
         xs[k], Ps[k] = x, P
     return Trace(xs, Ps, nis_g, nis_f, gated, switched)

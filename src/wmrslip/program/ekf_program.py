@@ -43,7 +43,8 @@ P_INDEX = tuple((i, j) for i in range(N) for j in range(i, N))  # row-major uppe
 P_SYMBOLS = tuple(sp.Symbol(f"P{i}{j}", real=True) for i, j in P_INDEX)
 TIMER = sp.Symbol("switch_timer", real=True)  # s left of the detector's refractory time
 COUNT = sp.Symbol("switch_fix_count", real=True)  # consecutive fixes with a NIS above the gate
-STATE = (*ekf.STATE, *P_SYMBOLS, TIMER, COUNT)
+FIX_TIMER = sp.Symbol("fix_timer", real=True)  # s left of switch_bias_fix_window since a fix
+STATE = (*ekf.STATE, *P_SYMBOLS, TIMER, COUNT, FIX_TIMER)
 
 OMEGA_GYRO = sp.Symbol("omega_gyro", real=True)
 FIX = (sp.Symbol("X_fix", real=True), sp.Symbol("Y_fix", real=True))
@@ -54,7 +55,8 @@ FIX_READS = (*FIX, ekf.FIX_AGE)  # read only when fix_valid != 0
 VALID = sp.Symbol(FIX_VALID, integer=True)  # what the detector reads of it
 PARAMS = (*ekf.GEOMETRY, ekf.Q_POSE, ekf.Q_U, ekf.Q_B, ekf.R_FIX, ekf.R_GYRO, ekf.GATE_FIX,
           ekf.SWITCH_VARIANCE, ekf.SWITCH_REFRACTORY, ekf.SWITCH_GATE_GYRO, ekf.SWITCH_GATE_FIX,
-          ekf.SWITCH_VARIANCE_POSITION, ekf.SWITCH_VARIANCE_HEADING, ekf.SWITCH_VARIANCE_BIAS)
+          ekf.SWITCH_VARIANCE_POSITION, ekf.SWITCH_VARIANCE_HEADING, ekf.SWITCH_VARIANCE_BIAS,
+          ekf.SWITCH_BIAS_FIX_WINDOW)
 # What the detector reads of the step's updates (their outputs).
 NIS = (sp.Symbol("nis_gyro", real=True), sp.Symbol("nis_fix", real=True))
 
@@ -129,11 +131,11 @@ def _congruence(P: Program, name: str, A: sp.Matrix, Pm: sp.Matrix, extra: sp.Ma
     return out
 
 
-def _next_state(x: sp.Matrix, Pn: sp.Matrix, timer=TIMER,
-                count=COUNT) -> tuple[tuple[str, sp.Basic], ...]:
+def _next_state(x: sp.Matrix, Pn: sp.Matrix, timer=TIMER, count=COUNT,
+                fix_timer=FIX_TIMER) -> tuple[tuple[str, sp.Basic], ...]:
     return (*((s.name, x[i]) for i, s in enumerate(ekf.STATE)),
             *((p.name, Pn[i, j]) for (i, j), p in zip(P_INDEX, P_SYMBOLS, strict=True)),
-            (TIMER.name, timer), (COUNT.name, count))
+            (TIMER.name, timer), (COUNT.name, count), (FIX_TIMER.name, fix_timer))
 
 
 def _diagonal_positive(Pn: sp.Matrix) -> sp.Basic:
@@ -176,11 +178,13 @@ def predict() -> FilterProgram:
     Pn = _congruence(P, "predict", F, covariance(), ekf.process_noise(h))
     # h as a real input (the model's h is positive by assumption, so h >= 0 would be True)
     h_in = sp.Symbol(h.name, real=True)
-    # the detector's refractory timer runs down to 0 (Min keeps a NaN timer NaN)
+    # the detector's two timers run down to 0 (Min keeps a NaN timer NaN)
     timer = _bind(P, "timer_next", TIMER - sp.Min(TIMER, h))
+    fix_timer = _bind(P, "fix_timer_next", FIX_TIMER - sp.Min(FIX_TIMER, h))
     P.check_declared((*STATE, *INPUTS, *PARAMS))
     return FilterProgram("predict", (*ekf.INPUTS, h), tuple(P.assignments), 0, 0, h_in >= 0, (),
-                         _next_state(x, Pn, timer), sp.true, _diagonal_positive(Pn))
+                         _next_state(x, Pn, timer, fix_timer=fix_timer), sp.true,
+                         _diagonal_positive(Pn))
 
 
 def _update(name: str, P: Program, H: sp.Matrix, R: sp.Matrix, z: sp.Matrix,
@@ -253,9 +257,11 @@ def detect() -> FilterProgram:
     consecutive fixes above switch_gate_fix: an isolated outlier does not
     alarm, a drift does) outside the refractory time (the timer, counted
     down by predict, at 0) adds switch_variance to the variances of u_L and
-    u_R and switch_variance_bias to b_g's and restarts the timer; an alarm
-    of the fixes adds switch_variance_position to the variances of X, Y
-    and switch_variance_heading to theta's (the pose may be what is wrong:
+    u_R and restarts the timer, and switch_variance_bias to b_g's while
+    fixes arrive (one within switch_bias_fix_window: the fix timer,
+    restarted by every fix, is not 0); an alarm of the fixes adds
+    switch_variance_position to the variances of X, Y and
+    switch_variance_heading to theta's (the pose may be what is wrong:
     `ekf.Detector`); 0/1 output `switch`."""
     nis_g, nis_f = NIS
     P = Program()
@@ -268,7 +274,10 @@ def detect() -> FilterProgram:
     pose = sp.And(fire, count >= 2)
     bump_p = sp.Piecewise((ekf.SWITCH_VARIANCE_POSITION, pose), (0, True))
     bump_h = sp.Piecewise((ekf.SWITCH_VARIANCE_HEADING, pose), (0, True))
-    bump_b = sp.Piecewise((ekf.SWITCH_VARIANCE_BIAS, fire), (0, True))
+    fix_timer = _bind(P, "detect_fix_timer", sp.Piecewise(
+        (ekf.SWITCH_BIAS_FIX_WINDOW, sp.Ne(VALID, 0)), (FIX_TIMER, True)))
+    # the bias only while fixes arrive to pull it back (`ekf.Detector`)
+    bump_b = sp.Piecewise((ekf.SWITCH_VARIANCE_BIAS, sp.And(fire, fix_timer > 0)), (0, True))
     Pn = covariance() + sp.diag(bump_p, bump_p, bump_h, bump, bump, bump_b)
     Pn = sp.Matrix(N, N, lambda i, j: _bind(P, f"detect_Pn_{i}{j}", Pn[i, j]) if i == j
                    else Pn[i, j])
@@ -277,7 +286,8 @@ def detect() -> FilterProgram:
     P.check_declared((*STATE, *INPUTS, *PARAMS, *NIS, VALID))
     return FilterProgram("detect", (), tuple(P.assignments), 0, 0, sp.true,
                          (("switch", sp.Piecewise((1, fire), (0, True))),),
-                         _next_state(sp.Matrix(ekf.STATE), Pn, timer, count_next), sp.true,
+                         _next_state(sp.Matrix(ekf.STATE), Pn, timer, count_next, fix_timer),
+                         sp.true,
                          _diagonal_positive(Pn))
 
 
@@ -303,8 +313,8 @@ def initial_state() -> tuple[tuple[str, sp.Basic], ...]:
     x = (X0, Y0, th0, sp.Integer(1), sp.Integer(1), sp.Integer(0))
     diag = (vp, vp, vt, vu, vu, vb)
     P = [diag[i] if i == j else sp.Integer(0) for i, j in P_INDEX]
-    return tuple((s.name, v) for s, v in zip(STATE, (*x, *P, sp.Integer(0), sp.Integer(0)),
-                                             strict=True))
+    timers = (sp.Integer(0),) * 3  # refractory timer, fix count, fix timer
+    return tuple((s.name, v) for s, v in zip(STATE, (*x, *P, *timers), strict=True))
 
 
 @cache

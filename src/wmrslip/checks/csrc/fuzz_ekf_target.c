@@ -50,6 +50,7 @@ static void fold_params(wmr_ekf_params *p)
     p->switch_refractory = into(p->switch_refractory, 0.0, 5.0);
     p->switch_gate_gyro = into(p->switch_gate_gyro, 1.0, 100.0);
     p->switch_gate_fix = into(p->switch_gate_fix, 1.0, 100.0);
+    p->switch_bias_fix_window = into(p->switch_bias_fix_window, 0.0, 5.0);
 }
 
 /* The covariance's upper triangle, row by row, as the state stores it. */
@@ -91,6 +92,7 @@ static void fold_signals(wmr_ekf_inputs *in, wmr_ekf_state *s)
     }
     s->switch_timer = into(s->switch_timer, 0.0, 2.0);
     s->switch_fix_count = (wmr_ekf_real)floor((double)into(s->switch_fix_count, 0.0, 3.0));
+    s->fix_timer = into(s->fix_timer, 0.0, 5.0);
 }
 
 static int all_finite(const wmr_ekf_real *x, size_t n)

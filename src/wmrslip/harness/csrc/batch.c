@@ -83,7 +83,7 @@ typedef struct {
     double ekf_q_pose, ekf_q_u, ekf_q_b, ekf_r_fix, ekf_r_gyro, ekf_gate_fix;
     double ekf_switch_variance, ekf_switch_refractory, ekf_switch_gate_gyro;
     double ekf_switch_gate_fix, ekf_switch_variance_position, ekf_switch_variance_heading;
-    double ekf_switch_variance_bias;
+    double ekf_switch_variance_bias, ekf_switch_bias_fix_window;
     double ekf_var_position, ekf_var_theta, ekf_var_u, ekf_var_b;
 } wmr_batch_run;
 enum { ESTIMATOR_OBSERVER = 0, ESTIMATOR_EKF = 1 };
@@ -173,6 +173,7 @@ static const wmr_batch_field run_fields[] = {
     FIELD(wmr_batch_run, ekf_switch_variance_position),
     FIELD(wmr_batch_run, ekf_switch_variance_heading),
     FIELD(wmr_batch_run, ekf_switch_variance_bias),
+    FIELD(wmr_batch_run, ekf_switch_bias_fix_window),
     FIELD(wmr_batch_run, ekf_var_position),
     FIELD(wmr_batch_run, ekf_var_theta),
     FIELD(wmr_batch_run, ekf_var_u),
@@ -860,6 +861,7 @@ static int32_t controller_init(const wmr_params *p, const wmr_batch_run *r, cont
     ep.switch_variance_position = (wmr_ekf_real)r->ekf_switch_variance_position;
     ep.switch_variance_heading = (wmr_ekf_real)r->ekf_switch_variance_heading;
     ep.switch_variance_bias = (wmr_ekf_real)r->ekf_switch_variance_bias;
+    ep.switch_bias_fix_window = (wmr_ekf_real)r->ekf_switch_bias_fix_window;
     if (wmr_ekf_configure(&ep, &c->ecfg) != 0) return BATCH_ERR_PARAMS;
     status = wmr_ekf_init((wmr_ekf_real)r->X0, (wmr_ekf_real)r->Y0,
                           (wmr_ekf_real)r->heading_guess, (wmr_ekf_real)r->ekf_var_position,
