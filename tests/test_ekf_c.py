@@ -637,15 +637,15 @@ def test_the_header_and_the_ctypes_structs_agree(libs):
 def test_cortex_m4f_float_step_size_and_stack():
     """The float EKF step on the M4F (-Os, what `wmrslip check size`
     prints): no data or bss; its text (the step and every function it
-    calls) and the stack of its deepest call path held where they are, 6530
-    B and 280 B. The targets, 6144 B and 256 B, were met (6074 B, 248 B)
-    before the late fix's retrodiction: the sin/cos of the heading then
-    (a sincosf call, whose results and the values live across it need a
-    larger frame in the fix update); the pose's variances widened on the
-    fixes' alarm (the fix gate's lock-out) added 124 B to 6286 B, and the
-    bias's widened on every alarm 44 B to 6454 B, and its widening only
-    within switch_bias_fix_window of a fix (the fix timer) 76 B to 6530 B."""
+    calls) within the 6144 B target, and the stack of its deepest call
+    path (the step's copy of the state, then the fix update) held at 264 B,
+    8 B above the 256 B target: the late fix's retrodiction (a sincosf
+    call, whose results and the values live across it need a larger frame
+    in the fix update) took it from 248 B to 280 B, and the state's one
+    finiteness check (wmr_ekf_state_residue, summed in a chain) back to
+    264 B. That check, one function where the sum was inlined four times,
+    took the text from 6530 B to 5754 B."""
     m = size.measure_ekf("float", src=GENERATED / "float")
     assert m["data"] == 0 and m["bss"] == 0
-    assert 0 < m["step_text"] <= 6536 and 0 < m["step_stack"] <= 280
+    assert 0 < m["step_text"] <= 6144 and 0 < m["step_stack"] <= 264
     assert set(m["libm_calls"]) <= {"sinf", "cosf", "sincosf"}

@@ -165,13 +165,54 @@ int32_t wmr_ekf_init(wmr_ekf_real X0, wmr_ekf_real Y0, wmr_ekf_real theta0, wmr_
     return status;
 }
 
+/* x - x is 0 for finite x and NaN for inf/NaN: 0 when every field of *s
+ * is finite, else NaN (one function for every check of a whole state: on
+ * the target of `wmrslip check size` each inline copy of the sum cost
+ * about 250 B). */
+static wmr_ekf_real wmr_ekf_state_residue(const wmr_ekf_state *s)
+{
+    /* summed in a chain: two registers, no frame (a tree spills 56 B) */
+    wmr_ekf_real residue = 0.0F;
+    residue += s->X - s->X;
+    residue += s->Y - s->Y;
+    residue += s->theta - s->theta;
+    residue += s->u_L - s->u_L;
+    residue += s->u_R - s->u_R;
+    residue += s->b_g - s->b_g;
+    residue += s->P00 - s->P00;
+    residue += s->P01 - s->P01;
+    residue += s->P02 - s->P02;
+    residue += s->P03 - s->P03;
+    residue += s->P04 - s->P04;
+    residue += s->P05 - s->P05;
+    residue += s->P11 - s->P11;
+    residue += s->P12 - s->P12;
+    residue += s->P13 - s->P13;
+    residue += s->P14 - s->P14;
+    residue += s->P15 - s->P15;
+    residue += s->P22 - s->P22;
+    residue += s->P23 - s->P23;
+    residue += s->P24 - s->P24;
+    residue += s->P25 - s->P25;
+    residue += s->P33 - s->P33;
+    residue += s->P34 - s->P34;
+    residue += s->P35 - s->P35;
+    residue += s->P44 - s->P44;
+    residue += s->P45 - s->P45;
+    residue += s->P55 - s->P55;
+    residue += s->switch_timer - s->switch_timer;
+    residue += s->switch_fix_count - s->switch_fix_count;
+    residue += s->fix_timer - s->fix_timer;
+    return residue;
+}
+
 /* Which error a failed update means: a non-finite input it reads (their
  * residue), else a non-finite state, else `otherwise` (with finite inputs
  * and state, an innovation variance that is not positive, an overflow or
  * a variance <= 0 is what it says). */
 static int32_t wmr_ekf_error(wmr_ekf_real input_residue, const wmr_ekf_state *s, int32_t otherwise)
 {
-    const wmr_ekf_real state_residue = ((((((s->X - s->X) + (s->Y - s->Y)) + ((s->theta - s->theta) + (s->u_L - s->u_L))) + (((s->u_R - s->u_R) + (s->b_g - s->b_g)) + ((s->P00 - s->P00) + (s->P01 - s->P01)))) + ((((s->P02 - s->P02) + (s->P03 - s->P03)) + ((s->P04 - s->P04) + (s->P05 - s->P05))) + (((s->P11 - s->P11) + (s->P12 - s->P12)) + ((s->P13 - s->P13) + (s->P14 - s->P14))))) + (((((s->P15 - s->P15) + (s->P22 - s->P22)) + ((s->P23 - s->P23) + (s->P24 - s->P24))) + (((s->P25 - s->P25) + (s->P33 - s->P33)) + ((s->P34 - s->P34) + (s->P35 - s->P35)))) + ((((s->P44 - s->P44) + (s->P45 - s->P45)) + ((s->P55 - s->P55) + (s->switch_timer - s->switch_timer))) + ((s->switch_fix_count - s->switch_fix_count) + (s->fix_timer - s->fix_timer)))));
+    const wmr_ekf_real state_residue = wmr_ekf_state_residue(s);
     int32_t status = otherwise;
     if (!isfinite(input_residue)) {
         status = WMR_EKF_ERR_INPUT;
@@ -299,8 +340,8 @@ static int32_t wmr_ekf_predict_into(const wmr_ekf_config *c, const wmr_ekf_input
         next->switch_timer = timer_next;
         const wmr_ekf_real fix_timer_next = s->fix_timer - (wmr_min(s->fix_timer, in->h));
         next->fix_timer = fix_timer_next;
-        /* x - x is 0 for finite x and NaN for inf/NaN: one test for all results. */
-        const wmr_ekf_real results = ((((((next->X - next->X) + (next->Y - next->Y)) + ((next->theta - next->theta) + (next->u_L - next->u_L))) + (((next->u_R - next->u_R) + (next->b_g - next->b_g)) + ((next->P00 - next->P00) + (next->P01 - next->P01)))) + ((((next->P02 - next->P02) + (next->P03 - next->P03)) + ((next->P04 - next->P04) + (next->P05 - next->P05))) + (((next->P11 - next->P11) + (next->P12 - next->P12)) + ((next->P13 - next->P13) + (next->P14 - next->P14))))) + (((((next->P15 - next->P15) + (next->P22 - next->P22)) + ((next->P23 - next->P23) + (next->P24 - next->P24))) + (((next->P25 - next->P25) + (next->P33 - next->P33)) + ((next->P34 - next->P34) + (next->P35 - next->P35)))) + ((((next->P44 - next->P44) + (next->P45 - next->P45)) + ((next->P55 - next->P55) + (next->switch_timer - next->switch_timer))) + ((next->switch_fix_count - next->switch_fix_count) + (next->fix_timer - next->fix_timer)))));
+        /* one test for all results: NaN if any is not finite */
+        const wmr_ekf_real results = wmr_ekf_state_residue(next);
         if (!isfinite(results)) {
             status = WMR_EKF_ERR_OUTPUT;
         } else if (!((next->P00 > 0.0F) && (next->P11 > 0.0F) && (next->P22 > 0.0F) && (next->P33 > 0.0F) && (next->P44 > 0.0F) && (next->P55 > 0.0F))) {
@@ -440,7 +481,7 @@ static int32_t wmr_ekf_gyro_into(const wmr_ekf_config *c, const wmr_ekf_inputs *
         s->u_R = gyro_x_40;
         const wmr_ekf_real gyro_x_50 = s->b_g + (gyro_K_50*gyro_nu_00);
         s->b_g = gyro_x_50;
-        const wmr_ekf_real results = ((gyro_nis - gyro_nis) + (gyro_nu_00 - gyro_nu_00)) + ((((((s->X - s->X) + (s->Y - s->Y)) + ((s->theta - s->theta) + (s->u_L - s->u_L))) + (((s->u_R - s->u_R) + (s->b_g - s->b_g)) + ((s->P00 - s->P00) + (s->P01 - s->P01)))) + ((((s->P02 - s->P02) + (s->P03 - s->P03)) + ((s->P04 - s->P04) + (s->P05 - s->P05))) + (((s->P11 - s->P11) + (s->P12 - s->P12)) + ((s->P13 - s->P13) + (s->P14 - s->P14))))) + (((((s->P15 - s->P15) + (s->P22 - s->P22)) + ((s->P23 - s->P23) + (s->P24 - s->P24))) + (((s->P25 - s->P25) + (s->P33 - s->P33)) + ((s->P34 - s->P34) + (s->P35 - s->P35)))) + (((s->P44 - s->P44) + (s->P45 - s->P45)) + (s->P55 - s->P55))));
+        const wmr_ekf_real results = ((gyro_nis - gyro_nis) + (gyro_nu_00 - gyro_nu_00)) + wmr_ekf_state_residue(s);
         if (!isfinite(results)) {
             status = WMR_EKF_ERR_OUTPUT;
         } else if (!((s->P00 > 0.0F) && (s->P11 > 0.0F) && (s->P22 > 0.0F) && (s->P33 > 0.0F) && (s->P44 > 0.0F) && (s->P55 > 0.0F))) {
@@ -608,7 +649,7 @@ static int32_t wmr_ekf_fix_into(const wmr_ekf_config *c, const wmr_ekf_inputs *i
                     s->P15 = fix_Pn_15;
                     const wmr_ekf_real fix_Pn_55 = (_tmp3*fix_K_50*fix_K_50) + (_tmp3*fix_K_51*fix_K_51) - (fix_AP5_00*fix_K_50) - (fix_AP5_01*fix_K_51) + fix_AP5_05;
                     s->P55 = fix_Pn_55;
-                    const wmr_ekf_real results = ((((((s->X - s->X) + (s->Y - s->Y)) + ((s->theta - s->theta) + (s->u_L - s->u_L))) + (((s->u_R - s->u_R) + (s->b_g - s->b_g)) + ((s->P00 - s->P00) + (s->P01 - s->P01)))) + ((((s->P02 - s->P02) + (s->P03 - s->P03)) + ((s->P04 - s->P04) + (s->P05 - s->P05))) + (((s->P11 - s->P11) + (s->P12 - s->P12)) + ((s->P13 - s->P13) + (s->P14 - s->P14))))) + (((((s->P15 - s->P15) + (s->P22 - s->P22)) + ((s->P23 - s->P23) + (s->P24 - s->P24))) + (((s->P25 - s->P25) + (s->P33 - s->P33)) + ((s->P34 - s->P34) + (s->P35 - s->P35)))) + (((s->P44 - s->P44) + (s->P45 - s->P45)) + (s->P55 - s->P55))));
+                    const wmr_ekf_real results = wmr_ekf_state_residue(s);
                     if (!isfinite(results)) {
                         status = WMR_EKF_ERR_OUTPUT;
                     } else if (!((s->P00 > 0.0F) && (s->P11 > 0.0F) && (s->P22 > 0.0F) && (s->P33 > 0.0F) && (s->P44 > 0.0F) && (s->P55 > 0.0F))) {

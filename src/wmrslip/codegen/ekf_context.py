@@ -218,7 +218,6 @@ def variant_context(real_c: str, gains: Gains) -> dict:
                   for s in ep.STATE],
         "outputs": [{"name": n, "unit": OUTPUT_UNITS[n]} for n in ep.output_names()],
         "status": [{"macro": f"WMR_EKF_{k}", "value": v} for k, v in ep.STATUS.items()],
-        "state_residue": finite_residue([f"s->{s.name}" for s in ep.STATE], zero),
         "step_input_residue": finite_residue(sorted({f"in->{s.name}" for p in ep.programs()
                                                      for s in p.reads if s not in ep.FIX_READS},
                                                     key=[f"in->{s.name}" for s in
