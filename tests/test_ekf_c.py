@@ -642,7 +642,7 @@ def test_cortex_m4f_float_step_size_and_stack():
     8 B above the 256 B target: the late fix's retrodiction (a sincosf
     call, whose results and the values live across it need a larger frame
     in the fix update) took it from 248 B to 280 B, and the state's one
-    finiteness check (wmr_ekf_state_residue, summed in a chain) back to
+    finiteness check (wmr_ekf_state_residue, summed in a chain) to
     264 B. That check, one function where the sum was inlined four times,
     took the text from 6530 B to 5754 B."""
     m = size.measure_ekf("float", src=GENERATED / "float")

@@ -108,13 +108,14 @@ class Detector:
     the widening the bias took its share (0.1 rad/s on a 1 -> 1.8 switch)
     at its old, tight variance, and held both slip estimates 2-3 % off for
     tens of seconds; widened, the fixes pull it back within seconds (the
-    reference filter on that run: within 0.01 % after 8 s). The price is
-    in outages: a bias widened with no fixes to pull it back turns the
-    heading (in a GNSS outage, or all along in a log without fixes). So
-    the bias is widened only while fixes arrive: when a fix arrived within
-    the last `bias_fix_window` seconds (the `fix_timer` of the state,
-    restarted by every fix, gated or not, and counted down by the
-    prediction); 0 never widens it."""
+    reference filter on that run: within 0.01 % after 8 s). Only fixes
+    pull a widened bias back: without them it turns the heading (on every
+    alarm, 2e-4 took the heading RMS of a log without fixes, the
+    Jackal's, from 38 to 103 deg). So the bias is widened only while fixes
+    arrive: when a fix arrived within the last `bias_fix_window` seconds
+    (the `fix_timer` of the state, restarted by every fix, gated or not,
+    and counted down by the prediction); 0 never widens it. A bias widened
+    shortly before an outage still costs distance in it (docs: Limits)."""
     variance: float = 0.01
     refractory: float = 1.0
     gate_gyro: float = chi2_1dof_quantile(1 - 1e-6)
