@@ -324,7 +324,7 @@ def trace(geometry, h, wheels, gyro, fixes, x0, P0, noise: Noise = Noise(),
             gated[k] = nis_f[k] > gate
             if not gated[k]:
                 x, P = x_f, P_f
-        if not np.isnan(fixes[k, 0]):
+            # the detector's bookkeeping of every fix, used or gated
             count = count + 1 if nis_f[k] > detector.gate_fix else 0
             fix_timer = detector.bias_fix_window
         alarm = nis_g[k] > detector.gate_gyro or count >= 2
