@@ -66,7 +66,8 @@ def test_wheel_has_one_top_level_package_and_its_data(wheel):
     assert {n.split("/")[0] for n in names if ".dist-info" not in n.split("/")[0]} == {"wmrslip"}
     for need in ("wmrslip/scenarios/gains_paper.toml", "wmrslip/scenarios/paper_line.toml",
                  "wmrslip/codegen/templates/wmr.c.j2", "wmrslip/harness/csrc/batch.c",
-                 "wmrslip/checks/csrc/pil/replay.c", "wmrslip/checks/csrc/bench/timing.h",
+                 "wmrslip/checks/csrc/pil/replay.c", "wmrslip/checks/csrc/pil/ekf_unit.c",
+                 "wmrslip/checks/csrc/pil/pil_libm.h", "wmrslip/checks/csrc/bench/timing.h",
                  "wmrslip/checks/csrc/fuzz_target.c", "wmrslip/schemas/gains.schema.json",
                  "wmrslip/schemas/replay.schema.json", "wmrslip/scenarios/replay_husky.toml",
                  "wmrslip/data/logs/husky_gps_first200s.bag", "wmrslip/data/logs/README.md",

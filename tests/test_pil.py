@@ -1,6 +1,7 @@
 """Processor in the loop: the float step on an emulated Cortex-M4F
 (qemu-system-arm -M mps2-an386) is bit-identical to the host build on the
-input sequence of a host closed-loop run, 10^5 steps per law; every
+input sequence of a host closed-loop run, 10^5 steps per law, and so is
+the float EKF given the host's sinf/cosf results; every
 exported function runs on the target over its domain (the probes) and
 agrees with its meaning in the design; and the comparison does see a
 difference where there is one."""
@@ -11,11 +12,13 @@ import pytest
 
 from wmrslip.harness.pil_replay import (
     ANGLE_TOLERANCE,
+    EKF_TAIL,
     LAWS,
     MIN_STEPS,
     PROBE_HEADINGS,
     PROBE_REFERENCES,
     replay,
+    replay_ekf,
 )
 
 pytestmark = pytest.mark.emulator
@@ -51,3 +54,30 @@ def test_fused_multiply_add_breaks_bit_identity():
     # comparison must notice (the README says -std=c99 keeps it off).
     r = replay("composite", duration=2.0, target_flags=("-ffp-contract=fast",))
     assert r["mismatches"] > 0
+
+
+def test_ekf_target_is_bit_identical_to_host():
+    r = replay_ekf()
+    assert r["configure_status"] == (0, 0) and r["defaults_identical"] and r["completed"]
+    assert r["loop_steps"] >= MIN_STEPS and r["steps"] == r["loop_steps"] + EKF_TAIL
+    assert r["loop_differs"] == 0  # the replay is the closed loop's own filter
+    assert r["mismatches"] == 0, r["fields"]
+    # the sequence reaches every path of the step: fixes used and gated,
+    # switch alarms, and the three refused inputs of the tail
+    assert r["flags"]["FLAG_FIX_USED"] >= 900 and r["flags"]["FLAG_FIX_GATED"] >= 2
+    assert r["flags"]["FLAG_SWITCH"] > 0 and r["refused"] == 3
+    # every sinf/cosf call met the host's argument; newlib's own results are
+    # within an ulp or two of glibc's, and the estimates they give stay close
+    calls = r["libm_calls"]
+    assert calls[0] == calls[1] >= 3 * MIN_STEPS and r["libm_arguments_differing"] == 0
+    assert r["libm_ulp_max"] <= 2
+    d = r["own_libm_max_difference"]
+    assert max(d["u_L"], d["u_R"]) < 1e-3 and d["theta"] < 1e-3 and max(d["X"], d["Y"]) < 1e-3
+
+
+def test_fused_multiply_add_breaks_the_ekf_bit_identity():
+    r = replay_ekf(duration=2.0, target_flags=("-ffp-contract=fast",))
+    assert r["mismatches"] > 0
+    # the states part, so the target's sinf/cosf arguments are not the host's
+    # any more: the replay of libm notices, and falls back to newlib's own
+    assert r["libm_arguments_differing"] > 0

@@ -18,6 +18,8 @@ def no_run(monkeypatch):
     monkeypatch.setattr(hpil, "replay", refuse)
     monkeypatch.setattr(hpil.pil, "run", refuse)
     monkeypatch.setattr(hpil.pil, "target_size", refuse)
+    monkeypatch.setattr(hpil, "replay_ekf", refuse)
+    monkeypatch.setattr(hpil.pil, "run_ekf", refuse)
 
 
 def _saved(tmp_path, **changes):
@@ -35,6 +37,39 @@ def test_report_section_reads_the_saved_result(tmp_path, no_run):
     text = "\n".join(hpil.report_section(_saved(tmp_path)))
     for i, law in enumerate(hpil.LAWS):
         assert f"| {law} | {123456 + i} | 0 | {700 + i} B / 40 B" in text
+
+
+def test_report_section_shows_the_ekf_row_and_its_libm(tmp_path, no_run):
+    ekf = {"steps": 100500, "loop_steps": 100000, "mismatches": 0, "fields": [],
+           "loop_differs": 0, "flags": {"FLAG_FIX_USED": 1001, "FLAG_FIX_GATED": 3,
+                                        "FLAG_SWITCH": 34}, "refused": 3,
+           "libm_calls": [303512, 303512], "libm_arguments_differing": 0,
+           "libm_results_differing": 21167, "libm_ulp_max": 1, "own_libm_steps_differing": 9,
+           "own_libm_max_difference": {"X": 2e-5, "Y": 1e-5, "theta": 3.2e-5, "u_L": 9e-5,
+                                       "u_R": 1.1e-4, "b_g": 2e-5},
+           "text": 5754, "stack": 264}
+    text = "\n".join(hpil.report_section(_saved(tmp_path, ekf=ekf)))
+    assert "| the EKF (wmr_ekf_step) | 100500 | 0 | 5754 B / 264 B" in text
+    assert "1001 fixes used, 3 gated, 34 switch alarms" in text
+    assert "in 21167 of them, by at most 1 ulp" in text
+    assert "within 0.00011 of the host's in u_L, u_R and 3.2e-05 rad" in text
+    # a result saved before the EKF was replayed has no EKF row
+    assert "wmr_ekf_step" not in "\n".join(hpil.report_section(_saved(tmp_path)))
+
+
+def test_ulp_distance_counts_the_floats_between_two_values():
+    import numpy as np
+
+    def ulps(a, b):
+        bits = np.array([a, b], dtype=np.float32).view("<u4")
+        return int(abs(hpil.pil._ordered(bits[:1]) - hpil.pil._ordered(bits[1:]))[0])
+
+    one = np.float32(1.0)
+    assert ulps(one, np.nextafter(one, np.float32(2))) == 1
+    assert ulps(np.float32(-0.0), np.float32(0.0)) == 0
+    tiny = np.float32(1e-45)  # the smallest subnormal: -tiny, -0, +0, tiny
+    assert ulps(-tiny, tiny) == 2
+    assert ulps(np.float32(-1.0), np.float32(1.0)) == 2 * 0x3F800000
 
 
 def test_report_section_without_a_result_or_with_a_stale_one(tmp_path, no_run):
@@ -63,5 +98,7 @@ def test_make_pil_save_round_trips_into_the_report(tmp_path, capsys):
     assert all(r["steps"] > 0 and r["mismatches"] == 0 for r in doc["runs"])
     assert all(r["probes"] > 0 and r["probe_mismatches"] == 0 and r["probe_errors"] == []
                for r in doc["runs"])
+    assert doc["ekf"]["steps"] > doc["ekf"]["loop_steps"] > 0 and doc["ekf"]["mismatches"] == 0
     text = "\n".join(hpil.report_section(out))
     assert all(f"| {r['law']} | {r['steps']} | 0 |" in text for r in doc["runs"])
+    assert f"| the EKF (wmr_ekf_step) | {doc['ekf']['steps']} | 0 |" in text

@@ -24,6 +24,7 @@ from wmrslip import paths
 from wmrslip.checks.size import CC as TARGET_CC
 from wmrslip.checks.size import M4F, NO_ERRNO, measure
 from wmrslip.checks.size import TARGET_FLAGS as SIZE_FLAGS
+from wmrslip.codegen import ekf_lib
 from wmrslip.codegen.build import build_executable
 from wmrslip.codegen.ctypes_api import structs
 from wmrslip.codegen.flags import BASE_FLAGS
@@ -49,18 +50,27 @@ def missing() -> list[str]:
     return out
 
 
-def _build(kind: str, src: Path, extra_flags=()) -> Path:
-    sources = [HERE / "replay.c", src / "wmr.c"]
+def _build(kind: str, sources: list[Path], include: list[Path], name: str, extra_flags=(),
+           depends=()) -> Path:
+    """The replay program `name` from `sources` (beside the platform's I/O):
+    for the host or for the target (with `extra_flags` added)."""
     if kind == "host":
-        sources.append(HERE / "io_host.c")
+        sources = [*sources, HERE / "io_host.c"]
         cc, flags, extra = "gcc", HOST_FLAGS, ["-lm"]
     else:
-        sources.append(HERE / "startup.c")
+        sources = [*sources, HERE / "startup.c"]
         cc, flags = TARGET_CC, (*TARGET_FLAGS, *extra_flags)
         extra = ["-nostartfiles", "--specs=nano.specs", f"-T{HERE / 'link.ld'}",
                  "-Wl,--gc-sections", "-lm", "-lc", "-lgcc"]
-    return build_executable(sources, [src, HERE], f"pil_{kind}", cc, flags, extra,
-                            depends=[HERE / "link.ld"])
+    return build_executable(sources, [*include, HERE], f"{name}_{kind}", cc, flags, extra,
+                            depends=[HERE / "link.ld", *depends])
+
+
+def _run_target(program: Path, folder: Path, timeout: float) -> None:
+    """Run a replay program on the emulated target, in `folder` (semihosting's files)."""
+    subprocess.run([QEMU, "-M", MACHINE, "-nographic", "-monitor", "none", "-serial", "none",
+                    "-semihosting-config", "enable=on,target=native", "-kernel", str(program)],
+                   cwd=folder, check=True, timeout=timeout, capture_output=True)
 
 
 @dataclass
@@ -144,7 +154,9 @@ def run(law: str, params: dict, init: tuple, state0: dict, inputs: np.ndarray,
     """Replay `inputs` from `state0`, then the `probes`, on the host and on
     the emulated target (built with `target_flags` added); compare."""
     src = source_dir(law, "plain", "float")
-    host, target = _build("host", src), _build("target", src, target_flags)
+    sources = [HERE / "replay.c", src / "wmr.c"]
+    host = _build("host", sources, [src], "pil")
+    target = _build("target", sources, [src], "pil", target_flags)
     probes = probe_array(law, 0) if probes is None else probes
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
@@ -152,9 +164,7 @@ def run(law: str, params: dict, init: tuple, state0: dict, inputs: np.ndarray,
         subprocess.run([str(host)], cwd=folder, check=True, timeout=timeout)
         host_out = (folder / "pil_out.bin").read_bytes()
         (folder / "pil_out.bin").unlink()
-        subprocess.run([QEMU, "-M", MACHINE, "-nographic", "-monitor", "none", "-serial", "none",
-                        "-semihosting-config", "enable=on,target=native", "-kernel", str(target)],
-                       cwd=folder, check=True, timeout=timeout, capture_output=True)
+        _run_target(target, folder, timeout)
         target_out = (folder / "pil_out.bin").read_bytes()
     hs, hi, hd, h, hp = _records(law, host_out, len(inputs))
     ts, ti, td, t, tp = _records(law, target_out, len(inputs))
@@ -184,3 +194,101 @@ def target_size(law: str) -> dict:
     """Text and stack of wmr_step in the target build's flags."""
     m = measure("float", law, errno=False)
     return m["functions"]["wmr_step"]
+
+
+# -- the EKF: replay_ekf.c, its sinf/cosf through pil_libm.c ------------------------------
+
+EKF_SOURCES = ("replay_ekf.c", "pil_libm.c", "ekf_unit.c")
+LIBM_CHUNK = 64  # pil_libm.c's records per read
+LIBM_RECORD = np.dtype([("fn", "<u4"), ("arg", "<u4"), ("result", "<u4")])
+LIBM_PAD = 0xFFFFFFFF  # the function of the records that pad the host's file to whole chunks
+
+
+def ekf_dtypes() -> dict[str, np.dtype]:
+    """numpy layouts of the float EKF's structs (every field 4 bytes: no padding)."""
+    S = ekf_lib.structs("float")
+
+    def of(cls):
+        return np.dtype([(n, "<i4" if t is ctypes.c_int32 else "<f4") for n, t in cls._fields_])
+
+    return {"params": of(S["params"]), "state": of(S["state"]), "inputs": of(S["inputs"]),
+            "record": np.dtype([("out", of(S["outputs"])), ("state", of(S["state"]))])}
+
+
+@dataclass
+class EkfPilResult:
+    steps: int
+    mismatches: int          # steps where any output or state field differs in its bits
+    fields_differing: list   # names of the fields that differed at least once
+    configure_status: tuple  # wmr_ekf_configure on (host, target)
+    defaults_identical: bool  # wmr_ekf_params_default bit-identical
+    host: np.ndarray         # the host replay's records (out, state) per step
+    target: np.ndarray
+    libm_calls: tuple        # sinf/cosf calls on (host, target)
+    libm_arguments_differing: int  # target calls whose function or argument was not the host's
+    libm_results_differing: int    # calls where newlib's result is not glibc's
+    libm_ulp_max: int        # the largest of those differences, in units in the last place
+    own_libm: np.ndarray     # the target's records with its own sinf/cosf (no replay)
+
+
+def _ordered(bits: np.ndarray) -> np.ndarray:
+    """float32 bit patterns as integers in the order of their values."""
+    b = bits.astype(np.int64)
+    return np.where(b & 0x80000000, 0x80000000 - b, b)
+
+
+def run_ekf(params: dict, state0: dict, inputs: np.ndarray, timeout: float = 600,
+            target_flags=()) -> EkfPilResult:
+    """Replay `inputs` (ekf_dtypes()["inputs"]) through the float EKF from
+    `state0`, on the host (recording its sinf/cosf) and on the emulated
+    target (given the host's sinf/cosf results); compare."""
+    src = ekf_lib.source_dir("float")
+    sources = [HERE / name for name in EKF_SOURCES]
+    depends = [src / name for name in ekf_lib.SOURCES]
+    host = _build("host", sources, [src], "pil_ekf", depends=depends)
+    target = _build("target", sources, [src], "pil_ekf", target_flags, depends=depends)
+    t = ekf_dtypes()
+    S = ekf_lib.structs("float")
+    head = (bytes(S["params"](**params)) + bytes(S["state"](**state0))
+            + np.int32(len(inputs)).tobytes()
+            + np.ascontiguousarray(inputs, dtype=t["inputs"]).tobytes())
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp)
+        (folder / "pil_ekf_in.bin").write_bytes(head)
+        subprocess.run([str(host)], cwd=folder, check=True, timeout=timeout)
+        host_out = (folder / "pil_ekf_out.bin").read_bytes()
+        recorded = np.frombuffer((folder / "pil_libm.bin").read_bytes(), dtype=LIBM_RECORD)
+        pad = np.zeros(-len(recorded) % LIBM_CHUNK, dtype=LIBM_RECORD)
+        pad["fn"] = LIBM_PAD
+        (folder / "pil_libm.bin").write_bytes(recorded.tobytes() + pad.tobytes())
+        (folder / "pil_ekf_out.bin").unlink()
+        _run_target(target, folder, timeout)
+        target_out = (folder / "pil_ekf_out.bin").read_bytes()
+        own = np.frombuffer((folder / "pil_libm_own.bin").read_bytes(), dtype=LIBM_RECORD)
+        for name in ("pil_ekf_out.bin", "pil_libm.bin", "pil_libm_own.bin"):
+            (folder / name).unlink()
+        _run_target(target, folder, timeout)  # no host record to read: newlib's own results
+        own_libm_out = (folder / "pil_ekf_out.bin").read_bytes()
+
+    def parse(data: bytes):
+        n_params = t["params"].itemsize
+        status = int(np.frombuffer(data[:4], "<i4")[0])
+        records = np.frombuffer(data[4 + n_params:len(data) - 8], dtype=t["record"])
+        return status, data[4:4 + n_params], records, tuple(np.frombuffer(data[-8:], "<i4"))
+
+    hs, hd, h, (h_calls, _) = parse(host_out)
+    ts, td, tr, (t_calls, t_differing) = parse(target_out)
+    if len(h) != len(inputs) or len(tr) != len(inputs):
+        raise RuntimeError(f"EKF replay wrote {len(h)} (host) / {len(tr)} (target) of "
+                           f"{len(inputs)} steps")
+    row = lambda a: np.ascontiguousarray(a).view(np.uint8).reshape(len(a), -1)  # noqa: E731
+    differ = np.any(row(h) != row(tr), axis=1)
+    fields = [f"{g}.{n}" for g in ("out", "state") for n in h.dtype[g].names
+              if np.any(h[g][n].view("<u4") != tr[g][n].view("<u4"))]
+    k = min(len(own), len(recorded))
+    same_call = (own["fn"][:k] == recorded["fn"][:k]) & (own["arg"][:k] == recorded["arg"][:k])
+    ulps = np.abs(_ordered(own["result"][:k]) - _ordered(recorded["result"][:k]))[same_call]
+    return EkfPilResult(len(inputs), int(np.count_nonzero(differ)), fields, (hs, ts), hd == td,
+                        h, tr, (int(h_calls), int(t_calls)), int(t_differing),
+                        int(np.count_nonzero(ulps)), int(ulps.max(initial=0)),
+                        parse(own_libm_out)[2])

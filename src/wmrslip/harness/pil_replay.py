@@ -23,12 +23,16 @@ import numpy as np
 
 from wmrslip import paths
 from wmrslip.checks import pil_target as pil
+from wmrslip.checks.size import measure_ekf
+from wmrslip.codegen import ekf_lib
 from wmrslip.codegen.ctypes_api import to_dict
 from wmrslip.codegen.render import source_dir
 from wmrslip.config.base import ConfigError, check_output, dumps, read_text
+from wmrslip.config.ekf import engine_settings
 from wmrslip.config.scenario import load_scenario
-from wmrslip.harness import clib
+from wmrslip.harness import batch, clib
 from wmrslip.harness.sim import STEP_TO_TRACE, init_args, run_c
+from wmrslip.program import ekf_program
 from wmrslip.program.step import INPUTS
 
 SCENARIO = paths.SCENARIOS / "paper_s_curve.toml"
@@ -184,10 +188,94 @@ def replay(law: str, duration: float | None = None, target_flags=()) -> dict:
                                                      - r.host["angles"]), initial=0.0))}
 
 
+EKF_SCENARIO = paths.SCENARIOS / "paper_s_curve_gnss.toml"
+# The replay's tail after the closed loop's own inputs: its fixes moved by
+# this much (m, on X: each one gated), two samples without a fix with a NaN
+# gyro and a negative period, and the last fix with a negative age
+# (WMR_EKF_ERR_INPUT each).
+EKF_TAIL = 500
+EKF_TAIL_OUTLIER = 3.0
+
+
+def ekf_closed_loop_inputs(duration: float | None = None):
+    """(params, start state, inputs, host loop result) of the float EKF
+    feeding the composite law on paper_s_curve_gnss (10 Hz fixes, 50 ms
+    late, 2 cm; the gyro): wmr_ekf_inputs at sample k as the batch engine
+    forms them (the wheel speeds commanded at k - 1, h = Ts after the first
+    sample, the gyro, the fix and its age), then the tail (EKF_TAIL)."""
+    sc = load_scenario(EKF_SCENARIO).with_run(estimator="ekf")
+    if duration is not None:
+        sc = sc.with_run(duration=duration)
+    res = run_c(sc, "float")
+    n = res.stop_index
+    d = pil.ekf_dtypes()
+    inputs = np.zeros(n + EKF_TAIL, d["inputs"])
+    for name, col in (("omega_L", "omega_L"), ("omega_R", "omega_R")):
+        inputs[name][1:n] = res.col(col)[:n - 1]
+    inputs["h"][1:] = sc.gains.Ts
+    for name, col in (("omega_gyro", "omega_gyro"), ("X_fix", "X_meas"), ("Y_fix", "Y_meas"),
+                      ("fix_age", "fix_age"), ("fix_valid", "fix_valid")):
+        inputs[name][:n] = res.col(col)[:n]
+    tail = inputs[n:]
+    tail[:] = inputs[n - EKF_TAIL:n]
+    tail["X_fix"] += np.where(tail["fix_valid"] != 0, EKF_TAIL_OUTLIER, 0.0)
+    no_fix, fixes = np.flatnonzero(tail["fix_valid"] == 0), np.flatnonzero(tail["fix_valid"])
+    tail["omega_gyro"][no_fix[len(no_fix) // 3]] = np.nan
+    tail["h"][no_fix[2 * len(no_fix) // 3]] = -1e-3
+    tail["fix_age"][fixes[-1]] = -1.0
+    run = batch.run_of(sc)
+    settings = engine_settings(run.ekf, run.xy_std, run.gyro_std)
+    step = sc.gains.step_params()
+    params = {s.name: (step[s.name] if s.name in ("b", "r") else settings[s.name])
+              for s in ekf_program.PARAMS}
+    lib = ekf_lib.load("float")
+    status, state = lib.init(run.X0, run.Y0, run.heading_guess,
+                             *(settings[k] for k in ("var_position", "var_theta", "var_u",
+                                                      "var_b")))
+    assert status == 0
+    state.u_L, state.u_R = 1.0 / run.a_hat_L0, 1.0 / run.a_hat_R0
+    return params, to_dict(state), inputs, res
+
+
+def replay_ekf(duration: float | None = None, target_flags=()) -> dict:
+    """The float EKF's PIL replay (checks.pil_target.run_ekf) on
+    ekf_closed_loop_inputs: what differs, the statuses it met, its libm calls."""
+    params, state0, inputs, res = ekf_closed_loop_inputs(duration)
+    r = pil.run_ekf(params, state0, inputs, target_flags=target_flags)
+    n = res.stop_index
+    # the host replay is the closed loop's own filter: the loop's slip
+    # estimates are 1/u clamped to [a_min, a_max] (batch.c), at every sample
+    step = res.scenario.gains.step_params()
+    lo, hi = float(np.float32(step["a_min"])), float(np.float32(step["a_max"]))
+    loop_differs = sum(int(np.count_nonzero(
+        np.clip(1.0 / r.host["state"][u][:n].astype(np.float64), lo, hi).astype(np.float32)
+        != res.col(col)[:n])) for u, col in (("u_L", "a_hat_L"), ("u_R", "a_hat_R")))
+    # with each platform's own sinf/cosf: how far the estimates drift apart
+    own = r.own_libm
+    apart = {name: float(np.max(np.abs(own["state"][name].astype(np.float64)
+                                       - r.host["state"][name]), initial=0.0))
+             for name in ("X", "Y", "theta", "u_L", "u_R", "b_g")}
+    own_differ = np.flatnonzero(np.any(own.view(np.uint8).reshape(len(own), -1)
+                                       != r.host.view(np.uint8).reshape(len(own), -1), axis=1))
+    status = r.host["out"]["status"]
+    flags = {name: int(np.count_nonzero((status >= 0) & (status & ekf_program.STATUS[name] != 0)))
+             for name in ("FLAG_FIX_USED", "FLAG_FIX_GATED", "FLAG_SWITCH")}
+    return {"steps": r.steps, "loop_steps": res.stop_index, "completed": res.completed,
+            "mismatches": r.mismatches, "fields": r.fields_differing,
+            "configure_status": r.configure_status, "defaults_identical": r.defaults_identical,
+            "flags": flags, "refused": int(np.count_nonzero(status < 0)),
+            "libm_calls": r.libm_calls, "libm_arguments_differing": r.libm_arguments_differing,
+            "libm_results_differing": r.libm_results_differing, "libm_ulp_max": r.libm_ulp_max,
+            "loop_differs": loop_differs, "own_libm_steps_differing": int(len(own_differ)),
+            "own_libm_first_differing_step": int(own_differ[0]) if len(own_differ) else None,
+            "own_libm_max_difference": apart}
+
+
 def sources() -> dict[str, str]:
     """What a PIL result was measured on: the content-keyed folder of each
-    law's float build (a changed step is a new folder)."""
-    return {law: source_dir(law, "plain", "float").name for law in LAWS}
+    law's float build and of the float EKF (a changed step is a new folder)."""
+    return {law: source_dir(law, "plain", "float").name for law in LAWS} | {
+        "ekf": ekf_lib.source_dir("float").name}
 
 
 def report_section(saved: Path | None = None) -> list[str]:
@@ -214,14 +302,40 @@ def report_section(saved: Path | None = None) -> list[str]:
         lines.append(f"| Cortex-M4F, qemu-system-arm -M {pil.MACHINE} | {r['law']} | "
                      f"{r['steps']} | {r['mismatches']} | {r['text']} B / {r['stack']} B "
                      "(float, -Os) |")
-    return lines + ["", "The host float build and the target build of the same step, fed the "
-                    "input sequence of a host closed-loop run of paper_s_curve.", ""]
+    e = doc.get("ekf")
+    if e is not None:
+        lines.append(f"| Cortex-M4F, qemu-system-arm -M {pil.MACHINE} | the EKF (wmr_ekf_step) | "
+                     f"{e['steps']} | {e['mismatches']} | {e['text']} B / {e['stack']} B "
+                     "(float, -Os) |")
+    lines += ["", "The host float build and the target build of the same step, fed the "
+              "input sequence of a host closed-loop run of paper_s_curve."]
+    if e is not None:
+        d = e["own_libm_max_difference"]
+        lines += ["", f"The EKF: fed the input sequence of a host closed-loop run of "
+                  f"paper_s_curve_gnss with the EKF feeding the law ({e['loop_steps']} samples; "
+                  f"{e['flags']['FLAG_FIX_USED']} fixes used, "
+                  f"{e['flags']['FLAG_FIX_GATED']} gated, {e['flags']['FLAG_SWITCH']} switch "
+                  f"alarms), then {e['steps'] - e['loop_steps']} samples of gated fixes and "
+                  f"{e['refused']} refused inputs. Its {e['libm_calls'][0]} calls of sinf and "
+                  "cosf are given the host's results on the target, so that the step's own "
+                  "arithmetic is compared bit for bit; newlib's own results differ from "
+                  f"glibc's in {e['libm_results_differing']} of them, by at most "
+                  f"{e['libm_ulp_max']} ulp. Run with newlib's own, the target's estimates "
+                  f"stay within {max(d['u_L'], d['u_R']):.2g} of the host's in u_L, u_R and "
+                  f"{d['theta']:.2g} rad in heading."]
+    return lines + [""]
 
 
 def _save(path: Path | None, doc: dict) -> None:
     if path is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(dumps(doc, indent=1) + "\n")
+
+
+# What `--save` keeps of the EKF's replay (replay_ekf).
+EKF_SAVED = ("steps", "loop_steps", "mismatches", "fields", "loop_differs", "flags", "refused",
+             "libm_calls", "libm_arguments_differing", "libm_results_differing",
+             "libm_ulp_max", "own_libm_steps_differing", "own_libm_max_difference")
 
 
 def report(duration: float | None = None, save: Path | None = None) -> int:
@@ -257,10 +371,33 @@ def report(duration: float | None = None, save: Path | None = None) -> int:
             duration is not None or r["steps"] >= MIN_STEPS) and r["probe_mismatches"] == 0 \
             and not r["probe_errors"] and r["defaults_identical"] \
             and r["angle_error"] <= ANGLE_TOLERANCE
+    e = replay_ekf(duration)
+    ekf_size = measure_ekf("float")
+    saved["ekf"] = {k: e[k] for k in EKF_SAVED} | {"text": ekf_size["step_text"],
+                                                    "stack": ekf_size["step_stack"]}
+    print(f"pil_ekf_steps={e['steps']} pil_ekf_mismatches={e['mismatches']} "
+          f"pil_ekf_host_replay_vs_loop_mismatches={e['loop_differs']} "
+          f"pil_ekf_fixes_used={e['flags']['FLAG_FIX_USED']} "
+          f"pil_ekf_fixes_gated={e['flags']['FLAG_FIX_GATED']} "
+          f"pil_ekf_switch_alarms={e['flags']['FLAG_SWITCH']} pil_ekf_refused={e['refused']} "
+          f"pil_ekf_libm_calls={e['libm_calls'][0]} "
+          f"pil_ekf_libm_argument_mismatches={e['libm_arguments_differing']} "
+          f"pil_ekf_libm_results_differing={e['libm_results_differing']} "
+          f"pil_ekf_libm_ulp_max={e['libm_ulp_max']} "
+          f"pil_ekf_own_libm_max_u_difference="
+          f"{max(e['own_libm_max_difference'][u] for u in ('u_L', 'u_R')):.3g} "
+          f"pil_ekf_own_libm_max_theta_difference={e['own_libm_max_difference']['theta']:.3g}"
+          + (f" (fields: {', '.join(e['fields'])})" if e["fields"] else ""))
+    ok = ok and e["mismatches"] == 0 and e["loop_differs"] == 0 \
+        and e["libm_arguments_differing"] == 0 and e["configure_status"] == (0, 0) \
+        and e["defaults_identical"] and e["libm_calls"][0] == e["libm_calls"][1] \
+        and (duration is not None or e["loop_steps"] >= MIN_STEPS)
     size = pil.target_size("composite")
-    print(f"pil_target=cortex-m4f(qemu-system-arm -M {pil.MACHINE}) pil_steps={total} "
-          f"pil_mismatches={bad} m4f_step_text_bytes={size['text']} "
-          f"m4f_step_stack_bytes={size['stack']}")
+    print(f"pil_target=cortex-m4f(qemu-system-arm -M {pil.MACHINE}) "
+          f"pil_steps={total + e['steps']} pil_mismatches={bad + e['mismatches']} "
+          f"m4f_step_text_bytes={size['text']} m4f_step_stack_bytes={size['stack']} "
+          f"m4f_ekf_step_text_bytes={ekf_size['step_text']} "
+          f"m4f_ekf_step_stack_bytes={ekf_size['step_stack']}")
     _save(save, dict(saved, ok=ok))
     return 0 if ok else 1
 

@@ -3,12 +3,18 @@
 
 #include "pil_io.h"
 
-static FILE *files[2];
+static FILE *files[4];
 
 int pil_open(const char *name, int write)
 {
-    files[write] = fopen(name, write ? "wb" : "rb");
-    return files[write] ? write : -1;
+    int fd = 0;
+    while (fd < 4 && files[fd] != NULL) {
+        ++fd;
+    }
+    if (fd == 4 || (files[fd] = fopen(name, write ? "wb" : "rb")) == NULL) {
+        return -1;
+    }
+    return fd;
 }
 
 int pil_read(int fd, void *buf, unsigned len)
@@ -24,6 +30,7 @@ int pil_write(int fd, const void *buf, unsigned len)
 void pil_close(int fd)
 {
     fclose(files[fd]);
+    files[fd] = NULL;
 }
 
 int main(void)
