@@ -594,8 +594,9 @@ def test_float_and_double_differ_only_in_the_real_type():
 
 def test_each_function_numbers_its_temporaries_in_order():
     text = (GENERATED / "double" / "wmr_ekf.c").read_text()
-    bodies = re.split(r"\n(?=static int32_t wmr_ekf_\w+_into)", text)[1:]
-    assert len(bodies) == 4
+    bodies = re.split(r"\n(?=static (?:int32_t|void) wmr_ekf_(?:\w+_into|late_innovation)\()",
+                      text)[1:]
+    assert len(bodies) == 5
     for body in bodies:
         tmps = [int(n) for n in re.findall(r"const \w+ _tmp(\d+) =", body)]
         assert tmps and tmps == list(range(len(tmps)))
@@ -638,14 +639,14 @@ def test_cortex_m4f_float_step_size_and_stack():
     """The float EKF step on the M4F (-Os, what `wmrslip check size`
     prints): no data or bss; its text (the step and every function it
     calls) within the 6144 B target, and the stack of its deepest call
-    path (the step's copy of the state, then the fix update) held at 264 B,
-    8 B above the 256 B target: the late fix's retrodiction (a sincosf
-    call, whose results and the values live across it need a larger frame
-    in the fix update) took it from 248 B to 280 B, and the state's one
-    finiteness check (wmr_ekf_state_residue, summed in a chain) to
-    264 B. That check, one function where the sum was inlined four times,
-    took the text from 6530 B to 5754 B."""
+    path (the step's copy of the state, then the fix update) within the
+    256 B target. Measured: 5822 B, 256 B (the step's 144 B and the fix
+    update's 112 B). Inside the fix update, the late fix's retrodiction
+    (its sinf/cosf calls, across which the update kept its four pointers in
+    saved registers) made the update's frame 120 B; in its own function,
+    called by the step before the update (wmr_ekf_late_innovation), the
+    update calls no libm function."""
     m = size.measure_ekf("float", src=GENERATED / "float")
     assert m["data"] == 0 and m["bss"] == 0
-    assert 0 < m["step_text"] <= 6144 and 0 < m["step_stack"] <= 264
+    assert 0 < m["step_text"] <= 6144 and 0 < m["step_stack"] <= 256
     assert set(m["libm_calls"]) <= {"sinf", "cosf", "sincosf"}

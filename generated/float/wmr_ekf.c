@@ -4,7 +4,7 @@
  * Gains hash eeda81282a62606e4e2fffe2873969172c46bc1ed408d6b47c4a50d22e527873
  * Regenerate with `wmrslip generate --out generated` (make generate).
  */
-/* EKF model hash 65631693d73c409b8a8b8764538c2ac5a3bbebb1b12cac2904359ac6fda3d625. Total ops: 1046. */
+/* EKF model hash 33594841763b296b75d664ae94f7b8a993f3a206c81e1e9f6fe388481f0455e7. Total ops: 1046. */
 #include <math.h>
 #include <stdint.h>
 
@@ -494,24 +494,18 @@ static int32_t wmr_ekf_gyro_into(const wmr_ekf_config *c, const wmr_ekf_inputs *
     return status;
 }
 
-/* Fix update, when one arrived, taken fix_age s ago: z = (X, Y) then (the
- * arc of (3) run back over the age), S = P_xy + (r_fix + q_pose fix_age) I
- * (2 x 2, positive definite by its diagonal and determinant), NIS = nu^T
- * adj(S) nu / det(S); a fix whose NIS exceeds gate_fix is not used (*s
- * untouched); else K = P H^T adj(S) / det(S), P+ = (I - K H) P (I - K H)^T
- * + K R K^T (Joseph's form). Total ops: 426. In place on *s as
- * the gyro update. */
-static int32_t wmr_ekf_fix_into(const wmr_ekf_config *c, const wmr_ekf_inputs *in,
-                                wmr_ekf_state *s, wmr_ekf_outputs *out)
+/* The fix's innovation, when one arrived (and its age is not negative,
+ * which the fix update refuses): the fix minus the pose it describes, the
+ * estimate run back over in->fix_age along the arc of (3) with the wheel
+ * speeds held, into out->innovation_fix_X, _Y (else *out untouched). Total
+ * ops: 41. Its own function, called before the fix update, so
+ * that the update calls no libm function: no pointer or value of it waits
+ * in a saved register across a call (wmrslip check size measures the
+ * stack). */
+static void wmr_ekf_late_innovation(const wmr_ekf_config *c, const wmr_ekf_inputs *in,
+                                    const wmr_ekf_state *s, wmr_ekf_outputs *out)
 {
-    int32_t status = WMR_EKF_OK;
-    if (in->fix_valid == 0) {
-        out->nis_fix = 0.0F;
-        out->innovation_fix_X = 0.0F;
-        out->innovation_fix_Y = 0.0F;
-    } else if (!(in->fix_age >= 0.0F)) {
-        status = WMR_EKF_ERR_INPUT;
-    } else {
+    if ((in->fix_valid != 0) && (in->fix_age >= 0.0F)) {
         const wmr_ekf_real _tmp0 = (1.0F/2.0F)*c->r;
         const wmr_ekf_real _tmp1 = in->omega_L*s->u_L;
         const wmr_ekf_real late_v = (_tmp0*_tmp1) + (_tmp0*in->omega_R*s->u_R);
@@ -521,32 +515,52 @@ static int32_t wmr_ekf_fix_into(const wmr_ekf_config *c, const wmr_ekf_inputs *i
         const wmr_ekf_real late_sinc_half = ((fabsf(late_half_turn) < (3.0F/100.0F)) ? ((_tmp2*((_tmp2*((1.0F/120.0F) - ((1.0F/5040.0F)*_tmp2))) - (1.0F/6.0F))) + 1.0F) : (sinf(late_half_turn)/late_half_turn));
         const wmr_ekf_real late_chord = -(in->fix_age*late_sinc_half*late_v);
         const wmr_ekf_real late_mid_heading = late_half_turn + s->theta;
-        const wmr_ekf_real fix_nu_00 = -s->X + in->X_fix - (late_chord*cosf(late_mid_heading));
-        const wmr_ekf_real fix_nu_10 = -s->Y + in->Y_fix - (late_chord*sinf(late_mid_heading));
-        const wmr_ekf_real _tmp3 = (in->fix_age*c->q_pose) + c->r_fix;
-        const wmr_ekf_real fix_S_00 = s->P00 + _tmp3;
-        const wmr_ekf_real fix_S_11 = s->P11 + _tmp3;
-        const wmr_ekf_real _tmp4 = s->P01*s->P01;
-        const wmr_ekf_real fix_det = -_tmp4 + (fix_S_00*fix_S_11);
+        const wmr_ekf_real out_innovation_fix_X = -s->X + in->X_fix - (late_chord*cosf(late_mid_heading));
+        const wmr_ekf_real out_innovation_fix_Y = -s->Y + in->Y_fix - (late_chord*sinf(late_mid_heading));
+        out->innovation_fix_X = out_innovation_fix_X;
+        out->innovation_fix_Y = out_innovation_fix_Y;
+    }
+}
+
+/* Fix update, when one arrived, taken fix_age s ago: its innovation nu
+ * (out->innovation_fix_X, _Y, from wmr_ekf_late_innovation), S = P_xy +
+ * (r_fix + q_pose fix_age) I
+ * (2 x 2, positive definite by its diagonal and determinant), NIS = nu^T
+ * adj(S) nu / det(S); a fix whose NIS exceeds gate_fix is not used (*s
+ * untouched); else K = P H^T adj(S) / det(S), P+ = (I - K H) P (I - K H)^T
+ * + K R K^T (Joseph's form). Total ops: 385. In place on *s as
+ * the gyro update. */
+static int32_t wmr_ekf_fix_into(const wmr_ekf_config *c, const wmr_ekf_inputs *in,
+                                wmr_ekf_state *s, wmr_ekf_outputs *out)
+{
+    int32_t status = WMR_EKF_OK;
+    if (in->fix_valid == 0) {
+        out->nis_fix = 0.0F;
+    } else if (!(in->fix_age >= 0.0F)) {
+        status = WMR_EKF_ERR_INPUT;
+    } else {
+        const wmr_ekf_real _tmp0 = (in->fix_age*c->q_pose) + c->r_fix;
+        const wmr_ekf_real fix_S_00 = s->P00 + _tmp0;
+        const wmr_ekf_real fix_S_11 = s->P11 + _tmp0;
+        const wmr_ekf_real _tmp1 = s->P01*s->P01;
+        const wmr_ekf_real fix_det = -_tmp1 + (fix_S_00*fix_S_11);
         if (!((fix_S_00 > 0.0F) && (fix_S_11 > 0.0F) && (fix_det > 0.0F))) {
             status = WMR_EKF_ERR_INNOVATION;
         } else {
             const wmr_ekf_real fix_inv_det = 1.0F/(fix_det);
-            const wmr_ekf_real fix_nis = fix_inv_det*((fix_nu_00*(-(s->P01*fix_nu_10) + (fix_S_11*fix_nu_00))) + (fix_nu_10*(-(s->P01*fix_nu_00) + (fix_S_00*fix_nu_10))));
-            const wmr_ekf_real innovation = (((fix_nis - fix_nis) + (fix_nu_00 - fix_nu_00)) + (fix_nu_10 - fix_nu_10));
+            const wmr_ekf_real fix_nis = fix_inv_det*((out->innovation_fix_X*(-(s->P01*out->innovation_fix_Y) + (fix_S_11*out->innovation_fix_X))) + (out->innovation_fix_Y*(-(s->P01*out->innovation_fix_X) + (fix_S_00*out->innovation_fix_Y))));
+            const wmr_ekf_real innovation = (((fix_nis - fix_nis) + (out->innovation_fix_X - out->innovation_fix_X)) + (out->innovation_fix_Y - out->innovation_fix_Y));
             if (!isfinite(innovation)) {
                 status = WMR_EKF_ERR_OUTPUT;
             } else {
                 out->nis_fix = fix_nis;
-                out->innovation_fix_X = fix_nu_00;
-                out->innovation_fix_Y = fix_nu_10;
                 if (!(fix_nis <= c->gate_fix)) {
                     status = WMR_EKF_FLAG_FIX_GATED;
                 } else {
-                    const wmr_ekf_real fix_K_00 = fix_inv_det*((s->P00*fix_S_11) - _tmp4);
+                    const wmr_ekf_real fix_K_00 = fix_inv_det*((s->P00*fix_S_11) - _tmp1);
                     const wmr_ekf_real fix_K_01 = fix_inv_det*(-(s->P00*s->P01) + (s->P01*fix_S_00));
                     const wmr_ekf_real fix_K_10 = fix_inv_det*(-(s->P01*s->P11) + (s->P01*fix_S_11));
-                    const wmr_ekf_real fix_K_11 = fix_inv_det*((s->P11*fix_S_00) - _tmp4);
+                    const wmr_ekf_real fix_K_11 = fix_inv_det*((s->P11*fix_S_00) - _tmp1);
                     const wmr_ekf_real fix_K_20 = fix_inv_det*(-(s->P01*s->P12) + (s->P02*fix_S_11));
                     const wmr_ekf_real fix_K_21 = fix_inv_det*(-(s->P01*s->P02) + (s->P12*fix_S_00));
                     const wmr_ekf_real fix_K_30 = fix_inv_det*(-(s->P01*s->P13) + (s->P03*fix_S_11));
@@ -555,17 +569,17 @@ static int32_t wmr_ekf_fix_into(const wmr_ekf_config *c, const wmr_ekf_inputs *i
                     const wmr_ekf_real fix_K_41 = fix_inv_det*(-(s->P01*s->P04) + (s->P14*fix_S_00));
                     const wmr_ekf_real fix_K_50 = fix_inv_det*(-(s->P01*s->P15) + (s->P05*fix_S_11));
                     const wmr_ekf_real fix_K_51 = fix_inv_det*(-(s->P01*s->P05) + (s->P15*fix_S_00));
-                    const wmr_ekf_real fix_x_00 = s->X + (fix_K_00*fix_nu_00) + (fix_K_01*fix_nu_10);
+                    const wmr_ekf_real fix_x_00 = s->X + (fix_K_00*out->innovation_fix_X) + (fix_K_01*out->innovation_fix_Y);
                     s->X = fix_x_00;
-                    const wmr_ekf_real fix_x_10 = s->Y + (fix_K_10*fix_nu_00) + (fix_K_11*fix_nu_10);
+                    const wmr_ekf_real fix_x_10 = s->Y + (fix_K_10*out->innovation_fix_X) + (fix_K_11*out->innovation_fix_Y);
                     s->Y = fix_x_10;
-                    const wmr_ekf_real fix_x_20 = (fix_K_20*fix_nu_00) + (fix_K_21*fix_nu_10) + s->theta;
+                    const wmr_ekf_real fix_x_20 = (fix_K_20*out->innovation_fix_X) + (fix_K_21*out->innovation_fix_Y) + s->theta;
                     s->theta = fix_x_20;
-                    const wmr_ekf_real fix_x_30 = (fix_K_30*fix_nu_00) + (fix_K_31*fix_nu_10) + s->u_L;
+                    const wmr_ekf_real fix_x_30 = (fix_K_30*out->innovation_fix_X) + (fix_K_31*out->innovation_fix_Y) + s->u_L;
                     s->u_L = fix_x_30;
-                    const wmr_ekf_real fix_x_40 = (fix_K_40*fix_nu_00) + (fix_K_41*fix_nu_10) + s->u_R;
+                    const wmr_ekf_real fix_x_40 = (fix_K_40*out->innovation_fix_X) + (fix_K_41*out->innovation_fix_Y) + s->u_R;
                     s->u_R = fix_x_40;
-                    const wmr_ekf_real fix_x_50 = s->b_g + (fix_K_50*fix_nu_00) + (fix_K_51*fix_nu_10);
+                    const wmr_ekf_real fix_x_50 = s->b_g + (fix_K_50*out->innovation_fix_X) + (fix_K_51*out->innovation_fix_Y);
                     s->b_g = fix_x_50;
                     const wmr_ekf_real fix_M_00 = 1.0F - fix_K_00;
                     const wmr_ekf_real fix_M_11 = 1.0F - fix_K_11;
@@ -575,27 +589,27 @@ static int32_t wmr_ekf_fix_into(const wmr_ekf_config *c, const wmr_ekf_inputs *i
                     const wmr_ekf_real fix_AP0_03 = (s->P03*fix_M_00) - (s->P13*fix_K_01);
                     const wmr_ekf_real fix_AP0_04 = (s->P04*fix_M_00) - (s->P14*fix_K_01);
                     const wmr_ekf_real fix_AP0_05 = (s->P05*fix_M_00) - (s->P15*fix_K_01);
-                    const wmr_ekf_real fix_Pn_00 = (_tmp3*fix_K_00*fix_K_00) + (_tmp3*fix_K_01*fix_K_01) + (fix_AP0_00*fix_M_00) - (fix_AP0_01*fix_K_01);
-                    const wmr_ekf_real _tmp5 = _tmp3*fix_K_00;
-                    const wmr_ekf_real _tmp6 = _tmp3*fix_K_01;
-                    const wmr_ekf_real fix_Pn_01 = (_tmp5*fix_K_10) + (_tmp6*fix_K_11) - (fix_AP0_00*fix_K_10) + (fix_AP0_01*fix_M_11);
-                    const wmr_ekf_real fix_Pn_02 = (_tmp5*fix_K_20) + (_tmp6*fix_K_21) - (fix_AP0_00*fix_K_20) - (fix_AP0_01*fix_K_21) + fix_AP0_02;
-                    const wmr_ekf_real fix_Pn_03 = (_tmp5*fix_K_30) + (_tmp6*fix_K_31) - (fix_AP0_00*fix_K_30) - (fix_AP0_01*fix_K_31) + fix_AP0_03;
-                    const wmr_ekf_real fix_Pn_04 = (_tmp5*fix_K_40) + (_tmp6*fix_K_41) - (fix_AP0_00*fix_K_40) - (fix_AP0_01*fix_K_41) + fix_AP0_04;
-                    const wmr_ekf_real fix_Pn_05 = (_tmp5*fix_K_50) + (_tmp6*fix_K_51) - (fix_AP0_00*fix_K_50) - (fix_AP0_01*fix_K_51) + fix_AP0_05;
+                    const wmr_ekf_real fix_Pn_00 = (_tmp0*fix_K_00*fix_K_00) + (_tmp0*fix_K_01*fix_K_01) + (fix_AP0_00*fix_M_00) - (fix_AP0_01*fix_K_01);
+                    const wmr_ekf_real _tmp2 = _tmp0*fix_K_00;
+                    const wmr_ekf_real _tmp3 = _tmp0*fix_K_01;
+                    const wmr_ekf_real fix_Pn_01 = (_tmp2*fix_K_10) + (_tmp3*fix_K_11) - (fix_AP0_00*fix_K_10) + (fix_AP0_01*fix_M_11);
+                    const wmr_ekf_real fix_Pn_02 = (_tmp2*fix_K_20) + (_tmp3*fix_K_21) - (fix_AP0_00*fix_K_20) - (fix_AP0_01*fix_K_21) + fix_AP0_02;
+                    const wmr_ekf_real fix_Pn_03 = (_tmp2*fix_K_30) + (_tmp3*fix_K_31) - (fix_AP0_00*fix_K_30) - (fix_AP0_01*fix_K_31) + fix_AP0_03;
+                    const wmr_ekf_real fix_Pn_04 = (_tmp2*fix_K_40) + (_tmp3*fix_K_41) - (fix_AP0_00*fix_K_40) - (fix_AP0_01*fix_K_41) + fix_AP0_04;
+                    const wmr_ekf_real fix_Pn_05 = (_tmp2*fix_K_50) + (_tmp3*fix_K_51) - (fix_AP0_00*fix_K_50) - (fix_AP0_01*fix_K_51) + fix_AP0_05;
                     const wmr_ekf_real fix_AP1_00 = -(s->P00*fix_K_10) + (s->P01*fix_M_11);
                     const wmr_ekf_real fix_AP1_01 = -(s->P01*fix_K_10) + (s->P11*fix_M_11);
                     const wmr_ekf_real fix_AP1_02 = -(s->P02*fix_K_10) + (s->P12*fix_M_11);
                     const wmr_ekf_real fix_AP1_03 = -(s->P03*fix_K_10) + (s->P13*fix_M_11);
                     const wmr_ekf_real fix_AP1_04 = -(s->P04*fix_K_10) + (s->P14*fix_M_11);
                     const wmr_ekf_real fix_AP1_05 = -(s->P05*fix_K_10) + (s->P15*fix_M_11);
-                    const wmr_ekf_real fix_Pn_11 = (_tmp3*fix_K_10*fix_K_10) + (_tmp3*fix_K_11*fix_K_11) - (fix_AP1_00*fix_K_10) + (fix_AP1_01*fix_M_11);
-                    const wmr_ekf_real _tmp7 = _tmp3*fix_K_10;
-                    const wmr_ekf_real _tmp8 = _tmp3*fix_K_11;
-                    const wmr_ekf_real fix_Pn_12 = (_tmp7*fix_K_20) + (_tmp8*fix_K_21) - (fix_AP1_00*fix_K_20) - (fix_AP1_01*fix_K_21) + fix_AP1_02;
-                    const wmr_ekf_real fix_Pn_13 = (_tmp7*fix_K_30) + (_tmp8*fix_K_31) - (fix_AP1_00*fix_K_30) - (fix_AP1_01*fix_K_31) + fix_AP1_03;
-                    const wmr_ekf_real fix_Pn_14 = (_tmp7*fix_K_40) + (_tmp8*fix_K_41) - (fix_AP1_00*fix_K_40) - (fix_AP1_01*fix_K_41) + fix_AP1_04;
-                    const wmr_ekf_real fix_Pn_15 = (_tmp7*fix_K_50) + (_tmp8*fix_K_51) - (fix_AP1_00*fix_K_50) - (fix_AP1_01*fix_K_51) + fix_AP1_05;
+                    const wmr_ekf_real fix_Pn_11 = (_tmp0*fix_K_10*fix_K_10) + (_tmp0*fix_K_11*fix_K_11) - (fix_AP1_00*fix_K_10) + (fix_AP1_01*fix_M_11);
+                    const wmr_ekf_real _tmp4 = _tmp0*fix_K_10;
+                    const wmr_ekf_real _tmp5 = _tmp0*fix_K_11;
+                    const wmr_ekf_real fix_Pn_12 = (_tmp4*fix_K_20) + (_tmp5*fix_K_21) - (fix_AP1_00*fix_K_20) - (fix_AP1_01*fix_K_21) + fix_AP1_02;
+                    const wmr_ekf_real fix_Pn_13 = (_tmp4*fix_K_30) + (_tmp5*fix_K_31) - (fix_AP1_00*fix_K_30) - (fix_AP1_01*fix_K_31) + fix_AP1_03;
+                    const wmr_ekf_real fix_Pn_14 = (_tmp4*fix_K_40) + (_tmp5*fix_K_41) - (fix_AP1_00*fix_K_40) - (fix_AP1_01*fix_K_41) + fix_AP1_04;
+                    const wmr_ekf_real fix_Pn_15 = (_tmp4*fix_K_50) + (_tmp5*fix_K_51) - (fix_AP1_00*fix_K_50) - (fix_AP1_01*fix_K_51) + fix_AP1_05;
                     const wmr_ekf_real fix_AP2_00 = -(s->P00*fix_K_20) - (s->P01*fix_K_21) + s->P02;
                     const wmr_ekf_real fix_AP2_01 = -(s->P01*fix_K_20) - (s->P11*fix_K_21) + s->P12;
                     const wmr_ekf_real fix_AP2_02 = -(s->P02*fix_K_20) - (s->P12*fix_K_21) + s->P22;
@@ -604,15 +618,15 @@ static int32_t wmr_ekf_fix_into(const wmr_ekf_config *c, const wmr_ekf_inputs *i
                     const wmr_ekf_real fix_AP2_03 = -(s->P03*fix_K_20) - (s->P13*fix_K_21) + s->P23;
                     const wmr_ekf_real fix_AP2_04 = -(s->P04*fix_K_20) - (s->P14*fix_K_21) + s->P24;
                     const wmr_ekf_real fix_AP2_05 = -(s->P05*fix_K_20) - (s->P15*fix_K_21) + s->P25;
-                    const wmr_ekf_real fix_Pn_22 = (_tmp3*fix_K_20*fix_K_20) + (_tmp3*fix_K_21*fix_K_21) - (fix_AP2_00*fix_K_20) - (fix_AP2_01*fix_K_21) + fix_AP2_02;
+                    const wmr_ekf_real fix_Pn_22 = (_tmp0*fix_K_20*fix_K_20) + (_tmp0*fix_K_21*fix_K_21) - (fix_AP2_00*fix_K_20) - (fix_AP2_01*fix_K_21) + fix_AP2_02;
                     s->P22 = fix_Pn_22;
-                    const wmr_ekf_real _tmp9 = _tmp3*fix_K_21;
-                    const wmr_ekf_real _tmp10 = _tmp3*fix_K_20;
-                    const wmr_ekf_real fix_Pn_23 = (_tmp10*fix_K_30) + (_tmp9*fix_K_31) - (fix_AP2_00*fix_K_30) - (fix_AP2_01*fix_K_31) + fix_AP2_03;
+                    const wmr_ekf_real _tmp6 = _tmp0*fix_K_20;
+                    const wmr_ekf_real _tmp7 = _tmp0*fix_K_21;
+                    const wmr_ekf_real fix_Pn_23 = (_tmp6*fix_K_30) + (_tmp7*fix_K_31) - (fix_AP2_00*fix_K_30) - (fix_AP2_01*fix_K_31) + fix_AP2_03;
                     s->P23 = fix_Pn_23;
-                    const wmr_ekf_real fix_Pn_24 = (_tmp10*fix_K_40) + (_tmp9*fix_K_41) - (fix_AP2_00*fix_K_40) - (fix_AP2_01*fix_K_41) + fix_AP2_04;
+                    const wmr_ekf_real fix_Pn_24 = (_tmp6*fix_K_40) + (_tmp7*fix_K_41) - (fix_AP2_00*fix_K_40) - (fix_AP2_01*fix_K_41) + fix_AP2_04;
                     s->P24 = fix_Pn_24;
-                    const wmr_ekf_real fix_Pn_25 = (_tmp10*fix_K_50) + (_tmp9*fix_K_51) - (fix_AP2_00*fix_K_50) - (fix_AP2_01*fix_K_51) + fix_AP2_05;
+                    const wmr_ekf_real fix_Pn_25 = (_tmp6*fix_K_50) + (_tmp7*fix_K_51) - (fix_AP2_00*fix_K_50) - (fix_AP2_01*fix_K_51) + fix_AP2_05;
                     s->P25 = fix_Pn_25;
                     const wmr_ekf_real fix_AP3_00 = -(s->P00*fix_K_30) - (s->P01*fix_K_31) + s->P03;
                     const wmr_ekf_real fix_AP3_01 = -(s->P01*fix_K_30) - (s->P11*fix_K_31) + s->P13;
@@ -621,13 +635,13 @@ static int32_t wmr_ekf_fix_into(const wmr_ekf_config *c, const wmr_ekf_inputs *i
                     s->P13 = fix_Pn_13;
                     const wmr_ekf_real fix_AP3_04 = -(s->P04*fix_K_30) - (s->P14*fix_K_31) + s->P34;
                     const wmr_ekf_real fix_AP3_05 = -(s->P05*fix_K_30) - (s->P15*fix_K_31) + s->P35;
-                    const wmr_ekf_real fix_Pn_33 = (_tmp3*fix_K_30*fix_K_30) + (_tmp3*fix_K_31*fix_K_31) - (fix_AP3_00*fix_K_30) - (fix_AP3_01*fix_K_31) + fix_AP3_03;
+                    const wmr_ekf_real fix_Pn_33 = (_tmp0*fix_K_30*fix_K_30) + (_tmp0*fix_K_31*fix_K_31) - (fix_AP3_00*fix_K_30) - (fix_AP3_01*fix_K_31) + fix_AP3_03;
                     s->P33 = fix_Pn_33;
-                    const wmr_ekf_real _tmp11 = _tmp3*fix_K_30;
-                    const wmr_ekf_real _tmp12 = _tmp3*fix_K_31;
-                    const wmr_ekf_real fix_Pn_34 = (_tmp11*fix_K_40) + (_tmp12*fix_K_41) - (fix_AP3_00*fix_K_40) - (fix_AP3_01*fix_K_41) + fix_AP3_04;
+                    const wmr_ekf_real _tmp8 = _tmp0*fix_K_30;
+                    const wmr_ekf_real _tmp9 = _tmp0*fix_K_31;
+                    const wmr_ekf_real fix_Pn_34 = (_tmp8*fix_K_40) + (_tmp9*fix_K_41) - (fix_AP3_00*fix_K_40) - (fix_AP3_01*fix_K_41) + fix_AP3_04;
                     s->P34 = fix_Pn_34;
-                    const wmr_ekf_real fix_Pn_35 = (_tmp11*fix_K_50) + (_tmp12*fix_K_51) - (fix_AP3_00*fix_K_50) - (fix_AP3_01*fix_K_51) + fix_AP3_05;
+                    const wmr_ekf_real fix_Pn_35 = (_tmp8*fix_K_50) + (_tmp9*fix_K_51) - (fix_AP3_00*fix_K_50) - (fix_AP3_01*fix_K_51) + fix_AP3_05;
                     s->P35 = fix_Pn_35;
                     const wmr_ekf_real fix_AP4_00 = -(s->P00*fix_K_40) - (s->P01*fix_K_41) + s->P04;
                     const wmr_ekf_real fix_AP4_01 = -(s->P01*fix_K_40) - (s->P11*fix_K_41) + s->P14;
@@ -635,9 +649,9 @@ static int32_t wmr_ekf_fix_into(const wmr_ekf_config *c, const wmr_ekf_inputs *i
                     s->P04 = fix_Pn_04;
                     s->P14 = fix_Pn_14;
                     const wmr_ekf_real fix_AP4_05 = -(s->P05*fix_K_40) - (s->P15*fix_K_41) + s->P45;
-                    const wmr_ekf_real fix_Pn_44 = (_tmp3*fix_K_40*fix_K_40) + (_tmp3*fix_K_41*fix_K_41) - (fix_AP4_00*fix_K_40) - (fix_AP4_01*fix_K_41) + fix_AP4_04;
+                    const wmr_ekf_real fix_Pn_44 = (_tmp0*fix_K_40*fix_K_40) + (_tmp0*fix_K_41*fix_K_41) - (fix_AP4_00*fix_K_40) - (fix_AP4_01*fix_K_41) + fix_AP4_04;
                     s->P44 = fix_Pn_44;
-                    const wmr_ekf_real fix_Pn_45 = (_tmp3*fix_K_40*fix_K_50) + (_tmp3*fix_K_41*fix_K_51) - (fix_AP4_00*fix_K_50) - (fix_AP4_01*fix_K_51) + fix_AP4_05;
+                    const wmr_ekf_real fix_Pn_45 = (_tmp0*fix_K_40*fix_K_50) + (_tmp0*fix_K_41*fix_K_51) - (fix_AP4_00*fix_K_50) - (fix_AP4_01*fix_K_51) + fix_AP4_05;
                     s->P45 = fix_Pn_45;
                     const wmr_ekf_real fix_AP5_00 = -(s->P00*fix_K_50) - (s->P01*fix_K_51) + s->P05;
                     s->P00 = fix_Pn_00;
@@ -647,7 +661,7 @@ static int32_t wmr_ekf_fix_into(const wmr_ekf_config *c, const wmr_ekf_inputs *i
                     const wmr_ekf_real fix_AP5_05 = -(s->P05*fix_K_50) - (s->P15*fix_K_51) + s->P55;
                     s->P05 = fix_Pn_05;
                     s->P15 = fix_Pn_15;
-                    const wmr_ekf_real fix_Pn_55 = (_tmp3*fix_K_50*fix_K_50) + (_tmp3*fix_K_51*fix_K_51) - (fix_AP5_00*fix_K_50) - (fix_AP5_01*fix_K_51) + fix_AP5_05;
+                    const wmr_ekf_real fix_Pn_55 = (_tmp0*fix_K_50*fix_K_50) + (_tmp0*fix_K_51*fix_K_51) - (fix_AP5_00*fix_K_50) - (fix_AP5_01*fix_K_51) + fix_AP5_05;
                     s->P55 = fix_Pn_55;
                     const wmr_ekf_real results = wmr_ekf_state_residue(s);
                     if (!isfinite(results)) {
@@ -803,6 +817,7 @@ int32_t wmr_ekf_update_fix(const wmr_ekf_config *c, const wmr_ekf_inputs *in, wm
     wmr_ekf_state t;
     int32_t status;
     wmr_ekf_copy(s, &t);
+    wmr_ekf_late_innovation(c, in, &t, out);
     status = wmr_ekf_fix_into(c, in, &t, out);
     if (status < 0) {
         status = wmr_ekf_error(((((in->omega_L - in->omega_L) + (in->omega_R - in->omega_R)) + ((in->X_fix - in->X_fix) + (in->Y_fix - in->Y_fix))) + (in->fix_age - in->fix_age)), s, status);
@@ -822,7 +837,8 @@ int32_t wmr_ekf_step(const wmr_ekf_config *c, const wmr_ekf_inputs *in, wmr_ekf_
         status = wmr_ekf_gyro_into(c, in, &t, out);
     }
     if (status >= 0) {
-        status = wmr_ekf_fix_into(c, in, &t, out);
+        wmr_ekf_late_innovation(c, in, &t, out);
+    status = wmr_ekf_fix_into(c, in, &t, out);
     }
     if (status >= 0) {
         const int32_t detected = wmr_ekf_detect_into(c, in, &t, out);

@@ -6,7 +6,7 @@
  */
 /*
  * Extended Kalman filter, the peer of the observer (23) from the same model
- * (EKF model hash 65631693d73c409b8a8b8764538c2ac5a3bbebb1b12cac2904359ac6fda3d625): state (X, Y, theta, u_L, u_R, b_g) with
+ * (EKF model hash 33594841763b296b75d664ae94f7b8a993f3a206c81e1e9f6fe388481f0455e7): state (X, Y, theta, u_L, u_R, b_g) with
  * u_k = 1/a_k (the body velocities (4) are linear in u) and the upper
  * triangle of its covariance P; the exact arc of (3) over each period as
  * the process model; the gyro's yaw rate every step and a position fix when

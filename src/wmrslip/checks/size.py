@@ -146,7 +146,6 @@ def report(law: str = "composite") -> int:
           "sqrtf keeps its errno call; double uses software doubles on this FPU: use float)")
     print("(EKF: wmr_ekf_step's text is its own and that of every function it calls in "
           f"wmr_ekf.c; its stack the deepest call path, gcc -fcallgraph-info, without libm's "
-          f"{libm}; targets 6144 B and 256 B, met before the late fix's retrodiction: "
-          "6074 B, 248 B)")
+          f"{libm}; targets 6144 B and 256 B)")
     return 0
 

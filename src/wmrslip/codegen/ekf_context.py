@@ -146,6 +146,7 @@ def program_context(name: str, real_c: str) -> dict:
     names.update({s.name: f"s->{s.name}" for s in ep.STATE})
     names.update({s.name: f"c->{s.name}" for s in ep.PARAMS})
     names.update({s.name: f"out->{s.name}" for s in ep.NIS})
+    names.update({s.name: f"out->{s.name}" for s in ep.FIX_INNOVATION})
     names[ep.FIX_VALID] = f"in->{ep.FIX_VALID}"
     pr = printer(real_c, names)
     stored = printer(real_c, {**names, **{s.name: f"{dst}->{s.name}" for s in ep.STATE}})
@@ -168,7 +169,9 @@ def program_context(name: str, real_c: str) -> dict:
         "pre": _statement_data(pr, pre, "wmr_ekf_real"),
         "post": lines,
         "ops": total_ops(early + guard + pre + post),
-        "outputs": [{"name": n, "value": value(v)} for n, v in outputs],
+        # (the fix's innovation is already in *out, where wmr_ekf_late_innovation wrote it)
+        "outputs": [{"name": n, "value": value(v)} for n, v in outputs
+                    if value(v) != f"out->{n}"],
         "flags": [value(v) for n, v in outputs if n == "switch"],
         "input_residue": finite_residue([names[s.name] for s in prog.reads], zero),
         "output_residue": finite_residue([value(v) for _, v in outputs], zero),
@@ -229,6 +232,7 @@ def variant_context(real_c: str, gains: Gains) -> dict:
         "init": [{"name": n, "value": ipr.doprint(v)} for n, v in ep.initial_state()],
         "predict": progs["predict"],
         "gyro": progs["gyro"],
+        "late": progs["late"],
         "fix": progs["fix"],
         "detect": progs["detect"],
         "ops": sum(p["ops"] for p in progs.values()),

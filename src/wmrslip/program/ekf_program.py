@@ -13,6 +13,9 @@ refractory timer.
   EKF time update, Q of `ekf.process_noise`);
 - detect: the optional slip-switch detector (`ekf.Detector`) after the
   updates of a step;
+- late: a fix's innovation against the pose it describes (taken fix_age
+  ago: the process run back over the age), its own function in C so that
+  the fix update calls no libm function;
 - gyro update (scalar) and fix update (2-D), the standard EKF measurement
   update with the covariance in Joseph's form:
       S = H P H^T + R,  K = P H^T S^-1 (S^-1 = adj(S) / det(S)),
@@ -59,6 +62,10 @@ PARAMS = (*ekf.GEOMETRY, ekf.Q_POSE, ekf.Q_U, ekf.Q_B, ekf.R_FIX, ekf.R_GYRO, ek
           ekf.SWITCH_BIAS_FIX_WINDOW)
 # What the detector reads of the step's updates (their outputs).
 NIS = (sp.Symbol("nis_gyro", real=True), sp.Symbol("nis_fix", real=True))
+# The fix minus the pose it describes (`late_fix`): the fix update's innovation,
+# which it reads from the outputs, where late_fix wrote it.
+FIX_INNOVATION = (sp.Symbol("innovation_fix_X", real=True),
+                  sp.Symbol("innovation_fix_Y", real=True))
 
 STATUS = {
     "OK": 0,
@@ -188,7 +195,8 @@ def predict() -> FilterProgram:
 
 
 def _update(name: str, P: Program, H: sp.Matrix, R: sp.Matrix, z: sp.Matrix,
-            z_pred: sp.Matrix, reads, gate: bool, state_first: bool) -> FilterProgram:
+            z_pred: sp.Matrix, reads, gate: bool, state_first: bool,
+            declared=()) -> FilterProgram:
     """The measurement update of z = h(x) + noise(R), H = dh/dx, Joseph form."""
     x, Pm = sp.Matrix(ekf.STATE), covariance()
     PHt = _bind_matrix(P, f"{name}_PHt", Pm * H.T)
@@ -209,7 +217,7 @@ def _update(name: str, P: Program, H: sp.Matrix, R: sp.Matrix, z: sp.Matrix,
     M = _bind_matrix(P, f"{name}_M", sp.eye(N) - K * H)
     Pn = _congruence(P, name, M, Pm, K * R * K.T)
     xn = xn if state_first else _bind_matrix(P, f"{name}_x", x + K * nu)
-    P.check_declared((*STATE, *INPUTS, *PARAMS))
+    P.check_declared((*STATE, *INPUTS, *PARAMS, *declared))
     labels = ("X", "Y") if nu.rows == 2 else ("",)
     outputs = ((f"nis_{name}", nis),
                *((f"innovation_{name}{'_' + lab if lab else ''}", nu[i])
@@ -232,21 +240,41 @@ def update_gyro() -> FilterProgram:
 
 
 @cache
-def update_fix() -> FilterProgram:
-    """A position fix (X, Y) (variance r_fix per axis), gated by its NIS,
-    taken fix_age seconds ago: compared with the pose it describes, the
-    pose then by the process model run back over the age
-    (`ekf.retrodicted_fix`), its variance over the age added to R. H is the
-    model's [I 0]: the retrodicted pose's dependence on theta, u_L and u_R
-    (of the order of v fix_age) is left out of the gain."""
-    m = ekf.model()
+def late_fix() -> FilterProgram:
+    """The fix's innovation, the fix minus the pose a fix taken fix_age
+    seconds ago describes: the pose then, by the process model run back over
+    the age (`ekf.retrodicted_fix`), with the wheel speeds held. Its own
+    program (and C function, which writes it to the outputs) so that the
+    fix update, which reads it there as FIX_INNOVATION, calls no libm
+    function: on the M4F no pointer or value of the Joseph update then
+    waits in a saved register across a call (wmrslip check size measures
+    the stack)."""
     P = Program()
     stmts, pose = ekf.retrodicted_fix()
     for sym, expr in stmts:
         P.let(sym.name, expr)
+    P.check_declared((*STATE, *INPUTS, *PARAMS))
+    nu = sp.Matrix(FIX) - pose
+    return FilterProgram("late", (*ekf.INPUTS, *FIX, ekf.FIX_AGE), tuple(P.assignments), 0,
+                         len(P.assignments), sp.true,
+                         tuple((s.name, e) for s, e in zip(FIX_INNOVATION, nu, strict=True)),
+                         (), sp.true, sp.true, input_ok=ekf.FIX_AGE >= 0)
+
+
+@cache
+def update_fix() -> FilterProgram:
+    """A position fix (X, Y) (variance r_fix per axis), gated by its NIS,
+    taken fix_age seconds ago: compared with the pose it describes (its
+    innovation FIX_INNOVATION, of `late_fix`), its variance over the age
+    added to R. H is
+    the model's [I 0]: the retrodicted pose's dependence on theta, u_L and
+    u_R (of the order of v fix_age) is left out of the gain."""
+    m = ekf.model()
+    P = Program()
     R = sp.eye(2) * (ekf.R_FIX + ekf.Q_POSE * ekf.FIX_AGE)
-    prog = _update("fix", P, m.H_fix, R, sp.Matrix(FIX), pose,
-                   (*ekf.INPUTS, *FIX, ekf.FIX_AGE), gate=True, state_first=True)
+    prog = _update("fix", P, m.H_fix, R, sp.Matrix(FIX_INNOVATION), sp.zeros(2, 1),
+                   (*ekf.INPUTS, *FIX, ekf.FIX_AGE), gate=True, state_first=True,
+                   declared=FIX_INNOVATION)
     return dataclasses.replace(prog, input_ok=ekf.FIX_AGE >= 0)
 
 
@@ -292,13 +320,13 @@ def detect() -> FilterProgram:
 
 
 def programs() -> tuple[FilterProgram, ...]:
-    return predict(), update_gyro(), update_fix(), detect()
+    return predict(), update_gyro(), late_fix(), update_fix(), detect()
 
 
 def output_names() -> tuple[str, ...]:
     """The real outputs of the filter (C struct order): each update's NIS
     and innovation."""
-    return tuple(n for p in programs()[:3] for n, _ in p.outputs)
+    return tuple(n for p in (update_gyro(), update_fix()) for n, _ in p.outputs)
 
 
 # wmr_ekf_init: the initial pose, with no slip (u_L = u_R = 1) and no gyro
@@ -322,6 +350,12 @@ def _compiled(name: str):
     prog = {p.name: p for p in programs()}[name]
     args = (*STATE, *INPUTS, *PARAMS, *NIS, VALID)
     env: dict = {}
+    if name == "fix":  # its innovation, as late_fix computes it: inlined
+        late = late_fix()
+        for sym, expr in late.assignments:
+            env[sym] = expr.xreplace(env)
+        env.update({s: e.xreplace(env) for s, (_, e) in zip(FIX_INNOVATION, late.outputs,
+                                                              strict=True)})
     for sym, expr in prog.assignments:
         env[sym] = expr.xreplace(env)
     exprs = [sp.sympify(e).xreplace(env) for e in (
