@@ -149,6 +149,19 @@ def test_stream_holds_odometry_and_flags_each_fix_once_with_its_age(tmp_path):
     assert s.Y_fix[k1 + 1] == pytest.approx(2 * s.Y_fix[k1], rel=1e-6)
 
 
+def test_a_fix_stamped_on_the_grid_is_not_late_by_a_negative_age(tmp_path):
+    """Fixes at 50 Hz on a 50 Hz grid: each arrives on the sample of its
+    stamp, whether the float grid k Ts lies just above or just below the
+    integer-nanosecond stamp (within the microsecond that counts as at it);
+    its age is 0 either way, never a negative residue (which the generated
+    C refuses as an input error: the estimator's increment would then span
+    two periods)."""
+    *_, s = _synthetic(tmp_path, straight_drive(duration=10.0, v=1.0, fix_hz=50.0), Ts=0.02)
+    arrived = np.flatnonzero(s.fix_valid)
+    assert len(arrived) >= 0.95 * len(s.t)
+    assert np.all(s.fix_age[arrived] == 0.0)
+
+
 def test_delays_shift_odometry_and_imu(tmp_path):
     msgs = Messages()
     msgs.imu = [(0.01 * k, quat_z(0.0), (0.0, 0.0, 0.0)) for k in range(400)]
@@ -390,8 +403,10 @@ def test_not_a_log_and_no_such_file(tmp_path, capsys):
 def test_bad_config_and_existing_bag_folder(tmp_path, capsys):
     log = write_log(tmp_path / "log.bag", straight_drive(3.0))
     bad = tmp_path / "bad.toml"
-    bad.write_text(config(tmp_path).read_text().replace('kind = "odometry"', 'kind = "observer"'))
+    bad.write_text(config(tmp_path).read_text().replace('kind = "odometry"', 'kind = "kalman"'))
     _bad(capsys, tmp_path, log, cfg=bad, expect="[estimator].kind")
+    bad.write_text(config(tmp_path).read_text().replace('kind = "odometry"', 'kind = "observer"'))
+    _bad(capsys, tmp_path, log, cfg=bad, expect="needs [estimator] gains")
     (tmp_path / "taken").mkdir()
     rc, _, err = _cli(capsys, "replay", log, "--config", config(tmp_path), "--bag",
                       tmp_path / "taken")
@@ -443,9 +458,9 @@ def test_husky_replay(husky):
     doc = husky.doc
     assert doc["log"]["kind"] == "ROS 1 bag" and doc["slip_observable"]
     assert doc["stream"]["fixes_arrived"] >= 495  # 500 fixes at 2.5 Hz, none superseded
-    assert set(doc["estimators"]) == {"ekf", "gyro_odometry", "odometry"}
+    assert set(doc["estimators"]) == {"ekf", "gyro_odometry", "odometry", "observer"}
     assert doc["roles"] == {"ekf": "estimator", "gyro_odometry": "baseline",
-                            "odometry": "baseline"}
+                            "odometry": "baseline", "observer": "estimator"}
     # the configured delay: the lag measured on the tuning window, within 0.05 s
     assert doc["measured_odometry_lag_s"]["tuning"] == pytest.approx(0.4, abs=0.05)
     for kind, wins in doc["estimators"].items():
@@ -455,7 +470,7 @@ def test_husky_replay(husky):
                 d = m["dead_reckoning"][H]
                 assert d["estimated"]["n"] > 10
                 # the baselines' factors are 1: their prediction is the raw odometry's
-                assert (d["estimated"] == d["raw"]) == (kind != "ekf")
+                assert (d["estimated"] == d["raw"]) == (kind not in ("ekf", "observer"))
     # the ekf on the held-out 120-200 s: the heading goal (<= 7.5 deg) and
     # the dead reckoning with its factors no worse than raw + 0.1 m at 30 s
     ekf = doc["estimators"]["ekf"]["held_out"]
@@ -464,6 +479,16 @@ def test_husky_replay(husky):
     assert d30["estimated"]["median_m"] <= d30["raw"]["median_m"] + 0.1
     assert doc["filter_status"]["ekf"]["refused"] == 0
     assert doc["filter_status"]["ekf"]["fixes_used"] == doc["stream"]["fixes_arrived"]
+    # the observer (the generated step, gains_husky.toml) on the held-out part:
+    # the heading goal too; its slip factors settle (spread under 5 %; 2.75 %
+    # measured, the 2 % goal missed) and imply the ekf's effective track
+    # width within 1 cm (0.570 and 0.569 m measured)
+    obs = doc["estimators"]["observer"]["held_out"]
+    assert obs["heading"]["value_deg"] <= 7.5
+    assert obs["slip"]["a_L"]["spread_rel"] < 0.05 and obs["slip"]["a_R"]["spread_rel"] < 0.05
+    assert obs["slip"]["effective_track_m"] == pytest.approx(
+        ekf["slip"]["effective_track_m"], abs=0.01)
+    assert doc["filter_status"]["observer"]["refused"] == 0
     # factors 1 hold still: spread 0, effective track = b
     slip = doc["estimators"]["odometry"]["held_out"]["slip"]
     assert slip["a_L"]["spread_rel"] == 0 and slip["effective_track_m"] == 0.555
@@ -642,3 +667,130 @@ def test_jackal_ekf_reports_the_slip_unobservable_and_scores_the_heading():
     odo = doc["estimators"]["odometry"]["whole"]["heading"]["value_deg"]
     gyro = doc["estimators"]["gyro_odometry"]["whole"]["heading"]["value_deg"]
     assert gyro < m["heading"]["value_deg"] < odo / 2
+
+
+# the generated step as an estimator: gains for a 1 m/s robot at Ts = 0.02 s
+OBSERVER_GAINS = """
+[robot]
+b = 0.5
+r = 0.1
+[control]
+k1 = 1.0
+k2 = 20.0
+k3 = 1.6
+[adaptation]
+law = "{law}"
+rho_L = 1.0
+rho_R = 1.0
+gamma = 0.5
+gamma_v = 1.5
+a_min = 0.5
+a_max = 2.0
+[observer]
+L = {L}
+variant = "{variant}"
+rho_b = 0.05
+omega_source = "gyro"
+epsilon = 1e-06
+v_min = 0.5
+v_max = 1.5
+omega_max = 0.5
+[sampling]
+Ts = 0.02
+wheel_limit = 0.0
+[envelope]
+position = [-1000.0, 1000.0]
+reference_speed = [0.5, 1.5]
+"""
+
+
+def _observer_config(tmp_path, law="composite", variant="bias", L=2.0, **kw):
+    (tmp_path / "gains.toml").write_text(OBSERVER_GAINS.format(law=law, variant=variant, L=L))
+    path = config(tmp_path, kind="observer", **kw)
+    path.write_text(path.read_text().replace('position = "fix_reset"',
+                                             'position = "fix_reset"\ngains = "gains.toml"'))
+    return path
+
+
+def _observer_stream(tmp_path, **kw):
+    """(config, stream) of the synthetic drive of `_synthetic` with the observer's gains."""
+    cfg = load_replay(_observer_config(tmp_path, **kw))
+    log = write_log(tmp_path / "log.bag", straight_drive(duration=10.0, v=1.0, omega=0.2))
+    m = cfg.model
+    return cfg, rp.build_stream(read_log(log, m.topics.imu, m.topics.odometry, m.topics.fix), cfg)
+
+
+@pytest.mark.parametrize("variant", ["plain", "bias"])
+def test_observer_recovers_a_constant_slip_from_exact_fixes(tmp_path, variant):
+    """The generated step (composite law) run as an estimator, the
+    reference held at its own estimate: on the EKF test's circle (a_L =
+    1.1, a_R = 1.3, exact fixes at 2.5 Hz, an exact gyro) the prediction
+    errors drive the slip estimates to the truth: within 1 % after 40 s
+    (measured 0.1 %); the heading follows the true yaw, and a bias estimate
+    stays within 5 mrad/s of 0 (measured 3.5: first order in Ts, below)."""
+    msgs = _slipping_circle(1.1, 1.3, duration=80.0)
+    run = rp.replay(write_log(tmp_path / "log.bag", msgs), _observer_config(tmp_path,
+                                                                           variant=variant))
+    tr = run.traces["observer"]
+    late = tr["t"] > 40.0
+    assert np.allclose(tr["a_hat_L"][late], 1.1, rtol=0.01)
+    assert np.allclose(tr["a_hat_R"][late], 1.3, rtol=0.01)
+    assert abs(tr["a_hat_R"][0] - 1.3) > 0.1  # it starts at 1
+    assert np.all(np.abs(tr["b_hat"][late]) < 5e-3)
+    assert run.doc["estimators"]["observer"]["whole"]["heading"]["value_deg"] < 2.0
+    assert run.doc["filter_status"]["observer"] == {
+        "law": "composite", "observer": variant, "steps": len(run.stream.t), "refused": 0,
+        "first_refused_sample": None}
+
+
+def test_observer_bias_error_is_first_order_in_the_period(tmp_path):
+    """The bias estimate's residue on the exact circle is the Euler step's
+    (the step predicts the position between fixes along the heading of the
+    period's start, and (23) integrates by Euler): halving Ts halves it."""
+    worst = []
+    for Ts in (0.02, 0.01):
+        d = tmp_path / str(Ts)
+        d.mkdir()
+        run = rp.replay(write_log(d / "log.bag", _slipping_circle(1.1, 1.3, duration=60.0)),
+                        _observer_config(d, Ts=Ts))
+        tr = run.traces["observer"]
+        worst.append(np.abs(tr["b_hat"][tr["t"] > 40.0]).max())
+    assert worst[0] / worst[1] == pytest.approx(2.0, rel=0.15)
+
+
+def test_observer_with_the_derived_law_keeps_its_slip_estimates(tmp_path):
+    """With the derived law the step's updates read only the tracking
+    errors, which the held reference makes 0: the slip estimates stay at
+    their start (1), and without slip the heading is still estimated."""
+    msgs = _slipping_circle(1.0, 1.0, duration=30.0)
+    run = rp.replay(write_log(tmp_path / "log.bag", msgs),
+                    _observer_config(tmp_path, law="derived"))
+    tr = run.traces["observer"]
+    assert np.all(tr["a_hat_L"] == 1.0) and np.all(tr["a_hat_R"] == 1.0)
+    assert run.doc["estimators"]["observer"]["whole"]["heading"]["value_deg"] < 5.0
+
+
+def test_observer_needs_gains_valid_at_the_stream_period(tmp_path):
+    with pytest.raises(ConfigError, match="needs \\[estimator\\] gains"):
+        load_replay(config(tmp_path, kind="observer"))
+    # L = 20 at 1.5 m/s: the observer's Euler map contracts only below 0.067 s
+    slow = tmp_path / "slow"
+    slow.mkdir()
+    c, s = _observer_stream(slow, L=20.0, Ts=0.1)
+    with pytest.raises(ConfigError, match="Ts = 0.1 is not below the observer's Euler"):
+        rp.ESTIMATORS["observer"](s, c)
+
+
+def test_observer_counts_a_refused_step_and_keeps_its_state(tmp_path):
+    cfg, s = _observer_stream(tmp_path)
+    step, fresh = rp.ESTIMATORS["observer"](s, cfg), rp.ESTIMATORS["observer"](s, cfg)
+    step(*s.inputs(0))
+    bad = list(s.inputs(1))
+    bad[2] = math.nan  # the gyro: the C refuses the step and keeps its state
+    step(*bad)
+    assert step.report["refused"] == 1 and step.report["first_refused_sample"] == 1
+    fresh(*s.inputs(0))
+    assert step(*s.inputs(1)) == fresh(*s.inputs(1))  # as if the refused one never ran
+    s.gyro[5] = math.inf
+    with pytest.raises(ConfigError, match="observer's input gyro is not finite at sample 5"):
+        rp.ESTIMATORS["observer"](s, cfg)

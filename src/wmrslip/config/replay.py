@@ -32,9 +32,10 @@ from wmrslip.program.ekf import FIX_GATE, Detector
 # The estimators `run_estimator` can run (wmrslip.harness.replay.ESTIMATORS
 # holds their functions). "odometry" and "gyro_odometry" are baselines, not
 # the paper's observer; "ekf" is the generated extended Kalman filter
-# (wmr_ekf.c, tuned by [ekf]); the generated observer joins this list when
-# it is built (see docs/replay.md, "Plugging in the generated estimator").
-ESTIMATOR_KINDS = ("odometry", "gyro_odometry", "ekf")
+# (wmr_ekf.c, tuned by [ekf]); "observer" the generated step (wmr.c: the
+# paper's observer (23), the gains file's update law and observer variant)
+# run as an estimator (see docs/replay.md).
+ESTIMATOR_KINDS = ("odometry", "gyro_odometry", "ekf", "observer")
 MAX_DELAY = 5.0            # s, per sensor
 MAX_WINDOWS = 16
 _DETECTOR = Detector()
@@ -130,7 +131,9 @@ class Estimator(StrictModel):
         description="the estimator whose trace is written: \"odometry\" (baseline: the "
         "wheel odometry dead-reckoned), \"gyro_odometry\" (baseline: heading from the "
         "bias-removed gyro, speed from the odometry), \"ekf\" (the generated extended "
-        "Kalman filter, tuned by [ekf])")
+        "Kalman filter, tuned by [ekf]), \"observer\" (the generated step of the gains "
+        "file: the observer (23), its update law and observer variant, run with the "
+        "reference held at its own estimate)")
     Ts: Number("the estimator's sample period in s (the stream's grid)", gt=0, le=1)
     gains: Text("gains file of the generated estimator, relative to this file (\"\": "
                 "none; the baselines have no gains)") = ""
@@ -210,6 +213,14 @@ class ReplayFile(StrictModel):
     estimator: Estimator
     ekf: Ekf = Ekf()
     evaluation: Evaluation = Evaluation()
+
+    @model_validator(mode="after")
+    def _observer_gains(self):
+        if "observer" in (self.estimator.kind, *self.evaluation.baselines) and \
+                not self.estimator.gains:
+            raise ValueError("the estimator \"observer\" (the generated step) needs "
+                             "[estimator] gains")
+        return self
 
     @model_validator(mode="after")
     def _wheels_topic(self):

@@ -15,11 +15,11 @@ t_k - (stamp - fix delay).
 
 Estimators (`ESTIMATORS`): each is `make(stream, config) -> step`, `step`
 called once per sample with the firmware's inputs and returning its outputs
-(`drive`). Two baselines are here, neither the paper's estimator:
-`odometry` (the wheel odometry dead-reckoned, factors 1) and
-`gyro_odometry` (heading from the gyro minus a constant bias, speed from
-the odometry, factors 1). The generated estimator `wmr_estimate` plugs in
-as a third entry (docs/replay.md, "Plugging in the generated estimator").
+(`drive`). The generated EKF (`ekf`) and the generated step run as an
+estimator (`observer`: the reference held at its own estimate), and two
+baselines, neither the paper's estimator: `odometry` (the wheel odometry
+dead-reckoned, factors 1) and `gyro_odometry` (heading from the gyro minus
+a constant bias, speed from the odometry, factors 1).
 """
 
 import csv
@@ -34,7 +34,9 @@ import pymap3d
 
 from wmrslip import paths
 from wmrslip.codegen import ekf_lib
+from wmrslip.codegen.ctypes_api import load_step_library
 from wmrslip.config.base import ConfigError, check_output, dumps
+from wmrslip.config.conditions import require_valid_gains
 from wmrslip.config.replay import ESTIMATOR_KINDS, Replay, load_replay
 from wmrslip.harness import replay_metrics as rm
 from wmrslip.harness.logs import BagSeries, Log, check_bag_output, read_log, write_run_bag
@@ -42,8 +44,8 @@ from wmrslip.harness.plots import replay_figures
 from wmrslip.harness.tables import fmt, markdown_table
 from wmrslip.program import ekf_program as ep
 
-# The per-sample contract of an estimator (the generated wmr_estimate's
-# arguments and results, in this order).
+# The per-sample contract of an estimator (its step's arguments and
+# results, in this order).
 INPUTS = ("u_L", "u_R", "gyro", "X_fix", "Y_fix", "fix_valid", "fix_age")
 OUTPUTS = ("X_hat", "Y_hat", "theta_hat", "a_hat_L", "a_hat_R", "b_hat")
 TRACE_COLUMNS = ("t",) + OUTPUTS + INPUTS
@@ -190,7 +192,9 @@ def build_stream(log: Log, cfg: Replay) -> Stream:
             counts["fixes_superseded"] += int(valid[k])
             valid[k] = True
             X[k], Y[k] = e[i], nn[i]
-            age[k] = t[k] - (stamp[i] - m.delays.fix)
+            # a stamp up to TIME_EPS after t_k counts as at it: age 0, not a
+            # negative rounding residue (which the generated C refuses)
+            age[k] = max(t[k] - (stamp[i] - m.delays.fix), 0.0)
         counts["fixes_arrived"] = int(valid.sum())
         # the firmware's registers hold the last fix between arrivals
         held = np.maximum.accumulate(np.where(valid, np.arange(n), -1))
@@ -318,9 +322,9 @@ def ekf_fix_variance(stream: Stream, cfg: Replay) -> tuple[float, str]:
         f"NavSatFix median of {good.size} fixes x {e.r_fix_scale:g}"
 
 
-def _check_finite(stream: Stream, source: str) -> None:
-    """The filter's inputs, checked before any work: a non-finite one is a
-    ConfigError naming the input and its sample."""
+def _check_finite(stream: Stream, source: str, who: str) -> None:
+    """The generated estimator's inputs, checked before any work: a
+    non-finite one is a ConfigError naming the input and its sample."""
     cols = {"u_L": stream.u_L, "u_R": stream.u_R, "gyro": stream.gyro,
             "fix_age": stream.fix_age,
             "X_fix": np.where(stream.fix_valid, stream.X_fix, 0.0),
@@ -329,7 +333,7 @@ def _check_finite(stream: Stream, source: str) -> None:
         bad = np.flatnonzero(~np.isfinite(col))
         if bad.size:
             k = int(bad[0])
-            raise ConfigError(f"{source}: the ekf's input {name} is not finite at sample {k} "
+            raise ConfigError(f"{source}: the {who}'s input {name} is not finite at sample {k} "
                               f"(t = {stream.t[k]:.3f} s) and {bad.size - 1} more: refused")
 
 
@@ -344,7 +348,7 @@ def ekf_estimator(stream: Stream, cfg: Replay) -> Step:
     1/u_k, b_hat = b_g. A step the C refuses (status < 0: the state is left
     as it was) is counted in `step.report`, never raised."""
     m, e = cfg.model, cfg.model.ekf
-    _check_finite(stream, cfg.source)
+    _check_finite(stream, cfg.source, "ekf")
     lib = ekf_lib.load(e.real)
     r_fix, r_fix_from = ekf_fix_variance(stream, cfg)
     p = lib.params_default()
@@ -406,6 +410,82 @@ def ekf_estimator(stream: Stream, cfg: Replay) -> Step:
     return step
 
 
+def observer_estimator(stream: Stream, cfg: Replay) -> Step:
+    """The generated step (wmr.c of the `[estimator] gains` file's law and
+    observer variant, double) as an estimator: nobody drove the robot with
+    its control law, so the step runs with the reference held at its own
+    estimate (x_ref, y_ref the position it reads, step 0; theta_ref its
+    heading estimate (30) from (23)) and the reference velocities v_r,
+    omega_r the odometry's rim speeds through the current slip estimates, v
+    = (u_L / a_hat_L + u_R / a_hat_R) / 2, omega = (u_R / a_hat_R - u_L /
+    a_hat_L) / b of (4). Then e = 0 in (8): (10) passes v_r, omega_r
+    through, the update law's tracking terms vanish, and what runs is the
+    firmware's estimator: the observer (23) (fed the bias-corrected gyro),
+    the bias update and the composite law's prediction-error terms (the
+    gyro and the position increments against what the wheel speeds
+    predict). With the derived law (no prediction-error terms) the slip
+    estimates stay where they start. No wheel limit (the robot was driven by
+    someone else); the gains' Ts replaced by the stream's, their conditions
+    checked again at it. Starts at the first fix, heading as the ekf's
+    ([estimator] initial_heading), slip 1, b_hat [estimator] gyro_bias."""
+    if cfg.gains is None:
+        raise ConfigError(f"{cfg.source}: [estimator] gains: the observer needs a gains file")
+    _check_finite(stream, cfg.source, "observer")
+    gains = require_valid_gains(cfg.gains.replace(Ts=stream.Ts, b=stream.b, r=stream.r),
+                                f"{cfg.source}: [estimator] gains at Ts = {stream.Ts:g} s")
+    lib = load_step_library(gains.law, gains.variant, "double")
+    params = gains.step_params() | {"wheel_limit": 0.0}
+    config = lib.config_of(params)
+    bias = cfg.model.estimator.gyro_bias
+    th0, note = _initial_heading(stream, cfg, stream.gyro - bias)
+    if note and note not in stream.counts["notes"]:
+        stream.counts["notes"].append(note)
+    k_fix = np.flatnonzero(stream.fix_valid)
+    x0, y0 = (stream.X_fix[k_fix[0]], stream.Y_fix[k_fix[0]]) if k_fix.size else (0.0, 0.0)
+    rc, state = lib.init(config, x0, y0, th0)
+    if rc != 0:
+        raise ConfigError(f"{cfg.source}: wmr_init refuses the initial state ({rc})")
+    has_bias = hasattr(state, "b_hat")
+    if has_bias:
+        state.b_hat = bias
+    inp, out = lib.Inputs(), lib.Outputs()
+    report = {"law": gains.law, "observer": gains.variant, "steps": 0, "refused": 0,
+              "first_refused_sample": None}
+    Ts, b, L = stream.Ts, stream.b, params["L"]
+    last = {"X": x0, "Y": y0}
+
+    def step(u_L, u_R, gyro, X_fix, Y_fix, fix_valid, fix_age):
+        k = report["steps"]
+        report["steps"] += 1
+        if fix_valid:
+            last["X"], last["Y"] = X_fix, Y_fix
+        # step 0: the position the step reads (the fix carried over its age,
+        # else the prediction), and (23), (30) at it: the reference is put there
+        arc = fix_age * state.v_prev if fix_valid else 0.0
+        X, Y = ((last["X"] + arc * state.cos_theta_hat_prev,
+                 last["Y"] + arc * state.sin_theta_hat_prev) if fix_valid else
+                (state.X_prev + Ts * state.v_prev * state.cos_theta_hat_prev,
+                 state.Y_prev + Ts * state.v_prev * state.sin_theta_hat_prev))
+        z3, z4 = state.alpha + L * X, state.beta + L * Y
+        n = math.hypot(z3, z4)
+        rim_L, rim_R = u_L / state.a_hat_L, u_R / state.a_hat_R
+        inp.X, inp.Y = last["X"], last["Y"]
+        inp.x_ref, inp.y_ref = X, Y
+        inp.cos_theta_ref, inp.sin_theta_ref = (z3 / n, z4 / n) if n > 0 else (1.0, 0.0)
+        inp.v_ref, inp.omega_ref = (rim_L + rim_R) / 2, (rim_R - rim_L) / b
+        inp.omega_gyro, inp.fix_valid, inp.fix_age = gyro, float(bool(fix_valid)), fix_age
+        rc = lib.step(config, inp, state, out)
+        if rc < 0:
+            report["refused"] += 1
+            if report["first_refused_sample"] is None:
+                report["first_refused_sample"] = k
+        return (X, Y, math.atan2(out.sin_theta_hat, out.cos_theta_hat), state.a_hat_L,
+                state.a_hat_R, state.b_hat if has_bias else 0.0)
+
+    step.report = report
+    return step
+
+
 # kind -> make(stream, config) -> step. The integration point of the
 # generated estimator: add "observer": <make> here (and its name to
 # wmrslip.config.replay.ESTIMATOR_KINDS); see docs/replay.md.
@@ -413,6 +493,7 @@ ESTIMATORS: dict[str, Callable[[Stream, Replay], Step]] = {
     "odometry": odometry_estimator,
     "gyro_odometry": gyro_odometry_estimator,
     "ekf": ekf_estimator,
+    "observer": observer_estimator,
 }
 assert tuple(ESTIMATORS) == ESTIMATOR_KINDS
 # The entries that are baselines (dead reckoning, factors 1), not the design's estimator.
@@ -645,7 +726,9 @@ def report_markdown(doc: dict, plots: list[str]) -> str:
     lines += ["The `odometry` and `gyro_odometry` estimators are baselines (dead reckoning "
               "with slip factors 1), not the observer of (23) with the adaptation of (20); "
               "`ekf` is the generated extended Kalman filter (state X, Y, theta, u_L, u_R, "
-              "b_g with u_k = 1/a_k of (14)).",
+              "b_g with u_k = 1/a_k of (14)); `observer` the generated step run as an "
+              "estimator, the reference held at its own estimate (e = 0 in (8)): the "
+              "observer (23) and the update law's prediction-error terms.",
               "", "## Metrics", "",
               "Heading: RMS of the heading estimate against the IMU orientation's yaw with "
               "their circular-mean offset removed, on the 0.1 s grid where the odometry speed "
@@ -661,6 +744,11 @@ def report_markdown(doc: dict, plots: list[str]) -> str:
     lines += markdown_table(header, _metric_rows(doc)) + [""]
     lines += _winners(doc)
     for kind, rep in doc.get("filter_status", {}).items():
+        if kind == "observer":
+            lines += [f"Estimator `{kind}` (the generated step, {rep['law']} law, "
+                      f"{rep['observer']} observer, double): {rep['steps']} steps, "
+                      f"{rep['refused']} refused.", ""]
+            continue
         lines += [f"Filter `{kind}` (generated extended Kalman filter, {rep['real']}): "
                   f"{rep['steps']} steps, {rep['fixes_used']} fixes used, {rep['fixes_gated']} "
                   f"gated (NIS above the gate), {rep['refused']} steps refused "
