@@ -12,8 +12,8 @@ import pytest
 
 from wmrslip.harness.pil_replay import (
     ANGLE_TOLERANCE,
+    CASES,
     EKF_TAIL,
-    LAWS,
     MIN_STEPS,
     PROBE_HEADINGS,
     PROBE_REFERENCES,
@@ -24,9 +24,9 @@ from wmrslip.harness.pil_replay import (
 pytestmark = pytest.mark.emulator
 
 
-@pytest.mark.parametrize("law", LAWS)
-def test_target_is_bit_identical_to_host(law):
-    r = replay(law)
+@pytest.mark.parametrize("case", CASES)
+def test_target_is_bit_identical_to_host(case):
+    r = replay(case)
     assert r["status"] == ((0, 0), (0, 0))
     assert r["steps"] >= MIN_STEPS and r["completed"]
     assert r["loop_differs"] == 0  # the replay is the closed loop's own sequence
@@ -38,6 +38,15 @@ def test_target_is_bit_identical_to_host(law):
     assert r["probe_errors"] == [] and r["host_probe_errors"] == []
     # the display angles of every replayed step: atan2 of its own outputs
     assert r["angle_error"] <= ANGLE_TOLERANCE and r["angle_host_target"] <= ANGLE_TOLERANCE
+
+
+def test_the_gnss_case_is_the_shipped_design_with_irregular_fixes():
+    """composite_gnss replays the bias observer with fixes at 10 Hz broken
+    by 5 s outages every 20 s: about 10 Hz x 75 % of 100 s, the gaps
+    between arrivals 0.1 s and 5 s and more."""
+    r = replay("composite_gnss")
+    assert (r["law"], r["observer"]) == ("composite", "bias")
+    assert 600 <= r["fixes"] <= 800 and r["mismatches"] == 0
 
 
 def test_probes_span_the_angles():

@@ -24,9 +24,10 @@ def no_run(monkeypatch):
 
 def _saved(tmp_path, **changes):
     doc = {"sources": hpil.sources(), "skipped": [], "duration": None, "ok": True,
-           "runs": [{"law": law, "steps": 123456 + i, "mismatches": 0, "fields": [],
-                     "init_identical": True, "loop_differs": 0, "text": 700 + i, "stack": 40}
-                    for i, law in enumerate(hpil.LAWS)]}
+           "runs": [{"case": case, "law": law, "observer": "plain", "steps": 123456 + i,
+                     "fixes": 99 + i, "mismatches": 0, "fields": [], "init_identical": True,
+                     "loop_differs": 0, "text": 700 + i, "stack": 40}
+                    for i, (case, (_, law, _)) in enumerate(hpil.CASES.items())]}
     doc.update(changes)
     path = tmp_path / "pil.json"
     path.write_text(json.dumps(doc))
@@ -35,8 +36,9 @@ def _saved(tmp_path, **changes):
 
 def test_report_section_reads_the_saved_result(tmp_path, no_run):
     text = "\n".join(hpil.report_section(_saved(tmp_path)))
-    for i, law in enumerate(hpil.LAWS):
-        assert f"| {law} | {123456 + i} | 0 | {700 + i} B / 40 B" in text
+    for i, (case, (_, law, _)) in enumerate(hpil.CASES.items()):
+        assert f"| {case} ({law}, plain) | {123456 + i} | {99 + i} | 0 | {700 + i} B / 40 B" \
+            in text
 
 
 def test_report_section_shows_the_ekf_row_and_its_libm(tmp_path, no_run):
@@ -49,7 +51,7 @@ def test_report_section_shows_the_ekf_row_and_its_libm(tmp_path, no_run):
                                        "u_R": 1.1e-4, "b_g": 2e-5},
            "text": 5754, "stack": 264}
     text = "\n".join(hpil.report_section(_saved(tmp_path, ekf=ekf)))
-    assert "| the EKF (wmr_ekf_step) | 100500 | 0 | 5754 B / 264 B" in text
+    assert "| the EKF (wmr_ekf_step) | 100500 | 1001 used | 0 | 5754 B / 264 B" in text
     assert "1001 fixes used, 3 gated, 34 switch alarms" in text
     assert "in 21167 of them, by at most 1 ulp" in text
     assert "within 0.00011 of the host's in u_L, u_R and 3.2e-05 rad" in text
@@ -74,7 +76,7 @@ def test_ulp_distance_counts_the_floats_between_two_values():
 
 def test_report_section_without_a_result_or_with_a_stale_one(tmp_path, no_run):
     assert "Not measured for this report" in "\n".join(hpil.report_section(None))
-    stale = _saved(tmp_path, sources={law: "src-0" for law in hpil.LAWS})
+    stale = _saved(tmp_path, sources={case: "src-0" for case in hpil.CASES})
     text = "\n".join(hpil.report_section(stale))
     assert "measured on other sources" in text and "123456" not in text
     skipped = _saved(tmp_path, skipped=["qemu-system-arm"])
@@ -94,11 +96,12 @@ def test_make_pil_save_round_trips_into_the_report(tmp_path, capsys):
     out = tmp_path / "pil.json"
     assert cli.main(["check", "pil", "--duration", "1.0", "--save", str(out)]) == 0
     doc = json.loads(out.read_text())
-    assert doc["ok"] and [r["law"] for r in doc["runs"]] == list(hpil.LAWS)
+    assert doc["ok"] and [r["case"] for r in doc["runs"]] == list(hpil.CASES)
     assert all(r["steps"] > 0 and r["mismatches"] == 0 for r in doc["runs"])
     assert all(r["probes"] > 0 and r["probe_mismatches"] == 0 and r["probe_errors"] == []
                for r in doc["runs"])
     assert doc["ekf"]["steps"] > doc["ekf"]["loop_steps"] > 0 and doc["ekf"]["mismatches"] == 0
     text = "\n".join(hpil.report_section(out))
-    assert all(f"| {r['law']} | {r['steps']} | 0 |" in text for r in doc["runs"])
-    assert f"| the EKF (wmr_ekf_step) | {doc['ekf']['steps']} | 0 |" in text
+    assert all(f"| {r['case']} ({r['law']}, {r['observer']}) | {r['steps']} | {r['fixes']} | 0 |"
+               in text for r in doc["runs"])
+    assert f"| the EKF (wmr_ekf_step) | {doc['ekf']['steps']} |" in text

@@ -90,9 +90,9 @@ class PilResult:
     probe_mismatches: int    # probes whose statuses, shifted state or step differ in bits
 
 
-def _dtypes(law: str) -> dict[str, np.dtype]:
+def _dtypes(law: str, observer: str = "plain") -> dict[str, np.dtype]:
     """numpy layouts of the float build's structs (every field 4 bytes: no padding)."""
-    S = structs(law, "plain", "float")
+    S = structs(law, observer, "float")
     out = np.dtype([(n, "<f4" if n != "status" else "<i4") for n, _ in S["outputs"]._fields_])
     state = np.dtype([(n, "<f4") for n, _ in S["state"]._fields_])
     inputs = np.dtype([(n, "<f4") for n, _ in S["inputs"]._fields_])
@@ -110,19 +110,20 @@ def _dtypes(law: str) -> dict[str, np.dtype]:
     }
 
 
-def probe_array(law: str, n: int) -> np.ndarray:
+def probe_array(law: str, n: int, observer: str = "plain") -> np.ndarray:
     """An empty array of n probes (replay.c's layout): fill in state, in,
     shift (dX, dY) and init (X0, Y0, heading guess)."""
-    return np.zeros(n, dtype=_dtypes(law)["probe"])
+    return np.zeros(n, dtype=_dtypes(law, observer)["probe"])
 
 
 def write_inputs(path: Path, law: str, params: dict, init: tuple, state0: dict,
-                 inputs: np.ndarray, probes: np.ndarray | None = None) -> None:
+                 inputs: np.ndarray, probes: np.ndarray | None = None,
+                 observer: str = "plain") -> None:
     """The replay's input file: wmr_params, init arguments, the state to
     start from, n, the inputs (rows in wmr_inputs field order), m, the
     probes, all as the float build's types."""
-    S = structs(law, "plain", "float")
-    probes = probe_array(law, 0) if probes is None else probes
+    S = structs(law, observer, "float")
+    probes = probe_array(law, 0, observer) if probes is None else probes
     with path.open("wb") as fh:
         fh.write(bytes(S["params"](**params)))
         fh.write(np.asarray(init, dtype=np.float32).tobytes())
@@ -130,14 +131,14 @@ def write_inputs(path: Path, law: str, params: dict, init: tuple, state0: dict,
         fh.write(np.int32(len(inputs)).tobytes())
         fh.write(np.ascontiguousarray(inputs, dtype=np.float32).tobytes())
         fh.write(np.int32(len(probes)).tobytes())
-        fh.write(np.ascontiguousarray(probes, dtype=_dtypes(law)["probe"]).tobytes())
+        fh.write(np.ascontiguousarray(probes, dtype=_dtypes(law, observer)["probe"]).tobytes())
 
 
-def _records(law: str, data: bytes, n: int):
+def _records(law: str, data: bytes, n: int, observer: str = "plain"):
     """(statuses, init state bytes, default params bytes, n step records,
     probe results) of a replay's output file."""
-    S = structs(law, "plain", "float")
-    t = _dtypes(law)
+    S = structs(law, observer, "float")
+    t = _dtypes(law, observer)
     n_state, n_params = ctypes.sizeof(S["state"]), ctypes.sizeof(S["params"])
     head = tuple(np.frombuffer(data[:8], dtype="<i4").tolist())
     init_state, defaults = data[8:8 + n_state], data[8 + n_state:8 + n_state + n_params]
@@ -150,24 +151,25 @@ def _records(law: str, data: bytes, n: int):
 
 
 def run(law: str, params: dict, init: tuple, state0: dict, inputs: np.ndarray,
-        timeout: float = 600, target_flags=(), probes: np.ndarray | None = None) -> PilResult:
+        timeout: float = 600, target_flags=(), probes: np.ndarray | None = None,
+        observer: str = "plain") -> PilResult:
     """Replay `inputs` from `state0`, then the `probes`, on the host and on
     the emulated target (built with `target_flags` added); compare."""
-    src = source_dir(law, "plain", "float")
+    src = source_dir(law, observer, "float")
     sources = [HERE / "replay.c", src / "wmr.c"]
     host = _build("host", sources, [src], "pil")
     target = _build("target", sources, [src], "pil", target_flags)
-    probes = probe_array(law, 0) if probes is None else probes
+    probes = probe_array(law, 0, observer) if probes is None else probes
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
-        write_inputs(folder / "pil_in.bin", law, params, init, state0, inputs, probes)
+        write_inputs(folder / "pil_in.bin", law, params, init, state0, inputs, probes, observer)
         subprocess.run([str(host)], cwd=folder, check=True, timeout=timeout)
         host_out = (folder / "pil_out.bin").read_bytes()
         (folder / "pil_out.bin").unlink()
         _run_target(target, folder, timeout)
         target_out = (folder / "pil_out.bin").read_bytes()
-    hs, hi, hd, h, hp = _records(law, host_out, len(inputs))
-    ts, ti, td, t, tp = _records(law, target_out, len(inputs))
+    hs, hi, hd, h, hp = _records(law, host_out, len(inputs), observer)
+    ts, ti, td, t, tp = _records(law, target_out, len(inputs), observer)
     if len(h) != len(inputs) or len(t) != len(inputs):
         raise RuntimeError(f"replay wrote {len(h)} (host) / {len(t)} (target) of {len(inputs)} "
                            "steps")
@@ -190,9 +192,9 @@ def run(law: str, params: dict, init: tuple, state0: dict, inputs: np.ndarray,
                      t, hd == td, hp, tp, int(np.count_nonzero(probe_differ)))
 
 
-def target_size(law: str) -> dict:
+def target_size(law: str, observer: str = "plain") -> dict:
     """Text and stack of wmr_step in the target build's flags."""
-    m = measure("float", law, errno=False)
+    m = measure("float", law, errno=False, observer=observer)
     return m["functions"]["wmr_step"]
 
 

@@ -1,7 +1,9 @@
 """`make pil`: processor in the loop. A host closed-loop run (the C loop
-with the float step) of paper_s_curve, with the composite law and with the
-derived law, gives the input sequence (measured position, reference, gyro:
-exactly what the step saw); `codegen.pil` replays it through the same build
+with the float step) of each case (CASES: paper_s_curve with the composite
+law and with the derived law, a fix every sample; paper_s_curve_gnss as it
+ships, its fixes at 10 Hz with outages and outliers) gives the input
+sequence (measured position, reference, gyro, fix flag and age: exactly
+what the step saw); `checks.pil_target` replays it through the same build
 on the host and on an emulated Cortex-M4F and compares every output and
 state field, bit for bit. The host replay must also reproduce the closed
 loop's own outputs (so the sequence was captured exactly). Then probes run
@@ -10,10 +12,10 @@ reference headings over (-pi, pi], positions, shifts, heading guesses): the
 target's results against their meaning in the design ((23), (30), (8)),
 and, where no libm call is involved, bit for bit against the host's; the
 display angles of every replayed step against atan2 of that step's own
-outputs. Prints key=value lines; exits 1 on a mismatch; skips, naming the
-Debian package, where a tool is missing. `--save FILE` writes the result as
-JSON, which `wmrslip report --pil FILE` reads (the report never re-runs the
-emulator)."""
+outputs. Then the float EKF (`replay_ekf`). Prints key=value lines; exits
+1 on a mismatch; skips, naming the Debian package, where a tool is missing.
+`--save FILE` writes the result as JSON, which `wmrslip report --pil FILE`
+reads (the report never re-runs the emulator)."""
 
 import json
 import math
@@ -36,16 +38,35 @@ from wmrslip.program import ekf_program
 from wmrslip.program.step import INPUTS
 
 SCENARIO = paths.SCENARIOS / "paper_s_curve.toml"
-LAWS = ("composite", "derived")
+GNSS_SCENARIO = paths.SCENARIOS / "paper_s_curve_gnss.toml"
+# The replayed closed loops, by name: (scenario, law, changes to its
+# [sensors]); the observer variant is the scenario's gains'. The last is the
+# GNSS design as it ships (composite law, bias observer, gyro, 30 rad/s
+# limit) with its fixes arriving irregularly: 10 Hz, 50 ms late, a 5 s
+# outage every 20 s and 1 % outliers of 1 m.
+CASES = {
+    "composite": (SCENARIO, "composite", {}),
+    "derived": (SCENARIO, "derived", {}),
+    "composite_gnss": (GNSS_SCENARIO, "composite",
+                       {"outage_period": 20.0, "outage_length": 5.0, "outage_start": 7.0,
+                        "outlier_share": 0.01, "outlier_size": 1.0}),
+}
 MIN_STEPS = 100_000
 # Trace column of each input field.
 TRACE_OF_INPUT = {"X": "X_meas", "Y": "Y_meas", "omega_gyro": "omega_gyro",
                   "fix_valid": "fix_valid", "fix_age": "fix_age"}
 
 
-def closed_loop_inputs(law: str, duration: float | None = None):
+def case_scenario(case: str):
+    """The scenario of a PIL case (CASES)."""
+    scenario, law, sensors = CASES[case]
+    sc = load_scenario(scenario).with_run(law=law)
+    return sc.with_sensors(**sensors) if sensors else sc
+
+
+def closed_loop_inputs(case: str, duration: float | None = None):
     """(scenario, params, init args, inputs (n, len(INPUTS)) float32, host loop result)."""
-    sc = load_scenario(SCENARIO).with_run(law=law)
+    sc = case_scenario(case)
     if duration is not None:
         sc = sc.with_run(duration=duration)
     res = run_c(sc, "float")  # the reference only: no noise arrays, no double build
@@ -72,7 +93,7 @@ def _wrap(angle: float) -> float:
     return math.remainder(angle, 2 * math.pi)
 
 
-def make_probes(law: str, lib, config, params: dict):
+def make_probes(law: str, lib, config, params: dict, observer: str = "plain"):
     """(probes, the design's values for each): the state with z_hat of (23)
     at rho (cos, sin) of theta_hat at (X, Y), reference heading theta_r,
     heading guess theta_hat for wmr_init at (X, Y), a shift of the origin.
@@ -104,7 +125,7 @@ def make_probes(law: str, lib, config, params: dict):
                              shift, (X, Y, th)))
                 meaning.append({"X": X, "Y": Y, "theta_hat": th, "theta_r": th_r,
                                 "shift": shift, "state": to_dict(s)})
-    probes = pil.probe_array(law, len(rows))
+    probes = pil.probe_array(law, len(rows), observer)
     for k, (state, inp, shift, init) in enumerate(rows):
         probes[k] = (state, inp, shift, init)
     return probes, meaning
@@ -162,21 +183,27 @@ def angle_error(records) -> float:
 ANGLE_TOLERANCE = 8 * U_FLOAT * math.pi
 
 
-def replay(law: str, duration: float | None = None, target_flags=()) -> dict:
-    sc, params, init, inputs, res = closed_loop_inputs(law, duration)
+def replay(case: str, duration: float | None = None, target_flags=()) -> dict:
+    """One case of CASES: its closed loop's inputs replayed on the host and
+    the target, the probes, and what differs."""
+    sc, params, init, inputs, res = closed_loop_inputs(case, duration)
+    law, observer = sc.run["law"], sc.gains.variant
     # the host float build's wmr_init, as the closed loop started
-    lib = clib.load(law, "plain", "float")
+    lib = clib.load(law, observer, "float")
     config = lib.config_of(params)
     status, state0 = lib.init(config, *init)
     assert status == 0
-    probes, meaning = make_probes(law, lib, config, params)
+    probes, meaning = make_probes(law, lib, config, params, observer)
     r = pil.run(law, params, init, to_dict(state0), inputs, target_flags=target_flags,
-                probes=probes)
+                probes=probes, observer=observer)
+    fixes = inputs[:, [s.name for s in INPUTS].index("fix_valid")]
     # the host replay reproduces the closed loop's own step outputs exactly
     loop_differs = sum(int(np.count_nonzero(r.host["out"][o].astype(np.float64)
                                             != res.col(c)[:r.steps]))
                        for c, o in STEP_TO_TRACE)
-    return {"law": law, "steps": r.steps, "mismatches": r.mismatches, "fields": r.fields_differing,
+    return {"case": case, "law": law, "observer": observer, "steps": r.steps,
+            "fixes": int(np.count_nonzero(fixes)), "mismatches": r.mismatches,
+            "fields": r.fields_differing,
             "status": (r.host_status, r.target_status), "completed": res.completed,
             "init_identical": r.init_identical, "loop_differs": loop_differs,
             "defaults_identical": r.defaults_identical, "probes": len(probes),
@@ -273,8 +300,10 @@ def replay_ekf(duration: float | None = None, target_flags=()) -> dict:
 
 def sources() -> dict[str, str]:
     """What a PIL result was measured on: the content-keyed folder of each
-    law's float build and of the float EKF (a changed step is a new folder)."""
-    return {law: source_dir(law, "plain", "float").name for law in LAWS} | {
+    case's float build and of the float EKF (a changed step is a new folder)."""
+    builds = {case: case_scenario(case) for case in CASES}
+    return {case: source_dir(sc.run["law"], sc.gains.variant, "float").name
+            for case, sc in builds.items()} | {
         "ekf": ekf_lib.source_dir("float").name}
 
 
@@ -296,19 +325,23 @@ def report_section(saved: Path | None = None) -> list[str]:
     if measured != sources():
         return lines + [f"Not shown: {saved} was measured on other sources than this "
                         f"build's; run {how} again.", ""]
-    lines += ["| target | law | steps replayed | mismatches (bits, every output and state "
-              "field) | wmr_step text / stack on the target |", "|---|---|---|---|---|"]
+    lines += ["| target | case (law, observer) | steps replayed | fixes | mismatches (bits, "
+              "every output and state field) | text / stack on the target |",
+              "|---|---|---|---|---|---|"]
     for r in runs:
-        lines.append(f"| Cortex-M4F, qemu-system-arm -M {pil.MACHINE} | {r['law']} | "
-                     f"{r['steps']} | {r['mismatches']} | {r['text']} B / {r['stack']} B "
-                     "(float, -Os) |")
+        lines.append(f"| Cortex-M4F, qemu-system-arm -M {pil.MACHINE} | {r['case']} "
+                     f"({r['law']}, {r['observer']}) | {r['steps']} | {r['fixes']} | "
+                     f"{r['mismatches']} | {r['text']} B / {r['stack']} B (float, -Os) |")
     e = doc.get("ekf")
     if e is not None:
-        lines.append(f"| Cortex-M4F, qemu-system-arm -M {pil.MACHINE} | the EKF (wmr_ekf_step) | "
-                     f"{e['steps']} | {e['mismatches']} | {e['text']} B / {e['stack']} B "
-                     "(float, -Os) |")
+        lines.append(f"| Cortex-M4F, qemu-system-arm -M {pil.MACHINE} | the EKF "
+                     f"(wmr_ekf_step) | {e['steps']} | {e['flags']['FLAG_FIX_USED']} used | "
+                     f"{e['mismatches']} | {e['text']} B / {e['stack']} B (float, -Os) |")
     lines += ["", "The host float build and the target build of the same step, fed the "
-              "input sequence of a host closed-loop run of paper_s_curve."]
+              "input sequence of a host closed-loop run: paper_s_curve with a fix every "
+              "sample (composite, derived), and paper_s_curve_gnss as it ships "
+              "(composite_gnss: the bias observer, fixes at 10 Hz, 50 ms late, a 5 s outage "
+              "every 20 s, 1 % outliers of 1 m: fixes arriving irregularly)."]
     if e is not None:
         d = e["own_libm_max_difference"]
         lines += ["", f"The EKF: fed the input sequence of a host closed-loop run of "
@@ -339,7 +372,8 @@ EKF_SAVED = ("steps", "loop_steps", "mismatches", "fields", "loop_differs", "fla
 
 
 def report(duration: float | None = None, save: Path | None = None) -> int:
-    """Replay every law on the emulated target; key=value lines, the JSON to `save`."""
+    """Replay every case and the EKF on the emulated target; key=value
+    lines, the JSON to `save`."""
     check_output(save, "--save")
     gone = pil.missing()
     saved = {"sources": sources(), "skipped": gone, "duration": duration, "runs": []}
@@ -349,22 +383,23 @@ def report(duration: float | None = None, save: Path | None = None) -> int:
         _save(save, saved)
         return 0
     total, bad, ok = 0, 0, True
-    for law in LAWS:
-        r = replay(law, duration)
-        size = pil.target_size(law)
-        saved["runs"].append({k: r[k] for k in ("law", "steps", "mismatches", "fields",
-                                                 "init_identical", "loop_differs", "probes",
-                                                 "probe_mismatches", "probe_errors",
-                                                 "angle_error")}
+    for case in CASES:
+        r = replay(case, duration)
+        size = pil.target_size(r["law"], r["observer"])
+        saved["runs"].append({k: r[k] for k in ("case", "law", "observer", "steps", "fixes",
+                                                 "mismatches", "fields", "init_identical",
+                                                 "loop_differs", "probes", "probe_mismatches",
+                                                 "probe_errors", "angle_error")}
                              | {"text": size["text"], "stack": size["stack"]})
         total += r["steps"]
         bad += r["mismatches"]
-        print(f"pil_{law}_steps={r['steps']} pil_{law}_mismatches={r['mismatches']} "
-              f"pil_{law}_init_identical={int(r['init_identical'])} "
-              f"pil_{law}_host_replay_vs_loop_mismatches={r['loop_differs']} "
-              f"pil_{law}_probes={r['probes']} pil_{law}_probe_mismatches="
-              f"{r['probe_mismatches']} pil_{law}_probe_errors={len(r['probe_errors'])} "
-              f"pil_{law}_angle_error={r['angle_error']:.3g}"
+        print(f"pil_{case}_steps={r['steps']} pil_{case}_fixes={r['fixes']} "
+              f"pil_{case}_mismatches={r['mismatches']} "
+              f"pil_{case}_init_identical={int(r['init_identical'])} "
+              f"pil_{case}_host_replay_vs_loop_mismatches={r['loop_differs']} "
+              f"pil_{case}_probes={r['probes']} pil_{case}_probe_mismatches="
+              f"{r['probe_mismatches']} pil_{case}_probe_errors={len(r['probe_errors'])} "
+              f"pil_{case}_angle_error={r['angle_error']:.3g}"
               + (f" (fields: {', '.join(r['fields'])})" if r["fields"] else "")
               + (f" ({r['probe_errors'][0]})" if r["probe_errors"] else ""))
         ok = ok and r["mismatches"] == 0 and r["loop_differs"] == 0 and (
