@@ -84,3 +84,30 @@ def test_malformed_gains_file(tmp_path, capsys, text, needle):
 def test_missing_file(capsys):
     assert main(["verify", "--gains", "no/such/file.toml"]) == 2
     assert "no such file" in capsys.readouterr().err
+
+
+def test_the_second_process_changes_nothing(tmp_path, monkeypatch):
+    """verify runs the symbolic claims in a forked second process when they
+    are not on disk: the same claims, in the same order, and the same
+    sampled figures as with everything in one process."""
+    from wmrslip import verification as v
+    from wmrslip.config.gains import load_gains
+
+    gains, forked = load_gains(PAPER_GAINS), []
+    real_pool = v._fork_pool
+
+    def pool():
+        p = real_pool()
+        forked.append(p is not None)
+        return p
+
+    monkeypatch.setattr(v, "_fork_pool", pool)
+    monkeypatch.setenv("WMRSLIP_CACHE", str(tmp_path / "two"))
+    two = v._run_verification(gains, "gains")
+    monkeypatch.setattr(v, "_fork_pool", lambda: None)
+    monkeypatch.setenv("WMRSLIP_CACHE", str(tmp_path / "one"))
+    one = v._run_verification(gains, "gains")
+    assert forked == [True]
+    assert [c["id"] for c in two["claims"]] == [c["id"] for c in one["claims"]]
+    assert two["claims"] == one["claims"] and two["sampled"] == one["sampled"]
+    assert len(one["claims"]) > 50

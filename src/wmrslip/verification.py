@@ -539,13 +539,20 @@ def theorem2_claim(plain: Derivation) -> Claim:
                  + "; ".join(bad))
 
 
-@cache
-def _symbolic_claims():
-    """Every claim that does not depend on the gains, kept on disk by the
-    hash of the design code (`program.diskcache`)."""
-    rows = diskcache.cached("symbolic", {}, lambda: [c.as_dict() for c in _derive_claims()])
+def _symbolic_rows() -> list[dict]:
+    """Every claim that does not depend on the gains, as rows, kept on disk
+    by the hash of the design code (`program.diskcache`)."""
+    return diskcache.cached("symbolic", {}, lambda: [c.as_dict() for c in _derive_claims()])
+
+
+def _claims_of(rows) -> tuple["Claim", ...]:
     return tuple(Claim(**{k: r[k] for k in ("id", "paper_eq", "origin", "holds", "statement",
                                             "residual")}) for r in rows)
+
+
+@cache
+def _symbolic_claims():
+    return _claims_of(_symbolic_rows())
 
 
 def _derive_claims():
@@ -807,24 +814,30 @@ def run_verification(gains: Gains, source: str = "gains") -> dict:
 
 def _run_verification(gains: Gains, source: str) -> dict:
     # the program the C evaluates: the build's law and observer variant, after the split
-    # (built first: the sampled analysis's second process inherits the step)
+    # (built first: the second process inherits the step)
     program = configured(gains.law, gains.variant)
-    # The sampled analysis takes as long as the rest: in a second process,
-    # unless its result is on disk already.
-    pool = None
-    if (diskcache.load("stiffness", sampled.gains_key(gains)) is None
-            and not check_gains(gains)):
-        pool = _fork_pool()
-    future = pool.submit(_sampled_analysis, gains) if pool else None
+    # Two processes where there is work for both (2 cores): the symbolic
+    # claims (the longest part, about 5 s) in the second, the gains' claims
+    # and the sampled analysis (about 2 s each) here; with the symbolic
+    # claims on disk already, the sampled analysis goes to the second.
+    symbolic_due = diskcache.load("symbolic", {}) is None
+    sampled_due = (diskcache.load("stiffness", sampled.gains_key(gains)) is None
+                   and not check_gains(gains))
+    pool = _fork_pool() if symbolic_due or sampled_due else None
+    task = (_symbolic_rows if symbolic_due else _sampled_analysis if sampled_due else None)
+    future = pool.submit(task, *(() if symbolic_due else (gains,))) if pool else None
     try:
         analysis = ranges.analyse(program, gains)
-        claims = list(_symbolic_claims()) + gains_claims(gains, source)
-        claims += range_claims(gains, source, analysis)
+        g_claims = gains_claims(gains, source) + range_claims(gains, source, analysis)
         laws = update_law_text()
-        sec = sampled_section(gains, source, future.result() if future else None)
+        elsewhere = future.result() if future is not None and not symbolic_due else None
+        sec = sampled_section(gains, source, elsewhere)
+        symbolic = (_claims_of(future.result()) if future is not None and symbolic_due
+                    else _symbolic_claims())
     finally:
         if pool:
             pool.shutdown()
+    claims = [*symbolic, *g_claims]
     claims.append(sampled_claim(gains, source, sec))
     ok = all(c.holds for c in claims if c.origin == "design")
     return {"ok": ok, "claims": [c.as_dict() for c in claims], "range": analysis,
