@@ -489,6 +489,7 @@ def test_husky_replay(husky):
     assert obs["slip"]["effective_track_m"] == pytest.approx(
         ekf["slip"]["effective_track_m"], abs=0.01)
     assert doc["filter_status"]["observer"]["refused"] == 0
+    assert doc["filter_status"]["observer"]["max_tracking_error"] < 1e-9
     # factors 1 hold still: spread 0, effective track = b
     slip = doc["estimators"]["odometry"]["held_out"]["slip"]
     assert slip["a_L"]["spread_rel"] == 0 and slip["effective_track_m"] == 0.555
@@ -738,9 +739,11 @@ def test_observer_recovers_a_constant_slip_from_exact_fixes(tmp_path, variant):
     assert abs(tr["a_hat_R"][0] - 1.3) > 0.1  # it starts at 1
     assert np.all(np.abs(tr["b_hat"][late]) < 5e-3)
     assert run.doc["estimators"]["observer"]["whole"]["heading"]["value_deg"] < 2.0
-    assert run.doc["filter_status"]["observer"] == {
-        "law": "composite", "observer": variant, "steps": len(run.stream.t), "refused": 0,
-        "first_refused_sample": None}
+    rep = run.doc["filter_status"]["observer"]
+    assert {k: rep[k] for k in ("law", "observer", "steps", "refused")} == {
+        "law": "composite", "observer": variant, "steps": len(run.stream.t), "refused": 0}
+    # the reference was held where the step reads its estimate: e = 0 to rounding
+    assert rep["max_tracking_error"] < 1e-9
 
 
 def test_observer_bias_error_is_first_order_in_the_period(tmp_path):

@@ -450,7 +450,7 @@ def observer_estimator(stream: Stream, cfg: Replay) -> Step:
         state.b_hat = bias
     inp, out = lib.Inputs(), lib.Outputs()
     report = {"law": gains.law, "observer": gains.variant, "steps": 0, "refused": 0,
-              "first_refused_sample": None}
+              "first_refused_sample": None, "max_tracking_error": 0.0}
     Ts, b, L = stream.Ts, stream.b, params["L"]
     last = {"X": x0, "Y": y0}
 
@@ -460,7 +460,9 @@ def observer_estimator(stream: Stream, cfg: Replay) -> Step:
         if fix_valid:
             last["X"], last["Y"] = X_fix, Y_fix
         # step 0: the position the step reads (the fix carried over its age,
-        # else the prediction), and (23), (30) at it: the reference is put there
+        # else the prediction), and (23), (30) at it: the reference is put
+        # there (the step's own arithmetic, mirrored; `max_tracking_error`,
+        # the largest |e1|, |e2|, |sin e3| the step then reports, checks it)
         arc = fix_age * state.v_prev if fix_valid else 0.0
         X, Y = ((last["X"] + arc * state.cos_theta_hat_prev,
                  last["Y"] + arc * state.sin_theta_hat_prev) if fix_valid else
@@ -479,15 +481,19 @@ def observer_estimator(stream: Stream, cfg: Replay) -> Step:
             report["refused"] += 1
             if report["first_refused_sample"] is None:
                 report["first_refused_sample"] = k
-        return (X, Y, math.atan2(out.sin_theta_hat, out.cos_theta_hat), state.a_hat_L,
-                state.a_hat_R, state.b_hat if has_bias else 0.0)
+        else:  # the reference was where the step reads its estimate: e = 0 to rounding
+            report["max_tracking_error"] = max(report["max_tracking_error"], abs(out.e1),
+                                               abs(out.e2), abs(out.sin_e3))
+        # the heading estimate (30) the step read (its output, but also on a refused step)
+        return (X, Y, math.atan2(z4, z3), state.a_hat_L, state.a_hat_R,
+                state.b_hat if has_bias else 0.0)
 
     step.report = report
     return step
 
 
-# kind -> make(stream, config) -> step. The integration point of the
-# generated estimator: add "observer": <make> here (and its name to
+# kind -> make(stream, config) -> step. The integration point of an
+# estimator: add "<kind>": <make> here (and its name to
 # wmrslip.config.replay.ESTIMATOR_KINDS); see docs/replay.md.
 ESTIMATORS: dict[str, Callable[[Stream, Replay], Step]] = {
     "odometry": odometry_estimator,
@@ -747,7 +753,8 @@ def report_markdown(doc: dict, plots: list[str]) -> str:
         if kind == "observer":
             lines += [f"Estimator `{kind}` (the generated step, {rep['law']} law, "
                       f"{rep['observer']} observer, double): {rep['steps']} steps, "
-                      f"{rep['refused']} refused.", ""]
+                      f"{rep['refused']} refused; the reference held at its estimate to "
+                      f"|e1|, |e2|, |sin e3| <= {rep['max_tracking_error']:.2g}.", ""]
             continue
         lines += [f"Filter `{kind}` (generated extended Kalman filter, {rep['real']}): "
                   f"{rep['steps']} steps, {rep['fixes_used']} fixes used, {rep['fixes_gated']} "
