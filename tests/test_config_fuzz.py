@@ -120,6 +120,12 @@ def _base_scenario():
     return doc
 
 
+def _base_replay():
+    doc = read_toml(REPLAY_HUSKY)
+    doc["estimator"]["gains"] = str(SCEN / "gains_husky.toml")
+    return doc
+
+
 def _base_tune():
     doc = read_toml(SCEN / "tune_composite.toml")
     doc["gains"] = str(SCEN / "gains_paper.toml")
@@ -144,7 +150,7 @@ KINDS = {"gains": (read_toml(PAPER_GAINS), load_gains),
          "scenario": (_base_scenario(), load_scenario),
          "tune": (_base_tune(), load_spec),
          "sweep": (_base_sweep(), _load_sweep),
-         "replay": (read_toml(REPLAY_HUSKY), load_replay)}
+         "replay": (_base_replay(), load_replay)}
 # Warm the caches (the derivation) so the deadline measures only loading.
 for _, (_doc, _load) in KINDS.items():
     path = WORK / "warm.toml"
