@@ -1,6 +1,8 @@
 """`wmrslip verify`: exit status, JSON schema, and bad gains files."""
 
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -86,28 +88,37 @@ def test_missing_file(capsys):
     assert "no such file" in capsys.readouterr().err
 
 
-def test_the_second_process_changes_nothing(tmp_path, monkeypatch):
+TWO_PROCESSES = """
+import json, os, sys
+from wmrslip import verification as v
+from wmrslip.config.gains import load_gains
+from wmrslip.paths import PAPER_GAINS
+gains, forked, real_pool = load_gains(PAPER_GAINS), [], v._fork_pool
+def pool():
+    p = real_pool()
+    forked.append(p is not None)
+    return p
+v._fork_pool = pool
+os.environ["WMRSLIP_CACHE"] = sys.argv[1] + "/two"
+two = v._run_verification(gains, "gains")
+v._fork_pool = lambda: None
+os.environ["WMRSLIP_CACHE"] = sys.argv[1] + "/one"
+one = v._run_verification(gains, "gains")
+print(json.dumps({"forked": forked, "two": two, "one": one}, default=str))
+"""
+
+
+def test_the_second_process_changes_nothing(tmp_path):
     """verify runs the symbolic claims in a forked second process when they
     are not on disk: the same claims, in the same order, and the same
-    sampled figures as with everything in one process."""
-    from wmrslip import verification as v
-    from wmrslip.config.gains import load_gains
-
-    gains, forked = load_gains(PAPER_GAINS), []
-    real_pool = v._fork_pool
-
-    def pool():
-        p = real_pool()
-        forked.append(p is not None)
-        return p
-
-    monkeypatch.setattr(v, "_fork_pool", pool)
-    monkeypatch.setenv("WMRSLIP_CACHE", str(tmp_path / "two"))
-    two = v._run_verification(gains, "gains")
-    monkeypatch.setattr(v, "_fork_pool", lambda: None)
-    monkeypatch.setenv("WMRSLIP_CACHE", str(tmp_path / "one"))
-    one = v._run_verification(gains, "gains")
-    assert forked == [True]
+    sampled figures as with everything in one process. In a fresh
+    interpreter: verify forks only a process without other threads, and
+    this one may have some."""
+    proc = subprocess.run([sys.executable, "-c", TWO_PROCESSES, str(tmp_path)],
+                          capture_output=True, text=True, check=True)
+    doc = json.loads(proc.stdout)
+    two, one = doc["two"], doc["one"]
+    assert doc["forked"] == [True]
     assert [c["id"] for c in two["claims"]] == [c["id"] for c in one["claims"]]
     assert two["claims"] == one["claims"] and two["sampled"] == one["sampled"]
     assert len(one["claims"]) > 50
