@@ -776,6 +776,9 @@ def test_observer_with_the_derived_law_keeps_its_slip_estimates(tmp_path):
 def test_observer_needs_gains_valid_at_the_stream_period(tmp_path):
     with pytest.raises(ConfigError, match="needs \\[estimator\\] gains"):
         load_replay(config(tmp_path, kind="observer"))
+    # and when the command line asks for it (--estimator observer), before any work
+    with pytest.raises(ConfigError, match="needs \\[estimator\\] gains"):
+        load_replay(config(tmp_path)).with_estimator("observer")
     # L = 20 at 1.5 m/s: the observer's Euler map contracts only below 0.067 s
     slow = tmp_path / "slow"
     slow.mkdir()

@@ -240,6 +240,9 @@ class Replay:
         if kind not in ESTIMATOR_KINDS:
             raise ConfigError(f"{self.source}: [estimator].kind: expected one of "
                               f"{', '.join(ESTIMATOR_KINDS)}, got {kind!r}")
+        if kind == "observer" and self.gains is None:
+            raise ConfigError(f"{self.source}: the estimator \"observer\" (the generated "
+                              "step) needs [estimator] gains")
         est = self.model.estimator.model_copy(update={"kind": kind})
         return Replay(self.model.model_copy(update={"estimator": est}), self.source,
                       self.gains)
