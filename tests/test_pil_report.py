@@ -52,7 +52,8 @@ def test_report_section_shows_the_ekf_row_and_its_libm(tmp_path, no_run):
            "text": 5754, "stack": 264}
     text = "\n".join(hpil.report_section(_saved(tmp_path, ekf=ekf)))
     assert "| the EKF (wmr_ekf_step) | 100500 | 1001 used | 0 | 5754 B / 264 B" in text
-    assert "1001 fixes used, 3 gated, 34 switch alarms" in text
+    assert "then 500 samples of fixes moved 3 m and 3 refused inputs: in all 1001 fixes " \
+        "used, 3 gated, 34 switch alarms" in text
     assert "in 21167 of them, by at most 1 ulp" in text
     assert "within 0.00011 of the host's in u_L, u_R and 3.2e-05 rad" in text
     # a result saved before the EKF was replayed has no EKF row

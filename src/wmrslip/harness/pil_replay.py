@@ -345,11 +345,12 @@ def report_section(saved: Path | None = None) -> list[str]:
     if e is not None:
         d = e["own_libm_max_difference"]
         lines += ["", f"The EKF: fed the input sequence of a host closed-loop run of "
-                  f"paper_s_curve_gnss with the EKF feeding the law ({e['loop_steps']} samples; "
+                  f"paper_s_curve_gnss with the EKF feeding the law ({e['loop_steps']} "
+                  f"samples), then {e['steps'] - e['loop_steps']} samples of fixes moved 3 m "
+                  f"and {e['refused']} refused inputs: in all "
                   f"{e['flags']['FLAG_FIX_USED']} fixes used, "
                   f"{e['flags']['FLAG_FIX_GATED']} gated, {e['flags']['FLAG_SWITCH']} switch "
-                  f"alarms), then {e['steps'] - e['loop_steps']} samples of gated fixes and "
-                  f"{e['refused']} refused inputs. Its {e['libm_calls'][0]} calls of sinf and "
+                  f"alarms. Its {e['libm_calls'][0]} calls of sinf and "
                   "cosf are given the host's results on the target, so that the step's own "
                   "arithmetic is compared bit for bit; newlib's own results differ from "
                   f"glibc's in {e['libm_results_differing']} of them, by at most "
