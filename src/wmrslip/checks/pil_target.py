@@ -90,14 +90,36 @@ class PilResult:
     probe_mismatches: int    # probes whose statuses, shifted state or step differ in bits
 
 
+def _layout(cls) -> np.dtype:
+    """The numpy layout of a float build's ctypes struct (every field 4
+    bytes, int32_t or float: no padding)."""
+    return np.dtype([(n, "<i4" if t is ctypes.c_int32 else "<f4") for n, t in cls._fields_])
+
+
+def differences(host: np.ndarray, target: np.ndarray, groups) -> tuple[np.ndarray, list[str]]:
+    """(per record: whether its `groups` differ in any bit; the
+    "group.field" names that differ at least once) of two runs' records."""
+    def raw(a):
+        return np.concatenate([np.ascontiguousarray(a[g]).view(np.uint8).reshape(len(a), -1)
+                               for g in groups], axis=1)
+
+    def parts(a, g):  # a struct group field by field, an array group whole
+        names = a.dtype[g].names
+        return [(f"{g}.{n}", a[g][n]) for n in names] if names else [(g, a[g])]
+
+    if not len(host):
+        return np.zeros(0, dtype=bool), []
+    fields = [name for g in groups
+              for (name, x), (_, y) in zip(parts(host, g), parts(target, g), strict=True)
+              if np.any(x.view("<u4") != y.view("<u4"))]
+    return np.any(raw(host) != raw(target), axis=1), fields
+
+
 def _dtypes(law: str, observer: str = "plain") -> dict[str, np.dtype]:
-    """numpy layouts of the float build's structs (every field 4 bytes: no padding)."""
+    """numpy layouts of the float build's structs and of replay.c's records."""
     S = structs(law, observer, "float")
-    out = np.dtype([(n, "<f4" if n != "status" else "<i4") for n, _ in S["outputs"]._fields_])
-    state = np.dtype([(n, "<f4") for n, _ in S["state"]._fields_])
-    inputs = np.dtype([(n, "<f4") for n, _ in S["inputs"]._fields_])
-    params = np.dtype([(n, "<i4" if n == "omega_source" else "<f4")
-                       for n, _ in S["params"]._fields_])
+    out, state, inputs, params = (_layout(S[k]) for k in ("outputs", "state", "inputs",
+                                                            "params"))
     return {
         "params": params, "state": state,
         # replay.c: one step's record, a probe, a probe's result
@@ -177,19 +199,11 @@ def run(law: str, params: dict, init: tuple, state0: dict, inputs: np.ndarray,
         raise RuntimeError(f"replay wrote {len(hp)} (host) / {len(tp)} (target) of "
                            f"{len(probes)} probes")
 
-    def bits(a, groups):
-        """One row of raw bytes per record, of the groups (no libm in them)."""
-        return np.concatenate([np.ascontiguousarray(a[g]).view(np.uint8).reshape(len(a), -1)
-                               for g in groups], axis=1) if len(a) else np.zeros((0, 0))
-
     # the angles call atan2f, the platform's libm: compared by value, not here
-    differ = np.any(bits(h, ("out", "state")) != bits(t, ("out", "state")), axis=1)
-    fields = [f"{g}.{n}" for g in ("out", "state") for n in h.dtype[g].names
-              if np.any(h[g][n].view("<u4") != t[g][n].view("<u4"))]
-    groups = ("status", "shifted", "out", "stepped")
-    probe_differ = np.any(bits(hp, groups) != bits(tp, groups), axis=1) if len(hp) else []
-    return PilResult(law, len(inputs), int(np.count_nonzero(differ)), fields, hs, ts, hi == ti, h,
-                     t, hd == td, hp, tp, int(np.count_nonzero(probe_differ)))
+    differ, fields = differences(h, t, ("out", "state"))
+    probe_differ, _ = differences(hp, tp, ("status", "shifted", "out", "stepped"))
+    return PilResult(law, len(inputs), int(np.count_nonzero(differ)), fields, hs, ts, hi == ti,
+                     h, t, hd == td, hp, tp, int(np.count_nonzero(probe_differ)))
 
 
 def target_size(law: str, observer: str = "plain") -> dict:
@@ -209,12 +223,9 @@ LIBM_PAD = 0xFFFFFFFF  # the function of the records that pad the host's file to
 def ekf_dtypes() -> dict[str, np.dtype]:
     """numpy layouts of the float EKF's structs (every field 4 bytes: no padding)."""
     S = ekf_lib.structs("float")
-
-    def of(cls):
-        return np.dtype([(n, "<i4" if t is ctypes.c_int32 else "<f4") for n, t in cls._fields_])
-
-    return {"params": of(S["params"]), "state": of(S["state"]), "inputs": of(S["inputs"]),
-            "record": np.dtype([("out", of(S["outputs"])), ("state", of(S["state"]))])}
+    return {"params": _layout(S["params"]), "state": _layout(S["state"]),
+            "inputs": _layout(S["inputs"]),
+            "record": np.dtype([("out", _layout(S["outputs"])), ("state", _layout(S["state"]))])}
 
 
 @dataclass
@@ -283,10 +294,7 @@ def run_ekf(params: dict, state0: dict, inputs: np.ndarray, timeout: float = 600
     if len(h) != len(inputs) or len(tr) != len(inputs):
         raise RuntimeError(f"EKF replay wrote {len(h)} (host) / {len(tr)} (target) of "
                            f"{len(inputs)} steps")
-    row = lambda a: np.ascontiguousarray(a).view(np.uint8).reshape(len(a), -1)  # noqa: E731
-    differ = np.any(row(h) != row(tr), axis=1)
-    fields = [f"{g}.{n}" for g in ("out", "state") for n in h.dtype[g].names
-              if np.any(h[g][n].view("<u4") != tr[g][n].view("<u4"))]
+    differ, fields = differences(h, tr, ("out", "state"))
     k = min(len(own), len(recorded))
     same_call = (own["fn"][:k] == recorded["fn"][:k]) & (own["arg"][:k] == recorded["arg"][:k])
     ulps = np.abs(_ordered(own["result"][:k]) - _ordered(recorded["result"][:k]))[same_call]

@@ -282,8 +282,7 @@ def replay_ekf(duration: float | None = None, target_flags=()) -> dict:
     apart = {name: float(np.max(np.abs(own["state"][name].astype(np.float64)
                                        - r.host["state"][name]), initial=0.0))
              for name in ("X", "Y", "theta", "u_L", "u_R", "b_g")}
-    own_differ = np.flatnonzero(np.any(own.view(np.uint8).reshape(len(own), -1)
-                                       != r.host.view(np.uint8).reshape(len(own), -1), axis=1))
+    own_differ = np.flatnonzero(pil.differences(r.host, own, ("out", "state"))[0])
     status = r.host["out"]["status"]
     flags = {name: int(np.count_nonzero((status >= 0) & (status & ekf_program.STATUS[name] != 0)))
              for name in ("FLAG_FIX_USED", "FLAG_FIX_GATED", "FLAG_SWITCH")}

@@ -1,6 +1,6 @@
 /* The PIL replay of the EKF: its calls of libm's sinf and cosf go through
  * pil_sinf and pil_cosf (pil_libm.c), which the replay's translation unit
- * of the generated wmr_ekf.c (replay_ekf_step.c) names in their place.
+ * of the generated wmr_ekf.c (ekf_unit.c) names in their place.
  * Newlib's and glibc's sinf/cosf need not agree to the last bit; the
  * replay gives the target the host's results, so that what is compared
  * bit for bit is the step's own arithmetic, and records the target's own
