@@ -16,7 +16,6 @@ from typing import Annotated, Literal
 from pydantic import Field, model_validator
 
 from wmrslip.config.base import (
-    ConfigError,
     Interval,
     Number,
     StrictModel,
@@ -237,15 +236,11 @@ class Replay:
     gains: Gains | None
 
     def with_estimator(self, kind: str) -> "Replay":
-        if kind not in ESTIMATOR_KINDS:
-            raise ConfigError(f"{self.source}: [estimator].kind: expected one of "
-                              f"{', '.join(ESTIMATOR_KINDS)}, got {kind!r}")
-        if kind == "observer" and self.gains is None:
-            raise ConfigError(f"{self.source}: the estimator \"observer\" (the generated "
-                              "step) needs [estimator] gains")
-        est = self.model.estimator.model_copy(update={"kind": kind})
-        return Replay(self.model.model_copy(update={"estimator": est}), self.source,
-                      self.gains)
+        """The same configuration with another [estimator].kind, checked as
+        a file is (its kind one of ESTIMATOR_KINDS; "observer" with gains)."""
+        data = self.model.model_dump()
+        data["estimator"]["kind"] = kind
+        return Replay(load_model(ReplayFile, data, self.source), self.source, self.gains)
 
 
 def validate_replay(data, source: str, base_dir: Path) -> Replay:

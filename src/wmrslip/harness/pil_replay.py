@@ -215,7 +215,6 @@ def replay(case: str, duration: float | None = None, target_flags=()) -> dict:
                                                      - r.host["angles"]), initial=0.0))}
 
 
-EKF_SCENARIO = paths.SCENARIOS / "paper_s_curve_gnss.toml"
 # The replay's tail after the closed loop's own inputs: its fixes moved by
 # this much (m, on X: each one gated), two samples without a fix with a NaN
 # gyro and a negative period, and the last fix with a negative age
@@ -230,7 +229,7 @@ def ekf_closed_loop_inputs(duration: float | None = None):
     late, 2 cm; the gyro): wmr_ekf_inputs at sample k as the batch engine
     forms them (the wheel speeds commanded at k - 1, h = Ts after the first
     sample, the gyro, the fix and its age), then the tail (EKF_TAIL)."""
-    sc = load_scenario(EKF_SCENARIO).with_run(estimator="ekf")
+    sc = load_scenario(GNSS_SCENARIO).with_run(estimator="ekf")
     if duration is not None:
         sc = sc.with_run(duration=duration)
     res = run_c(sc, "float")

@@ -428,8 +428,6 @@ def observer_estimator(stream: Stream, cfg: Replay) -> Step:
     someone else); the gains' Ts replaced by the stream's, their conditions
     checked again at it. Starts at the first fix, heading as the ekf's
     ([estimator] initial_heading), slip 1, b_hat [estimator] gyro_bias."""
-    if cfg.gains is None:
-        raise ConfigError(f"{cfg.source}: [estimator] gains: the observer needs a gains file")
     _check_finite(stream, cfg.source, "observer")
     gains = require_valid_gains(cfg.gains.replace(Ts=stream.Ts, b=stream.b, r=stream.r),
                                 f"{cfg.source}: [estimator] gains at Ts = {stream.Ts:g} s")
