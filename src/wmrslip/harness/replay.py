@@ -250,11 +250,25 @@ def fix_alignment(stream: Stream, rate: np.ndarray, distance: float) -> tuple[fl
     return float(np.arctan2(cross, dot)), note
 
 
-def _initial_heading(stream: Stream, cfg: Replay, rate: np.ndarray) -> tuple[float, str]:
+def _initial_heading(stream: Stream, cfg: Replay, rate: np.ndarray) -> float:
+    """[estimator] initial_heading (rad), fix_alignment's on `rate` if so
+    configured; a note on how it was found joins the stream's notes, once."""
     est = cfg.model.estimator
-    if est.initial_heading == "fix_alignment":
-        return fix_alignment(stream, rate, est.align_distance)
-    return math.radians(est.initial_heading), ""
+    th0, note = (fix_alignment(stream, rate, est.align_distance)
+                 if est.initial_heading == "fix_alignment"
+                 else (math.radians(est.initial_heading), ""))
+    if note and note not in stream.counts["notes"]:
+        stream.counts["notes"].append(note)
+    return th0
+
+
+def _start_pose(stream: Stream, cfg: Replay) -> tuple[float, float, float]:
+    """Where the generated estimators start: the first fix (the origin
+    without fixes) and the initial heading on the gyro minus [estimator]
+    gyro_bias."""
+    k_fix = np.flatnonzero(stream.fix_valid)
+    x0, y0 = (stream.X_fix[k_fix[0]], stream.Y_fix[k_fix[0]]) if k_fix.size else (0.0, 0.0)
+    return x0, y0, _initial_heading(stream, cfg, stream.gyro - cfg.model.estimator.gyro_bias)
 
 
 def _dead_reckoning_step(stream: Stream, cfg: Replay, use_gyro: bool) -> Step:
@@ -266,9 +280,7 @@ def _dead_reckoning_step(stream: Stream, cfg: Replay, use_gyro: bool) -> Step:
     its age along the heading); slip factors 1."""
     bias = cfg.model.estimator.gyro_bias if use_gyro else 0.0
     rate = stream.gyro - bias if use_gyro else stream.omega
-    th0, note = _initial_heading(stream, cfg, rate)
-    if note and note not in stream.counts["notes"]:
-        stream.counts["notes"].append(note)
+    th0 = _initial_heading(stream, cfg, rate)
     reset = cfg.model.estimator.position == "fix_reset"
     Ts, b = stream.Ts, stream.b
     state = {"x": 0.0, "y": 0.0, "th": th0, "started": False, "fixed": False}
@@ -362,16 +374,11 @@ def ekf_estimator(stream: Stream, cfg: Replay) -> Step:
     if rc != 0:
         raise ConfigError(f"{cfg.source}: [ekf]: the generated filter refuses its parameter "
                           f"{ep.PARAMS[rc - 1].name if 0 < rc <= len(ep.PARAMS) else rc}")
-    bias = m.estimator.gyro_bias
-    th0, note = _initial_heading(stream, cfg, stream.gyro - bias)
-    if note and note not in stream.counts["notes"]:
-        stream.counts["notes"].append(note)
-    k_fix = np.flatnonzero(stream.fix_valid)
-    x0, y0 = (stream.X_fix[k_fix[0]], stream.Y_fix[k_fix[0]]) if k_fix.size else (0.0, 0.0)
+    x0, y0, th0 = _start_pose(stream, cfg)
     rc, state = lib.init(x0, y0, th0, e.var0_position, e.var0_theta, e.var0_u, e.var0_b)
     if rc != 0:
         raise ConfigError(f"{cfg.source}: [ekf]: wmr_ekf_init refuses the initial state ({rc})")
-    state.b_g = bias
+    state.b_g = m.estimator.gyro_bias
     inp, out = lib.Inputs(), lib.Outputs()
     names = {v: k for k, v in ep.STATUS.items()}
     report = {"real": e.real, "r_fix_m2": r_fix, "r_fix_from": r_fix_from, "steps": 0,
@@ -434,18 +441,13 @@ def observer_estimator(stream: Stream, cfg: Replay) -> Step:
     lib = load_step_library(gains.law, gains.variant, "double")
     params = gains.step_params() | {"wheel_limit": 0.0}
     config = lib.config_of(params)
-    bias = cfg.model.estimator.gyro_bias
-    th0, note = _initial_heading(stream, cfg, stream.gyro - bias)
-    if note and note not in stream.counts["notes"]:
-        stream.counts["notes"].append(note)
-    k_fix = np.flatnonzero(stream.fix_valid)
-    x0, y0 = (stream.X_fix[k_fix[0]], stream.Y_fix[k_fix[0]]) if k_fix.size else (0.0, 0.0)
+    x0, y0, th0 = _start_pose(stream, cfg)
     rc, state = lib.init(config, x0, y0, th0)
     if rc != 0:
         raise ConfigError(f"{cfg.source}: wmr_init refuses the initial state ({rc})")
     has_bias = hasattr(state, "b_hat")
     if has_bias:
-        state.b_hat = bias
+        state.b_hat = cfg.model.estimator.gyro_bias
     inp, out = lib.Inputs(), lib.Outputs()
     report = {"law": gains.law, "observer": gains.variant, "steps": 0, "refused": 0,
               "first_refused_sample": None, "max_tracking_error": 0.0}
