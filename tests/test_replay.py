@@ -107,10 +107,10 @@ def test_orientation_yaw_and_enu():
 
 # -- the stream ----------------------------------------------------------------------
 
-def _synthetic(tmp_path, msgs=None, fmt="ros1", **cfg):
+def _synthetic(tmp_path, msgs=None, fmt="ros1", cfg_path=None, **cfg):
     msgs = msgs or straight_drive(duration=10.0, v=1.0, omega=0.2)
     log = write_log(tmp_path / ("log.bag" if fmt == "ros1" else "log"), msgs, fmt)
-    cfg_path = config(tmp_path, **cfg)
+    cfg_path = cfg_path or config(tmp_path, **cfg)
     c = load_replay(cfg_path)
     m = c.model
     data = read_log(log, m.topics.imu, m.topics.odometry, m.topics.fix)
@@ -714,11 +714,9 @@ def _observer_config(tmp_path, law="composite", variant="bias", L=2.0, **kw):
 
 
 def _observer_stream(tmp_path, **kw):
-    """(config, stream) of the synthetic drive of `_synthetic` with the observer's gains."""
-    cfg = load_replay(_observer_config(tmp_path, **kw))
-    log = write_log(tmp_path / "log.bag", straight_drive(duration=10.0, v=1.0, omega=0.2))
-    m = cfg.model
-    return cfg, rp.build_stream(read_log(log, m.topics.imu, m.topics.odometry, m.topics.fix), cfg)
+    """(config, stream) of `_synthetic`'s drive with the observer's gains."""
+    _, cfg, _, stream = _synthetic(tmp_path, cfg_path=_observer_config(tmp_path, **kw))
+    return cfg, stream
 
 
 @pytest.mark.parametrize("variant", ["plain", "bias"])
