@@ -20,7 +20,7 @@ SCENARIOS := paper_line paper_circle paper_s_curve
 # The paper's scenarios with the tuned gains (composite law, gyro, 30 rad/s).
 TUNED := paper_line_tuned paper_circle_tuned paper_s_curve_tuned
 # Every shipped gains file: verified each (its sampled claim and figures).
-GAINS := scenarios/gains_paper.toml scenarios/gains_tuned.toml
+GAINS := scenarios/gains_paper.toml scenarios/gains_tuned.toml scenarios/gains_gnss.toml
 # The crosscheck compares the laws on the paper's line and circle and checks
 # every other shipped design in the configuration it ships in: the tuned
 # design with its gyro, bias-estimating observer and wheel limit.
@@ -58,8 +58,13 @@ $(STAMP): pyproject.toml constraints.txt
 	@$(PY) -m pip install -q --disable-pip-version-check -c constraints.txt -e '.[dev]'
 	@touch $@
 
+# The figures the docs quote: each target below writes the key=value lines
+# it prints to $(OUT)/figures/TARGET.txt as well (src/wmrslip/figures.py), and
+# `make docs` puts them in the pages.
+FIGURES = rm -f $(OUT)/figures/$@.txt; export WMRSLIP_FIGURES=$(OUT)/figures/$@.txt;
+
 verify: setup
-	@for g in $(GAINS); do $(CLI) verify --gains $$g || exit 1; done
+	@$(FIGURES) for g in $(GAINS); do $(CLI) verify --gains $$g || exit 1; done
 
 generate: setup
 	$(CLI) generate --out generated
@@ -80,30 +85,33 @@ test: setup lint docs
 lint: setup
 	$(VENV)/bin/ruff check src tests docs
 
-# The documentation site into build/site; strict: any warning fails the build.
-# Its reference pages and results are made at build time (docs/hooks.py).
+# The documentation site into build/site; strict: any warning fails the build
+# (not --quiet: mkdocs then drops the warnings before strict counts them).
+# Its reference pages, results and figures are made at build time from what
+# the targets above wrote under $(OUT) (docs/hooks.py).
 docs: setup
-	@NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build --strict --quiet
+	@NO_MKDOCS_2_WARNING=1 WMRSLIP_OUT=$(OUT) $(VENV)/bin/mkdocs build --strict
 
 size: setup
-	$(CLI) check size
+	$(FIGURES) $(CLI) check size
 
 fuzz: setup
 	$(CLI) check fuzz
 
 pil: setup
-	$(CLI) check pil --save $(OUT)/pil.json
+	$(FIGURES) $(CLI) check pil --save $(OUT)/pil.json
 
 misra: setup
 	$(CLI) check misra
 
 bench: setup
-	$(CLI) bench
-	$(CLI) crlb --label gnss_crlb
-	$(CLI) crlb --known none --label gnss_crlb_unknown_pose
-	$(CLI) sweep scenarios/sweep_gnss.toml --no-progress --label gnss --ekf-label ekf
-	$(CLI) sweep scenarios/sweep_gnss_outages.toml --no-progress --label gnss_outages
-	$(CLI) sweep scenarios/sweep_gnss_outages_null.toml --no-progress --label gnss_outages_null
+	$(FIGURES) \
+	$(CLI) bench && \
+	$(CLI) crlb --label gnss_crlb && \
+	$(CLI) crlb --known none --label gnss_crlb_unknown_pose && \
+	$(CLI) sweep scenarios/sweep_gnss.toml --no-progress --label gnss --ekf-label ekf && \
+	$(CLI) sweep scenarios/sweep_gnss_outages.toml --no-progress --label gnss_outages && \
+	$(CLI) sweep scenarios/sweep_gnss_outages_null.toml --no-progress --label gnss_outages_null && \
 	$(CLI) sweep scenarios/sweep_gnss_tuned.toml --no-progress --label gnss_tuned
 
 crosscheck: setup

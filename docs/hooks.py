@@ -4,26 +4,37 @@
   argparse parsers and the JSON Schemas (`wmrslip.docs_reference`);
 - results.md: the report `make` writes (out/report/report.md), with its
   figures copied into the site, in place of the page's placeholder; without
-  a report the placeholder stays and says how to get one.
+  a report the placeholder stays and says how to get one;
+- on every page, each figure token (`{{ bench.gnss_share_reentered:.1% }}`)
+  becomes the value `make` wrote under out/ (`wmrslip.figures`); a figure
+  not measured yet shows its key and the command that prints it, and a
+  token naming an unknown source or key fails the strict build.
 
 Nothing generated is written into docs/ or committed.
 """
 
+import logging
+import os
 import re
 from pathlib import Path
 
 from mkdocs.structure.files import File
 
 from wmrslip.docs_reference import cli_reference, config_reference
+from wmrslip.figures import render
 
 ROOT = Path(__file__).resolve().parent.parent
-REPORT = ROOT / "out" / "report" / "report.md"
+# The folder `make` writes (its OUT; `make docs` passes it as WMRSLIP_OUT).
+OUT = Path(os.environ.get("WMRSLIP_OUT") or ROOT / "out")
+REPORT = OUT / "report" / "report.md"
 RESULTS_PAGE = "results.md"
 START, END = "<!-- report:start -->", "<!-- report:end -->"
 FIGURES = "results"  # the report's files go under this folder of the site
 
 _LINK = re.compile(r"(!?)\[([^\]]*)\]\(([^)\s]+)\)")
 _report: str | None = None
+_figures: dict = {}  # the figure sources read in this build
+log = logging.getLogger("mkdocs.plugins.wmrslip")
 
 
 def include_report(report: Path, prefix: str = FIGURES) -> tuple[str, dict[str, Path]]:
@@ -63,6 +74,7 @@ def include_report(report: Path, prefix: str = FIGURES) -> tuple[str, dict[str, 
 
 def on_files(files, config):
     global _report
+    _figures.clear()
     files.append(File.generated(config, "reference/cli.md", content=cli_reference()))
     files.append(File.generated(config, "reference/configuration.md",
                                 content=config_reference()))
@@ -75,6 +87,9 @@ def on_files(files, config):
 
 
 def on_page_markdown(markdown, page, config, files):
+    markdown, problems = render(markdown, OUT, _figures)
+    for problem in problems:  # a warning: the strict build fails on it
+        log.warning("%s: %s", page.file.src_uri, problem)
     if page.file.src_uri != RESULTS_PAGE or _report is None:
         return markdown
     head, _, rest = markdown.partition(START)

@@ -266,7 +266,7 @@ def test_discrete_map_at_random_points():
 
 
 def test_straight_line_bound_is_not_enough_when_turning():
-    """What the README says: with omega != 0, T_s below both the bound of (25)
+    """What the gyro-bias page says: with omega != 0, T_s below both the bound of (25)
     and L/rho_b can still leave the map's spectral radius above 1."""
     LL, vv, ww, rho = 1.36, 0.49, -4.84, 11.3
     plain = 2 * LL * vv / (LL**2 * vv**2 + ww**2)

@@ -5,7 +5,10 @@ subcommand and every configuration key. `make docs` builds the site itself
 (strict)."""
 
 import importlib.util
+import os
 import re
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -164,3 +167,30 @@ def test_mkdocs_nav_lists_every_page():
         assert page.relative_to(DOCS).as_posix() in nav, page.name
     for generated in ("reference/cli.md", "reference/configuration.md"):
         assert generated in nav
+
+
+def _build_site(tmp_path, out):
+    env = {**os.environ, "WMRSLIP_OUT": str(out), "NO_MKDOCS_2_WARNING": "1"}
+    return subprocess.run([sys.executable, "-m", "mkdocs", "build", "--strict", "-f",
+                           str(ROOT / "mkdocs.yml"), "-d", str(tmp_path / "site")],
+                          cwd=ROOT, env=env, capture_output=True, text=True)
+
+
+def test_site_takes_its_figures_from_the_out_folder_and_fails_on_a_missing_one(tmp_path):
+    """`make docs` as it runs (strict): a figures file that lacks a key a page
+    quotes fails the build naming it; with the key there the page shows the
+    value (and a site built without any out folder names the command)."""
+    out = tmp_path / "out"
+    (out / "figures").mkdir(parents=True)
+    (out / "figures" / "size.txt").write_text("m4f_step_stack_bytes=104\n")
+    res = _build_site(tmp_path, out)
+    assert res.returncode != 0
+    assert "has no 'm4f_step_text_bytes'" in res.stderr and "make size" in res.stderr
+    (out / "figures" / "size.txt").write_text(
+        "m4f_step_text_bytes=98765\nm4f_step_stack_bytes=104\n"
+        "m4f_ekf_step_text_bytes=5822\nm4f_ekf_step_stack_bytes=256\n")
+    res = _build_site(tmp_path, out)
+    assert res.returncode == 0, res.stderr
+    page = (tmp_path / "site" / "embedding" / "index.html").read_text(encoding="utf-8")
+    assert "98765 B of text" in page
+    assert "`bench.instructions_per_step`" not in page and "instructions_per_step=" in page

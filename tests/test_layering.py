@@ -11,7 +11,7 @@ from wmrslip import paths
 
 SRC = paths.PACKAGE
 # Bottom to top. A module may import modules of its own layer or below.
-LAYERS = ("paths", "design", "program", "config", "verification", "codegen", "checks",
+LAYERS = ("paths", "figures", "design", "program", "config", "verification", "codegen", "checks",
           "harness", "api", "cli", "docs_reference")
 DATA = ("scenarios", "schemas")
 

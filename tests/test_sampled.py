@@ -213,10 +213,14 @@ def test_verify_reports_the_sampled_claim_and_figures(capsys):
     out = capsys.readouterr().out
     lines = dict(x.split("=", 1) for x in out.splitlines() if x.startswith(("sampled_", "ts_")))
     assert set(lines) == {"sampled_radius_tuned_line", "sampled_radius_tuned_circle",
-                          "ts_critical_tuned"}
+                          "ts_critical_tuned", "ts_ratio_tuned", "ts_lambda_tuned"}
     assert 0 < float(lines["sampled_radius_tuned_line"]) < 1
     assert 0 < float(lines["sampled_radius_tuned_circle"]) < 1
-    assert float(lines["ts_critical_tuned"]) >= 2 * load_gains(TUNED).Ts
+    Ts = load_gains(TUNED).Ts
+    assert float(lines["ts_critical_tuned"]) >= 2 * Ts
+    assert float(lines["ts_ratio_tuned"]) == pytest.approx(Ts / float(lines["ts_critical_tuned"]),
+                                                           rel=1e-6)
+    assert float(lines["ts_lambda_tuned"]) > 0.1  # the composite terms at the wheel limit
     assert "holds    -          design sampled.schur_stable" in out
     # the composite terms at the wheel limit: T_s |lambda| = 0.49
     assert "the continuous certificate does not cover this design at this T_s" in out

@@ -389,14 +389,19 @@ def test_key_figures_of_a_sensor_sweep():
     from wmrslip.cli.sweep import key_figures
 
     combo = {"share_reentered": 0.25, "share_diverged": 0.0, "outlier_bound_hits": 3,
+             "share_tracking_settled": 0.75,
              "percentiles": {"reentry": {"p50": 1.5, "p95": None},
                              "rms_position_after_settling": {"p95": 0.012},
-                             "outage_position_max": {"p95": 0.07}},
+                             "outage_position_max": {"p95": 0.07},
+                             "steady_slip_rms": {"p50": 0.002, "p95": 0.006},
+                             "steady_wheel_std": {"p50": 0.2, "p95": None}},
              "steady": {"slip_rms": 0.004, "wheel_std": 0.3}}
     k = key_figures(combo, 12.0)
     assert k["reentry_p50_s"] == 1.5 and k["reentry_p95_s"] == float("inf")
     assert k["share_reentered"] == 0.25 and k["rms_position_p95_m"] == 0.012
     assert k["steady_slip_rms"] == 0.004 and k["wheel_std_rad_s"] == 0.3
+    assert k["steady_slip_rms_p50"] == 0.002 and k["steady_slip_rms_p95"] == 0.006
+    assert k["wheel_std_p50_rad_s"] == 0.2 and k["share_tracking_settled"] == 0.75
     assert k["outage_position_p95_m"] == 0.07 and k["outlier_bound_hits"] == 3
     # no outage after t_s in any run: not a figure (nan), not an unbounded one (inf)
     combo["percentiles"]["outage_position_max"]["p95"] = None

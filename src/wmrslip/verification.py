@@ -783,9 +783,13 @@ def sampled_section(gains: Gains, source: str, analysis: dict | None = None) -> 
         return {"error": done["error"], "figures": {}}
     a, stiff = done["analysis"], done["stiffness"]
     label = figure_label(source)
+    ts = a["ts_critical"]
     figures = {f"sampled_radius_{label}_line": a["radius_line"],
                f"sampled_radius_{label}_circle": a["radius_circle"],
-               f"ts_critical_{label}": a["ts_critical"]}
+               f"ts_critical_{label}": ts,
+               # the margin, T_s / Ts*, and the continuous loop's stiffness at T_s
+               f"ts_ratio_{label}": gains.Ts / ts if ts else None,
+               f"ts_lambda_{label}": stiff["ts_lambda"]}
     return {"analysis": a, "stiffness": stiff, "figures": figures}
 
 

@@ -6,10 +6,12 @@ Each subcommand lives in its own module exposing `add_arguments(parser)` and
 """
 
 import argparse
+import contextlib
 import importlib
 import sys
 
 from wmrslip.config.base import ConfigError
+from wmrslip.figures import recorder
 
 SUBCOMMANDS = {
     "verify": ("wmrslip.cli.verify", "verify the stability derivation exactly, report errata"),
@@ -60,7 +62,9 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     module = importlib.import_module(SUBCOMMANDS[args.command][0])
     try:
-        return int(module.run(args) or 0)
+        # With WMRSLIP_FIGURES set, the key=value lines printed go to that file too.
+        with contextlib.redirect_stdout(recorder(sys.stdout)):
+            return int(module.run(args) or 0)
     except ConfigError as exc:
         print(f"wmrslip {args.command}: {exc}", file=sys.stderr)
         return 2

@@ -38,7 +38,8 @@ def key_figures(combo: dict, wall_s: float) -> dict:
     whose estimates re-entered their 2 % band, the re-entry time p50 / p95
     (inf: more than 5 % / 50 % never re-entered), the RMS position error
     after settling p95, and the steady relative slip-estimate RMS and
-    wheel-speed standard deviation pooled over the runs' steady windows;
+    wheel-speed standard deviation pooled over the runs' steady windows
+    (and their p50 / p95 over the runs);
     the p95 over runs of the largest distance to the reference during an
     outage after t_s (nan: no run has one) and the outlier episodes that
     drove an estimate to a bound (summed over runs)."""
@@ -52,11 +53,15 @@ def key_figures(combo: dict, wall_s: float) -> dict:
             "reentry_p95_s": figure(pct["reentry"]["p95"]),
             "rms_position_p95_m": figure(pct["rms_position_after_settling"]["p95"]),
             "steady_slip_rms": combo["steady"]["slip_rms"],
+            "steady_slip_rms_p50": figure(pct["steady_slip_rms"]["p50"]),
+            "steady_slip_rms_p95": figure(pct["steady_slip_rms"]["p95"]),
             "wheel_std_rad_s": combo["steady"]["wheel_std"],
+            "wheel_std_p50_rad_s": figure(pct["steady_wheel_std"]["p50"]),
             "outage_position_p95_m": (float("nan") if pct["outage_position_max"]["p95"] is None
                                       else pct["outage_position_max"]["p95"]),
             "outlier_bound_hits": combo["outlier_bound_hits"],
-            "share_diverged": combo["share_diverged"], "wall_s": wall_s}
+            "share_diverged": combo["share_diverged"],
+            "share_tracking_settled": combo["share_tracking_settled"], "wall_s": wall_s}
 
 
 def label_lines(combos: list[dict], wall_s: float, label: str, ekf_label: str) -> list[str]:
