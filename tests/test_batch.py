@@ -15,6 +15,7 @@ from wmrslip.harness import batch, clib, engine_abi, metrics
 from wmrslip.harness.engine_abi import COL
 from wmrslip.harness.sim import run_c, run_python
 from wmrslip.paths import SCENARIOS
+from wmrslip.program.step import Variant
 
 SCEN = SCENARIOS
 # Sums (RMS) are accumulated in order in C and pairwise by NumPy: they agree
@@ -68,7 +69,7 @@ def test_segments_not_reentered_are_counted_beyond_the_table(monkeypatch):
     """The C engine counts the segments whose estimates never re-entered
     even where the segment table is full (periodic patches in a batch)."""
     sc = _sc("paper_s_curve", law="derived", omega_source="commanded", duration=60.0)
-    lib = clib.load("derived", "plain", "double")
+    lib = clib.load(Variant("derived", "plain", "double"))
     ref = batch.reference_matrix(reference_arrays(sc))
     run = batch.run_of(sc)
     (whole,) = batch.run_batch(lib, ref, sc.gains.Ts, [run])
@@ -92,7 +93,7 @@ def test_c_metrics_on_a_diverging_and_a_failing_run():
 
 def test_batch_of_many_equals_runs_one_by_one():
     sc = _sc(law="composite", omega_source="gyro", duration=5.0)
-    lib = clib.load("composite", "plain", "double")
+    lib = clib.load(Variant("composite", "plain", "double"))
     ref = batch.reference_matrix(reference_arrays(sc))
     base = batch.run_of(sc)
     runs = [replace(base, X0=base.X0 + 0.1 * i, xy_std=1e-3 * i, gyro_std=1e-3,
@@ -106,8 +107,9 @@ def test_batch_of_many_equals_runs_one_by_one():
 
 def test_simulate_json_matches_batch(capsys):
     sc = _sc("paper_s_curve", law="composite", omega_source="gyro")
-    (res,) = batch.run_batch(clib.load("composite"), batch.reference_matrix(reference_arrays(sc)),
-                             sc.gains.Ts, [batch.run_of(sc)])
+    (res,) = batch.run_batch(clib.load(Variant("composite")),
+                             batch.reference_matrix(reference_arrays(sc)), sc.gains.Ts,
+                             [batch.run_of(sc)])
     assert main(["simulate", str(SCEN / "paper_s_curve.toml"), "--law", "composite",
                  "--omega-source", "gyro", "--json", "--no-compare"]) == 0
     doc = json.loads(capsys.readouterr().out)
@@ -142,7 +144,7 @@ def test_distance_schedule_switches_at_the_travelled_distance():
 
 def _noise(seed, n=200_000, **kw):
     run = replace(batch.run_of(_sc()), noise_seed=seed, **kw)
-    return batch.noise_arrays(clib.load("composite"), run, 1e-3, n)
+    return batch.noise_arrays(clib.load(Variant("composite")), run, 1e-3, n)
 
 
 def test_noise_is_standard_normal_and_seeded():
@@ -205,7 +207,7 @@ def test_batch_structs_match_c_field_by_field():
 
     from wmrslip.harness.engine_abi import TRACE_COLUMNS
 
-    c = clib.load("composite").lib
+    c = clib.load(Variant("composite")).lib
     for which, cls in enumerate(engine_abi.LAYOUT):
         assert engine_abi.layout_mismatch(c, which, cls) is None
     f = list(engine_abi.RunStruct._fields_)
@@ -223,7 +225,7 @@ def test_heading_metrics_off_changes_nothing_else():
     heading=False): every other metric is the same, to the last bit, and
     the heading error is absent rather than made up."""
     sc = _sc("paper_circle", law="composite", omega_source="gyro", duration=20.0)
-    lib = clib.load("composite", "plain", "double")
+    lib = clib.load(Variant("composite", "plain", "double"))
     ref = batch.reference_matrix(reference_arrays(sc))
     run = replace(batch.run_of(sc), xy_std=1e-3, gyro_std=1e-3, noise_seed=3)
     (full,) = batch.run_batch(lib, ref, sc.gains.Ts, [run])

@@ -14,6 +14,7 @@ from wmrslip.config.scenario import load_scenario
 from wmrslip.harness import bias as HB
 from wmrslip.harness.sim import run_c
 from wmrslip.paths import SCENARIOS
+from wmrslip.program.step import Variant
 
 SCEN = SCENARIOS
 
@@ -29,8 +30,8 @@ def line():
 
 
 def test_plain_keeps_an_offset_the_bias_variant_removes(circle):
-    plain = HB.run(HB.configure(circle, "composite", "plain"), 0.02)
-    est = HB.run(HB.configure(circle, "composite", "bias"), 0.02)
+    plain = HB.run(HB.configure(circle, Variant("composite", "plain")), 0.02)
+    est = HB.run(HB.configure(circle, Variant("composite", "bias")), 0.02)
     assert plain["completed"] and est["completed"]
     # the plain design settles off: e2 of centimetres, slip estimate off by 0.045
     assert abs(plain["final_e2"]) > 0.02 and abs(plain["final_a_L_error"]) > 0.02
@@ -46,10 +47,10 @@ def test_plain_heading_offset_against_the_closed_form(line, circle, bias):
     to 1e-4 of itself; on the circle the sampled step adds its Euler lag
     omega Ts / 2 (first order in Ts; the terms of higher order in Ts and
     b/(L v) stay within 20 % of it here)."""
-    r = HB.run(HB.configure(line, "composite", "plain"), bias)
+    r = HB.run(HB.configure(line, Variant("composite", "plain")), bias)
     assert r["mean_heading_error_last_10s"] == pytest.approx(r["closed_form_heading_offset"],
                                                              rel=1e-4)
-    c = HB.run(HB.configure(circle, "composite", "plain"), bias)
+    c = HB.run(HB.configure(circle, Variant("composite", "plain")), bias)
     lag = circle.reference["omega_r"] * circle.gains.Ts / 2
     assert c["mean_heading_error_last_10s"] == pytest.approx(
         c["closed_form_heading_offset"] + lag, abs=0.2 * lag)
@@ -62,7 +63,7 @@ def test_bias_update_reads_the_heading_at_the_period_middle(circle):
     omega Ts/2). What the bias estimate keeps, L v omega Ts/2, is the Euler
     lag of (23)'s own correction term, which pairs the period's increment
     with zhat at its start, taken up by the estimate."""
-    r = HB.run(HB.configure(circle, "composite", "bias"), 0.05)
+    r = HB.run(HB.configure(circle, Variant("composite", "bias")), 0.05)
     half = circle.reference["omega_r"] * circle.gains.Ts / 2
     assert abs(r["mean_heading_error_last_10s"]) < 1e-3 * half
     assert r["final_bias_error"] == pytest.approx(circle.gains.L * r["v_fed_last_10s"] * half,
@@ -72,7 +73,8 @@ def test_bias_update_reads_the_heading_at_the_period_middle(circle):
 def test_offset_grows_linearly_with_the_bias(circle):
     """What the issue measured: e2 and the slip-estimate error scale with the
     bias for the plain design (ratios within 10 % of the bias ratio)."""
-    rows = [HB.run(HB.configure(circle, "composite", "plain"), b) for b in (0.005, 0.02)]
+    plain = Variant("composite", "plain")
+    rows = [HB.run(HB.configure(circle, plain), b) for b in (0.005, 0.02)]
     for k in ("final_e2", "final_a_L_error"):
         assert rows[1][k] / rows[0][k] == pytest.approx(4.0, rel=0.1), k
 
@@ -80,7 +82,8 @@ def test_offset_grows_linearly_with_the_bias(circle):
 def test_bias_estimate_is_read_back_exactly(circle):
     """The trace identity behind bias_estimate: zero for the plain variant
     (to rounding), the constant bias for a converged bias variant."""
-    sc = HB.with_bias(HB.configure(circle, "composite", "plain").with_run(duration=5.0), 0.03)
+    sc = HB.with_bias(HB.configure(circle, Variant("composite", "plain")).with_run(duration=5.0),
+                      0.03)
     res = run_c(sc, "double")
     assert np.max(np.abs(HB.bias_estimate(res))) < 1e-14
     # and the engine's gyro really is biased: gyro - true omega of the last period
@@ -92,7 +95,7 @@ def test_bias_random_walk_is_tracked(circle):
     """A random walk on top of the constant bias: the estimate follows it
     (within 1e-3 rad/s at the end) while the bias wandered by 5e-3 and more."""
     walk = 1e-3
-    sc = HB.configure(circle, "composite", "bias")
+    sc = HB.configure(circle, Variant("composite", "bias"))
     truth = HB.bias_series(HB.with_bias(sc, 0.02, walk))
     assert np.max(np.abs(truth - 0.02)) > 5e-3
     r = HB.run(sc, 0.02, walk)
@@ -106,7 +109,7 @@ def test_c_loop_matches_python_loop_with_the_bias_variant(circle):
     sample, which the estimate absorbs)."""
     from wmrslip.harness import crosscheck
 
-    sc = HB.configure(circle, "composite", "bias").with_run(duration=3.0)
+    sc = HB.configure(circle, Variant("composite", "bias")).with_run(duration=3.0)
     r = crosscheck.c_vs_python(sc)
     assert r["ok"] and r["same_stop"] and r["observer"] == "bias", r
 
@@ -115,10 +118,10 @@ def test_ctypes_structs_of_the_bias_variant_are_the_headers():
     from wmrslip.codegen.ctypes_api import structs
     from wmrslip.codegen.render import source_dir
 
-    text = (source_dir("composite", "bias", "double") / "wmr.h").read_text()
+    text = (source_dir(Variant("composite", "bias", "double")) / "wmr.h").read_text()
     header = {name: re.findall(r"^\s*\w+ (\w+);", body, re.M)
               for body, name in re.findall(r"typedef struct \{\n(.*?)\} (\w+);", text, re.S)}
-    for key, cls in structs("composite", "bias", "double").items():
+    for key, cls in structs(Variant("composite", "bias", "double")).items():
         assert header[f"wmr_{key}"] == [n for n, _ in cls._fields_], key
     assert "b_hat" in text and "rho_b" in text
 
@@ -141,7 +144,7 @@ def test_last_interval_estimates_are_those_before_the_last_switch():
     found from the true slip in the trace, and the estimate errors are the
     trace's at the sample before the last switch."""
     sc = HB.configure(load_scenario(SCEN / "paper_s_curve.toml").with_run(duration=12.0),
-                      "composite", "bias")
+                      Variant("composite", "bias"))
     r = HB.run(sc, 0.0)
     res = run_c(sc)
     aL = res.col("a_L")

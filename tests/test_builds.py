@@ -15,7 +15,7 @@ from wmrslip.codegen.render import source_dir
 from wmrslip.config.scenario import load_scenario
 from wmrslip.harness import crosscheck
 from wmrslip.paths import SCENARIOS
-from wmrslip.program.step import LAWS
+from wmrslip.program.step import LAWS, Variant
 
 SCEN = SCENARIOS
 BUILDS = [(law, real) for law in LAWS for real in ("double", "float")]
@@ -28,7 +28,7 @@ COMPILERS = [pytest.param(cc, marks=pytest.mark.skipif(shutil.which(cc) is None,
 @pytest.mark.parametrize("cc", COMPILERS)
 @pytest.mark.parametrize("law,real", BUILDS, ids=IDS)
 def test_strict_compile_and_symbols(cc, law, real, tmp_path):
-    src = source_dir(law, "plain", real)
+    src = source_dir(Variant(law, "plain", real))
     obj = tmp_path / "wmr.o"
     assert checks.compile_strict(cc, src / "wmr.c", [src], obj) == ""
     assert checks.symbol_findings(obj) == []
@@ -56,8 +56,8 @@ def _header_structs(text):
 
 @pytest.mark.parametrize("law,real", BUILDS, ids=IDS)
 def test_ctypes_structs_are_the_headers(law, real):
-    header = _header_structs((source_dir(law, "plain", real) / "wmr.h").read_text())
+    header = _header_structs((source_dir(Variant(law, "plain", real)) / "wmr.h").read_text())
     ctype = {"wmr_real": {"double": "c_double", "float": "c_float"}[real], "int32_t": "c_int"}
-    for key, cls in structs(law, "plain", real).items():
+    for key, cls in structs(Variant(law, "plain", real)).items():
         fields = [(n, t.__name__) for n, t in cls._fields_]
         assert [(n, ctype[t]) for n, t in header[f"wmr_{key}"]] == fields, key

@@ -12,6 +12,7 @@ from wmrslip.checks import strict as checks
 from wmrslip.codegen.render import render_all, write
 from wmrslip.config.gains import load_gains
 from wmrslip.paths import generated
+from wmrslip.program.step import Variant
 
 GENERATED = generated()
 TREES = ("generated", "bias")
@@ -32,7 +33,7 @@ def tree(request, tmp_path_factory):
     if request.param == "generated":
         return GENERATED
     out = tmp_path_factory.mktemp("bias")
-    write(render_all(load_gains(), "composite", "bias"), out)
+    write(render_all(load_gains(), Variant("composite", "bias")), out)
     return out
 
 
@@ -87,7 +88,7 @@ def test_step_findings_of_a_clean_and_a_broken_folder(tmp_path):
 def test_committed_step_is_a_checked_build(real):
     from wmrslip.codegen.render import source_dir
 
-    src = source_dir(load_gains().law, "plain", real)
+    src = source_dir(Variant(load_gains().law, "plain", real))
     for name in ("wmr.h", "wmr.c"):
         assert (GENERATED / real / name).read_bytes() == (src / name).read_bytes(), name
 
@@ -111,7 +112,7 @@ def test_cortex_m4f_build_has_no_data_or_bss():
     from wmrslip.checks.size import measure
 
     for law, observer in (("derived", "plain"), ("composite", "plain"), ("composite", "bias")):
-        m = measure("float", law, observer=observer)
+        m = measure(Variant(law, observer, "float"))
         assert m["data"] == 0 and m["bss"] == 0
         step = m["functions"]["wmr_step"]
         assert 0 < step["text"] < m["text"] < 8192 and 0 < step["stack"] < 512

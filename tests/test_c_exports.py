@@ -26,7 +26,7 @@ from wmrslip.design.control import composite_design, derive, paper_design
 from wmrslip.harness import clib
 from wmrslip.program.evaluate import compiled_step
 from wmrslip.program.ranges import REAL_TYPES, admissible
-from wmrslip.program.step import LAWS, OBSERVERS, STATUS
+from wmrslip.program.step import LAWS, OBSERVERS, STATUS, Variant
 
 BUILDS = [(law, obs, real) for obs in OBSERVERS for law in LAWS for real in ("double", "float")]
 IDS = [f"{a}-{b}-{c}" for a, b, c in BUILDS]
@@ -35,7 +35,7 @@ U = {"double": 2.0**-53, "float": 2.0**-24}
 
 @pytest.fixture(scope="module", params=BUILDS, ids=IDS)
 def lib(request):
-    return clib.load(*request.param)
+    return clib.load(Variant(*request.param))
 
 
 def as_real(real, x):
@@ -443,7 +443,7 @@ def test_configure_admits_exactly_the_derived_epsilon_range(lib):
 # overflows.
 def invalid_values(lib):
     tiny = {"double": 5e-324, "float": 1e-45}[lib.real]
-    divisors = {d.name for d in compiled_step(lib.law, lib.observer).configured.divisors}
+    divisors = {d.name for d in compiled_step(lib.variant).configured.divisors}
     bad = {"b": -1.0, "r": -1.0, "k1": 0.0, "k2": -1.0, "k3": -1.0, "rho_L": 0.0,
            "rho_R": math.nan, "gamma": -0.1, "gamma_v": -math.inf, "L": 0.0,
            "a_min": -1.0, "a_max": -math.inf, "wheel_limit": -1.0, "Ts": math.inf,
@@ -461,7 +461,7 @@ def test_configure_names_the_first_invalid_parameter(lib):
     bad = invalid_values(lib)
     _, before = lib.configure(to_struct(lib.Params, p0))
     snapshot = bytes(before)
-    ref = compiled_step(lib.law, lib.observer)
+    ref = compiled_step(lib.variant)
     for i, first in enumerate(names):
         for second in names[i:]:
             p = dict(p0, **{first: bad[first], second: bad[second]})
@@ -566,7 +566,7 @@ def test_shift_reports_a_non_finite_state(lib, bad):
         assert raw(s) == before
         if lib.real == "double":
             state = to_dict(s)
-            assert compiled_step(lib.law, lib.observer).shift_origin(
+            assert compiled_step(lib.variant).shift_origin(
                 to_dict(c), state, 1.0, -1.0)[0] == STATUS["ERR_STATE"]
     big = REAL_TYPES[lib.real].max
     _, s = lib.init(c, 0.0, 0.0, 0.0)
@@ -584,7 +584,7 @@ STATUS_MACROS = {f"WMR_{k}": v for k, v in STATUS.items()}
 def header_docs(lib) -> dict[str, set[str]]:
     """{function: status macros its comment's "Returns:" lists} of the
     build's wmr.h (WMR_PARAM_<NAME> stands for every parameter's macro)."""
-    text = (source_dir(lib.law, lib.observer, lib.real) / "wmr.h").read_text()
+    text = (source_dir(lib.variant) / "wmr.h").read_text()
     params = {f"WMR_PARAM_{f.upper()}" for f, _ in lib.Params._fields_}
     docs = {}
     for comment, protos in re.findall(
@@ -700,9 +700,9 @@ TESTED = {
 def test_every_exported_function_is_tested(observer):
     """The functions wmr.h declares are exactly those this file tests (a new
     export without a test fails here), and each has a header comment."""
-    lib = clib.load("composite", observer, "double")
+    lib = clib.load(Variant("composite", observer, "double"))
     declared = set(header_docs(lib))
-    text = (source_dir("composite", observer, "double") / "wmr.h").read_text()
+    text = (source_dir(Variant("composite", observer, "double")) / "wmr.h").read_text()
     assert declared == set(re.findall(r"^(?:void|int32_t|wmr_real) (wmr_\w+)\(", text, re.M))
     assert declared == set(TESTED)
     for tests in TESTED.values():

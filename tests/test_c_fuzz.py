@@ -9,7 +9,7 @@ import pytest
 from wmrslip.checks import fuzz
 from wmrslip.codegen import ekf_lib
 from wmrslip.codegen.render import source_dir
-from wmrslip.program.step import LAWS, OBSERVERS
+from wmrslip.program.step import LAWS, OBSERVERS, Variant
 
 pytestmark = pytest.mark.clang
 
@@ -18,12 +18,12 @@ pytestmark = pytest.mark.clang
 @pytest.mark.parametrize("law", list(LAWS))
 @pytest.mark.parametrize("real", ["double", "float"])
 def test_short_fuzz_run(law, real, observer):
-    assert fuzz.run(law, real, runs=20_000, max_time=20, observer=observer) == 20_000
+    assert fuzz.run(Variant(law, observer, real), runs=20_000, max_time=20) == 20_000
 
 
 def _broken(tmp_path, old, new):
     src = tmp_path / "src"
-    shutil.copytree(source_dir("composite", "plain", "double"), src)
+    shutil.copytree(source_dir(Variant("composite", "plain", "double")), src)
     wmr_c = src / "wmr.c"
     text = wmr_c.read_text()
     assert text.count(old) == 1  # one mutation that compiles: a build error is no catch
@@ -34,7 +34,7 @@ def _broken(tmp_path, old, new):
 def test_fuzz_target_catches_nonzero_error_outputs(tmp_path):
     src = _broken(tmp_path, "        out->omega_L = 0.0;\n", "        out->omega_L = 1.0;\n")
     with pytest.raises(subprocess.CalledProcessError):
-        fuzz.run("composite", "double", runs=30_000, max_time=20, src=src)
+        fuzz.run(Variant("composite", "plain", "double"), runs=30_000, max_time=20, src=src)
 
 
 def test_fuzz_target_catches_an_unreported_non_finite_input(tmp_path):
@@ -43,7 +43,7 @@ def test_fuzz_target_catches_an_unreported_non_finite_input(tmp_path):
     check = "        status = WMR_ERR_INPUT;\n    } else if (!isfinite(state_residue)) {\n"
     src = _broken(tmp_path, check, check.replace("WMR_ERR_INPUT", "otherwise"))
     with pytest.raises(subprocess.CalledProcessError):
-        fuzz.run("composite", "double", runs=30_000, max_time=20, src=src)
+        fuzz.run(Variant("composite", "plain", "double"), runs=30_000, max_time=20, src=src)
 
 
 def test_fuzz_target_catches_a_wheel_command_beyond_the_limit(tmp_path):
@@ -52,7 +52,7 @@ def test_fuzz_target_catches_a_wheel_command_beyond_the_limit(tmp_path):
     line = "        const wmr_real out_omega_L = omega_L_per_peak*wheel_gain;\n"
     src = _broken(tmp_path, line, line.replace("*wheel_gain;", "*wheel_gain*1.01;"))
     with pytest.raises(subprocess.CalledProcessError):
-        fuzz.run("composite", "double", runs=30_000, max_time=20, src=src)
+        fuzz.run(Variant("composite", "plain", "double"), runs=30_000, max_time=20, src=src)
 
 
 def test_fuzz_target_catches_a_shift_that_misreports_the_state(tmp_path):
@@ -60,7 +60,7 @@ def test_fuzz_target_catches_a_shift_that_misreports_the_state(tmp_path):
     check = "    } else if (!isfinite(state)) {\n        status = WMR_ERR_STATE;\n"
     src = _broken(tmp_path, check, check.replace("WMR_ERR_STATE", "WMR_ERR_OUTPUT"))
     with pytest.raises(subprocess.CalledProcessError):
-        fuzz.run("composite", "double", runs=30_000, max_time=20, src=src)
+        fuzz.run(Variant("composite", "plain", "double"), runs=30_000, max_time=20, src=src)
 
 
 @pytest.mark.parametrize("real", ["double", "float"])

@@ -1,6 +1,6 @@
 """Each build of the compiled step (update law x observer variant x real
 type, through the harness's loader) against the Python evaluation of the same
-design step, design.evaluate.compiled_step(law, observer): configure, init
+design step, design.evaluate.compiled_step(Variant(law, observer)): configure, init
 and step.
 
 Norms (status codes must be equal in both):
@@ -30,6 +30,7 @@ from wmrslip.program.step import (
     OMEGA_SOURCES,
     PARAMS,
     STATUS,
+    Variant,
     params_of,
     state_of,
 )
@@ -42,11 +43,11 @@ IDS = [f"{a}-{b}-{c}" for a, b, c in BUILDS]
 
 @pytest.fixture(scope="module", params=BUILDS, ids=IDS)
 def lib(request):
-    return clib.load(*request.param)
+    return clib.load(Variant(*request.param))
 
 
 def reference(lib):
-    return compiled_step(lib.law, lib.observer)
+    return compiled_step(lib.variant)
 
 
 def random_points(n, seed=3, observer="plain"):
@@ -139,7 +140,7 @@ def base_point(law="composite", observer="plain"):
     inputs = {"X": -2.0, "Y": -2.0, "x_ref": 0.1, "y_ref": 0.1, "cos_theta_ref": math.cos(th),
               "sin_theta_ref": math.sin(th), "v_ref": 0.5, "omega_ref": 0.0, "omega_gyro": 0.1,
               "fix_valid": 1.0, "fix_age": 0.0}
-    lib = clib.load(law, observer, "double")
+    lib = clib.load(Variant(law, observer, "double"))
     p = lib.params_default()
     _, c = lib.configure(p)
     status, s = lib.init(c, -2.0, -2.0, 0.0)
@@ -185,7 +186,7 @@ def test_edge_cases(law, observer, real, case):
     inputs.update(di)
     state.update({k: v for k, v in ds.items() if k in state})
     params.update(dp)
-    status = compare(clib.load(law, observer, real), inputs, state, params)
+    status = compare(clib.load(Variant(law, observer, real)), inputs, state, params)
     assert status >= 0
     if case.startswith("limit active"):
         assert status & STATUS["FLAG_LIMITED"]
@@ -207,7 +208,7 @@ def run_failing(lib, inputs, state, params, expected, reference=True):
     assert raw(s) == before, "state changed on error"
     assert all(getattr(out, n) == 0.0 for n in lib.real_outputs)
     if reference:
-        assert compiled_step(lib.law, lib.observer)(inputs, state, pc)[0] == expected
+        assert compiled_step(lib.variant)(inputs, state, pc)[0] == expected
 
 
 FIELDS = [("inputs", s.name) for s in INPUTS] + [("state", s.name) for s in state_of("plain")]
@@ -229,7 +230,7 @@ def test_non_finite_variant_state(bad):
              if s not in state_of("plain")]
     assert extra
     for obs, name in extra:
-        lib = clib.load("composite", obs, "double")
+        lib = clib.load(Variant("composite", obs, "double"))
         inputs, state, params = base_point("composite", obs)
         state[name] = bad
         run_failing(lib, inputs, state, params, STATUS["ERR_STATE"])
@@ -273,7 +274,7 @@ NON_FINITE_CONSTANTS = [("k2", 1e-310), ("r", 1e-310)]
 def expected_configure_status(law, params, observer="plain") -> int:
     """Independently of the float arithmetic: each constant evaluated exactly
     (rationals); the first whose magnitude exceeds DBL_MAX names its parameter."""
-    ref = compiled_step(law, observer)
+    ref = compiled_step(Variant(law, observer))
     names = list(params_of(observer))
     exact = {s: sp.Rational(params[s.name]) for s in names}
     big = sp.Float(sys.float_info.max, 30)
@@ -294,11 +295,11 @@ def expected_configure_status(law, params, observer="plain") -> int:
 @pytest.mark.parametrize("observer", list(OBSERVERS))
 @pytest.mark.parametrize("law", list(LAWS))
 def test_configure_rejects_non_finite_derived_constant(law, observer, name, value):
-    lib = clib.load(law, observer, "double")
+    lib = clib.load(Variant(law, observer, "double"))
     _, _, params = base_point(law, observer)
     bad = dict(params, **{name: value})
     # the parameter itself passes its condition
-    assert compiled_step(law, observer).check_params(bad) == 0
+    assert compiled_step(Variant(law, observer)).check_params(bad) == 0
     expected = expected_configure_status(law, bad, observer)
     if law != "fixed" or name != "k2":  # fixed estimates need no 1/k2
         assert expected == 1 + [s.name for s in params_of(observer)].index(name)
@@ -307,7 +308,7 @@ def test_configure_rejects_non_finite_derived_constant(law, observer, name, valu
     assert lib.configure(to_struct(lib.Params, bad), config)[0] == expected
     if expected:
         assert raw(config) == before
-    assert compiled_step(law, observer).configure(bad)[0] == expected
+    assert compiled_step(Variant(law, observer)).configure(bad)[0] == expected
 
 
 def test_k2_denormal_is_no_longer_a_projected_step():
@@ -316,10 +317,10 @@ def test_k2_denormal_is_no_longer_a_projected_step():
     wmr_configure rejects k2 (above) and, should a non-finite rate arise
     anyway, it reaches the output check: here a configuration with an
     infinite 1/k2 is forced into the C and the Python step."""
-    lib = clib.load("composite", "plain", "double")
+    lib = clib.load(Variant("composite", "plain", "double"))
     inputs, state, params = base_point("composite")
     c, pc = configs(lib, params)
-    ref = compiled_step("composite")
+    ref = compiled_step(Variant("composite"))
     blamed = [f.symbol.name for f in ref.configured.config
               if f.blame.name == "k2" or "k2" in {s.name for s in f.expr.free_symbols}]
     assert blamed, "no constant depends on k2"
@@ -338,13 +339,13 @@ def test_k2_denormal_is_no_longer_a_projected_step():
 def test_header_macros_match_design():
     from wmrslip.codegen.render import source_dir
 
-    header = (source_dir("composite", "plain", "double") / "wmr.h").read_text()
+    header = (source_dir(Variant("composite", "plain", "double")) / "wmr.h").read_text()
     for i, s in enumerate(PARAMS, start=1):
         assert f"#define WMR_PARAM_{s.name.upper()} ({i})\n" in header
     for k, v in STATUS.items():
         assert f"#define WMR_{k} ({v})\n" in header
     assert '#define WMR_LAW_NAME "composite"\n' in header
-    bias = (source_dir("composite", "bias", "double") / "wmr.h").read_text()
+    bias = (source_dir(Variant("composite", "bias", "double")) / "wmr.h").read_text()
     for i, s in enumerate(params_of("bias"), start=1):
         assert f"#define WMR_PARAM_{s.name.upper()} ({i})\n" in bias
 

@@ -8,7 +8,7 @@ import sympy as sp
 
 from wmrslip.codegen.to_casadi import step_function, to_casadi
 from wmrslip.program.evaluate import compiled_step
-from wmrslip.program.step import INPUTS, LAWS, OBSERVERS, build_step
+from wmrslip.program.step import INPUTS, LAWS, OBSERVERS, Variant, build_step
 
 x, y = sp.symbols("x y", real=True)
 n = sp.Symbol("n", integer=True)
@@ -46,10 +46,10 @@ def test_unsupported_and_unknown_symbols_raise():
 @pytest.mark.parametrize("observer", list(OBSERVERS))
 @pytest.mark.parametrize("law", list(LAWS))
 def test_step_function_matches_design(law, observer):
-    step = build_step(law, observer)
+    step = build_step(Variant(law, observer))
     state_syms, param_syms = step.state, step.params
     f = step_function(step)
-    ev = compiled_step(law, observer)
+    ev = compiled_step(Variant(law, observer))
     names = [n for n, _ in step.outputs]
     g = np.random.default_rng(1)
     for _ in range(300):

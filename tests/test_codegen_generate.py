@@ -15,6 +15,7 @@ from wmrslip.codegen.context import design_hash
 from wmrslip.codegen.render import FILES, environment, render_all
 from wmrslip.config.gains import load_gains
 from wmrslip.program.ranges import admissible
+from wmrslip.program.step import Variant
 
 REPO = Path(__file__).resolve().parent.parent
 GENERATED = REPO / "generated"
@@ -144,7 +145,7 @@ def test_gains_reach_params_default(tmp_path):
 
 
 def test_preamble_and_no_machine_specifics(files):
-    h = design_hash(load_gains().law)
+    h = design_hash(Variant(load_gains().law))
     for rel, text in files.items():
         if rel == "manifest.json":
             continue
@@ -192,7 +193,7 @@ def test_float_variant_differs_only_in_real_type(files):
 def test_manifest_is_sorted_and_hashes_files(files):
     manifest = json.loads(files["manifest.json"])
     assert files["manifest.json"] == json.dumps(manifest, sort_keys=True, indent=1) + "\n"
-    assert manifest["design_hash"] == design_hash(load_gains().law)
+    assert manifest["design_hash"] == design_hash(Variant(load_gains().law))
     assert set(manifest["files"]) == set(files) - {"manifest.json"}
     assert {"context_hash", "gains_hash", "context"} <= set(manifest)
 
@@ -220,11 +221,11 @@ def test_the_split_runs_once_per_build_not_per_real_type(monkeypatch):
                         or real_configure(step))
     for cached in (split.configured, context._lowered, compiled_step, structs):
         cached.cache_clear()
-    ctx = context.render_context(load_gains(), "derived")
+    ctx = context.render_context(load_gains(), Variant("derived"))
     assert set(ctx["variants"]) == {"double", "float"}
-    compiled_step("derived")
-    structs("derived", "plain", "double")
-    structs("derived", "plain", "float")
+    compiled_step(Variant("derived"))
+    structs(Variant("derived", "plain", "double"))
+    structs(Variant("derived", "plain", "float"))
     assert calls == ["derived"]
 
 

@@ -19,7 +19,7 @@ from wmrslip.paths import PAPER_GAINS, SCENARIOS, checkout
 from wmrslip.program import ranges
 from wmrslip.program.evaluate import compiled_step
 from wmrslip.program.hoist import configure
-from wmrslip.program.step import build_step
+from wmrslip.program.step import Variant, build_step
 from wmrslip.verification import run_verification
 
 ROOT = checkout()
@@ -141,7 +141,7 @@ def test_verify_json_is_strict(capsys):
 # -- range analysis -------------------------------------------------------------
 
 def test_range_analysis_passes_the_papers_gains():
-    res = ranges.analyse(configure(build_step(load_gains().law)), load_gains())
+    res = ranges.analyse(configure(build_step(Variant(load_gains().law))), load_gains())
     assert res["problems"] == {"float": [], "double": []}
     for name, out in res["outputs"].items():
         assert math.isfinite(out["max_abs"]), name
@@ -152,11 +152,11 @@ def test_range_analysis_flags_a_configuration_built_to_overflow():
     # k2 = 1e36 is outside the gains model's bounds (which keep every valid
     # file below FLT_MAX); the analysis itself must still see the overflow.
     g = dataclasses.replace(load_gains(), k2=1e36)
-    res = ranges.analyse(configure(build_step(g.law)), g)
+    res = ranges.analyse(configure(build_step(Variant(g.law))), g)
     assert any("overflow" in p and "omega_cmd" in p for p in res["problems"]["float"])
     assert res["problems"]["double"] == []
     g = dataclasses.replace(load_gains(), k2=1e306)
-    res = ranges.analyse(configure(build_step(g.law)), g)
+    res = ranges.analyse(configure(build_step(Variant(g.law))), g)
     assert any("overflow" in p for p in res["problems"]["double"])
 
 
@@ -167,9 +167,9 @@ def test_range_analysis_checks_the_configured_constants_the_c_computes():
     # are multiplied with the state in between), so only an analysis of the
     # configured program sees it.
     g = dataclasses.replace(load_gains(), Ts=1e-30, rho_L=1e-10, k2=1e6)
-    fields = {str(f.expr): f.symbol.name for f in configure(build_step(g.law)).config}
+    fields = {str(f.expr): f.symbol.name for f in configure(build_step(Variant(g.law))).config}
     d = fields["Ts*rho_L/(2*k2)"]
-    res = ranges.analyse(configure(build_step(g.law)), g)
+    res = ranges.analyse(configure(build_step(Variant(g.law))), g)
     assert any(f"constant {d} = Ts*rho_L/(2*k2)" in p and "rounds to 0 in float" in p
                for p in res["problems"]["float"])
     assert not any("rounds to 0" in p for p in res["problems"]["double"])
@@ -200,8 +200,8 @@ def test_range_bounds_contain_sampled_steps():
     """Independent check: the step evaluated at random points of the
     envelope stays inside the analysed bounds."""
     g = load_gains()
-    res = ranges.analyse(configure(build_step(g.law)), g)
-    step, params = compiled_step(g.law), g.step_params()
+    res = ranges.analyse(configure(build_step(Variant(g.law))), g)
+    step, params = compiled_step(Variant(g.law)), g.step_params()
     rng = np.random.default_rng(0)
     lo, hi = g.position
     for _ in range(300):

@@ -15,6 +15,7 @@ from wmrslip.harness import casadi_model, crosscheck
 from wmrslip.harness.sim import initial_state
 from wmrslip.paths import SCENARIOS
 from wmrslip.program import continuous, straightline
+from wmrslip.program.step import Variant
 
 
 @pytest.mark.parametrize("law", ["derived", "composite"])
@@ -25,7 +26,7 @@ def test_the_steps_limit_is_the_designs_continuous_loop(law, source):
     (assembled from design/: (23), (30), (8), (10), (15), (4), the update
     laws) are the same field, at random states."""
     g = load_gains().replace(law=law, omega_source=source)
-    loop = continuous.continuous_loop(law, "plain")
+    loop = continuous.continuous_loop(Variant(law, "plain"))
     f = straightline.compile_code([*loop.state, *loop.inputs], loop.assignments,
                                   list(loop.rates))
     S, _, (vr, wr), rhs = casadi_model.closed_loop_rhs(law, source)

@@ -15,6 +15,7 @@ from wmrslip.design import bias_observer as B
 from wmrslip.design import symbols
 from wmrslip.design.algebra import canonical
 from wmrslip.design.control import composite_design, derive, prediction_error
+from wmrslip.program.step import Variant
 
 # -- exact ------------------------------------------------------------------------
 
@@ -318,7 +319,7 @@ def test_step_of_the_bias_variant():
     from wmrslip.design.algebra import is_zero
     from wmrslip.program.step import build_step
 
-    st = build_step("composite", "bias")
+    st = build_step(Variant("composite", "bias"))
     S = {s.name: s for s in (*st.inputs, *st.state, *st.params)}
     a = {sym.name: e for sym, e in st.assignments}
     nxt = dict(st.next_state)
@@ -333,7 +334,7 @@ def test_step_of_the_bias_variant():
     assert is_zero(a[nxt["b_hat"].name] - expect)
     assert nxt["X_prev"] == X_read and nxt["Y_prev"] == Y_read
     assert is_zero(a["prediction_error"] - (S["omega_gyro"] - S["b_hat"] - S["omega_prev"]))
-    plain = build_step("composite", "plain")
+    plain = build_step(Variant("composite", "plain"))
     for sym, e in plain.assignments:
         assert a[sym.name].subs(S["b_hat"], 0) == e, sym.name
 

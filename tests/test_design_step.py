@@ -9,9 +9,9 @@ from wmrslip.design import model
 from wmrslip.design.algebra import is_zero
 from wmrslip.design.control import derive, paper_design
 from wmrslip.program.evaluate import compiled_step
-from wmrslip.program.step import ON_TIME_FIX, STATUS, build_step
+from wmrslip.program.step import ON_TIME_FIX, STATUS, Variant, build_step
 
-STEP = build_step("derived")
+STEP = build_step(Variant("derived"))
 # Each assignment as written (in earlier assignment symbols), and inlined for
 # the first few (small) ones.
 RAW = {sym.name: expr for sym, expr in STEP.assignments}
@@ -55,20 +55,20 @@ def test_step_rate_is_the_derived_law():
 
 
 def _euler_rate(law):
-    raw = {sym.name: expr for sym, expr in build_step(law).assignments}
+    raw = {sym.name: expr for sym, expr in build_step(Variant(law)).assignments}
     return sp.expand((raw["a_hat_L_euler"] - S["a_hat_L"]) / S["Ts"]), raw
 
 
 def test_one_law_per_build():
     """Each build holds its law only, with no run-time law selector."""
-    fixed = dict(build_step("fixed").next_state)
+    fixed = dict(build_step(Variant("fixed")).next_state)
     assert fixed["a_hat_L"] == S["a_hat_L"] and fixed["a_hat_R"] == S["a_hat_R"]
     derived, _ = _euler_rate("derived")
     composite, raw = _euler_rate("composite")
     printed, _ = _euler_rate("paper_printed")
     # composite = derived + the prediction-error terms, which only it has
     # (the derived build does not even form the speed error)
-    comp_sym = {sym.name: sym for sym, _ in build_step("composite").assignments}
+    comp_sym = {sym.name: sym for sym, _ in build_step(Variant("composite")).assignments}
     assert "speed_prediction_error" not in SYM
     errors = {comp_sym["prediction_error"]: 0, comp_sym["speed_prediction_error"]: 0}
     for eps in errors:
@@ -77,7 +77,7 @@ def test_one_law_per_build():
     # the paper's (20) as printed is not the derived law (the verifier says why)
     assert not is_zero(printed - derived)
     for law in ("fixed", "derived", "composite", "paper_printed"):
-        assert "law" not in {s.name for s in build_step(law).params}
+        assert "law" not in {s.name for s in build_step(Variant(law)).params}
 
 
 def _paper_point():
@@ -98,7 +98,7 @@ def test_reference_step_at_the_paper_initial_condition():
     # Robot at (-2, -2) heading pi/4, reference at the origin heading pi/4:
     # e1 = 2 sqrt 2 along the heading, e2 = 0, e3 = 0, v = v_r + k1 e1.
     inp, st, p = _paper_point()
-    status, out, nxt = compiled_step("derived").run(inp, st, p)
+    status, out, nxt = compiled_step(Variant("derived")).run(inp, st, p)
     assert status == STATUS["OK"]
     assert math.isclose(out["e1"], 2 * math.sqrt(2), rel_tol=1e-14)
     assert abs(out["e2"]) < 1e-14 and abs(out["sin_e3"]) < 1e-14
@@ -108,19 +108,20 @@ def test_reference_step_at_the_paper_initial_condition():
 
 def test_reference_step_errors_leave_state_untouched():
     inp, st, p = _paper_point()
-    assert compiled_step("derived").run({**inp, "X": math.nan}, st, p)[0] == STATUS["ERR_INPUT"]
-    assert compiled_step("derived").run(inp, {**st, "beta": math.inf}, p)[0] == STATUS["ERR_STATE"]
-    assert compiled_step("derived").configure({**p, "k1": -1.0})[0] == 3  # WMR_PARAM_K1
+    derived = compiled_step(Variant("derived"))
+    assert derived.run({**inp, "X": math.nan}, st, p)[0] == STATUS["ERR_INPUT"]
+    assert derived.run(inp, {**st, "beta": math.inf}, p)[0] == STATUS["ERR_STATE"]
+    assert derived.configure({**p, "k1": -1.0})[0] == 3  # WMR_PARAM_K1
     zero = {**st, "alpha": 1.2 * 2, "beta": 1.2 * 2}  # zhat = 0
-    status, out, nxt = compiled_step("derived").run(inp, zero, p)
+    status, out, nxt = compiled_step(Variant("derived")).run(inp, zero, p)
     assert status == STATUS["ERR_OBSERVER"] and nxt == zero and out["omega_L"] == 0.0
 
 
 def test_wheel_limit_scales_both_wheels_and_keeps_curvature():
     inp, st, p = _paper_point()
     inp = {**inp, "omega_ref": 0.5, "y_ref": 0.3}
-    _, free, _ = compiled_step("derived").run(inp, st, p)
-    status, lim, _ = compiled_step("derived").run(inp, st, {**p, "wheel_limit": 10.0})
+    _, free, _ = compiled_step(Variant("derived")).run(inp, st, p)
+    status, lim, _ = compiled_step(Variant("derived")).run(inp, st, {**p, "wheel_limit": 10.0})
     assert status & STATUS["FLAG_LIMITED"]
     assert math.isclose(max(abs(lim["omega_L"]), abs(lim["omega_R"])), 10.0, rel_tol=1e-14)
     assert math.isclose(lim["omega_L"] / lim["omega_R"], free["omega_L"] / free["omega_R"],

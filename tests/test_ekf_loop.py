@@ -33,7 +33,7 @@ def scenario():
 
 
 def _run(sc, **ekf_changes):
-    lib = clib.load(*sim.build_of(sc), "double")
+    lib = clib.load(sim.build_of(sc))
     run = batch.run_of(sc)
     if ekf_changes:
         run = dataclasses.replace(run, ekf={**run.ekf, **ekf_changes})
@@ -233,9 +233,12 @@ def test_a_sweep_runs_both_estimators_on_the_same_draws(tmp_path):
 def test_label_lines_give_the_ratio_of_the_reentry_medians():
     def combo(est, p50):
         return {"estimator": est, "share_reentered": 1.0, "share_diverged": 0.0,
+                "share_tracking_settled": 1.0,
                 "percentiles": {"reentry": {"p50": p50, "p95": p50},
                                 "rms_position_after_settling": {"p95": 0.01},
-                                "outage_position_max": {"p95": None}},
+                                "outage_position_max": {"p95": None},
+                                "steady_slip_rms": {"p50": 0.001, "p95": 0.002},
+                                "steady_wheel_std": {"p50": 0.2, "p95": 0.3}},
                 "outlier_bound_hits": 0,
                 "steady": {"slip_rms": 0.001, "wheel_std": 0.2}}
     lines = label_lines([combo("observer", 3.0), combo("ekf", 1.5)], 10.0, "g", "e")
@@ -279,7 +282,7 @@ def test_the_float_filter_holds_on_the_gnss_sweeps():
         for file, runs in by.items():
             sc, _ = sweep._base(str(base), file, "composite", "gyro", (), "ekf")
             ref, Ts = sweep._reference(str(base), file)
-            out = {real: batch.run_batch(clib.load(*sim.build_of(sc), real), ref, Ts, runs,
+            out = {real: batch.run_batch(clib.load(sim.build_of(sc, real)), ref, Ts, runs,
                                          heading=False) for real in ("float", "double")}
             for f, d in zip(out["float"], out["double"], strict=True):
                 assert f.stop_reason == 0, (name, f.run.tag["index"], f.last_status)

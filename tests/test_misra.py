@@ -8,6 +8,7 @@ import pytest
 
 from wmrslip.checks import misra
 from wmrslip.codegen.render import source_dir
+from wmrslip.program.step import Variant
 
 pytestmark = pytest.mark.cppcheck
 
@@ -22,7 +23,7 @@ def test_no_finding_outside_deviations(unit):
 
 def test_addon_runs_and_catches_a_violation(tmp_path):
     src = tmp_path / "src"
-    shutil.copytree(source_dir("composite", "plain", "double"), src)
+    shutil.copytree(source_dir(Variant("composite", "plain", "double")), src)
     # the header's unused API macros are found: the addon did run
     assert any(rule == "2.5" for _, _, rule in misra.check(src / "wmr.c", [src]))
     wmr_c = src / "wmr.c"

@@ -11,14 +11,14 @@ import pytest
 
 from wmrslip.codegen.ctypes_api import to_dict
 from wmrslip.harness import clib
-from wmrslip.program.step import LAWS, OBSERVERS
+from wmrslip.program.step import LAWS, OBSERVERS, Variant
 
 BUILDS = [(law, obs) for obs in OBSERVERS for law in LAWS]
 
 
 @pytest.fixture(scope="module", params=BUILDS, ids=[f"{a}-{b}" for a, b in BUILDS])
 def lib(request):
-    return clib.load(*request.param, "double")
+    return clib.load(Variant(*request.param, "double"))
 
 
 def _configured(lib, omega_source=1):

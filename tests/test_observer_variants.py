@@ -13,6 +13,7 @@ from wmrslip.codegen.ctypes_api import load_step_library, to_dict
 from wmrslip.config.gains import Gains
 from wmrslip.program import step as step_mod
 from wmrslip.program.evaluate import compiled_step
+from wmrslip.program.step import Variant
 
 
 class ToyBias(step_mod.PlainObserver):
@@ -45,19 +46,19 @@ def toy(monkeypatch):
 
 
 def test_toy_variant_end_to_end(toy):
-    st = step_mod.build_step("composite", toy)
+    st = step_mod.build_step(Variant("composite", toy))
     assert [s.name for s in st.state][-7:] == ["b_hat", "X_prev", "Y_prev", "v_prev",
                                                 "omega_prev", "cos_theta_hat_prev",
                                                 "sin_theta_hat_prev"]
     assert "gamma_b" in {s.name for s in st.params}
-    lib = load_step_library("composite", toy, "double")
+    lib = load_step_library(Variant("composite", toy, "double"))
     assert "b_hat" in dict(lib.State._fields_) and "gamma_b" in dict(lib.Params._fields_)
     p = lib.params_default()
     assert p.gamma_b == 0.25  # wmr_params_default holds the variant's gain too
     p.gamma_b = 0.5
     status, c = lib.configure(p)
     assert status == 0
-    ref = compiled_step("composite", toy)
+    ref = compiled_step(Variant("composite", toy))
     rs, rc = ref.configure(to_dict(p))
     assert rs == 0 and rc == to_dict(c)
     _, s = lib.init(c, -2.0, -2.0, 0.2)

@@ -14,12 +14,12 @@ from wmrslip.codegen.ctypes_api import plant_structs, to_dict
 from wmrslip.design.algebra import is_zero
 from wmrslip.harness import clib
 from wmrslip.program.evaluate import compiled_step
-from wmrslip.program.step import OBSERVERS, SHIFT_ARGS, STATUS, build_step
+from wmrslip.program.step import OBSERVERS, SHIFT_ARGS, STATUS, Variant, build_step
 
 
 @pytest.mark.parametrize("observer", list(OBSERVERS))
 def test_shift_keeps_the_estimate_exactly(observer):
-    step = build_step("composite", observer)
+    step = build_step(Variant("composite", observer))
     S = {s.name: s for s in (*step.inputs, *step.state, *step.params)}
     dX, dY = SHIFT_ARGS
     before = OBSERVERS[observer].estimate(S)
@@ -73,7 +73,7 @@ def _loop(lib, config, n, shift_at=None, d=(0.0, 0.0)):
 
 @pytest.mark.parametrize("observer", list(OBSERVERS))
 def test_closed_loop_shifted_mid_way_matches_to_1e_12(observer):
-    lib = clib.load("composite", observer, "double")
+    lib = clib.load(Variant("composite", observer, "double"))
     p = lib.params_default()
     _, config = lib.configure(p)
     plain = _loop(lib, config, 20_000)
@@ -84,10 +84,10 @@ def test_closed_loop_shifted_mid_way_matches_to_1e_12(observer):
 
 @pytest.mark.parametrize("observer", list(OBSERVERS))
 def test_c_and_python_shift_agree_and_reject_non_finite(observer):
-    lib = clib.load("composite", observer, "double")
+    lib = clib.load(Variant("composite", observer, "double"))
     _, config = lib.configure(lib.params_default())
     _, s = lib.init(config, 1000.0, -250.0, 0.4)
-    ref = compiled_step("composite", observer)
+    ref = compiled_step(Variant("composite", observer))
     before = to_dict(s)
     assert lib.shift_origin(config, 999.5, -250.25, s) == 0
     status, expected = ref.shift_origin(to_dict(config), before, 999.5, -250.25)

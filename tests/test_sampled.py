@@ -15,6 +15,7 @@ from wmrslip.harness.sim import run_c
 from wmrslip.paths import PAPER_GAINS, SCENARIOS
 from wmrslip.program import sampled
 from wmrslip.program.evaluate import compiled_plant, compiled_step
+from wmrslip.program.step import Variant
 
 TUNED = SCENARIOS / "gains_tuned.toml"
 
@@ -49,7 +50,7 @@ def test_reduced_map_is_the_loop_that_runs(gains_file, law):
     g = load_gains(gains_file)
     if law:
         g = g.replace(law=law)
-    step, plant = compiled_step(g.law, g.variant), compiled_plant()
+    step, plant = compiled_step(Variant.of(g)), compiled_plant()
     _, config = step.configure(g.step_params())
     v_r, w_r, aL, aR = 0.7, 0.6, 1.3, 1.6
 
@@ -60,7 +61,7 @@ def test_reduced_map_is_the_loop_that_runs(gains_file, law):
 
     _, state = step.init(config, 1.2, 1.7, 0.6, 1.1, 1.9)
     x = {"X": 1.2, "Y": 1.7, "theta": 0.5, "distance": 0.0}
-    prog = sampled.program(g.law, g.variant)
+    prog = sampled.program(Variant.of(g))
     names = [s.name for s in prog.map.state]
     p = {**sampled.parameters(g, v_r, w_r), "a_L": aL, "a_R": aR}
     gyro, worst = 0.0, 0.0
@@ -86,7 +87,7 @@ def test_symbolic_jacobian_against_finite_differences():
     """The chain rule through the code against central differences of the
     map itself, at the converged motion and at a random point off it."""
     g = load_gains(TUNED)
-    prog = sampled.program(g.law, g.variant)
+    prog = sampled.program(Variant.of(g))
     p = sampled.parameters(g, 0.8, 1.2)
     eq = sampled.equilibrium(prog, p)
     rng = np.random.default_rng(3)
@@ -134,7 +135,7 @@ def test_radius_bound_covers_the_interval():
 
 def test_certified_bound_brackets_the_float_radius():
     g = load_gains(TUNED)
-    prog = sampled.program(g.law, g.variant)
+    prog = sampled.program(Variant.of(g))
     p = sampled.parameters(g, 0.5, 0.25)
     eq = sampled.equilibrium(prog, p)
     cert = sampled.certify(prog, p, eq)
@@ -179,7 +180,7 @@ def test_the_critical_period_separates_convergence_from_divergence(scenario, law
     if law:
         sc = sc.with_run(law=law)
     g, ref = sc.gains, sc.reference
-    prog = sampled.program(g.law, g.variant)
+    prog = sampled.program(Variant.of(g))
     eq = sampled.equilibrium(prog, sampled.parameters(g, ref["v_r"], ref["omega_r"]))
     assert eq.radius < 1
     ts = sampled.critical_period(prog, g, ref["v_r"], ref["omega_r"], True)
@@ -196,7 +197,7 @@ def test_the_papers_design_does_not_settle_at_any_period():
     it at 1 ms and at 0.1 ms alike."""
     sc = load_scenario(SCENARIOS / "paper_line.toml")
     g, ref = sc.gains, sc.reference
-    prog = sampled.program(g.law, g.variant)
+    prog = sampled.program(Variant.of(g))
     for Ts in (g.Ts, g.Ts / 10):
         eq = sampled.equilibrium(prog, sampled.parameters(g, ref["v_r"], 0.0, Ts))
         assert eq.radius > 1

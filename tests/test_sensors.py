@@ -16,6 +16,7 @@ from wmrslip.harness import batch, clib, metrics, sensors
 from wmrslip.harness.engine_abi import COL
 from wmrslip.harness.sim import run_c
 from wmrslip.paths import SCENARIOS
+from wmrslip.program.step import Variant
 
 SCEN = SCENARIOS
 
@@ -86,7 +87,7 @@ def test_the_python_fix_stream_is_the_engines():
     sc = sc.with_noise(xy_std=0.02, seed=5)
     res = run_c(sc)
     run = batch.run_of(sc)
-    fs = sensors.FixStream(clib.load("composite", "bias"), run,
+    fs = sensors.FixStream(clib.load(Variant("composite", "bias")), run,
                            sc.gains.Ts)
     rows = [fs.next(k, res.trace[k, COL["X"]], res.trace[k, COL["Y"]])
             for k in range(len(res.trace))]
@@ -168,7 +169,7 @@ def test_sensor_bounds_are_one_line_errors_naming_the_key():
 def test_many_runs_with_sensors_equal_runs_one_by_one():
     sc = _sc(duration=5.0, fix_rate=20.0, fix_latency=0.02, outlier_share=0.1,
              outlier_size=0.3)
-    lib = clib.load("composite", "bias", "double")
+    lib = clib.load(Variant("composite", "bias", "double"))
     ref = batch.reference_matrix(reference_arrays(sc))
     base = batch.run_of(sc)
     runs = [replace(base, xy_std=0.01, noise_seed=i, fix_phase=0.01 * i) for i in range(4)]

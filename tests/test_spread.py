@@ -12,6 +12,7 @@ from wmrslip.config.gains import load_gains
 from wmrslip.config.scenario import load_scenario
 from wmrslip.harness import spread
 from wmrslip.program import noise, sampled
+from wmrslip.program.step import Variant
 
 
 @pytest.fixture(scope="module")
@@ -44,7 +45,7 @@ def test_a_fix_every_sample_is_the_verified_sampled_loop():
     different map: ON_TIME_FIX substituted before the chain rule)."""
     g = load_gains(paths.SCENARIOS / "gains_tuned.toml")
     p = sampled.parameters(g, 0.5, 0.0)
-    verified = sampled.equilibrium(sampled.program(g.law, g.variant), p).radius
+    verified = sampled.equilibrium(sampled.program(Variant.of(g)), p).radius
     predicted = noise.spread(g, 0.5, 0.0, noise.SensorSpec(0.0, 1, 0, 0.0))
     assert predicted.period == 1
     assert predicted.radius == pytest.approx(verified, abs=1e-12)

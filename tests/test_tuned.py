@@ -15,6 +15,7 @@ from wmrslip.config.sweep import load_sweep_spec
 from wmrslip.harness import sweep
 from wmrslip.harness.sim import run_c
 from wmrslip.paths import SCENARIOS
+from wmrslip.program.step import Variant
 from wmrslip.verification import gains_claims
 
 SCEN = SCENARIOS
@@ -90,8 +91,8 @@ def test_tuned_s_curve_meets_the_bias_goal_two_seconds_after_a_switch():
     ended 9.7e-3 / 5.9e-3 off."""
     from wmrslip.harness import bias as HB
 
-    sc = HB.configure(load_scenario(SCEN / "paper_s_curve_tuned.toml"), "composite", "bias",
-                      HB.MEMS_GYRO_STD)
+    sc = HB.configure(load_scenario(SCEN / "paper_s_curve_tuned.toml"),
+                      Variant("composite", "bias"), HB.MEMS_GYRO_STD)
     r = HB.run(sc, HB.GOAL_BIAS, HB.MEMS_BIAS_WALK)
     assert 1.5 < r["since_last_switch"] < 2.5, r
     assert HB.goal_met(r), r
@@ -119,7 +120,7 @@ def test_tuned_meets_the_bias_goal(name):
     estimate within 1e-3 rad/s of the truth."""
     from wmrslip.harness import bias as HB
 
-    sc = HB.configure(load_scenario(SCEN / f"{name}_tuned.toml"), "composite", "bias",
+    sc = HB.configure(load_scenario(SCEN / f"{name}_tuned.toml"), Variant("composite", "bias"),
                       HB.MEMS_GYRO_STD)
     r = HB.run(sc, HB.GOAL_BIAS, HB.MEMS_BIAS_WALK)
     assert HB.goal_met(r), r

@@ -25,7 +25,7 @@ __all__ = ["Gains", "Generated", "ReplayRun", "Simulation", "SweepRun", "TuneRun
            "verify"]
 
 _WHERE = {"Gains": "wmrslip.config.gains", "load_gains": "wmrslip.config.gains",
-          "Variant": "wmrslip.program.variant", "Simulation": "wmrslip.harness.simulate",
+          "Variant": "wmrslip.program.step", "Simulation": "wmrslip.harness.simulate",
           "SweepRun": "wmrslip.harness.sweep_run", "ReplayRun": "wmrslip.harness.replay"}
 
 

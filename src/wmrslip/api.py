@@ -17,7 +17,7 @@ from wmrslip.harness.simulate import Simulation
 from wmrslip.harness.simulate import simulate as _simulate
 from wmrslip.harness.sweep_run import SweepRun, run_sweep
 from wmrslip.harness.tune import run_tuning
-from wmrslip.program.variant import Variant
+from wmrslip.program.step import Variant
 from wmrslip.verification import format_report, run_verification
 
 __all__ = ["Generated", "ReplayRun", "Simulation", "SweepRun", "TuneRun", "Variant",
@@ -77,7 +77,7 @@ def generate(out: str | Path, gains: Gains | str | Path | None = None,
                           "give a Variant with the default real")
     # the build generated: its sampled loop at its converged motions
     require_sampled_stability(g.replace(law=variant.law, variant=variant.observer), source)
-    files = render_all(g, variant.law, variant.observer)
+    files = render_all(g, variant)
     removed = write(files, out)
     return Generated(out, variant, tuple(sorted(files)), tuple(removed))
 

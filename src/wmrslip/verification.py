@@ -65,6 +65,7 @@ from wmrslip.design.symbols import (
 from wmrslip.program import continuous, diskcache, ekf, ranges, sampled
 from wmrslip.program.hoist import configured
 from wmrslip.program.plant import closed_form_increment
+from wmrslip.program.step import Variant
 
 
 @dataclass(frozen=True)
@@ -819,7 +820,7 @@ def run_verification(gains: Gains, source: str = "gains") -> dict:
 def _run_verification(gains: Gains, source: str) -> dict:
     # the program the C evaluates: the build's law and observer variant, after the split
     # (built first: the second process inherits the step)
-    program = configured(gains.law, gains.variant)
+    program = configured(Variant.of(gains))
     # Two processes where there is work for both (2 cores): the symbolic
     # claims (the longest part, about 5 s) in the second, the gains' claims
     # and the sampled analysis (about 2 s each) here; with the symbolic

@@ -37,7 +37,7 @@ from wmrslip.codegen.flags import BASE_FLAGS
 from wmrslip.codegen.render import source_dir
 from wmrslip.codegen.to_casadi import to_casadi
 from wmrslip.program import ekf_program
-from wmrslip.program.step import INPUTS, PARAMS, STATE, build_step
+from wmrslip.program.step import INPUTS, PARAMS, REALS, STATE, Variant, build_step
 
 HERE = paths.BENCH_C
 API = ("wmr_params_default", "wmr_configure", "wmr_init", "wmr_shift_origin", "wmr_step",
@@ -58,7 +58,7 @@ def names(laws=BENCH_LAWS) -> list[str]:
 
 
 def casadi_functions(law: str) -> tuple[ca.Function, ca.Function]:
-    step = build_step(law)
+    step = build_step(Variant(law))
     params = step.params
     sx = {s.name: ca.SX.sym(s.name) for s in (*step.inputs, *step.state, *params)}
     theta_ref = ca.SX.sym("theta_ref")
@@ -96,7 +96,7 @@ def casadi_functions(law: str) -> tuple[ca.Function, ca.Function]:
 def sample_table() -> np.ndarray:
     """1024 rows (inputs, state before the step, params) of the paper's
     straight line with the composite law, every 5th sample from t = 0."""
-    lib, plant = load_step_library(HEADLINE), load_plant_library()
+    lib, plant = load_step_library(Variant(HEADLINE)), load_plant_library()
     p = lib.params_default()
     _, config = lib.configure(p)
     _, s = lib.init(config, -2.0, -2.0, 0.0)
@@ -164,7 +164,7 @@ def build(folder: Path, laws=BENCH_LAWS, cc: str = "gcc",
           sources: dict | None = None) -> Path:
     """The benchmark executable; `sources` maps (law, real) to a folder with
     wmr.h/wmr.c (default: the rendered build of the design)."""
-    step = build_step(HEADLINE)
+    step = build_step(Variant(HEADLINE))
     sizes = [f"-DBENCH_N_{k}={len(v)}" for k, v in (
         ("INPUTS", step.inputs), ("STATE", step.state), ("PARAMS", step.params),
         ("OUTPUTS", step.outputs))]
@@ -188,8 +188,8 @@ def build(folder: Path, laws=BENCH_LAWS, cc: str = "gcc",
         compile_(folder / f"casadi_{law}.c", f"casadi_{law}.o", loose)
         compile_(HERE / "bench_casadi.c", f"bench_casadi_{law}.o",
                  [*loose, f"-I{HERE}", f"-DLAW={law}"])
-        for real in ("double", "float"):
-            src = (sources or {}).get((law, real)) or source_dir(law, "plain", real)
+        for real in REALS:
+            src = (sources or {}).get((law, real)) or source_dir(Variant(law, "plain", real))
             tag = f"{law}_{real}"
             rename = [f"-D{f}={f.replace('wmr_', f'wmr_{tag}_')}" for f in API]
             rename += [f"-Dwmr_{h}=wmr_{tag}_{h}" for h in ("min", "max", "error")]
@@ -201,7 +201,7 @@ def build(folder: Path, laws=BENCH_LAWS, cc: str = "gcc",
         entries += [(f"casadi_paper_form_{law}", f"bench_casadi_paper_{law}"),
                     (f"casadi_same_form_{law}", f"bench_casadi_same_{law}")]
     _write_ekf_table(folder)
-    for real, name in zip(("double", "float"), EKF_NAMES, strict=True):
+    for real, name in zip(REALS, EKF_NAMES, strict=True):
         src = ekf_lib.source_dir(real)
         rename = [f"-D{f}={f.replace('wmr_ekf_', f'{name}_')}" for f in EKF_API]
         inc = [f"-I{src}", f"-I{HERE}", f"-I{folder}"]
@@ -249,12 +249,12 @@ def report(repeats: int = 21, steps: int = 200_000, laws=BENCH_LAWS) -> int:
         for n in names(laws):
             print(f"{n}_ns_per_step={med[n]:.2f}")
         for law in laws:
-            for real in ("double", "float"):
+            for real in REALS:
                 for form in ("paper_form", "same_form"):
                     suffix = "" if (law, real) == (HEADLINE, "double") else f"_{law}_{real}"
                     ratio = med[f"wmr_{law}_{real}"] / med[f"casadi_{form}_{law}"]
                     print(f"ratio_vs_casadi_{form}{suffix}={ratio:.3f}")
-        for real, name in zip(("double", "float"), EKF_NAMES, strict=True):
+        for real, name in zip(REALS, EKF_NAMES, strict=True):
             suffix = "" if real == "double" else "_float"
             ratio = med[name] / med[f"wmr_{HEADLINE}_{real}"]
             print(f"ekf_step_ratio_vs_wmr_step{suffix}={ratio:.3f}")

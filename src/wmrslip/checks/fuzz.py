@@ -14,7 +14,7 @@ from wmrslip import paths
 from wmrslip.codegen import ekf_lib
 from wmrslip.codegen.build import CACHE, build_executable
 from wmrslip.codegen.render import source_dir
-from wmrslip.program.step import LAWS, OBSERVERS
+from wmrslip.program.step import LAWS, OBSERVERS, Variant
 
 TARGET = paths.FUZZ_TARGET
 EKF_TARGET = paths.FUZZ_EKF_TARGET
@@ -22,12 +22,10 @@ FLAGS = ("-std=c99", "-g", "-O1", "-fsanitize=fuzzer,address,undefined",
          "-fno-sanitize-recover=all", "-fsanitize=float-cast-overflow")
 
 
-def build(law: str, real: str, cc: str = "clang", src: Path | None = None,
-          observer: str = "plain") -> Path:
+def build(variant: Variant, cc: str = "clang", src: Path | None = None) -> Path:
     """The fuzzer of one build (`src`: a folder with wmr.h/wmr.c instead)."""
-    src = src if src is not None else source_dir(law, observer, real)
-    return build_executable([TARGET, src / "wmr.c"], [src], f"wmr_fuzz_{law}_{observer}_{real}",
-                            cc, FLAGS)
+    src = src if src is not None else source_dir(variant)
+    return build_executable([TARGET, src / "wmr.c"], [src], f"wmr_fuzz_{variant.name}", cc, FLAGS)
 
 
 def build_ekf(real: str, cc: str = "clang", src: Path | None = None) -> Path:
@@ -37,10 +35,10 @@ def build_ekf(real: str, cc: str = "clang", src: Path | None = None) -> Path:
                             FLAGS)
 
 
-def run(law: str, real: str, runs: int, max_time: int, seed: int = 1,
-        src: Path | None = None, observer: str = "plain") -> int:
+def run(variant: Variant, runs: int, max_time: int, seed: int = 1,
+        src: Path | None = None) -> int:
     """Executions run; raises CalledProcessError on a crash or contract failure."""
-    return _fuzz(build(law, real, src=src, observer=observer), runs, max_time, seed)
+    return _fuzz(build(variant, src=src), runs, max_time, seed)
 
 
 def run_ekf(real: str, runs: int, max_time: int, seed: int = 1, src: Path | None = None) -> int:
@@ -76,7 +74,7 @@ def report(runs: int = 1_000_000, max_time: int = 30, reals=None, laws=None,
             for real in reals or ["double", "float"]:
                 name = f"{law} {real}" + ("" if obs == "plain" else f" observer {obs}")
                 try:
-                    n = run(law, real, runs, max_time, observer=obs)
+                    n = run(Variant(law, obs, real), runs, max_time)
                 except subprocess.CalledProcessError:
                     print(f"fuzz {name}: FAILED (see the sanitizer report above)")
                     return 1

@@ -12,7 +12,7 @@ from pathlib import Path
 from wmrslip import paths
 from wmrslip.codegen import ekf_lib
 from wmrslip.codegen.render import source_dir
-from wmrslip.program.step import LAWS, OBSERVERS
+from wmrslip.program.step import LAWS, OBSERVERS, REALS, Variant
 
 # Advisory rules kept, each with its reason (also in docs/checks.md).
 DEVIATIONS = {
@@ -35,10 +35,10 @@ def units() -> list[tuple[Path, list[Path]]]:
            (GENERATED / "float" / "wmr_ekf.c", [GENERATED / "float"])]
     for observer in OBSERVERS:
         for law in LAWS:
-            for real in ("double", "float"):
-                src = source_dir(law, observer, real)
+            for real in REALS:
+                src = source_dir(Variant(law, observer, real))
                 out.append((src / "wmr.c", [src]))
-    for real in ("double", "float"):  # the EKF peer (its rendered build)
+    for real in REALS:  # the EKF peer (its rendered build)
         src = ekf_lib.source_dir(real)
         out.append((src / "wmr_ekf.c", [src]))
     # a build identical to one already listed (generated/ is the gains

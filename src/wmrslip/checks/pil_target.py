@@ -29,6 +29,7 @@ from wmrslip.codegen.build import build_executable
 from wmrslip.codegen.ctypes_api import structs
 from wmrslip.codegen.flags import BASE_FLAGS
 from wmrslip.codegen.render import source_dir
+from wmrslip.program.step import Variant
 
 HERE = paths.PIL_C
 QEMU = "qemu-system-arm"
@@ -115,9 +116,9 @@ def differences(host: np.ndarray, target: np.ndarray, groups) -> tuple[np.ndarra
     return np.any(raw(host) != raw(target), axis=1), fields
 
 
-def _dtypes(law: str, observer: str = "plain") -> dict[str, np.dtype]:
+def _dtypes(variant: Variant) -> dict[str, np.dtype]:
     """numpy layouts of the float build's structs and of replay.c's records."""
-    S = structs(law, observer, "float")
+    S = structs(variant.with_real("float"))
     out, state, inputs, params = (_layout(S[k]) for k in ("outputs", "state", "inputs",
                                                             "params"))
     return {
@@ -132,20 +133,19 @@ def _dtypes(law: str, observer: str = "plain") -> dict[str, np.dtype]:
     }
 
 
-def probe_array(law: str, n: int, observer: str = "plain") -> np.ndarray:
+def probe_array(variant: Variant, n: int) -> np.ndarray:
     """An empty array of n probes (replay.c's layout): fill in state, in,
     shift (dX, dY) and init (X0, Y0, heading guess)."""
-    return np.zeros(n, dtype=_dtypes(law, observer)["probe"])
+    return np.zeros(n, dtype=_dtypes(variant)["probe"])
 
 
-def write_inputs(path: Path, law: str, params: dict, init: tuple, state0: dict,
-                 inputs: np.ndarray, probes: np.ndarray | None = None,
-                 observer: str = "plain") -> None:
+def write_inputs(path: Path, variant: Variant, params: dict, init: tuple, state0: dict,
+                 inputs: np.ndarray, probes: np.ndarray | None = None) -> None:
     """The replay's input file: wmr_params, init arguments, the state to
     start from, n, the inputs (rows in wmr_inputs field order), m, the
     probes, all as the float build's types."""
-    S = structs(law, observer, "float")
-    probes = probe_array(law, 0, observer) if probes is None else probes
+    S = structs(variant.with_real("float"))
+    probes = probe_array(variant, 0) if probes is None else probes
     with path.open("wb") as fh:
         fh.write(bytes(S["params"](**params)))
         fh.write(np.asarray(init, dtype=np.float32).tobytes())
@@ -153,14 +153,14 @@ def write_inputs(path: Path, law: str, params: dict, init: tuple, state0: dict,
         fh.write(np.int32(len(inputs)).tobytes())
         fh.write(np.ascontiguousarray(inputs, dtype=np.float32).tobytes())
         fh.write(np.int32(len(probes)).tobytes())
-        fh.write(np.ascontiguousarray(probes, dtype=_dtypes(law, observer)["probe"]).tobytes())
+        fh.write(np.ascontiguousarray(probes, dtype=_dtypes(variant)["probe"]).tobytes())
 
 
-def _records(law: str, data: bytes, n: int, observer: str = "plain"):
+def _records(variant: Variant, data: bytes, n: int):
     """(statuses, init state bytes, default params bytes, n step records,
     probe results) of a replay's output file."""
-    S = structs(law, observer, "float")
-    t = _dtypes(law, observer)
+    S = structs(variant.with_real("float"))
+    t = _dtypes(variant)
     n_state, n_params = ctypes.sizeof(S["state"]), ctypes.sizeof(S["params"])
     head = tuple(np.frombuffer(data[:8], dtype="<i4").tolist())
     init_state, defaults = data[8:8 + n_state], data[8 + n_state:8 + n_state + n_params]
@@ -172,26 +172,25 @@ def _records(law: str, data: bytes, n: int, observer: str = "plain"):
     return head, init_state, defaults, records, probes
 
 
-def run(law: str, params: dict, init: tuple, state0: dict, inputs: np.ndarray,
-        timeout: float = 600, target_flags=(), probes: np.ndarray | None = None,
-        observer: str = "plain") -> PilResult:
+def run(variant: Variant, params: dict, init: tuple, state0: dict, inputs: np.ndarray,
+        timeout: float = 600, target_flags=(), probes: np.ndarray | None = None) -> PilResult:
     """Replay `inputs` from `state0`, then the `probes`, on the host and on
     the emulated target (built with `target_flags` added); compare."""
-    src = source_dir(law, observer, "float")
+    src = source_dir(variant.with_real("float"))
     sources = [HERE / "replay.c", src / "wmr.c"]
     host = _build("host", sources, [src], "pil")
     target = _build("target", sources, [src], "pil", target_flags)
-    probes = probe_array(law, 0, observer) if probes is None else probes
+    probes = probe_array(variant, 0) if probes is None else probes
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
-        write_inputs(folder / "pil_in.bin", law, params, init, state0, inputs, probes, observer)
+        write_inputs(folder / "pil_in.bin", variant, params, init, state0, inputs, probes)
         subprocess.run([str(host)], cwd=folder, check=True, timeout=timeout)
         host_out = (folder / "pil_out.bin").read_bytes()
         (folder / "pil_out.bin").unlink()
         _run_target(target, folder, timeout)
         target_out = (folder / "pil_out.bin").read_bytes()
-    hs, hi, hd, h, hp = _records(law, host_out, len(inputs), observer)
-    ts, ti, td, t, tp = _records(law, target_out, len(inputs), observer)
+    hs, hi, hd, h, hp = _records(variant, host_out, len(inputs))
+    ts, ti, td, t, tp = _records(variant, target_out, len(inputs))
     if len(h) != len(inputs) or len(t) != len(inputs):
         raise RuntimeError(f"replay wrote {len(h)} (host) / {len(t)} (target) of {len(inputs)} "
                            "steps")
@@ -202,13 +201,13 @@ def run(law: str, params: dict, init: tuple, state0: dict, inputs: np.ndarray,
     # the angles call atan2f, the platform's libm: compared by value, not here
     differ, fields = differences(h, t, ("out", "state"))
     probe_differ, _ = differences(hp, tp, ("status", "shifted", "out", "stepped"))
-    return PilResult(law, len(inputs), int(np.count_nonzero(differ)), fields, hs, ts, hi == ti,
-                     h, t, hd == td, hp, tp, int(np.count_nonzero(probe_differ)))
+    return PilResult(variant.law, len(inputs), int(np.count_nonzero(differ)), fields, hs, ts,
+                     hi == ti, h, t, hd == td, hp, tp, int(np.count_nonzero(probe_differ)))
 
 
-def target_size(law: str, observer: str = "plain") -> dict:
+def target_size(variant: Variant) -> dict:
     """Text and stack of wmr_step in the target build's flags."""
-    m = measure("float", law, errno=False, observer=observer)
+    m = measure(variant.with_real("float"), errno=False)
     return m["functions"]["wmr_step"]
 
 

@@ -17,6 +17,9 @@ from pathlib import Path
 from wmrslip.codegen import ekf_lib
 from wmrslip.codegen.flags import STRICT_WARNINGS
 from wmrslip.codegen.render import source_dir
+from wmrslip.program.step import Variant
+
+FLOAT = Variant(real="float")  # the headline build: the composite law in float
 
 CC = "arm-none-eabi-gcc"
 M4F = ("-mcpu=cortex-m4", "-mthumb", "-mfloat-abi=hard", "-mfpu=fpv4-sp-d16")
@@ -29,10 +32,9 @@ FUNCTIONS = ("wmr_step", "wmr_configure", "wmr_init", "wmr_error", "wmr_params_d
              "wmr_heading", "wmr_e3")
 
 
-def measure(real: str = "float", law: str = "composite", errno: bool = False,
-            src: Path | None = None, observer: str = "plain") -> dict:
+def measure(variant: Variant = FLOAT, errno: bool = False, src: Path | None = None) -> dict:
     """{"text", "data", "bss", "functions": {name: {"text", "stack"}}} of one build."""
-    src = src if src is not None else source_dir(law, observer, real)
+    src = src if src is not None else source_dir(variant)
     with tempfile.TemporaryDirectory() as tmp:
         obj = Path(tmp) / "wmr.o"
         flags = [*FLAGS] + ([] if errno else [NO_ERRNO])
@@ -112,7 +114,7 @@ def report(law: str = "composite") -> int:
         return 0
     for real in ("float", "double"):
         for errno in (False, True):
-            m = measure(real, law, errno)
+            m = measure(Variant(law, "plain", real), errno)
             tag = f"m4f_{real}{'_errno' if errno else ''}"
             print(f"{tag}_library_text_bytes={m['text']} {tag}_library_data_bytes={m['data']} "
                   f"{tag}_library_bss_bytes={m['bss']}")
@@ -126,7 +128,7 @@ def report(law: str = "composite") -> int:
                 print(f"m4f_step_text_bytes={step['text']}")
                 print(f"m4f_step_stack_bytes={step['stack']}")
                 # the bias-estimating observer variant of the same law
-                bias = measure(real, law, errno, observer="bias")["functions"]["wmr_step"]
+                bias = measure(Variant(law, "bias", real), errno)["functions"]["wmr_step"]
                 print(f"m4f_bias_step_text_bytes={bias['text']}")
                 print(f"m4f_bias_step_stack_bytes={bias['stack']}")
     for real in ("float", "double"):

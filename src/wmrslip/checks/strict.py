@@ -14,6 +14,7 @@ from pathlib import Path
 
 from wmrslip.checks import misra
 from wmrslip.codegen.flags import STRICT_WARNINGS
+from wmrslip.program.step import REALS
 
 FLAGS = ("-std=c99", "-O2", *STRICT_WARNINGS)
 WRITABLE = set("DdBbCGgSsVv")  # nm's letters for initialised, zeroed and common data
@@ -71,7 +72,7 @@ def step_findings(tree: Path) -> list[str]:
     each compiler's strict build and its symbols, then MISRA. [] when all pass."""
     found = []
     with tempfile.TemporaryDirectory() as tmp:
-        for real in ("double", "float"):
+        for real in REALS:
             src = tree / real
             for cc in compilers():
                 obj = Path(tmp) / f"{real}_{cc}.o"

@@ -18,7 +18,7 @@ from pathlib import Path
 
 from wmrslip.checks import fuzz, misra, size
 from wmrslip.harness import pil_replay
-from wmrslip.program.step import LAWS, OBSERVERS
+from wmrslip.program.step import LAWS, OBSERVERS, REALS
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -30,7 +30,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p = sub.add_parser("fuzz", help="libFuzzer with ASan and UBSan on every build")
     p.add_argument("--runs", type=int, default=1_000_000, help="executions per build")
     p.add_argument("--max-time", type=int, default=30, help="seconds per build")
-    p.add_argument("--real", choices=("double", "float"), action="append")
+    p.add_argument("--real", choices=REALS, action="append")
     p.add_argument("--law", choices=tuple(LAWS), action="append")
     p.add_argument("--observer", choices=tuple(OBSERVERS), action="append")
     p = sub.add_parser("pil", help="bit-exact replay on the emulated Cortex-M4F")

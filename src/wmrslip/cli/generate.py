@@ -13,7 +13,7 @@ from wmrslip.config.conditions import (
 )
 from wmrslip.config.gains import load_gains
 from wmrslip.paths import PAPER_GAINS
-from wmrslip.program.step import LAWS, OBSERVERS
+from wmrslip.program.step import LAWS, OBSERVERS, Variant
 
 
 def add_arguments(parser) -> None:
@@ -52,7 +52,7 @@ def run(args) -> int:
     if unstable is not None:
         print(f"{args.gains or PAPER_GAINS}: warning: {unstable}; not a matter of the period: "
               "wmrslip verify reports it (sampled.schur_stable)", file=sys.stderr)
-    files = render_all(gains, law, observer)
+    files = render_all(gains, Variant(law, observer))
     if args.check is not None:
         problems = differences(files, args.check)
         for line in problems:

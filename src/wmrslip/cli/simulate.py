@@ -12,7 +12,7 @@ from wmrslip.harness.logs import check_bag_output
 from wmrslip.harness.sim_bag import BAG_PERIOD, write_bag
 from wmrslip.harness.simulate import comparison_markdown, simulate, write_trace
 from wmrslip.harness.tables import fmt
-from wmrslip.program.step import LAWS, OBSERVERS, OMEGA_SOURCES
+from wmrslip.program.step import LAWS, OBSERVERS, OMEGA_SOURCES, REALS
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -34,7 +34,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--estimator", choices=ESTIMATORS,
                    help="override what feeds the control law its estimates ([run] estimator: "
                    "the observer (23) and update law, or the EKF tuned by [ekf])")
-    p.add_argument("--real", choices=("double", "float"), default="double")
+    p.add_argument("--real", choices=REALS, default="double")
     p.add_argument("--no-compare", action="store_true", help="skip the comparison table")
     p.add_argument("--allow-unstable-ts", action="store_true",
                    help="run even if Ts is not below the observer's Euler contraction bound "

@@ -14,7 +14,6 @@ guard block computes only what the guard needs.
 
 import hashlib
 import json
-from functools import cache
 
 import sympy as sp
 
@@ -23,14 +22,21 @@ from wmrslip.config.gains import Gains
 from wmrslip.program.hoist import configured, factored, finite_checks
 from wmrslip.program.plant import build_plant
 from wmrslip.program.ranges import admissible
-from wmrslip.program.step import INPUT_DOMAIN, OMEGA_SOURCES, STATUS, build_step
+from wmrslip.program.step import (
+    DEFAULT,
+    INPUT_DOMAIN,
+    OMEGA_SOURCES,
+    REALS,
+    STATUS,
+    Variant,
+    build_step,
+    by_design,
+)
 
 # 0.3.0: wmr_inputs gained fix_valid, fix_age and wmr_state the heading of the
 # sample before (position fixes at their own rate).
 API_VERSION = (0, 3, 0)
 PREFIX = "wmr"
-REALS = ("double", "float")
-OBSERVER_DEFAULT = "plain"
 # Units of the user's parameters (header comments).
 UNITS = {"b": "m, wheel separation", "r": "m, wheel radius", "k1": "1/s, (10)",
          "k2": "1/m^2, (10)", "k3": "1/s, (10)", "rho_L": "adaptation gain, (20)",
@@ -210,19 +216,20 @@ def _flag_macro(name: str) -> str:
     return {"limit_active": "WMR_FLAG_LIMITED", "projection_active": "WMR_FLAG_PROJECTED"}[name]
 
 
-@cache
-def _lowered(law: str, observer: str):
+@by_design
+def _lowered(variant: Variant):
     """The real-type-independent part of a build: the split step and its
     statements after CSE (computed once, printed per real type)."""
-    c = configured(law, observer)
+    c = configured(variant)
     _, minimal = finite_checks(c)
     return c, lower(c.statements, c.guard_count, c.outputs, c.next_state, extra=minimal,
                     guard_roots=list(c.guard_ok.free_symbols))
 
 
-def step_context(law: str, observer: str, real_c: str, gains: Gains) -> dict:
-    """Everything one (law, observer, real) build's wmr.h and wmr.c need."""
-    c, (guard, body, outputs, next_state, checks) = _lowered(law, observer)
+def step_context(variant: Variant, gains: Gains) -> dict:
+    """Everything one build's wmr.h and wmr.c need."""
+    law, observer, real_c = variant.law, variant.observer, variant.real
+    c, (guard, body, outputs, next_state, checks) = _lowered(variant)
     step = c.step
     cfg_syms = {f.symbol.name for f in c.config}
     names = {s.name: f"in->{s.name}" for s in step.inputs}
@@ -364,11 +371,11 @@ def plant_context() -> dict:
     }
 
 
-@cache
-def design_hash(law: str, observer: str = OBSERVER_DEFAULT) -> str:
+@by_design
+def design_hash(variant: Variant = DEFAULT) -> str:
     """Hash of the design's expressions (this build's step, and the plant)."""
     parts = []
-    for st in (build_step(law, observer), build_plant()):
+    for st in (build_step(variant), build_plant()):
         parts.append(sp.srepr((st.inputs, st.state, st.params, st.assignments, st.guard_count,
                                st.guard, st.outputs, st.next_state, st.guard_ok, st.init,
                                st.conditions)))
@@ -379,21 +386,22 @@ def gains_hash(gains: Gains) -> str:
     return sha256_text(canonical_json(gains.as_dict()))
 
 
-def render_context(gains: Gains, law: str, observer: str = OBSERVER_DEFAULT,
-                   reals=REALS, whole: bool = True) -> dict:
-    """The context of every generated file; `whole=False`: of wmr.h and
+def render_context(gains: Gains, variant: Variant = DEFAULT, reals=REALS,
+                   whole: bool = True) -> dict:
+    """The context of every generated file of `variant`'s law and observer,
+    one step context per real type of `reals`; `whole=False`: of wmr.h and
     wmr.c only (no plant), what one build of the cache needs."""
     ctx = {
         "prefix": PREFIX,
         "version": list(API_VERSION),
-        "law": law,
-        "observer": observer,
-        "design_hash": design_hash(law, observer),
+        "law": variant.law,
+        "observer": variant.observer,
+        "design_hash": design_hash(variant),
         "gains_hash": gains_hash(gains),
         "status": [{"macro": f"WMR_{k}", "value": v} for k, v in STATUS.items()],
         "omega_sources": [{"macro": f"WMR_OMEGA_{k.upper()}", "value": v}
                           for k, v in OMEGA_SOURCES.items()],
-        "variants": {real: step_context(law, observer, real, gains) for real in reals},
+        "variants": {real: step_context(variant.with_real(real), gains) for real in reals},
     }
     if whole:
         ctx["plant"] = plant_context()

@@ -13,7 +13,7 @@ from wmrslip.codegen.build import build_shared
 from wmrslip.codegen.render import plant_dir, source_dir
 from wmrslip.program.hoist import configured
 from wmrslip.program.plant import PLANT_INPUTS, PLANT_OUTPUT_NAMES, PLANT_PARAMS, PLANT_STATE
-from wmrslip.program.step import build_step
+from wmrslip.program.step import DEFAULT, Variant, build_step
 
 CTYPES_REAL = {"double": ctypes.c_double, "float": ctypes.c_float}
 
@@ -23,17 +23,16 @@ def _make(name, fields):
 
 
 @cache
-def structs(law: str = "composite", observer: str = "plain",
-            real: str = "double") -> dict[str, type[ctypes.Structure]]:
+def structs(variant: Variant = DEFAULT) -> dict[str, type[ctypes.Structure]]:
     """Structure classes {"params", "config", "inputs", "state", "outputs"}."""
-    c_real = CTYPES_REAL[real]
-    step = build_step(law, observer)
+    c_real = CTYPES_REAL[variant.real]
+    step = build_step(variant)
     flags = set(step.flags)
     return {
         "params": _make("wmr_params", [(s.name, ctypes.c_int32 if s.is_integer else c_real)
                                        for s in step.params]),
         "config": _make("wmr_config", [(f.symbol.name, ctypes.c_int32 if f.is_int else c_real)
-                                       for f in configured(law, observer).config]),
+                                       for f in configured(variant).config]),
         "inputs": _make("wmr_inputs", [(s.name, c_real) for s in step.inputs]),
         "state": _make("wmr_state", [(s.name, c_real) for s in step.state]),
         "outputs": _make("wmr_outputs", [(n, c_real) for n, _ in step.outputs if n not in flags]
@@ -66,15 +65,25 @@ def to_dict(struct: ctypes.Structure) -> dict:
 @dataclass
 class StepLibrary:
     lib: ctypes.CDLL
-    law: str
-    observer: str
-    real: str
+    variant: Variant
     Params: type
     Config: type
     Inputs: type
     State: type
     Outputs: type
     path: Path
+
+    @property
+    def law(self) -> str:
+        return self.variant.law
+
+    @property
+    def observer(self) -> str:
+        return self.variant.observer
+
+    @property
+    def real(self) -> str:
+        return self.variant.real
 
     @property
     def real_outputs(self) -> tuple[str, ...]:
@@ -150,24 +159,24 @@ def _declare(lib, real: str, S: dict) -> None:
         getattr(lib, f).restype = c_real
 
 
-def load_step_library(law: str = "composite", observer: str = "plain", real: str = "double",
-                      extra_sources: Sequence[Path] = (), extra_include_dirs: Sequence[Path] = (),
-                      cc: str = "gcc", src: Path | None = None, with_plant: bool = False,
+def load_step_library(variant: Variant = DEFAULT, extra_sources: Sequence[Path] = (),
+                      extra_include_dirs: Sequence[Path] = (), cc: str = "gcc",
+                      src: Path | None = None, with_plant: bool = False,
                       name: str = "wmr") -> StepLibrary:
     """Build (cached) and load one build of the step, plus any extra C
     sources (they can #include "wmr.h"; call their symbols through `.lib`).
     `src`: a folder holding wmr.h/wmr.c to use instead of the rendered build."""
-    vdir = src if src is not None else source_dir(law, observer, real)
+    vdir = src if src is not None else source_dir(variant)
     sources = [vdir / "wmr.c", *map(Path, extra_sources)]
     includes = [vdir, *map(Path, extra_include_dirs)]
     if with_plant:
         sources.append(plant_dir() / "wmr_plant.c")
         includes.append(plant_dir())
-    path = build_shared(sources, includes, name=f"{name}_{law}_{observer}_{real}", cc=cc)
+    path = build_shared(sources, includes, name=f"{name}_{variant.name}", cc=cc)
     lib = ctypes.CDLL(str(path))
-    S = structs(law, observer, real)
-    _declare(lib, real, S)
-    return StepLibrary(lib, law, observer, real, S["params"], S["config"], S["inputs"],
+    S = structs(variant)
+    _declare(lib, variant.real, S)
+    return StepLibrary(lib, variant, S["params"], S["config"], S["inputs"],
                        S["state"], S["outputs"], path)
 
 

@@ -20,6 +20,7 @@ from wmrslip.codegen.printer import printer
 from wmrslip.config.gains import Gains
 from wmrslip.program import ekf
 from wmrslip.program import ekf_program as ep
+from wmrslip.program.step import REALS
 
 PREFIX = "wmr_ekf"
 REAL_MAX = {"double": "DBL_MAX", "float": "FLT_MAX"}
@@ -252,7 +253,7 @@ def ekf_hash() -> str:
                                            p.gate_ok, p.positive)) for p in ep.programs()))
 
 
-def ekf_variants(gains: Gains, reals=("double", "float")) -> dict:
+def ekf_variants(gains: Gains, reals=REALS) -> dict:
     """{"ekf_double": context, "ekf_float": context}: the render.FILES
     variants of wmr_ekf.h and wmr_ekf.c."""
     return {f"ekf_{real}": variant_context(real, gains) for real in reals}

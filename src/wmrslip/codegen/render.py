@@ -12,11 +12,12 @@ from pathlib import Path
 import jinja2
 
 from wmrslip import paths
-from wmrslip.codegen.context import OBSERVER_DEFAULT, canonical_json, render_context, sha256_text
+from wmrslip.codegen.context import canonical_json, render_context, sha256_text
 from wmrslip.codegen.ekf_context import ekf_variants
 from wmrslip.codegen.flags import STRICT_WARNINGS
 from wmrslip.config.base import ConfigError
 from wmrslip.config.gains import Gains, load_gains
+from wmrslip.program.step import DEFAULT, Variant
 
 TEMPLATES = paths.TEMPLATES
 
@@ -55,34 +56,34 @@ def environment() -> jinja2.Environment:
                               autoescape=False)
 
 
-def render_variant(law: str, observer: str, real: str, gains: Gains | None = None) -> dict:
+def render_variant(variant: Variant, gains: Gains | None = None) -> dict:
     """{"wmr.h": text, "wmr.c": text} of one build (the build cache's input)."""
     gains = gains if gains is not None else load_gains()
-    ctx = render_context(gains, law, observer, reals=(real,), whole=False)
+    real = variant.real
+    ctx = render_context(gains, variant, reals=(real,), whole=False)
     env = environment()
     out = {}
-    for template, path, variant in FILES:
-        if variant == real:
+    for template, path, file_real in FILES:
+        if file_real == real:
             data = dict(ctx, template=template, **ctx["variants"][real])
             out[path.split("/")[-1]] = env.get_template(template).render(data)
     return out
 
 
-def render_all(gains: Gains, law: str | None = None,
-               observer: str = OBSERVER_DEFAULT) -> dict[str, str]:
-    """{relative path: text} of every generated file, manifest.json included;
-    the law defaults to the gains file's."""
-    ctx = render_context(gains, law or gains.law, observer)
+def render_all(gains: Gains, variant: Variant | None = None) -> dict[str, str]:
+    """{relative path: text} of every generated file, manifest.json included,
+    of `variant`'s law and observer (default: the gains file's), both reals."""
+    ctx = render_context(gains, variant or Variant.of(gains))
     ctx["variants"].update(ekf_variants(gains))
     ctx["example"] = EXAMPLE
     ctx["warning_flags"] = " ".join(STRICT_WARNINGS)
     ctx["build_products"] = list(BUILD_PRODUCTS)
     env = environment()
     files = {}
-    for template, path, variant in FILES:
+    for template, path, file_real in FILES:
         data = dict(ctx, template=template)
-        if variant is not None:
-            data.update(ctx["variants"][variant])
+        if file_real is not None:
+            data.update(ctx["variants"][file_real])
         files[path] = env.get_template(template).render(data)
     manifest = {
         "context": ctx,
@@ -97,13 +98,12 @@ def render_all(gains: Gains, law: str | None = None,
 
 
 @functools.cache
-def source_dir(law: str, observer: str = "plain", real: str = "double",
-               cache: Path | None = None) -> Path:
+def source_dir(variant: Variant = DEFAULT, cache: Path | None = None) -> Path:
     """Folder holding wmr.h and wmr.c of one build (update law, observer
     variant, real type), rendered from the design with the paper's gains as
     defaults into the cache, in a folder
     named by the hash of the text (written once)."""
-    return _cached_folder(render_variant(law, observer, real), cache)
+    return _cached_folder(render_variant(variant), cache)
 
 
 @functools.cache

@@ -194,7 +194,7 @@ def _seg_capacity(runs, n: int) -> int:
 def run_batch(lib, ref: np.ndarray, Ts: float, runs: list[EngineRun], trace: bool = False,
               spec: SettleSpec = DEFAULT_SPEC, heading: bool = True) -> list[BatchResult]:
     """Run `runs` on the reference matrix `ref` (n, len(REF_COLUMNS)) with
-    the loaded build `lib` (`clib.load(law, observer, real)`). `heading`
+    the loaded build `lib` (`clib.load(variant)`). `heading`
     False skips the heading-estimate error metrics (an atan2 per sample,
     13 % of a run): the metrics then have no "heading_error"."""
     n, count = len(ref), len(runs)

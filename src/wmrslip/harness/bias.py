@@ -22,6 +22,7 @@ from wmrslip.config.sweep import load_sweep_spec
 from wmrslip.harness import batch, clib, metrics, sweep
 from wmrslip.harness.sim import build_of, run_c
 from wmrslip.harness.tables import fmt, markdown_table
+from wmrslip.program.step import Variant
 
 # A MEMS gyro as calibrated firmware sees it (choice; docs/design/gyro-bias.md):
 # white noise of 5e-3 rad/s per 1 ms sample (noise density 1.6e-4
@@ -43,7 +44,7 @@ def with_bias(sc: Scenario, bias: float, walk: float = 0.0) -> Scenario:
 def bias_series(sc: Scenario, real: str = "double") -> np.ndarray:
     """The true gyro bias at each sample of `sc`'s run (constant plus walk)."""
     quiet = sc.with_noise(gyro_std=0.0, xy_std=0.0)
-    return batch.noise_arrays(clib.load(*build_of(quiet), real), batch.run_of(quiet),
+    return batch.noise_arrays(clib.load(build_of(quiet, real)), batch.run_of(quiet),
                               sc.gains.Ts, sc.samples)["gyro"]
 
 
@@ -60,11 +61,11 @@ def heading_error(res) -> np.ndarray:
     return np.arctan2(np.sin(d), np.cos(d))
 
 
-def configure(sc: Scenario, law: str, variant: str, gyro_std: float = 0.0,
+def configure(sc: Scenario, build: Variant, gyro_std: float = 0.0,
               seed: int = SEED) -> Scenario:
-    """The scenario with the composite law (or `law`), the gyro-fed observer
-    of `variant`, and white gyro noise of `gyro_std`."""
-    sc = sc.with_run(law=law, omega_source="gyro").with_gains(variant=variant)
+    """The scenario with the law and the gyro-fed observer of `build`, and
+    white gyro noise of `gyro_std`."""
+    sc = sc.with_run(law=build.law, omega_source="gyro").with_gains(variant=build.observer)
     return sc.with_noise(gyro_std=gyro_std, seed=seed)
 
 
@@ -118,7 +119,7 @@ def run(sc: Scenario, bias: float, walk: float = 0.0, real: str = "double") -> d
 def offset_table(scenarios, laws=("derived", "composite"), variants=("plain", "bias"),
                  biases=BIASES) -> list[dict]:
     """Final offsets against the bias, per law and observer variant (no noise)."""
-    return [run(configure(sc, law, variant), b) for sc in scenarios for law in laws
+    return [run(configure(sc, Variant(law, variant)), b) for sc in scenarios for law in laws
             for variant in variants for b in biases]
 
 
@@ -127,9 +128,9 @@ def goal_runs(scenarios, variants=("plain", "bias")) -> list[dict]:
     as the baseline, the plain observer without bias or noise."""
     out = []
     for sc in scenarios:
-        base = run(configure(sc, "composite", "plain"), 0.0)
+        base = run(configure(sc, Variant("composite", "plain")), 0.0)
         out.append(base | {"observer": "plain, no bias, no noise (baseline)"})
-        out += [run(configure(sc, "composite", variant, MEMS_GYRO_STD), GOAL_BIAS,
+        out += [run(configure(sc, Variant("composite", variant), MEMS_GYRO_STD), GOAL_BIAS,
                     MEMS_BIAS_WALK) for variant in variants]
     return out
 

@@ -48,6 +48,7 @@ from wmrslip.design.symbols import (
 from wmrslip.design.symbols import theta as theta_t
 from wmrslip.design.symbols import theta_r as theta_r_t
 from wmrslip.program import continuous, straightline
+from wmrslip.program.step import Variant
 
 STATE_NAMES = ("X", "Y", "theta", "X_r", "Y_r", "theta_r", "a_hat_L", "a_hat_R", "alpha", "beta")
 
@@ -117,7 +118,7 @@ class HybridLoop:
     def __init__(self, sc, rtol=1e-12, atol=1e-12):
         g = sc.gains
         self.sc, self.rtol, self.atol = sc, rtol, atol
-        self.loop = continuous.continuous_loop(g.law, g.variant)
+        self.loop = continuous.continuous_loop(Variant.of(g))
         lp = self.loop
         params = g.step_params(g.variant)
         self.fixed = {s: float(params[s.name]) for s in lp.inputs if s.name in params}
@@ -497,7 +498,7 @@ def integrate(sc, t_out: np.ndarray, segments, x0, rtol=1e-12, atol=1e-12):
 def initial_state(sc, step_state: dict) -> list[float]:
     """The continuous loop's state at t = 0 from the step's initial state
     (wmr_init: the observer fields from the heading guess)."""
-    lp = continuous.continuous_loop(sc.gains.law, sc.gains.variant)
+    lp = continuous.continuous_loop(Variant.of(sc.gains))
     known = {"X": sc.initial["X"], "Y": sc.initial["Y"], "theta": sc.initial["theta"],
              "X_r": sc.reference["x0"], "Y_r": sc.reference["y0"],
              "theta_r": sc.reference["theta0"], **step_state}

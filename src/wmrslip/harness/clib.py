@@ -1,4 +1,4 @@
-"""The harness's one loader of the generated C: `load(law, observer, real)`
+"""The harness's one loader of the generated C: `load(variant)`
 builds one build of the step (rendered into the hash-keyed cache by
 `codegen.render.source_dir`), the generated plant and the batch engine
 (csrc/batch.c), with the generated EKF (wmr_ekf.c, of the same real type:
@@ -26,16 +26,17 @@ from wmrslip.harness.engine_abi import (
     RunStruct,
     layout_mismatch,
 )
+from wmrslip.program.step import DEFAULT, Variant
 
 CSRC = paths.BATCH_C
 
 
 @cache
-def load(law: str = "composite", observer: str = "plain", real: str = "double") -> StepLibrary:
-    """The step of (law, observer, real) with the plant and the batch engine;
-    the engine's functions are on `.lib`."""
-    ekf = ekf_lib.source_dir(real)
-    lib = load_step_library(law, observer, real,
+def load(variant: Variant = DEFAULT) -> StepLibrary:
+    """The step of `variant` with the plant and the batch engine; the
+    engine's functions are on `.lib`."""
+    ekf = ekf_lib.source_dir(variant.real)
+    lib = load_step_library(variant,
                             extra_sources=[CSRC / "batch.c", ekf / "wmr_ekf.c"],
                             extra_include_dirs=[ekf], with_plant=True, name="wmrbatch")
     c = lib.lib
@@ -55,7 +56,7 @@ def load(law: str = "composite", observer: str = "plain", real: str = "double") 
     for name in ("wmr_batch_columns", "wmr_batch_real_size", "wmr_batch_run_size",
                  "wmr_batch_metrics_size", "wmr_batch_config_size"):
         getattr(c, name).restype = ctypes.c_int32
-    sizes = {"wmr_batch_real_size": ctypes.sizeof(CTYPES_REAL[real]),
+    sizes = {"wmr_batch_real_size": ctypes.sizeof(CTYPES_REAL[variant.real]),
              "wmr_batch_run_size": ctypes.sizeof(RunStruct),
              "wmr_batch_metrics_size": ctypes.sizeof(MetricsStruct),
              "wmr_batch_config_size": ctypes.sizeof(Config)}

@@ -35,7 +35,7 @@ from wmrslip.config.scenario import load_scenario
 from wmrslip.harness import batch, clib
 from wmrslip.harness.sim import STEP_TO_TRACE, init_args, run_c
 from wmrslip.program import ekf_program
-from wmrslip.program.step import INPUTS
+from wmrslip.program.step import INPUTS, Variant
 
 SCENARIO = paths.SCENARIOS / "paper_s_curve.toml"
 GNSS_SCENARIO = paths.SCENARIOS / "paper_s_curve_gnss.toml"
@@ -93,7 +93,7 @@ def _wrap(angle: float) -> float:
     return math.remainder(angle, 2 * math.pi)
 
 
-def make_probes(law: str, lib, config, params: dict, observer: str = "plain"):
+def make_probes(lib, config, params: dict):
     """(probes, the design's values for each): the state with z_hat of (23)
     at rho (cos, sin) of theta_hat at (X, Y), reference heading theta_r,
     heading guess theta_hat for wmr_init at (X, Y), a shift of the origin.
@@ -125,7 +125,7 @@ def make_probes(law: str, lib, config, params: dict, observer: str = "plain"):
                              shift, (X, Y, th)))
                 meaning.append({"X": X, "Y": Y, "theta_hat": th, "theta_r": th_r,
                                 "shift": shift, "state": to_dict(s)})
-    probes = pil.probe_array(law, len(rows), observer)
+    probes = pil.probe_array(lib.variant, len(rows))
     for k, (state, inp, shift, init) in enumerate(rows):
         probes[k] = (state, inp, shift, init)
     return probes, meaning
@@ -187,15 +187,16 @@ def replay(case: str, duration: float | None = None, target_flags=()) -> dict:
     """One case of CASES: its closed loop's inputs replayed on the host and
     the target, the probes, and what differs."""
     sc, params, init, inputs, res = closed_loop_inputs(case, duration)
-    law, observer = sc.run["law"], sc.gains.variant
+    variant = Variant(sc.run["law"], sc.gains.variant, "float")
+    law, observer = variant.law, variant.observer
     # the host float build's wmr_init, as the closed loop started
-    lib = clib.load(law, observer, "float")
+    lib = clib.load(variant)
     config = lib.config_of(params)
     status, state0 = lib.init(config, *init)
     assert status == 0
-    probes, meaning = make_probes(law, lib, config, params, observer)
-    r = pil.run(law, params, init, to_dict(state0), inputs, target_flags=target_flags,
-                probes=probes, observer=observer)
+    probes, meaning = make_probes(lib, config, params)
+    r = pil.run(variant, params, init, to_dict(state0), inputs, target_flags=target_flags,
+                probes=probes)
     fixes = inputs[:, [s.name for s in INPUTS].index("fix_valid")]
     # the host replay reproduces the closed loop's own step outputs exactly
     loop_differs = sum(int(np.count_nonzero(r.host["out"][o].astype(np.float64)
@@ -300,7 +301,7 @@ def sources() -> dict[str, str]:
     """What a PIL result was measured on: the content-keyed folder of each
     case's float build and of the float EKF (a changed step is a new folder)."""
     builds = {case: case_scenario(case) for case in CASES}
-    return {case: source_dir(sc.run["law"], sc.gains.variant, "float").name
+    return {case: source_dir(Variant(sc.run["law"], sc.gains.variant, "float")).name
             for case, sc in builds.items()} | {
         "ekf": ekf_lib.source_dir("float").name}
 
@@ -384,7 +385,7 @@ def report(duration: float | None = None, save: Path | None = None) -> int:
     total, bad, ok = 0, 0, True
     for case in CASES:
         r = replay(case, duration)
-        size = pil.target_size(r["law"], r["observer"])
+        size = pil.target_size(Variant(r["law"], r["observer"]))
         saved["runs"].append({k: r[k] for k in ("case", "law", "observer", "steps", "fixes",
                                                  "mismatches", "fields", "init_identical",
                                                  "loop_differs", "probes", "probe_mismatches",
@@ -426,7 +427,7 @@ def report(duration: float | None = None, save: Path | None = None) -> int:
         and e["libm_arguments_differing"] == 0 and e["configure_status"] == (0, 0) \
         and e["defaults_identical"] and e["libm_calls"][0] == e["libm_calls"][1] \
         and (duration is not None or e["loop_steps"] >= MIN_STEPS)
-    size = pil.target_size("composite")
+    size = pil.target_size(Variant())
     print(f"pil_target=cortex-m4f(qemu-system-arm -M {pil.MACHINE}) "
           f"pil_steps={total + e['steps']} pil_mismatches={bad + e['mismatches']} "
           f"m4f_step_text_bytes={size['text']} m4f_step_stack_bytes={size['stack']} "

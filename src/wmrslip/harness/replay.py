@@ -43,6 +43,7 @@ from wmrslip.harness.logs import BagSeries, Log, check_bag_output, read_log, wri
 from wmrslip.harness.plots import replay_figures
 from wmrslip.harness.tables import fmt, markdown_table
 from wmrslip.program import ekf_program as ep
+from wmrslip.program.step import Variant
 
 # The per-sample contract of an estimator (its step's arguments and
 # results, in this order).
@@ -438,7 +439,7 @@ def observer_estimator(stream: Stream, cfg: Replay) -> Step:
     _check_finite(stream, cfg.source, "observer")
     gains = require_valid_gains(cfg.gains.replace(Ts=stream.Ts, b=stream.b, r=stream.r),
                                 f"{cfg.source}: [estimator] gains at Ts = {stream.Ts:g} s")
-    lib = load_step_library(gains.law, gains.variant, "double")
+    lib = load_step_library(Variant.of(gains))
     params = gains.step_params() | {"wheel_limit": 0.0}
     config = lib.config_of(params)
     x0, y0, th0 = _start_pose(stream, cfg)

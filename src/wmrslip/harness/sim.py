@@ -26,6 +26,7 @@ from wmrslip.config.scenario import Scenario, reference_arrays
 from wmrslip.harness import batch, clib, sensors
 from wmrslip.harness.engine_abi import COL, TRACE_COLUMNS
 from wmrslip.program.evaluate import compiled_plant, compiled_step
+from wmrslip.program.step import Variant
 
 # Step outputs copied into the trace: (trace column, step output).
 STEP_TO_TRACE = (("omega_L", "omega_L"), ("omega_R", "omega_R"), ("v_cmd", "v"),
@@ -78,15 +79,15 @@ def init_args(sc: Scenario) -> tuple:
             sc.initial["a_hat_R"])
 
 
-def build_of(sc: Scenario) -> tuple[str, str]:
-    """(law, observer variant) of the scenario's build (the gains' law and
-    [observer] variant, which the scenario's [run] settings override)."""
-    return sc.gains.law, sc.gains.variant
+def build_of(sc: Scenario, real: str = "double") -> Variant:
+    """The scenario's build: the gains' law and [observer] variant (which the
+    scenario's [run] settings override), in `real`."""
+    return Variant.of(sc.gains, real)
 
 
 def reference_step(sc: Scenario):
     """The Python evaluation of the scenario's build."""
-    return compiled_step(*build_of(sc))
+    return compiled_step(build_of(sc))
 
 
 def reference_config(sc: Scenario) -> dict:
@@ -117,7 +118,7 @@ def loop_arrays(sc: Scenario, real: str = "double") -> dict:
     ref = reference_arrays(sc)
     n = len(ref["t"])
     run = batch.run_of(sc)
-    return {"ref": ref, "run": run, "noise": batch.noise_arrays(clib.load(*build_of(sc), real),
+    return {"ref": ref, "run": run, "noise": batch.noise_arrays(clib.load(build_of(sc, real)),
                                                                  run, sc.gains.Ts, n), "n": n}
 
 
@@ -154,7 +155,7 @@ def run_python(sc: Scenario, arrays: dict | None = None) -> SimResult:
     ref = {k: v.tolist() for k, v in arrays["ref"].items()}
     noise = {k: v.tolist() for k, v in arrays["noise"].items()}
     slip = _Slip(arrays["run"], sc.gains.Ts)
-    fixes = (sensors.FixStream(clib.load(*build_of(sc)), arrays["run"], sc.gains.Ts)
+    fixes = (sensors.FixStream(clib.load(build_of(sc)), arrays["run"], sc.gains.Ts)
              if sensors.enabled(arrays["run"]) else None)
     config = reference_config(sc)  # configured once: initial_state reuses it
     pparams = plant_params(sc)
@@ -207,7 +208,7 @@ def run_c(sc: Scenario, real: str = "double", arrays: dict | None = None,
           trace: bool = True) -> SimResult:
     """One run through the C batch engine (the generated step and plant in
     C, metrics computed in C): the path of `simulate`, sweeps and tuning."""
-    lib = clib.load(*build_of(sc), real)  # checks batch.c's columns against TRACE_COLUMNS
+    lib = clib.load(build_of(sc, real))  # checks batch.c's columns against TRACE_COLUMNS
     ref = arrays["ref"] if arrays else reference_arrays(sc)
     (res,) = batch.run_batch(lib, batch.reference_matrix(ref), sc.gains.Ts, [batch.run_of(sc)],
                              trace=trace)

@@ -232,8 +232,8 @@ def run_job(job: Job) -> tuple[list[dict], float]:
         by_file.setdefault(run.tag["scenario"], []).append(run)
     for file, runs in by_file.items():
         if lib is None:  # the build of the job's law (and the scenario's observer)
-            lib = clib.load(*build_of(_base(job.base_dir, file, job.law, job.omega_source,
-                                            job.gains)[0]), "double")
+            lib = clib.load(build_of(_base(job.base_dir, file, job.law, job.omega_source,
+                                           job.gains)[0]))
         ref, Ts = _reference(job.base_dir, file)
         for res in batch.run_batch(lib, ref, Ts, runs, heading=job.heading_metrics):
             out[res.run.tag["index"]] = record(res, job.spec.report.converged_bound, Ts)

@@ -30,6 +30,7 @@ from wmrslip.harness.crosscheck import crosscheck, failures
 from wmrslip.harness.plots import _save, plt
 from wmrslip.harness.sim import run_c
 from wmrslip.program import sampled
+from wmrslip.program.step import REALS
 from wmrslip.verification import gains_claims, run_verification
 
 
@@ -379,7 +380,7 @@ def generate_and_check(t: Tuning, gains: Gains, out: Path, start: Gains,
                 "verify_ok": False, "verify_failed": ["sampled.schur_stable"],
                 "crosscheck_ok": False, "crosscheck_failed": ["not run"], "scenarios": []}
     write(render_all(gains), out)
-    for real in ("double", "float"):
+    for real in REALS:
         build_shared([out / real / "wmr.c"], [out / real], name=f"wmr_{real}")
     codegen_failed = step_findings(out)
     example = None

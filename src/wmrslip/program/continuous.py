@@ -24,14 +24,13 @@ integrator's (an estimate is held at a bound while its rate points out).
 """
 
 from dataclasses import dataclass
-from functools import cache
 
 import numpy as np
 import sympy as sp
 
 from wmrslip.program import plant as plant_module
 from wmrslip.program import straightline
-from wmrslip.program.step import OBSERVERS, build_step, on_time_fix
+from wmrslip.program.step import DEFAULT, OBSERVERS, Variant, build_step, by_design, on_time_fix
 
 V_R, W_R, A_L, A_R = (sp.Symbol(n, real=True) for n in ("v_r", "omega_r", "a_L", "a_R"))
 
@@ -75,9 +74,10 @@ def _topological(statements):
     return out
 
 
-@cache
-def continuous_loop(law: str = "composite", observer: str = "plain") -> ContinuousLoop:
-    step, plant = build_step(law, observer), plant_module.build_plant()
+@by_design
+def continuous_loop(variant: Variant = DEFAULT) -> ContinuousLoop:
+    law, observer = variant.law, variant.observer
+    step, plant = build_step(variant), plant_module.build_plant()
     obs = OBSERVERS[observer]
     S = {s.name: s for s in (*step.inputs, *step.state, *step.params)}
     h = S["Ts"]
@@ -164,9 +164,9 @@ def continuous_loop(law: str = "composite", observer: str = "plain") -> Continuo
     return ContinuousLoop(law, observer, state, inputs, tuple(kept), all_rates, projected)
 
 
-@cache
-def _compiled(law: str, observer: str):
-    loop = continuous_loop(law, observer)
+@by_design
+def _compiled(variant: Variant):
+    loop = continuous_loop(variant)
     return loop, straightline.compile_code([*loop.state, *loop.inputs], loop.assignments,
                                            list(loop.rates), "float", "continuous loop")
 
@@ -177,7 +177,7 @@ def converged_rates(gains, v_r: float, omega_r: float, slip: tuple[float, float]
     of a reference of constant v_r, omega_r (robot on the reference,
     heading estimate exact, estimates equal to the true slip (a_L, a_R), no
     bias), by central differences of its rates (relative step `step`)."""
-    loop, f = _compiled(gains.law, gains.variant)
+    loop, f = _compiled(Variant.of(gains))
     params = gains.step_params(gains.variant)
     named = {**params, "a_L": slip[0], "a_R": slip[1], "v_r": v_r, "omega_r": omega_r}
     inputs = [float(named[s.name]) for s in loop.inputs]

@@ -14,7 +14,16 @@ import sympy as sp
 from wmrslip.program.hoist import Configured, configured, finite_checks
 from wmrslip.program.plant import build_plant
 from wmrslip.program.ranges import admissible
-from wmrslip.program.step import INPUT_DOMAIN, REAL_MAX, STATUS, Step, range_bounds
+from wmrslip.program.step import (
+    DEFAULT,
+    INPUT_DOMAIN,
+    REAL_MAX,
+    STATUS,
+    Step,
+    Variant,
+    by_design,
+    range_bounds,
+)
 
 
 def _lambdify(args, expr):
@@ -192,9 +201,9 @@ class CompiledStep:
         return self(inputs, state, config)
 
 
-@cache
-def compiled_step(law: str = "composite", observer: str = "plain") -> CompiledStep:
-    return CompiledStep(configured(law, observer))
+@by_design
+def compiled_step(variant: Variant = DEFAULT) -> CompiledStep:
+    return CompiledStep(configured(variant))
 
 
 @cache

@@ -24,11 +24,10 @@ not already implied by another (x non-finite makes x*y + z non-finite).
 """
 
 from dataclasses import dataclass
-from functools import cache
 
 import sympy as sp
 
-from wmrslip.program.step import Step, build_step
+from wmrslip.program.step import DEFAULT, Step, Variant, build_step, by_design
 
 
 @dataclass(frozen=True)
@@ -167,12 +166,12 @@ def configure(step: Step) -> Configured:
                       guard_ok, outputs, next_state, init, shift, divisors)
 
 
-@cache
-def configured(law: str = "composite", observer: str = "plain") -> Configured:
+@by_design
+def configured(variant: Variant = DEFAULT) -> Configured:
     """The split of one build's step, computed once per process (the C
     rendering of each real type, the Python reference, the ctypes structs
     and the range analysis all read it)."""
-    return configure(build_step(law, observer))
+    return configure(build_step(variant))
 
 
 # -- which values the step checks for finiteness -------------------------------

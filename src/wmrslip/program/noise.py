@@ -35,6 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from wmrslip.program import sampled
+from wmrslip.program.step import Variant
 
 # The coordinates whose spread is reported: (name, unit, how it is formed
 # from the reduced state x: an index or a function of x).
@@ -161,7 +162,7 @@ def spread(gains, v_r: float, omega_r: float, spec: SensorSpec,
     line (omega_r = 0) or circle reference (v_r, omega_r) under `spec`'s
     noise, at the true slip `slip` (default `sampled.slip(gains)`; strictly
     inside [a_min, a_max], where the projection is inactive)."""
-    prog = sampled.program_multirate(gains.law, gains.variant)
+    prog = sampled.program_multirate(Variant.of(gains))
     p = sampled.parameters(gains, v_r, omega_r)
     if slip is not None:
         if not all(gains.a_min < a < gains.a_max for a in slip):

@@ -49,7 +49,6 @@ above 1 read below it.
 
 import math
 from dataclasses import dataclass
-from functools import cache
 
 import mpmath
 import numpy as np
@@ -58,7 +57,7 @@ from mpmath import iv
 
 from wmrslip.program import diskcache, ranges, straightline
 from wmrslip.program import plant as plant_module
-from wmrslip.program.step import OBSERVERS, build_step, on_time_fix
+from wmrslip.program.step import DEFAULT, OBSERVERS, Variant, build_step, by_design, on_time_fix
 
 # The reference and the true slip of the converged motion.
 V_R, W_R, A_L, A_R = (sp.Symbol(n, real=True) for n in ("v_r", "omega_r", "a_L", "a_R"))
@@ -98,10 +97,9 @@ NOISE = ("noise_X", "noise_Y", "noise_gyro")     # this sample's fix and gyro no
 WATCHED = ("omega_L_out", "omega_R_out", "heading_error_out")  # what the sample commands
 
 
-@cache
-def reduced_map(law: str = "composite", observer: str = "plain",
-                multirate: bool = False) -> ReducedMap:
-    """The sampled loop of build `law`, `observer` in reduced coordinates.
+@by_design
+def reduced_map(variant: Variant = DEFAULT, multirate: bool = False) -> ReducedMap:
+    """The sampled loop of `variant`'s law and observer in reduced coordinates.
 
     `multirate`: the loop as it runs with fixes at their own rate, late and
     noisy (the step's position read in full, not `ON_TIME_FIX`). Then
@@ -115,7 +113,8 @@ def reduced_map(law: str = "composite", observer: str = "plain",
     step read. A late fix describes the pose `fix_age` before: the fix is
     the position moved back along the true heading at v_r, first order in
     the age (as the step's carry is)."""
-    step, plant = build_step(law, observer), plant_module.build_plant()
+    law, observer = variant.law, variant.observer
+    step, plant = build_step(variant), plant_module.build_plant()
     obs = OBSERVERS[observer]
     S = {s.name: s for s in (*step.inputs, *step.state, *step.params)}
     # The observer fields its estimate (23) reads become the estimate itself.
@@ -254,15 +253,15 @@ class Program:
         return self.modes[res.key]
 
 
-@cache
-def program(law: str, observer: str) -> Program:
-    return Program(reduced_map(law, observer))
+@by_design
+def program(variant: Variant) -> Program:
+    return Program(reduced_map(variant))
 
 
-@cache
-def program_multirate(law: str, observer: str) -> Program:
+@by_design
+def program_multirate(variant: Variant) -> Program:
     """The map of `reduced_map(multirate=True)`, ready for evaluation."""
-    return Program(reduced_map(law, observer, multirate=True))
+    return Program(reduced_map(variant, multirate=True))
 
 
 # -- the converged motion and its radius --------------------------------------
@@ -672,7 +671,7 @@ def analyse_point(gains, kind: str, v: float, w: float) -> dict:
         return {**row, "feasible": False,
                 "why": f"the converged motion needs {wheel:.4g} rad/s, at or above the "
                        f"{gains.wheel_limit:g} rad/s wheel limit"}
-    prog = program(gains.law, gains.variant)
+    prog = program(Variant.of(gains))
     p = parameters(gains, v, w)
     try:
         eq = equilibrium(prog, p)
@@ -735,7 +734,7 @@ def margin_failure(gains, period_ratio: float | None = None,
     the converged motion of every reference of the envelope, the spectral
     radius at T_s at most `radius`, and below 1 at T_s / period_ratio (so
     Ts* > T_s / period_ratio)."""
-    prog = program(gains.law, gains.variant)
+    prog = program(Variant.of(gains))
     for kind, v, w in envelope_points(gains):
         if gains.wheel_limit > 0 and not converged_wheel_speed(gains, v, w) < gains.wheel_limit:
             continue

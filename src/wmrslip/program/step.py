@@ -4,7 +4,7 @@ This is the single description that the code generator prints and that the
 harness evaluates in Python. Inputs, state, parameters and outputs are
 explicit ordered lists (the C structs follow this order; a new symbol never
 reorders anything silently). One step is built per update law and observer
-variant (`build_step(law, observer)`): both are build-time choices, never
+variant (`build_step(Variant(law, observer))`): both are build-time choices, never
 switched per sample.
 
 One step at sample k (Euler, wheel speeds held over [k Ts, (k+1) Ts)):
@@ -48,17 +48,18 @@ their update (next state of their fields) and their initial state. To add
 one: write such a class, register it in OBSERVERS under its name, and give
 its gains a value in `Gains.step_params()` (wmr_params_default needs them;
 generation names a missing one); the generator (`wmrslip generate
---observer NAME`), the build cache (`codegen.render.source_dir(law, NAME,
-real)`), the Python evaluation (`compiled_step(law, NAME)`), the ctypes
-binding and the harness loader (`harness.clib.load(law, NAME, real)`)
+--observer NAME`), the build cache (`codegen.render.source_dir(Variant(law,
+NAME, real))`), the Python evaluation (`compiled_step(Variant(law, NAME))`),
+the ctypes binding and the harness loader (`harness.clib.load(Variant(law,
+NAME, real))`)
 follow from the lists it declares; its state is placed after the plain
 observer's and before X_prev, its gains before omega_source. The origin
 shift is derived for it (`origin_shift`). tests/test_observer_variants.py
 runs a toy variant through all of it.
 """
 
-from dataclasses import dataclass, field
-from functools import cache
+from dataclasses import dataclass, field, replace
+from functools import cache, wraps
 
 import sympy as sp
 
@@ -216,6 +217,68 @@ class BiasObserver(PlainObserver):
 OBSERVERS = {"plain": PlainObserver(), "bias": BiasObserver()}
 
 
+# -- one build of the step ----------------------------------------------------------------
+# Which update law is compiled in, which observer variant, which real type: the
+# three are chosen at build time (one function per variant, as CMSIS-DSP does),
+# never switched per sample. Every function that builds, renders, loads or
+# analyses a step takes a Variant; the symbolic programs depend on its law and
+# observer only, and `by_design` caches them on those two.
+
+REALS = ("double", "float")
+
+
+@dataclass(frozen=True)
+class Variant:
+    """A build of the step: `law` a key of LAWS, `observer` a key of
+    OBSERVERS (a registry: a new observer variant registers there), `real`
+    of REALS. The defaults are the design's: the composite law, the plain
+    observer (23), double."""
+
+    law: str = "composite"
+    observer: str = "plain"
+    real: str = "double"
+
+    def __post_init__(self):
+        for name, value, allowed in (("law", self.law, tuple(LAWS)),
+                                     ("observer", self.observer, tuple(OBSERVERS)),
+                                     ("real", self.real, REALS)):
+            if value not in allowed:
+                raise ValueError(f"Variant.{name}: {value!r} is not one of "
+                                 f"{', '.join(allowed)}")
+
+    @classmethod
+    def of(cls, gains, real: str = "double") -> "Variant":
+        """The build a gains file names (its law and observer variant)."""
+        return cls(gains.law, gains.variant, real)
+
+    def with_real(self, real: str) -> "Variant":
+        return replace(self, real=real)
+
+    @property
+    def name(self) -> str:
+        """law_observer_real: the build's name in file and library names."""
+        return f"{self.law}_{self.observer}_{self.real}"
+
+
+DEFAULT = Variant()  # the design's build: composite law, plain observer, double
+
+
+def by_design(fn):
+    """`functools.cache` for a function of a Variant (first argument) whose
+    result depends on its law and observer only: a float and a double build
+    share one symbolic program."""
+    cached = cache(fn)
+
+    @wraps(fn)
+    def wrapper(variant: Variant = DEFAULT, *args, **kwargs):
+        if not isinstance(variant, Variant):
+            raise TypeError(f"{fn.__name__}: a Variant, not {variant!r}")
+        return cached(replace(variant, real=REALS[0]), *args, **kwargs)
+
+    wrapper.cache_clear = cached.cache_clear
+    return wrapper
+
+
 def _observer(name: str):
     if name not in OBSERVERS:
         raise ValueError(f"unknown observer variant {name!r} (one of {', '.join(OBSERVERS)})")
@@ -305,12 +368,11 @@ class Program:
             declared.add(sym)
 
 
-@cache
-def build_step(law: str = "composite", observer: str = "plain") -> Step:
-    """The sample step with update law `law` (a key of LAWS) and observer
-    variant `observer` (a key of OBSERVERS)."""
-    if law not in LAWS:
-        raise ValueError(f"unknown law {law!r} (one of {', '.join(LAWS)})")
+@by_design
+def build_step(variant: Variant = DEFAULT) -> Step:
+    """The sample step of `variant`'s update law (a key of LAWS) and observer
+    variant (a key of OBSERVERS)."""
+    law, observer = variant.law, variant.observer
     obs = _observer(observer)
     inputs, state, params = INPUTS, state_of(observer), params_of(observer)
     declared = {s.name: s for s in inputs + state + params}
