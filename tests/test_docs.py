@@ -99,6 +99,11 @@ def test_docs_point_nowhere_outside_the_repository():
         assert "../shared" not in text and "../support" not in text, path.name
 
 
+def test_cli_reference_names_the_environment_variables(cli_text):
+    for var in ("WMRSLIP_CACHE", "WMRSLIP_NO_CACHE", "WMRSLIP_FIGURES"):  # what src/ reads
+        assert f"{var}=" in cli_text, var
+
+
 def test_cli_reference_covers_every_subcommand(cli_text):
     for name in SUBCOMMANDS:
         assert f"## wmrslip {name}" in cli_text, name

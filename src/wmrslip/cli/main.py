@@ -41,8 +41,16 @@ class Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {' '.join(message.split())} (see --help)\n")
 
 
+ENVIRONMENT = (
+    "environment: WMRSLIP_CACHE=DIR keeps the compiled builds and verified claims in DIR "
+    "(default: the checkout's build/cache, else the user's cache folder); "
+    "WMRSLIP_NO_CACHE=1 proves every claim again instead of reading it back; "
+    "WMRSLIP_FIGURES=FILE appends every key=value figure line printed to FILE "
+    "(what the docs' figures are read from)")
+
+
 def build_parser() -> tuple[argparse.ArgumentParser, dict]:
-    parser = Parser(prog="wmrslip", description=__doc__.splitlines()[0])
+    parser = Parser(prog="wmrslip", description=__doc__.splitlines()[0], epilog=ENVIRONMENT)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
     sub.required = True
     parsers = {}
