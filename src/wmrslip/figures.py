@@ -55,10 +55,6 @@ TOKEN = re.compile(r"\{\{\s*([a-z_]+)\.([A-Za-z0-9_./-]+?)(?:\*([0-9.e+-]+))?"
                    r"(?::([^}\s]+))?\s*\}\}")
 
 
-class FigureError(ValueError):
-    """A token names an unknown source, or a key its written source lacks."""
-
-
 class Recorder(io.TextIOBase):
     """stdout, with every complete `key=value` line also appended to `path`."""
 
