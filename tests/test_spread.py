@@ -2,6 +2,8 @@
 loop's periodic Lyapunov equation) against the Monte Carlo of the C engine,
 and the pieces it is built from."""
 
+import json
+
 import numpy as np
 import pytest
 
@@ -111,3 +113,25 @@ def test_cli_refuses_bad_input(tmp_path, capsys):
     # the paper's line switches the slip from a_min = 1 on: the projection is active
     assert main(["spread", str(paths.SCENARIOS / "paper_line_tuned.toml")]) == 2
     assert "strictly inside" in capsys.readouterr().err
+    # two finite factors > 0, checked before the scenario is read
+    assert main(["spread", str(paths.SCENARIOS / "paper_line_tuned.toml"), "--slip", "nan",
+                 "2"]) == 2
+    assert "--slip" in capsys.readouterr().err
+
+
+def test_cli_slip_holds_the_slip_given(capsys):
+    """`--slip A_L A_R` predicts at that slip: the shipped GNSS line, whose
+    schedule starts at a_min = 1 (refused without it: the projection is
+    active there), gives the prediction of the same scenario with the slip
+    held at (1.5, 2.0)."""
+    path = str(paths.SCENARIOS / "paper_line_gnss.toml")
+    assert main(["spread", path]) == 2
+    assert "strictly inside" in capsys.readouterr().err
+    assert main(["spread", path, "--json", "--slip", "1.5", "2.0"]) == 0
+    got = json.loads(capsys.readouterr().out)
+    want = spread.predicted(load_scenario(path).with_slip(
+        {"kind": "time", "a_L": [[0.0, 1.5]], "a_R": [[0.0, 2.0]]}))
+    assert want.std["a_hat_L"] > 0 and want.std["omega_R"] > 0   # 2 cm fixes: noise to see
+    for k, v in want.std.items():
+        assert got["predicted_std"][k] == pytest.approx(v, rel=1e-12), k
+    assert got["predicted_mean"]["a_hat_L"] == pytest.approx(1.5, rel=0.05)

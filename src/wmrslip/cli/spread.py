@@ -20,6 +20,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("scenario", type=Path,
                         help="scenario TOML: a line or circle reference, the slip of its "
                              "schedule's first entry, [noise] and [sensors]")
+    parser.add_argument("--slip", type=float, nargs=2, metavar=("A_L", "A_R"),
+                        help="the true slip factors held (default: the scenario's first "
+                             "slip entry); strictly inside the gains' [a_min, a_max]")
     parser.add_argument("--measure", type=int, default=0, metavar="SEEDS",
                         help="also run the steady scenario with this many noise seeds and "
                              "print the measured std and measured / predicted")
@@ -33,7 +36,12 @@ def run(args) -> int:
         raise ConfigError(f"--measure: expected 0 or a positive count, got {args.measure}")
     if not (math.isfinite(args.settle) and args.settle >= 0):
         raise ConfigError(f"--settle: expected a number of seconds >= 0, got {args.settle}")
+    if args.slip is not None and not all(math.isfinite(a) and a > 0 for a in args.slip):
+        raise ConfigError(f"--slip: expected two finite slip factors > 0, got {args.slip}")
     sc = load_scenario(args.scenario)
+    if args.slip is not None:
+        a_L, a_R = args.slip
+        sc = sc.with_slip({"kind": "time", "a_L": [[0.0, a_L]], "a_R": [[0.0, a_R]]})
     if args.measure and not args.settle < sc.run["duration"]:
         raise ConfigError(f"--settle {args.settle:g} s: not below the run's "
                           f"{sc.run['duration']:g} s")
