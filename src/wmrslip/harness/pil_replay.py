@@ -33,7 +33,7 @@ from wmrslip.config.base import ConfigError, check_output, dumps, read_text
 from wmrslip.config.ekf import engine_settings
 from wmrslip.config.scenario import load_scenario
 from wmrslip.harness import batch, clib
-from wmrslip.harness.sim import STEP_TO_TRACE, init_args, run_c
+from wmrslip.harness.sim import STEP_TO_TRACE, build_of, init_args, run_c
 from wmrslip.program import ekf_program
 from wmrslip.program.step import INPUTS, Variant
 
@@ -187,7 +187,7 @@ def replay(case: str, duration: float | None = None, target_flags=()) -> dict:
     """One case of CASES: its closed loop's inputs replayed on the host and
     the target, the probes, and what differs."""
     sc, params, init, inputs, res = closed_loop_inputs(case, duration)
-    variant = Variant(sc.run["law"], sc.gains.variant, "float")
+    variant = build_of(sc, "float")
     law, observer = variant.law, variant.observer
     # the host float build's wmr_init, as the closed loop started
     lib = clib.load(variant)
@@ -300,10 +300,8 @@ def replay_ekf(duration: float | None = None, target_flags=()) -> dict:
 def sources() -> dict[str, str]:
     """What a PIL result was measured on: the content-keyed folder of each
     case's float build and of the float EKF (a changed step is a new folder)."""
-    builds = {case: case_scenario(case) for case in CASES}
-    return {case: source_dir(Variant(sc.run["law"], sc.gains.variant, "float")).name
-            for case, sc in builds.items()} | {
-        "ekf": ekf_lib.source_dir("float").name}
+    return {case: source_dir(build_of(case_scenario(case), "float")).name
+            for case in CASES} | {"ekf": ekf_lib.source_dir("float").name}
 
 
 def report_section(saved: Path | None = None) -> list[str]:
