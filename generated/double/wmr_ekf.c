@@ -838,7 +838,7 @@ int32_t wmr_ekf_step(const wmr_ekf_config *c, const wmr_ekf_inputs *in, wmr_ekf_
     }
     if (status >= 0) {
         wmr_ekf_late_innovation(c, in, &t, out);
-    status = wmr_ekf_fix_into(c, in, &t, out);
+        status = wmr_ekf_fix_into(c, in, &t, out);
     }
     if (status >= 0) {
         const int32_t detected = wmr_ekf_detect_into(c, in, &t, out);
