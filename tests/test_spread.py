@@ -135,3 +135,23 @@ def test_cli_slip_holds_the_slip_given(capsys):
     for k, v in want.std.items():
         assert got["predicted_std"][k] == pytest.approx(v, rel=1e-12), k
     assert got["predicted_mean"]["a_hat_L"] == pytest.approx(1.5, rel=0.05)
+
+
+def test_cli_peak_gains_bound_the_predicted_std(capsys):
+    """The peak gains `spread` prints are those of the scenario's own fix
+    schedule (10 Hz, 50 ms late), and they bound the white-noise std from
+    above, as the l2 norm of an impulse response is below its l1 norm:
+    std <= sigma_p g_p + sigma_g g_g (the Lyapunov equation and the l1 sum
+    computed apart)."""
+    path = paths.SCENARIOS / "paper_line_gnss.toml"
+    assert main(["spread", str(path), "--json", "--slip", "1.5", "2.0"]) == 0
+    got = json.loads(capsys.readouterr().out)
+    sc = load_scenario(path).with_slip({"kind": "time", "a_L": [[0.0, 1.5]], "a_R": [[0.0, 2.0]]})
+    want = noise.peak_gains(spread.linearised(sc))
+    assert want.period == 100
+    sigma_p, sigma_g = sc.noise["xy_std"], sc.noise["gyro_std"]
+    assert sigma_p > 0 and sigma_g > 0
+    for k, std in got["predicted_std"].items():
+        assert got["peak_gain_position"][k] == pytest.approx(want.position[k], rel=1e-12), k
+        assert got["peak_gain_gyro"][k] == pytest.approx(want.gyro[k], rel=1e-12), k
+        assert 0 < std <= sigma_p * want.position[k] + sigma_g * want.gyro[k], k

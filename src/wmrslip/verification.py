@@ -62,7 +62,7 @@ from wmrslip.design.symbols import (
     z3_til,
     z4_til,
 )
-from wmrslip.program import continuous, diskcache, ekf, ranges, sampled
+from wmrslip.program import continuous, diskcache, ekf, noise, ranges, sampled
 from wmrslip.program.hoist import configured
 from wmrslip.program.plant import closed_form_increment
 from wmrslip.program.step import Variant
@@ -724,18 +724,58 @@ def continuous_stiffness(gains: Gains, points) -> dict:
             "covered": gains.Ts * rate <= COVER}
 
 
+# The errors the noise bound reports: (the quantity of program.noise, its
+# name in the statement, the unit of its gain per m of fix error and per
+# rad/s of gyro error).
+NOISE_BOUND_ROWS = (("along_track", "along-track error", "m/m", "m s/rad"),
+                    ("cross_track", "cross-track error", "m/m", "m s/rad"),
+                    ("heading_estimate", "heading estimate error", "rad/m", "s"),
+                    ("a_hat_L", "a_hat_L - a_L", "1/m", "s/rad"),
+                    ("a_hat_R", "a_hat_R - a_R", "1/m", "s/rad"),
+                    ("b_hat", "b_hat - b", "rad/(s m)", "1"),
+                    ("omega_L", "omega_L command", "rad/(s m)", "1"),
+                    ("omega_R", "omega_R command", "rad/(s m)", "1"))
+
+
+def noise_gains(gains: Gains, points) -> dict:
+    """The peak noise gains (`noise.peak_gains`) of the sampled loop at the
+    converged motion of every feasible reference of the sampled claim, a
+    fix every sample on time (the loop that claim analyses), and the worst
+    of each quantity over the envelope: {"position": {q: gain}, "gyro":
+    {q: gain}, "where": {q: reference}, "failed": [why, ...]}."""
+    worst_p, worst_g, where, failed = {}, {}, {}, []
+    for row in points:
+        if not row.get("feasible"):
+            continue
+        ref = f"{row['kind']} v_r = {row['v_r']:g} m/s, omega_r = {row['omega_r']:.4g} rad/s"
+        try:
+            got = noise.peak_gains(noise.linearise(gains, row["v_r"], row["omega_r"],
+                                                   noise.SensorSpec(0.0)))
+        except (sampled.NoEquilibrium, ArithmeticError, ValueError,
+                np.linalg.LinAlgError) as exc:
+            failed.append(f"{ref}: {exc}")
+            continue
+        for q, g in got.position.items():
+            if g > worst_p.get(q, -1.0):
+                worst_p[q], where[q] = g, ref
+            worst_g[q] = max(worst_g.get(q, 0.0), got.gyro[q])
+    return {"position": worst_p, "gyro": worst_g, "where": where, "failed": failed}
+
+
 def _sampled_analysis(gains: Gains) -> dict:
-    """{analysis, stiffness}: the sampled claim's numbers (both kept on disk
-    by content)."""
+    """{analysis, stiffness, noise}: the sampled claims' numbers (each kept
+    on disk by content)."""
     if check_gains(gains):
         return {"error": "not evaluated: the gains violate the derived sign conditions"}
     try:
         a = sampled.analysis(gains)
         stiff = diskcache.cached("stiffness", sampled.gains_key(gains),
                                  lambda: continuous_stiffness(gains, a["points"]))
+        gains_ = diskcache.cached("noise_gains", sampled.gains_key(gains),
+                                  lambda: noise_gains(gains, a["points"]))
     except (ArithmeticError, ValueError, np.linalg.LinAlgError) as exc:
         return {"error": f"not evaluated: {exc}"}
-    return {"analysis": a, "stiffness": stiff}
+    return {"analysis": a, "stiffness": stiff, "noise": gains_}
 
 
 def sampled_claim(gains: Gains, source: str, sec: dict) -> Claim:
@@ -776,13 +816,39 @@ def sampled_claim(gains: Gains, source: str, sec: dict) -> Claim:
                  "; ".join(bad[:4]) + (f"; and {len(bad) - 4} more" if len(bad) > 4 else ""))
 
 
+def noise_bound_claim(gains: Gains, source: str, sec: dict) -> Claim:
+    """sampled.noise_bound: the sampled loop is locally input-to-state
+    stable in the measurement noise, with its gains: under fix errors of
+    length <= delta_p and gyro errors <= delta_g, limsup |e| <= g_p delta_p
+    + g_g delta_g + O(delta^2) for each error e (`noise.peak_gains`)."""
+    origin = "paper" if gains.law in PAPER_LAWS else "design"
+    # for the paper's law: Theorem 2's stability carried to noisy measurements
+    eq = "Theorem 2" if origin == "paper" else None
+    where = (f"the sampled loop of {source} (a fix every sample, on time) at the converged "
+             f"motion of the line and the circles of the envelope")
+    head = (f"{where}, under any measurement noise with fix errors of length <= delta_p and "
+            "gyro errors <= delta_g, has every error ultimately bounded by g_p delta_p + g_g "
+            "delta_g to first order in the noise (the l1 norm of the linearised loop's "
+            "impulse response, reached by the worst noise sequence)")
+    if "error" in sec:
+        return _fact("sampled.noise_bound", eq, origin, head, False, sec["error"])
+    ng = sec["noise"]
+    if ng["failed"] or not ng["position"]:
+        return _fact("sampled.noise_bound", eq, origin, head, False,
+                     "; ".join(ng["failed"][:4]) or "no feasible reference")
+    worst = "; ".join(f"{name}: g_p = {ng['position'][q]:.3g} {up}, g_g = {ng['gyro'][q]:.3g} "
+                      f"{ug}" for q, name, up, ug in NOISE_BOUND_ROWS if q in ng["position"])
+    return _fact("sampled.noise_bound", eq, origin,
+                 f"{head}; at their worst over the envelope, {worst}", True, "")
+
+
 def sampled_section(gains: Gains, source: str, analysis: dict | None = None) -> dict:
     """The sampled claim's numbers: the analysis (every point), the
     continuous loop's stiffness, and the key=value figures."""
     done = _sampled_analysis(gains) if analysis is None else analysis
     if "error" in done:
         return {"error": done["error"], "figures": {}}
-    a, stiff = done["analysis"], done["stiffness"]
+    a, stiff, ng = done["analysis"], done["stiffness"], done["noise"]
     label = figure_label(source)
     ts = a["ts_critical"]
     figures = {f"sampled_radius_{label}_line": a["radius_line"],
@@ -791,7 +857,13 @@ def sampled_section(gains: Gains, source: str, analysis: dict | None = None) -> 
                # the margin, T_s / Ts*, and the continuous loop's stiffness at T_s
                f"ts_ratio_{label}": gains.Ts / ts if ts else None,
                f"ts_lambda_{label}": stiff["ts_lambda"]}
-    return {"analysis": a, "stiffness": stiff, "figures": figures}
+    # the noise bound's gains of the slip estimates (the worse wheel) and the cross-track error
+    if ng["position"] and not ng["failed"]:
+        for channel in ("position", "gyro"):
+            g = ng[channel]
+            figures[f"noise_gain_{label}_a_hat_{channel}"] = max(g["a_hat_L"], g["a_hat_R"])
+            figures[f"noise_gain_{label}_cross_track_{channel}"] = g["cross_track"]
+    return {"analysis": a, "stiffness": stiff, "noise": ng, "figures": figures}
 
 
 def _fork_pool():
@@ -826,7 +898,8 @@ def _run_verification(gains: Gains, source: str) -> dict:
     # and the sampled analysis (about 2 s each) here; with the symbolic
     # claims on disk already, the sampled analysis goes to the second.
     symbolic_due = diskcache.load("symbolic", {}) is None
-    sampled_due = (diskcache.load("stiffness", sampled.gains_key(gains)) is None
+    sampled_due = (any(diskcache.load(kind, sampled.gains_key(gains)) is None
+                       for kind in ("stiffness", "noise_gains"))
                    and not check_gains(gains))
     pool = _fork_pool() if symbolic_due or sampled_due else None
     task = (_symbolic_rows if symbolic_due else _sampled_analysis if sampled_due else None)
@@ -843,7 +916,7 @@ def _run_verification(gains: Gains, source: str) -> dict:
         if pool:
             pool.shutdown()
     claims = [*symbolic, *g_claims]
-    claims.append(sampled_claim(gains, source, sec))
+    claims += [sampled_claim(gains, source, sec), noise_bound_claim(gains, source, sec)]
     ok = all(c.holds for c in claims if c.origin == "design")
     return {"ok": ok, "claims": [c.as_dict() for c in claims], "range": analysis,
             "sampled": sec, "update_laws": laws}
@@ -887,6 +960,20 @@ def sampled_report(sec: dict) -> list[str]:
                  f"that covers it, and it {verdict}")
         out.append(f"  continuous loop's fastest rate over the envelope: |lambda| = "
                    f"{st['fastest_rate']:.4g} /s, at {st['where']}; {cover}")
+    ng = sec["noise"]
+    if ng["position"]:
+        out.append("  noise bound, limsup |error| <= g_p delta_p + g_g delta_g (fix errors of "
+                   "length <= delta_p, gyro errors <= delta_g; a fix every sample, on time; "
+                   "worst over the envelope):")
+        for q, name, up, ug in NOISE_BOUND_ROWS:
+            if q in ng["position"]:
+                out.append(f"    {name:24} g_p = {ng['position'][q]:<10.4g} {up:10} "
+                           f"g_g = {ng['gyro'][q]:<10.4g} {ug:8} (g_p worst at the "
+                           f"{ng['where'][q]})")
+    for why in ng["failed"][:2]:
+        out.append(f"  noise bound not found: {why}")
+    if len(ng["failed"]) > 2:
+        out.append(f"  noise bound not found at {len(ng['failed']) - 2} more references")
     for key, val in sec["figures"].items():
         out.append(f"{key}=" + ("" if val is None else "inf" if not math.isfinite(val)
                                 else f"{val:.8g}"))

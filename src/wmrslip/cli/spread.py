@@ -1,9 +1,11 @@
 """`wmrslip spread`: the predicted steady-state standard deviation of the
 tracking errors, the estimates and the wheel speeds of a scenario's loop
 under its sensors' white noise (the linearised sampled loop's periodic
-Lyapunov equation, fixes at their own rate and late) and the shift of
-their means the noise causes (second order), and with --measure the same
-figures measured on runs of the C engine beside them."""
+Lyapunov equation, fixes at their own rate and late), the shift of their
+means the noise causes (second order), their peak gains from bounded
+noise (the ultimate bound under any noise of a given size), and with
+--measure the same figures measured on runs of the C engine beside
+them."""
 
 import argparse
 import json
@@ -13,6 +15,7 @@ from pathlib import Path
 from wmrslip.config.base import ConfigError
 from wmrslip.config.scenario import load_scenario
 from wmrslip.harness import spread
+from wmrslip.program import noise
 from wmrslip.program.noise import REPORTED
 
 
@@ -46,7 +49,8 @@ def run(args) -> int:
         raise ConfigError(f"--settle {args.settle:g} s: not below the run's "
                           f"{sc.run['duration']:g} s")
     try:
-        pred = spread.predicted(sc)
+        lin = spread.linearised(sc)
+        pred, peak = noise.spread_of(lin, spread.sensor_spec(sc)), noise.peak_gains(lin)
     except (ValueError, ArithmeticError) as exc:
         raise ConfigError(f"{args.scenario}: {exc}") from None
     meas = spread.measured(sc, args.measure, args.settle) if args.measure else None
@@ -54,14 +58,17 @@ def run(args) -> int:
     if args.json:
         out = {"period_samples": pred.period, "period_radius": pred.radius,
                "predicted_std": pred.std, "predicted_mean": pred.mean,
-               "predicted_bias": pred.bias}
+               "predicted_bias": pred.bias, "peak_gain_position": peak.position,
+               "peak_gain_gyro": peak.gyro}
         if meas:
             out.update(measured_std=meas.std, measured_mean=meas.mean, seeds=args.measure)
         print(json.dumps(out))
         return 0
     print(f"period_samples={pred.period} period_radius={pred.radius:.8f}")
     for k in names:
-        line = f"{k}_std={pred.std[k]:.4g} {k}_bias={pred.bias[k]:.4g}"
+        line = (f"{k}_std={pred.std[k]:.4g} {k}_bias={pred.bias[k]:.4g} "
+                f"{k}_peak_gain_position={peak.position[k]:.4g} "
+                f"{k}_peak_gain_gyro={peak.gyro[k]:.4g}")
         if meas and k in meas.std:
             ratio = meas.std[k] / pred.std[k] if pred.std[k] > 0 else math.inf
             line += (f" measured_std={meas.std[k]:.4g} ratio={ratio:.3f} "

@@ -49,9 +49,15 @@ def first_slip(sc: Scenario) -> tuple[float, float]:
     return slip["a_L"][0][1], slip["a_R"][0][1]
 
 
-def predicted(sc: Scenario) -> noise.Spread:
+def linearised(sc: Scenario) -> noise.Linearised:
+    """The scenario's loop under its sensors' fix schedule, linearised about
+    its converged motion at the first slip of its schedule."""
     ref = sc.reference
-    return noise.spread(sc.gains, ref["v_r"], ref["omega_r"], sensor_spec(sc), first_slip(sc))
+    return noise.linearise(sc.gains, ref["v_r"], ref["omega_r"], sensor_spec(sc), first_slip(sc))
+
+
+def predicted(sc: Scenario) -> noise.Spread:
+    return noise.spread_of(linearised(sc), sensor_spec(sc))
 
 
 def steady(sc: Scenario) -> Scenario:
@@ -102,4 +108,5 @@ def measured(sc: Scenario, seeds: int, settle: float) -> Measured:
     return Measured(std, {k: float(np.mean(v)) for k, v in means.items()})
 
 
-__all__ = ["Measured", "first_slip", "measured", "predicted", "sensor_spec", "steady"]
+__all__ = ["Measured", "first_slip", "linearised", "measured", "predicted", "sensor_spec",
+           "steady"]

@@ -156,12 +156,33 @@ def _readout(names: list[str], observer: str):
     return rows
 
 
-def spread(gains, v_r: float, omega_r: float, spec: SensorSpec,
-           slip: tuple[float, float] | None = None) -> Spread:
-    """The predicted steady-state spread of the loop of `gains` at the
-    line (omega_r = 0) or circle reference (v_r, omega_r) under `spec`'s
-    noise, at the true slip `slip` (default `sampled.slip(gains)`; strictly
-    inside [a_min, a_max], where the projection is inactive)."""
+@dataclass(frozen=True)
+class Linearised:
+    """The multi-rate loop about its converged periodic motion, one period
+    of it: x_{k+1} = J_k x_k + B_k n_k at sample k (x the reduced state,
+    n_k = (fix X, fix Y, gyro) noise; B_k's fix columns zero between
+    fixes). `xs` the motion's states, `names` the state's coordinates,
+    `rows` the readout of each REPORTED quantity (`_readout`), `period`
+    what `_second_order` re-evaluates."""
+    names: list
+    xs: list
+    J: list          # n x n, the noise coordinates' columns zero
+    B: list          # n x 3
+    fix: list        # 1.0 on a fix sample, 0.0 between fixes
+    rows: dict
+    period: _Period
+
+    @property
+    def monodromy(self) -> np.ndarray:
+        return _monodromy(self.J)
+
+
+def linearise(gains, v_r: float, omega_r: float, spec: SensorSpec,
+              slip: tuple[float, float] | None = None) -> Linearised:
+    """The loop of `gains` at the line (omega_r = 0) or circle reference
+    (v_r, omega_r) under `spec`'s fix schedule, linearised about its
+    periodic motion at the true slip `slip` (default `sampled.slip(gains)`;
+    strictly inside [a_min, a_max], where the projection is inactive)."""
     prog = sampled.program_multirate(Variant.of(gains))
     p = sampled.parameters(gains, v_r, omega_r)
     if slip is not None:
@@ -175,46 +196,184 @@ def spread(gains, v_r: float, omega_r: float, spec: SensorSpec,
     start = np.array(prog.ideal({**p, "fix_valid": 1.0, "fix_age": 0.0}), float)
     xs, Js = periodic_motion(period, start)
     noise = [names.index(n) for n in sampled.NOISE]
-    n = len(names)
-    Qs = []
-    for fix_valid, _ in _schedule(spec, p["Ts"]):
-        Q = np.zeros((n, n))
-        Q[noise[0], noise[0]] = Q[noise[1], noise[1]] = fix_valid * spec.xy_std**2
-        Q[noise[2], noise[2]] = spec.gyro_std**2
-        Qs.append(Q)
-    # The state at a period's start carries no noise of its own: the noise
-    # coordinates are set, sample by sample, to Q_k.
-    keep = np.ones(n)
+    # The state at a sample's start carries no noise of its own: the noise
+    # coordinates are set, sample by sample, to n_k (the fix's only on a
+    # fix sample).
+    keep = np.ones(len(names))
     keep[noise] = 0
-    Js_in = [J * keep[None, :] for J in Js]   # the noise coordinates' columns apart
-    Bs = [J * (1 - keep)[None, :] for J in Js]
-    M = _monodromy(Js_in)
+    fix = [v for v, _ in _schedule(spec, p["Ts"])]
+    Bs = [J[:, noise] * np.array([f, f, 1.0])[None, :] for J, f in zip(Js, fix, strict=True)]
+    return Linearised(names, xs, [J * keep[None, :] for J in Js], Bs, fix,
+                      _readout(names, gains.variant), period)
+
+
+def spread(gains, v_r: float, omega_r: float, spec: SensorSpec,
+           slip: tuple[float, float] | None = None) -> Spread:
+    """The predicted steady-state spread of the loop of `gains` at the
+    line (omega_r = 0) or circle reference (v_r, omega_r) under `spec`'s
+    white noise, at the true slip `slip` (`linearise`)."""
+    return spread_of(linearise(gains, v_r, omega_r, spec, slip), spec)
+
+
+def spread_of(lin: Linearised, spec: SensorSpec) -> Spread:
+    """`spread` of a loop linearised under `spec`'s fix schedule."""
+    n = len(lin.names)
+    Q = np.diag([spec.xy_std**2, spec.xy_std**2, spec.gyro_std**2])
+    M = lin.monodromy
     W = np.zeros((n, n))
-    for J_in, B, Q in zip(Js_in, Bs, Qs, strict=True):
-        W = J_in @ W @ J_in.T + B @ Q @ B.T
+    for J, B in zip(lin.J, lin.B, strict=True):
+        W = J @ W @ J.T + B @ Q @ B.T
     radius = float(np.max(np.abs(np.linalg.eigvals(M))))
     if not radius < 1:
         raise sampled.NoEquilibrium(f"the multi-rate loop is not stable at this reference "
                                     f"(period map radius {radius:.6f})")
     P = solve_lyapunov(M, W)
-    rows = _readout(names, gains.variant)
-    var = {k: 0.0 for k in rows}
-    mean = {k: 0.0 for k in rows}
+    var = {k: 0.0 for k in lin.rows}
+    mean = {k: 0.0 for k in lin.rows}
     # P_k at each sample of the period (cyclic: P_N = P_0); WATCHED at
     # sample k are what sample k - 1 commanded, so the period's sum is that
     # of every sample's command.
-    Ps = []
-    for x, J_in, B, Q in zip(xs, Js_in, Bs, Qs, strict=True):
-        Ps.append(P)
-        for k, c in rows.items():
+    Cs = []
+    at = [lin.names.index(k) for k in sampled.NOISE]
+    for x, J, B, fix in zip(lin.xs, lin.J, lin.B, lin.fix, strict=True):
+        noise_cov = np.zeros((n, n))     # this sample's noise coordinates, for the shift
+        noise_cov[np.ix_(at, at)] = np.diag([fix, fix, 1.0]) @ Q
+        Cs.append(P + noise_cov)
+        for k, c in lin.rows.items():
             var[k] += float(c @ P @ c)
             mean[k] += float(c @ x)
-        P = J_in @ P @ J_in.T + B @ Q @ B.T
-    N = len(xs)
-    shift = _mean_shift(period, xs, Js_in, [P + Q for P, Q in zip(Ps, Qs, strict=True)])
+        P = J @ P @ J.T + B @ Q @ B.T
+    N = len(lin.xs)
+    shift = _mean_shift(lin.period, lin.xs, lin.J, Cs)
     return Spread({k: math.sqrt(max(v, 0.0) / N) for k, v in var.items()},
                   {k: m / N for k, m in mean.items()}, radius, N,
-                  {k: float(np.mean([c @ d for d in shift])) for k, c in rows.items()})
+                  {k: float(np.mean([c @ d for d in shift])) for k, c in lin.rows.items()})
+
+
+@dataclass(frozen=True)
+class PeakGains:
+    """The loop's peak-to-peak gains at one reference: for each REPORTED
+    quantity y, limsup |y - y*| <= position[y] delta_p + gyro[y] delta_g
+    for every noise sequence with |(fix X, fix Y) error| <= delta_p (the
+    Euclidean norm) and |gyro error| <= delta_g, to first order in the
+    noise (the linearised loop; the nonlinear one adds O(delta^2)).
+    `converged`: the series' tail bound fell below PEAK_TOL of its sum
+    (else the figures are still upper bounds, looser)."""
+    position: dict
+    gyro: dict
+    period: int
+    converged: bool
+
+
+# The peak gains' series is summed in blocks over which the period map
+# shrinks by PEAK_SHRINK (so the norm that bounds the tail contracts by a
+# fair factor), in chunks of about PEAK_CHUNK samples, until the bound on
+# what is left is below PEAK_TOL of the sum (or after PEAK_BLOCKS blocks).
+PEAK_SHRINK, PEAK_CHUNK, PEAK_TOL, PEAK_BLOCKS = 0.5, 2000, 1e-4, 200
+PEAK_SLOW = 0.5 ** (1 / 50000)      # a mode halving over more samples than this is split off
+
+
+def _channel_norms(Z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Row sums of each input sample's response norm: Z's columns are
+    (fix X, fix Y, gyro) per input sample; the fix pair's Euclidean norm
+    (the worst fix error of length delta_p points along it) and the
+    gyro's absolute value."""
+    Z = Z.reshape(Z.shape[0], -1, 3)
+    return np.hypot(Z[..., 0], Z[..., 1]).sum(axis=1), np.abs(Z[..., 2]).sum(axis=1)
+
+
+def peak_gains(lin: Linearised) -> PeakGains:
+    """The l1 norm of the linearised loop's impulse response from each
+    noise channel to each REPORTED quantity, at its worst over the period's
+    phases: the exact peak-to-peak gain of x_{k+1} = J_k x_k + B_k n_k
+    (the worst noise sequence points each sample's error along its
+    response, so the bound is reached).
+
+    At phase f of a period, x_f = Phi(f, 0) x_0 + sum_{k<f} Phi(f, k+1)
+    B_k n_k, and x_0 = sum_{m>=0} M^m G u_{-m-1} (M the monodromy, G =
+    [Phi(N, k+1) B_k]_k, u a period's noise). The series is summed in
+    blocks of periods; what is left after block q is bounded through a
+    quadratic norm in which the block map contracts (P = M_b^T P M_b + I,
+    ||M_b||_P <= kappa = sqrt(1 - 1/lambda_max(P))): for a row r,
+    sum_{m>=q} |r M_b^m g| <= ||r M_b^q||_{P^-1} ||g||_P / (1 - kappa).
+    So each figure is an upper bound (in floats) that the series meets to
+    PEAK_TOL.
+
+    A real mode slower than PEAK_SLOW per sample (an estimate adapted over
+    hours, the bias at a tiny rho_b) would need a horizon of its time
+    constant many times over: it is split off (M = M_f + sum_s lambda_s
+    v_s w_s, the projector commuting with M) and summed in closed form,
+    sum_m |lambda_s|^m |r v_s| |w_s g| = |r v_s| |w_s g| / (1 - |lambda_s|),
+    beside the series of the rest (the triangle inequality between the
+    parts: still an upper bound, exact where one part dominates)."""
+    N, n = len(lin.J), len(lin.names)
+    names = list(lin.rows)
+    C = np.array([lin.rows[k] for k in names])               # q x n
+    # Phi(f, 0) and the period's inputs Phi(f, k+1) B_k, k < f, per phase
+    Phi, H = np.eye(n), np.zeros((n, 0))
+    rows, intra_p, intra_g = [], [], []
+    for J, B in zip(lin.J, lin.B, strict=True):
+        rows.append(C @ Phi)
+        p_, g_ = _channel_norms(C @ H) if H.shape[1] else (np.zeros(len(C)),) * 2
+        intra_p.append(p_)
+        intra_g.append(g_)
+        Phi, H = J @ Phi, np.hstack([J @ H, B])
+    M, G = Phi, H                                             # n x n, n x 3N
+    R = np.vstack(rows)                                       # N q x n
+    acc_p, acc_g = np.concatenate(intra_p), np.concatenate(intra_g)
+    lam, V = np.linalg.eig(M)
+    rho = float(np.max(np.abs(lam)))
+    if not rho < 1:
+        raise sampled.NoEquilibrium(f"the multi-rate loop is not stable at this reference "
+                                    f"(period map radius {rho:.6f})")
+    slow = [i for i in range(n) if abs(lam[i]) > PEAK_SLOW ** N and lam[i].imag == 0]
+    if slow and np.linalg.cond(V) < 1e8:
+        Vs = V[:, slow].real
+        Ws = np.linalg.inv(V)[slow].real                      # the left eigenvectors
+        for lam_s, v_s, w_s in zip(lam[slow].real, Vs.T, Ws, strict=True):
+            p_, g_ = _channel_norms(np.outer(R @ v_s, w_s @ G))
+            acc_p, acc_g = acc_p + p_ / (1 - abs(lam_s)), acc_g + g_ / (1 - abs(lam_s))
+        G = G - Vs @ (Ws @ G)                                  # the rest: (I - P_s) G
+        M = M - (Vs * lam[slow].real) @ Ws                     # M_f
+        rho = float(np.max(np.abs(np.linalg.eigvals(M))))
+    periods = 1 if rho == 0 else max(1, math.ceil(math.log(PEAK_SHRINK) / math.log(rho)))
+    per_chunk = max(1, PEAK_CHUNK // N)
+    chunks, Mm = [], np.eye(n)          # [M^m G for m in the chunk], m < periods
+    for start in range(0, periods, per_chunk):
+        cols = []
+        for _ in range(min(per_chunk, periods - start)):
+            cols.append(Mm @ G)
+            Mm = M @ Mm
+        chunks.append(np.hstack(cols))
+    Mb = Mm                                                   # M^periods
+    P = solve_lyapunov(Mb.T, np.eye(n))
+    lam = np.linalg.eigvalsh(P)
+    if not (np.all(np.isfinite(lam)) and lam[0] > 0):
+        raise sampled.NoEquilibrium("the multi-rate loop is not stable at this reference "
+                                    "(no quadratic norm in which it contracts)")
+    kappa = math.sqrt(max(0.0, 1 - 1 / lam[-1]))
+
+    def p_norms(cols):       # sum over input samples of ||column||_P
+        return float(np.sqrt(np.einsum("ij,ik,kj->j", cols, P, cols)).sum())
+    ins = [Z.reshape(n, -1, 3) for Z in chunks]
+    tail_in_p = sum(p_norms(Z[..., 0]) + p_norms(Z[..., 1]) for Z in ins)  # hypot <= |a|+|b|
+    tail_in_g = sum(p_norms(Z[..., 2]) for Z in ins)
+    Pinv = np.linalg.inv(P)
+    converged = False
+    for _ in range(PEAK_BLOCKS):
+        for Z in chunks:
+            p_, g_ = _channel_norms(R @ Z)
+            acc_p, acc_g = acc_p + p_, acc_g + g_
+        R = R @ Mb
+        r_norm = np.sqrt(np.einsum("ij,jk,ik->i", R, Pinv, R)) / (1 - kappa)
+        tail_p, tail_g = r_norm * tail_in_p, r_norm * tail_in_g
+        if np.all(tail_p <= PEAK_TOL * acc_p) and np.all(tail_g <= PEAK_TOL * acc_g):
+            converged = True
+            break
+    gp = (acc_p + tail_p).reshape(N, len(names)).max(axis=0)
+    gg = (acc_g + tail_g).reshape(N, len(names)).max(axis=0)
+    return PeakGains(dict(zip(names, map(float, gp), strict=True)),
+                     dict(zip(names, map(float, gg), strict=True)), N, converged)
 
 
 def _second_order(period: _Period, k: int, x: np.ndarray, C: np.ndarray) -> np.ndarray:
@@ -251,4 +410,5 @@ def _mean_shift(period: _Period, xs, Js_in, Cs) -> list[np.ndarray]:
     return out
 
 
-__all__ = ["REPORTED", "SensorSpec", "Spread", "periodic_motion", "solve_lyapunov", "spread"]
+__all__ = ["REPORTED", "Linearised", "PeakGains", "SensorSpec", "Spread", "linearise",
+           "peak_gains", "periodic_motion", "solve_lyapunov", "spread", "spread_of"]
