@@ -112,7 +112,8 @@ bench: setup
 	$(CLI) sweep scenarios/sweep_gnss.toml --no-progress --label gnss --ekf-label ekf && \
 	$(CLI) sweep scenarios/sweep_gnss_outages.toml --no-progress --label gnss_outages && \
 	$(CLI) sweep scenarios/sweep_gnss_outages_null.toml --no-progress --label gnss_outages_null && \
-	$(CLI) sweep scenarios/sweep_gnss_tuned.toml --no-progress --label gnss_tuned
+	$(CLI) sweep scenarios/sweep_gnss_tuned.toml --no-progress --label gnss_tuned && \
+	$(CLI) sweep scenarios/sweep_fine.toml --no-progress --label fine --ekf-label fine_ekf
 
 crosscheck: setup
 	$(CLI) crosscheck --save $(OUT)/crosscheck.json --shipped $(SHIPPED_CHECK)
