@@ -27,9 +27,9 @@ GAINS := scenarios/gains_paper.toml scenarios/gains_tuned.toml scenarios/gains_g
 SHIPPED_CHECK := paper_line_tuned paper_circle_tuned
 
 .PHONY: all setup system-packages verify generate check-generated schemas build test lint docs \
-        size fuzz bench pil misra crosscheck simulate replay report sweep sweep-tuned sweep-gnss tune clean
+        size fuzz bench pil misra crosscheck simulate replay report sweep sweep-tuned sweep-gnss sweep-fine tune clean
 
-all: setup verify generate build crosscheck simulate sweep sweep-tuned sweep-gnss replay pil
+all: setup verify generate build crosscheck simulate sweep sweep-tuned sweep-gnss sweep-fine replay pil
 	@$(CLI) report --out $(OUT)/report --crosscheck $(OUT)/crosscheck.json --pil $(OUT)/pil.json
 	@echo "main job done; report: $(OUT)/report/report.md"
 
@@ -139,6 +139,10 @@ sweep-tuned: setup
 # The GNSS design and the EKF-fed law on the same draws (the report reads it).
 sweep-gnss: setup
 	$(CLI) sweep scenarios/sweep_gnss.toml --out $(OUT)/sweep_gnss --no-progress
+
+# The tuned design's own sensors with noise, the observer and the EKF on the same draws.
+sweep-fine: setup
+	$(CLI) sweep scenarios/sweep_fine.toml --out $(OUT)/sweep_fine --no-progress
 
 # The shipped tuning spec end to end: the study (resumes if interrupted), the
 # tuned gains, the regenerated C, verify, crosscheck, before/after table.

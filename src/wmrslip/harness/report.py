@@ -44,7 +44,7 @@ DESIGNS = (("paper's design as printed ((20), observer fed the commanded omega)"
 # Sweeps the report shows if `make sweep` / `make sweep-tuned` / `make
 # sweep-gnss` wrote them: every law and omega source with the paper's gains,
 # the tuned design, then the GNSS design beside the EKF-fed law (one row each).
-SWEEPS = ("sweep_paper", "sweep_paper_tuned", "sweep_gnss")
+SWEEPS = ("sweep_paper", "sweep_paper_tuned", "sweep_gnss", "sweep_fine")
 
 
 def summary_section() -> list[str]:
@@ -110,7 +110,7 @@ def estimator_comparison(combos: list[dict]) -> list[str]:
 
 def sweep_section(out: Path) -> list[str]:
     """The robustness sweeps (`make sweep`, `make sweep-tuned`, `make
-    sweep-gnss`), where written."""
+    sweep-gnss`, `make sweep-fine`), where written."""
 
 
     lines = []
