@@ -111,6 +111,65 @@ def test_a_late_fix_is_applied_to_the_pose_it_describes(lib):
         assert not math.isclose(naive[1]["e1"], on_time[1]["e1"], rel_tol=1e-6)
 
 
+def _gated(lib, gate):
+    p = lib.params_default()
+    p.omega_source, p.fix_gate = 1, gate
+    status, c = lib.configure(p)
+    assert status == 0
+    return p, c
+
+
+def test_a_fix_beyond_the_gate_moves_the_read_position_by_the_gate(lib):
+    """An outlier of 1 m or 1 km, fix_gate = 0.1 m: the step reads the
+    position 0.1 m from its prediction towards the fix, so an outlier of any
+    size does what one just past the gate does, and the next prediction
+    starts from it."""
+    p, c = _gated(lib, 0.1)
+    state, X, Y = _moving_state(lib, c)
+    dX, dY = _increment(state, p.Ts)
+    pred = (state["X_prev"] + dX, state["Y_prev"] + dY)
+    direction = (0.6, -0.8)
+    at_gate = lib.step_dicts(_inputs(pred[0] + 0.1001 * direction[0],
+                                     pred[1] + 0.1001 * direction[1]), state, c)
+    for size in (1.0, 1e3):
+        far = lib.step_dicts(_inputs(pred[0] + size * direction[0],
+                                     pred[1] + size * direction[1]), state, c)
+        assert far[0] == at_gate[0]
+        for part in (1, 2):
+            for name, value in at_gate[part].items():
+                assert math.isclose(far[part][name], value, rel_tol=1e-12, abs_tol=1e-12), name
+        moved = math.dist((far[2]["X_prev"], far[2]["Y_prev"]), pred)
+        assert moved == pytest.approx(0.1, rel=1e-12)
+
+
+def test_within_the_gate_a_fix_is_read_as_it_is(lib):
+    """A fix 0.05 m from the prediction, gate 0.1 m, and gate 0 (none) with
+    an outlier of 1 m: the step is the ungated step, bit for bit."""
+    _, plain = _configured(lib)
+    p, c = _gated(lib, 0.1)
+    state, X, Y = _moving_state(lib, plain)
+    dX, dY = _increment(state, p.Ts)
+    near = _inputs(state["X_prev"] + dX + 0.03, state["Y_prev"] + dY - 0.04)
+    assert lib.step_dicts(near, state, c) == lib.step_dicts(near, state, plain)
+    p0, c0 = _gated(lib, 0.0)
+    far = _inputs(X + 1.0, Y)
+    assert lib.step_dicts(far, state, c0) == lib.step_dicts(far, state, plain)
+    # without a fix the innovation is 0: nothing is gated
+    assert (lib.step_dicts(_inputs(X + 1.0, Y, valid=0.0), state, c)
+            == lib.step_dicts(_inputs(X + 1.0, Y, valid=0.0), state, plain))
+
+
+def test_a_negative_gate_is_refused(lib):
+    """fix_gate < 0 or not a number: wmr_configure names it (WMR_PARAM_FIX_GATE,
+    its 1-based place in wmr_params)."""
+    index = 1 + [f for f, _ in lib.Params._fields_].index("fix_gate")
+    for bad in (-0.1, math.nan):
+        p = lib.params_default()
+        p.fix_gate = bad
+        status, _ = lib.configure(p)
+        assert status == index
+
+
 def test_a_negative_age_is_an_input_error(lib):
     """A fix from the future is refused (WMR_ERR_INPUT), the state kept."""
     p, c = _configured(lib)

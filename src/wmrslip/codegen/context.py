@@ -45,6 +45,7 @@ UNITS = {"b": "m, wheel separation", "r": "m, wheel radius", "k1": "1/s, (10)",
          "L": "1/m, observer gain (23)", "a_min": "lower bound of a_hat (1: no slip)",
          "a_max": "upper bound of a_hat", "wheel_limit": "rad/s, 0: none",
          "Ts": "s, sample period", "epsilon": "threshold on |z_hat|, (30)",
+         "fix_gate": "m, a fix's largest move of the read position, 0: none",
          "omega_source": "WMR_OMEGA_COMMANDED or WMR_OMEGA_GYRO",
          "rho_b": "rad/(s m), gyro-bias update gain (observer bias)"}
 INPUT_UNITS = {"X": "m, position fix (read only if fix_valid)",

@@ -95,6 +95,9 @@ class Observer(StrictModel):  # (23)
 class Sampling(StrictModel):
     Ts: Number("sample period in s", gt=0, le=TS_MAX)
     wheel_limit: Number("wheel-speed limit in rad/s (0: none)", ge=0, le=WHEEL_MAX)
+    fix_gate: Number("m: a fix farther than this from the prediction moves the read position "
+                     "this far towards it, not all the way (0: no gate)", ge=0,
+                     le=POSITION_MAX) = 0.0
 
 
 class Envelope(StrictModel):
@@ -172,6 +175,7 @@ class Gains:
     # [sampling]
     Ts: float                 # s
     wheel_limit: float        # rad/s, 0: none
+    fix_gate: float           # m, 0: none
     # [envelope]
     position: tuple[float, float]
     reference_speed: tuple[float, float]

@@ -92,8 +92,9 @@ def continuous_loop(variant: Variant = DEFAULT) -> ContinuousLoop:
               S["X_prev"]: X - h * Xd, S["Y_prev"]: Y - h * Yd,
               S["v_prev"]: stmts["v_applied"], S["omega_prev"]: stmts["omega_applied"],
               # the position read (step 0) is the measured one, so that the
-              # increments below cancel with it
-              stmts["X_read"]: X, stmts["Y_read"]: Y}
+              # increments below cancel with it (the fix gate does not act:
+              # with a fix every sample, on time, the innovation is O(Ts))
+              stmts["X_read"]: X, stmts["Y_read"]: Y, stmts["X_gated"]: X, stmts["Y_gated"]: Y}
 
     def limit_form(e):
         e = sp.sympify(e).xreplace(memory)

@@ -10,6 +10,8 @@ import sys
 from functools import cache
 
 import sympy as sp
+from sympy.printing.precedence import precedence
+from sympy.printing.pycode import PythonCodePrinter
 
 from wmrslip.program.hoist import Configured, configured, finite_checks
 from wmrslip.program.plant import build_plant
@@ -26,8 +28,22 @@ from wmrslip.program.step import (
 )
 
 
+class _Printer(PythonCodePrinter):
+    """Python as the C printer writes it where the two could round apart: a
+    square is x*x (the C printer's), not x**2 (which calls pow)."""
+
+    def _print_Pow(self, expr, rational=False):
+        if expr.exp == 2:
+            base = self.parenthesize(expr.base, precedence(expr))
+            return f"({base}*{base})"
+        return super()._print_Pow(expr, rational=rational)
+
+
 def _lambdify(args, expr):
-    return sp.lambdify(list(args), expr, modules="math")
+    return sp.lambdify(list(args), expr, modules="math",
+                       printer=_Printer({"fully_qualified_modules": False,
+                                         "inline": True, "allow_unknown_functions": True,
+                                         "user_functions": {}}))
 
 
 class CompiledPlant:

@@ -126,7 +126,7 @@ def on_time_fix(S: dict) -> dict:
     return {**{S[n]: x for n, x in ON_TIME_FIX.items()},
             S["cos_theta_hat_prev"]: 0, S["sin_theta_hat_prev"]: 0}
 REAL_PARAMS = _reals("b r k1 k2 k3 rho_L rho_R gamma gamma_v L a_min a_max wheel_limit Ts "
-                     "epsilon")
+                     "epsilon fix_gate")
 INT_PARAMS = (sp.Symbol("omega_source", integer=True),)
 OUTPUT_NAMES = ("omega_L", "omega_R", "v", "omega", "e1", "e2", "sin_e3", "cos_e3",
                 "cos_theta_hat", "sin_theta_hat", "a_hat_L", "a_hat_R", "prediction_error",
@@ -392,7 +392,7 @@ def build_step(variant: Variant = DEFAULT) -> Step:
     # age >= 0: INPUT_DOMAIN, in the guard
     carry_arc = P.let("carry_arc", declared["fix_valid"] * declared["fix_age"] * declared["v_prev"])
     no_fix = P.let("no_fix", 1 - declared["fix_valid"])
-    read = []
+    read, predictions = [], []
     for n, trig in (("X", "cos_theta_hat_prev"), ("Y", "sin_theta_hat_prev")):
         heading = declared[trig]
         predicted = P.let(f"{n}_predicted", declared[f"{n}_prev"] + period_arc * heading)
@@ -400,7 +400,23 @@ def build_step(variant: Variant = DEFAULT) -> Step:
         weighted = P.let(f"{n}_weighted", declared["fix_valid"] * declared[n]
                          + no_fix * predicted)
         read.append(P.let(f"{n}_read", weighted + carry_arc * heading))
-    X_read, Y_read = read
+        predictions.append(predicted)
+    # 0b. The fix gate: a fix farther than fix_gate from the prediction (an
+    # outlier, or the prediction's drift over an outage) moves the read
+    # position by fix_gate towards it, not all the way (a clipped innovation:
+    # an outlier of any size moves every estimate as one just past the gate
+    # would, and after an outage the read position catches up fix_gate per
+    # fix, never locked out, the updates learning from the catch-up). 0: no
+    # gate. Within the gate the read position is the one above, to the bit;
+    # without a fix the innovation is 0.
+    innovation = [P.let(f"{n}_innovation", x - xp)
+                  for n, x, xp in zip("XY", read, predictions, strict=True)]
+    innovation_sq = P.let("innovation_sq", innovation[0]**2 + innovation[1]**2)
+    gated = sp.And(declared["fix_gate"] > 0, innovation_sq > declared["fix_gate"]**2)
+    clip = P.let("fix_clip", sp.Piecewise(
+        (declared["fix_gate"] / sp.sqrt(innovation_sq), gated), (1, True)))
+    X_read, Y_read = (P.let(f"{n}_gated", sp.Piecewise((xp + clip * d, gated), (x, True)))
+                      for n, x, xp, d in zip("XY", read, predictions, innovation, strict=True))
     # Everything below reads this position as X, Y.
     S = {**declared, "X": X_read, "Y": Y_read}
     # 1. Observer estimate (23) and its normalisation (30) without atan2.
@@ -607,7 +623,7 @@ def param_conditions(observer_name: str = "plain"):
         (S["gamma"], S["gamma"] >= 0), (S["gamma_v"], S["gamma_v"] >= 0), (S["L"], S["L"] > 0),
         (S["a_min"], S["a_min"] > 0), (S["a_max"], S["a_max"] >= S["a_min"]),
         (S["wheel_limit"], S["wheel_limit"] >= 0), (S["Ts"], S["Ts"] > 0),
-        (S["epsilon"], S["epsilon"] > 0),
+        (S["epsilon"], S["epsilon"] > 0), (S["fix_gate"], S["fix_gate"] >= 0),
         *obs.param_conditions(S),
         (S["omega_source"], sp.And(S["omega_source"] >= 0,
                                    S["omega_source"] <= max(OMEGA_SOURCES.values()))),
