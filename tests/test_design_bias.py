@@ -324,8 +324,9 @@ def test_step_of_the_bias_variant():
     a = {sym.name: e for sym, e in st.assignments}
     nxt = dict(st.next_state)
     z3h, z4h, w_obs = (sp.Symbol(n, real=True) for n in ("z3_hat", "z4_hat", "omega_observer"))
-    # the increments are those of the position the step reads (its step 0)
-    X_read, Y_read = (sp.Symbol(n, real=True) for n in ("X_read", "Y_read"))
+    # the increments are those of the position the step reads (its step 0,
+    # after the fix gate)
+    X_read, Y_read = (sp.Symbol(n, real=True) for n in ("X_gated", "Y_gated"))
     # zhat rotated back by half the period's turn (claim bias.update.pairing)
     half = S["Ts"] * w_obs / 2
     expect = S["b_hat"] + B.update_law().xreplace({

@@ -33,13 +33,29 @@ def test_shift_keeps_the_estimate_exactly(observer):
     # after the shift (each assignment in terms of inputs, state and params,
     # but the observer's omega, the gyro's or the applied one, kept a symbol:
     # it reads the tracking errors, which the closed-loop test below shifts)
+    # The fix gate's innovations (the read position less the prediction) do
+    # not move with the origin, nor what they decide (kept symbols); the
+    # position read after the gate moves with it, branch by branch of the
+    # gate, and is then kept a symbol that moves.
+    decided = {"innovation_sq", "fix_clip"}
+    opaque = {"omega_observer", "X_gated", "Y_gated"} | decided
     full = {}
     for sym, e in step.assignments:
-        full[sym] = sym if sym.name == "omega_observer" else e.xreplace(full)
+        full[sym] = sym if sym.name in opaque else e.xreplace(full)
     by_name = {sym.name: e for sym, e in full.items()}
+    sym_of = {sym.name: sym for sym in full}
+    move = {S[k]: v for k, v in shifted.items() if k in S}
+    for name in ("X_innovation", "Y_innovation"):
+        assert is_zero(sp.expand(by_name[name].xreplace(move) - by_name[name])), name
+    assignments = dict(step.assignments)
+    for name, d in (("X_gated", dX), ("Y_gated", dY)):
+        e = assignments[sym_of[name]].xreplace(full)
+        diff = sp.piecewise_fold(e.xreplace(move) - (e - d))
+        branches = [x for x, _ in diff.args] if isinstance(diff, sp.Piecewise) else [diff]
+        assert all(is_zero(sp.expand(x)) for x in branches), name
+    move |= {sym_of["X_gated"]: sym_of["X_gated"] - dX, sym_of["Y_gated"]: sym_of["Y_gated"] - dY}
     for name in ["speed_prediction_error"] + (["b_hat_next"] if observer == "bias" else []):
-        moved_e = by_name[name].xreplace({S[k]: v for k, v in shifted.items() if k in S})
-        assert is_zero(moved_e - by_name[name]), name
+        assert is_zero(by_name[name].xreplace(move) - by_name[name]), name
 
 
 def _loop(lib, config, n, shift_at=None, d=(0.0, 0.0)):
