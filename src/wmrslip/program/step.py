@@ -18,7 +18,9 @@ One step at sample k (Euler, wheel speeds held over [k Ts, (k+1) Ts)):
      zhat by the yaw rate and pulls |zhat| towards 1, and leaves the
      composite law's speed error ~0, so no estimate takes a held, repeated
      position as new information. With a fix every sample on time this is
-     (X, Y) exactly.
+     (X, Y) exactly. A fix farther than `fix_gate` (> 0) from the
+     prediction is read `fix_gate` from it, in its direction (not in the
+     paper: an outlier's effect bounded, never a lock-out).
   1. (23), (22): zhat = (alpha + L X, beta + L Y); its norm must exceed
      epsilon (guard), then (cos, sin) of the heading estimate = zhat/|zhat|.
      This is (30) without atan2: the control law needs only sin e3, cos e3.
