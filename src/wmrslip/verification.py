@@ -771,11 +771,11 @@ def _sampled_analysis(gains: Gains) -> dict:
         a = sampled.analysis(gains)
         stiff = diskcache.cached("stiffness", sampled.gains_key(gains),
                                  lambda: continuous_stiffness(gains, a["points"]))
-        gains_ = diskcache.cached("noise_gains", sampled.gains_key(gains),
-                                  lambda: noise_gains(gains, a["points"]))
+        bound = diskcache.cached("noise_gains", sampled.gains_key(gains),
+                                 lambda: noise_gains(gains, a["points"]))
     except (ArithmeticError, ValueError, np.linalg.LinAlgError) as exc:
         return {"error": f"not evaluated: {exc}"}
-    return {"analysis": a, "stiffness": stiff, "noise": gains_}
+    return {"analysis": a, "stiffness": stiff, "noise": bound}
 
 
 def sampled_claim(gains: Gains, source: str, sec: dict) -> Claim:

@@ -16,7 +16,6 @@ from wmrslip.config.base import ConfigError
 from wmrslip.config.scenario import load_scenario
 from wmrslip.harness import spread
 from wmrslip.program import noise
-from wmrslip.program.noise import REPORTED
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -54,7 +53,7 @@ def run(args) -> int:
     except (ValueError, ArithmeticError) as exc:
         raise ConfigError(f"{args.scenario}: {exc}") from None
     meas = spread.measured(sc, args.measure, args.settle) if args.measure else None
-    names = [k for k in REPORTED if k in pred.std]
+    names = [k for k in noise.REPORTED if k in pred.std]
     if args.json:
         out = {"period_samples": pred.period, "period_radius": pred.radius,
                "predicted_std": pred.std, "predicted_mean": pred.mean,

@@ -207,6 +207,15 @@ def linearise(gains, v_r: float, omega_r: float, spec: SensorSpec,
                       _readout(names, gains.variant), period)
 
 
+def _stable_radius(eigenvalues) -> float:
+    """The period map's spectral radius; NoEquilibrium unless it is below 1."""
+    radius = float(np.max(np.abs(eigenvalues)))
+    if not radius < 1:
+        raise sampled.NoEquilibrium(f"the multi-rate loop is not stable at this reference "
+                                    f"(period map radius {radius:.6f})")
+    return radius
+
+
 def spread(gains, v_r: float, omega_r: float, spec: SensorSpec,
            slip: tuple[float, float] | None = None) -> Spread:
     """The predicted steady-state spread of the loop of `gains` at the
@@ -223,10 +232,7 @@ def spread_of(lin: Linearised, spec: SensorSpec) -> Spread:
     W = np.zeros((n, n))
     for J, B in zip(lin.J, lin.B, strict=True):
         W = J @ W @ J.T + B @ Q @ B.T
-    radius = float(np.max(np.abs(np.linalg.eigvals(M))))
-    if not radius < 1:
-        raise sampled.NoEquilibrium(f"the multi-rate loop is not stable at this reference "
-                                    f"(period map radius {radius:.6f})")
+    radius = _stable_radius(np.linalg.eigvals(M))
     P = solve_lyapunov(M, W)
     var = {k: 0.0 for k in lin.rows}
     mean = {k: 0.0 for k in lin.rows}
@@ -322,10 +328,7 @@ def peak_gains(lin: Linearised) -> PeakGains:
     R = np.vstack(rows)                                       # N q x n
     acc_p, acc_g = np.concatenate(intra_p), np.concatenate(intra_g)
     lam, V = np.linalg.eig(M)
-    rho = float(np.max(np.abs(lam)))
-    if not rho < 1:
-        raise sampled.NoEquilibrium(f"the multi-rate loop is not stable at this reference "
-                                    f"(period map radius {rho:.6f})")
+    rho = _stable_radius(lam)
     slow = [i for i in range(n) if abs(lam[i]) > PEAK_SLOW ** N and lam[i].imag == 0]
     if slow and np.linalg.cond(V) < 1e8:
         Vs = V[:, slow].real
@@ -347,11 +350,11 @@ def peak_gains(lin: Linearised) -> PeakGains:
         chunks.append(np.hstack(cols))
     Mb = Mm                                                   # M^periods
     P = solve_lyapunov(Mb.T, np.eye(n))
-    lam = np.linalg.eigvalsh(P)
-    if not (np.all(np.isfinite(lam)) and lam[0] > 0):
+    p_eig = np.linalg.eigvalsh(P)
+    if not (np.all(np.isfinite(p_eig)) and p_eig[0] > 0):
         raise sampled.NoEquilibrium("the multi-rate loop is not stable at this reference "
                                     "(no quadratic norm in which it contracts)")
-    kappa = math.sqrt(max(0.0, 1 - 1 / lam[-1]))
+    kappa = math.sqrt(max(0.0, 1 - 1 / p_eig[-1]))
 
     def p_norms(cols):       # sum over input samples of ||column||_P
         return float(np.sqrt(np.einsum("ij,ik,kj->j", cols, P, cols)).sum())
