@@ -7,10 +7,13 @@ import math
 
 import numpy as np
 import pytest
+import sympy as sp
 
 from wmrslip.cli.main import main
 from wmrslip.config.gains import load_gains
 from wmrslip.config.scenario import load_scenario
+from wmrslip.design.control import TRACKING_S, tracking_polynomial
+from wmrslip.design.symbols import k1, k2, k3, v_r, w_r
 from wmrslip.harness.sim import run_c
 from wmrslip.paths import PAPER_GAINS, SCENARIOS
 from wmrslip.program import sampled
@@ -214,7 +217,8 @@ def test_verify_reports_the_sampled_claim_and_figures(capsys):
     out = capsys.readouterr().out
     lines = dict(x.split("=", 1) for x in out.splitlines() if x.startswith(("sampled_", "ts_")))
     assert set(lines) == {"sampled_radius_tuned_line", "sampled_radius_tuned_circle",
-                          "ts_critical_tuned", "ts_ratio_tuned", "ts_lambda_tuned"}
+                          "ts_critical_tuned", "ts_ratio_tuned", "ts_lambda_tuned",
+                          "sampled_slowest_rate_tuned"}
     assert 0 < float(lines["sampled_radius_tuned_line"]) < 1
     assert 0 < float(lines["sampled_radius_tuned_circle"]) < 1
     Ts = load_gains(TUNED).Ts
@@ -222,6 +226,12 @@ def test_verify_reports_the_sampled_claim_and_figures(capsys):
     assert float(lines["ts_ratio_tuned"]) == pytest.approx(Ts / float(lines["ts_critical_tuned"]),
                                                            rel=1e-6)
     assert float(lines["ts_lambda_tuned"]) > 0.1  # the composite terms at the wheel limit
+    # the radius is that of the slowest mode: exp(-T_s rate), certified from above
+    slowest = math.exp(-Ts * float(lines["sampled_slowest_rate_tuned"]))
+    radius = max(float(lines["sampled_radius_tuned_line"]),
+                 float(lines["sampled_radius_tuned_circle"]))
+    assert slowest <= radius <= slowest + 1e-6
+    assert "slowest modes, at the line v_r = 0.1 m/s" in out
     assert "holds    -          design sampled.schur_stable" in out
     # the composite terms at the wheel limit: T_s |lambda| = 0.49
     assert "the continuous certificate does not cover this design at this T_s" in out
@@ -284,3 +294,50 @@ def test_margin_screen_agrees_with_the_analysis():
     assert sampled.margin_failure(g, period_ratio=g.Ts / (0.99 * ts)) is None
     assert "Ts* <" in sampled.margin_failure(g, period_ratio=g.Ts / (1.01 * ts))
     assert "sampled radius" in sampled.margin_failure(g, radius=0.999)
+
+
+def test_tracking_polynomial_is_the_linearisation_of_9_under_10():
+    """Derived from (16) under (10); against the Jacobian of the error
+    dynamics (9) worked by hand at e = 0, exact estimates: e1' = -k1 e1 +
+    omega_r e2, e2' = -omega_r e1 + v_r e3, e3' = -k2 v_r e2 - k3 e3."""
+    by_hand = sp.Matrix([[-k1, w_r, 0], [-w_r, 0, v_r], [0, -k2 * v_r, -k3]])
+    assert sp.expand(tracking_polynomial() - by_hand.charpoly(TRACKING_S).as_expr()) == 0
+    s = TRACKING_S
+    assert sp.expand(tracking_polynomial().subs(w_r, 0)
+                     - (s + k1) * (s**2 + k3 * s + k2 * v_r**2)) == 0
+
+
+@pytest.mark.parametrize("gains_file", [TUNED, SCENARIOS / "gains_gnss.toml"])
+@pytest.mark.parametrize("k2_scale", [1.0, 3.0])
+def test_the_sampled_loop_has_the_tracking_loops_slow_mode(gains_file, k2_scale):
+    """At the slowest line of the envelope the sampled linearisation (step
+    and exact plant, every state) has a mode at the continuous tracking
+    loop's slow root, k2 v_r^2 / k3 to first order, and it moves with k2
+    as that root does: the report's slow modes name what they move."""
+    g0 = load_gains(gains_file)
+    prog = sampled.program(Variant.of(g0))
+    g = g0.replace(k2=g0.k2 * k2_scale)
+    v = g.reference_speed[0]
+    eq = sampled.equilibrium(prog, sampled.parameters(g, v, 0.0))
+    modes = sampled.slow_modes(prog, eq, g.Ts, count=8)
+    rates = [m["rate"] for m in modes]
+    assert rates == sorted(rates)
+    assert modes[0]["rate"] == pytest.approx(-math.log(eq.radius) / g.Ts, rel=1e-9)
+    want = sampled.tracking_rate(g, v, 0.0)
+    assert want == pytest.approx((g.k3 - math.sqrt(g.k3**2 - 4 * g.k2 * v**2)) / 2, rel=1e-9)
+    near = min(modes, key=lambda m: abs(m["rate"] - want))
+    assert near["rate"] == pytest.approx(want, rel=0.05)
+    assert "heading" in near["parts"] and "z_hat" in near["parts"]
+
+
+def test_the_tuned_designs_slowest_modes_are_its_slip_estimates():
+    """What holds the tuned design's radius near 1 at v_r = 0.1 m/s: the
+    slip estimates (each wheel's mode moves its own estimate most), then
+    the tracking loop's slow root."""
+    a = sampled.analysis(load_gains(TUNED))
+    row = a["slowest"]
+    assert (row["kind"], row["v_r"], row["omega_r"]) == ("line", 0.1, 0.0)
+    first, second, third = row["slow_modes"]
+    assert {first["parts"][0], second["parts"][0]} == {"a_hat_L", "a_hat_R"}
+    assert third["rate"] == pytest.approx(row["tracking_rate"], rel=0.05)
+    assert a["radius_line"] >= math.exp(-load_gains(TUNED).Ts * first["rate"])

@@ -33,6 +33,7 @@ from wmrslip.design.control import (
     paper_design,
     prediction_rate,
     substitute_velocity_law,
+    tracking_polynomial,
     vdot_nominal_form,
     vdot_under_laws,
 )
@@ -59,6 +60,7 @@ from wmrslip.design.symbols import (
     v_r,
     w,
     w_obs,
+    w_r,
     z3_til,
     z4_til,
 )
@@ -856,7 +858,10 @@ def sampled_section(gains: Gains, source: str, analysis: dict | None = None) -> 
                f"ts_critical_{label}": ts,
                # the margin, T_s / Ts*, and the continuous loop's stiffness at T_s
                f"ts_ratio_{label}": gains.Ts / ts if ts else None,
-               f"ts_lambda_{label}": stiff["ts_lambda"]}
+               f"ts_lambda_{label}": stiff["ts_lambda"],
+               # the slowest mode's rate over the envelope (the radius is exp(-T_s x it))
+               f"sampled_slowest_rate_{label}": (a["slowest"]["slow_modes"][0]["rate"]
+                                                 if a.get("slowest") else None)}
     # the noise bound's gains of the slip estimates (the worse wheel) and the cross-track error
     if ng["position"] and not ng["failed"]:
         for channel in ("position", "gyro"):
@@ -944,6 +949,19 @@ def sampled_report(sec: dict) -> list[str]:
                    "0 (unstable at every period)" if ts == 0 else f"{ts * 1e3:.4g} ms")
         out.append(f"{head} radius {row['radius']:.8f} ({up})   Ts* = {ts_text}"
                    + (f"   [{row['why']}]" if row.get("why") else ""))
+    if a.get("slowest"):
+        row = a["slowest"]
+        line_polynomial = str(sp.factor(tracking_polynomial().subs(w_r, 0))).replace("**", "^")
+        modes = ", ".join(f"{m['rate']:.4g} /s" + (f" oscillating at {m['oscillation']:.3g} rad/s"
+                                                   if m["oscillation"] > 0 else "")
+                          + f" ({', '.join(m['parts'])})" for m in row["slow_modes"])
+        out.append(f"  slowest modes, at the {row['kind']} v_r = {row['v_r']:g} m/s, omega_r = "
+                   f"{row['omega_r']:.4g} rad/s: {modes}; the radius there is exp(-T_s x "
+                   f"{row['slow_modes'][0]['rate']:.4g} /s). The tracking loop alone ((16) "
+                   f"under (10), exact estimates, continuous) decays there at "
+                   f"{row['tracking_rate']:.4g} /s at the slowest: on the line its "
+                   f"characteristic polynomial is {line_polynomial}, whose slow root ~ "
+                   "k2 v_r^2 / k3 falls with v_r^2")
     if st["fastest_rate"] is not None:
         verdict = "holds" if a["holds"] else "FAILS"
         cover = (f"T_s |lambda| = {st['ts_lambda']:.3g} <= {COVER:g}: Euler is a small "

@@ -305,6 +305,26 @@ def closed_loop_vector_field(design: Design, laws) -> dict[sp.Symbol, sp.Expr]:
     return {x: sp.expand(substitute_velocity_law(f, design)) for x, f in field_.items()}
 
 
+TRACKING_S = sp.Symbol("s")
+
+
+@cache
+def tracking_polynomial(design: Design | None = None) -> sp.Expr:
+    """The tracking loop alone: (16) under the design's velocity law with
+    exact estimates (atilde = 0), linearised at e = 0; the characteristic
+    polynomial of that Jacobian in `TRACKING_S`, factored. For (10) on the
+    line (omega_r = 0) it is (s + k1)(s^2 + k3 s + k2 v_r^2): (10) corrects
+    the cross-track error e2 only through v_r (k2 v_r e2), so the slower
+    root of the quadratic, (k3 - sqrt(k3^2 - 4 k2 v_r^2)) / 2 ~ k2 v_r^2 /
+    k3, falls with v_r^2: at low reference speeds it is a slow mode of the
+    loop whatever the estimator does."""
+    design = paper_design() if design is None else design
+    edot = closed_loop_error_dynamics().applyfunc(lambda f: substitute_velocity_law(f, design))
+    edot = edot.subs({a: 0 for a in ESTIMATION_ERRORS})
+    J = edot.jacobian(ERROR_STATES).subs({e: 0 for e in ERROR_STATES})
+    return sp.factor(J.charpoly(TRACKING_S).as_expr())
+
+
 # -- the composite term in discrete time -------------------------------------
 
 @dataclass(frozen=True)

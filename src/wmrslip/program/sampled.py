@@ -49,12 +49,15 @@ above 1 read below it.
 
 import math
 from dataclasses import dataclass
+from functools import cache
 
 import mpmath
 import numpy as np
 import sympy as sp
 from mpmath import iv
 
+from wmrslip.design.control import TRACKING_S, tracking_polynomial
+from wmrslip.design.symbols import k1, k2, k3, v_r, w_r
 from wmrslip.program import diskcache, ranges, straightline
 from wmrslip.program import plant as plant_module
 from wmrslip.program.step import DEFAULT, OBSERVERS, Variant, build_step, by_design, on_time_fix
@@ -662,6 +665,58 @@ def critical_period(prog: Program, gains, v: float, w: float, stable: bool) -> f
     return hi
 
 
+# What each reduced coordinate is, as the slow modes' report names it.
+COORDINATES = {"p1": "along-track position", "p2": "cross-track position", "phi": "heading",
+               "q3": "z_hat", "q4": "z_hat", "a_hat_L": "a_hat_L", "a_hat_R": "a_hat_R",
+               "b_hat": "b_hat", "d1": "position increment", "d2": "position increment",
+               "v_prev": "applied (v, omega)", "omega_prev": "applied (v, omega)",
+               "gyro": "gyro reading", "cos_theta_hat_prev": "heading estimate before",
+               "sin_theta_hat_prev": "heading estimate before"}
+SLOW_MODES = 3       # modes reported per reference
+MODE_SHARE = 0.3     # an eigenvector entry named: at least this share of its largest
+
+
+def slow_modes(prog: Program, eq: Equilibrium, Ts: float, count: int = SLOW_MODES) -> list:
+    """The `count` slowest modes of the linearised loop at `eq` (a complex
+    pair is one mode), slowest first: the decay rate -ln|lambda| / T_s in
+    1/s (the radius is exp(-T_s x the slowest rate)), the oscillation
+    |arg lambda| / T_s in rad/s, and what the mode moves: the coordinates
+    whose eigenvector entries are at least MODE_SHARE of its largest, in
+    the reduced coordinates' own units (m, rad, slip factor), named by
+    COORDINATES. Where the radius sits near 1 these say which part of the
+    design holds it there."""
+    vals, vecs = np.linalg.eig(eq.jacobian)
+    names = [COORDINATES.get(s.name, s.name) for s in prog.map.state]
+    out = []
+    for i in np.argsort(-np.abs(vals)):
+        if vals[i].imag < 0 or not abs(vals[i]) > 0:
+            continue
+        mag = np.abs(vecs[:, i])
+        parts = []
+        for j in np.argsort(-mag):
+            if mag[j] >= MODE_SHARE * mag.max() and names[j] not in parts:
+                parts.append(names[j])
+        out.append({"rate": float(-math.log(abs(vals[i])) / Ts),
+                    "oscillation": float(abs(np.angle(vals[i])) / Ts), "parts": parts})
+        if len(out) == count:
+            break
+    return out
+
+
+@cache
+def _tracking_coefficients():
+    return sp.lambdify((k1, k2, k3, v_r, w_r),
+                       sp.Poly(tracking_polynomial(), TRACKING_S).all_coeffs())
+
+
+def tracking_rate(gains, v: float, w: float) -> float:
+    """The slowest decay rate (1/s) of the tracking loop alone
+    (`design.control.tracking_polynomial`: (16) under (10) with exact
+    estimates, linearised at e = 0, continuous time) at this reference."""
+    roots = np.roots(np.array(_tracking_coefficients()(gains.k1, gains.k2, gains.k3, v, w), float))
+    return float(-np.max(roots.real))
+
+
 def analyse_point(gains, kind: str, v: float, w: float) -> dict:
     """One reference of the envelope: the converged motion's radius
     (floats, and its certified upper bound), and Ts*."""
@@ -687,6 +742,8 @@ def analyse_point(gains, kind: str, v: float, w: float) -> dict:
     return {**row, "feasible": True, "radius": eq.radius, "radius_upper": cert.radius_upper,
             "certified": cert.radius_upper is not None, "stable": stable,
             "ts_critical": ts, "why": cert.why,
+            "slow_modes": slow_modes(prog, eq, gains.Ts),
+            "tracking_rate": tracking_rate(gains, v, w),
             "equilibrium_offset": float(np.max(np.abs(eq.x - np.array(prog.ideal(p))))),
             "limit_margin": eq.limit_margin}
 
@@ -710,11 +767,14 @@ def summarise(gains, rows: list[dict]) -> dict:
 
     ts = [r["ts_critical"] for r in live if r.get("ts_critical") is not None]
     holds = bool(live) and all(r.get("stable") for r in live)
+    # the reference whose slowest mode is slowest: where the radius is largest
+    moded = [r for r in live if r.get("slow_modes")]
+    slowest = min(moded, key=lambda r: r["slow_modes"][0]["rate"]) if moded else None
     return {"law": gains.law, "observer": gains.variant, "Ts": gains.Ts,
             "slip": list(slip(gains)), "points": rows,
             "radius_line": worst("line"), "radius_circle": worst("circle"),
             "ts_critical": min(ts) if len(ts) == len(live) and ts else None,
-            "holds": holds}
+            "holds": holds, "slowest": slowest}
 
 
 def gains_key(gains) -> dict:
