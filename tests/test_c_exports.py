@@ -173,15 +173,19 @@ def design_rates(law):
 def position_read(i, s, p):
     """The position the step reads: a new fix carried forward over its age
     along the motion of the period just ended, else the last position moved
-    by that motion (the prediction); a fix farther than fix_gate (> 0) from
-    the prediction is read fix_gate from it, in its direction."""
+    by that motion (the prediction); fix_weight w: the read position is w of
+    the way from the prediction to the carried fix; one farther than
+    fix_gate (> 0) from the prediction is read fix_gate from it, in its
+    direction."""
     c_prev, s_prev = s["cos_theta_hat_prev"], s["sin_theta_hat_prev"]
     arc = p["Ts"] * s["v_prev"]
     pred = (s["X_prev"] + arc * c_prev, s["Y_prev"] + arc * s_prev)
     if not i["fix_valid"] > 0.5:
         return pred
     age = i["fix_age"] * s["v_prev"]
-    fix = (i["X"] + age * c_prev, i["Y"] + age * s_prev)
+    carried = (i["X"] + age * c_prev, i["Y"] + age * s_prev)
+    w = p.get("fix_weight", 1.0)
+    fix = tuple(q + w * (f - q) for f, q in zip(carried, pred, strict=True)) if w != 1 else carried
     dist = math.dist(fix, pred)
     if p.get("fix_gate", 0.0) > 0 and dist > p["fix_gate"]:
         return tuple(q + p["fix_gate"] * (f - q) / dist for f, q in zip(fix, pred, strict=True))
@@ -270,6 +274,7 @@ def design_points(lib, n, seed):
              "gamma_v": u(0, 2), "L": u(0.1, 3), "a_min": a_min, "a_max": a_min + u(0, 5),
              "wheel_limit": 0.0 if g.random() < 0.4 else u(1, 100), "Ts": u(1e-4, 1e-2),
              "epsilon": 1e-6, "fix_gate": 0.0 if g.random() < 0.5 else u(0.01, 0.5),
+             "fix_weight": 1.0 if g.random() < 0.5 else u(0.05, 1.0),
              "omega_source": int(g.integers(0, 2)), "rho_b": u(0.01, 5)}
         i = {"X": X, "Y": Y, "x_ref": X + u(-3, 3), "y_ref": Y + u(-3, 3),
              "cos_theta_ref": math.cos(th_r), "sin_theta_ref": math.sin(th_r),
@@ -454,7 +459,8 @@ def invalid_values(lib):
     bad = {"b": -1.0, "r": -1.0, "k1": 0.0, "k2": -1.0, "k3": -1.0, "rho_L": 0.0,
            "rho_R": math.nan, "gamma": -0.1, "gamma_v": -math.inf, "L": 0.0,
            "a_min": -1.0, "a_max": -math.inf, "wheel_limit": -1.0, "Ts": math.inf,
-           "epsilon": 0.0, "fix_gate": -0.5, "omega_source": 2, "rho_b": 0.0}
+           "epsilon": 0.0, "fix_gate": -0.5, "fix_weight": 0.0, "omega_source": 2,
+           "rho_b": 0.0}
     return {k: tiny if k in divisors else v for k, v in bad.items()}
 
 

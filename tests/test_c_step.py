@@ -76,6 +76,11 @@ def random_points(n, seed=3, observer="plain"):
         "Ts": u(1e-4, 1e-2, n), "epsilon": np.full(n, 1e-6),
         # the fix gate off, or inside the innovations drawn (they reach about 0.1 m)
         "fix_gate": np.where(g.random(n) < 0.5, 0.0, u(0.005, 0.1, n)),
+        # a fix read as it is, or weighted against the prediction (by binary
+        # fractions: w X is exact, so the float build rounds the read as at w =
+        # 1, within its tolerance; other weights: test_multirate, in double)
+        # (drawn apart, so that the other columns are the draws they were)
+        "fix_weight": np.random.default_rng(seed + 1).choice([1.0, 0.5, 0.25, 0.125], n),
         "omega_source": g.integers(0, len(OMEGA_SOURCES), n),
     }
     # the previous position; observer "bias": the estimate, the gain
@@ -242,7 +247,8 @@ INVALID = {"b": [0.0, -1.0], "r": [0.0], "k1": [0.0, -2.0], "k2": [0.0], "k3": [
            "rho_L": [0.0], "rho_R": [-5.0], "gamma": [-0.1],
            "gamma_v": [-0.1], "L": [0.0], "a_min": [0.0],
            "a_max": [0.5], "wheel_limit": [-1.0], "Ts": [0.0], "epsilon": [0.0, 1.0, 1e-160],
-           "fix_gate": [-0.1, float("nan")], "omega_source": [-1, 2], "rho_b": [0.0, -1.0]}
+           "fix_gate": [-0.1, float("nan")], "fix_weight": [0.0, -0.2, 1.5],
+           "omega_source": [-1, 2], "rho_b": [0.0, -1.0]}
 ALL_PARAMS = list(dict.fromkeys(s for obs in OBSERVERS for s in params_of(obs)))
 
 

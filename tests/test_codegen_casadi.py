@@ -61,6 +61,7 @@ def test_step_function_matches_design(law, observer):
                            if s.is_integer else g.uniform(0.2, 3)) for s in param_syms}
         params["a_max"] = params["a_min"] + 2.0
         params["epsilon"] = 1e-6
+        params["fix_weight"] = params["fix_weight"] / 3  # in (0, 1]
         status, out, nxt = ev.run(inputs, state, params)
         assert status >= 0
         o, s = f([inputs[v.name] for v in INPUTS], [state[v.name] for v in state_syms],

@@ -16,9 +16,9 @@ STEP = build_step(Variant("derived"))
 # the first few (small) ones.
 RAW = {sym.name: expr for sym, expr in STEP.assignments}
 SYM = {sym.name: sym for sym, _ in STEP.assignments}
-# (with a fix every sample on time and no fix gate: the position read is
-# the measured one), up to the errors (8)
-ENV = {**ON_TIME_FIX, "fix_gate": 0}
+# (with a fix every sample on time, read as it is, and no fix gate: the
+# position read is the measured one), up to the errors (8)
+ENV = {**ON_TIME_FIX, "fix_gate": 0, "fix_weight": 1}
 for _sym, _expr in STEP.assignments:
     ENV[_sym.name] = _expr.xreplace({s: ENV[s.name] for s in _expr.free_symbols if s.name in ENV})
     if _sym.name == "cos_e3":
@@ -86,7 +86,7 @@ def test_one_law_per_build():
 def _paper_point():
     p = dict(b=0.5, r=0.125, k1=2.0, k2=6.0, k3=3.0, rho_L=20.0, rho_R=20.0, gamma=0.5,
              gamma_v=0.0, L=1.2, a_min=1.0, a_max=5.0, wheel_limit=0.0, Ts=1e-3, epsilon=1e-6,
-             fix_gate=0.0, omega_source=0)
+             fix_gate=0.0, fix_weight=1.0, omega_source=0)
     th = math.pi / 4
     st = dict(a_hat_L=1.0, a_hat_R=1.0, alpha=math.cos(th) + 1.2 * 2, beta=math.sin(th) + 1.2 * 2,
               X_prev=-2.0, Y_prev=-2.0, v_prev=0.0, omega_prev=0.0,

@@ -170,6 +170,66 @@ def test_a_negative_gate_is_refused(lib):
         assert status == index
 
 
+def _weighted(lib, weight, gate=0.0):
+    p = lib.params_default()
+    p.omega_source, p.fix_weight, p.fix_gate = 1, weight, gate
+    status, c = lib.configure(p)
+    assert status == 0
+    return p, c
+
+
+@pytest.mark.parametrize("weight", [0.25, 0.6])
+def test_a_weighted_fix_is_read_that_share_of_the_way_from_the_prediction(lib, weight):
+    """fix_weight w: a fix d from the prediction is read as the on-time fix
+    at prediction + w d (to rounding), so the next prediction starts from
+    there; a late fix is carried as with w = 1; without a fix, w changes
+    nothing, bit for bit."""
+    _, plain = _configured(lib)
+    p, c = _weighted(lib, weight)
+    state, X, Y = _moving_state(lib, plain)
+    dX, dY = _increment(state, p.Ts)
+    pred = (state["X_prev"] + dX, state["Y_prev"] + dY)
+    off = (0.03, -0.05)
+    fix = (pred[0] + off[0], pred[1] + off[1])
+    there = (pred[0] + weight * off[0], pred[1] + weight * off[1])
+    for age in (0.0, 0.05):
+        back = _increment(state, age)
+        status, out, nxt = lib.step_dicts(_inputs(fix[0] - back[0], fix[1] - back[1], age=age),
+                                          state, c)
+        as_there = lib.step_dicts(_inputs(*there), state, plain)
+        assert status == as_there[0]
+        for name, value in as_there[1].items():
+            assert math.isclose(out[name], value, rel_tol=1e-9, abs_tol=1e-12), name
+        assert math.dist((nxt["X_prev"], nxt["Y_prev"]), there) < 1e-12
+        # and not the fix itself
+        assert math.dist((nxt["X_prev"], nxt["Y_prev"]), fix) > 0.5 * (1 - weight) * 0.05
+    none = _inputs(X + 1.0, Y, valid=0.0)
+    assert lib.step_dicts(none, state, c) == lib.step_dicts(none, state, plain)
+
+
+def test_the_gate_bounds_the_weighted_move(lib):
+    """fix_weight 0.5, gate 0.1 m: a fix 0.15 m away moves the read
+    position 0.075 m (within the gate, not clipped), a fix 1 m away 0.1 m."""
+    p, c = _weighted(lib, 0.5, gate=0.1)
+    state, X, Y = _moving_state(lib, c)
+    dX, dY = _increment(state, p.Ts)
+    pred = (state["X_prev"] + dX, state["Y_prev"] + dY)
+    for size, moved in ((0.15, 0.075), (1.0, 0.1)):
+        _, _, nxt = lib.step_dicts(_inputs(pred[0] + 0.6 * size, pred[1] - 0.8 * size), state, c)
+        assert math.dist((nxt["X_prev"], nxt["Y_prev"]), pred) == pytest.approx(moved, rel=1e-9)
+
+
+def test_a_weight_outside_0_1_is_refused(lib):
+    """fix_weight <= 0, > 1 or not a number: wmr_configure names it
+    (WMR_PARAM_FIX_WEIGHT, its 1-based place in wmr_params)."""
+    index = 1 + [f for f, _ in lib.Params._fields_].index("fix_weight")
+    for bad in (0.0, -0.5, 1.0001, math.nan):
+        p = lib.params_default()
+        p.fix_weight = bad
+        status, _ = lib.configure(p)
+        assert status == index
+
+
 def test_a_negative_age_is_an_input_error(lib):
     """A fix from the future is refused (WMR_ERR_INPUT), the state kept."""
     p, c = _configured(lib)

@@ -39,18 +39,22 @@ def _reduced(g, names, k, x, state, gyro, ref):
             "a_hat_L": state["a_hat_L"], "a_hat_R": state["a_hat_R"],
             "b_hat": state.get("b_hat", 0.0), "d1": d1, "d2": d2, "v_prev": state["v_prev"],
             "omega_prev": state["omega_prev"], "gyro": gyro}
+    vals["cos_theta_hat_prev"], vals["sin_theta_hat_prev"] = rot(state["cos_theta_hat_prev"],
+                                                                 state["sin_theta_hat_prev"])
     return np.array([vals[n] for n in names])
 
 
-@pytest.mark.parametrize("gains_file, law", [(TUNED, None), (PAPER_GAINS, None),
-                                             (PAPER_GAINS, "composite")])
-def test_reduced_map_is_the_loop_that_runs(gains_file, law):
+@pytest.mark.parametrize("gains_file, law, weight", [
+    (TUNED, None, 1.0), (PAPER_GAINS, None, 1.0), (PAPER_GAINS, "composite", 1.0),
+    (TUNED, None, 0.3)])
+def test_reduced_map_is_the_loop_that_runs(gains_file, law, weight):
     """300 samples of the Python evaluation of the step and the plant, off
     the converged motion (heading guess, estimates and slip all wrong, the
     gyro reading the last period's true yaw rate): the reduced map sends
     each sample's coordinates to the next's (an independent assembly of
-    the same loop: sim.run_python's order)."""
-    g = load_gains(gains_file)
+    the same loop: sim.run_python's order); with fixes read as they are
+    and weighted against the prediction (fix_weight)."""
+    g = load_gains(gains_file).replace(fix_weight=weight)
     if law:
         g = g.replace(law=law)
     step, plant = compiled_step(Variant.of(g)), compiled_plant()

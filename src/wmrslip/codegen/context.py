@@ -34,8 +34,9 @@ from wmrslip.program.step import (
 )
 
 # 0.3.0: wmr_inputs gained fix_valid, fix_age and wmr_state the heading of the
-# sample before (position fixes at their own rate).
-API_VERSION = (0, 3, 0)
+# sample before (position fixes at their own rate). 0.4.0: wmr_params gained
+# fix_gate and fix_weight.
+API_VERSION = (0, 4, 0)
 PREFIX = "wmr"
 # Units of the user's parameters (header comments).
 UNITS = {"b": "m, wheel separation", "r": "m, wheel radius", "k1": "1/s, (10)",
@@ -46,6 +47,7 @@ UNITS = {"b": "m, wheel separation", "r": "m, wheel radius", "k1": "1/s, (10)",
          "a_max": "upper bound of a_hat", "wheel_limit": "rad/s, 0: none",
          "Ts": "s, sample period", "epsilon": "threshold on |z_hat|, (30)",
          "fix_gate": "m, a fix's largest move of the read position, 0: none",
+         "fix_weight": "(0, 1], share of the way to a new fix the read position moves",
          "omega_source": "WMR_OMEGA_COMMANDED or WMR_OMEGA_GYRO",
          "rho_b": "rad/(s m), gyro-bias update gain (observer bias)"}
 INPUT_UNITS = {"X": "m, position fix (read only if fix_valid)",

@@ -95,9 +95,13 @@ class Observer(StrictModel):  # (23)
 class Sampling(StrictModel):
     Ts: Number("sample period in s", gt=0, le=TS_MAX)
     wheel_limit: Number("wheel-speed limit in rad/s (0: none)", ge=0, le=WHEEL_MAX)
-    fix_gate: Number("m: a fix farther than this from the prediction moves the read position "
-                     "this far towards it, not all the way (0: no gate)", ge=0,
+    fix_gate: Number("m: a fix that would move the read position farther than this from the "
+                     "prediction (fix_weight x its distance from it) moves it this far, not "
+                     "all the way (0: no gate)", ge=0,
                      le=POSITION_MAX) = 0.0
+    fix_weight: Number("share of the way from the prediction to a new fix the read position "
+                       "moves (1: the fix as it is, the paper's design; below 1 a "
+                       "constant-gain filter of the fixes)", gt=0, le=1) = 1.0
 
 
 class Envelope(StrictModel):
@@ -176,6 +180,7 @@ class Gains:
     Ts: float                 # s
     wheel_limit: float        # rad/s, 0: none
     fix_gate: float           # m, 0: none
+    fix_weight: float         # in (0, 1], 1: the fix as it is
     # [envelope]
     position: tuple[float, float]
     reference_speed: tuple[float, float]

@@ -35,7 +35,7 @@ TARGETS = {"wheel_std": 0.5, "slip_rel_std": 0.005, "position_std": 0.02}
 # Log-uniform search ranges of each gain ("rho": rho_L = rho_R).
 SEARCH = {"k1": (0.3, 50.0), "k2": (0.5, 500.0), "k3": (0.3, 50.0), "L": (0.05, 10.0),
           "rho": (0.1, 100.0), "gamma": (1e-3, 1.0), "gamma_v": (1e-3, 10.0),
-                "rho_b": (1e-3, 10.0)}
+          "rho_b": (1e-3, 10.0), "fix_weight": (0.05, 1.0)}
 INFEASIBLE = 1e12   # the cost of a design refused or with no stable motion
 PENALTY = 1e3       # the cost of each tau_max of slowness beyond tau_max
 

@@ -99,7 +99,9 @@ def make_probes(lib, config, params: dict):
     heading guess theta_hat for wmr_init at (X, Y), a shift of the origin.
     The step reads (X, Y) three ways in turn: an on-time fix; no fix, its
     prediction (the held position inputs elsewhere); a late fix carried
-    over its age (exact in float: 1/16 s at 0.5 m/s is 1/32 m)."""
+    over its age (exact in float: 1/16 s at 0.5 m/s is 1/32 m). The
+    prediction is (X, Y) too, so that the position read is (X, Y) at any
+    fix_weight."""
     rows, meaning = [], []
     for X, Y, rho in PROBE_POSITIONS:
         for th in PROBE_HEADINGS:
@@ -107,7 +109,9 @@ def make_probes(lib, config, params: dict):
                 _, s = lib.init(config, X, Y, 0.0, 1.5, 2.0)
                 s.alpha = rho * math.cos(th) - params["L"] * X
                 s.beta = rho * math.sin(th) - params["L"] * Y
-                s.X_prev, s.Y_prev, s.v_prev, s.omega_prev = X - 0.01, Y + 0.02, 0.4, 0.1
+                # the prediction X_prev + Ts v_prev (1, 0): (X, Y)
+                s.X_prev, s.Y_prev = X - params["Ts"] * 0.4, Y
+                s.v_prev, s.omega_prev = 0.4, 0.1
                 s.cos_theta_hat_prev, s.sin_theta_hat_prev = 1.0, 0.0
                 inp = {"X": X, "Y": Y, "x_ref": X + 0.3, "y_ref": Y - 0.2,
                        "cos_theta_ref": math.cos(th_r), "sin_theta_ref": math.sin(th_r),
@@ -118,7 +122,7 @@ def make_probes(lib, config, params: dict):
                     s.X_prev, s.Y_prev, s.v_prev = X, Y, 0.0
                     inp.update(X=X + 0.5, Y=Y - 0.25, fix_valid=0.0)
                 elif mode == 2:  # a fix 1/16 s late at 0.5 m/s along x: carried to (X, Y)
-                    s.v_prev = 0.5
+                    s.X_prev, s.v_prev = X - params["Ts"] * 0.5, 0.5
                     inp.update(X=X - 0.03125, fix_age=0.0625)
                 shift = (0.5 * X + 1.25, -0.25 * Y - 2.0)
                 rows.append((tuple(to_dict(s).values()), tuple(inp[n.name] for n in INPUTS),

@@ -93,7 +93,9 @@ def continuous_loop(variant: Variant = DEFAULT) -> ContinuousLoop:
               S["v_prev"]: stmts["v_applied"], S["omega_prev"]: stmts["omega_applied"],
               # the position read (step 0) is the measured one, so that the
               # increments below cancel with it (the fix gate does not act:
-              # with a fix every sample, on time, the innovation is O(Ts))
+              # with a fix every sample, on time, the innovation is O(Ts); a
+              # fix_weight w < 1 lags the read by O(Ts (1 - w) / w), which
+              # vanishes with Ts as well)
               stmts["X_read"]: X, stmts["Y_read"]: Y, stmts["X_gated"]: X, stmts["Y_gated"]: Y}
 
     def limit_form(e):

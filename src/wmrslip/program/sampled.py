@@ -14,8 +14,11 @@ plane. At each sample it is written in the frame of the reference at that
 sample (reference at the origin, heading 0): the pose (p1, p2, phi), the
 heading estimate zhat = (q3, q4) (the observer fields it moves are solved
 from (23)), the slip estimates, the observer variant's other fields (the
-bias estimate), the last position increment (d1, d2) = X - X_prev, the
-last applied (v, omega) and the gyro's reading. One sample maps these to the
+bias estimate), (d1, d2) = X - X_prev, the true position less the
+position the step read the sample before (with fix_weight 1 and a fix
+every sample: the last position increment), the last applied (v, omega),
+the gyro's reading and the heading estimate of the sample before (the
+prediction reads it where fix_weight < 1). One sample maps these to the
 next sample's, in the next sample's frame (the reference turns by omega_r Ts
 along the arc of (5)). The map is built here from the step's and the
 plant's straight-line code by substitution only: no equation is re-typed.
@@ -60,7 +63,7 @@ from wmrslip.design.control import TRACKING_S, tracking_polynomial
 from wmrslip.design.symbols import k1, k2, k3, v_r, w_r
 from wmrslip.program import diskcache, ranges, straightline
 from wmrslip.program import plant as plant_module
-from wmrslip.program.step import DEFAULT, OBSERVERS, Variant, build_step, by_design, on_time_fix
+from wmrslip.program.step import DEFAULT, OBSERVERS, ON_TIME_FIX, Variant, build_step, by_design
 
 # The reference and the true slip of the converged motion.
 V_R, W_R, A_L, A_R = (sp.Symbol(n, real=True) for n in ("v_r", "omega_r", "a_L", "a_R"))
@@ -107,13 +110,11 @@ def reduced_map(variant: Variant = DEFAULT, multirate: bool = False) -> ReducedM
     `multirate`: the loop as it runs with fixes at their own rate, late and
     noisy (the step's position read in full, not `ON_TIME_FIX`). Then
     `fix_valid` and `fix_age` are parameters of each sample; the state adds
-    the heading estimate of the sample before (the prediction reads it),
     the sample's noise (`NOISE`: the fix's X, Y error and the gyro's, each
     mapped to 0, so their Jacobian columns are the noise's input matrix)
     and what the sample commands (`WATCHED`: the wheel speeds and the sine
     of the heading estimate's error, mapped from the sample, read by
-    nothing). (d1, d2) is then the true position less the position the
-    step read. A late fix describes the pose `fix_age` before: the fix is
+    nothing). A late fix describes the pose `fix_age` before: the fix is
     the position moved back along the true heading at v_r, first order in
     the age (as the step's carry is)."""
     law, observer = variant.law, variant.observer
@@ -127,20 +128,21 @@ def reduced_map(variant: Variant = DEFAULT, multirate: bool = False) -> ReducedM
                        dict=True)
     carried = [x for x in obs.state if x not in moved]
     p1, p2, phi, d1, d2, gyro = (_real(n) for n in ("p1", "p2", "phi", "d1", "d2", "gyro"))
+    # the heading estimate of the sample before: the prediction reads it
+    # where a fix is weighted below 1 (fix_weight) or absent
+    prev_heading = (S["cos_theta_hat_prev"], S["sin_theta_hat_prev"])
     state = (p1, p2, phi, *q, S["a_hat_L"], S["a_hat_R"], *carried, d1, d2, S["v_prev"],
-             S["omega_prev"], gyro)
+             S["omega_prev"], gyro, *prev_heading)
     # Sample k in the reference's frame: the reference at the origin, heading 0.
     at = {S["X"]: p1, S["Y"]: p2, S["x_ref"]: 0, S["y_ref"]: 0, S["cos_theta_ref"]: 1,
           S["sin_theta_ref"]: 0, S["v_ref"]: V_R, S["omega_ref"]: W_R, S["omega_gyro"]: gyro,
-          **on_time_fix(S),
           S["X_prev"]: p1 - d1, S["Y_prev"]: p2 - d2,
           **{x: e.xreplace({S["X"]: p1, S["Y"]: p2}) for x, e in back.items()}}
-    if multirate:
+    if not multirate:
+        at.update({S[n]: x for n, x in ON_TIME_FIX.items()})
+    else:
         nX, nY, ng = (_real(n) for n in NOISE)
-        prev_heading = (S["cos_theta_hat_prev"], S["sin_theta_hat_prev"])
-        state = (*state, *prev_heading, nX, nY, ng, *(_real(n) for n in WATCHED))
-        for x in (S["fix_valid"], S["fix_age"], *prev_heading):
-            del at[x]
+        state = (*state, nX, nY, ng, *(_real(n) for n in WATCHED))
         at.update({S["X"]: p1 - S["fix_age"] * V_R * sp.cos(phi) + nX,
                    S["Y"]: p2 - S["fix_age"] * V_R * sp.sin(phi) + nY,
                    S["omega_gyro"]: gyro + ng})
@@ -169,25 +171,26 @@ def reduced_map(variant: Variant = DEFAULT, multirate: bool = False) -> ReducedM
     new[p1], new[p2] = _rotate_back(turn, Xn - ref_x, Yn - ref_y)
     new[phi] = moved_to["theta"] - turn
     new[q[0]], new[q[1]] = _rotate_back(turn, *zn)
-    read = (p1, p2) if not multirate else (nxt["X_prev"], nxt["Y_prev"])
-    new[d1], new[d2] = _rotate_back(turn, Xn - read[0], Yn - read[1])
+    # the position the step read (the fix itself with fix_weight 1, a fix every sample)
+    new[d1], new[d2] = _rotate_back(turn, Xn - nxt["X_prev"], Yn - nxt["Y_prev"])
     new[gyro] = body["omega"]  # the true yaw rate of the period just ended
     for x in (S["a_hat_L"], S["a_hat_R"], *carried, S["v_prev"], S["omega_prev"]):
         new[x] = nxt[x.name]
     ideal = {p1: 0, p2: 0, phi: 0, q[0]: 1, q[1]: 0, S["a_hat_L"]: A_L, S["a_hat_R"]: A_R,
-             **{x: 0 for x in carried}, S["v_prev"]: V_R, S["omega_prev"]: W_R, gyro: W_R}
+             **{x: 0 for x in carried}, S["v_prev"]: V_R, S["omega_prev"]: W_R, gyro: W_R,
+             prev_heading[0]: 1, prev_heading[1]: 0}
     ideal[d1], ideal[d2] = _rotate_back(turn, ref_x, ref_y)
     params = (*step.params, *REFERENCE)
+    c_prev, s_prev = prev_heading
+    new[c_prev], new[s_prev] = _rotate_back(turn, nxt[c_prev.name], nxt[s_prev.name])
     if multirate:
-        c_prev, s_prev = prev_heading
-        new[c_prev], new[s_prev] = _rotate_back(turn, nxt[c_prev.name], nxt[s_prev.name])
         c_hat, s_hat = outputs["cos_theta_hat"], outputs["sin_theta_hat"]
         watched = (outputs["omega_L"], outputs["omega_R"],
                    s_hat * sp.cos(phi) - c_hat * sp.sin(phi))  # sin(theta_hat - theta)
         added = state[-len(NOISE) - len(WATCHED):]
         for x, e in zip(added, (0, 0, 0, *watched), strict=True):
             new[x] = e
-        ideal.update({c_prev: 1, s_prev: 0, **{x: 0 for x in added}})
+        ideal.update({x: 0 for x in added})
         ideal[added[len(NOISE)]], ideal[added[len(NOISE) + 1]] = (   # (15), exact estimates
             A_L * (V_R - S["b"] * W_R / 2) / S["r"], A_R * (V_R + S["b"] * W_R / 2) / S["r"])
         params = (*step.params, S["fix_valid"], S["fix_age"], *REFERENCE)

@@ -18,9 +18,11 @@ One step at sample k (Euler, wheel speeds held over [k Ts, (k+1) Ts)):
      zhat by the yaw rate and pulls |zhat| towards 1, and leaves the
      composite law's speed error ~0, so no estimate takes a held, repeated
      position as new information. With a fix every sample on time this is
-     (X, Y) exactly. A fix farther than `fix_gate` (> 0) from the
-     prediction is read `fix_gate` from it, in its direction (not in the
-     paper: an outlier's effect bounded, never a lock-out).
+     (X, Y) exactly. `fix_weight` w < 1 (not in the paper) reads a new fix
+     only w of the way from the prediction: a constant-gain filter of the
+     fixes, for noisy ones. A read position farther than `fix_gate` (> 0)
+     from the prediction is read `fix_gate` from it, in its direction (not
+     in the paper: an outlier's effect bounded, never a lock-out).
   1. (23), (22): zhat = (alpha + L X, beta + L Y); its norm must exceed
      epsilon (guard), then (cos, sin) of the heading estimate = zhat/|zhat|.
      This is (30) without atan2: the control law needs only sin e3, cos e3.
@@ -115,8 +117,8 @@ INPUTS = _reals("X Y x_ref y_ref cos_theta_ref sin_theta_ref v_ref omega_ref ome
                 "fix_valid fix_age")
 # What the inputs must satisfy besides being finite (else ERR_INPUT).
 INPUT_DOMAIN = sp.GreaterThan(sp.Symbol("fix_age", real=True), 0)
-# The inputs of a fix every sample, on time: with them step 0 reads (X, Y)
-# as it is, and the step is the paper's sampled design.
+# The inputs of a fix every sample, on time: with them (and fix_weight 1)
+# step 0 reads (X, Y) as it is, and the step is the paper's sampled design.
 ON_TIME_FIX = {"fix_valid": 1, "fix_age": 0}
 
 
@@ -128,7 +130,7 @@ def on_time_fix(S: dict) -> dict:
     return {**{S[n]: x for n, x in ON_TIME_FIX.items()},
             S["cos_theta_hat_prev"]: 0, S["sin_theta_hat_prev"]: 0}
 REAL_PARAMS = _reals("b r k1 k2 k3 rho_L rho_R gamma gamma_v L a_min a_max wheel_limit Ts "
-                     "epsilon fix_gate")
+                     "epsilon fix_gate fix_weight")
 INT_PARAMS = (sp.Symbol("omega_source", integer=True),)
 OUTPUT_NAMES = ("omega_L", "omega_R", "v", "omega", "e1", "e2", "sin_e3", "cos_e3",
                 "cos_theta_hat", "sin_theta_hat", "a_hat_L", "a_hat_R", "prediction_error",
@@ -390,21 +392,29 @@ def build_step(variant: Variant = DEFAULT) -> Step:
     # fix_valid) X_predicted, both are read to the bit (1 x = x, 0 x = 0 and
     # x + 0 = x for finite x): a held fix changes nothing, an on-time fix is
     # the measured position; a late fix's carry is one rounding more.
+    # The weight of a fix against the prediction is fix_valid x fix_weight
+    # (not in the paper: fix_weight 1 reads the fix as it is, to the bit; w
+    # < 1 moves the read position w of the way from the prediction to the
+    # fix, a constant-gain filter of the fixes, so that position noise
+    # reaches (8), (23) and the increments w / (2 - w) as strongly in
+    # variance; with a fix every sample it lags the position by O(Ts (1 -
+    # w) / w), which vanishes with Ts).
     period_arc = P.let("period_arc", declared["Ts"] * declared["v_prev"])
+    weight = P.let("fix_weight_applied", declared["fix_valid"] * declared["fix_weight"])
     # age >= 0: INPUT_DOMAIN, in the guard
-    carry_arc = P.let("carry_arc", declared["fix_valid"] * declared["fix_age"] * declared["v_prev"])
-    no_fix = P.let("no_fix", 1 - declared["fix_valid"])
+    carry_arc = P.let("carry_arc", weight * declared["fix_age"] * declared["v_prev"])
+    no_fix = P.let("no_fix", 1 - weight)
     read, predictions = [], []
     for n, trig in (("X", "cos_theta_hat_prev"), ("Y", "sin_theta_hat_prev")):
         heading = declared[trig]
         predicted = P.let(f"{n}_predicted", declared[f"{n}_prev"] + period_arc * heading)
         # its own statement: the sum is not reordered with the carry below
-        weighted = P.let(f"{n}_weighted", declared["fix_valid"] * declared[n]
-                         + no_fix * predicted)
+        weighted = P.let(f"{n}_weighted", weight * declared[n] + no_fix * predicted)
         read.append(P.let(f"{n}_read", weighted + carry_arc * heading))
         predictions.append(predicted)
-    # 0b. The fix gate: a fix farther than fix_gate from the prediction (an
-    # outlier, or the prediction's drift over an outage) moves the read
+    # 0b. The fix gate: a fix that would move the read position farther than
+    # fix_gate from the prediction (an outlier, or the prediction's drift
+    # over an outage; with fix_weight w, w times its distance) moves the read
     # position by fix_gate towards it, not all the way (a clipped innovation:
     # an outlier of any size moves every estimate as one just past the gate
     # would, and after an outage the read position catches up fix_gate per
@@ -626,6 +636,7 @@ def param_conditions(observer_name: str = "plain"):
         (S["a_min"], S["a_min"] > 0), (S["a_max"], S["a_max"] >= S["a_min"]),
         (S["wheel_limit"], S["wheel_limit"] >= 0), (S["Ts"], S["Ts"] > 0),
         (S["epsilon"], S["epsilon"] > 0), (S["fix_gate"], S["fix_gate"] >= 0),
+        (S["fix_weight"], sp.And(S["fix_weight"] > 0, S["fix_weight"] <= 1)),
         *obs.param_conditions(S),
         (S["omega_source"], sp.And(S["omega_source"] >= 0,
                                    S["omega_source"] <= max(OMEGA_SOURCES.values()))),
