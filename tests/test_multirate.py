@@ -21,9 +21,14 @@ def lib(request):
     return clib.load(Variant(*request.param, "double"))
 
 
-def _configured(lib, omega_source=1):
+def _configured(lib, omega_source=1, **fields):
+    """The default parameters with `omega_source` and the given fields
+    (fix_gate, fix_weight), configured."""
     p = lib.params_default()
     p.omega_source = omega_source
+    for name, value in fields.items():
+        assert hasattr(type(p), name), name   # a field of wmr_params, not a new attribute
+        setattr(p, name, value)
     status, c = lib.configure(p)
     assert status == 0
     return p, c
@@ -111,20 +116,12 @@ def test_a_late_fix_is_applied_to_the_pose_it_describes(lib):
         assert not math.isclose(naive[1]["e1"], on_time[1]["e1"], rel_tol=1e-6)
 
 
-def _gated(lib, gate):
-    p = lib.params_default()
-    p.omega_source, p.fix_gate = 1, gate
-    status, c = lib.configure(p)
-    assert status == 0
-    return p, c
-
-
 def test_a_fix_beyond_the_gate_moves_the_read_position_by_the_gate(lib):
     """An outlier of 1 m or 1 km, fix_gate = 0.1 m: the step reads the
     position 0.1 m from its prediction towards the fix, so an outlier of any
     size does what one just past the gate does, and the next prediction
     starts from it."""
-    p, c = _gated(lib, 0.1)
+    p, c = _configured(lib, fix_gate=0.1)
     state, X, Y = _moving_state(lib, c)
     dX, dY = _increment(state, p.Ts)
     pred = (state["X_prev"] + dX, state["Y_prev"] + dY)
@@ -146,12 +143,12 @@ def test_within_the_gate_a_fix_is_read_as_it_is(lib):
     """A fix 0.05 m from the prediction, gate 0.1 m, and gate 0 (none) with
     an outlier of 1 m: the step is the ungated step, bit for bit."""
     _, plain = _configured(lib)
-    p, c = _gated(lib, 0.1)
+    p, c = _configured(lib, fix_gate=0.1)
     state, X, Y = _moving_state(lib, plain)
     dX, dY = _increment(state, p.Ts)
     near = _inputs(state["X_prev"] + dX + 0.03, state["Y_prev"] + dY - 0.04)
     assert lib.step_dicts(near, state, c) == lib.step_dicts(near, state, plain)
-    p0, c0 = _gated(lib, 0.0)
+    p0, c0 = _configured(lib, fix_gate=0.0)
     far = _inputs(X + 1.0, Y)
     assert lib.step_dicts(far, state, c0) == lib.step_dicts(far, state, plain)
     # without a fix the innovation is 0: nothing is gated
@@ -170,14 +167,6 @@ def test_a_negative_gate_is_refused(lib):
         assert status == index
 
 
-def _weighted(lib, weight, gate=0.0):
-    p = lib.params_default()
-    p.omega_source, p.fix_weight, p.fix_gate = 1, weight, gate
-    status, c = lib.configure(p)
-    assert status == 0
-    return p, c
-
-
 @pytest.mark.parametrize("weight", [0.25, 0.6])
 def test_a_weighted_fix_is_read_that_share_of_the_way_from_the_prediction(lib, weight):
     """fix_weight w: a fix d from the prediction is read as the on-time fix
@@ -185,7 +174,7 @@ def test_a_weighted_fix_is_read_that_share_of_the_way_from_the_prediction(lib, w
     there; a late fix is carried as with w = 1; without a fix, w changes
     nothing, bit for bit."""
     _, plain = _configured(lib)
-    p, c = _weighted(lib, weight)
+    p, c = _configured(lib, fix_weight=weight)
     state, X, Y = _moving_state(lib, plain)
     dX, dY = _increment(state, p.Ts)
     pred = (state["X_prev"] + dX, state["Y_prev"] + dY)
@@ -210,7 +199,7 @@ def test_a_weighted_fix_is_read_that_share_of_the_way_from_the_prediction(lib, w
 def test_the_gate_bounds_the_weighted_move(lib):
     """fix_weight 0.5, gate 0.1 m: a fix 0.15 m away moves the read
     position 0.075 m (within the gate, not clipped), a fix 1 m away 0.1 m."""
-    p, c = _weighted(lib, 0.5, gate=0.1)
+    p, c = _configured(lib, fix_weight=0.5, fix_gate=0.1)
     state, X, Y = _moving_state(lib, c)
     dX, dY = _increment(state, p.Ts)
     pred = (state["X_prev"] + dX, state["Y_prev"] + dY)
