@@ -105,6 +105,46 @@ def test_dead_reckoning_on_a_slipping_circle():
         assert d["raw"]["p90_m"] == pytest.approx(expect, rel=1e-4)
 
 
+def test_raw_dead_reckoning_turns_with_the_odometry_track():
+    """(4)'s b = 0.5 with rim speeds u_R - u_L = 0.2 from an odometry whose
+    track is b_raw = 0.8: the estimate (factors 1) turns at 0.2 / 0.5 =
+    0.4 rad/s, the raw odometry at 0.2 / 0.8 = 0.25 rad/s; a robot turning
+    at 0.4 rad/s is reached by the first, and the second misses it by the
+    distance of the two closed-form arcs."""
+    Ts, uL, uR = 0.01, 0.9, 1.1
+    t = np.arange(0, 50.0001, Ts)
+    x, y, th = (np.array(c) for c in zip(*(_arc(1.0, 0.4, 0.0, tk) for tk in t), strict=True))
+    n = t.size
+    trace = {"X_hat": x, "Y_hat": y, "theta_hat": th, "a_hat_L": np.ones(n),
+             "a_hat_R": np.ones(n)}
+    t_fix = np.arange(0, 50.0001, 0.5)
+    fx, fy, _ = (np.array(c) for c in zip(*(_arc(1.0, 0.4, 0.0, tk) for tk in t_fix),
+                                          strict=True))
+    args = (trace, t, np.full(n, uL), np.full(n, uR), Ts, 0.5, t_fix, fx, fy, (0.0, 50.0))
+    d = rm.dead_reckoning(*args, horizons=(10.0,), b_raw=0.8)["10"]
+    assert d["estimated"]["p90_m"] < 1e-5
+    xr, yr, _ = _arc(1.0, 0.25, 0.0, 10.0)
+    xt, yt, _ = _arc(1.0, 0.4, 0.0, 10.0)
+    assert d["raw"]["median_m"] == pytest.approx(math.hypot(xr - xt, yr - yt), rel=1e-4)
+    # b_raw absent: raw is (4) with b, the estimate's own arc (factors 1 both)
+    same = rm.dead_reckoning(*args, horizons=(10.0,))["10"]
+    assert same["raw"] == same["estimated"]
+
+
+def test_measured_yaw_scale_is_the_regression_slope():
+    """gyro = 1.1 omega(t) + 0.003 exactly, the odometry at 10 Hz and the
+    gyro at 100 Hz (the odometry interpolated to the gyro): slope 1.1;
+    too few samples or a constant omega: None."""
+    t_odo = np.arange(0, 60.0001, 0.1)
+    omega = 0.3 * np.sin(0.2 * t_odo)
+    t = np.arange(0, 60.0001, 0.01)
+    gyro = 1.1 * np.interp(t, t_odo, omega) + 0.003
+    assert rm.measured_yaw_scale(t, gyro, t_odo, omega, (5.0, 55.0)) == \
+        pytest.approx(1.1, rel=1e-9)
+    assert rm.measured_yaw_scale(t, gyro, t_odo, omega, (5.0, 5.05)) is None
+    assert rm.measured_yaw_scale(t, gyro, t_odo, 0 * omega + 0.2, (5.0, 55.0)) is None
+
+
 def test_dead_reckoning_needs_a_fix_near_t_plus_h():
     t = np.arange(0, 50.0001, 0.1)
     n = t.size

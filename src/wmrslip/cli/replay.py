@@ -37,8 +37,9 @@ def run(args) -> int:
     print(f"{args.log.name}: {doc['log']['kind']}, {doc['log']['duration_s']:.1f} s, "
           f"{doc['stream']['samples']} samples of {c['Ts_s']:g} s, "
           f"{doc['stream']['fixes_arrived']} fixes; estimator {c['estimator']}, "
-          f"b = {c['b_m']:g} m (replay {t['replay']:.2f} s, {t['read_log']:.2f} s of it reading "
-          f"the log; {t['total']:.2f} s with the outputs)")
+          f"b = {c['b_m']:g} m of (4), odometry_b = {c['odometry_b_m']:g} m (replay "
+          f"{t['replay']:.2f} s, {t['read_log']:.2f} s of it reading the log; "
+          f"{t['total']:.2f} s with the outputs)")
     for note in doc["notes"]:
         print(f"  note: {note}")
     for kind, wins in doc["estimators"].items():

@@ -65,11 +65,15 @@ JointNames = Annotated[list[Annotated[str, Field(min_length=1, max_length=256)]]
 class Robot(StrictModel):
     wheel_speeds: Literal["odometry", "joint_states"] = Field(
         "odometry", description="where the commanded rim speeds come from: \"odometry\": the "
-        "odometry's own v and omega, u_R, u_L = v +- b omega / 2 (through (11) with factors "
-        "1); \"joint_states\": u_k = r omega_k, omega_k the mean speed of a side's wheel "
+        "odometry's own v and omega, u_R, u_L = v +- odometry_b omega / 2 (through (11) with "
+        "factors 1); \"joint_states\": u_k = r omega_k, omega_k the mean speed of a side's wheel "
         "joints on [topics] wheels")
-    b: Number("track width in m of (4) and (11): converts the odometry's omega into the rim "
-              "speed difference", gt=0, le=10)
+    b: Number("track width in m of (4): the width the estimators' kinematics turn with "
+              "(a skid-steer robot's effective track, wider than its geometric one)",
+              gt=0, le=10)
+    odometry_b: Number("track width in m the odometry's omega was computed with (its "
+                       "controller's wheel separation times any multiplier): u_R - u_L = "
+                       "odometry_b omega; absent: b", gt=0, le=10) | None = None
     r: Number("wheel radius in m: rim speed = r x the wheel joints' speed", gt=0, le=5)
     left_joints: JointNames = Field(default_factory=list, description="names of the left "
                                     "wheels' joints (joint_states)")
@@ -81,7 +85,15 @@ class Robot(StrictModel):
         if self.wheel_speeds == "joint_states" and not (self.left_joints and self.right_joints):
             raise ValueError("wheel_speeds = \"joint_states\" needs left_joints and "
                              "right_joints")
+        if self.wheel_speeds == "joint_states" and self.odometry_b is not None:
+            raise ValueError("odometry_b converts the odometry's omega; wheel_speeds = "
+                             "\"joint_states\" reads the rim speeds from the joints")
         return self
+
+    @property
+    def rim_b(self) -> float:
+        """The width converting the odometry's omega into u_R - u_L."""
+        return self.b if self.odometry_b is None else self.odometry_b
 
 
 class Imu(StrictModel):

@@ -68,7 +68,8 @@ class Stream:
     """The estimator's inputs on its sample grid, and the reference series
     the metrics use (not inputs)."""
     Ts: float
-    b: float
+    b: float  # the track width of (4), the estimators' kinematics
+    b_odometry: float  # the odometry's own: u_R - u_L = b_odometry x its omega
     r: float
     t: np.ndarray
     u_L: np.ndarray
@@ -139,7 +140,7 @@ def _held(times: np.ndarray, t: np.ndarray) -> np.ndarray:
 
 def build_stream(log: Log, cfg: Replay) -> Stream:
     m = cfg.model
-    Ts, b = m.estimator.Ts, m.robot.b
+    Ts, b_rim = m.estimator.Ts, m.robot.rim_b
     t_imu = log.imu["t"] - m.delays.imu
     t_odo = log.odometry["t"] - m.delays.odometry
     spans = {"the IMU": t_imu, "the odometry": t_odo}
@@ -164,10 +165,10 @@ def build_stream(log: Log, cfg: Replay) -> Stream:
     if log.wheels is not None:  # u_k = r omega_k of the held joint speeds
         iw = _held(t_whl, t)
         u_L, u_R = m.robot.r * log.wheels["left"][iw], m.robot.r * log.wheels["right"][iw]
-        v, omega = (u_L + u_R) / 2, (u_R - u_L) / b
+        v, omega = (u_L + u_R) / 2, (u_R - u_L) / b_rim
     else:  # the odometry's v, omega as the commanded rim speeds
         v, omega = log.odometry["v"][io], log.odometry["omega"][io]
-        u_L, u_R = v - b * omega / 2, v + b * omega / 2
+        u_L, u_R = v - b_rim * omega / 2, v + b_rim * omega / 2
     rate = yaw_rate(log.imu, m.imu.yaw_rate, m.imu.mounting_rpy)
     gyro = rate[ii]
     n = len(t)
@@ -204,7 +205,8 @@ def build_stream(log: Log, cfg: Replay) -> Stream:
         Y = np.where(has, Y[np.maximum(held, 0)], 0.0)
         ref.update(t_fix=stamp - m.delays.fix, X_fix=e, Y_fix=nn, origin=origin,
                    fix_var=(log.fix["var_e"] + log.fix["var_n"]) / 2)
-    return Stream(Ts, b, m.robot.r, t, u_L, u_R, v, omega, gyro, valid, X, Y, age, ref, counts)
+    return Stream(Ts, m.robot.b, b_rim, m.robot.r, t, u_L, u_R, v, omega, gyro, valid, X, Y,
+                  age, ref, counts)
 
 
 # -- estimators --------------------------------------------------------------------
@@ -283,7 +285,7 @@ def _dead_reckoning_step(stream: Stream, cfg: Replay, use_gyro: bool) -> Step:
     rate = stream.gyro - bias if use_gyro else stream.omega
     th0 = _initial_heading(stream, cfg, rate)
     reset = cfg.model.estimator.position == "fix_reset"
-    Ts, b = stream.Ts, stream.b
+    Ts, b = stream.Ts, stream.b_odometry  # the odometry's own omega, whatever (4)'s b
     state = {"x": 0.0, "y": 0.0, "th": th0, "started": False, "fixed": False}
 
     def step(u_L, u_R, gyro, X_fix, Y_fix, fix_valid, fix_age):
@@ -527,7 +529,7 @@ def score(trace: dict, stream: Stream, window) -> dict:
     if "t_fix" in ref:
         out["dead_reckoning"] = rm.dead_reckoning(
             trace, stream.t, stream.u_L, stream.u_R, stream.Ts, stream.b, ref["t_fix"],
-            ref["X_fix"], ref["Y_fix"], window)
+            ref["X_fix"], ref["Y_fix"], window, b_raw=stream.b_odometry)
         spread = rm.slip_spread(trace["t"], trace["a_hat_L"], trace["a_hat_R"], window)
         if spread.get("a_L") and spread.get("a_R"):
             spread["effective_track_m"] = rm.effective_track(
@@ -593,12 +595,16 @@ def replay(log: str | Path, config: str | Path | Replay | None = None, out: Path
                                  stream.ref["t_odo"] + m.delays.odometry,
                                  stream.ref["omega_odo"], win)
            for name, win in windows.items()}
+    yaw_scale = {name: rm.measured_yaw_scale(stream.ref["t_imu"], stream.ref["gyro_imu"],
+                                             stream.ref["t_odo"], stream.ref["omega_odo"], win)
+                 for name, win in windows.items()}
     t_metrics = time.perf_counter()
     doc = {
         "log": {"path": str(data.path), "kind": data.kind, "duration_s": data.duration,
                 "start_time_ns": data.start_ns,
                 "topics": {t: {"type": ty, "messages": n} for t, (ty, n) in data.topics.items()}},
-        "config": {"name": m.name, "source": cfg.source, "b_m": m.robot.b, "r_m": m.robot.r,
+        "config": {"name": m.name, "source": cfg.source, "b_m": m.robot.b,
+                   "odometry_b_m": m.robot.rim_b, "r_m": m.robot.r,
                    "wheel_speeds": m.robot.wheel_speeds, "Ts_s": m.estimator.Ts,
                    "delays_s": m.delays.model_dump(), "imu_yaw_rate": m.imu.yaw_rate,
                    "estimator": m.estimator.kind, "gyro_bias": m.estimator.gyro_bias,
@@ -609,6 +615,7 @@ def replay(log: str | Path, config: str | Path | Replay | None = None, out: Path
         "slip_observable": stream.has_fixes,
         "windows": {k: list(v) for k, v in windows.items()},
         "measured_odometry_lag_s": lag,
+        "measured_yaw_scale": yaw_scale,
         "estimators": metrics,
         "filter_status": reports,
         "roles": {k: "baseline" if k in BASELINES else "estimator" for k in traces},
@@ -722,8 +729,10 @@ def report_markdown(doc: dict, plots: list[str]) -> str:
     lines = [f"# Replay of {Path(doc['log']['path']).name}", "",
              f"{doc['log']['kind']}, {doc['log']['duration_s']:.1f} s; configuration "
              f"`{c['source']}` ({c['name']}); estimator `{c['estimator']}`, Ts = "
-             f"{c['Ts_s']:g} s, b = {c['b_m']:g} m (rim speeds u_R, u_L = v +- b omega / 2), "
-             f"delays {c['delays_s']} s.", "",
+             f"{c['Ts_s']:g} s, b = {c['b_m']:g} m of (4), rim speeds "
+             + ("r x the wheel joints' speeds" if c["wheel_speeds"] == "joint_states" else
+                f"u_R, u_L = v +- {c['odometry_b_m']:g} omega / 2 (the odometry's track)")
+             + f", delays {c['delays_s']} s.", "",
              f"Stream: {s['samples']} samples, {s['fixes_arrived']} fixes arrived "
              f"({s['fixes_superseded']} superseded on the same sample, "
              f"{s['fixes_outside_grid']} outside the grid, {s['fixes_unusable']} unusable).", ""]
@@ -742,9 +751,10 @@ def report_markdown(doc: dict, plots: list[str]) -> str:
               "is >= 0.2 m/s. Dead reckoning (DR): from start fixes 1 s apart, (4) integrated "
               "H s from the estimator's state with the rim speeds divided by its slip "
               "factors, distance to the fix nearest t + H, median / p90; raw: the same with "
-              "factors 1. Slip: the mean of a_hat_L / a_hat_R over the window's last 60 s, "
-              "their spread (max - min) / mean, and the effective track width 2 b / (1/a_L + "
-              "1/a_R) they imply (b = {b:g} m).".format(b=c["b_m"]), ""]
+              "factors 1 and the odometry's own track (its v, omega). Slip: the mean of "
+              "a_hat_L / a_hat_R over the window's last 60 s, their spread (max - min) / "
+              "mean, and the effective track width 2 b / (1/a_L + 1/a_R) they imply (b = "
+              "{b:g} m of (4)).".format(b=c["b_m"]), ""]
     header = ["estimator", "window", "heading RMS (deg)", "points", "DR 10 s (m)",
               "raw 10 s (m)", "n", "DR 30 s (m)", "raw 30 s (m)", "n", "a_L / a_R (last 60 s)",
               "spread (%)", "b_eff (m)"]
@@ -763,8 +773,11 @@ def report_markdown(doc: dict, plots: list[str]) -> str:
                   f"{rep['refused_by_status'] or ''}; r_fix = {fmt(rep['r_fix_m2'])} m^2 "
                   f"({rep['r_fix_from']}).", ""]
     lag = ", ".join(f"{k}: {fmt(v)} s" for k, v in doc["measured_odometry_lag_s"].items())
+    scale = ", ".join(f"{k}: {fmt(v)}" for k, v in doc["measured_yaw_scale"].items())
     lines += [f"Measured lag of the odometry's omega behind the gyro (before the configured "
-              f"delays): {lag}.", ""]
+              f"delays): {lag}. Measured yaw-rate scale, gyro = s x the odometry's omega + c "
+              f"(after the delays): {scale}; (4) turns as the gyro with b = "
+              f"{c['odometry_b_m']:g} / s.", ""]
     t = doc["timing_s"]
     outs = ", ".join(f"{k} {v:.2f} s" for k, v in t["outputs"].items()) or "none"
     lines += [f"Timing: the replay took {t['replay']:.2f} s ({t['read_log']:.2f} s reading "

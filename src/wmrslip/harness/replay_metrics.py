@@ -104,15 +104,17 @@ def _stats(err: list[float]) -> dict:
 
 
 def dead_reckoning(trace: dict, t_grid, u_L, u_R, Ts, b, t_fix, X_fix, Y_fix, window,
-                   horizons=HORIZONS, spacing=START_SPACING) -> dict:
+                   horizons=HORIZONS, spacing=START_SPACING, b_raw=None) -> dict:
     """For start fixes one second apart in `window` (t + H inside it): start
     at the trace's (X_hat, Y_hat, theta_hat, a_hat_L, a_hat_R) of the last
     row at or before the fix; integrate the zero-order-held rim speeds u of
     the following periods (`predict`) up to the time of the fix nearest
     t + H (within TARGET_TOLERANCE), and take the distance to that fix.
-    `estimated` uses the trace's factors, `raw` factors 1 (the raw
-    odometry) from the same start."""
+    `estimated` uses the trace's factors and (4)'s track width b, `raw`
+    factors 1 and the odometry's own width `b_raw` (default b): the raw
+    odometry, from the same start."""
     t_grid = np.asarray(t_grid)
+    b_raw = b if b_raw is None else b_raw
     out = {}
     for H in horizons:
         errs = {"estimated": [], "raw": []}
@@ -128,9 +130,10 @@ def dead_reckoning(trace: dict, t_grid, u_L, u_R, Ts, b, t_fix, X_fix, Y_fix, wi
                 continue
             seg = slice(j + 1, j + n + 1)
             start = (trace["X_hat"][j], trace["Y_hat"][j], trace["theta_hat"][j])
-            for name, (aL, aR) in (("estimated", (trace["a_hat_L"][j], trace["a_hat_R"][j])),
-                                   ("raw", (1.0, 1.0))):
-                x, y, _ = predict(*start, aL, aR, u_L[seg], u_R[seg], Ts, b)
+            for name, aL, aR, width in (
+                    ("estimated", trace["a_hat_L"][j], trace["a_hat_R"][j], b),
+                    ("raw", 1.0, 1.0, b_raw)):
+                x, y, _ = predict(*start, aL, aR, u_L[seg], u_R[seg], Ts, width)
                 errs[name].append(float(np.hypot(x[-1] - X_fix[target],
                                                  y[-1] - Y_fix[target])))
         out[f"{H:g}"] = {"horizon_s": H, "estimated": _stats(errs["estimated"]),
@@ -174,3 +177,19 @@ def measured_lag(t_gyro, gyro, t_odo, omega, window, max_lag=1.0, step=0.01) -> 
     lags = np.arange(-max_lag, max_lag + step / 2, step)
     cost = [np.mean((np.interp(tg + d, t_odo, omega) - g) ** 2) for d in lags]
     return float(np.round(lags[int(np.argmin(cost))], 6))
+
+
+def measured_yaw_scale(t_gyro, gyro, t_odo, omega, window) -> float | None:
+    """The least-squares s of gyro = s omega + c (c a constant bias) on the
+    gyro's samples inside `window`, the odometry's omega interpolated to
+    them: how much faster the robot turns than its odometry says. With the
+    rim speeds u_R - u_L = b_o omega, (4) turns as the gyro with the track
+    width b = b_o / s (a diagnostic, like `measured_lag`)."""
+    sel = (t_gyro >= window[0]) & (t_gyro <= window[1])
+    if sel.sum() < 10:
+        return None
+    w = np.interp(t_gyro[sel], t_odo, omega)
+    if np.ptp(w) == 0:
+        return None
+    (s, _), *_ = np.linalg.lstsq(np.c_[w, np.ones_like(w)], gyro[sel], rcond=None)
+    return float(s)
