@@ -10,6 +10,7 @@ import subprocess
 import sys
 import sysconfig
 import textwrap
+import tomllib
 import zipfile
 from pathlib import Path
 
@@ -146,7 +147,9 @@ def test_replay_of_the_shipped_log_outside_the_repo(installed):
     r = _run(installed, installed["cli"], "replay", log, "--json")
     assert r.returncode == 0, r.stderr
     doc = json.loads(r.stdout)
-    assert doc["slip_observable"] and doc["config"]["b_m"] == 0.555
+    robot = tomllib.loads((REPO / "scenarios" / "replay_husky.toml").read_text())["robot"]
+    assert doc["slip_observable"] and doc["config"]["b_m"] == robot["b"]
+    assert doc["config"]["odometry_b_m"] == robot["odometry_b"]
     r = _run(installed, installed["py"], "-c", "import wmrslip; from wmrslip import paths; "
              "print(wmrslip.replay(paths.HUSKY_LOG).doc['stream']['samples'])")
     assert r.returncode == 0, r.stderr
