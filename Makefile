@@ -113,7 +113,8 @@ bench: setup
 	$(CLI) sweep scenarios/sweep_gnss_outages.toml --no-progress --label gnss_outages && \
 	$(CLI) sweep scenarios/sweep_gnss_outages_null.toml --no-progress --label gnss_outages_null && \
 	$(CLI) sweep scenarios/sweep_gnss_tuned.toml --no-progress --label gnss_tuned && \
-	$(CLI) sweep scenarios/sweep_fine.toml --no-progress --label fine --ekf-label fine_ekf
+	$(CLI) sweep scenarios/sweep_fine.toml --no-progress --label fine --ekf-label fine_ekf && \
+	$(CLI) sweep scenarios/sweep_fine_tuned.toml --no-progress --label fine_tuned
 
 crosscheck: setup
 	$(CLI) crosscheck --save $(OUT)/crosscheck.json --shipped $(SHIPPED_CHECK)
@@ -140,7 +141,8 @@ sweep-tuned: setup
 sweep-gnss: setup
 	$(CLI) sweep scenarios/sweep_gnss.toml --out $(OUT)/sweep_gnss --no-progress
 
-# The tuned design's own sensors with noise, the observer and the EKF on the same draws.
+# The tuned design's own sensors with noise: the design for them (gains_fine.toml)
+# and the EKF on the same draws.
 sweep-fine: setup
 	$(CLI) sweep scenarios/sweep_fine.toml --out $(OUT)/sweep_fine --no-progress
 

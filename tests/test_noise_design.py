@@ -1,5 +1,5 @@
 """`wmrslip design-gains`: gains for a sensor suite from the predicted
-spread (program.noise), and the shipped GNSS design."""
+spread (program.noise), and the shipped GNSS and fine-fix designs."""
 
 import re
 
@@ -10,8 +10,10 @@ from wmrslip.cli.main import main
 from wmrslip.config.gains import load_gains
 from wmrslip.config.scenario import load_scenario
 from wmrslip.harness import noise_design, spread
+from wmrslip.program import noise
 
 GNSS = [paths.SCENARIOS / f"paper_{k}_gnss.toml" for k in ("line", "circle")]
+FINE = [paths.SCENARIOS / f"paper_{k}_fine.toml" for k in ("line", "circle")]
 
 
 @pytest.fixture(scope="module")
@@ -85,3 +87,49 @@ def test_cli_refuses_what_the_prediction_leaves_out(tmp_path, capsys):
     assert main(["design-gains", str(bad), "--out", str(out)]) == 2
     assert "outliers" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_search_changes_only_the_named_gains(gnss):
+    start = load_gains(paths.SCENARIOS / "gains_tuned.toml")
+    d = noise_design.design(start, gnss, trials=4, tau_max=3.0, seed=1,
+                            search=("fix_weight", "rho"))
+    changed = {k for k, v in d.gains.as_dict().items() if v != start.as_dict()[k]}
+    assert changed <= {"fix_weight", "fix_gate", "rho_L", "rho_R"}
+    assert d.gains.rho_L == d.gains.rho_R
+    assert d.cost <= d.start_cost
+
+
+def test_cli_refuses_an_unknown_search_name(tmp_path, capsys):
+    out = tmp_path / "g.toml"
+    assert main(["design-gains", str(GNSS[0]), "--out", str(out), "--search", "k9"]) == 2
+    assert "--search: k9" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_fine_design_regenerates_byte_for_byte(tmp_path, capsys):
+    """gains_fine.toml is the output of the command its header names."""
+    shipped = paths.SCENARIOS / "gains_fine.toml"
+    command = shipped.read_text().split("`")[1].split()
+    assert command[:2] == ["wmrslip", "design-gains"] and "--search" in command
+    args = [str(paths.SCENARIOS / a) if a.endswith(".toml") else a for a in command[2:]]
+    out = tmp_path / "gains_fine.toml"
+    assert main(["design-gains", *args, "--out", str(out)]) == 0
+    assert out.read_bytes() == shipped.read_bytes()
+
+
+def test_the_fix_weight_removes_the_errors_in_variables_bias():
+    """On the fine fixes' circle at slip (1.5, 2.0) the derived noise
+    prediction gives the tuned design (every fix read whole) a slip bias of
+    several per cent, the errors-in-variables bias of the composite law;
+    the fine design (the same gains, fixes weighted) takes it below 0.01 %
+    of a and more than halves each wheel's speed std."""
+    sc = load_scenario(FINE[1])
+    spec = spread.sensor_spec(sc)
+    v, w = sc.reference["v_r"], sc.reference["omega_r"]
+    tuned = noise.spread(load_gains(paths.SCENARIOS / "gains_tuned.toml"), v, w, spec)
+    fine = noise.spread(load_gains(paths.SCENARIOS / "gains_fine.toml"), v, w, spec)
+    for k, a in (("a_hat_L", 1.5), ("a_hat_R", 2.0)):
+        assert tuned.bias[k] / a < -0.02
+        assert abs(fine.bias[k]) / a < 1e-4
+    for k in ("omega_L", "omega_R"):
+        assert fine.std[k] < tuned.std[k] / 2

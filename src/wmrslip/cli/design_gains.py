@@ -26,6 +26,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--tau-max", type=float, default=2.0,
                         help="slowest time constant allowed, s (default 2)")
     parser.add_argument("--seed", type=int, default=0, help="the sampler's seed")
+    parser.add_argument("--search", nargs="+", default=None, metavar="GAIN",
+                        help="the gains searched, the others kept at the start's (default: "
+                             f"all of {', '.join(noise_design.SEARCH)}; rho is rho_L = "
+                             "rho_R)")
 
 
 def run(args) -> int:
@@ -36,12 +40,14 @@ def run(args) -> int:
     check_output(args.out, "--out")
     scenarios = [load_scenario(p) for p in args.scenarios]
     start = load_gains(args.start) if args.start else scenarios[0].gains
-    d = noise_design.design(start, scenarios, args.trials, args.tau_max, args.seed)
+    search = tuple(args.search) if args.search is not None else None
+    d = noise_design.design(start, scenarios, args.trials, args.tau_max, args.seed, search)
     names = " ".join(p.name for p in args.scenarios)
     start_opt = f" --start {args.start.name}" if args.start else ""
+    search_opt = f" --search {' '.join(search)}" if search else ""
     lines = [f"Designed by `wmrslip design-gains {names}{start_opt} --trials {args.trials} "
-             f"--tau-max {args.tau_max:g} --seed {args.seed}`: cost {d.cost:.4g} (start "
-             f"{d.start_cost:.4g})."]
+             f"--tau-max {args.tau_max:g} --seed {args.seed}{search_opt}`: cost {d.cost:.4g} "
+             f"(start {d.start_cost:.4g})."]
     for f in d.figures:
         lines.append(f"{f['scenario']}: tau {f['tau_s']:.3g} s, wheel std {f['wheel_std']:.3g} "
                      f"rad/s, slip std {100 * f['slip_rel_std']:.3g} %, position std "

@@ -14,7 +14,9 @@ tau_max (a slip switch decays as exp(-t / tau): re-entering a 2 % band
 after a jump of 1 in a takes about 4 tau). Optuna searches the gains'
 logarithms over SEARCH, TPE over the whole box and then CMA-ES about the
 best design found, starting from the given gains (so the result is never
-worse than them, if they keep tau); rho_L = rho_R. The design returned is
+worse than them, if they keep tau); rho_L = rho_R. `search` names the
+gains searched (default all of SEARCH); the others keep the start's
+values. The design returned is
 the best that also passes the derived sign conditions and the
 discrete-time bounds on Ts, as `wmrslip tune` checks a candidate
 (`tune.rejection`)."""
@@ -75,25 +77,32 @@ def cost(figs: list[dict]) -> float:
 
 def _changes(params: dict) -> dict:
     ch = {k: v for k, v in params.items() if k != "rho"}
-    ch["rho_L"] = ch["rho_R"] = params["rho"]
+    if "rho" in params:
+        ch["rho_L"] = ch["rho_R"] = params["rho"]
     return ch
 
 
 def design(start: Gains, scenarios: list[Scenario], trials: int, tau_max: float,
-           seed: int = 0) -> Design:
+           seed: int = 0, search: tuple[str, ...] | None = None) -> Design:
     """The design of least `cost` with tau <= tau_max at every scenario,
-    over `trials` Optuna trials from `start`."""
+    over `trials` Optuna trials from `start`, searching the gains named in
+    `search` (keys of SEARCH; None: all)."""
     import optuna
 
     if start.variant != "bias" or start.law != "composite":
         raise ConfigError("design-gains designs the composite law with the bias observer "
                           f"(the gains name law {start.law!r}, observer {start.variant!r})")
+    unknown = sorted(set(search or ()) - set(SEARCH))
+    if unknown or search == ():
+        raise ConfigError(f"--search: {', '.join(unknown) or 'nothing'}: expected some of "
+                          f"{', '.join(SEARCH)}")
+    box = {k: r for k, r in SEARCH.items() if search is None or k in search}
     for sc in scenarios:
         sensor_spec(sc)   # refuses what the prediction leaves out, before any work
     start_figs = figures(start, scenarios)
 
     def objective(trial):
-        params = {k: trial.suggest_float(k, lo, hi, log=True) for k, (lo, hi) in SEARCH.items()}
+        params = {k: trial.suggest_float(k, lo, hi, log=True) for k, (lo, hi) in box.items()}
         try:
             figs = figures(start.replace(**_changes(params)), scenarios)
         except ConfigError:
@@ -109,7 +118,7 @@ def design(start: Gains, scenarios: list[Scenario], trials: int, tau_max: float,
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     first = {k: min(max(getattr(start, "rho_L" if k == "rho" else k), lo), hi)
-             for k, (lo, hi) in SEARCH.items()}
+             for k, (lo, hi) in box.items()}
     # Global, then local: TPE over the whole box for half the trials (from
     # the start gains), then CMA-ES in the gains' logarithms from the best
     # design so far (half an e-fold wide).
