@@ -221,7 +221,7 @@ def test_odometry_track_sets_the_rim_speeds_and_b_the_model(tmp_path, capsys):
         cfg.write_text(text.replace("b = 0.5", robot))
         runs[name] = rp.replay(log, load_replay(cfg))
     s = runs["split"].stream
-    assert (s.b, s.b_odometry) == (0.5, 0.8)
+    assert (s.b, s.odometry_b) == (0.5, 0.8)
     assert np.allclose(s.u_R - s.u_L, 0.8 * 0.2) and np.allclose(s.omega, 0.2)
     a, b = (runs[k].traces["odometry"] for k in ("split", "same"))
     assert np.array_equal(a["theta_hat"], b["theta_hat"])

@@ -16,10 +16,9 @@ logarithms over SEARCH, TPE over the whole box and then CMA-ES about the
 best design found, starting from the given gains (so the result is never
 worse than them, if they keep tau); rho_L = rho_R. `search` names the
 gains searched (default all of SEARCH); the others keep the start's
-values. The design returned is
-the best that also passes the derived sign conditions and the
-discrete-time bounds on Ts, as `wmrslip tune` checks a candidate
-(`tune.rejection`)."""
+values. The design returned is the best that also passes the derived sign
+conditions and the discrete-time bounds on Ts, as `wmrslip tune` checks a
+candidate (`tune.rejection`)."""
 
 import math
 from dataclasses import dataclass

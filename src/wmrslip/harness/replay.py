@@ -69,7 +69,7 @@ class Stream:
     the metrics use (not inputs)."""
     Ts: float
     b: float  # the track width of (4), the estimators' kinematics
-    b_odometry: float  # the odometry's own: u_R - u_L = b_odometry x its omega
+    odometry_b: float  # the odometry's own: u_R - u_L = odometry_b x its omega
     r: float
     t: np.ndarray
     u_L: np.ndarray
@@ -285,7 +285,7 @@ def _dead_reckoning_step(stream: Stream, cfg: Replay, use_gyro: bool) -> Step:
     rate = stream.gyro - bias if use_gyro else stream.omega
     th0 = _initial_heading(stream, cfg, rate)
     reset = cfg.model.estimator.position == "fix_reset"
-    Ts, b = stream.Ts, stream.b_odometry  # the odometry's own omega, whatever (4)'s b
+    Ts, b = stream.Ts, stream.odometry_b  # the odometry's own omega, whatever (4)'s b
     state = {"x": 0.0, "y": 0.0, "th": th0, "started": False, "fixed": False}
 
     def step(u_L, u_R, gyro, X_fix, Y_fix, fix_valid, fix_age):
@@ -529,7 +529,7 @@ def score(trace: dict, stream: Stream, window) -> dict:
     if "t_fix" in ref:
         out["dead_reckoning"] = rm.dead_reckoning(
             trace, stream.t, stream.u_L, stream.u_R, stream.Ts, stream.b, ref["t_fix"],
-            ref["X_fix"], ref["Y_fix"], window, b_raw=stream.b_odometry)
+            ref["X_fix"], ref["Y_fix"], window, b_raw=stream.odometry_b)
         spread = rm.slip_spread(trace["t"], trace["a_hat_L"], trace["a_hat_R"], window)
         if spread.get("a_L") and spread.get("a_R"):
             spread["effective_track_m"] = rm.effective_track(
