@@ -499,7 +499,7 @@ def test_husky_replay(husky):
     # the configured delay: the lag measured on the tuning window, within 0.05 s
     assert doc["measured_odometry_lag_s"]["tuning"] == pytest.approx(0.4, abs=0.05)
     # (4)'s b: the odometry's track over the gyro's yaw-rate scale measured on
-    # the tuning window; the held-out window measures the same scale (1.104)
+    # the tuning window (1.111); the held-out window measures the same (1.106)
     c = doc["config"]
     scale = doc["measured_yaw_scale"]
     assert c["odometry_b_m"] / c["b_m"] == pytest.approx(scale["tuning"], abs=1e-3)
@@ -511,11 +511,11 @@ def test_husky_replay(husky):
                 d = m["dead_reckoning"][H]
                 assert d["estimated"]["n"] > 10
     # factors 1 through (4) with the calibrated b beat the raw odometry
-    # held out (3.85 against 5.17 m at 30 s measured)
+    # held out (3.75 against 5.17 m at 30 s measured)
     d30 = doc["estimators"]["odometry"]["held_out"]["dead_reckoning"]["30"]
     assert d30["estimated"]["median_m"] < d30["raw"]["median_m"] - 1.0
     # the ekf on the held-out 120-200 s: the heading goal (<= 7.5 deg); its
-    # 30 s dead reckoning within 0.2 m of raw (0.13 measured: the goal's 0.1
+    # 30 s dead reckoning within 0.2 m of raw (0.14 measured: the goal's 0.1
     # missed)
     ekf = doc["estimators"]["ekf"]["held_out"]
     assert ekf["heading"]["value_deg"] <= 7.5
@@ -525,10 +525,10 @@ def test_husky_replay(husky):
     assert doc["filter_status"]["ekf"]["fixes_used"] == doc["stream"]["fixes_arrived"]
     # the observer (the generated step, gains_husky.toml) on the held-out part:
     # the heading goal, and the 30 s dead-reckoning goals (median no worse
-    # than raw + 0.1 m, p90 <= 6 m; 4.01 against 4.79, 5.24 m measured); its
+    # than raw + 0.1 m, p90 <= 6 m; 3.91 against 4.79, 5.24 m measured); its
     # slip factors settle (spread under 5 %; 2.8 % measured, the 2 % goal
-    # missed) and imply the ekf's effective track width within 1 cm (0.967
-    # and 0.969 m measured)
+    # missed) and imply the ekf's effective track width within 1 cm (0.962
+    # and 0.963 m measured)
     obs = doc["estimators"]["observer"]["held_out"]
     assert obs["heading"]["value_deg"] <= 7.5
     d30 = obs["dead_reckoning"]["30"]
