@@ -241,6 +241,30 @@ def test_odometry_track_sets_the_rim_speeds_and_b_the_model(tmp_path, capsys):
     _bad(capsys, tmp_path, log, cfg=cfg, expect="odometry_b converts the odometry's omega")
 
 
+def test_replay_says_when_the_model_turns_unlike_the_gyro(tmp_path):
+    """The gyro turns 1.25 x the odometry's omega(t) = 0.2 sin(0.5 t): the
+    measured scale is 1.25 (the odometry's messages at 10 Hz, interpolated
+    to the gyro's, are exact for the sampled sine within its curvature), and
+    replay notes that b = odometry_b / 1.25 turns as the gyro; with that b
+    the note goes."""
+    msgs = straight_drive(20.0)
+    w = lambda t: 0.2 * math.sin(0.5 * t)  # noqa: E731
+    yaw = lambda t: 0.4 * (1 - math.cos(0.5 * t))  # noqa: E731  (the integral of w)
+    msgs.imu = [(t, quat_z(1.25 * yaw(t)), (0.0, 0.0, 1.25 * w(t)))
+                for t in np.arange(0.0, 20.0, 0.02)]
+    msgs.odom = [(t, 1.0, w(t)) for t in np.arange(0.0, 20.0, 0.1)]
+    log = write_log(tmp_path / "log.bag", msgs)
+    cfg = config(tmp_path)
+    doc = rp.replay(log, load_replay(cfg)).doc
+    assert doc["measured_yaw_scale"]["whole"] == pytest.approx(1.25, rel=2e-3)
+    (note,) = [n for n in doc["notes"] if "would turn as the gyro" in n]
+    suggested = float(note.split("= odometry_b / ")[1].split(" = ")[1].split(" m")[0])
+    assert suggested == pytest.approx(0.5 / 1.25, rel=2e-3)
+    cfg.write_text(cfg.read_text().replace("b = 0.5", "b = 0.4\nodometry_b = 0.5"))
+    doc = rp.replay(log, load_replay(cfg)).doc
+    assert not [n for n in doc["notes"] if "would turn as the gyro" in n]
+
+
 @pytest.mark.parametrize("fmt", ["ros2", "mcap"])
 def test_ros2_bags_and_mcap_read_like_ros1(tmp_path, fmt):
     msgs = straight_drive(duration=4.0, v=0.8, omega=-0.1)

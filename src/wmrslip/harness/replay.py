@@ -622,6 +622,7 @@ def replay(log: str | Path, config: str | Path | Replay | None = None, out: Path
     }
     if not stream.has_fixes:
         doc["notes"].insert(0, UNOBSERVABLE)
+    doc["notes"] += yaw_scale_notes(yaw_scale, m.robot.b, m.robot.rim_b)
     plots, t_out = [], {}
     if out is not None:
         t0 = time.perf_counter()
@@ -646,6 +647,22 @@ def replay(log: str | Path, config: str | Path | Replay | None = None, out: Path
         Path(out, "summary.json").write_text(dumps(doc, indent=2) + "\n")
         Path(out, "report.md").write_text(report_markdown(doc, plots))
     return ReplayRun(doc, stream, traces)
+
+
+# How far (4)'s turn may be from the gyro's, relatively, before replay says so.
+YAW_SCALE_TOLERANCE = 0.05
+
+
+def yaw_scale_notes(scales: dict, b: float, odometry_b: float) -> list[str]:
+    """A note for each window where (4) with b turns more than
+    YAW_SCALE_TOLERANCE away from the gyro: with u_R - u_L = odometry_b
+    omega, (4) turns odometry_b / b times the odometry's omega, the gyro s
+    times it (`measured_yaw_scale`)."""
+    return [f"on the {name} window the gyro turns {s:.4g} x the odometry's omega and (4) "
+            f"with b = {b:g} m turns {odometry_b / b:.4g} x it: [robot] b = odometry_b / "
+            f"{s:.4g} = {odometry_b / s:.4g} m would turn as the gyro"
+            for name, s in scales.items()
+            if s is not None and s > 0 and abs(odometry_b / (b * s) - 1) > YAW_SCALE_TOLERANCE]
 
 
 # -- outputs -------------------------------------------------------------------------
