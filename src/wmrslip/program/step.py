@@ -124,9 +124,12 @@ ON_TIME_FIX = {"fix_valid": 1, "fix_age": 0}
 
 def on_time_fix(S: dict) -> dict:
     """{symbol: value} that makes the step the loop with a fix every sample,
-    on time (what verify's sampled and continuous analyses study), for the
-    step's symbols `S` by name: ON_TIME_FIX, and the heading of the sample
-    before set to 0, since the prediction that reads it then feeds nothing."""
+    on time (what verify's continuous analysis studies), for the step's
+    symbols `S` by name: ON_TIME_FIX, and the heading of the sample before
+    set to 0, since the prediction that reads it then feeds nothing (with
+    fix_weight 1, or where the position read is replaced by X, as the
+    continuous limit does). The sampled map takes ON_TIME_FIX alone: a
+    weight below 1 reads that heading, so it stays a state there."""
     return {**{S[n]: x for n, x in ON_TIME_FIX.items()},
             S["cos_theta_hat_prev"]: 0, S["sin_theta_hat_prev"]: 0}
 REAL_PARAMS = _reals("b r k1 k2 k3 rho_L rho_R gamma gamma_v L a_min a_max wheel_limit Ts "
